@@ -22,7 +22,7 @@ from canhil.vehicle.params import VehicleParams
 
 @dataclass(frozen=True)
 class Sine:
-    """``periods`` full periods of amplitude·sin(2π(t − start)/period) starting at ``start``; zero elsewhere."""
+    """``periods`` periods of amplitude·sin(2π(t − start)/period) from ``start`` on; zero elsewhere."""
 
     start: float
     period: float

@@ -1,7 +1,8 @@
 """Open-loop runs: the driver's request goes straight to the steering actuator (no controller, no bus).
 
-This is the uncontrolled car of a scenario, the baseline a controlled run is compared with, and the harness the
-plant's own tests use. The request δ_sw is read again at every plant step (a zero-order hold at ``params.dt``).
+This is the uncontrolled car of a scenario, the baseline a controlled run is compared with, and the harness
+the plant's own tests use. The request δ_sw is read again at every plant step (a zero-order hold at
+``params.dt``).
 """
 
 from __future__ import annotations
@@ -19,8 +20,11 @@ from canhil.vehicle.plant import Plant, PlantOutputs
 OUTPUT_FIELDS = tuple(f.name for f in dataclasses.fields(PlantOutputs))
 
 
-def run_steer(params: VehicleParams, steer: Callable[[float], float], duration: float, *,
-              speed: Callable[[float], float] | None = None, sample_dt: float = 0.01) -> dict[str, np.ndarray]:
+Signal = Callable[[float], float]
+
+
+def run_steer(params: VehicleParams, steer: Signal, duration: float, *, speed: Signal | None = None,
+              sample_dt: float = 0.01) -> dict[str, np.ndarray]:
     """Simulate ``duration`` s with road-wheel demand ``steer(t)``; arrays of every PlantOutputs field.
 
     Samples are taken every ``sample_dt`` (rounded to a whole number of plant steps), starting at t = 0.
