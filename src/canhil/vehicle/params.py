@@ -12,12 +12,18 @@ Defaults are the paper's Table 1 (Wang et al. 2016) plus the choices the paper l
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from canhil.errors import InputError
 
 G = 9.81
+
+
+def _is_number(value: Any) -> bool:
+    """A finite real number (not a bool, not NaN or infinity)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _front_stiffness_for_kus(m: float, lf: float, lr: float, cr: float, kus: float) -> float:
@@ -54,22 +60,27 @@ class VehicleParams:
         for name in ("m", "iz", "lf", "lr", "half_track", "vx", "cr0", "kus", "u1max", "tau_max",
                      "steer_rate_max", "steer_max", "dt"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0):
+            if not (_is_number(value) and value > 0):
                 raise InputError(f"vehicle parameter {name!r} must be positive, got {value!r}")
         for name in ("mu", "cr_uncertainty", "steer_lag", "cf"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value >= 0):
+            if not (_is_number(value) and value >= 0):
                 raise InputError(f"vehicle parameter {name!r} must be non-negative, got {value!r}")
         if not self.mu > 0:
             raise InputError(f"vehicle parameter 'mu' must be positive, got {self.mu!r}")
         if self.cr_uncertainty >= 1:
             raise InputError("vehicle parameter 'cr_uncertainty' must be below 1 (stiffness stays positive)")
+        if self.steer_max >= math.pi / 2:
+            raise InputError(f"vehicle parameter 'steer_max' must be below pi/2 rad, got {self.steer_max!r}")
         if self.u_max_reading not in ("axle", "wheel"):
-            raise InputError(f"vehicle parameter 'u_max_reading' must be 'axle' or 'wheel', got {self.u_max_reading!r}")
+            raise InputError("vehicle parameter 'u_max_reading' must be 'axle' or 'wheel', "
+                             f"got {self.u_max_reading!r}")
         if self.tyre_model not in ("fiala", "pacejka"):
-            raise InputError(f"vehicle parameter 'tyre_model' must be 'fiala' or 'pacejka', got {self.tyre_model!r}")
+            raise InputError("vehicle parameter 'tyre_model' must be 'fiala' or 'pacejka', "
+                             f"got {self.tyre_model!r}")
         if self.cf == 0.0:
-            object.__setattr__(self, "cf", _front_stiffness_for_kus(self.m, self.lf, self.lr, self.cr0, self.kus))
+            cf = _front_stiffness_for_kus(self.m, self.lf, self.lr, self.cr0, self.kus)
+            object.__setattr__(self, "cf", cf)
 
     @property
     def l(self) -> float:  # noqa: E743 - wheelbase, the paper's symbol
