@@ -1,0 +1,173 @@
+"""The single-track plant reproduces textbook behaviour, integrates deterministically and converges."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from canhil.errors import InputError
+from canhil.vehicle.manoeuvres import MANOEUVRES, yaw_rate_reference
+from canhil.vehicle.openloop import run_steer
+from canhil.vehicle.params import G, VehicleParams
+from canhil.vehicle.plant import Plant, actuator_step
+from canhil.vehicle.tyre import make_tyre
+
+MODELS = ("fiala", "pacejka")
+
+
+def steady_state(params: VehicleParams, delta: float, duration: float = 8.0) -> Plant:
+    plant = Plant(params)
+    plant.set_steer_command(delta)
+    plant.advance_to(duration)
+    return plant
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_linear_range_yaw_gain_equals_the_reference(model: str) -> None:
+    params = VehicleParams(mu=1.0, tyre_model=model)
+    delta = math.radians(0.05)
+    out = steady_state(params, delta).outputs()
+    assert out.r == pytest.approx(yaw_rate_reference(delta, params.vx, params), rel=5e-3)
+    assert out.ay == pytest.approx(params.vx * out.r, rel=1e-6)  # steady: v̇y = 0
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_large_request_on_low_mu_saturates_the_front_axle_first(model: str) -> None:
+    """Quasi-static ramp steer to 6° (r_d ≈ 24 deg/s) on μ = 0.3: the understeering car ploughs."""
+    params = VehicleParams(mu=0.3, tyre_model=model)
+    trace = run_steer(params, lambda t: math.radians(min(0.1 * t, 6.0)), 65.0)
+    front = np.abs(trace["fyf"]) / (params.mu * params.fzf)
+    rear = np.abs(trace["fyr"]) / (params.mu * params.fzr)
+    assert front.max() == pytest.approx(1.0, abs=1e-6)
+    assert rear.max() <= 1.0 + 1e-12
+    at_limit = np.argmax(front >= 0.999)
+    assert np.all(rear[: at_limit + 1] < front[: at_limit + 1] + 1e-12)
+    assert rear[at_limit] < 0.999
+    assert trace["ay"][at_limit] == pytest.approx(params.mu * G, rel=0.01)
+    # the yaw rate saturates near μg/vx, far below what the driver asks for
+    r_end = trace["r"][-1]
+    assert r_end == pytest.approx(params.mu * G / params.vx, rel=0.03)
+    assert r_end < 0.3 * trace["r_d"][-1]
+    assert abs(trace["alpha_f"][-1]) > make_tyre(model, params.cf, params.mu, params.fzf).peak_slip
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_weak_rear_axle_saturates_at_mu_fz_and_the_car_spins(model: str) -> None:
+    params = VehicleParams(mu=0.3, tyre_model=model, cf=90000.0, cr0=30000.0)  # oversteering car
+    trace = run_steer(params, lambda t: math.radians(1.0) if t < 1.0 else 0.0, 5.0, sample_dt=0.001)
+    rear = np.abs(trace["fyr"])
+    assert rear.max() == pytest.approx(params.mu * params.fzr, rel=1e-6)
+    assert rear.max() <= params.mu * params.fzr * (1 + 1e-12)
+    sideslip = math.atan2(abs(trace["vy"][-1]), trace["vx"][-1])
+    assert sideslip > math.radians(20.0)  # steering was released at 1 s, yet the car keeps rotating
+
+
+def test_actuator_rate_limit_and_lag_are_visible() -> None:
+    params = VehicleParams()  # 1 rad/s, 20 ms lag
+    plant = Plant(params)
+    plant.set_steer_command(0.2)
+    plant.advance_to(0.1)
+    assert plant.outputs().delta == pytest.approx(0.1, rel=1e-12)  # rate limited ramp
+    small = Plant(params)
+    small.set_steer_command(0.005)  # inside the linear band rate·lag = 0.02 rad
+    small.advance_to(params.steer_lag)
+    assert small.outputs().delta == pytest.approx(0.005 * (1 - math.exp(-1)), rel=1e-12)
+
+
+def test_road_wheel_angle_is_limited_but_the_demand_is_reported() -> None:
+    params = VehicleParams(mu=1.0)
+    plant = Plant(params)
+    plant.set_steer_command(1.0)
+    plant.advance_to(2.0)
+    out = plant.outputs()
+    assert out.delta == pytest.approx(params.steer_max, abs=1e-12)
+    assert out.delta_cmd == 1.0
+
+
+@pytest.mark.parametrize("lag", [0.0, 0.02, 0.2])
+def test_exact_actuator_solution_matches_a_fine_euler_integration(lag: float) -> None:
+    rate, target, delta, h = 1.0, 0.3, -0.05, 1e-6
+    expected = delta
+    for _ in range(round(0.5 / h)):
+        expected += h * max(-rate, min(rate, (target - expected) / lag)) if lag else math.copysign(
+            min(rate * h, abs(target - expected)), target - expected)
+    assert actuator_step(delta, target, 0.5, lag, rate) == pytest.approx(expected, abs=1e-5)
+
+
+def run_on_grid(params: VehicleParams, instants: list[float]) -> np.ndarray:
+    """Drive the plant through a lane change, updating the command at each of ``instants``."""
+    manoeuvre = MANOEUVRES["slc"]
+    plant = Plant(params)
+    rows = []
+    for t in instants:
+        plant.advance_to(t)
+        plant.set_steer_command(manoeuvre.steer(t))
+        out = plant.outputs()
+        rows.append((out.vy, out.r, out.ay, out.fyf, out.fyr, out.delta, out.y))
+    return np.array(rows)
+
+
+def test_same_inputs_give_identical_arrays() -> None:
+    instants = [k * 0.0013 for k in range(3000)]
+    a = run_on_grid(VehicleParams(), instants)
+    b = run_on_grid(VehicleParams(), instants)
+    assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_halving_the_step_changes_little(model: str) -> None:
+    instants = [k * 0.01 for k in range(601)]
+    runs = [run_on_grid(VehicleParams(dt=dt, tyre_model=model), instants) for dt in (0.002, 0.001, 0.0005)]
+    change_coarse = np.abs(runs[0] - runs[1]).max(axis=0)
+    change_fine = np.abs(runs[1] - runs[2]).max(axis=0)
+    scale = np.abs(runs[2]).max(axis=0)
+    assert np.all(change_fine < 1e-8 * scale)
+    # Pacejka is smooth, so RK4 shows its fourth order (about 16x per halving). The brush model's z·|z| term
+    # has a kink in its second derivative at zero slip, which costs some order at every zero crossing.
+    if model == "pacejka":
+        integrated = [0, 1, 2, 3, 4, 6]  # all but δ, which is solved exactly
+        assert np.all(change_fine[integrated] < change_coarse[integrated] / 12)
+
+
+def test_advance_to_lands_exactly_on_event_instants() -> None:
+    plant = Plant(VehicleParams())
+    plant.set_steer_command(0.01)
+    for t in (0.0004, 0.0011, 0.0011, 0.5, 0.5000003):
+        plant.advance_to(t)
+        assert plant.t == t
+        assert plant.outputs().t == t
+    # irregular instants give (nearly) the same state as a regular grid
+    regular = Plant(VehicleParams())
+    regular.set_steer_command(0.01)
+    regular.advance_to(0.5000003)
+    assert plant.outputs().r == pytest.approx(regular.outputs().r, rel=1e-9)
+
+
+def test_slowly_varying_speed_follows_the_reference() -> None:
+    params = VehicleParams(mu=1.0)
+    delta = math.radians(0.05)
+    trace = run_steer(params, lambda t: delta, 12.0, speed=lambda t: 30.0 - t)
+    assert trace["vx"][-1] == pytest.approx(18.0)
+    assert trace["r"][-1] == pytest.approx(yaw_rate_reference(delta, 18.0, params), rel=0.02)
+
+
+@pytest.mark.parametrize("call", [
+    lambda p: p.advance_to(-0.1),
+    lambda p: p.advance_to(math.nan),
+    lambda p: p.set_steer_command(math.inf),
+    lambda p: p.set_vx(0.0),
+    lambda p: p.set_vx(-30.0),
+])
+def test_bad_calls_raise_input_error(call) -> None:
+    plant = Plant(VehicleParams())
+    with pytest.raises(InputError):
+        call(plant)
+
+
+def test_going_back_in_time_is_refused_with_both_times() -> None:
+    plant = Plant(VehicleParams())
+    plant.advance_to(1.0)
+    with pytest.raises(InputError, match="backwards.*1.0.*0.5"):
+        plant.advance_to(0.5)
