@@ -1,0 +1,64 @@
+"""Loading the bus description (a DBC) with one-line errors instead of cantools' exceptions."""
+
+from __future__ import annotations
+
+import importlib.resources
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from canhil.errors import FileAccessError, ParseError
+
+if TYPE_CHECKING:
+    import cantools.database
+
+_SNIPPET = 60
+
+
+def default_dbc_path() -> Path:
+    """The packaged ``canhil/data/canhil.dbc`` when installed from a wheel, else the repository's ``dbc/``."""
+    packaged = importlib.resources.files("canhil") / "data" / "canhil.dbc"
+    if packaged.is_file():
+        return Path(str(packaged))
+    return Path(__file__).resolve().parents[3] / "dbc" / "canhil.dbc"
+
+
+def load_database(path: str | os.PathLike[str] | None = None) -> cantools.database.Database:
+    """Load a DBC strictly (overlapping or oversized signals are errors).
+
+    Missing or unreadable file → :class:`FileAccessError`; bad content → :class:`ParseError` naming the file
+    and, for syntax errors, the line and column cantools' parser reports.
+    """
+    import cantools  # heavy: imported only when a database is needed
+
+    path = Path(path) if path is not None else default_dbc_path()
+    if not path.is_file():
+        what = "is a directory" if path.is_dir() else "does not exist"
+        raise FileAccessError(f"DBC file {path} {what}")
+    try:
+        return cantools.database.load_file(path, strict=True)
+    except OSError as exc:
+        raise FileAccessError(f"cannot read DBC file {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ParseError("not a text DBC file (undecodable bytes)", path=path) from None
+    except cantools.database.Error as exc:
+        raise _parse_error(path, exc) from None
+
+
+def _parse_error(path: Path, exc: Exception) -> ParseError:
+    """cantools wraps the DBC parser's error (which knows line and column) in a format-guessing error."""
+    inner = getattr(exc, "e_dbc", None) or exc
+    line = getattr(inner, "line", None)
+    column = getattr(inner, "column", None)
+    if line is not None:
+        text = getattr(inner, "text", "") or ""
+        offset = getattr(inner, "offset", None)
+        near = _printable(text[offset : offset + _SNIPPET]) if isinstance(offset, int) else ""
+        message = f"invalid DBC syntax at column {column}" + (f" near {near!r}" if near else "")
+        return ParseError(message, path=path, line=line)
+    return ParseError(_printable(str(inner)), path=path)
+
+
+def _printable(text: str) -> str:
+    line = text.splitlines()[0] if text.strip() else ""
+    return "".join(ch if ch.isprintable() else "?" for ch in line)[:_SNIPPET]

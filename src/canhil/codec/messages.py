@@ -1,0 +1,315 @@
+"""Per-message encoders/decoders compiled from a DBC, with E2E Profile 1 on the protected messages.
+
+Why not cantools' ``Message.decode``: it is generic (bitstruct formats, choice and container handling, a
+call chain per signal): ~2.2 µs for VDM_Sensors here, against ~0.7 µs for the straight-line form used here
+(one ``int.from_bytes`` per byte order, then a shift, a mask and a multiply per signal). Traces of millions
+of frames and ECUs that decode every frame they receive are what the difference is for.
+:func:`_compile_decoder` writes that function once per message (the ``namedtuple`` / ``dataclasses``
+technique); the tests check it against cantools. Messages with float or multiplexed signals keep cantools'
+generic path.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from canhil.codec import e2e
+from canhil.codec.e2e import E2EReceiver, E2EStatus
+from canhil.errors import E2EError, InputError, ParseError
+
+if TYPE_CHECKING:
+    import cantools.database
+
+DATA_ID_ATTRIBUTE = "E2E_DataID"
+CRC_SIGNAL = "Crc"
+COUNTER_SIGNAL = "AliveCounter"
+
+CTRL_STATUS: dict[str, int] = {"INIT": 0, "ACTIVE": 1, "SATURATED": 2, "FALLBACK": 3, "FAULT": 4}
+"""Raw values of ``LCC_Command.CtrlStatus``; :meth:`Contract.from_database` checks the DBC agrees."""
+
+NS_PER_MS = 1_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class SignalSpec:
+    """One signal reduced to what encode/decode need.
+
+    ``shift`` is the position of the signal's least significant bit in the payload read as one integer:
+    little-endian for Intel signals, big-endian for Motorola signals.
+    """
+
+    name: str
+    big_endian: bool
+    shift: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    unit: str
+    choices: Mapping[int, str] = field(default_factory=dict)
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+    def raw_bounds(self) -> tuple[int, int]:
+        """Raw values allowed on encode: the bit width, narrowed to the DBC's physical range if it has one."""
+        lo, hi = (-(1 << (self.length - 1)), (1 << (self.length - 1)) - 1) if self.signed else (0, self.mask)
+        a = round((self.minimum - self.offset) / self.scale)
+        b = round((self.maximum - self.offset) / self.scale)
+        return max(lo, min(a, b)), min(hi, max(a, b))
+
+
+def _spec(message_length: int, sig: Any) -> SignalSpec:
+    big = sig.byte_order == "big_endian"
+    if big:  # DBC Motorola start bit names the MSB in "sawtooth" numbering (byte*8 + bit, bit 7 = MSB)
+        msb = (message_length - 1 - sig.start // 8) * 8 + sig.start % 8
+        shift = msb - sig.length + 1
+    else:
+        shift = sig.start
+    scale = sig.scale if sig.scale else 1
+    lo_raw = -(1 << (sig.length - 1)) if sig.is_signed else 0
+    hi_raw = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+    span = sorted((lo_raw * scale + sig.offset, hi_raw * scale + sig.offset))
+    minimum = sig.minimum if sig.minimum is not None else span[0]
+    maximum = sig.maximum if sig.maximum is not None else span[1]
+    return SignalSpec(sig.name, big, shift, sig.length, bool(sig.is_signed), scale, sig.offset,
+                      minimum, maximum, sig.unit or "", dict(sig.choices or {}))
+
+
+def _compile_decoder(name: str, specs: tuple[SignalSpec, ...]):
+    """Straight-line decoder for one message: ``f(data: bytes) -> dict[str, int | float]``."""
+    lines = ["def decode(data, _from=int.from_bytes):", "    le = _from(data, 'little')"]
+    if any(s.big_endian for s in specs):
+        lines.append("    be = _from(data, 'big')")
+    items = []
+    for s in specs:
+        src = "be" if s.big_endian else "le"
+        expr = f"({src} >> {s.shift} & {s.mask})" if s.shift else f"({src} & {s.mask})"
+        if s.signed:
+            half = 1 << (s.length - 1)
+            expr = f"(({expr} ^ {half}) - {half})"  # two's complement sign extension without a branch
+        if s.scale != 1:
+            expr = f"{expr} * {s.scale!r}"
+        if s.offset:
+            expr = f"{expr} + {s.offset!r}"
+        items.append(f"{s.name!r}: {expr}")
+    lines.append("    return {" + ", ".join(items) + "}")
+    namespace: dict[str, Any] = {}
+    exec(compile("\n".join(lines), f"<canhil decoder {name}>", "exec"), namespace)  # noqa: S102 - own source
+    return namespace["decode"]
+
+
+class MessageCodec:
+    """Encode and decode one message; E2E-protected when the DBC gives it an ``E2E_DataID``.
+
+    Encoding checks every value against the signal's range and raises :class:`InputError` naming the signal,
+    unless ``clamp=True``: then values are saturated and :attr:`clamped` names the signals that were. An ECU
+    should clamp only values it knows may exceed the range (and report :attr:`clamped`), never hide a bug.
+    """
+
+    def __init__(self, message: Any, data_id: int | None = None) -> None:
+        self.message = message
+        self.name: str = message.name
+        self.frame_id: int = message.frame_id
+        self.extended: bool = bool(message.is_extended_frame)
+        self.length: int = message.length
+        self.data_id = data_id
+        self.cycle_time_ms: int | None = message.cycle_time
+        self.signals: tuple[SignalSpec, ...] = tuple(_spec(self.length, s) for s in message.signals)
+        self.by_name: dict[str, SignalSpec] = {s.name: s for s in self.signals}
+        self.fast = not any(s.is_float or s.multiplexer_ids or s.is_multiplexer for s in message.signals)
+        self._decode = _compile_decoder(self.name, self.signals) if self.fast else self._decode_generic
+        e2e_names = (CRC_SIGNAL, COUNTER_SIGNAL) if data_id is not None else ()
+        self._encoded = tuple((s, *s.raw_bounds()) for s in self.signals if s.name not in e2e_names)
+        self._counter = 0
+        self.clamped: tuple[str, ...] = ()
+        if data_id is not None:
+            self._check_e2e_layout()
+
+    @classmethod
+    def from_message(cls, message: Any) -> MessageCodec:
+        data_id = message.dbc.attributes.get(DATA_ID_ATTRIBUTE) if message.dbc is not None else None
+        return cls(message, None if data_id is None else int(data_id.value))
+
+    def __repr__(self) -> str:
+        return f"MessageCodec({self.name}, 0x{self.frame_id:X}, length={self.length}, data_id={self.data_id})"
+
+    # -- receive --------------------------------------------------------------------------------------------
+    def verify(self, data: bytes) -> E2EStatus | None:
+        """``WRONG_LENGTH`` or ``WRONG_CRC`` if the payload fails the codec's checks, else None."""
+        if len(data) != self.length:
+            return E2EStatus.WRONG_LENGTH
+        if self.data_id is not None and not e2e.crc_ok(self.data_id, data):
+            return E2EStatus.WRONG_CRC
+        return None
+
+    def decode(self, data: bytes, *, check: bool = True) -> dict[str, float]:
+        """Physical values of every signal (raw integers where the DBC has no scaling), incl. AliveCounter.
+
+        Wrong length always raises :class:`E2EError`; a bad CRC raises too unless ``check=False``.
+        """
+        if len(data) != self.length:
+            raise E2EError(f"{self.name}: length {len(data)}, expected {self.length}")
+        if check and self.data_id is not None and not e2e.crc_ok(self.data_id, data):
+            expected = e2e.p1_crc(self.data_id, data[1:])
+            raise E2EError(f"{self.name}: CRC 0x{data[0]:02X}, expected 0x{expected:02X}")
+        return self._decode(data)
+
+    def _decode_generic(self, data: bytes) -> dict[str, float]:
+        return self.message.decode(data, decode_choices=False, scaling=True, allow_truncated=False)
+
+    def receiver(self, *, timeout_ns: int | None = None, **options: Any) -> E2EReceiver:
+        """An :class:`E2EReceiver` for this message; timeout defaults to 3 cycle times."""
+        if self.data_id is None:
+            raise InputError(f"{self.name} is not E2E protected (no {DATA_ID_ATTRIBUTE} in the DBC)")
+        if timeout_ns is None:
+            timeout_ns = 3 * (self.cycle_time_ms or 100) * NS_PER_MS
+        return E2EReceiver(self.data_id, length=self.length, timeout_ns=timeout_ns, **options)
+
+    # -- send -----------------------------------------------------------------------------------------------
+    def encode(self, values: Mapping[str, float], *, counter: int | None = None,
+               clamp: bool = False) -> bytes:
+        """Payload from physical values. E2E messages get ``AliveCounter`` and ``Crc`` filled in here.
+
+        ``counter`` overrides the message's own rolling counter 0..14 (fault injection); otherwise the own
+        counter is used and advanced. Values given for ``AliveCounter``/``Crc`` of E2E messages are ignored.
+        """
+        le = be = 0
+        clamped = []
+        for spec, lo, hi in self._encoded:
+            try:
+                value = values[spec.name]
+            except KeyError:
+                raise InputError(f"{self.name}: no value for signal '{spec.name}'") from None
+            raw = _raw(self.name, spec, value)
+            if not lo <= raw <= hi:
+                if not clamp:
+                    raise InputError(f"{self.name}.{spec.name} = {value!r} {spec.unit}".rstrip()
+                                     + f" is outside [{spec.minimum:g}, {spec.maximum:g}]")
+                raw = min(max(raw, lo), hi)
+                clamped.append(spec.name)
+            bits = (raw & spec.mask) << spec.shift
+            if spec.big_endian:
+                be |= bits
+            else:
+                le |= bits
+        self.clamped = tuple(clamped)
+        if be:
+            le |= int.from_bytes(be.to_bytes(self.length, "big"), "little")
+        payload = bytearray(le.to_bytes(self.length, "little"))
+        if self.data_id is not None:
+            if counter is None:
+                counter = self._counter
+                self._counter = (self._counter + 1) % e2e.COUNTER_MODULO
+            e2e.protect(self.data_id, payload, counter)
+        return bytes(payload)
+
+    def _check_e2e_layout(self) -> None:
+        crc, ctr = self.by_name.get(CRC_SIGNAL), self.by_name.get(COUNTER_SIGNAL)
+        if crc is None or ctr is None:
+            missing = CRC_SIGNAL if crc is None else COUNTER_SIGNAL
+            raise ParseError(f"E2E message '{self.name}' lacks signal '{missing}'")
+        if (crc.big_endian, crc.shift, crc.length) != (False, 0, 8) or \
+                (ctr.big_endian, ctr.shift, ctr.length) != (False, 8, 4):
+            raise ParseError(f"E2E message '{self.name}': '{CRC_SIGNAL}' must be byte 0 and "
+                             f"'{COUNTER_SIGNAL}' the low nibble of byte 1 (E2E Profile 1 layout)")
+
+
+def _raw(message: str, spec: SignalSpec, value: float) -> int:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{message}.{spec.name}: value {value!r} is not a number") from None
+    if not math.isfinite(number):
+        raise InputError(f"{message}.{spec.name}: value {value!r} is not finite")
+    return round((number - spec.offset) / spec.scale)
+
+
+def build_codecs(db: cantools.database.Database) -> dict[tuple[int, bool], MessageCodec]:
+    """Every message of ``db`` keyed by ``(frame_id, extended)``."""
+    return {(m.frame_id, bool(m.is_extended_frame)): MessageCodec.from_message(m) for m in db.messages}
+
+
+def sample_time_ms(t_ns: int, wrap_ms: int = 256) -> int:
+    """The ``SampleTime`` field for sampling instant ``t_ns``: whole milliseconds modulo the wrap."""
+    return (t_ns // NS_PER_MS) % wrap_ms
+
+
+_CONTRACT: dict[str, tuple[str, ...]] = {
+    "VDM_Sensors": ("YawRate", "LatAccel", "VehSpeed", "SteerWheelReq", "SampleTime",
+                    COUNTER_SIGNAL, CRC_SIGNAL),
+    "VDM_Chassis": ("FyfActual", "LatVelocity", COUNTER_SIGNAL, CRC_SIGNAL),
+    "LCC_Command": ("FyfDemand", "SteerAngleCmd", "CtrlStatus", "EchoSampleTime", COUNTER_SIGNAL, CRC_SIGNAL),
+}
+
+
+@dataclass
+class Contract:
+    """The three control messages, checked against the DBC when loaded.
+
+    ``sample_time_wrap_ms`` is where ``SampleTime`` wraps (256 ms for 8 bits at 1 ms), taken from the DBC.
+    """
+
+    sensors: MessageCodec
+    chassis: MessageCodec
+    command: MessageCodec
+    ctrl_status: dict[str, int]
+    sample_time_wrap_ms: int
+
+    @classmethod
+    def from_database(cls, db: cantools.database.Database, path: object = None) -> Contract:
+        where = path if path is not None else "DBC"
+        codecs = {}
+        for name, signals in _CONTRACT.items():
+            try:
+                message = db.get_message_by_name(name)
+            except KeyError:
+                raise ParseError(f"lacks message '{name}'", path=where) from None
+            have = {s.name for s in message.signals}
+            for sig in signals:
+                if sig not in have:
+                    raise ParseError(f"message '{name}' lacks signal '{sig}'", path=where)
+            try:
+                codec = MessageCodec.from_message(message)
+            except ParseError as exc:
+                raise ParseError(str(exc), path=where) from None
+            if codec.data_id is None:
+                raise ParseError(f"message '{name}' has no {DATA_ID_ATTRIBUTE} attribute", path=where)
+            codecs[name] = codec
+        ids = [c.data_id for c in codecs.values()]
+        if len(set(ids)) != len(ids):
+            raise ParseError(f"the control messages need distinct {DATA_ID_ATTRIBUTE} values, got {ids}",
+                             path=where)
+        sample = codecs["VDM_Sensors"].by_name["SampleTime"]
+        echo = codecs["LCC_Command"].by_name["EchoSampleTime"]
+        if (sample.length, sample.scale, sample.offset, sample.signed) != \
+                (echo.length, echo.scale, echo.offset, echo.signed) or sample.signed:
+            raise ParseError("'EchoSampleTime' must be encoded like 'SampleTime' "
+                             "(unsigned, same width and scale)", path=where)
+        status = codecs["LCC_Command"].by_name["CtrlStatus"].choices
+        named = {str(v): int(k) for k, v in status.items()}
+        for label, raw in CTRL_STATUS.items():
+            if named.get(label) != raw:
+                raise ParseError(f"'LCC_Command.CtrlStatus' must map {label} to {raw}", path=where)
+        wrap = round((1 << sample.length) * sample.scale)
+        return cls(codecs["VDM_Sensors"], codecs["VDM_Chassis"], codecs["LCC_Command"], named, wrap)
+
+    @classmethod
+    def load(cls, path: object = None) -> Contract:
+        """Load a DBC (default: the packaged one) and check the contract."""
+        from canhil.codec.dbc import default_dbc_path, load_database
+
+        path = path if path is not None else default_dbc_path()
+        return cls.from_database(load_database(path), path=path)
+
+    def by_id(self, frame_id: int, extended: bool) -> MessageCodec | None:
+        for codec in (self.sensors, self.chassis, self.command):
+            if codec.frame_id == frame_id and codec.extended == extended:
+                return codec
+        return None

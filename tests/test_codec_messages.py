@@ -1,0 +1,131 @@
+"""Per-message codecs: agreement with cantools, round trips, E2E on the control messages."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from canhil.codec import Contract, E2EStatus, build_codecs, load_database, sample_time_ms
+from canhil.errors import E2EError, InputError
+
+DB = load_database()
+CODECS = build_codecs(DB)
+
+
+def physical(spec, draw_fraction: float) -> float:
+    lo, hi = spec.raw_bounds()
+    return (lo + round(draw_fraction * (hi - lo))) * spec.scale + spec.offset
+
+
+@pytest.mark.parametrize("codec", CODECS.values(), ids=lambda c: c.name)
+def test_decode_agrees_with_cantools_on_random_payloads(codec):
+    rnd = random.Random(codec.frame_id)
+    for _ in range(300):
+        data = bytes(rnd.randrange(256) for _ in range(codec.length))
+        assert codec.decode(data, check=False) == codec.message.decode(data, decode_choices=False)
+
+
+@pytest.mark.parametrize("codec", [c for c in CODECS.values() if c.data_id is None], ids=lambda c: c.name)
+def test_encode_agrees_with_cantools(codec):
+    rnd = random.Random(codec.frame_id + 1)
+    for _ in range(100):
+        values = {s.name: physical(s, rnd.random()) for s in codec.signals}
+        assert codec.encode(values) == codec.message.encode(values, scaling=True, strict=True)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_control_messages_round_trip_within_resolution(data):
+    contract = Contract.from_database(DB)
+    for codec in (contract.sensors, contract.chassis, contract.command):
+        values = {}
+        for spec in codec.signals:
+            if spec.name in ("Crc", "AliveCounter"):
+                continue
+            label = f"{codec.name}.{spec.name}"
+            values[spec.name] = data.draw(st.floats(spec.minimum, spec.maximum), label=label)
+        payload = codec.encode(values)
+        decoded = codec.decode(payload)
+        for name, value in values.items():
+            assert abs(decoded[name] - value) <= codec.by_name[name].scale / 2 + 1e-9, name
+        assert codec.verify(payload) is None
+
+
+def test_alive_counter_rolls_over_0_to_14():
+    codec = Contract.from_database(DB).chassis
+    values = {"FyfActual": 1000.0, "LatVelocity": 0.1, "SteerAngleActual": 0.01}
+    counters = [codec.decode(codec.encode(values))["AliveCounter"] for _ in range(17)]
+    assert counters == list(range(15)) + [0, 1]
+    assert codec.decode(codec.encode(values, counter=7))["AliveCounter"] == 7
+    assert codec.decode(codec.encode(values))["AliveCounter"] == 2  # an override leaves the own counter
+
+
+def test_physics_ranges_are_covered():
+    contract = Contract.from_database(DB)
+    fyf = contract.command.by_name["FyfDemand"]
+    assert fyf.scale <= 0.1 and fyf.maximum >= 5000 and fyf.minimum <= -5000
+    assert contract.sensors.by_name["YawRate"].scale <= 1e-4
+    for codec, name in ((contract.command, "SteerAngleCmd"), (contract.chassis, "SteerAngleActual")):
+        assert codec.by_name[name].maximum >= 0.35  # the road-wheel angle limit
+
+
+def test_wrong_length_names_message_and_lengths():
+    sensors = Contract.from_database(DB).sensors
+    with pytest.raises(E2EError, match=r"^VDM_Sensors: length 7, expected 8$"):
+        sensors.decode(bytes(7))
+    assert sensors.verify(bytes(9)) is E2EStatus.WRONG_LENGTH
+
+
+def test_bad_crc_is_an_error_naming_the_message():
+    command = Contract.from_database(DB).command
+    payload = bytearray(command.encode({"FyfDemand": -812.5, "SteerAngleCmd": 0.02, "CtrlStatus": 1,
+                                        "EchoSampleTime": 40}))
+    payload[4] ^= 0x01
+    with pytest.raises(E2EError, match="LCC_Command: CRC"):
+        command.decode(bytes(payload))
+    assert command.verify(bytes(payload)) is E2EStatus.WRONG_CRC
+    assert command.decode(bytes(payload), check=False)["EchoSampleTime"] == 40
+
+
+def test_out_of_range_is_refused_or_clamped_with_a_flag():
+    sensors = Contract.from_database(DB).sensors
+    values = {"YawRate": 2.5, "LatAccel": 0.0, "VehSpeed": 30.0, "SteerWheelReq": 0.0, "SampleTime": 3}
+    with pytest.raises(InputError, match=r"VDM_Sensors\.YawRate = 2\.5 rad/s is outside"):
+        sensors.encode(values)
+    payload = sensors.encode(values, clamp=True)
+    assert sensors.clamped == ("YawRate",)
+    assert sensors.decode(payload)["YawRate"] == pytest.approx(1.6383)
+    sensors.encode({**values, "YawRate": 0.1})
+    assert sensors.clamped == ()
+    with pytest.raises(InputError, match="no value for signal 'VehSpeed'"):
+        sensors.encode({k: v for k, v in values.items() if k != "VehSpeed"} | {"YawRate": 0.0})
+    with pytest.raises(InputError, match="not finite"):
+        sensors.encode({**values, "YawRate": float("nan")})
+
+
+def test_sample_time_wraps_at_the_dbc_width():
+    contract = Contract.from_database(DB)
+    assert contract.sample_time_wrap_ms == 256
+    assert sample_time_ms(1_234_567_890) == 1234 % 256
+    assert sample_time_ms(255_999_999) == 255 and sample_time_ms(256_000_000) == 0
+
+
+def test_receiver_from_codec_uses_data_id_and_cycle_time():
+    sensors = Contract.from_database(DB).sensors
+    rx = sensors.receiver()
+    assert rx.timeout_ns == 30_000_000 and rx.data_id == sensors.data_id
+    values = {"YawRate": 0.01, "LatAccel": 0.3, "VehSpeed": 25.0, "SteerWheelReq": 0.001, "SampleTime": 0}
+    statuses = [rx.check(sensors.encode(values), i * 10_000_000) for i in range(3)]
+    assert statuses == [E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK] and rx.valid
+    with pytest.raises(InputError, match="not E2E protected"):
+        CODECS[(0xB0, False)].receiver()
+
+
+def test_contract_by_id():
+    contract = Contract.from_database(DB)
+    assert contract.by_id(0x1A1, False) is contract.command
+    assert contract.by_id(0x1A1, True) is None
+    assert contract.by_id(0x0B0, False) is None
