@@ -1,0 +1,113 @@
+"""candump -L writer: exact line format, readable unchanged by python-can, cantools and can-utils."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import pytest
+
+from canhil.codec import Contract
+from canhil.errors import FileAccessError
+from canhil.trace.candump import CAN_ERR_BUSERROR, CAN_ERR_PROT, CandumpWriter, format_frame
+
+REPO_DBC = Path(__file__).resolve().parents[1] / "dbc" / "canhil.dbc"
+
+
+@dataclass(frozen=True)
+class PlainFrame:  # the attributes of canhil.bus.frame.Frame, without its candump()
+    can_id: int
+    data: bytes = b""
+    extended: bool = False
+    remote: bool = False
+    dlc: int | None = None
+
+
+def test_frame_text():
+    assert format_frame(0x44, bytes.fromhex("2A366C2BBA")) == "044#2A366C2BBA"
+    assert format_frame(0x1F334455, b"\x11", extended=True) == "1F334455#11"
+    assert format_frame(0x123, remote=True) == "123#R"
+    assert format_frame(0x123, remote=True, dlc=7) == "123#R7"
+    assert format_frame(0x7FF, b"") == "7FF#"
+
+
+def test_lines_are_candump_L(tmp_path):
+    path = tmp_path / "t.log"
+    with CandumpWriter(path) as w:
+        w.write(1436509052.249713, PlainFrame(0x44, bytes.fromhex("2A366C2BBA")))
+        w.write(0.0001234, PlainFrame(0x18FEF121, bytes(8), extended=True))
+        w.write_error(0.5, class_bits=CAN_ERR_PROT | CAN_ERR_BUSERROR)
+    assert path.read_text().splitlines() == [
+        "(1436509052.249713) can0 044#2A366C2BBA",
+        "(0.000123) can0 18FEF121#0000000000000000",
+        "(0.500000) can0 20000088#0000000000000000",
+    ]
+
+
+def write_control_log(path: Path, n: int = 30) -> list[bytes]:
+    contract = Contract.load(REPO_DBC)
+    payloads = []
+    with CandumpWriter(path, channel="vcan0") as w:
+        for i in range(n):
+            values = {"FyfDemand": 10.0 * i, "SteerAngleCmd": 0.001 * i, "CtrlStatus": 1, "EchoSampleTime": i}
+            data = contract.command.encode(values)
+            payloads.append(data)
+            w.write(1.0 + 0.01 * i, PlainFrame(contract.command.frame_id, data))
+        w.write(1.5, PlainFrame(0x123, remote=True))
+        w.write_error(1.6)
+    return payloads
+
+
+def test_python_can_reads_it_unchanged(tmp_path):
+    path = tmp_path / "t.log"
+    payloads = write_control_log(path)
+    messages = list(can.CanutilsLogReader(path))
+    assert [bytes(m.data) for m in messages[:30]] == payloads
+    assert messages[0].timestamp == pytest.approx(1.0) and messages[0].channel == "vcan0"
+    assert messages[30].is_remote_frame and messages[30].arbitration_id == 0x123
+    assert messages[31].is_error_frame
+
+
+def test_cantools_decode_reads_it_unchanged(tmp_path):
+    path = tmp_path / "t.log"
+    write_control_log(path, n=3)
+    out = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(REPO_DBC)],
+                         stdin=path.open(), capture_output=True, text=True, timeout=60, check=True).stdout
+    lines = out.splitlines()
+    assert lines[2].startswith("(1.020000) vcan0 1A1#") and ":: LCC_Command(" in lines[2]
+    assert "FyfDemand: 20.0 N" in lines[2] and "CtrlStatus: ACTIVE" in lines[2]
+
+
+@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils not installed")
+def test_log2asc_converts_it(tmp_path):
+    path = tmp_path / "t.log"
+    write_control_log(path, n=2)
+    out = subprocess.run(["log2asc", "-I", str(path), "vcan0"], capture_output=True, text=True,
+                         timeout=30).stdout
+    assert out.count("1A1") == 2 and "Rx   d 8" in out
+
+
+def test_flushes_without_close_so_a_killed_writer_keeps_its_lines(tmp_path):
+    path = tmp_path / "t.log"
+    w = CandumpWriter(path, flush_lines=10, flush_interval_s=0.1)
+    for i in range(9):
+        w.write(0.001 * i, PlainFrame(0x100, b"\x01"))
+    assert path.read_text() == ""  # buffered: 9 lines within 10 ms of emulated time
+    w.write(0.0095, PlainFrame(0x100, b"\x02"))
+    assert len(path.read_text().splitlines()) == 10  # the 10th line writes the batch out
+    w.write(0.05, PlainFrame(0x100, b"\x03"))
+    w.write(0.2, PlainFrame(0x100, b"\x04"))  # 0.1 s of emulated time since the last write-out
+    assert len(path.read_text().splitlines()) == 12
+    w.write(0.21, PlainFrame(0x100, b"\x05"))
+    w.flush()
+    assert len(path.read_text().splitlines()) == 13
+    w.close()
+
+
+def test_unwritable_path_is_a_file_error(tmp_path):
+    with pytest.raises(FileAccessError, match="cannot write trace"):
+        CandumpWriter(tmp_path / "missing-dir" / "t.log")
