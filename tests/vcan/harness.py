@@ -12,11 +12,13 @@ Public API: :func:`prepare`, :func:`run_in_vm`, :func:`run_native`, :func:`host_
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import platform
 import shlex
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -391,6 +393,11 @@ def run_in_vm(
         return _collect(ctl, timeout_s if timed_out else None, proc.returncode, time.monotonic() - start)
 
 
+def _script_error(why: str, stdout: str, stderr: str, console: str = "") -> VmError:
+    text = f"script {why}; stdout tail:\n{_tail(stdout, 15)}\nstderr tail:\n{_tail(stderr, 15)}"
+    return VmError(text + (f"\nconsole tail:\n{_tail(console, 15)}" if console else ""))
+
+
 def _collect(ctl: Path, timed_out_after: float | None, qemu_rc: int, elapsed: float) -> VmResult:
     """Read the run's results from the control folder, or say why there are none."""
     console = _read(ctl / "console.log") + _read(ctl / "qemu.log")
@@ -403,9 +410,40 @@ def _collect(ctl: Path, timed_out_after: float | None, qemu_rc: int, elapsed: fl
         raise VmError(f"VM {why} before running the script; console tail:\n{_tail(console)}")
     if timed_out_after or not (ctl / "rc").exists():
         why = f"did not finish within {timed_out_after:g} s" if timed_out_after else "stopped before the end"
-        raise VmError(
-            f"script {why}; stdout tail:\n{_tail(stdout, 15)}\nstderr tail:\n{_tail(stderr, 15)}\n"
-            f"console tail:\n{_tail(console, 15)}"
-        )
+        raise _script_error(why, stdout, stderr, console)
     boot_s = float(_read(ctl / "ready").split()[0])
     return VmResult(int(_read(ctl / "rc")), stdout, stderr, console, elapsed, boot_s)
+
+
+def run_native(
+    script: str, *, timeout_s: float, out_dir: Path, env: dict[str, str] | None = None
+) -> VmResult:
+    """Run ``script`` like :func:`run_in_vm` does, but on this host (for a host that has ``vcan0`` itself).
+
+    Same environment, cwd and ``$OUT``; background jobs still running when the script exits are ended,
+    as the VM's power-off would end them.
+    """
+    out_dir = _check_out_dir(out_dir)
+    with tempfile.TemporaryDirectory(prefix="vcan-native-") as tmp:
+        # Files, not pipes: a background job holding a pipe open would keep us waiting past the script's end.
+        out_path, err_path = Path(tmp) / "stdout", Path(tmp) / "stderr"
+        start = time.monotonic()
+        with out_path.open("w") as out, err_path.open("w") as err:
+            proc = subprocess.Popen(
+                ["/bin/sh", "-c", script], cwd=REPO_ROOT, env=_script_env(out_dir, env),
+                stdin=subprocess.DEVNULL, stdout=out, stderr=err, start_new_session=True,
+            )
+            timed_out = False
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                timed_out = True
+            finally:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        elapsed = time.monotonic() - start
+        stdout, stderr = _read(out_path), _read(err_path)
+    if timed_out:
+        raise _script_error(f"did not finish within {timeout_s:g} s", stdout, stderr)
+    return VmResult(proc.returncode, stdout, stderr, "", elapsed, 0.0)
