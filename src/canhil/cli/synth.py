@@ -1,0 +1,121 @@
+"""``canhil synth``: design a lateral controller, verify it independently and write its controller file."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from typing import Any
+
+COMMAND = "synth"
+HELP = "design a lateral controller (H-infinity LMI or LQR), verify it and write its controller file"
+DESCRIPTION = (
+    "Design the yaw-rate controller for the vehicle's AFI model, check the LMI certificate and verify the "
+    "gain independently (poles, delay margin and DDE roots for every rear-stiffness lambda in [-1, 1]). "
+    "Prints a summary; with -o writes the controller file a controller ECU runs."
+)
+LAW_CHOICES = ("hinf", "lqr", "lqr-paper")
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--law", choices=LAW_CHOICES, default="hinf", help="control law (default: hinf)")
+    parser.add_argument("--tau-max", type=_positive, metavar="S",
+                        help="delay bound tau_max in s (default 0.02)")
+    parser.add_argument("--u-max", type=_positive, metavar="N",
+                        help="front axle force limit |Fyf| in N (default: the vehicle's, 1125 N)")
+    parser.add_argument("--reading", choices=("axle", "wheel"),
+                        help="read u1max = 1125 N as the axle limit (default) or per wheel (doubled)")
+    parser.add_argument("--rho", type=_positive, default=1.0, metavar="R",
+                        help="level of the certified ellipsoid {xi' P xi <= rho} (default 1)")
+    parser.add_argument("--augmentation", choices=("pi3", "paper"), default="pi3",
+                        help="pi3: xi = [vy, r - r_d, int(r - r_d)] (default); paper: the printed 4-state")
+    parser.add_argument("-o", "--output", metavar="FILE.json", help="write the controller file here")
+    parser.add_argument("--json", action="store_true", help="print the controller as JSON")
+
+
+def vehicle_params(args: argparse.Namespace) -> Any:
+    """The vehicle parameters the options describe (defaults: the paper's Table 1)."""
+    from canhil.vehicle.params import VehicleParams
+
+    changes: dict[str, Any] = {}
+    if args.tau_max is not None:
+        changes["tau_max"] = args.tau_max
+    if args.reading is not None:
+        changes["u_max_reading"] = args.reading
+    params = VehicleParams().replace(**changes)
+    if args.u_max is not None:  # an explicit limit is the axle force itself
+        params = params.replace(u1max=args.u_max, u_max_reading="axle")
+    return params
+
+
+def run(args: argparse.Namespace) -> int:
+    from canhil.cli._common import format_table, print_json
+    from canhil.control.design import design_controller
+    from canhil.control.inner import default_inner
+    from canhil.control.law import save_controller
+    from canhil.control.model import DesignPlant, require_stabilisable
+    from canhil.errors import NotBuiltError
+    from canhil.vehicle.afi import design_model, paper_augmentation
+
+    params = vehicle_params(args)
+    if args.augmentation == "paper":
+        A, B = paper_augmentation(params)
+        what = "the paper's 4-state augmentation xi = [vy, r - r_d, int(vy), int(r - r_d)]"
+        require_stabilisable(A, B, what)
+        raise NotBuiltError("designs on the 4-state augmentation are not supported")
+    m = design_model(params)
+    plant = DesignPlant(m.Aa, m.Ba, m.Ea, m.Fa, m.Bwa, m.Ca)
+    start = time.perf_counter()
+    cf = design_controller(args.law, plant, u_max=params.u_max, tau_max=params.tau_max, rho=args.rho,
+                           vehicle=params.to_dict(), inner=default_inner(params.cf))
+    seconds = time.perf_counter() - start
+    if args.output:
+        save_controller(cf, args.output)
+    if args.json:
+        print_json({"output": args.output, "seconds": seconds, **cf.to_dict()})
+        return 0
+    print(format_table(_summary_rows(cf, seconds, args.output), ("quantity", "value", "unit")))
+    return 0
+
+
+def _summary_rows(cf: Any, seconds: float, output: str | None) -> list[dict[str, Any]]:
+    ver = cf.verification
+    rows = [
+        {"quantity": "law", "value": cf.law},
+        {"quantity": "K[vy]", "value": cf.K[0], "unit": "N/(m/s)"},
+        {"quantity": "K[r_err]", "value": cf.K[1], "unit": "N/(rad/s)"},
+        {"quantity": "K[int_r_err]", "value": cf.K[2], "unit": "N/rad"},
+        {"quantity": "u_max", "value": cf.u_max, "unit": "N"},
+        {"quantity": "tau_max", "value": cf.tau_max, "unit": "s"},
+    ]
+    if cf.gamma is not None:
+        design = cf.raw.get("design", {})
+        ell = cf.certificate["ellipsoid"]["half_width"]
+        rows += [
+            {"quantity": "gamma", "value": cf.gamma},
+            {"quantity": "gamma_min", "value": design.get("gamma_min")},
+            {"quantity": "rho", "value": cf.rho},
+            {"quantity": "kappa", "value": cf.kappa},
+            {"quantity": "solver", "value": cf.solver},
+            {"quantity": "certificate", "value": "ok" if cf.certificate["ok"] else "FAILED"},
+            {"quantity": "Omega |vy|", "value": ell[0], "unit": "m/s"},
+            {"quantity": "Omega |r_err|", "value": math.degrees(ell[1]), "unit": "deg/s"},
+            {"quantity": "Omega |int_r_err|", "value": math.degrees(ell[2]), "unit": "deg"},
+        ]
+    rows += [
+        {"quantity": "delay margin (min over lambda)", "value": cf.delay_margin_s, "unit": "s"},
+        {"quantity": "verification", "value": "ok" if ver["ok"] else "FAILS (delay margin below tau_max)"},
+        {"quantity": "design time", "value": seconds, "unit": "s"},
+        {"quantity": "written to", "value": output or "(not written: use -o FILE.json)"},
+    ]
+    return rows
