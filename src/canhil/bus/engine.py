@@ -1,0 +1,386 @@
+"""Discrete-event CAN bus: arbitration among the nodes' queues, exact transmission times, error frames.
+
+Time is counted in bit times from 0: ``int``, or :class:`~fractions.Fraction` where a period is not a whole
+number of bits, so every run is exact and reproducible to the bit. A frame that starts at ``start`` ends at
+``end = start + bits`` (its length includes the 3-bit intermission) and is delivered at ``end``; the bus is
+idle from ``end`` and the next arbitration happens at the first instant at or after ``end`` at which some
+node has a frame pending. At that instant every node offers one frame (its highest-priority one, or its
+oldest with a FIFO queue) and the smallest arbitration key wins.
+
+No library models this (python-can's virtual bus has no timing), hence this module. The pending frames live
+in one heap ordered by (arbitration key, queue order); a FIFO node keeps only its oldest frame in the heap.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+from canhil.bus.faults import (
+    BUS_OFF_LIMIT,
+    PASSIVE_LIMIT,
+    RECESSIVE_SEQUENCE_BITS,
+    RECOVERY_SEQUENCES,
+    SUSPEND_BITS,
+    FaultModel,
+    NodeState,
+)
+from canhil.bus.frame import Frame, _exact_and_key, worst_bits
+from canhil.errors import BusError, InputError
+
+BitTime = int | Fraction
+
+
+@dataclass(slots=True)
+class FrameRecord:
+    """One frame's life on the bus; ``start``/``end`` are those of its successful (last) attempt.
+
+    A lost frame (its node went bus-off, or its retry limit was reached) has ``lost=True`` and ``end`` set to
+    the instant it was given up.
+    """
+
+    node: str
+    frame: Frame
+    queued: BitTime
+    start: BitTime | None = None
+    end: BitTime | None = None
+    retries: int = 0
+    lost: bool = False
+    tag: object = None
+    bits: int = 0
+
+    @property
+    def response(self) -> BitTime | None:
+        """Queued → end of frame, in bit times (None unless delivered)."""
+        return None if self.lost or self.end is None else self.end - self.queued
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorFrame:
+    """A destroyed attempt: the frame's bits up to ``bit``, then error flag, delimiter and intermission."""
+
+    node: str  # the transmitter
+    frame: Frame
+    start: BitTime  # start of frame of the attempt
+    bit: int  # position of the erroneous bit, counted from SOF
+    end: BitTime  # bus idle again
+
+
+@dataclass(slots=True, eq=False)
+class _Node:
+    name: str
+    fifo: bool
+    retry_limit: int | None
+    tec: int = 0
+    rec: int = 0
+    bus_off: bool = False
+    seen: int = 0  # sequences of 11 recessive bits seen while bus-off
+    suspended_until: BitTime = 0
+    head_queued: bool = False  # FIFO: its oldest frame is in the ready heap
+    waiting: deque = field(default_factory=deque)  # FIFO: frames behind the oldest
+    pending: dict = field(default_factory=dict)  # seq -> entry, every frame the node still has to send
+
+
+# Heap entry: (arbitration key, queue order, record, node); the first two are unique, so records never
+# get compared.
+_Entry = tuple[int, int, FrameRecord, _Node]
+
+
+class BusEngine:
+    """One CAN bus. Queue frames at nodes, then :meth:`advance` time to collect the finished ones."""
+
+    def __init__(
+        self,
+        bitrate: int,
+        *,
+        faults: FaultModel | None = None,
+        on_error: Callable[[ErrorFrame], None] | None = None,
+    ) -> None:
+        if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
+            raise InputError(f"bit rate must be a positive whole number of bit/s, got {bitrate!r}")
+        self.bitrate = bitrate
+        self.faults = faults
+        self.on_error = on_error
+        self.error_frames = 0
+        self._nodes: dict[str, _Node] = {}
+        self._arrivals: deque[_Entry] = deque()
+        self._ready: list[_Entry] = []
+        self._seq = 0
+        self._free: BitTime = 0  # the bus is idle from here (unless a transmission is under way)
+        self._run_start: BitTime = -RECESSIVE_SEQUENCE_BITS  # start of the current run of recessive bits
+        self._bound: BitTime = 0
+        self._last_at: BitTime = 0
+        self._cur: _Entry | None = None
+        self._cur_end: BitTime = 0
+        self._cur_error: int | None = None
+        self._lost: list[FrameRecord] = []  # frames queued at a bus-off node, returned by the next advance()
+        self._bus_off: list[_Node] = []
+        self._receivers_counting = False  # some node has REC > 0 (skip the per-frame loop otherwise)
+
+    # -- set-up and queries -------------------------------------------------------------------------------
+    def add_node(self, name: str, queue: str = "priority", *, retry_limit: int | None = None) -> None:
+        """A node with a priority-ordered or FIFO transmit queue; ``retry_limit=0`` is one-shot mode."""
+        if name in self._nodes:
+            raise BusError(f"node {name!r} is already on the bus")
+        if queue not in ("priority", "fifo"):
+            raise InputError(f"queue must be 'priority' or 'fifo', got {queue!r}")
+        if retry_limit is not None and retry_limit < 0:
+            raise InputError(f"retry limit must be >= 0, got {retry_limit}")
+        self._nodes[name] = _Node(name, queue == "fifo", retry_limit)
+
+    @property
+    def nodes(self) -> list[str]:
+        return list(self._nodes)
+
+    def node_state(self, name: str) -> NodeState:
+        """TEC, REC and state of a node as of the last :meth:`advance` bound."""
+        node = self._node(name)
+        return NodeState.of(node.tec, node.rec, node.bus_off)
+
+    def to_seconds(self, bits: BitTime) -> Fraction:
+        return Fraction(bits) / self.bitrate
+
+    def bits_at(self, seconds: Fraction | float | int) -> int:
+        """The first whole bit time at or after ``seconds``; floats are read as the decimal they print as
+        (0.001 s at 500 kbit/s is 500 bits, not 501)."""
+        exact = Fraction(repr(seconds)) if isinstance(seconds, float) else Fraction(seconds)
+        return math.ceil(exact * self.bitrate)
+
+    # -- traffic --------------------------------------------------------------------------------------------
+    def queue(
+        self, node: str, frame: Frame, at: BitTime, tag: object = None, *, length: str = "exact"
+    ) -> FrameRecord:
+        """Queue ``frame`` at ``node`` at bit time ``at``.
+
+        ``length="exact"`` charges the frame's real length; ``"worst"`` charges the worst-case stuffed length
+        (for critical-instant checks against the response-time analysis).
+        """
+        n = self._node(node)
+        if at < self._last_at or at < self._bound:
+            raise BusError(
+                f"frames must be queued in time order and not before the last advance(): "
+                f"got {at}, last queued {self._last_at}, advanced to {self._bound}"
+            )
+        if length == "exact":
+            bits, key = _exact_and_key(frame)
+        elif length == "worst":
+            bits, key = worst_bits(frame), frame.arbitration_key
+        else:
+            raise InputError(f"length must be 'exact' or 'worst', got {length!r}")
+        rec = FrameRecord(node, frame, at, None, None, 0, False, tag, bits)
+        self._seq += 1
+        self._arrivals.append((key, self._seq, rec, n))
+        self._last_at = at
+        return rec
+
+    def advance(self, until: BitTime) -> list[FrameRecord]:
+        """Run the bus up to ``until`` (inclusive) and return the frames finished by then, in end order.
+
+        Arbitration at an instant ``t < until`` is final; at ``t = until`` it waits for the next call, since a
+        frame may still be queued at ``until``.
+        """
+        if until < self._bound:
+            raise BusError(f"cannot advance to {until}: already advanced to {self._bound}")
+        done: list[FrameRecord] = []
+        while True:
+            if self._cur is None:
+                plan = self._plan(until)
+                if plan is None:
+                    break
+                self._commit(*plan)
+            if self._cur_end > until:
+                break
+            self._finish(done)
+        if self._cur is None and self._bus_off:
+            self._recover_due(until)
+        self._bound = until
+        if self._lost:  # frames queued at a bus-off node, given up when they were queued
+            done += [r for r in self._lost if r.end <= until]
+            self._lost = [r for r in self._lost if r.end > until]
+            done.sort(key=lambda r: r.end)
+        return done
+
+    def next_event_time(self) -> BitTime | None:
+        """When :meth:`advance` would next finish a frame, an error frame or a bus-off recovery, given what is
+        queued now (None: nothing will happen)."""
+        if self._cur is not None:
+            return self._cur_end
+        times = []
+        plan = self._plan(None, peek=True)
+        if plan is not None:
+            t, entry = plan
+            heapq.heappush(self._ready, entry)
+            times.append(t + self._attempt_bits(entry, consume=False)[0])
+        for node in self._bus_off:
+            recovery = self._recovery_time(node)
+            if plan is None or recovery <= plan[0]:
+                times.append(recovery)
+        if self._lost:
+            times.append(min(r.end for r in self._lost))
+        return min(times) if times else None
+
+    # -- internals ---------------------------------------------------------------------------------------
+    def _node(self, name: str) -> _Node:
+        node = self._nodes.get(name)
+        if node is None:
+            raise BusError(f"no node {name!r} on the bus (known: {', '.join(self._nodes) or 'none'})")
+        return node
+
+    def _plan(self, limit: BitTime | None, *, peek: bool = False) -> tuple[BitTime, _Entry] | None:
+        """The next arbitration instant before ``limit`` and its winner (popped from the ready heap)."""
+        t = self._free
+        arrivals = self._arrivals
+        while limit is None or t < limit:
+            if self._bus_off and not peek:
+                self._recover_due(t)
+            while arrivals and arrivals[0][2].queued <= t:
+                self._release(arrivals.popleft())
+            winner, later = self._pick(t)
+            if winner is not None:
+                return t, winner
+            if arrivals:
+                nxt = arrivals[0][2].queued
+                later = nxt if later is None or nxt < later else later
+            if later is None:
+                return None
+            t = later
+        return None
+
+    def _release(self, entry: _Entry) -> None:
+        """A queued frame reaches its node's transmit queue (or is lost if the node is bus-off)."""
+        rec, node = entry[2], entry[3]
+        if node.bus_off:
+            if self._recovery_time(node) <= rec.queued:
+                self._recover(node)
+            else:
+                rec.lost, rec.end = True, rec.queued
+                self._lost.append(rec)
+                return
+        node.pending[entry[1]] = entry
+        if node.fifo and node.head_queued:
+            node.waiting.append(entry)
+            return
+        node.head_queued = True
+        heapq.heappush(self._ready, entry)
+
+    def _pick(self, t: BitTime) -> tuple[_Entry | None, BitTime | None]:
+        """Pop the winner among frames pending at ``t``; else (None, earliest time one becomes eligible)."""
+        heap = self._ready
+        aside: list[_Entry] = []
+        winner = None
+        while heap:
+            entry = heapq.heappop(heap)
+            rec, node = entry[2], entry[3]
+            if rec.lost:
+                continue  # its node went bus-off
+            if rec.queued > t or node.suspended_until > t:
+                aside.append(entry)
+                continue
+            winner = entry
+            break
+        later = None
+        for entry in aside:
+            heapq.heappush(heap, entry)
+            ready_at = max(entry[2].queued, entry[3].suspended_until)
+            later = ready_at if later is None or ready_at < later else later
+        return winner, later
+
+    def _attempt_bits(self, entry: _Entry, *, consume: bool) -> tuple[int, int | None]:
+        """(bus time of the attempt, error bit or None)."""
+        rec = entry[2]
+        if self.faults is None:
+            return rec.bits, None
+        decide = self.faults.take if consume else self.faults.peek
+        error = decide(rec.node, rec.frame, rec.bits)
+        return (rec.bits, None) if error is None else (self.faults.error_frame_bits(error), error)
+
+    def _commit(self, t: BitTime, entry: _Entry) -> None:
+        for node in self._bus_off:  # the start of frame ends the run of recessive bits they are counting
+            node.seen += (t - self._run_start) // RECESSIVE_SEQUENCE_BITS
+        bits, error = self._attempt_bits(entry, consume=True)
+        entry[2].start = t
+        self._cur, self._cur_end, self._cur_error = entry, t + bits, error
+
+    def _finish(self, done: list[FrameRecord]) -> None:
+        entry, end, error = self._cur, self._cur_end, self._cur_error
+        assert entry is not None
+        rec, node = entry[2], entry[3]
+        self._cur = None
+        self._free, self._run_start = end, end - RECESSIVE_SEQUENCE_BITS
+        if error is None:
+            rec.end = end
+            done.append(rec)
+            self._settle(entry)
+            if node.tec:
+                node.tec -= 1
+            if self._receivers_counting:
+                self._receivers_succeeded(node)
+        else:
+            self._error(entry, end, error, done)
+        if not node.bus_off and (node.tec >= PASSIVE_LIMIT or node.rec >= PASSIVE_LIMIT):
+            node.suspended_until = end + SUSPEND_BITS
+
+    def _settle(self, entry: _Entry) -> None:
+        """The frame leaves its node's queue; a FIFO node offers its next frame."""
+        node = entry[3]
+        del node.pending[entry[1]]
+        if node.fifo:
+            node.head_queued = bool(node.waiting)
+            if node.waiting:
+                heapq.heappush(self._ready, node.waiting.popleft())
+
+    def _error(self, entry: _Entry, end: BitTime, error: int, done: list[FrameRecord]) -> None:
+        rec, node = entry[2], entry[3]
+        rec.retries += 1
+        self.error_frames += 1
+        if self.on_error is not None:
+            self.on_error(ErrorFrame(node.name, rec.frame, rec.start, error, end))
+        node.tec += 8
+        for other in self._nodes.values():
+            if other is not node and not other.bus_off:
+                other.rec += 1
+        self._receivers_counting = True
+        if node.tec >= BUS_OFF_LIMIT:
+            self._go_bus_off(node, end, done)
+        elif node.retry_limit is not None and rec.retries > node.retry_limit:
+            rec.lost, rec.end = True, end
+            done.append(rec)
+            self._settle(entry)
+        else:
+            heapq.heappush(self._ready, entry)  # retransmission re-arbitrates
+
+    def _receivers_succeeded(self, sender: _Node) -> None:
+        counting = False
+        for node in self._nodes.values():
+            if node is not sender and node.rec and not node.bus_off:
+                node.rec = PASSIVE_LIMIT - 1 if node.rec >= PASSIVE_LIMIT else node.rec - 1
+            counting = counting or node.rec > 0
+        self._receivers_counting = counting
+
+    def _go_bus_off(self, node: _Node, end: BitTime, done: list[FrameRecord]) -> None:
+        node.bus_off, node.seen = True, 0
+        for entry in sorted(node.pending.values(), key=lambda e: e[1]):
+            rec = entry[2]
+            rec.lost, rec.end = True, end
+            done.append(rec)
+        node.pending.clear()
+        node.waiting.clear()
+        node.head_queued = False
+        self._bus_off.append(node)
+
+    def _recovery_time(self, node: _Node) -> BitTime:
+        """When a bus-off node will have seen 128 × 11 recessive bits if the bus stays idle."""
+        return self._run_start + RECESSIVE_SEQUENCE_BITS * (RECOVERY_SEQUENCES - node.seen)
+
+    def _recover_due(self, t: BitTime) -> None:
+        for node in [n for n in self._bus_off if self._recovery_time(n) <= t]:
+            self._recover(node)
+
+    def _recover(self, node: _Node) -> None:
+        node.bus_off, node.tec, node.rec, node.seen = False, 0, 0, 0
+        node.suspended_until = 0
+        self._bus_off.remove(node)
