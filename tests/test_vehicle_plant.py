@@ -83,7 +83,7 @@ def test_road_wheel_angle_is_limited_but_the_demand_is_reported() -> None:
     plant.advance_to(2.0)
     out = plant.outputs()
     assert out.delta == pytest.approx(params.steer_max, abs=1e-12)
-    assert out.delta_cmd == 1.0
+    assert out.delta_cmd == plant.delta_cmd == 1.0
 
 
 @pytest.mark.parametrize("lag", [0.0, 0.02, 0.2])
@@ -143,6 +143,21 @@ def test_advance_to_lands_exactly_on_event_instants() -> None:
     regular.set_steer_command(0.01)
     regular.advance_to(0.5000003)
     assert plant.outputs().r == pytest.approx(regular.outputs().r, rel=1e-9)
+
+
+def test_outputs_follow_every_change() -> None:
+    plant = Plant(VehicleParams())
+    plant.set_steer_command(0.02)
+    plant.advance_to(0.5)
+    before = plant.outputs()
+    assert plant.outputs() == before
+    plant.set_steer_command(-0.01)
+    assert plant.outputs().delta_cmd == -0.01 and plant.outputs().delta == before.delta
+    plant.set_vx(20.0)
+    after_vx = plant.outputs()
+    assert after_vx.vx == 20.0 and after_vx.alpha_f != before.alpha_f
+    plant.advance_to(0.5004)
+    assert plant.outputs().t == 0.5004 and plant.outputs().delta < before.delta
 
 
 def test_slowly_varying_speed_follows_the_reference() -> None:

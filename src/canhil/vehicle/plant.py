@@ -93,20 +93,28 @@ class Plant:
         self._delta = 0.0
         self._delta_cmd = 0.0
         self._target = 0.0
+        self._outputs: PlantOutputs | None = None
 
     @property
     def vx(self) -> float:
         return self._vx
+
+    @property
+    def delta_cmd(self) -> float:
+        """The road-wheel angle demand last set (before the ±steer_max clip), rad."""
+        return self._delta_cmd
 
     def set_steer_command(self, delta_cmd: float) -> None:
         """Road-wheel angle demand (rad), held until changed; the actuator clips it to ±steer_max."""
         self._delta_cmd = _finite("steer command", delta_cmd)
         limit = self.params.steer_max
         self._target = min(limit, max(-limit, self._delta_cmd))
+        self._outputs = None
 
     def set_vx(self, vx: float) -> None:
         """Change the imposed longitudinal speed (m/s) from now on."""
         self._vx = _check_vx(vx)
+        self._outputs = None
 
     def advance_to(self, t: float) -> None:
         """Integrate to ``t`` (s) in RK4 steps of ``params.dt``, the last one shortened to end at ``t``."""
@@ -120,49 +128,58 @@ class Plant:
         h = t - self.t
         if h > _TIME_EPS:
             self._step(h)
-        self.t = t
-
-    def _forces(self, vy: float, r: float, delta: float) -> tuple[float, float, float, float]:
-        """(Fyf, Fyr, α_f, α_r) at the given state and road-wheel angle."""
-        p = self.params
-        alpha_f = delta - math.atan((vy + p.lf * r) / self._vx)
-        alpha_r = -math.atan((vy - p.lr * r) / self._vx)
-        return self._front.force(alpha_f), self._rear.force(alpha_r), alpha_f, alpha_r
+        if t != self.t:
+            self.t = t
+            self._outputs = None
 
     def _step(self, h: float) -> None:
         p = self.params
-        vx, m, iz, lf, lr = self._vx, p.m, p.iz, p.lf, p.lr
+        vx = self._vx
+        inv_vx = 1.0 / vx
+        lf, lr, inv_m, lf_iz, lr_iz = p.lf, p.lr, 1.0 / p.m, p.lf / p.iz, p.lr / p.iz
         front, rear = self._front.force, self._rear.force
         atan, cos, sin = math.atan, math.cos, math.sin
-        delta0 = self._delta
-        delta_half = actuator_step(delta0, self._target, 0.5 * h, p.steer_lag, p.steer_rate_max)
-        delta1 = actuator_step(delta0, self._target, h, p.steer_lag, p.steer_rate_max)
-        cos_half = cos(delta_half)
 
-        def deriv(vy: float, r: float, psi: float, delta: float, cos_delta: float) -> tuple[float, ...]:
-            fyf = front(delta - atan((vy + lf * r) / vx)) * cos_delta
-            fyr = rear(-atan((vy - lr * r) / vx))
-            c, s = cos(psi), sin(psi)
-            return ((fyf + fyr) / m - vx * r, (lf * fyf - lr * fyr) / iz, r, vx * c - vy * s, vx * s + vy * c)
+        def accel(vy: float, r: float, delta: float, cos_delta: float) -> tuple[float, float]:
+            """(v̇y, ṙ) of the single-track equations."""
+            fyf = front(delta - atan((vy + lf * r) * inv_vx)) * cos_delta
+            fyr = rear(atan((lr * r - vy) * inv_vx))
+            return (fyf + fyr) * inv_m - vx * r, lf_iz * fyf - lr_iz * fyr
 
-        vy, r, psi, x, y = self._vy, self._r, self._psi, self._x, self._y
-        k1 = deriv(vy, r, psi, delta0, cos(delta0))
+        d0 = self._delta
+        dh = actuator_step(d0, self._target, 0.5 * h, p.steer_lag, p.steer_rate_max)
+        d1 = actuator_step(d0, self._target, h, p.steer_lag, p.steer_rate_max)
+        cos_dh = cos(dh)
         g = 0.5 * h
-        k2 = deriv(vy + g * k1[0], r + g * k1[1], psi + g * k1[2], delta_half, cos_half)
-        k3 = deriv(vy + g * k2[0], r + g * k2[1], psi + g * k2[2], delta_half, cos_half)
-        k4 = deriv(vy + h * k3[0], r + h * k3[1], psi + h * k3[2], delta1, cos(delta1))
+        vy1, r1, psi1 = self._vy, self._r, self._psi
+        a1, b1 = accel(vy1, r1, d0, cos(d0))
+        vy2, r2, psi2 = vy1 + g * a1, r1 + g * b1, psi1 + g * r1
+        a2, b2 = accel(vy2, r2, dh, cos_dh)
+        vy3, r3, psi3 = vy1 + g * a2, r1 + g * b2, psi1 + g * r2
+        a3, b3 = accel(vy3, r3, dh, cos_dh)
+        vy4, r4, psi4 = vy1 + h * a3, r1 + h * b3, psi1 + h * r3
+        a4, b4 = accel(vy4, r4, d1, cos(d1))
         w = h / 6.0
-        self._vy = vy + w * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-        self._r = r + w * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-        self._psi = psi + w * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
-        self._x = x + w * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
-        self._y = y + w * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4])
-        self._delta = delta1
+        self._vy = vy1 + w * (a1 + 2.0 * (a2 + a3) + a4)
+        self._r = r1 + w * (b1 + 2.0 * (b2 + b3) + b4)
+        self._psi = psi1 + w * (r1 + 2.0 * (r2 + r3) + r4)
+        self._delta = d1
+        # the path, Ẋ = vx·cos ψ − vy·sin ψ and Ẏ = vx·sin ψ + vy·cos ψ, at the same four stages
+        c1, c2, c3, c4 = cos(psi1), cos(psi2), cos(psi3), cos(psi4)
+        s1, s2, s3, s4 = sin(psi1), sin(psi2), sin(psi3), sin(psi4)
+        self._x += w * (vx * (c1 + 2.0 * (c2 + c3) + c4) - vy1 * s1 - 2.0 * (vy2 * s2 + vy3 * s3) - vy4 * s4)
+        self._y += w * (vx * (s1 + 2.0 * (s2 + s3) + s4) + vy1 * c1 + 2.0 * (vy2 * c2 + vy3 * c3) + vy4 * c4)
+        self._outputs = None
 
     def outputs(self) -> PlantOutputs:
-        vy, r, delta = self._vy, self._r, self._delta
-        fyf_tyre, fyr, alpha_f, alpha_r = self._forces(vy, r, delta)
-        ay = (fyf_tyre * math.cos(delta) + fyr) / self.params.m
-        return PlantOutputs(t=self.t, vx=self._vx, vy=vy, r=r, ay=ay, fyf=fyf_tyre, fyr=fyr, delta=delta,
-                            delta_cmd=self._delta_cmd, alpha_f=alpha_f, alpha_r=alpha_r, psi=self._psi,
-                            x=self._x, y=self._y)
+        """The current snapshot (cached until the state, the command or the speed changes)."""
+        if self._outputs is None:
+            p = self.params
+            vy, r, delta, vx = self._vy, self._r, self._delta, self._vx
+            alpha_f = delta - math.atan((vy + p.lf * r) / vx)
+            alpha_r = math.atan((p.lr * r - vy) / vx)
+            fyf, fyr = self._front.force(alpha_f), self._rear.force(alpha_r)
+            ay = (fyf * math.cos(delta) + fyr) / p.m
+            self._outputs = PlantOutputs(self.t, vx, vy, r, ay, fyf, fyr, delta, self._delta_cmd,
+                                         alpha_f, alpha_r, self._psi, self._x, self._y)
+        return self._outputs

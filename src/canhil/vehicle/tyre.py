@@ -60,13 +60,14 @@ class Tyre(ABC):
 class FialaTyre(Tyre):
     """Brush model with one friction coefficient: Fy = μFz·(1 − (1 − z)³)·sign(z), z = Cα·tan α / (3μFz)."""
 
-    __slots__ = ()
+    __slots__ = ("_k",)
 
     def _setup(self) -> float:
-        return math.atan(3.0 * self.fmax / self.c_alpha)
+        self._k = self.c_alpha / (3.0 * self.fmax)
+        return math.atan(1.0 / self._k)
 
     def force(self, alpha: float) -> float:
-        z = self.c_alpha * math.tan(alpha) / (3.0 * self.fmax)
+        z = self._k * math.tan(alpha)
         if z >= 1.0:
             return self.fmax
         if z <= -1.0:
@@ -76,7 +77,7 @@ class FialaTyre(Tyre):
 
     def _slip_below_peak(self, fy: float) -> float:
         z = 1.0 - (1.0 - abs(fy) / self.fmax) ** (1.0 / 3.0)
-        return math.copysign(math.atan(3.0 * self.fmax * z / self.c_alpha), fy)
+        return math.copysign(math.atan(z / self._k), fy)
 
 
 class PacejkaTyre(Tyre):
