@@ -57,6 +57,10 @@ def feed(rx: E2EReceiver, counters, t0: int = 0) -> list[tuple[E2EStatus, bool]]
     return out
 
 
+def test_usable_statuses():
+    assert {s for s in E2EStatus if s.usable} == {E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL}
+
+
 def test_start_up_needs_two_good_frames():
     rx = receiver()
     assert rx.state is E2EState.NODATA and not rx.valid

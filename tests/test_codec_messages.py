@@ -74,8 +74,9 @@ def test_physics_ranges_are_covered():
 
 def test_wrong_length_names_message_and_lengths():
     sensors = Contract.from_database(DB).sensors
-    with pytest.raises(E2EError, match=r"^VDM_Sensors: length 7, expected 8$"):
+    with pytest.raises(E2EError, match=r"^VDM_Sensors: length 7, expected 8$") as info:
         sensors.decode(bytes(7))
+    assert info.value.kind == "WRONG_LENGTH"
     assert sensors.verify(bytes(9)) is E2EStatus.WRONG_LENGTH
 
 
@@ -84,8 +85,9 @@ def test_bad_crc_is_an_error_naming_the_message():
     payload = bytearray(command.encode({"FyfDemand": -812.5, "SteerAngleCmd": 0.02, "CtrlStatus": 1,
                                         "EchoSampleTime": 40}))
     payload[4] ^= 0x01
-    with pytest.raises(E2EError, match="LCC_Command: CRC"):
+    with pytest.raises(E2EError, match="LCC_Command: CRC") as info:
         command.decode(bytes(payload))
+    assert info.value.kind == "WRONG_CRC"
     assert command.verify(bytes(payload)) is E2EStatus.WRONG_CRC
     assert command.decode(bytes(payload), check=False)["EchoSampleTime"] == 40
 

@@ -87,6 +87,11 @@ class E2EStatus(enum.Enum):
     NO_NEW_DATA = "NO_NEW_DATA"  # timeout: nothing usable arrived within timeout_ns
     INITIAL = "INITIAL"  # first frame after start or after a timeout: counter not yet known
 
+    @property
+    def usable(self) -> bool:
+        """The frame is intact and new (the state machine still decides whether it may be used)."""
+        return self in _USABLE
+
 
 class E2EState(enum.Enum):
     """AUTOSAR E2E state machine states; only VALID data may be used."""
@@ -97,7 +102,7 @@ class E2EState(enum.Enum):
     INVALID = "INVALID"
 
 
-_USABLE = frozenset({E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL})
+_USABLE: frozenset[E2EStatus] = frozenset({E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL})
 _ERRORS = frozenset({E2EStatus.WRONG_SEQUENCE, E2EStatus.WRONG_CRC, E2EStatus.WRONG_LENGTH})
 
 

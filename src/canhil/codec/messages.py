@@ -152,13 +152,16 @@ class MessageCodec:
     def decode(self, data: bytes, *, check: bool = True) -> dict[str, float]:
         """Physical values of every signal (raw integers where the DBC has no scaling), incl. AliveCounter.
 
-        Wrong length always raises :class:`E2EError`; a bad CRC raises too unless ``check=False``.
+        Wrong length always raises :class:`E2EError`; a bad CRC raises too unless ``check=False``. The error's
+        ``kind`` attribute is ``"WRONG_LENGTH"`` or ``"WRONG_CRC"`` (the :class:`E2EStatus` name).
         """
         if len(data) != self.length:
-            raise E2EError(f"{self.name}: length {len(data)}, expected {self.length}")
+            message = f"{self.name}: length {len(data)}, expected {self.length}"
+            raise _e2e_error(message, E2EStatus.WRONG_LENGTH)
         if check and self.data_id is not None and not e2e.crc_ok(self.data_id, data):
             expected = e2e.p1_crc(self.data_id, data[1:])
-            raise E2EError(f"{self.name}: CRC 0x{data[0]:02X}, expected 0x{expected:02X}")
+            message = f"{self.name}: CRC 0x{data[0]:02X}, expected 0x{expected:02X}"
+            raise _e2e_error(message, E2EStatus.WRONG_CRC)
         return self._decode(data)
 
     def _decode_generic(self, data: bytes) -> dict[str, float]:
@@ -219,6 +222,12 @@ class MessageCodec:
                 (ctr.big_endian, ctr.shift, ctr.length) != (False, 8, 4):
             raise ParseError(f"E2E message '{self.name}': '{CRC_SIGNAL}' must be byte 0 and "
                              f"'{COUNTER_SIGNAL}' the low nibble of byte 1 (E2E Profile 1 layout)")
+
+
+def _e2e_error(message: str, status: E2EStatus) -> E2EError:
+    error = E2EError(message)
+    error.kind = status.name  # type: ignore[attr-defined] - lets receivers count failures by kind
+    return error
 
 
 def _raw(message: str, spec: SignalSpec, value: float) -> int:
