@@ -91,8 +91,11 @@ def test_exact_actuator_solution_matches_a_fine_euler_integration(lag: float) ->
     rate, target, delta, h = 1.0, 0.3, -0.05, 1e-6
     expected = delta
     for _ in range(round(0.5 / h)):
-        expected += h * max(-rate, min(rate, (target - expected) / lag)) if lag else math.copysign(
-            min(rate * h, abs(target - expected)), target - expected)
+        error = target - expected
+        if lag:
+            expected += h * max(-rate, min(rate, error / lag))
+        else:  # pure rate limit: move at full rate, stop on the target
+            expected += math.copysign(min(rate * h, abs(error)), error)
     assert actuator_step(delta, target, 0.5, lag, rate) == pytest.approx(expected, abs=1e-5)
 
 

@@ -125,5 +125,8 @@ def get_manoeuvre(name: str) -> Manoeuvre:
 
 
 def yaw_rate_reference(delta_sw: float, vx: float, params: VehicleParams) -> float:
-    """r_d = vx·δ_sw / (l·(1 + kus·vx²)), eq. (50): the linear car's steady yaw rate (rad/s)."""
+    """r_d = vx·δ_sw / (l·(1 + kus·vx²)), eq. (50): the linear car's steady yaw rate (rad/s).
+
+    The lateral-velocity reference of the paper is zero, so it needs no function.
+    """
     return vx * delta_sw / (params.l * (1.0 + params.kus * vx * vx))
