@@ -1,0 +1,222 @@
+"""Worst-case response times of periodic CAN messages: the revised analysis of Davis, Burns, Bril and
+Lukkien (2007), with queuing jitter.
+
+Every node is assumed to offer its highest-priority pending frame (priority-ordered transmit queues) and there
+are no errors. For message m (period T, jitter J, worst-case transmission time C, bit time τ):
+
+    B_m    = max C_k over lower-priority k
+    t_m    = B_m + Σ_{k ∈ hep(m)} ⌈(t_m + J_k)/T_k⌉·C_k          (level-m busy period, from t = C_m)
+    Q_m    = ⌈(t_m + J_m)/T_m⌉
+    w_m(q) = B_m + q·C_m + Σ_{k ∈ hp(m)} ⌈(w_m(q) + J_k + τ)/T_k⌉·C_k
+    R_m    = max_{q < Q_m} J_m + w_m(q) − q·T_m + C_m
+
+R is counted from the nominal queuing instant. All arithmetic is exact (bit times as Fractions), so the
+published examples come out to the bit. With total utilisation ≥ 1 the busy periods are unbounded: the report
+says so and gives no response times instead of iterating for ever.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+
+from canhil.bus.frame import arbitration_key, worst_bits_for
+from canhil.errors import BusError, InputError
+
+Seconds = Fraction | float | int
+DEADLINE_ATTRIBUTES = ("GenMsgDeadline", "GenMsgDeadlineTime")  # ms; used when a DBC defines one
+_MAX_ITERATIONS = 1_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class MessageSpec:
+    """A periodic message as the analysis sees it; ``deadline_s=None`` means deadline = period."""
+
+    name: str
+    frame_id: int
+    extended: bool
+    dlc: int
+    period_s: Seconds
+    deadline_s: Seconds | None = None
+    jitter_s: Seconds = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class RtaResult:
+    """One message's analysis; times are exact Fractions of a second (None where unbounded)."""
+
+    name: str
+    frame_id: int
+    extended: bool
+    dlc: int
+    cycle_ms: Fraction
+    worst_bits: int
+    blocking_s: Fraction
+    busy_period_s: Fraction | None
+    instances: int | None
+    wcrt_s: Fraction | None
+    deadline_s: Fraction
+    schedulable: bool
+
+
+@dataclass(frozen=True, slots=True)
+class RtaReport:
+    results: list[RtaResult]  # highest priority first
+    utilization: Fraction
+    schedulable: bool
+    bitrate: int
+
+    @property
+    def bounded(self) -> bool:
+        """False when utilisation ≥ 1: no busy period ends, so no response time is finite."""
+        return self.utilization < 1
+
+
+def exact(value: Seconds, what: str) -> Fraction:
+    """A time as an exact Fraction; a float is taken as the decimal it prints as (0.01 → 1/100)."""
+    try:
+        result = Fraction(repr(value)) if isinstance(value, float) else Fraction(value)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{what}: not a number: {value!r}") from exc
+    return result
+
+
+def analyze(specs: list[MessageSpec], bitrate: int) -> RtaReport:
+    """Worst-case response time of every message; an empty list gives an empty, schedulable report."""
+    if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
+        raise InputError(f"bit rate must be a positive whole number of bit/s, got {bitrate!r}")
+    msgs = sorted((_Msg.of(s, bitrate) for s in specs), key=lambda m: m.key)
+    for a, b in zip(msgs, msgs[1:], strict=False):
+        if a.key == b.key:
+            raise BusError(f"messages {a.spec.name!r} and {b.spec.name!r} share an arbitration ID")
+    utilization = sum((m.c / m.t for m in msgs), Fraction(0))
+    bounded = utilization < 1
+    results = []
+    for i, m in enumerate(msgs):
+        blocking = max((k.c for k in msgs[i + 1 :]), default=0)
+        to_s = Fraction(1, bitrate)
+        busy = instances = wcrt = None
+        if bounded:
+            busy, instances, wcrt = _response(m, msgs[:i], blocking)
+        spec = m.spec
+        results.append(
+            RtaResult(
+                name=spec.name,
+                frame_id=spec.frame_id,
+                extended=spec.extended,
+                dlc=spec.dlc,
+                cycle_ms=m.t * to_s * 1000,
+                worst_bits=m.c,
+                blocking_s=blocking * to_s,
+                busy_period_s=None if busy is None else busy * to_s,
+                instances=instances,
+                wcrt_s=None if wcrt is None else wcrt * to_s,
+                deadline_s=m.d * to_s,
+                schedulable=wcrt is not None and wcrt <= m.d,
+            )
+        )
+    return RtaReport(results, utilization, all(r.schedulable for r in results), bitrate)
+
+
+@dataclass(frozen=True, slots=True)
+class _Msg:
+    """A message in bit-time units: C (worst bits), T, D, J, and its arbitration key (priority)."""
+
+    spec: MessageSpec
+    key: int
+    c: int
+    t: Fraction
+    d: Fraction
+    j: Fraction
+
+    @staticmethod
+    def of(spec: MessageSpec, bitrate: int) -> _Msg:
+        where = f"message {spec.name!r}"
+        if not 0 <= spec.dlc <= 8:
+            raise InputError(f"{where}: dlc {spec.dlc} is not 0..8 (classical CAN)")
+        period = exact(spec.period_s, f"{where} period")
+        jitter = exact(spec.jitter_s, f"{where} jitter")
+        deadline = period if spec.deadline_s is None else exact(spec.deadline_s, f"{where} deadline")
+        if period <= 0 or deadline <= 0 or jitter < 0:
+            raise InputError(f"{where}: period and deadline must be > 0 and jitter >= 0")
+        return _Msg(
+            spec,
+            arbitration_key(spec.frame_id, spec.extended),
+            worst_bits_for(spec.extended, spec.dlc),
+            period * bitrate,
+            deadline * bitrate,
+            jitter * bitrate,
+        )
+
+
+def _fixpoint(start: Fraction, step, what: str) -> Fraction:
+    value = start
+    for _ in range(_MAX_ITERATIONS):
+        nxt = step(value)
+        if nxt == value:
+            return value
+        value = nxt
+    raise BusError(f"{what} did not converge in {_MAX_ITERATIONS} iterations")  # utilisation just below 1
+
+
+def _response(m: _Msg, higher: list[_Msg], blocking: int) -> tuple[Fraction, int, Fraction]:
+    """(busy period, instances, worst-case response time) in bit times."""
+    hep = [*higher, m]
+    busy = _fixpoint(
+        Fraction(m.c),
+        lambda t: blocking + sum(math.ceil((t + k.j) / k.t) * k.c for k in hep),
+        f"busy period of {m.spec.name!r}",
+    )
+    instances = math.ceil((busy + m.j) / m.t)
+    worst = Fraction(0)
+    for q in range(instances):
+        w = _fixpoint(
+            Fraction(blocking + q * m.c),
+            lambda w, q=q: blocking + q * m.c + sum(math.ceil((w + k.j + 1) / k.t) * k.c for k in higher),
+            f"queuing delay of {m.spec.name!r}",
+        )
+        worst = max(worst, m.j + w - q * m.t + m.c)
+    return busy, instances, worst
+
+
+def specs_from_database(db, *, jitter_s: Seconds = 0.0) -> list[MessageSpec]:
+    """The periodic messages of a cantools database (``cycle_time`` from ``GenMsgCycleTime``), with a
+    deadline from a ``GenMsgDeadline``-style attribute (ms) when the DBC has one; others are left out."""
+    specs = []
+    for msg in db.messages:
+        if not msg.cycle_time:
+            continue
+        if getattr(msg, "is_fd", False) or msg.length > 8:
+            raise InputError(f"message {msg.name!r} is CAN FD or longer than 8 bytes (classical CAN only)")
+        deadline_ms = _message_attribute(db, msg, DEADLINE_ATTRIBUTES)
+        specs.append(
+            MessageSpec(
+                name=msg.name,
+                frame_id=msg.frame_id,
+                extended=bool(msg.is_extended_frame),
+                dlc=msg.length,
+                period_s=Fraction(msg.cycle_time, 1000),
+                deadline_s=Fraction(deadline_ms, 1000) if deadline_ms else None,
+                jitter_s=jitter_s,
+            )
+        )
+    return specs
+
+
+def aperiodic_messages(db) -> list[str]:
+    """Messages without a cycle time (event-driven): the analysis cannot bound them and leaves them out."""
+    return [msg.name for msg in db.messages if not msg.cycle_time]
+
+
+def _message_attribute(db, msg, names: tuple[str, ...]):
+    """A DBC message attribute's value, falling back to the attribute's default; None if not defined."""
+    dbc_msg = getattr(msg, "dbc", None)
+    dbc_db = getattr(db, "dbc", None)
+    for name in names:
+        if dbc_msg is not None and name in dbc_msg.attributes:
+            return dbc_msg.attributes[name].value
+        definitions = getattr(dbc_db, "attribute_definitions", {}) if dbc_db is not None else {}
+        if name in definitions:
+            return definitions[name].default_value
+    return None
