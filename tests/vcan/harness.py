@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import lzma
 import os
 import platform
 import shlex
@@ -38,6 +39,7 @@ KERNEL_META_PACKAGE = "linux-image-amd64"
 # and the CAN stack with vcan. modprobe works out the dependencies and their order.
 MODULES = ("virtio_pci", "9pnet_virtio", "9p", "overlay", "can_raw", "can_bcm", "vcan")
 
+IMAGE_FORMAT = 1  # bump when the way the initramfs is built changes, so cached images are rebuilt
 VM_MEMORY_MIB = 2048
 VM_CPUS = 2
 NINEP_OPTS = "trans=virtio,version=9p2000.L,msize=262144"
@@ -219,16 +221,25 @@ def _module_files(root: Path, kernel_version: str) -> list[Path]:
     return ordered
 
 
+def _copy_module(ko: Path, dest: Path) -> str:
+    """Copy one module uncompressed and return its name: busybox insmod may not read compressed modules,
+    and newer Debian kernels ship them as .ko.xz."""
+    if ko.name.endswith(".ko"):
+        shutil.copy2(ko, dest / ko.name)
+        return ko.name
+    if ko.name.endswith(".ko.xz"):
+        (dest / ko.stem).write_bytes(lzma.decompress(ko.read_bytes()))
+        return ko.stem
+    raise HarnessUnavailable(f"module {ko.name}: compression not supported by the harness")
+
+
 def _build_initramfs(extracted: Path, kernel_version: str, dest: Path) -> None:
     """busybox + the modules + /init, as an uncompressed newc cpio (no decompression under TCG)."""
     staging = dest.parent / "initramfs"
     (staging / "bin").mkdir(parents=True)
     (staging / "modules").mkdir()
     shutil.copy2("/bin/busybox", staging / "bin" / "busybox")
-    order = []
-    for ko in _module_files(extracted, kernel_version):
-        shutil.copy2(ko, staging / "modules" / ko.name)
-        order.append(ko.name)
+    order = [_copy_module(ko, staging / "modules") for ko in _module_files(extracted, kernel_version)]
     (staging / "modules" / "order").write_text("\n".join(order) + "\n")
     init = staging / "init"
     init.write_text(INIT_SCRIPT)
@@ -255,8 +266,8 @@ def prepare(cache_dir: Path | None = None) -> VmImage:
     _ensure_packages(apt)
     package = _kernel_package(apt)
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    # The init script is part of the key, so a change to it rebuilds the initramfs.
-    key = hashlib.sha256((INIT_SCRIPT + " ".join(MODULES)).encode()).hexdigest()[:10]
+    # What goes into the initramfs is part of the key, so a change to it rebuilds the image.
+    key = hashlib.sha256(f"{IMAGE_FORMAT} {INIT_SCRIPT} {MODULES}".encode()).hexdigest()[:10]
     final = cache / f"{package}-{key}"
     if not (final / "image.txt").exists():
         cache.mkdir(parents=True, exist_ok=True)
@@ -306,10 +317,11 @@ def _read(path: Path) -> str:
 
 
 def _script_env(out_dir: Path, env: dict[str, str] | None) -> dict[str, str]:
-    """The script's environment: a plain PATH, ``$OUT`` (out_dir), ``$PYTHON`` (this test run's python),
-    and no bytecode writes (the VM's writes go to RAM; there is no point caching bytecode there)."""
+    """The script's environment: PATH with this test run's python's folder first (so ``python`` and the
+    ``canhil`` console script are the virtual environment's), ``$OUT`` (out_dir), ``$PYTHON`` (this test
+    run's python), and no bytecode writes (the VM's writes go to RAM; caching bytecode there is no use)."""
     base = {
-        "PATH": VM_PATH,
+        "PATH": f"{Path(sys.executable).parent}:{VM_PATH}",
         "HOME": str(Path.home()),
         "LANG": "C.UTF-8",
         "PYTHONDONTWRITEBYTECODE": "1",

@@ -4,13 +4,14 @@ plumbing the later scenario tests rely on (exit code, output, environment, out_d
 from __future__ import annotations
 
 import json
+import lzma
 import time
 from pathlib import Path
 
 import pytest
 
 from .can_peer import PING_ID, PONG_ID, payload
-from .harness import REPO_ROOT, VmError, run_native
+from .harness import REPO_ROOT, VmError, _copy_module, run_native
 
 PEER = Path(__file__).with_name("can_peer.py").relative_to(REPO_ROOT)
 FRAMES = 200
@@ -81,6 +82,7 @@ printf '%s' "$QUOTED" > "$OUT/env.txt"
 touch /tmp/probe && touch "$HOME/probe" && echo "tmp and home writable"
 touch vcan-harness-probe && echo "root writable in RAM"
 test "$PYTHONDONTWRITEBYTECODE" = 1 && echo "no bytecode writes"
+test "$(command -v python)" = "$(dirname "$PYTHON")/python" && echo "python is the test run's"
 sleep 600 > /dev/null &
 exit 7
 """
@@ -95,8 +97,9 @@ def test_script_exit_code_output_environment_and_out_dir_come_back(vcan_vm, tmp_
     assert result.rc == 7
     assert f"cwd={REPO_ROOT}" in result.stdout
     assert "to stderr" in result.stderr and "to stderr" not in result.stdout
-    for line in ("tmp and home writable", "root writable in RAM", "no bytecode writes"):
-        assert line in result.stdout
+    assert result.stdout.splitlines()[1:] == [
+        "tmp and home writable", "root writable in RAM", "no bytecode writes", "python is the test run's",
+    ]
     assert (tmp_path / "env.txt").read_text() == quoted
     assert "vcan" in (tmp_path / "link.txt").read_text()
     # The host root is shared read-only: the VM's writes stay in its RAM.
@@ -130,3 +133,14 @@ def test_native_run_that_overruns_is_killed_with_a_clear_error(tmp_path: Path) -
     with pytest.raises(VmError, match=r"did not finish within 0\.5 s(.|\n)*started"):
         run_native("echo started; sleep 600", timeout_s=0.5, out_dir=tmp_path)
     assert time.monotonic() - start < 10
+
+
+def test_compressed_modules_go_into_the_initramfs_uncompressed(tmp_path: Path) -> None:
+    module = b"\x7fELF fake module body"
+    (tmp_path / "vcan.ko.xz").write_bytes(lzma.compress(module))
+    (tmp_path / "can.ko").write_bytes(module)
+    dest = tmp_path / "initramfs"
+    dest.mkdir()
+    assert _copy_module(tmp_path / "vcan.ko.xz", dest) == "vcan.ko"
+    assert _copy_module(tmp_path / "can.ko", dest) == "can.ko"
+    assert (dest / "vcan.ko").read_bytes() == (dest / "can.ko").read_bytes() == module
