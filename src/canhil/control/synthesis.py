@@ -6,7 +6,10 @@ Procedure (the design notes' corrections applied):
 2. Step 1 (state feedback) gives X; step 2 restricts X̃ = U·XU·Uᵀ + R·XR·Rᵀ and Ỹ = Ȳ·Rᵀ with
    R = C† + U·L, L = U†XCᵀ(CXCᵀ)⁻¹, so that the output gain is K̃ = ȲK·XR⁻¹ and K = K̃·C.
 3. The gain at γ_min is not unique (the K vertex is loosely constrained), so the final gain comes from one
-   more SDP at a backed-off γ = backoff·γ_min that maximises the LMI margin t (every vertex LMI ⪯ −t·I).
+   more SDP at a backed-off γ = backoff·γ_min that maximises the LMI margin t on the state rows
+   [ξ, ξ(t−τ), ξ̇] of every vertex LMI (M ⪯ −t·diag(I_3n, 0) − STRICT·I). A margin on the whole matrix is
+   no good: it is capped by the −τ̄Q̄ and −ε blocks, which do not involve the gain, and leaves the gain free
+   (CVXOPT and Clarabel then return gains 2× apart); on the state rows both return the same gain to 0.2 %.
 
 Every solve is re-checked in numpy (:func:`canhil.control.lmi.check_certificate`); a solver result whose
 certificate fails counts as no result, and the next solver is tried. CVXOPT is tried first (the most
@@ -107,21 +110,27 @@ class _Sdp:
         if margin:
             self.g = cp.Parameter(nonneg=True, value=1.0)
             self.t = cp.Variable()
-            strict, objective = self.t, cp.Maximize(self.t)
+            objective = cp.Maximize(self.t)
         else:
             self.g = cp.Variable()
-            strict, objective = STRICT, cp.Minimize(self.g)
+            objective = cp.Minimize(self.g)
         eps = {w: cp.Variable() for w in VERTICES}
         v = LmiPoint(X, cp.Variable((n, n), symmetric=True), cp.Variable((n, n)), cp.Variable((n, n)),
                      cp.Variable((n, n)), Y, eps, self.g)
         cons = [v.X >> STRICT * np.eye(n), v.Qb >> STRICT * np.eye(n)] + [eps[w] >= STRICT for w in VERTICES]
         for w in VERTICES:
             M = vertex_matrix(plant, v, w, self.kappa, tau, cp.bmat)
-            cons.append(0.5 * (M + M.T) << -strict * np.eye(M.shape[0]))
+            size = M.shape[0]
+            bound = -STRICT * np.eye(size)
+            if margin:
+                state_rows = np.zeros((size, size))
+                state_rows[: 3 * n, : 3 * n] = np.eye(3 * n)
+                bound = bound - self.t * state_rows
+            cons.append(0.5 * (M + M.T) << bound)
         S = saturation_matrix(v, rho, cp.bmat)
         cons.append(0.5 * (S + S.T) << 0)
         if margin:
-            cons.append(self.t <= 1.0)
+            cons.append(self.t <= 1.0)  # keeps the problem bounded whatever the plant
         self.v = v
         self.problem = cp.Problem(objective, cons)
 
