@@ -1,0 +1,123 @@
+"""Options shared by the ECU subcommands (sim, run, vehicle, controller), and building specs from them."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from canhil.errors import FileAccessError, InputError
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
+    return value
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dbc", help="DBC of the network (default: the packaged canhil.dbc)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--summary", type=Path, metavar="FILE.json", help="also write the summary to this file")
+
+
+def add_vehicle(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--bus", default="loaded", metavar="PRESET", help="bus preset (default: loaded)")
+    p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
+    p.add_argument("--scenario", default="slc", help="manoeuvre: slc, dlc, step, sweep (default: slc)")
+    p.add_argument("--mu", type=positive_float, help="road friction (default: the scenario's)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="run length (default: the scenario's)")
+    p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
+    p.add_argument("--vehicle-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
+                   help="make the vehicle ECU corrupt its own frames (kinds: drop crc repeat skip stale length)")
+
+
+def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> None:
+    g = p.add_mutually_exclusive_group(required=required)
+    g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)")
+    g.add_argument("--law", help="packaged controller: hinf, hinf-weighted, lqr, lqr-paper (default: hinf)")
+    p.add_argument("--period", type=positive_float, metavar="S", help="controller task period (default: DBC cycle)")
+    p.add_argument("--offset", type=float, default=0.004, metavar="S",
+                   help="controller task phase after its start (default: 0.004)")
+    p.add_argument("--event-triggered", action="store_true", help="compute on every valid sensor frame")
+    p.add_argument("--controller-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
+                   help="make the controller ECU corrupt its own frames")
+
+
+def vehicle_spec(args: argparse.Namespace) -> Any:
+    from canhil.ecu.faults import FaultPlan
+    from canhil.ecu.presets import get_preset
+    from canhil.ecu.runner import VehicleSpec
+    from canhil.vehicle.manoeuvres import get_manoeuvre
+
+    scenario = get_manoeuvre(args.scenario)
+    if args.mu is not None:
+        import dataclasses
+
+        scenario = dataclasses.replace(scenario, mu=args.mu)
+    return VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
+                       faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
+                       duration_s=args.duration)
+
+
+def controller_spec(args: argparse.Namespace) -> Any:
+    from canhil.control.law import default_controller_path, load_controller
+    from canhil.ecu.faults import FaultPlan
+    from canhil.ecu.runner import ControllerSpec
+
+    path = args.controller if args.controller is not None else default_controller_path(args.law or "hinf")
+    if not Path(path).exists():
+        raise FileAccessError(f"controller file {path} does not exist")
+    return ControllerSpec(controller=load_controller(path), period_s=args.period, offset_s=args.offset,
+                          event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault))
+
+
+def emit_summary(summary: dict[str, Any], args: argparse.Namespace, text: str) -> None:
+    """Print the summary (text or JSON) and write it to ``--summary`` if asked."""
+    from canhil.cli._common import print_json
+
+    if args.summary is not None:
+        try:
+            args.summary.write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise FileAccessError(f"cannot write summary {args.summary}: {exc.strerror or exc}") from None
+    if args.json:
+        print_json(summary)
+    else:
+        print(text)
+
+
+def summary_text(s: dict[str, Any]) -> str:
+    """A short readable account of a run."""
+    d = s.get("loop_delay_s", {})
+    lines = [
+        f"scenario {s.get('scenario', '?')}, law {s.get('law', '?')}, bus {s.get('bus', {}).get('name', '?')} "
+        f"({s.get('mode', '?')}, {s.get('duration_s', 0):.3g} s)",
+        f"  yaw-rate error RMS {s['rms_yaw_error_deg_s']:.3f} deg/s, peak {s['peak_yaw_error_deg_s']:.3f} deg/s",
+        f"  |Fyf| max {s['max_abs_fyf_n']:.1f} N (demand max {s['max_abs_fyf_demand_n']:.1f} N, "
+        f"limit {s['u_max_n']:.0f} N), saturated {100 * s['saturated_fraction']:.1f} % of commands",
+    ]
+    if d.get("count"):
+        lines.append(f"  loop delay (sampling -> command in effect) min {1e3 * d['min_s']:.2f} ms, median "
+                     f"{1e3 * d['median_s']:.2f} ms, p99 {1e3 * d['p99_s']:.2f} ms, max {1e3 * d['max_s']:.2f} ms "
+                     f"over {d['count']} commands")
+    else:
+        lines.append("  loop delay: no command took effect")
+    load = s.get("bus_load", {})
+    if load:
+        lines.append(f"  bus load mean {100 * load.get('mean', 0):.1f} %, peak {100 * load.get('peak', 0):.1f} %")
+    e2e = s.get("e2e_errors", {})
+    n_e2e = sum(n for side in e2e.values() for kinds in side.values() for n in kinds.values())
+    lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
+    return "\n".join(lines)
+
+
+def check_choice(value: str, choices: tuple[str, ...], what: str) -> str:
+    if value not in choices:
+        raise InputError(f"unknown {what} {value!r} (known: {', '.join(choices)})")
+    return value

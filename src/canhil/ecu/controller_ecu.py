@@ -1,0 +1,167 @@
+"""The lateral-controller ECU: decode sensor frames, run the law, clamp Fyf to ±u_max, steer, send LCC_Command.
+
+It only speaks python-can: the delays it suffers are whatever the bus emulation in the vehicle ECU makes them.
+Data are used only while their E2E receiver says VALID and they are younger than the timeout; otherwise the ECU
+is in FALLBACK (or INIT before the first valid data) and says so in ``CtrlStatus``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from canhil.bus.frame import Frame
+from canhil.clock import NS_PER_S, Clock
+from canhil.codec.e2e import E2EReceiver, E2EState
+from canhil.codec.messages import Contract, MessageCodec
+from canhil.control.inner import make_inner_loop
+from canhil.control.law import ControllerFile, PiLaw
+from canhil.ecu.faults import FaultPlan
+from canhil.vehicle.manoeuvres import yaw_rate_reference
+from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.tyre import make_tyre
+
+
+@dataclass
+class ControllerConfig:
+    period_ns: int = 10_000_000
+    offset_ns: int = 0  # phase of the periodic task from the ECU's start
+    event_triggered: bool = False  # compute on every valid sensor frame instead of periodically
+    data_timeout_ns: int = 30_000_000  # sensor data older than this are not used
+    faults: FaultPlan = field(default_factory=FaultPlan)
+
+
+class _Input:
+    """Latest valid values of one received message, with their E2E receiver."""
+
+    def __init__(self, codec: MessageCodec, timeout_ns: int) -> None:
+        self.codec = codec
+        self.rx: E2EReceiver = codec.receiver(timeout_ns=timeout_ns)
+        self.values: dict[str, float] | None = None
+        self.at_ns = 0
+        self.timed_out = False
+
+    def fresh(self, now: int) -> bool:
+        return (self.values is not None and self.rx.state is E2EState.VALID
+                and now - self.at_ns <= self.rx.timeout_ns)
+
+
+class ControllerEcu:
+    """Periodic (or event-triggered) lateral controller; ``send`` puts a frame on the python-can transport."""
+
+    def __init__(self, clock: Clock, contract: Contract, controller: ControllerFile, config: ControllerConfig,
+                 send: Callable[[Frame], None]) -> None:
+        self.clock = clock
+        self.contract = contract
+        self.cf = controller
+        self.cfg = config
+        self._send = send
+        p = VehicleParams.from_dict(controller.vehicle)
+        self.params = p
+        self.law = PiLaw(controller)
+        front = make_tyre(p.tyre_model, p.cf, p.mu, p.fzf)
+        self.inner = make_inner_loop(controller.inner, cf_front=p.cf, lf=p.lf, delta_max=p.steer_max,
+                                     slip_for_force=front.slip)
+        self._needs_chassis_vy = controller.needs_vy or controller.inner.get("kind") == "inversion"
+        self.sensors = _Input(contract.sensors, config.data_timeout_ns)
+        self.chassis = _Input(contract.chassis, config.data_timeout_ns)
+        self._inputs = {contract.sensors.name: self.sensors, contract.chassis.name: self.chassis}
+        config.faults.check_messages([contract.command.name])
+        self.status = "INIT"
+        self._last_compute_ns: int | None = None
+        self.e2e_errors: Counter[tuple[str, str]] = Counter()
+        self.fallback_events = 0
+        self.commands = Counter()
+
+    def start(self) -> None:
+        if not self.cfg.event_triggered:
+            self.clock.every(self.cfg.period_ns, self._task, offset=self.cfg.offset_ns, priority=5)
+        else:
+            self.clock.every(self.cfg.period_ns, self._watchdog, offset=self.cfg.offset_ns, priority=5)
+
+    # -- receive ------------------------------------------------------------------------------------------
+    def on_frame(self, frame: Frame) -> None:
+        codec = self.contract.by_id(frame.can_id, frame.extended)
+        inp = self._inputs.get(codec.name) if codec is not None else None
+        if inp is None:
+            return
+        now = self.clock.now()
+        status = inp.rx.check(frame.data, now)
+        if not inp.rx.valid:
+            if status.name not in ("OK", "OK_SOME_LOST", "INITIAL"):
+                self.e2e_errors[(codec.name, status.name)] += 1
+            return
+        inp.values = codec.decode(frame.data, check=False)
+        inp.at_ns = now
+        inp.timed_out = False
+        if self.cfg.event_triggered and inp is self.sensors:
+            self._compute()
+
+    # -- tasks --------------------------------------------------------------------------------------------
+    def _check_timeouts(self) -> None:
+        now = self.clock.now()
+        for inp in (self.sensors, self.chassis):
+            if inp.rx.poll_timeout(now) and not inp.timed_out and inp.values is not None:
+                inp.timed_out = True
+                self.e2e_errors[(inp.codec.name, "NO_NEW_DATA")] += 1
+
+    def _task(self) -> None:
+        self._check_timeouts()
+        self._compute()
+
+    def _watchdog(self) -> None:
+        """Event-triggered mode: still notice missing data and say FALLBACK."""
+        self._check_timeouts()
+        if not self.sensors.fresh(self.clock.now()):
+            self._compute()
+
+    def _compute(self) -> None:
+        now = self.clock.now()
+        s, c = self.sensors, self.chassis
+        ok = s.fresh(now) and (c.fresh(now) or not self._needs_chassis_vy)
+        if not ok:
+            self._enter("FALLBACK" if self.status != "INIT" else "INIT")
+            self._last_compute_ns = None
+            echo = int(s.values["SampleTime"]) if s.values is not None else 0
+            self._transmit(0.0, 0.0, echo)
+            return
+        dt = self.cfg.period_ns / NS_PER_S
+        if self.cfg.event_triggered and self._last_compute_ns is not None:
+            dt = max(1e-6, min((now - self._last_compute_ns) / NS_PER_S, 4 * dt))
+        self._last_compute_ns = now
+        sv = s.values
+        chassis_ok = c.fresh(now)
+        vy = c.values["LatVelocity"] if (chassis_ok and self.cf.needs_vy) else None
+        vx = max(sv["VehSpeed"], 1.0)
+        r = sv["YawRate"]
+        r_ref = yaw_rate_reference(sv["SteerWheelReq"], vx, self.params)
+        step = self.law.update(r, r_ref, vy, dt)
+        fyf_actual = c.values["FyfActual"] if chassis_ok else None
+        vy_inner = c.values["LatVelocity"] if chassis_ok else None
+        delta = self.inner.update(step.fyf_demand, fyf_actual, r, vy_inner, vx, dt)
+        self._enter("SATURATED" if step.saturated else "ACTIVE")
+        self._transmit(step.fyf_demand, delta, int(sv["SampleTime"]))
+
+    def _enter(self, status: str) -> None:
+        if status == "FALLBACK" and self.status != "FALLBACK":
+            self.fallback_events += 1
+            self.law.reset()
+            self.inner.reset()
+        self.status = status
+
+    def _transmit(self, fyf: float, delta: float, echo: int) -> None:
+        codec = self.contract.command
+        values = {"FyfDemand": fyf, "SteerAngleCmd": delta, "EchoSampleTime": echo,
+                  "CtrlStatus": self.contract.ctrl_status[self.status]}
+        self.commands[self.status] += 1
+        for data in self.cfg.faults.outgoing(codec, values, self.clock.now()):
+            self._send(Frame(codec.frame_id, data, extended=codec.extended))
+
+    def summary(self) -> dict[str, Any]:
+        errors: dict[str, dict[str, int]] = {}
+        for (msg, kind), n in sorted(self.e2e_errors.items()):
+            errors.setdefault(msg, {})[kind] = n
+        return {"commands": dict(self.commands), "e2e_errors": errors, "fallback_events": self.fallback_events,
+                "status": self.status}

@@ -1,0 +1,98 @@
+"""End-to-end faults an ECU can be told to commit on its own outgoing frames, to test the receivers.
+
+A fault is ``MESSAGE:KIND:START-END`` (seconds of emulated time), e.g. ``VDM_Sensors:crc:2.0-2.3``:
+
+=========  =========================================================================================
+kind       what the sender does while the fault is active
+=========  =========================================================================================
+drop       sends nothing (the receiver times out)
+crc        sends the frame with its CRC byte corrupted
+repeat     sends the previous frame again, counter and all, instead of new data
+skip       advances its alive counter by 3 per frame (frames look lost: wrong sequence)
+stale      replays the frame it sent 8 frames earlier (old data, old counter)
+length     sends the frame one byte short
+=========  =========================================================================================
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+from canhil.codec.messages import MessageCodec
+from canhil.errors import InputError
+
+KINDS = ("drop", "crc", "repeat", "skip", "stale", "length")
+_STALE_DEPTH = 8
+
+
+@dataclass(frozen=True)
+class Fault:
+    message: str
+    kind: str
+    start_ns: int
+    end_ns: int
+
+    @classmethod
+    def parse(cls, text: str) -> Fault:
+        parts = text.split(":")
+        if len(parts) != 3 or "-" not in parts[2]:
+            raise InputError(f"fault {text!r}: expected MESSAGE:KIND:START-END (seconds)")
+        message, kind, span = parts
+        if kind not in KINDS:
+            raise InputError(f"fault {text!r}: unknown kind {kind!r} (known: {', '.join(KINDS)})")
+        start_s, _, end_s = span.partition("-")
+        try:
+            start, end = float(start_s), float(end_s)
+        except ValueError:
+            raise InputError(f"fault {text!r}: START and END must be numbers of seconds") from None
+        if not 0 <= start < end:
+            raise InputError(f"fault {text!r}: need 0 <= START < END")
+        return cls(message, kind, round(start * 1e9), round(end * 1e9))
+
+
+@dataclass
+class FaultPlan:
+    """The faults of one ECU; :meth:`outgoing` turns a message's values into the payloads actually sent."""
+
+    faults: tuple[Fault, ...] = ()
+    _history: dict[str, deque[bytes]] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def parse(cls, texts: Iterable[str]) -> FaultPlan:
+        return cls(tuple(Fault.parse(t) for t in texts))
+
+    def check_messages(self, names: Iterable[str]) -> None:
+        """Refuse faults aimed at messages this ECU does not send."""
+        known = set(names)
+        for f in self.faults:
+            if f.message not in known:
+                raise InputError(f"fault on {f.message!r}: this ECU sends only {', '.join(sorted(known))}")
+
+    def active(self, message: str, now_ns: int) -> str | None:
+        for f in self.faults:
+            if f.message == message and f.start_ns <= now_ns < f.end_ns:
+                return f.kind
+        return None
+
+    def outgoing(self, codec: MessageCodec, values: Mapping[str, float], now_ns: int) -> list[bytes]:
+        """The payloads to send for one release of ``codec``'s message (none, one normal, or one faulty)."""
+        kind = self.active(codec.name, now_ns) if self.faults else None
+        history = self._history.setdefault(codec.name, deque(maxlen=_STALE_DEPTH))
+        if kind == "drop":
+            return []
+        if kind == "repeat" and history:
+            return [history[-1]]
+        if kind == "stale" and len(history) == _STALE_DEPTH:
+            return [history[0]]
+        if kind == "skip":
+            codec.encode(values, clamp=True)
+            codec.encode(values, clamp=True)
+        data = codec.encode(values, clamp=True)
+        history.append(data)
+        if kind == "crc":
+            return [bytes([data[0] ^ 0x5A]) + data[1:]]
+        if kind == "length":
+            return [data[:-1]]
+        return [data]

@@ -1,0 +1,225 @@
+"""Put the ECUs on a clock and a transport: the whole loop in virtual time, or one ECU in real time.
+
+This is the only place that chooses the clock (virtual or wall) and the transport (python-can interface); the
+ECU classes are the same in every mode.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns
+from canhil.codec.messages import Contract
+from canhil.control.law import ControllerFile
+from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
+from canhil.ecu.faults import FaultPlan
+from canhil.ecu.presets import BusPreset
+from canhil.ecu.transport import Transport, open_bus
+from canhil.ecu.vehicle_ecu import VehicleConfig, VehicleEcu
+from canhil.errors import FileAccessError
+from canhil.vehicle.manoeuvres import Manoeuvre
+from canhil.vehicle.params import VehicleParams
+
+_sim_ids = itertools.count()
+
+
+@dataclass
+class VehicleSpec:
+    """Everything the vehicle ECU process needs, as plain values (the CLI fills it)."""
+
+    scenario: Manoeuvre
+    preset: BusPreset
+    params: VehicleParams = field(default_factory=VehicleParams)
+    faults: FaultPlan = field(default_factory=FaultPlan)
+    trace: Path | None = None
+    record: bool = False
+    duration_s: float | None = None  # default: the scenario's duration
+    sensor_period_s: float | None = None  # default: the DBC's GenMsgCycleTime
+    command_timeout_s: float = 0.05
+
+    @property
+    def duration_ns(self) -> int:
+        return ns(self.duration_s if self.duration_s is not None else self.scenario.duration)
+
+
+@dataclass
+class ControllerSpec:
+    controller: ControllerFile
+    period_s: float | None = None  # default: LCC_Command's GenMsgCycleTime
+    offset_s: float = 0.0
+    event_triggered: bool = False
+    data_timeout_s: float = 0.03
+    faults: FaultPlan = field(default_factory=FaultPlan)
+
+
+def _cycle_ns(codec: Any, override_s: float | None) -> int:
+    if override_s is not None:
+        return ns(override_s)
+    return int(codec.cycle_time_ms or 10) * 1_000_000
+
+
+def _open_trace(path: Path | None) -> Any:
+    if path is None:
+        return None
+    from canhil.trace.candump import CandumpWriter
+
+    try:
+        return CandumpWriter(path)
+    except OSError as exc:
+        raise FileAccessError(f"cannot write trace {path}: {exc.strerror or exc}") from None
+
+
+def _restbus(contract: Contract, db: Any, preset: BusPreset) -> Any:
+    if not preset.restbus:
+        return None
+    from canhil.bus.restbus import Restbus
+
+    own = {contract.sensors.name, contract.chassis.name, contract.command.name}
+    excluded_nodes = [n.name for n in db.nodes if preset.restbus_nodes and n.name not in preset.restbus_nodes]
+    return Restbus.from_database(
+        db, preset.bitrate, senders_excluded=tuple(excluded_nodes), messages_excluded=tuple(own),
+        phasing=preset.phasing, seed=preset.seed, jitter_s=preset.jitter_us * 1e-6, payload=preset.payload)
+
+
+def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, send: Callable,
+                 trace: Any) -> VehicleEcu:
+    cfg = VehicleConfig(
+        scenario=spec.scenario, params=spec.params, preset=spec.preset,
+        sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
+        chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
+        command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record)
+    return VehicleEcu(clock, contract, cfg, send, restbus=_restbus(contract, db, spec.preset), trace=trace)
+
+
+def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send: Callable) -> ControllerEcu:
+    cfg = ControllerConfig(period_ns=_cycle_ns(contract.command, spec.period_s), offset_ns=ns(spec.offset_s),
+                           event_triggered=spec.event_triggered, data_timeout_ns=ns(spec.data_timeout_s),
+                           faults=spec.faults)
+    return ControllerEcu(clock, contract, spec.controller, cfg, send)
+
+
+@dataclass
+class SimResult:
+    summary: dict[str, Any]
+    series: dict[str, list[float]] | None
+
+
+def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) -> dict[str, Any]:
+    """One run summary: the vehicle's (which owns the bus) plus the controller's receive-side findings."""
+    out = dict(vehicle)
+    fallbacks = dict(vehicle.get("fallback_events", {}))
+    e2e = {"received_by_vehicle": vehicle.get("e2e_errors", {})}
+    if controller is not None:
+        fallbacks["controller"] = controller.get("fallback_events", 0)
+        e2e["received_by_controller"] = controller.get("e2e_errors", {})
+        out["controller"] = controller
+    fallbacks.setdefault("vehicle", 0)
+    out["fallback_events"] = fallbacks
+    out["e2e_errors"] = e2e
+    return out
+
+
+def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None) -> SimResult:
+    """Both ECUs in one process on one virtual clock over python-can's ``virtual`` interface."""
+    from canhil.codec.dbc import default_dbc_path, load_database
+
+    dbc_path = dbc if dbc is not None else default_dbc_path()
+    db = load_database(dbc_path)
+    contract = Contract.from_database(db, path=dbc_path)
+    clock = VirtualClock()
+    channel = f"canhil-sim-{os.getpid()}-{next(_sim_ids)}"
+    trace = _open_trace(vehicle.trace)
+    with _closing(trace):
+        vbus, cbus = open_bus("virtual", channel), open_bus("virtual", channel)
+        try:
+            vt = Transport(vbus, lambda f: veh.on_frame(f), lambda: clock.now() / NS_PER_S)
+            ct = Transport(cbus, lambda f: ctl.on_frame(f), lambda: clock.now() / NS_PER_S)
+            veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace)
+            ctl = make_controller(clock, contract, controller, ct.send)
+            clock.add_poller(vt.poll)
+            clock.add_poller(ct.poll)
+            veh.start()
+            ctl.start()
+            clock.run(until=vehicle.duration_ns)
+            summary = merge_summaries(veh.finish(), ctl.summary())
+        finally:
+            vbus.shutdown()
+            cbus.shutdown()
+    summary["mode"] = "virtual-time"
+    summary["duration_s"] = vehicle.duration_ns / NS_PER_S
+    return SimResult(summary, veh.series)
+
+
+@contextmanager
+def _closing(obj: Any) -> Iterator[Any]:
+    try:
+        yield obj
+    finally:
+        if obj is not None:
+            obj.close()
+
+
+@contextmanager
+def stop_on_signals(clock: Clock) -> Iterator[None]:
+    """SIGINT/SIGTERM stop the clock after the current event, so the ECU can finish cleanly."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {}
+
+    def handler(signum: int, frame: Any) -> None:
+        clock.stop()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+
+def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | ControllerSpec, *,
+                 time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
+                 clock: RealTimeClock | None = None, stop: threading.Event | None = None) -> dict[str, Any]:
+    """One ECU on the wall clock: until its scenario ends (vehicle), ``duration_s``, a signal or ``stop``."""
+    from canhil.codec.dbc import default_dbc_path, load_database
+
+    dbc_path = dbc if dbc is not None else default_dbc_path()
+    db = load_database(dbc_path)
+    contract = Contract.from_database(db, path=dbc_path)
+    clock = clock or RealTimeClock(time_scale)
+    bus = open_bus(interface, channel)
+    trace = _open_trace(spec.trace) if isinstance(spec, VehicleSpec) else None
+    try:
+        with _closing(trace), stop_on_signals(clock) if stop is None else nullcontext():
+            transport = Transport(bus, lambda f: ecu.on_frame(f), lambda: clock.now() / NS_PER_S)
+            if isinstance(spec, VehicleSpec):
+                ecu: Any = make_vehicle(clock, contract, db, spec, transport.send, trace)
+                until = spec.duration_ns if duration_s is None else ns(duration_s)
+            else:
+                ecu = make_controller(clock, contract, spec, transport.send)
+                until = None if duration_s is None else ns(duration_s)
+            clock.add_poller(transport.poll)
+            if stop is not None:
+                clock.every(10_000_000, lambda: clock.stop() if stop.is_set() else None, priority=9)
+            ecu.start()
+            clock.run(until=until)
+            summary = ecu.finish() if isinstance(ecu, VehicleEcu) else ecu.summary()
+            if isinstance(ecu, VehicleEcu):
+                summary["emit_lateness_us"] = getattr(ecu, "emit_lateness", None)
+    finally:
+        bus.shutdown()
+    summary["mode"] = "real-time"
+    summary["role"] = role
+    summary["time_scale"] = time_scale
+    summary["duration_s"] = clock.now() / NS_PER_S
+    return summary

@@ -1,0 +1,97 @@
+"""The python-can side of an ECU: open a bus with clear errors, convert frames, drain received messages.
+
+Only this module and the ECU runtime's construction know whether the transport is the in-process ``virtual``
+interface or SocketCAN; the ECU logic sees :class:`canhil.bus.frame.Frame` objects and a ``send`` callable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import can
+
+from canhil.bus.frame import Frame
+from canhil.errors import InputError, TransportError
+
+# Interfaces that send traffic off this host are refused outright.
+_FORBIDDEN = {"udp_multicast": "it sends multicast datagrams that can leave the host; use virtual or socketcan/vcan"}
+
+
+def open_bus(interface: str, channel: str, *, receive_own_messages: bool = False) -> can.BusABC:
+    """A python-can bus; every failure becomes a one-line :class:`TransportError` naming interface and channel."""
+    if interface in _FORBIDDEN:
+        raise InputError(f"interface {interface!r} is not allowed: {_FORBIDDEN[interface]}")
+    if interface not in can.interfaces.VALID_INTERFACES:
+        known = ", ".join(sorted(i for i in can.interfaces.VALID_INTERFACES if i not in _FORBIDDEN))
+        raise InputError(f"unknown interface {interface!r} (python-can knows: {known})")
+    kwargs: dict = {"receive_own_messages": receive_own_messages}
+    if interface == "virtual":
+        kwargs["preserve_timestamps"] = True
+    try:
+        return can.Bus(interface=interface, channel=channel, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if isinstance(exc, OSError) and getattr(exc, "errno", None) == 97:
+            detail = "this kernel has no SocketCAN (AF_CAN unsupported)"
+        raise TransportError(f"cannot open {interface} channel {channel!r}: {detail}") from None
+
+
+def to_message(frame: Frame, timestamp: float = 0.0) -> can.Message:
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=frame.can_id,
+        is_extended_id=frame.extended,
+        is_remote_frame=frame.remote,
+        dlc=frame.dlc if frame.dlc is not None else len(frame.data),
+        data=b"" if frame.remote else frame.data,
+        check=True,
+    )
+
+
+def to_frame(msg: can.Message) -> Frame:
+    """A classical frame from a python-can message (CAN FD and error frames are not part of this network)."""
+    if msg.is_fd:
+        raise InputError(f"CAN FD frame 0x{msg.arbitration_id:X} on a classical CAN network")
+    data = b"" if msg.is_remote_frame else bytes(msg.data)
+    return Frame(msg.arbitration_id, data, extended=msg.is_extended_id, remote=msg.is_remote_frame,
+                 dlc=msg.dlc if msg.is_remote_frame else None)
+
+
+class Transport:
+    """One ECU's connection: ``send(frame)`` and a clock poller that hands received frames to ``on_frame``."""
+
+    def __init__(self, bus: can.BusABC, on_frame: Callable[[Frame], None], now_s: Callable[[], float]) -> None:
+        self.bus = bus
+        self._on_frame = on_frame
+        self._now_s = now_s
+        self.sent = 0
+        self.received = 0
+        self.ignored = 0
+
+    def send(self, frame: Frame) -> None:
+        try:
+            self.bus.send(to_message(frame, self._now_s()))
+        except can.CanError as exc:
+            raise TransportError(f"send failed on {self.bus.channel_info}: {exc}") from None
+        self.sent += 1
+
+    def poll(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for a message, then drain all that are queued; True if any came."""
+        handled = False
+        while True:
+            try:
+                msg = self.bus.recv(timeout)
+            except can.CanError as exc:
+                raise TransportError(f"receive failed on {self.bus.channel_info}: {exc}") from None
+            if msg is None:
+                return handled
+            timeout = 0.0
+            handled = True
+            if msg.is_error_frame or msg.is_fd:
+                self.ignored += 1
+                continue
+            self.received += 1
+            self._on_frame(to_frame(msg))
+
+    def close(self) -> None:
+        self.bus.shutdown()

@@ -1,0 +1,293 @@
+"""The vehicle-dynamics ECU: the HIL side. It owns the plant, the sensors, the rest of the bus and the bus timing.
+
+Every frame this ECU transmits (its own and the restbus) is queued in the bus engine at its request time and
+handed to the python-can transport at its emulated end of frame. Every frame it receives from the controller is
+queued in the engine at the moment it arrives and takes effect in the plant at its emulated end of frame. So the
+controller, which only speaks python-can, experiences the delays of the configured bus.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
+from canhil.bus.frame import Frame
+from canhil.bus.stats import ResponseStats
+from canhil.clock import NS_PER_S, Clock
+from canhil.codec.messages import CTRL_STATUS, Contract, MessageCodec
+from canhil.ecu.faults import FaultPlan
+from canhil.ecu.metrics import RunMetrics, delay_summary
+from canhil.ecu.presets import BusPreset
+from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
+from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plant import Plant
+
+VDM, LCC = "VDM", "LCC"
+SAMPLE_WRAP_MS = 256  # SampleTime is 8 bits of milliseconds
+
+
+@dataclass
+class VehicleConfig:
+    """What the HIL side runs: the scenario, the vehicle, the bus and the task timing."""
+
+    scenario: Manoeuvre
+    params: VehicleParams
+    preset: BusPreset
+    sensor_period_ns: int = 10_000_000
+    chassis_period_ns: int = 10_000_000
+    command_timeout_ns: int = 50_000_000  # no valid command for this long → driver steering
+    tick_ns: int = 1_000_000  # plant bookkeeping, driver steering and metrics grid
+    faults: FaultPlan = field(default_factory=FaultPlan)
+    record: bool = False  # keep the 1 ms time series (for figures); off for long runs
+
+
+class _Lookahead:
+    """One-item look-ahead over an iterator of time-ordered items with a ``time`` attribute."""
+
+    def __init__(self, it: Any) -> None:
+        self._it = it
+        self.head = next(self._it, None)
+
+    def pop_until(self, until: int) -> list[Any]:
+        out = []
+        while self.head is not None and self.head.time <= until:
+            out.append(self.head)
+            self.head = next(self._it, None)
+        return out
+
+
+class VehicleEcu:
+    """Plant + sensors + restbus + bus emulation. ``send`` puts a frame on the python-can transport."""
+
+    def __init__(self, clock: Clock, contract: Contract, config: VehicleConfig, send: Callable[[Frame], None],
+                 *, restbus: Any = None, trace: Any = None) -> None:
+        self.clock = clock
+        self.contract = contract
+        self.cfg = config
+        self._send = send
+        self._trace = trace
+        p = config.scenario.params_for(config.params)
+        self.params = p
+        self.plant = Plant(p, vx=config.scenario.speed(0.0))
+        self.bitrate = config.preset.bitrate
+        self.engine = BusEngine(self.bitrate, faults=_fault_model(config.preset), on_error=self._error_frame)
+        self.engine.add_node(VDM)
+        self.engine.add_node(LCC)
+        self._restbus = None
+        if restbus is not None:
+            for node in sorted({m.node for m in restbus.messages}):
+                if node not in (VDM, LCC):
+                    self.engine.add_node(node)
+            self._restbus = _Lookahead(restbus.releases(None))
+        self._wake_at: int | None = None
+        self._samples: dict[int, int] = {}  # SampleTime → sampling instant (ns), bounded by the wrap
+        self._last_cmd_ns: int | None = None
+        self.controlled = False  # True while valid controller commands steer the car
+        self.metrics = RunMetrics(u_max=p.u_max, bitrate=self.bitrate)
+        self.loop_delay = ResponseStats()  # nanosecond ticks
+        self._cmd_rx = contract.command.receiver(timeout_ns=config.command_timeout_ns)
+        config.faults.check_messages([contract.sensors.name, contract.chassis.name])
+        self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
+        self._fyf_demand = 0.0
+        self._cmd_status = "INIT"
+
+    # -- wiring -------------------------------------------------------------------------------------------
+    def start(self) -> None:
+        c = self.cfg
+        self.clock.every(c.tick_ns, self._tick, priority=2)
+        self.clock.every(c.sensor_period_ns, self._sample_sensors, priority=3)
+        self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
+        self._schedule_restbus()
+
+    def on_frame(self, frame: Frame) -> None:
+        """A frame from the transport: only the controller's command frames enter the emulated bus."""
+        codec = self.contract.by_id(frame.can_id, frame.extended)
+        if codec is not self.contract.command:
+            return
+        self._pump()
+        self.engine.queue(LCC, frame, self._bits_ceil(self.clock.now()), tag=codec)
+        self._reschedule()
+
+    # -- time conversion (exact integers) -----------------------------------------------------------------
+    def _bits_ceil(self, t_ns: int) -> int:
+        return -((-t_ns * self.bitrate) // NS_PER_S)
+
+    def _bits_floor(self, t_ns: int) -> int:
+        return (t_ns * self.bitrate) // NS_PER_S
+
+    def _ns_ceil(self, bits: int) -> int:
+        return -((-bits * NS_PER_S) // self.bitrate)
+
+    def _seconds(self, bits: int) -> float:
+        return float(bits) / self.bitrate
+
+    # -- the bus emulation --------------------------------------------------------------------------------
+    def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
+        frame = Frame(codec.frame_id, data, extended=codec.extended)
+        self._pump()
+        self.engine.queue(VDM, frame, self._bits_ceil(self.clock.now()), tag=codec)
+        self._reschedule()
+
+    def _schedule_restbus(self) -> None:
+        if self._restbus is None or self._restbus.head is None:
+            return
+        self.clock.call_at(self._ns_ceil(self._restbus.head.time), self._release_restbus, priority=1)
+
+    def _release_restbus(self) -> None:
+        self._pump()
+        self._schedule_restbus()
+        self._reschedule()
+
+    def _pump(self) -> None:
+        """Queue due restbus releases, then let the engine run up to now and act on what completed."""
+        until = self._bits_floor(self.clock.now())
+        if self._restbus is not None:
+            for rel in self._restbus.pop_until(until):
+                self.engine.queue(rel.node, rel.frame, rel.time, tag=rel.message)
+        for rec in self.engine.advance(until):
+            self._complete(rec)
+
+    def _reschedule(self) -> None:
+        t = self.engine.next_event_time()
+        if t is None:
+            return
+        t_ns = self._ns_ceil(t)
+        if self._wake_at is None or t_ns < self._wake_at or self._wake_at < self.clock.now():
+            self._wake_at = t_ns
+            self.clock.call_at(t_ns, self._wake, priority=0)
+
+    def _wake(self) -> None:
+        if self._wake_at is not None and self._wake_at <= self.clock.now():
+            self._wake_at = None
+        self._pump()
+        self._reschedule()
+
+    def _error_frame(self, err: ErrorFrame) -> None:
+        self.metrics.e2e_error("bus", "ERROR_FRAME")
+        if self._trace is not None:
+            self._trace.write_error(self._seconds(err.end))
+
+    def _complete(self, rec: FrameRecord) -> None:
+        name = rec.tag.name if isinstance(rec.tag, MessageCodec) else str(rec.tag)
+        self.metrics.frame_done(name, rec, self.bitrate)
+        if rec.lost:
+            return
+        if self._trace is not None:
+            self._trace.write(self._seconds(rec.end), rec.frame)
+        if rec.node == LCC:
+            self._apply_command(rec)
+        else:
+            self._send(rec.frame)
+
+    # -- the plant side -----------------------------------------------------------------------------------
+    def _advance_plant(self) -> None:
+        self.plant.advance_to(self.clock.now() / NS_PER_S)
+
+    def _driver_steer(self, t_s: float) -> float:
+        return self.cfg.scenario.steer(t_s)
+
+    def _apply_command(self, rec: FrameRecord) -> None:
+        """A command frame reached its end of frame: check it and, if valid, it steers the car from now on."""
+        self._advance_plant()
+        now = self.clock.now()
+        codec = self.contract.command
+        status = self._cmd_rx.check(rec.frame.data, now)
+        if not self._cmd_rx.valid:
+            if not status.usable:
+                self.metrics.e2e_error(codec.name, status.name)
+            return
+        values = codec.decode(rec.frame.data, check=False)
+        ctrl = CTRL_STATUS_NAMES.get(int(values["CtrlStatus"]), "UNKNOWN")
+        self._cmd_status = ctrl
+        if ctrl not in ("ACTIVE", "SATURATED"):
+            self._set_controlled(False)
+            return
+        self._last_cmd_ns = now
+        self._fyf_demand = values["FyfDemand"]
+        self.metrics.command(values["FyfDemand"], saturated=ctrl == "SATURATED")
+        sample_ns = self._samples.get(int(values["EchoSampleTime"]))
+        if sample_ns is not None and sample_ns <= now:
+            self.loop_delay.add(now - sample_ns)
+        self.plant.set_steer_command(values["SteerAngleCmd"])
+        self._set_controlled(True)
+
+    def _set_controlled(self, on: bool) -> None:
+        if on == self.controlled:
+            return
+        self.controlled = on
+        if not on:
+            self.metrics.fallback_event("vehicle")
+            self.plant.set_steer_command(self._driver_steer(self.clock.now() / NS_PER_S))
+
+    def _tick(self) -> None:
+        """1 ms bookkeeping: command watchdog, driver steering while not controlled, metrics, time series."""
+        self._advance_plant()
+        now = self.clock.now()
+        t = now / NS_PER_S
+        if self.controlled and (self._last_cmd_ns is None or now - self._last_cmd_ns > self.cfg.command_timeout_ns):
+            self._set_controlled(False)
+        delta_sw = self._driver_steer(t)
+        if not self.controlled:
+            self.plant.set_steer_command(delta_sw)
+        out = self.plant.outputs()
+        r_ref = yaw_rate_reference(delta_sw, out.vx, self.params)
+        self.plant.set_vx(self.cfg.scenario.speed(t))
+        self.metrics.sample(out, r_ref)
+        if self.series is not None:
+            row = (t, delta_sw, self.plant.delta_cmd, out.delta, out.fyf, self._fyf_demand, out.vx, out.vy,
+                   out.r, r_ref, out.ay, 1.0 if self.controlled else 0.0)
+            for key, value in zip(SERIES, row):
+                self.series[key].append(value)
+
+    def _sample_sensors(self) -> None:
+        self._advance_plant()
+        now = self.clock.now()
+        t = now / NS_PER_S
+        out = self.plant.outputs()
+        sample_ms = (now // 1_000_000) % SAMPLE_WRAP_MS
+        self._samples[sample_ms] = now
+        values = {
+            "YawRate": out.r,
+            "LatAccel": out.ay,
+            "VehSpeed": out.vx,
+            "SteerWheelReq": self._driver_steer(t),
+            "SampleTime": sample_ms,
+        }
+        self._emit(self.contract.sensors, values, now)
+
+    def _sample_chassis(self) -> None:
+        self._advance_plant()
+        out = self.plant.outputs()
+        values = {"FyfActual": out.fyf, "LatVelocity": out.vy, "SteerAngleActual": out.delta}
+        self._emit(self.contract.chassis, values, self.clock.now())
+
+    def _emit(self, codec: MessageCodec, values: dict[str, float], now: int) -> None:
+        for data in self.cfg.faults.outgoing(codec, values, now):
+            self._queue_own(codec, data)
+
+    # -- end of run ---------------------------------------------------------------------------------------
+    def finish(self) -> dict[str, Any]:
+        """Bring the bus and plant up to now, flush the trace, return the summary."""
+        self._pump()
+        self._advance_plant()
+        if self._trace is not None:
+            self._trace.flush()
+        summary = self.metrics.summary(self._bits_floor(self.clock.now()))
+        summary["loop_delay_s"] = delay_summary(self.loop_delay)
+        summary["bus"] = self.cfg.preset.to_dict()
+        return summary
+
+
+SERIES = ("t", "steer_request", "steer_cmd", "steer_actual", "fyf", "fyf_demand", "vx", "vy", "r", "r_ref",
+          "ay", "controlled")
+CTRL_STATUS_NAMES = {v: k for k, v in CTRL_STATUS.items()}
+
+
+def _fault_model(preset: BusPreset) -> Any:
+    if preset.bit_error_rate <= 0:
+        return None
+    from canhil.bus.faults import FaultModel
+
+    return FaultModel(bit_error_rate=preset.bit_error_rate, seed=preset.seed)
