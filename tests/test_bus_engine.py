@@ -113,9 +113,7 @@ def test_three_message_example_reaches_the_revised_bound() -> None:
     periods_ms = {"A": Fraction(5, 2), "B": Fraction(7, 2), "C": Fraction(7, 2)}
     ids = {"A": 0x10, "B": 0x20, "C": 0x30}
     engine = bus(*periods_ms, bitrate=bitrate)
-    releases = sorted(
-        (k * period * bitrate / 1000, name) for name, period in periods_ms.items() for k in range(12)
-    )
+    releases = sorted((k * period * bitrate / 1000, name) for name, period in periods_ms.items() for k in range(12))
     for at, name in releases:
         engine.queue(name, Frame(ids[name], bytes(7)), at, length="worst")
     worst = {}

@@ -30,9 +30,8 @@ from canhil.bus.faults import (
     NodeState,
 )
 from canhil.bus.frame import Frame, _exact_and_key, worst_bits
+from canhil.bus.units import BitTime, check_bitrate, exact
 from canhil.errors import BusError, InputError
-
-BitTime = int | Fraction
 
 
 @dataclass(slots=True)
@@ -100,9 +99,7 @@ class BusEngine:
         faults: FaultModel | None = None,
         on_error: Callable[[ErrorFrame], None] | None = None,
     ) -> None:
-        if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
-            raise InputError(f"bit rate must be a positive whole number of bit/s, got {bitrate!r}")
-        self.bitrate = bitrate
+        self.bitrate = check_bitrate(bitrate)
         self.faults = faults
         self.on_error = on_error
         self.error_frames = 0
@@ -147,13 +144,10 @@ class BusEngine:
     def bits_at(self, seconds: Fraction | float | int) -> int:
         """The first whole bit time at or after ``seconds``; floats are read as the decimal they print as
         (0.001 s at 500 kbit/s is 500 bits, not 501)."""
-        exact = Fraction(repr(seconds)) if isinstance(seconds, float) else Fraction(seconds)
-        return math.ceil(exact * self.bitrate)
+        return math.ceil(exact(seconds, "time") * self.bitrate)
 
     # -- traffic --------------------------------------------------------------------------------------------
-    def queue(
-        self, node: str, frame: Frame, at: BitTime, tag: object = None, *, length: str = "exact"
-    ) -> FrameRecord:
+    def queue(self, node: str, frame: Frame, at: BitTime, tag: object = None, *, length: str = "exact") -> FrameRecord:
         """Queue ``frame`` at ``node`` at bit time ``at``.
 
         ``length="exact"`` charges the frame's real length; ``"worst"`` charges the worst-case stuffed length

@@ -63,9 +63,7 @@ class _Aim:
 class FaultModel:
     """Decides, per transmission attempt, whether a bit error destroys it and at which bit (from SOF)."""
 
-    def __init__(
-        self, bit_error_rate: float = 0.0, *, seed: int = 0, flag_bits: int = ERROR_FLAG_BITS
-    ) -> None:
+    def __init__(self, bit_error_rate: float = 0.0, *, seed: int = 0, flag_bits: int = ERROR_FLAG_BITS) -> None:
         if not 0.0 <= bit_error_rate <= 1.0:
             raise InputError(f"bit error rate must be within 0..1, got {bit_error_rate}")
         if not ERROR_FLAG_BITS <= flag_bits <= 2 * ERROR_FLAG_BITS:

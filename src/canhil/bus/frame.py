@@ -22,9 +22,7 @@ EFF_MASK = 0x1FFFFFFF
 CAN_ERR_FLAG = 0x20000000
 CRC15_POLY = 0x4599
 INTERMISSION_BITS = 3
-TAIL_BITS = (
-    3 + 7 + INTERMISSION_BITS
-)  # CRC delimiter, ACK slot, ACK delimiter; EOF; intermission (not stuffed)
+TAIL_BITS = 3 + 7 + INTERMISSION_BITS  # CRC delimiter, ACK slot, ACK delimiter; EOF; intermission (not stuffed)
 HEADER_BITS = {False: 19, True: 39}  # SOF .. DLC: 1+11+1+1+1+4 and 1+11+1+1+18+1+1+1+4
 
 
@@ -70,8 +68,7 @@ class Frame:
             if "##" in text:
                 raise InputError(f"{text!r}: CAN FD frames are not supported (classical CAN only)")
             raise InputError(
-                f"{text!r} is not a classical CAN frame in candump syntax"
-                " (e.g. 123#DEADBEEF, 1F334455#11, 123#R)"
+                f"{text!r} is not a classical CAN frame in candump syntax (e.g. 123#DEADBEEF, 1F334455#11, 123#R)"
             )
         ident, extended = int(m["id"], 16), len(m["id"]) == 8
         if extended and ident > EFF_MASK:

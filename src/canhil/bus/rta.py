@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 
 from canhil.bus.frame import arbitration_key, worst_bits_for
+from canhil.bus.units import check_bitrate, exact
 from canhil.errors import BusError, InputError
 
 Seconds = Fraction | float | int
@@ -73,19 +74,9 @@ class RtaReport:
         return self.utilization < 1
 
 
-def exact(value: Seconds, what: str) -> Fraction:
-    """A time as an exact Fraction; a float is taken as the decimal it prints as (0.01 → 1/100)."""
-    try:
-        result = Fraction(repr(value)) if isinstance(value, float) else Fraction(value)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{what}: not a number: {value!r}") from exc
-    return result
-
-
 def analyze(specs: list[MessageSpec], bitrate: int) -> RtaReport:
     """Worst-case response time of every message; an empty list gives an empty, schedulable report."""
-    if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
-        raise InputError(f"bit rate must be a positive whole number of bit/s, got {bitrate!r}")
+    check_bitrate(bitrate)
     msgs = sorted((_Msg.of(s, bitrate) for s in specs), key=lambda m: m.key)
     for a, b in zip(msgs, msgs[1:], strict=False):
         if a.key == b.key:

@@ -1,0 +1,160 @@
+"""The rest of the bus: periodic traffic of a DBC's messages at their ``GenMsgCycleTime``.
+
+Release k of a message happens at ``offset + k·period (+ jitter_k)`` in bit times, computed from k each time
+(no drift), as an exact Fraction where the period is not a whole number of bits. Phasing ``synchronous``
+releases every message at 0 (the critical instant of the response-time analysis); ``random`` draws each
+offset from [0, period) with the seed. Jitter is a seeded whole number of bits in [0, jitter).
+
+Payloads: ``random`` (fresh seeded bytes per release), ``zeros``, or ``worst``: zero bytes charged at the
+worst-case stuffed length (``Release.length == "worst"``), which no real content reaches; it is what the
+analysis assumes, so a synchronous ``worst`` run can meet its bounds exactly.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import random
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+
+from canhil.bus.engine import BusEngine, FrameRecord
+from canhil.bus.frame import Frame
+from canhil.bus.units import BitTime, bit_time, check_bitrate, exact
+from canhil.errors import InputError
+
+PHASINGS = ("synchronous", "random")
+PAYLOADS = ("random", "zeros", "worst")
+UNKNOWN_SENDER = "restbus"  # node name for messages whose DBC names no sender
+
+
+@dataclass(frozen=True, slots=True)
+class Release:
+    """A frame handed to its node's transmit queue at ``time`` (bit times)."""
+
+    time: BitTime
+    node: str
+    frame: Frame
+    message: str
+    length: str = "exact"  # how the engine charges it: "exact" or "worst"
+
+
+@dataclass(frozen=True, slots=True)
+class PeriodicMessage:
+    """One periodic message in bit-time units."""
+
+    name: str
+    node: str
+    can_id: int
+    extended: bool
+    dlc: int
+    period: Fraction
+    offset: Fraction = Fraction(0)
+    jitter: Fraction = Fraction(0)
+
+
+class Restbus:
+    """A time-ordered stream of releases of periodic messages."""
+
+    def __init__(self, messages: Iterable[PeriodicMessage], *, seed: int = 0, payload: str = "random") -> None:
+        if payload not in PAYLOADS:
+            raise InputError(f"payload must be one of {', '.join(PAYLOADS)}, got {payload!r}")
+        self.messages = list(messages)
+        for m in self.messages:
+            if m.period <= 0 or not 0 <= m.jitter < m.period:
+                raise InputError(f"message {m.name!r}: need period > 0 and 0 <= jitter < period")
+        self.payload = payload
+        self._rng = random.Random(f"{seed}:payload")
+        self._frames = [Frame(m.can_id, bytes(m.dlc), m.extended) for m in self.messages]
+        self._heap: list[tuple[BitTime, int, int]] = []  # (time, message index, release number)
+        for i in range(len(self.messages)):
+            self._schedule(i, 0)
+
+    @classmethod
+    def from_database(
+        cls,
+        db,
+        bitrate: int,
+        *,
+        senders_excluded: Iterable[str] = (),
+        messages_excluded: Iterable[str | int] = (),
+        phasing: str = "synchronous",
+        seed: int = 0,
+        jitter_s: float | Fraction = 0.0,
+        payload: str = "random",
+    ) -> Restbus:
+        """Periodic messages of a cantools database; messages sent by ``senders_excluded`` (the ECUs emulated
+        elsewhere) or named (or numbered) in ``messages_excluded`` are left out, as are aperiodic ones."""
+        check_bitrate(bitrate)
+        if phasing not in PHASINGS:
+            raise InputError(f"phasing must be one of {', '.join(PHASINGS)}, got {phasing!r}")
+        jitter = exact(jitter_s, "jitter") * bitrate
+        if jitter < 0:
+            raise InputError(f"jitter must be >= 0, got {jitter_s}")
+        skip_senders, skip_messages = set(senders_excluded), set(messages_excluded)
+        rng = random.Random(f"{seed}:phasing")
+        messages = []
+        for msg in db.messages:
+            if not msg.cycle_time or msg.name in skip_messages or msg.frame_id in skip_messages:
+                continue
+            if skip_senders.intersection(msg.senders or ()):
+                continue
+            if getattr(msg, "is_fd", False) or msg.length > 8:
+                raise InputError(f"message {msg.name!r} is CAN FD or longer than 8 bytes (classical CAN only)")
+            period = Fraction(msg.cycle_time, 1000) * bitrate
+            offset = Fraction(rng.randrange(max(1, math.floor(period)))) if phasing == "random" else Fraction(0)
+            node = msg.senders[0] if msg.senders else UNKNOWN_SENDER
+            ext = bool(msg.is_extended_frame)
+            messages.append(PeriodicMessage(msg.name, node, msg.frame_id, ext, msg.length, period, offset, jitter))
+        return cls(messages, seed=seed, payload=payload)
+
+    @property
+    def nodes(self) -> list[str]:
+        """Sender nodes, in order of first appearance."""
+        return list(dict.fromkeys(m.node for m in self.messages))
+
+    def next_time(self) -> BitTime | None:
+        return self._heap[0][0] if self._heap else None
+
+    def releases(self, until: BitTime) -> Iterator[Release]:
+        """All releases at or before ``until`` not yet returned, in time order (ties: DBC order)."""
+        heap = self._heap
+        while heap and heap[0][0] <= until:
+            t, i, k = heapq.heappop(heap)
+            self._schedule(i, k + 1)
+            m = self.messages[i]
+            yield Release(t, m.node, self._frame(i), m.name, "worst" if self.payload == "worst" else "exact")
+
+    def _schedule(self, i: int, k: int) -> None:
+        m = self.messages[i]
+        t = m.offset + k * m.period
+        if m.jitter:
+            t += self._rng.randrange(math.ceil(m.jitter))
+        heapq.heappush(self._heap, (bit_time(t), i, k))
+
+    def _frame(self, i: int) -> Frame:
+        if self.payload != "random":
+            return self._frames[i]
+        m = self.messages[i]
+        return Frame(m.can_id, self._rng.randbytes(m.dlc), m.extended)
+
+
+def run(engine: BusEngine, restbus: Restbus, until: BitTime, *, step: BitTime | None = None) -> Iterator[FrameRecord]:
+    """Feed the restbus into the engine up to ``until`` and yield every finished frame record.
+
+    Releases do not depend on what happens on the bus, so all releases up to a step's end are queued before
+    the engine advances to it; ``step`` (default: 10 000 bit times) only bounds how many wait in memory.
+    """
+    for node in restbus.nodes:
+        if node not in engine.nodes:
+            engine.add_node(node)
+    step = step or 10_000
+    t = 0
+    while True:
+        t = min(t + step, until)
+        for r in restbus.releases(t):
+            engine.queue(r.node, r.frame, r.time, r.message, length=r.length)
+        yield from engine.advance(t)
+        if t >= until:
+            return

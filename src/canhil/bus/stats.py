@@ -1,0 +1,167 @@
+"""Bus statistics that keep flat memory however long the run: response times, load per window, frame counts.
+
+Values are counted in integer (or Fraction) *ticks* of ``tick_s`` seconds: bit times for the bus
+(``tick_s = Fraction(1, bitrate)``), nanoseconds for clock-based callers. Nothing keeps one entry per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from fractions import Fraction
+
+from canhil.bus.units import exact
+from canhil.errors import InputError
+
+Ticks = int | Fraction
+
+_EXACT_BELOW = 2048  # histogram bins are 1 tick wide below this
+_MANTISSA_BITS = 11  # above it, 1024..2047 bins per power of two: relative width < 1/1024 < 0.1 %
+
+
+def _bin(v: int) -> int:
+    shift = v.bit_length() - _MANTISSA_BITS
+    if shift <= 0:
+        return v
+    return shift << _MANTISSA_BITS | v >> shift
+
+
+def _bin_upper(index: int) -> int:
+    shift, mantissa = index >> _MANTISSA_BITS, index & (_EXACT_BELOW - 1)
+    if shift == 0:
+        return index
+    return ((mantissa + 1) << shift) - 1
+
+
+class ResponseStats:
+    """Streaming response-time statistics: exact count/min/mean/max, p99 from a fixed-memory histogram.
+
+    Histogram: 1-tick bins up to 2048 ticks, then log-linear bins whose width is below 0.1 % of their value
+    (an HDR histogram with 11 significant bits), so at most ~2048 + 1024 bins per power of two exist whatever
+    the number of samples. A percentile is reported as the upper edge of its bin, clipped to the maximum: never
+    below the true value, and above it by at most 1 tick (one bit time on the bus) or 0.1 %, whichever is
+    larger. Fractional ticks are binned by their ceiling.
+    """
+
+    def __init__(self, tick_s: Fraction | int = Fraction(1, 10**9)) -> None:
+        self.tick_s = Fraction(tick_s)
+        self.count = 0
+        self.total: Ticks = 0
+        self.min: Ticks | None = None
+        self.max: Ticks | None = None
+        self._bins: Counter[int] = Counter()
+
+    def add(self, ticks: Ticks) -> None:
+        if ticks < 0:
+            raise InputError(f"negative response time {ticks}")
+        self.count += 1
+        self.total += ticks
+        if self.min is None or ticks < self.min:
+            self.min = ticks
+        if self.max is None or ticks > self.max:
+            self.max = ticks
+        self._bins[_bin(ticks if isinstance(ticks, int) else math.ceil(ticks))] += 1
+
+    def add_seconds(self, seconds: float | Fraction) -> None:
+        """Add a value in seconds (rounded up to a whole tick; a float is read as the decimal it prints as)."""
+        self.add(math.ceil(exact(seconds, "response time") / self.tick_s))
+
+    @property
+    def histogram_bins(self) -> int:
+        """Bins in use (bounded: see the class docstring)."""
+        return len(self._bins)
+
+    @property
+    def mean(self) -> Fraction | None:
+        return None if not self.count else Fraction(self.total) / self.count
+
+    def percentile(self, p: float) -> Ticks | None:
+        """Nearest-rank percentile (0 < p <= 100): the smallest bin edge with at least p % of samples."""
+        if not self.count:
+            return None
+        rank = max(1, math.ceil(exact(p, "percentile") / 100 * self.count))
+        seen = 0
+        for index in sorted(self._bins):
+            seen += self._bins[index]
+            if seen >= rank:
+                assert self.max is not None
+                return min(_bin_upper(index), self.max)
+        return self.max
+
+    def summary(self) -> dict[str, float | int | None]:
+        """count, min_s, mean_s, p99_s, max_s (seconds as floats; None when empty)."""
+
+        def sec(v: Ticks | Fraction | None) -> float | None:
+            return None if v is None else float(v * self.tick_s)
+
+        return {
+            "count": self.count,
+            "min_s": sec(self.min),
+            "mean_s": sec(self.mean),
+            "p99_s": sec(self.percentile(99)),
+            "max_s": sec(self.max),
+        }
+
+
+class LoadMeter:
+    """Busy bits per fixed window (exact), so bus load per window and its peak.
+
+    An interval that straddles a window boundary is split at it. Frames count with their intermission, as
+    can-utils ``canbusload`` does; error frames count too. Memory: one number per window.
+    """
+
+    def __init__(self, bitrate: int, window_s: float | Fraction = 1.0) -> None:
+        window = exact(window_s, "load window")
+        if window <= 0:
+            raise InputError(f"load window must be positive, got {window_s}")
+        self.bitrate = bitrate
+        self.window_bits = window * bitrate
+        self.busy: Ticks = 0
+        self._windows: list[Ticks] = []
+
+    def add(self, start: Ticks, end: Ticks) -> None:
+        """The bus was busy from bit time ``start`` to ``end``."""
+        self.busy += end - start
+        w = self.window_bits
+        i = math.floor(start / w)
+        while True:
+            boundary = (i + 1) * w
+            part_end = end if end <= boundary else boundary
+            if i >= len(self._windows):
+                self._windows.extend([0] * (i + 1 - len(self._windows)))
+            self._windows[i] += part_end - start
+            if end <= boundary:
+                return
+            start, i = boundary, i + 1
+
+    def windows(self, until: Ticks) -> list[Fraction]:
+        """Load (0..1) of every window up to bit time ``until``; a last partial window counts its own length."""
+        n = math.ceil(until / self.window_bits) if until > 0 else 0
+        loads = []
+        for i in range(n):
+            busy = self._windows[i] if i < len(self._windows) else 0
+            length = min(self.window_bits, until - i * self.window_bits)
+            loads.append(Fraction(busy) / length)
+        return loads
+
+    def mean(self, until: Ticks) -> Fraction:
+        return Fraction(self.busy) / until if until > 0 else Fraction(0)
+
+    def peak(self, until: Ticks) -> Fraction:
+        return max(self.windows(until), default=Fraction(0))
+
+
+class FrameCounter:
+    """Frames by kind: ``data``, ``remote``, ``error``."""
+
+    KINDS = ("data", "remote", "error")
+
+    def __init__(self) -> None:
+        self.counts = dict.fromkeys(self.KINDS, 0)
+
+    def add(self, kind: str) -> None:
+        self.counts[kind] += 1
+
+    def per_second(self, duration_s: float | Fraction) -> dict[str, float]:
+        d = float(duration_s)
+        return {k: (v / d if d > 0 else 0.0) for k, v in self.counts.items()}

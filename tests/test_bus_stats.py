@@ -1,0 +1,78 @@
+"""Streaming statistics: exact moments, bounded histogram error, flat memory, load windows."""
+
+from __future__ import annotations
+
+import random
+from fractions import Fraction
+
+import pytest
+
+from canhil.bus.stats import FrameCounter, LoadMeter, ResponseStats
+from canhil.errors import InputError
+
+
+def test_exact_moments_and_exact_percentile_below_2048_ticks() -> None:
+    stats = ResponseStats(Fraction(1, 500_000))
+    values = list(range(1, 1001))
+    random.Random(1).shuffle(values)
+    for v in values:
+        stats.add(v)
+    assert (stats.count, stats.min, stats.max, stats.mean) == (1000, 1, 1000, Fraction(1001, 2))
+    assert stats.percentile(99) == 990 and stats.percentile(100) == 1000 and stats.percentile(0.1) == 1
+    summary = stats.summary()
+    assert summary["p99_s"] == 990 / 500_000 and summary["mean_s"] == 500.5 / 500_000
+
+
+def test_large_values_within_a_tenth_of_a_percent_and_never_below() -> None:
+    rng = random.Random(2)
+    values = [rng.randrange(10**6, 10**9) for _ in range(5000)]
+    stats = ResponseStats()
+    for v in values:
+        stats.add(v)
+    true_p99 = sorted(values)[int(0.99 * len(values)) - 1]
+    p99 = stats.percentile(99)
+    assert true_p99 <= p99 <= true_p99 * 1.001
+
+
+def test_memory_stays_flat() -> None:
+    stats = ResponseStats()
+    rng = random.Random(3)
+    for _ in range(100_000):
+        stats.add(rng.randrange(1, 10**9))
+    # 2048 exact bins + at most 1024 per power of two up to 2^30: independent of the number of samples.
+    assert stats.histogram_bins <= 2048 + 1024 * 20
+    before = stats.histogram_bins
+    for _ in range(100_000):
+        stats.add(rng.randrange(1, 10**9))
+    assert stats.histogram_bins <= before + 1024 * 2
+
+
+def test_fraction_ticks_and_seconds() -> None:
+    stats = ResponseStats(Fraction(1, 1000))
+    stats.add(Fraction(5, 2))
+    stats.add_seconds(0.004)
+    assert stats.min == Fraction(5, 2) and stats.max == 4 and stats.percentile(50) == 3
+    empty = ResponseStats().summary()
+    assert empty["count"] == 0 and empty["p99_s"] is None
+    with pytest.raises(InputError):
+        stats.add(-1)
+
+
+def test_load_windows_split_intervals() -> None:
+    meter = LoadMeter(1000, window_s=0.1)  # 100-bit windows
+    meter.add(0, 50)
+    meter.add(90, 130)  # 10 bits in window 0, 30 in window 1
+    meter.add(250, 260)
+    assert meter.windows(300) == [Fraction(60, 100), Fraction(30, 100), Fraction(10, 100)]
+    assert meter.windows(200) == [Fraction(6, 10), Fraction(3, 10)]
+    assert meter.windows(280)[-1] == Fraction(10, 80)  # a partial last window counts its own length
+    assert meter.mean(300) == Fraction(100, 300) and meter.peak(300) == Fraction(6, 10)
+    with pytest.raises(InputError):
+        LoadMeter(1000, window_s=0)
+
+
+def test_frame_counter() -> None:
+    counter = FrameCounter()
+    for kind in ["data", "data", "remote", "error"]:
+        counter.add(kind)
+    assert counter.per_second(2) == {"data": 1.0, "remote": 0.5, "error": 0.5}
