@@ -165,18 +165,26 @@ class _Apt:
     """apt-get/apt-cache calls that refresh the package lists once if a call fails (a fresh machine may have
     none, or stale ones naming a superseded kernel)."""
 
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    wait_for_lock = ["-o", "DPkg::Lock::Timeout=300"]  # another apt run may hold the lock for a while
+
     def __init__(self) -> None:
         self.refreshed = False
 
+    def refresh_once(self) -> bool:
+        """``apt-get update`` if root and not done yet; True if it ran now."""
+        if self.refreshed or not _is_root():
+            return False
+        self.refreshed = True
+        update = _run(["apt-get", *self.wait_for_lock, "update"], env=self.env)
+        if update.returncode != 0:
+            raise HarnessUnavailable(f"apt-get update failed: {_tail(update.stderr, 3)}")
+        return True
+
     def call(self, cmd: list[str], what: str, cwd: Path | None = None) -> str:
-        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-        res = _run(cmd, cwd=cwd, env=env)
-        if res.returncode != 0 and _is_root() and not self.refreshed:
-            self.refreshed = True
-            update = _run(["apt-get", "update"], env=env)
-            if update.returncode != 0:
-                raise HarnessUnavailable(f"apt-get update failed: {_tail(update.stderr, 3)}")
-            res = _run(cmd, cwd=cwd, env=env)
+        res = _run(cmd, cwd=cwd, env=self.env)
+        if res.returncode != 0 and self.refresh_once():
+            res = _run(cmd, cwd=cwd, env=self.env)
         if res.returncode != 0:
             raise HarnessUnavailable(f"{what} failed ({' '.join(cmd)}): {_tail(res.stderr, 3)}")
         return res.stdout
@@ -190,7 +198,8 @@ def _ensure_packages(apt: _Apt) -> None:
         raise HarnessUnavailable(
             f"missing Debian packages {' '.join(missing)}; install them as root (apt-get install -y ...)"
         )
-    apt.call(["apt-get", "install", "-y", "--no-install-recommends", *missing], "installing packages")
+    cmd = ["apt-get", *apt.wait_for_lock, "install", "-y", "--no-install-recommends", *missing]
+    apt.call(cmd, "installing packages")
 
 
 def _kernel_package(apt: _Apt) -> str:
@@ -264,10 +273,13 @@ def prepare(cache_dir: Path | None = None) -> VmImage:
         raise HarnessUnavailable(f"needs an x86_64 Linux host, not {platform.system()} {platform.machine()}")
     apt = _Apt()
     _ensure_packages(apt)
-    package = _kernel_package(apt)
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     # What goes into the initramfs is part of the key, so a change to it rebuilds the image.
     key = hashlib.sha256(f"{IMAGE_FORMAT} {INIT_SCRIPT} {MODULES}".encode()).hexdigest()[:10]
+    package = _kernel_package(apt)
+    # A new image is fetched with fresh package lists: stale ones may name a kernel the mirror has dropped.
+    if not (cache / f"{package}-{key}" / "image.txt").exists() and apt.refresh_once():
+        package = _kernel_package(apt)
     final = cache / f"{package}-{key}"
     if not (final / "image.txt").exists():
         cache.mkdir(parents=True, exist_ok=True)
