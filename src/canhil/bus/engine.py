@@ -228,11 +228,13 @@ class BusEngine:
         """The next arbitration instant before ``limit`` and its winner (popped from the ready heap)."""
         t = self._free
         arrivals = self._arrivals
-        while limit is None or t < limit:
+        while True:
             if self._bus_off and not peek:
                 self._recover_due(t)
             while arrivals and arrivals[0][2].queued <= t:
-                self._release(arrivals.popleft())
+                self._release(arrivals.popleft())  # at t = limit too: a frame queued at a bus-off node is lost
+            if limit is not None and t >= limit:
+                return None
             winner, later = self._pick(t)
             if winner is not None:
                 return t, winner
@@ -242,7 +244,6 @@ class BusEngine:
             if later is None:
                 return None
             t = later
-        return None
 
     def _release(self, entry: _Entry) -> None:
         """A queued frame reaches its node's transmit queue (or is lost if the node is bus-off)."""

@@ -8,10 +8,15 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from dataclasses import dataclass
 from fractions import Fraction
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.units import exact
 from canhil.errors import InputError
+
+if TYPE_CHECKING:
+    from canhil.bus.engine import ErrorFrame, FrameRecord
 
 Ticks = int | Fraction
 
@@ -165,3 +170,63 @@ class FrameCounter:
     def per_second(self, duration_s: float | Fraction) -> dict[str, float]:
         d = float(duration_s)
         return {k: (v / d if d > 0 else 0.0) for k, v in self.counts.items()}
+
+
+@dataclass(slots=True)
+class _MessageStats:
+    key: int  # arbitration key: messages are listed in priority order
+    response: ResponseStats
+    lost: int = 0
+
+
+class BusMonitor:
+    """Per-message response times and losses, bus load and frame rates of one emulated bus.
+
+    Feed it every finished :class:`~canhil.bus.engine.FrameRecord` and every error frame; memory grows with
+    the number of distinct messages and load windows, never with the number of frames.
+    """
+
+    def __init__(self, bitrate: int, window_s: float | Fraction = 1.0) -> None:
+        self.bitrate = bitrate
+        self.load = LoadMeter(bitrate, window_s)
+        self.counter = FrameCounter()
+        self.messages: dict[str, _MessageStats] = {}
+
+    def frame(self, rec: FrameRecord, name: str | None = None) -> None:
+        """A delivered or lost frame; ``name`` defaults to the record's tag (or its candump ID)."""
+        if name is None:
+            name = rec.tag if isinstance(rec.tag, str) else rec.frame.candump().split("#")[0]
+        stats = self.messages.get(name)
+        if stats is None:
+            stats = self.messages[name] = _MessageStats(
+                rec.frame.arbitration_key, ResponseStats(Fraction(1, self.bitrate))
+            )
+        if rec.lost:
+            stats.lost += 1
+            return
+        stats.response.add(rec.end - rec.queued)
+        self.load.add(rec.start, rec.end)
+        self.counter.add("remote" if rec.frame.remote else "data")
+
+    def error(self, err: ErrorFrame) -> None:
+        self.load.add(err.start, err.end)
+        self.counter.add("error")
+
+    def summary(self, until: Ticks) -> dict[str, Any]:
+        """Field names as ``canhil bus simulate --json`` prints them; ``until`` is the run's end in bit times."""
+        duration_s = Fraction(until) / self.bitrate
+        messages = [
+            {"name": name, **s.response.summary(), "lost": s.lost}
+            for name, s in sorted(self.messages.items(), key=lambda item: item[1].key)
+        ]
+        return {
+            "duration_s": float(duration_s),
+            "messages": messages,
+            "bus_load": {
+                "window_s": float(self.load.window_bits / self.bitrate),
+                "mean": float(self.load.mean(until)),
+                "peak": float(self.load.peak(until)),
+            },
+            "frames_per_s": self.counter.per_second(duration_s),
+            "error_frames": self.counter.counts["error"],
+        }

@@ -1,0 +1,251 @@
+"""``canhil bus``: frame lengths on the wire, response-time analysis of a DBC, restbus simulation."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from canhil.cli._common import format_table, print_json
+
+COMMAND = "bus"
+HELP = "CAN bus timing: frame bits, worst-case response times, emulated restbus traffic"
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
+    return value
+
+
+def _float_at_least(low: float, *, strict: bool) -> Any:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not math.isfinite(value) or not (value > low if strict else value >= low):
+            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low:g}: {text!r}")
+        return value
+
+    return parse
+
+
+_POSITIVE = _float_at_least(0, strict=True)
+_NON_NEGATIVE = _float_at_least(0, strict=False)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="bus_command", metavar="ACTION", required=True, parser_class=type(parser))
+
+    p = sub.add_parser("frame", help="exact, worst-case and unstuffed bits of frames (candump syntax)")
+    p.add_argument("frames", nargs="+", metavar="ID#DATA", help="e.g. 044#2A366C2BBA, 1F334455#11, 123#R4")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+    p = sub.add_parser("analyze", help="worst-case response times of a DBC's periodic messages")
+    _add_bus_arguments(p)
+    p.add_argument("--check", action="store_true", help="exit with status 1 if any deadline can be missed")
+
+    p = sub.add_parser("simulate", help="emulate a DBC's periodic traffic and measure response times")
+    _add_bus_arguments(p)
+    p.add_argument("--duration", type=_POSITIVE, required=True, metavar="S")
+    p.add_argument("--phasing", choices=("synchronous", "random"), default="synchronous")
+    p.add_argument("--seed", type=int, default=0, help="for random phasing, payloads and bit errors")
+    p.add_argument(
+        "--payload",
+        choices=("random", "zeros", "worst"),
+        default="random",
+        help="frame content; 'worst' charges the worst-case stuffed length (default: random)",
+    )
+    p.add_argument("--bit-error-rate", type=_NON_NEGATIVE, default=0.0, metavar="P")
+    p.add_argument("--load-window", type=_POSITIVE, default=1.0, metavar="S", help="load window (default 1 s)")
+    p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
+
+
+def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dbc", type=Path, metavar="DBC")
+    p.add_argument("--bitrate", type=_positive_int, required=True, metavar="N", help="bit/s")
+    p.add_argument("--jitter-us", type=_NON_NEGATIVE, default=0.0, metavar="J", help="queuing jitter (µs)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    return {"frame": _frame, "analyze": _analyze, "simulate": _simulate}[args.bus_command](args)
+
+
+def _frame(args: argparse.Namespace) -> int:
+    from canhil.bus.frame import Frame, exact_bits, unstuffed_bits, worst_bits
+
+    frames = [Frame.parse(text) for text in args.frames]
+    rows = [
+        {
+            "frame": f.candump(),
+            "exact_bits": exact_bits(f),
+            "worst_bits": worst_bits(f),
+            "unstuffed_bits": unstuffed_bits(f),
+        }
+        for f in frames
+    ]
+    if args.json:
+        print_json({"frames": rows})
+    else:
+        print(format_table(rows, ["frame", "exact_bits", "worst_bits", "unstuffed_bits"]))
+    return 0
+
+
+def _load(path: Path) -> Any:
+    from canhil.codec.dbc import load_database
+
+    return load_database(path)
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from canhil.bus.rta import analyze, aperiodic_messages, specs_from_database
+
+    db = _load(args.dbc)
+    report = analyze(specs_from_database(db, jitter_s=args.jitter_us * 1e-6), args.bitrate)
+    rows = [
+        {
+            "name": r.name,
+            "frame_id": r.frame_id,
+            "extended": r.extended,
+            "dlc": r.dlc,
+            "cycle_ms": float(r.cycle_ms),
+            "worst_bits": r.worst_bits,
+            "wcrt_s": None if r.wcrt_s is None else float(r.wcrt_s),
+            "deadline_s": float(r.deadline_s),
+            "blocking_s": float(r.blocking_s),
+            "busy_period_s": None if r.busy_period_s is None else float(r.busy_period_s),
+            "instances": r.instances,
+            "schedulable": r.schedulable,
+        }
+        for r in report.results
+    ]
+    skipped = aperiodic_messages(db)
+    if args.json:
+        print_json(
+            {
+                "bitrate": args.bitrate,
+                "utilization": float(report.utilization),
+                "bounded": report.bounded,
+                "schedulable": report.schedulable,
+                "messages": rows,
+                "not_periodic": skipped,
+            }
+        )
+    else:
+        table = [
+            dict(
+                r,
+                frame_id=f"0x{r['frame_id']:X}",
+                wcrt_s="unbounded" if r["wcrt_s"] is None else r["wcrt_s"],
+                schedulable="yes" if r["schedulable"] else "NO",
+            )
+            for r in rows
+        ]
+        print(
+            format_table(
+                table,
+                [
+                    "name",
+                    "frame_id",
+                    "extended",
+                    "dlc",
+                    "cycle_ms",
+                    "worst_bits",
+                    "wcrt_s",
+                    "deadline_s",
+                    "schedulable",
+                ],
+            )
+        )
+        print(
+            f"utilization {float(report.utilization):.4f} at {args.bitrate} bit/s; "
+            f"schedulable: {'yes' if report.schedulable else 'NO'}"
+        )
+        if not report.bounded:
+            print("utilization >= 1: the bus is overloaded and response times are unbounded")
+        if skipped:
+            print(f"not analysed (no cycle time): {', '.join(skipped)}")
+    return 1 if args.check and not report.schedulable else 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from canhil.bus.engine import BusEngine, ErrorFrame
+    from canhil.bus.faults import FaultModel
+    from canhil.bus.restbus import Restbus, run
+    from canhil.bus.stats import BusMonitor
+
+    db = _load(args.dbc)
+    restbus = Restbus.from_database(
+        db, args.bitrate, phasing=args.phasing, seed=args.seed, jitter_s=args.jitter_us * 1e-6, payload=args.payload
+    )
+    errors: deque[ErrorFrame] = deque()
+    faults = FaultModel(args.bit_error_rate, seed=args.seed) if args.bit_error_rate else None
+    engine = BusEngine(args.bitrate, faults=faults, on_error=errors.append)
+    until = engine.bits_at(args.duration)
+    monitor = BusMonitor(args.bitrate, args.load_window)
+    trace = _open_trace(args.trace)
+    try:
+        for rec in run(engine, restbus, until):
+            _flush_errors(errors, rec.end, monitor, trace, engine)
+            monitor.frame(rec)
+            if trace is not None and not rec.lost:
+                trace.write(float(engine.to_seconds(rec.end)), rec.frame)
+        _flush_errors(errors, until, monitor, trace, engine)
+    finally:
+        if trace is not None:
+            trace.close()
+    summary = {
+        "bitrate": args.bitrate,
+        "phasing": args.phasing,
+        "seed": args.seed,
+        "payload": args.payload,
+        "bit_error_rate": args.bit_error_rate,
+        **monitor.summary(until),
+    }
+    summary["nodes"] = [{"name": n, **_state(engine, n)} for n in engine.nodes]
+    if args.json:
+        print_json(summary)
+    else:
+        print(format_table(summary["messages"], ["name", "count", "min_s", "mean_s", "p99_s", "max_s", "lost"]))
+        load, fps = summary["bus_load"], summary["frames_per_s"]
+        print(
+            f"bus load mean {100 * load['mean']:.2f} %, peak {100 * load['peak']:.2f} % "
+            f"({load['window_s']:g} s windows); frames/s: data {fps['data']:.1f}, remote {fps['remote']:.1f}, "
+            f"error {fps['error']:.1f}"
+        )
+        states = [
+            f"{n['name']} {n['state']} (TEC {n['tec']})" for n in summary["nodes"] if n["state"] != "error-active"
+        ]
+        if states:
+            print("nodes not error-active: " + ", ".join(states))
+    return 0
+
+
+def _state(engine: Any, node: str) -> dict[str, Any]:
+    s = engine.node_state(node)
+    return {"tec": s.tec, "rec": s.rec, "state": s.state}
+
+
+def _open_trace(path: Path | None) -> Any:
+    if path is None:
+        return None
+    from canhil.trace.candump import CandumpWriter
+
+    return CandumpWriter(path, channel="can0")
+
+
+def _flush_errors(errors: deque, until: Any, monitor: Any, trace: Any, engine: Any) -> None:
+    """Error frames that ended by ``until``, in time order, before the frame that ends at ``until``."""
+    while errors and errors[0].end <= until:
+        err = errors.popleft()
+        monitor.error(err)
+        if trace is not None:
+            trace.write_error(float(engine.to_seconds(err.end)))

@@ -1,0 +1,149 @@
+"""``canhil bus frame|analyze|simulate``: JSON fields, tables, traces and one-line errors."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import can
+import pytest
+
+from canhil.cli import main
+
+DBC = Path(__file__).parents[1] / "dbc" / "canhil.dbc"
+OVERLOADED = """VERSION ""
+NS_ :
+BS_:
+BU_: A
+BO_ 1 Flood: 8 A
+ SG_ x : 0|8@1+ (1,0) [0|255] "" A
+BO_ 2 Flood2: 8 A
+ SG_ y : 0|8@1+ (1,0) [0|255] "" A
+BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;
+BA_ "GenMsgCycleTime" BO_ 1 1;
+BA_ "GenMsgCycleTime" BO_ 2 1;
+"""
+
+
+def cli(capsys, *argv: str) -> tuple[int, str, str]:
+    try:
+        rc = main(list(argv))
+    except SystemExit as exc:  # argparse errors
+        rc = exc.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def cli_json(capsys, *argv: str) -> dict:
+    rc, out, err = cli(capsys, *argv, "--json")
+    assert rc == 0, err
+    return json.loads(out)
+
+
+def assert_one_line_error(rc: int, err: str, *needles: str) -> None:
+    assert rc != 0 and err.count("\n") == 1 and "Traceback" not in err
+    for needle in needles:
+        assert needle in err
+
+
+def test_frame_vectors(capsys) -> None:
+    rows = cli_json(capsys, "bus", "frame", "044#2A366C2BBA", "555#CCCCCCCCCCCCCCCC", "123#R7")["frames"]
+    assert [(r["exact_bits"], r["worst_bits"], r["unstuffed_bits"]) for r in rows[:2]] == [
+        (90, 105, 87),
+        (112, 135, 111),
+    ]
+    assert rows[2]["frame"] == "123#R7" and rows[2]["unstuffed_bits"] == 47
+    rc, out, _ = cli(capsys, "bus", "frame", "044#2A366C2BBA")
+    assert rc == 0 and out.split("\n")[0].split() == ["frame", "exact_bits", "worst_bits", "unstuffed_bits"]
+    assert out.split("\n")[1].split() == ["044#2A366C2BBA", "90", "105", "87"]
+
+
+def test_frame_bad_syntax(capsys) -> None:
+    rc, _, err = cli(capsys, "bus", "frame", "044#2A366C2BBA", "44#2A")
+    assert_one_line_error(rc, err, "'44#2A'")
+
+
+def test_analyze_fields(capsys) -> None:
+    report = cli_json(capsys, "bus", "analyze", str(DBC), "--bitrate", "500000", "--jitter-us", "100")
+    assert 0 < report["utilization"] < 1 and report["schedulable"]
+    first = report["messages"][0]
+    for key in ["name", "frame_id", "extended", "dlc", "cycle_ms", "worst_bits", "wcrt_s", "schedulable"]:
+        assert key in first
+    ext = next(m for m in report["messages"] if m["extended"])
+    assert ext["frame_id"] < 0x20000000 and ext["worst_bits"] == 80 + 10 * ext["dlc"]
+    assert min(m["wcrt_s"] for m in report["messages"]) >= 100e-6  # own jitter is part of the response
+    rc, out, _ = cli(capsys, "bus", "analyze", str(DBC), "--bitrate", "500000")
+    assert rc == 0 and "utilization" in out and "wcrt_s" in out.split("\n")[0]
+
+
+def test_analyze_overload_is_an_explicit_flag(capsys, tmp_path: Path) -> None:
+    dbc = tmp_path / "flood.dbc"
+    dbc.write_text(OVERLOADED)
+    report = cli_json(capsys, "bus", "analyze", str(dbc), "--bitrate", "125000")
+    assert not report["bounded"] and not report["schedulable"] and report["utilization"] > 1
+    assert all(m["wcrt_s"] is None and m["schedulable"] is False for m in report["messages"])
+    rc, out, _ = cli(capsys, "bus", "analyze", str(dbc), "--bitrate", "125000", "--check")
+    assert rc == 1 and "unbounded" in out
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["analyze", "{dbc}", "--bitrate", "0"], "--bitrate"),
+        (["analyze", "{dbc}", "--bitrate", "-500000"], "--bitrate"),
+        (["analyze", "{bad}", "--bitrate", "500000"], "bad.dbc:1"),
+        (["analyze", "{missing}", "--bitrate", "500000"], "missing.dbc"),
+        (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "0"], "--duration"),
+        (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "1", "--bit-error-rate", "2"], "bit error rate"),
+        (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "1", "--phasing", "late"], "--phasing"),
+        (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "1", "--trace", "{nodir}"], "cannot write"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_input_is_one_line(capsys, tmp_path: Path, argv: list[str], needle: str) -> None:
+    bad = tmp_path / "bad.dbc"
+    bad.write_text("BO_ this is not a DBC\n")
+    paths = {
+        "dbc": str(DBC),
+        "bad": str(bad),
+        "missing": str(tmp_path / "missing.dbc"),
+        "nodir": str(tmp_path / "no" / "such" / "t.log"),
+    }
+    rc, _, err = cli(capsys, "bus", *[a.format(**paths) for a in argv])
+    assert_one_line_error(rc, err, needle)
+
+
+def test_simulate_stays_within_the_analysis_and_writes_a_candump_trace(capsys, tmp_path: Path) -> None:
+    trace = tmp_path / "wire.log"
+    args = ["--bitrate", "125000", "--duration", "5", "--phasing", "random", "--seed", "4"]
+    sim = cli_json(capsys, "bus", "simulate", str(DBC), *args, "--trace", str(trace))
+    bound = {
+        m["name"]: m["wcrt_s"] for m in cli_json(capsys, "bus", "analyze", str(DBC), "--bitrate", "125000")["messages"]
+    }
+    assert {m["name"] for m in sim["messages"]} == set(bound)
+    for m in sim["messages"]:
+        assert m["count"] > 0 and m["lost"] == 0 and m["min_s"] <= m["mean_s"] <= m["p99_s"] <= m["max_s"]
+        assert m["max_s"] <= bound[m["name"]] + 1e-12, m["name"]
+    assert 0.5 < sim["bus_load"]["mean"] < 0.82 and sim["frames_per_s"]["error"] == 0
+    lines = trace.read_text().splitlines()
+    assert len(lines) == sum(m["count"] for m in sim["messages"])
+    pattern = re.compile(r"\((\d+\.\d{6})\) can0 ([0-9A-F]{3}|[0-9A-F]{8})#([0-9A-F]{2})*")
+    stamps = [float(pattern.fullmatch(line).group(1)) for line in lines]
+    assert stamps == sorted(stamps) and stamps[-1] <= 5.0
+    with can.CanutilsLogReader(trace) as reader:
+        assert sum(1 for _ in reader) == len(lines)
+
+
+def test_simulate_with_bit_errors_logs_error_frames_and_responds_later(capsys, tmp_path: Path) -> None:
+    trace = tmp_path / "wire.log"
+    args = ["--bitrate", "125000", "--duration", "3", "--seed", "1"]
+    clean = cli_json(capsys, "bus", "simulate", str(DBC), *args)
+    noisy = cli_json(capsys, "bus", "simulate", str(DBC), *args, "--bit-error-rate", "1e-4", "--trace", str(trace))
+    assert noisy["error_frames"] > 0 and noisy["frames_per_s"]["error"] > 0
+    assert noisy["bus_load"]["mean"] > clean["bus_load"]["mean"]
+    assert sum(m["mean_s"] for m in noisy["messages"]) > sum(m["mean_s"] for m in clean["messages"])
+    errors = [line for line in trace.read_text().splitlines() if " can0 2000" in line]
+    assert len(errors) == noisy["error_frames"] and all(len(line.split("#")[1]) == 16 for line in errors)
+    rc, out, _ = cli(capsys, "bus", "simulate", str(DBC), *args, "--bit-error-rate", "1e-4")
+    assert rc == 0 and "bus load" in out and out.split("\n")[0].split()[:2] == ["name", "count"]
