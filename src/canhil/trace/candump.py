@@ -1,9 +1,16 @@
-"""candump ``-L`` log files: ``(1436509052.249713) can0 044#2A366C2BBA``, one frame per line."""
+"""candump ``-L`` log files: ``(1436509052.249713) can0 044#2A366C2BBA``, one frame per line.
+
+The reader is written here rather than taken from python-can: python-can 4.6's ``CanutilsLogReader`` stops at
+the first bad line with a bare ValueError (no line number), rejects ``.`` separators, ``_<dlc>`` suffixes and
+FD flag nibbles A-F, and accepts odd-length hex silently. A review must count a bad line, say which and why,
+and go on. cantools' log parser is tolerant but uses a regex per line and drops the reason.
+"""
 
 from __future__ import annotations
 
+import math
 import os
-from typing import Any
+from typing import Any, NamedTuple
 
 from canhil.errors import FileAccessError, InputError
 
@@ -109,3 +116,167 @@ class CandumpWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# -- reading ----------------------------------------------------------------------------------------------------
+CAN_SFF_MASK = 0x7FF
+CAN_EFF_MASK = 0x1FFFFFFF
+FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
+_HEX_DIGITS = frozenset("0123456789abcdefABCDEF")
+
+
+class LogFrame(NamedTuple):
+    """One frame of a log. ``can_id`` is without flag bits; ``dlc`` is set only when it is not ``len(data)``
+    (remote frames, raw DLC 9..15); ``fd_flags`` is None for classical CAN, else the FD flags nibble."""
+
+    line: int
+    timestamp: float
+    channel: str
+    can_id: int
+    extended: bool
+    data: bytes
+    remote: bool = False
+    error: bool = False
+    fd_flags: int | None = None
+    dlc: int | None = None
+    direction: str | None = None
+
+
+_new = tuple.__new__  # builds a LogFrame 4x faster than its keyword-checking constructor (hot path)
+
+
+class BadLine(ValueError):
+    """A log line that is not a frame; the message is the reason."""
+
+
+def parse_line(text: str, number: int = 0) -> LogFrame:
+    """Parse one candump ``-L`` line (every variant candump writes); :class:`BadLine` says why not.
+
+    The plain data frame (no flags, separators or suffixes) takes a short path; everything else, and every
+    line that fails, goes through :func:`_parse_checked`, which also finds the reason.
+    """
+    try:
+        stamp, channel, frame = text.split()
+        ident_text, _, body = frame.partition("#")
+        n = len(ident_text)
+        if stamp[0] == "(" and stamp[-1] == ")" and (n == 3 or n == 8) and _HEX_DIGITS.issuperset(ident_text):
+            ident = int(ident_text, 16)
+            data = bytes.fromhex(body)  # fails on R, #, '.', '_': those take the checked path
+            timestamp = float(stamp[1:-1])
+            if len(data) <= 8 and ident <= (CAN_SFF_MASK if n == 3 else CAN_EFF_MASK) \
+                    and timestamp - timestamp == 0.0:  # false for inf and nan
+                return _new(LogFrame, (number, timestamp, channel, ident, n == 8, data,
+                                       False, False, None, None, None))
+    except ValueError:
+        pass
+    return _parse_checked(text, number)
+
+
+def _parse_checked(text: str, number: int) -> LogFrame:
+    parts = text.split()
+    if len(parts) == 4:
+        direction = parts[3]
+        if direction not in ("R", "T"):
+            raise BadLine(f"unexpected text {direction[:20]!r} after the frame")
+    elif len(parts) == 3:
+        direction = None
+    else:
+        raise BadLine("expected '(timestamp) channel frame'")
+    stamp, channel, frame = parts[0], parts[1], parts[2]
+    if stamp[0] != "(" or stamp[-1] != ")":
+        raise BadLine(f"timestamp {stamp[:30]!r} is not '(seconds)'")
+    try:
+        timestamp = float(stamp[1:-1])
+    except ValueError:
+        raise BadLine(f"timestamp {stamp[:30]!r} is not a number") from None
+    if not math.isfinite(timestamp):
+        raise BadLine(f"timestamp {stamp[:30]!r} is not finite")
+    sep = frame.find("#")
+    if sep < 0:
+        raise BadLine(f"frame {frame[:30]!r} has no '#'")
+    ident_text, body = frame[:sep], frame[sep + 1 :]
+    if not _HEX_DIGITS.issuperset(ident_text):
+        raise BadLine(f"identifier {ident_text[:12]!r} is not hexadecimal")
+    ident = int(ident_text, 16)
+    error = False
+    if len(ident_text) == 3:
+        extended = False
+        if ident > CAN_SFF_MASK:
+            raise BadLine(f"3-digit identifier {ident_text} exceeds 7FF")
+    elif len(ident_text) == 8:
+        extended = True
+        if ident & CAN_ERR_FLAG:
+            error, extended = True, False
+            ident &= CAN_EFF_MASK
+        elif ident > CAN_EFF_MASK:
+            raise BadLine(f"identifier {ident_text} carries unknown flag bits")
+    else:
+        raise BadLine(f"identifier {ident_text[:12]!r} must have 3 or 8 hex digits")
+    head = body[:1]
+    if head == "#":
+        return _fd(number, timestamp, channel, ident, extended, body, direction)
+    if head == "R" or head == "r":
+        return _new(LogFrame, (number, timestamp, channel, ident, extended, b"", True, False, None,
+                               _remote_dlc(body[1:]), direction))
+    dlc = None
+    if "_" in body:
+        body, raw = body.split("_", 1)
+        if len(raw) != 1 or raw not in "9ABCDEFabcdef":
+            raise BadLine(f"DLC suffix _{raw[:4]} is not _9.._F")
+        dlc = int(raw, 16)
+    if "." in body:
+        body = body.replace(".", "")
+    try:
+        data = bytes.fromhex(body)
+    except ValueError:
+        reason = "an odd number of hex digits" if len(body) % 2 else "non-hex characters"
+        raise BadLine(f"data has {reason}") from None
+    if len(data) > 8:
+        raise BadLine(f"{len(data)} data bytes in a classical CAN frame (at most 8)")
+    if dlc is not None and len(data) != 8:
+        raise BadLine("a DLC suffix needs 8 data bytes")
+    if error and len(data) != 8:
+        raise BadLine("an error frame carries 8 data bytes")
+    return _new(LogFrame, (number, timestamp, channel, ident, extended, data, False, error, None, dlc, direction))
+
+
+def _remote_dlc(text: str) -> int | None:
+    """``R``, ``R7``, and the raw DLC form ``R8_9``."""
+    if not text:
+        return 0
+    if "_" in text:
+        text = text.split("_", 1)[1]
+    if len(text) != 1 or text not in "0123456789ABCDEFabcdef":
+        raise BadLine(f"remote frame DLC {text[:4]!r} is not one hex digit")
+    return int(text, 16)
+
+
+def _fd(number: int, timestamp: float, channel: str, ident: int, extended: bool, body: str,
+        direction: str | None) -> LogFrame:
+    flags_text, hex_text = body[1:2], body[2:]
+    if not flags_text or flags_text not in "0123456789ABCDEFabcdef":
+        raise BadLine("CAN FD frame lacks its flags nibble")
+    try:
+        data = bytes.fromhex(hex_text.replace(".", ""))
+    except ValueError:
+        raise BadLine("CAN FD data is not an even number of hex digits") from None
+    if len(data) not in FD_LENGTHS:
+        raise BadLine(f"{len(data)} data bytes is not a CAN FD length")
+    return LogFrame(number, timestamp, channel, ident, extended, data, False, False, int(flags_text, 16), None,
+                    direction)
+
+
+def candump_line(frame: LogFrame) -> str:
+    """The candump ``-L`` line of a frame (as candump prints it, uppercase, no separators)."""
+    if frame.error:
+        body = f"{CAN_ERR_FLAG | frame.can_id:08X}#{frame.data.hex().upper()}"
+    else:
+        ident = f"{frame.can_id:08X}" if frame.extended else f"{frame.can_id:03X}"
+        if frame.remote:
+            body = f"{ident}#R" + (f"{frame.dlc:X}" if frame.dlc else "")
+        elif frame.fd_flags is not None:
+            body = f"{ident}##{frame.fd_flags:X}{frame.data.hex().upper()}"
+        else:
+            body = f"{ident}#{frame.data.hex().upper()}" + (f"_{frame.dlc:X}" if frame.dlc else "")
+    tail = f" {frame.direction}" if frame.direction else ""
+    return f"({frame.timestamp:.6f}) {frame.channel} {body}{tail}"

@@ -1,0 +1,175 @@
+"""Reading a log of any format as a stream of :class:`LogFrame`, counting what could not be read.
+
+candump text (``.log``, ``.txt``, anything not listed below, or ``-`` for stdin) goes through canhil's own
+tolerant reader; ``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.db`` and ``.mf4`` go through python-can's readers,
+chosen by suffix as python-can does.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from canhil.errors import FileAccessError, InputError
+from canhil.trace.candump import CAN_EFF_MASK, BadLine, LogFrame, candump_line, parse_line
+
+PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".trc", ".db", ".mf4")
+MAX_EXAMPLES = 50  # bad lines kept with their text; all are counted
+_SNIPPET = 60
+_QUOTED = re.compile(r"'[^']*'")  # reasons are counted without the quoted text that varies per line
+
+
+@dataclass
+class ReadReport:
+    """What reading a log found besides frames: bad lines (counted, the first few kept), truncation."""
+
+    path: str
+    lines: int = 0
+    frames: int = 0
+    bad: int = 0
+    reasons: Counter[str] = field(default_factory=Counter)
+    examples: list[tuple[int, str, str]] = field(default_factory=list)  # (line, reason, text)
+    truncated: bool = False
+    truncated_detail: str = ""
+
+    def add_bad(self, line: int, reason: str, text: str) -> None:
+        self.bad += 1
+        self.reasons[_QUOTED.sub("…", reason)] += 1
+        if len(self.examples) < MAX_EXAMPLES:
+            shown = "".join(ch if ch.isprintable() else "?" for ch in text.rstrip("\r\n"))[:_SNIPPET]
+            self.examples.append((line, reason, shown))
+
+    @property
+    def ok(self) -> bool:
+        return self.bad == 0 and not self.truncated and self.frames > 0
+
+    def problems(self) -> list[str]:
+        """One line per problem, each naming the file and line."""
+        out = [f"{self.path}:{line}: bad line ({reason}): {text!r}" for line, reason, text in self.examples]
+        if self.bad > len(self.examples):
+            out.append(f"{self.path}: ... and {self.bad - len(self.examples)} more bad lines")
+        if self.truncated:
+            out.append(f"{self.path}: truncated: {self.truncated_detail}")
+        if self.lines == 0:
+            out.append(f"{self.path}: empty log")
+        elif self.frames == 0:
+            out.append(f"{self.path}: no frames in {self.lines} lines (not a candump -L log?)")
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "lines": self.lines, "frames": self.frames, "bad_lines": self.bad, "truncated": self.truncated,
+            "bad_line_reasons": dict(self.reasons),
+            "bad_line_examples": [{"line": n, "reason": r, "text": t} for n, r, t in self.examples],
+        }
+
+
+class LogReader:
+    """Iterate the frames of a log once; :attr:`report` is complete when the iteration ends."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = os.fspath(path)
+        self.report = ReadReport(self.path)
+        if self.path != "-":
+            p = Path(self.path)
+            if not p.exists():
+                raise FileAccessError(f"log {self.path} does not exist")
+            if p.is_dir():
+                raise FileAccessError(f"log {self.path} is a directory")
+
+    def __iter__(self) -> Iterator[LogFrame]:
+        for _, frame in self.lines():
+            yield frame
+
+    def lines(self) -> Iterator[tuple[str, LogFrame]]:
+        """(line as read, frame) pairs; for python-can formats the line is the frame in candump form."""
+        if Path(self.path).suffix.lower() in PYTHON_CAN_SUFFIXES:
+            return self._python_can()
+        return self._candump()
+
+    def _candump(self) -> Iterator[tuple[str, LogFrame]]:
+        report = self.report
+        try:
+            stream = sys.stdin if self.path == "-" else open(self.path, encoding="ascii", errors="replace")  # noqa: SIM115
+        except OSError as exc:
+            raise FileAccessError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
+        number = 0
+        frames = 0
+        last = ""
+        try:
+            for last in stream:
+                number += 1
+                try:
+                    frame = parse_line(last, number)
+                except BadLine as exc:
+                    if last.strip():
+                        report.add_bad(number, str(exc), last)
+                    continue
+                frames += 1
+                yield last, frame
+        except OSError as exc:
+            raise FileAccessError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
+        finally:
+            report.lines, report.frames = number, frames
+            if number and not last.endswith("\n"):
+                report.truncated = True
+                report.truncated_detail = f"line {number} has no end of line (the writer may have been stopped)"
+            if stream is not sys.stdin:
+                stream.close()
+
+    def _python_can(self) -> Iterator[tuple[str, LogFrame]]:
+        import can
+
+        report = self.report
+        number = 0
+        try:
+            reader = can.LogReader(self.path)
+        except Exception as exc:  # noqa: BLE001 - python-can raises anything from a bad file header
+            raise InputError(f"{self.path}: python-can cannot open this log: {_one_line(exc)}") from None
+        try:
+            with reader:
+                for msg in reader:
+                    number += 1
+                    frame = _from_message(number, msg)
+                    yield candump_line(frame), frame
+        except Exception as exc:  # noqa: BLE001 - a corrupt file stops python-can's reader mid-way
+            report.truncated = True
+            report.truncated_detail = f"python-can stopped after message {number}: {_one_line(exc)}"
+        finally:
+            report.lines = report.frames = number
+            if not report.truncated:
+                self._check_complete(reader)
+
+    def _check_complete(self, reader: Any) -> None:
+        """python-can ends quietly at a cut: compare with the size a BLF header declares, or the last byte."""
+        size = os.path.getsize(self.path)
+        declared = getattr(reader, "file_size", None)
+        if isinstance(declared, int) and declared > size:
+            self.report.truncated = True
+            self.report.truncated_detail = f"the file has {size} bytes, its header declares {declared}"
+        elif declared is None and size:
+            with open(self.path, "rb") as f:
+                f.seek(-1, os.SEEK_END)
+                if f.read(1) not in (b"\n", b"\r"):
+                    self.report.truncated = True
+                    self.report.truncated_detail = "the last line has no end of line"
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return text[:120]
+
+
+def _from_message(number: int, msg: Any) -> LogFrame:
+    data = bytes(msg.data)
+    fd_flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0) if msg.is_fd else None
+    dlc = msg.dlc if msg.is_remote_frame or msg.dlc != len(data) else None
+    return LogFrame(number, float(msg.timestamp), str(msg.channel or ""), msg.arbitration_id & CAN_EFF_MASK,
+                    bool(msg.is_extended_id) and not msg.is_error_frame, b"" if msg.is_remote_frame else data,
+                    bool(msg.is_remote_frame), bool(msg.is_error_frame), fd_flags, dlc, None)
