@@ -94,13 +94,10 @@ class PiForceLoop:
         if fyf_actual is None:  # no measurement yet: feed-forward and the integral held
             return _clip(ff + self.p2 * self.integral, self.delta_max)
         error = fyf_demand - fyf_actual
-        integral = self.integral + error * dt
-        delta = ff + self.p1 * error + self.p2 * integral
-        if self.delta_max is not None and abs(delta) > self.delta_max and error * delta > 0:
-            integral = self.integral  # at the limit: do not integrate further into it
-            delta = ff + self.p1 * error + self.p2 * integral
-        self.integral = integral
-        return _clip(delta, self.delta_max)
+        held = ff + self.p1 * error + self.p2 * self.integral
+        if self.delta_max is None or abs(held) < self.delta_max or error * held < 0:
+            self.integral += error * dt  # not integrated while at the limit and pushing into it
+        return _clip(ff + self.p1 * error + self.p2 * self.integral, self.delta_max)
 
 
 class TyreInversion:

@@ -222,11 +222,9 @@ class PiLaw:
             raise InputError(f"vy must be a finite number, got {vy!r}")
         error = r - r_ref
         base = self.k_vy * vy + self.k_r * error
-        integral = self.integral + error * dt
-        u = base + self.k_int * integral
-        if self.clamp and abs(u) > self.u_max and self.k_int * error * u > 0:
-            integral = self.integral  # conditional integration: do not wind further into saturation
-            u = base + self.k_int * integral
-        self.integral = integral
+        held = base + self.k_int * self.integral
+        if not self.clamp or abs(held) < self.u_max or self.k_int * error * held < 0:
+            self.integral += error * dt  # conditional integration: held while saturated and winding further
+        u = base + self.k_int * self.integral
         demand = min(self.u_max, max(-self.u_max, u))
         return LawStep(fyf_demand=demand, fyf_unclamped=u, saturated=demand != u)

@@ -60,9 +60,9 @@ def uncontrollable_modes(A: np.ndarray, B: np.ndarray, *, tol: float = 1e-9) -> 
     A = np.atleast_2d(np.asarray(A, dtype=float))
     B = np.atleast_2d(np.asarray(B, dtype=float))
     n = A.shape[0]
-    bad = []
+    bad: list[complex] = []
     for s in np.linalg.eigvals(A):
-        if s.real < -tol:
+        if s.real < -tol or any(abs(s - b) <= tol * max(1.0, abs(s)) for b in bad):
             continue
         sv = np.linalg.svd(np.hstack([s * np.eye(n) - A, B]), compute_uv=False)
         if np.sum(sv > tol * max(1.0, sv[0])) < n:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -70,6 +71,7 @@ class HinfDesign:
     output_feedback: bool
     X: np.ndarray  # P⁻¹ of the final certificate
     certificate: dict[str, Any]
+    point: LmiPoint  # the final certificate's variables (on the plant scaled by u_max)
     sdp_count: int
     seconds: float
     kappa_search: list[dict[str, Any]] = field(default_factory=list)
@@ -143,7 +145,9 @@ class _Sdp:
             self.g.value = g
         for solver in SOLVERS:
             try:
-                self.problem.solve(solver=solver)
+                with warnings.catch_warnings():  # "may be inaccurate": the certificate check decides
+                    warnings.simplefilter("ignore", UserWarning)
+                    self.problem.solve(solver=solver)
             except cp.error.SolverError:
                 continue
             if self.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
@@ -176,8 +180,13 @@ class _Sdp:
         return LmiResult(point, K, H, kappa, math.sqrt(point.g), margin, solver, cert)
 
 
-def _search_kappa(sdp: _Sdp, bracket: tuple[float, float], log: list[dict[str, Any]]) -> LmiResult | None:
-    """Minimise γ over log κ: a coarse grid, then a bounded scalar search around the best grid point."""
+def _search_kappa(sdp: _Sdp, bracket: tuple[float, float], points: int,
+                  log: list[dict[str, Any]]) -> LmiResult | None:
+    """Minimise γ over log κ: a grid of ``points``, then a bounded scalar search around the best grid point.
+
+    The grid must be fine: near the largest feasible τ̄ only a narrow band of κ is feasible (at τ̄ = 0.11 s
+    about κ ∈ [0.05, 0.09]), and an infeasible κ gives the scalar search nothing to follow.
+    """
     from scipy.optimize import minimize_scalar
 
     best: LmiResult | None = None
@@ -194,7 +203,7 @@ def _search_kappa(sdp: _Sdp, bracket: tuple[float, float], log: list[dict[str, A
         return res.gamma
 
     lo, hi = math.log10(bracket[0]), math.log10(bracket[1])
-    grid = np.linspace(lo, hi, 7)
+    grid = np.linspace(lo, hi, points)
     values = [gamma_at(x) for x in grid]
     i = int(np.argmin(values))
     if values[i] >= 1e6:
@@ -224,7 +233,7 @@ def design_hinf(plant: DesignPlant, *, tau_max: float, u_max: float, rho: float 
     start = time.perf_counter()
     ps = plant.scaled(u_max)
     log: list[dict[str, Any]] = []
-    sf = _search_kappa(_Sdp(ps, tau_max, rho), KAPPA_RANGE, log)
+    sf = _search_kappa(_Sdp(ps, tau_max, rho), KAPPA_RANGE, 13, log)
     if sf is None:
         raise DesignError(f"no certified design exists at tau_max = {tau_max:g} s (rho = {rho:g}): the LMIs "
                           f"are infeasible for every kappa in [{KAPPA_RANGE[0]:g}, {KAPPA_RANGE[1]:g}]; "
@@ -235,7 +244,7 @@ def design_hinf(plant: DesignPlant, *, tau_max: float, u_max: float, rho: float 
         U, R = _two_step_basis(ps.C, sf.X)
         structure = {"R": R, "U": U}
         bracket = (max(sf.kappa / 4, KAPPA_RANGE[0]), min(sf.kappa * 4, KAPPA_RANGE[1]))
-        best = _search_kappa(_Sdp(ps, tau_max, rho, **structure), bracket, log)
+        best = _search_kappa(_Sdp(ps, tau_max, rho, **structure), bracket, 5, log)
         if best is None:
             raise DesignError(f"the state-feedback step is feasible at tau_max = {tau_max:g} s (gamma = "
                               f"{sf.gamma:.4g}) but the output-feedback step is not")
@@ -247,5 +256,6 @@ def design_hinf(plant: DesignPlant, *, tau_max: float, u_max: float, rho: float 
         K=final.K * u_max, K_scaled=final.K, gamma=final.gamma, gamma_min=best.gamma,
         gamma_state_feedback=sf.gamma, kappa=final.kappa, rho=rho, tau_max=tau_max, u_max=u_max,
         solver=final.solver, output_feedback=output_feedback, X=final.X, certificate=final.certificate,
+        point=final.point,
         sdp_count=len(log) + 1, seconds=time.perf_counter() - start, kappa_search=log,
     )
