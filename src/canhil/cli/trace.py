@@ -1,0 +1,244 @@
+"""``canhil trace decode|review|plot``: read a CAN log back with the DBC.
+
+Exit status: 0 when all is well; 1 when the log had problems (bad lines, truncation, nothing known to the
+DBC) — everything readable is still processed and reported, the problems go to stderr one per line; 3 when
+``review --controller`` gives a verdict and it fails (this takes precedence over 1); 2 for usage errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from canhil.errors import InputError
+
+COMMAND = "trace"
+HELP = "decode, review and plot CAN logs (candump -L, .asc, .blf) with the DBC"
+DESCRIPTION = __doc__
+
+EXIT_LOG_PROBLEMS = 1
+EXIT_VERDICT_FAILED = 3
+_BATCH = 4096
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="trace_command", metavar="ACTION", parser_class=type(parser), required=True)
+
+    p = sub.add_parser("decode", help="one line per frame with decoded signals (like cantools decode -s)")
+    _common(p)
+    p.add_argument("--json-lines", action="store_true", help="one JSON object per frame instead of text")
+    p.set_defaults(_action=_decode)
+
+    p = sub.add_parser("review", help="timing, E2E, loop delay, saturation and bus load of a log",
+                       description="Review a log. Exit 3 if --controller is given and the verdict fails.")
+    _common(p)
+    p.add_argument("--controller", metavar="FILE.json", help="controller file: verdict against its tau_max/u_max")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
+    p.add_argument("--bitrate", type=_positive_int, metavar="N",
+                   help="bus bit rate in bit/s; needed for the bus load (not computed without it)")
+    p.add_argument("--window", type=_positive_float, default=1.0, metavar="S",
+                   help="bus load window in seconds (default 1.0, as canbusload)")
+    p.set_defaults(_action=_review)
+
+    p = sub.add_parser("plot", help="plot signals against time to a PNG")
+    _common(p)
+    p.add_argument("signals", nargs="+", metavar="SIGNAL", help="Signal or Msg.Signal")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.png")
+    p.set_defaults(_action=_plot)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", metavar="LOG", help="candump -L log ('-' for stdin), or .asc/.blf/... via python-can")
+    p.add_argument("--dbc", metavar="DBC", help="DBC file (default: the packaged canhil.dbc)")
+    p.add_argument("--channel", metavar="NAME", help="only frames of this channel")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    return args._action(args)
+
+
+# -- shared ---------------------------------------------------------------------------------------------------
+def _open(args: argparse.Namespace) -> tuple[Any, Any, str]:
+    from canhil.codec.dbc import default_dbc_path, load_database
+    from canhil.trace.reader import LogReader
+
+    dbc = args.dbc if args.dbc is not None else str(default_dbc_path())
+    db = load_database(dbc)
+    return LogReader(args.log), db, dbc
+
+
+def _filtered(frames: Any, channel: str | None) -> Any:
+    return frames if channel is None else (f for f in frames if f.channel == channel)
+
+
+def _report_problems(reader: Any, known: int | None = None, frames: int = 0, dbc: str = "") -> int:
+    """Print the log's problems (and, given the counts, a DBC that matches none of its frames) to stderr;
+    return the exit status they call for."""
+    problems = reader.report.problems()
+    if frames and known == 0:
+        problems.append(f"{reader.path}: none of its {frames} frames is a message of {dbc} (wrong DBC?)")
+    for line in problems:
+        print(f"canhil trace: {line}", file=sys.stderr)
+    return EXIT_LOG_PROBLEMS if problems else 0
+
+
+# -- decode ---------------------------------------------------------------------------------------------------
+def _decode(args: argparse.Namespace) -> int:
+    from canhil.trace.decode import Decoder, json_lines, text_lines
+
+    reader, db, dbc = _open(args)
+    decoder = Decoder(db)
+    if args.json_lines:
+        out = json_lines(decoder, _filtered(reader, args.channel))
+    else:
+        pairs = reader.lines()
+        if args.channel is not None:
+            pairs = ((line, f) for line, f in pairs if f.channel == args.channel)
+        out = text_lines(decoder, pairs)
+    write = sys.stdout.write
+    batch: list[str] = []
+    for line in out:
+        batch.append(line)
+        if len(batch) >= _BATCH:
+            write("".join(batch))
+            batch.clear()
+    write("".join(batch))
+    sys.stdout.flush()
+    counts = decoder.counts
+    frames = counts.decoded + counts.unknown + sum(counts.errors.values()) + sum(counts.other.values())
+    print(f"canhil trace: {reader.path}: {frames} frames: {counts.summary()}", file=sys.stderr)
+    known = frames - counts.unknown - counts.other.get("error", 0)
+    return _report_problems(reader, known, frames, dbc)
+
+
+# -- review ---------------------------------------------------------------------------------------------------
+def _review(args: argparse.Namespace) -> int:
+    from canhil.cli._common import print_json
+    from canhil.trace.review import Limits, Reviewer
+
+    limits = _limits(args.controller) if args.controller else Limits()
+    reader, db, dbc = _open(args)
+    reviewer = Reviewer(db, bitrate=args.bitrate, window_s=args.window, channel=args.channel, limits=limits,
+                        dbc_path=dbc)
+    reviewer.add_all(reader)
+    result = reviewer.result()
+    result = {"log": reader.path, "dbc": dbc, "input": reader.report.to_dict(), **result}
+    if args.json:
+        print_json(result)
+    else:
+        print(format_review(result))
+    if args.plot:
+        from canhil.trace.plot import plot_review
+
+        plot_review(result, args.plot, f"canhil trace review: {reader.path}")
+    status = _report_problems(reader, result["known_frames"], result["frames"], dbc)
+    verdict = result.get("verdict")
+    if verdict is not None and not verdict["passed"]:
+        return EXIT_VERDICT_FAILED
+    return status
+
+
+def _limits(path: str) -> Any:
+    """tau_max and u_max from a controller file (validated by the control package's loader)."""
+    from canhil.control.law import load_controller
+    from canhil.trace.review import Limits
+
+    cf = load_controller(path)
+    return Limits(tau_max_s=float(cf.tau_max), u_max=float(cf.u_max))
+
+
+def _ms(x: float | None) -> str:
+    return "" if x is None else f"{x * 1000:.3f}"
+
+
+def format_review(r: dict[str, Any]) -> str:
+    from canhil.cli._common import format_table
+
+    out = [f"log {r['log']}  ({r['frames']} frames, {r['duration_s'] or 0:.3f} s, time base {r['time_base']}; "
+           f"{r['unknown_frames']} unknown, {r['error_frames']} error frames, {r['input']['bad_lines']} bad lines)"]
+    rows = []
+    for m in r["messages"]:
+        e2e = m["e2e"]
+        rows.append({
+            "message": m["name"], "id": f"0x{m['frame_id']:X}", "count": m["count"], "cycle_ms": m["cycle_ms"],
+            "period_ms": _ms(m["period_mean_s"]), "jitter_ms": _ms(m["period_jitter_s"]),
+            "max_ms": _ms(m["period_max_s"]), "gaps": m["gaps"],
+            "crc": e2e.get("WRONG_CRC", 0), "length": e2e.get("WRONG_LENGTH", 0),
+            "counter": e2e.get("REPEATED", 0) + e2e.get("WRONG_SEQUENCE", 0),
+            "lost": e2e.get("OK_SOME_LOST", 0), "timeout": e2e.get("NO_NEW_DATA", 0),
+        })
+    out += ["", "messages (jitter = standard deviation of the period; counter = repeated + out of sequence)",
+            format_table(rows, list(rows[0]) if rows else ["message"])]
+    d = r.get("loop_delay_s")
+    if d is not None:
+        out += ["", f"loop delay (sample to command end of frame): {d['count']} matched, {d['unmatched']} unmatched"]
+        if d["count"]:
+            out.append(f"  min {_ms(d['min'])} ms  median {_ms(d['median'])} ms  p99 {_ms(d['p99'])} ms  "
+                       f"max {_ms(d['max'])} ms")
+            h = d["histogram"]
+            top = max(h["counts"]) or 1
+            for lo, hi, n in zip(h["edges"], h["edges"][1:], h["counts"]):
+                out.append(f"  {lo * 1000:8.3f} .. {hi * 1000:8.3f} ms {n:7d} {'#' * round(40 * n / top)}")
+    s = r.get("saturation")
+    if s is not None and s["commands"]:
+        out += ["", f"saturation: {s['fraction'] * 100:.2f} % of {s['commands']} commands at |FyfDemand| = u_max "
+                    f"{s['u_max']:g} N ({s['u_max_source']}); {s['episode_count']} episodes; "
+                    f"max |FyfDemand| {s['max_abs_fyf_demand']:g} N"]
+        out += [f"  {e['start']:.6f} .. {e['end']:.6f} s" for e in s["episodes"][:20]]
+    c = r.get("ctrl_status")
+    if c is not None and c["counts"]:
+        counts = ", ".join(f"{k} {v}" for k, v in c["counts"].items())
+        out += ["", f"CtrlStatus: {counts}; {c['episode_count']} episodes other than ACTIVE"]
+        out += [f"  {e['status']:<10} {e['start']:.6f} .. {e['end']:.6f} s ({e['commands']} commands)"
+                for e in c["episodes"][:20]]
+    b = r.get("bus_load")
+    if b is not None and b["peak"] is not None:
+        out += ["", f"bus load at {b['bitrate']} bit/s in {b['window_s']:g} s windows: mean {b['mean'] * 100:.2f} %,"
+                    f" peak {b['peak'] * 100:.2f} % (window at {b['peak_window_start_s']:.3f} s)"]
+    v = r.get("verdict")
+    if v is not None:
+        word = "PASS" if v["passed"] else "FAIL"
+        out += ["", f"verdict: {word} (max delay {_ms(v['max_delay_s'])} ms vs tau_max {_ms(v['tau_max_s'])} ms; "
+                    f"max |FyfDemand| {v['max_abs_fyf_demand']} N vs u_max {v['u_max']} N)"]
+        out += [f"  {reason}" for reason in v["reasons"]]
+    out += [f"note: {n}" for n in r["notes"]]
+    return "\n".join(out)
+
+
+# -- plot -----------------------------------------------------------------------------------------------------
+def _plot(args: argparse.Namespace) -> int:
+    from canhil.trace.plot import collect, plot_series, resolve_signals
+
+    reader, db, _ = _open(args)
+    series = resolve_signals(db, args.signals)
+    t0 = collect(series, _filtered(reader, args.channel))
+    if not any(s.t for s in series):
+        _report_problems(reader)
+        raise InputError(f"{reader.path}: no frame carries {', '.join(s.label for s in series)}")
+    plot_series(series, t0, args.output, f"canhil trace plot: {reader.path}")
+    for s in series:
+        print(f"{s.label}: {len(s.t)} samples")
+    print(f"wrote {args.output}")
+    return _report_problems(reader)

@@ -1,0 +1,410 @@
+"""Trace review: what a log says about timing, integrity and the control loop.
+
+One pass over the log keeps per-message running statistics (count, period, gaps, E2E failures), the bus load
+per window, and compact arrays of the control frames; the loop delay, saturation and controller-state episodes
+are computed from those arrays at the end. Memory grows only with the control frames (~300 per second of log).
+
+Loop delay. The vehicle ECU samples at instants t_s (whole milliseconds on its clock) and sends VDM_Sensors
+with ``SampleTime`` = t_s in ms modulo the wrap (256 ms); the controller echoes it in
+``LCC_Command.EchoSampleTime``. The delay of a command is its frame's timestamp (end of frame) minus the t_s
+of the latest sensor frame, at or before the command, with that ``SampleTime``. t_s is the start of the latest
+millisecond at or before the sensor frame's timestamp whose value modulo the wrap is ``SampleTime``
+(unambiguous while delays stay below the wrap).
+When the log's timestamps are absolute (epoch) times, the log clock and the ECU clock differ by an unknown
+offset; it is estimated as the smallest observed (sensor frame time − its sample time) modulo the wrap, minus
+the frame's own transmission time when the bit rate is known (exact when any sensor frame found the bus idle).
+"""
+
+from __future__ import annotations
+
+import math
+from array import array
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from canhil.bus.frame import Frame, exact_bits
+from canhil.codec.e2e import E2EStatus
+from canhil.codec.messages import Contract, MessageCodec, build_codecs
+from canhil.errors import InputError, ParseError
+from canhil.trace.candump import LogFrame
+
+EPOCH_THRESHOLD_S = 1e8  # timestamps above this (1973) are wall-clock epoch times, not an ECU's own clock
+GAP_FACTOR = 1.5
+TIMEOUT_CYCLES = 3
+ERROR_FRAME_BITS = 17  # 6-bit flag + 8-bit delimiter + 3-bit intermission: a lower bound (see BusLoad)
+MAX_EPISODES = 200
+HISTOGRAM_BINS = 20
+NS = 1_000_000_000
+
+
+@dataclass
+class MessageStats:
+    """Running statistics of one message (constant memory)."""
+
+    name: str
+    frame_id: int
+    extended: bool
+    cycle_s: float | None
+    count: int = 0
+    _last: float | None = None
+    _sum: float = 0.0
+    _sum_sq: float = 0.0
+    min_period: float = math.inf
+    max_period: float = 0.0
+    gaps: int = 0
+    gap_episodes: list[tuple[float, float]] = field(default_factory=list)
+    e2e: Counter[str] = field(default_factory=Counter)
+
+    def add(self, t: float) -> None:
+        self.count += 1
+        if self._last is not None:
+            period = t - self._last
+            self._sum += period
+            self._sum_sq += period * period
+            self.min_period = min(self.min_period, period)
+            self.max_period = max(self.max_period, period)
+            if self.cycle_s and period > GAP_FACTOR * self.cycle_s:
+                self.gaps += 1
+                if len(self.gap_episodes) < MAX_EPISODES:
+                    self.gap_episodes.append((self._last, t))
+        self._last = t
+
+    def to_dict(self) -> dict[str, Any]:
+        n = self.count - 1
+        mean = self._sum / n if n > 0 else None
+        std = math.sqrt(max(self._sum_sq / n - mean * mean, 0.0)) if mean is not None else None
+        return {
+            "name": self.name, "frame_id": self.frame_id, "extended": self.extended,
+            "cycle_ms": None if self.cycle_s is None else round(self.cycle_s * 1000, 6), "count": self.count,
+            "period_mean_s": mean, "period_jitter_s": std,
+            "period_min_s": self.min_period if n > 0 else None, "period_max_s": self.max_period if n > 0 else None,
+            "gaps": self.gaps if self.cycle_s else None,
+            "gap_episodes": [{"start": a, "end": b} for a, b in self.gap_episodes],
+            "e2e": dict(self.e2e),
+        }
+
+
+class BusLoad:
+    """Bits on the wire per time window, from each frame's exact length ending at its timestamp.
+
+    Error frames count :data:`ERROR_FRAME_BITS` (the log does not show how much of the destroyed frame was
+    sent before the error flag, so error-heavy windows are underestimated); CAN FD frames are not counted.
+    """
+
+    def __init__(self, bitrate: int, window_s: float) -> None:
+        if bitrate <= 0:
+            raise InputError(f"--bitrate must be positive, got {bitrate}")
+        if not window_s > 0:
+            raise InputError(f"--window must be positive, got {window_s}")
+        self.bitrate = bitrate
+        self.window_s = window_s
+        self.bits: dict[int, float] = {}
+        self.fd_frames = 0
+
+    def add(self, end_s: float, bits: int) -> None:
+        start_s = end_s - bits / self.bitrate
+        w = self.window_s
+        k, k_end = math.floor(start_s / w), math.floor(end_s / w)
+        if k == k_end:
+            self.bits[k] = self.bits.get(k, 0.0) + bits
+            return
+        for i in range(k, k_end + 1):  # a frame spanning window edges is shared by time on the wire
+            lo, hi = max(start_s, i * w), min(end_s, (i + 1) * w)
+            self.bits[i] = self.bits.get(i, 0.0) + (hi - lo) * self.bitrate
+
+    def to_dict(self) -> dict[str, Any]:
+        capacity = self.bitrate * self.window_s
+        if not self.bits:
+            return {"bitrate": self.bitrate, "window_s": self.window_s, "mean": None, "peak": None,
+                    "peak_window_start_s": None, "windows": [], "fd_frames_not_counted": self.fd_frames}
+        first, last = min(self.bits), max(self.bits)
+        loads = [(k * self.window_s, self.bits.get(k, 0.0) / capacity) for k in range(first, last + 1)]
+        peak_start, peak = max(loads, key=lambda x: x[1])
+        return {
+            "bitrate": self.bitrate, "window_s": self.window_s,
+            "mean": sum(x for _, x in loads) / len(loads), "peak": peak, "peak_window_start_s": peak_start,
+            "windows": [{"start_s": s, "load": x} for s, x in loads], "fd_frames_not_counted": self.fd_frames,
+        }
+
+
+@dataclass
+class ControlFrames:
+    """The usable control frames, as compact arrays (time order as in the log)."""
+
+    sensor_t: array = field(default_factory=lambda: array("d"))
+    sensor_st: array = field(default_factory=lambda: array("l"))
+    sensor_tx_s: array = field(default_factory=lambda: array("d"))  # own transmission time, 0 if unknown
+    cmd_t: array = field(default_factory=lambda: array("d"))
+    cmd_echo: array = field(default_factory=lambda: array("l"))
+    cmd_fyf: array = field(default_factory=lambda: array("d"))
+    cmd_status: array = field(default_factory=lambda: array("l"))
+
+
+@dataclass
+class Limits:
+    """What the controller was designed for (from its file); None where unknown."""
+
+    tau_max_s: float | None = None
+    u_max: float | None = None
+
+
+class Reviewer:
+    """Feed frames with :meth:`add`, then :meth:`result`."""
+
+    def __init__(self, db: Any, *, bitrate: int | None = None, window_s: float = 1.0,
+                 channel: str | None = None, limits: Limits | None = None, dbc_path: object = None) -> None:
+        self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
+        self.stats = {key: MessageStats(c.name, c.frame_id, c.extended,
+                                        c.cycle_time_ms / 1000 if c.cycle_time_ms else None)
+                      for key, c in self.codecs.items()}
+        self.receivers = {key: c.receiver(timeout_ns=TIMEOUT_CYCLES * c.cycle_time_ms * 1_000_000)
+                          for key, c in self.codecs.items() if c.data_id is not None and c.cycle_time_ms}
+        self._last_usable: dict[tuple[int, bool], float] = {}
+        self.load = BusLoad(bitrate, window_s) if bitrate is not None else None
+        self.bitrate = bitrate
+        self.channel = channel
+        self.limits = limits or Limits()
+        self.channels: Counter[str] = Counter()
+        self.frames = 0
+        self.known = 0
+        self.unknown = 0
+        self.error_frames = 0
+        self.first_t: float | None = None
+        self.last_t: float | None = None
+        self.control = ControlFrames()
+        try:
+            self.contract: Contract | None = Contract.from_database(db, path=dbc_path)
+            self.contract_problem = ""
+        except ParseError as exc:
+            self.contract, self.contract_problem = None, str(exc)
+        none = (-1, False)  # matches no frame
+        self._sensor_key = _key(self.contract.sensors) if self.contract else none
+        self._command_key = _key(self.contract.command) if self.contract else none
+
+    def add_all(self, frames: Iterable[LogFrame]) -> None:
+        for frame in frames:
+            self.add(frame)
+
+    def add(self, frame: LogFrame) -> None:
+        if self.channel is not None and frame.channel != self.channel:
+            return
+        self.channels[frame.channel] += 1
+        self.frames += 1
+        t = frame.timestamp
+        if self.first_t is None:
+            self.first_t = t
+        self.last_t = t
+        if self.load is not None:
+            self._add_load(frame)
+        if frame.error:
+            self.error_frames += 1
+            return
+        key = (frame.can_id, frame.extended)
+        codec = self.codecs.get(key)
+        if codec is None:
+            self.unknown += 1
+            return
+        self.known += 1
+        if frame.remote:
+            return
+        stats = self.stats[key]
+        stats.add(t)
+        problem = codec.verify(frame.data)
+        receiver = self.receivers.get(key)
+        if problem is not None:
+            stats.e2e[problem.name] += 1
+            if receiver is not None:
+                receiver.check(frame.data, round(t * NS))  # keeps the receiver's view of the stream
+            return
+        if receiver is not None:
+            status = receiver.check(frame.data, round(t * NS))
+            if status not in (E2EStatus.OK, E2EStatus.INITIAL):
+                stats.e2e[status.name] += 1
+            if status is E2EStatus.REPEATED:
+                return  # not new data: a second delay for the same sample would be counted otherwise
+            last = self._last_usable.get(key)
+            if last is not None and t - last > receiver.timeout_ns / NS:
+                stats.e2e[E2EStatus.NO_NEW_DATA.name] += 1
+            self._last_usable[key] = t
+        # intact frames, even out of sequence, are true measurements of timing and of what was commanded
+        if key == self._sensor_key:
+            self._add_sensor(codec, frame)
+        elif key == self._command_key:
+            self._add_command(codec, frame)
+
+    def _add_load(self, frame: LogFrame) -> None:
+        assert self.load is not None
+        if frame.error:
+            bits = ERROR_FRAME_BITS
+        elif frame.fd_flags is not None or len(frame.data) > 8:
+            self.load.fd_frames += 1
+            return
+        else:
+            bits = exact_bits(Frame(frame.can_id, frame.data, frame.extended, frame.remote, frame.dlc))
+        self.load.add(frame.timestamp, bits)
+
+    def _add_sensor(self, codec: MessageCodec, frame: LogFrame) -> None:
+        c = self.control
+        c.sensor_t.append(frame.timestamp)
+        c.sensor_st.append(int(codec.decode(frame.data, check=False)["SampleTime"]))
+        tx = exact_bits(Frame(frame.can_id, frame.data, frame.extended)) / self.bitrate if self.bitrate else 0.0
+        c.sensor_tx_s.append(tx)
+
+    def _add_command(self, codec: MessageCodec, frame: LogFrame) -> None:
+        c = self.control
+        values = codec.decode(frame.data, check=False)
+        c.cmd_t.append(frame.timestamp)
+        c.cmd_echo.append(int(values["EchoSampleTime"]))
+        c.cmd_fyf.append(float(values["FyfDemand"]))
+        c.cmd_status.append(int(values["CtrlStatus"]))
+
+    # -- results ----------------------------------------------------------------------------------------------
+    def result(self) -> dict[str, Any]:
+        epoch = self.first_t is not None and self.first_t > EPOCH_THRESHOLD_S
+        out: dict[str, Any] = {
+            "frames": self.frames, "known_frames": self.known, "unknown_frames": self.unknown,
+            "error_frames": self.error_frames, "channels": dict(self.channels),
+            "start_s": self.first_t, "end_s": self.last_t,
+            "duration_s": None if self.first_t is None else self.last_t - self.first_t,
+            "time_base": "epoch" if epoch else "ecu",
+            "messages": [s.to_dict() for s in self.stats.values() if s.count],
+            "bus_load": self.load.to_dict() if self.load is not None else None,
+            "notes": [],
+        }
+        if self.load is None:
+            out["notes"].append("bus load not computed: give --bitrate")
+        if len(self.channels) > 1 and self.channel is None:
+            out["notes"].append(f"several channels in one review ({', '.join(self.channels)}): use --channel")
+        if self.contract is None:
+            out["notes"].append(f"no loop review: {self.contract_problem}")
+            out["loop_delay_s"] = out["saturation"] = out["ctrl_status"] = None
+            out["verdict"] = None
+            return out
+        wrap_s = self.contract.sample_time_wrap_ms / 1000
+        offset = _clock_offset(self.control, wrap_s) if epoch else 0.0
+        out["clock_offset_s"] = offset
+        out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset)
+        out["saturation"] = self._saturation()
+        out["ctrl_status"] = self._ctrl_status()
+        out["verdict"] = _verdict(out, self.limits) if self.limits.tau_max_s is not None else None
+        return out
+
+    def _saturation(self) -> dict[str, Any]:
+        c = self.control
+        if not c.cmd_fyf:
+            return {"commands": 0, "u_max": self.limits.u_max, "u_max_source": None, "resolution": None,
+                    "fraction": None,
+                    "max_abs_fyf_demand": None, "episodes": [], "episode_count": 0}
+        max_abs = max(abs(x) for x in c.cmd_fyf)
+        if self.limits.u_max is not None:
+            u_max, source = self.limits.u_max, "controller file"
+        else:
+            u_max, source = max_abs, "largest |FyfDemand| in the log"
+        assert self.contract is not None
+        resolution = self.contract.command.by_name["FyfDemand"].scale
+        tol = resolution / 2 + 1e-9
+        at_limit = [abs(x) >= u_max - tol for x in c.cmd_fyf]
+        episodes = _runs(c.cmd_t, at_limit)
+        return {"commands": len(c.cmd_fyf), "u_max": u_max, "u_max_source": source, "resolution": resolution,
+                "fraction": sum(at_limit) / len(at_limit), "max_abs_fyf_demand": max_abs,
+                "episodes": [{"start": a, "end": b} for a, b in episodes[:MAX_EPISODES]],
+                "episode_count": len(episodes)}
+
+    def _ctrl_status(self) -> dict[str, Any]:
+        assert self.contract is not None
+        names = {v: k for k, v in self.contract.ctrl_status.items()}
+        c = self.control
+        counts = Counter(names.get(s, str(s)) for s in c.cmd_status)
+        episodes = []
+        i = 0
+        n = len(c.cmd_status)
+        while i < n:
+            j = i
+            while j + 1 < n and c.cmd_status[j + 1] == c.cmd_status[i]:
+                j += 1
+            label = names.get(c.cmd_status[i], str(c.cmd_status[i]))
+            if label != "ACTIVE":
+                episodes.append({"status": label, "start": c.cmd_t[i], "end": c.cmd_t[j], "commands": j - i + 1})
+            i = j + 1
+        return {"counts": dict(counts), "episodes": episodes[:MAX_EPISODES], "episode_count": len(episodes)}
+
+
+def _key(codec: MessageCodec) -> tuple[int, bool]:
+    return codec.frame_id, codec.extended
+
+
+def _runs(times: array, flags: list[bool]) -> list[tuple[float, float]]:
+    """(first, last) time of each run of consecutive True flags."""
+    runs, start = [], None
+    for t, flag in zip(times, flags):
+        if flag and start is None:
+            start = t
+        if flag:
+            end = t
+        elif start is not None:
+            runs.append((start, end))
+            start = None
+    if start is not None:
+        runs.append((start, end))
+    return runs
+
+
+def _sample_instant(t: float, sample_ms: int, wrap_ms: int, offset: float) -> float:
+    """Start of the latest millisecond at or before ``t`` (log time) whose ECU ms value mod wrap is sample_ms."""
+    m = math.floor((t - offset) * 1000 + 1e-6)
+    return offset + (m - (m - sample_ms) % wrap_ms) / 1000
+
+
+def _clock_offset(c: ControlFrames, wrap_s: float) -> float:
+    """Log clock minus ECU clock, modulo the wrap: see the module docstring."""
+    if not c.sensor_t:
+        return 0.0
+    r = sorted(((t - st / 1000) % wrap_s, tx) for t, st, tx in zip(c.sensor_t, c.sensor_st, c.sensor_tx_s))
+    # the residues cluster (delays << wrap); start the cluster after the largest circular gap between them
+    gaps = [(r[(i + 1) % len(r)][0] - r[i][0]) % wrap_s for i in range(len(r))]
+    start = r[(max(range(len(r)), key=gaps.__getitem__) + 1) % len(r)][0]
+    return start + min(((x - start) % wrap_s) - tx for x, tx in r)
+
+
+def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, Any]:
+    wrap_ms = round(wrap_s * 1000)
+    latest: dict[int, float] = {}
+    delays = []
+    unmatched = 0
+    i, n = 0, len(c.sensor_t)
+    for t_cmd, echo in zip(c.cmd_t, c.cmd_echo):
+        while i < n and c.sensor_t[i] <= t_cmd:
+            latest[c.sensor_st[i]] = _sample_instant(c.sensor_t[i], c.sensor_st[i], wrap_ms, offset)
+            i += 1
+        t_s = latest.get(echo)
+        if t_s is None or not 0 <= t_cmd - t_s < wrap_s:
+            unmatched += 1
+        else:
+            delays.append(t_cmd - t_s)
+    out: dict[str, Any] = {"count": len(delays), "unmatched": unmatched}
+    if not delays:
+        return out | {"min": None, "median": None, "p99": None, "max": None, "histogram": None}
+    import numpy as np
+
+    d = np.asarray(delays)
+    counts, edges = np.histogram(d, bins=HISTOGRAM_BINS)
+    return out | {"min": float(d.min()), "median": float(np.median(d)), "p99": float(np.percentile(d, 99)),
+                  "max": float(d.max()), "histogram": {"edges": edges.tolist(), "counts": counts.tolist()}}
+
+
+def _verdict(out: dict[str, Any], limits: Limits) -> dict[str, Any]:
+    reasons = []
+    delay = out["loop_delay_s"]
+    sat = out["saturation"]
+    assert limits.tau_max_s is not None
+    if not delay["count"]:
+        reasons.append("no loop delay could be measured (no matched sensor/command pairs)")
+    elif delay["max"] > limits.tau_max_s:
+        reasons.append(f"max loop delay {delay['max'] * 1000:.3f} ms exceeds tau_max {limits.tau_max_s * 1000:g} ms")
+    max_fyf = sat["max_abs_fyf_demand"]
+    if limits.u_max is not None and max_fyf is not None and max_fyf > limits.u_max + sat["resolution"] / 2:
+        reasons.append(f"|FyfDemand| reached {max_fyf:g} N, above u_max {limits.u_max:g} N")
+    return {"passed": not reasons, "tau_max_s": limits.tau_max_s, "max_delay_s": delay["max"],
+            "u_max": limits.u_max, "max_abs_fyf_demand": max_fyf, "reasons": reasons}

@@ -1,0 +1,113 @@
+"""canhil trace decode / plot: same text as cantools decode, JSON lines, clear errors, plots to files."""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from canhil.bus.frame import Frame
+from canhil.cli import main
+from canhil.codec import build_codecs, load_database
+from canhil.trace.candump import CandumpWriter
+from test_trace_review import run_cli  # the same in-process CLI runner
+
+DBC = Path(__file__).resolve().parents[1] / "dbc" / "canhil.dbc"
+
+
+def mixed_log(path: Path, n: int = 600, seed: int = 5) -> None:
+    """Frames of every message of the DBC with random in-range values, written by canhil's writer."""
+    codecs = list(build_codecs(load_database(DBC)).values())
+    rnd = random.Random(seed)
+    with CandumpWriter(path) as w:
+        for i in range(n):
+            c = codecs[i % len(codecs)]
+            values = {s.name: rnd.randint(*s.raw_bounds()) * s.scale + s.offset for s in c.signals}
+            w.write(1_600_000_000 + i * 0.0005, Frame(c.frame_id, c.encode(values), extended=c.extended))
+
+
+def test_text_is_identical_to_cantools_decode(tmp_path, capsys):
+    log = tmp_path / "mixed.log"
+    mixed_log(log)
+    code, out, err = run_cli(["trace", "decode", str(log), "--dbc", str(DBC)], capsys)
+    assert code == 0 and "600 frames: 600 decoded" in err
+    with log.open() as stdin:
+        ref = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)], stdin=stdin,
+                             capture_output=True, text=True, timeout=120, check=True).stdout
+    assert out.splitlines() == ref.splitlines()
+
+
+def test_json_lines(tmp_path, capsys):
+    log = tmp_path / "mixed.log"
+    mixed_log(log, n=60)
+    code, out, _ = run_cli(["trace", "decode", str(log), "--dbc", str(DBC), "--json-lines"], capsys)
+    records = [json.loads(line) for line in out.splitlines()]
+    assert code == 0 and len(records) == 60
+    sensors = next(r for r in records if r["message"] == "VDM_Sensors")
+    assert set(sensors) == {"line", "timestamp", "channel", "id", "extended", "kind", "data", "message", "signals",
+                            "error"}
+    assert sensors["id"] == 0x1A0 and sensors["kind"] == "data" and sensors["error"] is None
+    assert set(sensors["signals"]) >= {"YawRate", "SampleTime", "AliveCounter", "Crc"}
+    assert any(r["extended"] and r["message"] == "BCM_Climate" for r in records)
+
+
+def test_corrupt_frames_unknown_ids_and_garbage_are_shown_and_counted(tmp_path, capsys):
+    log = tmp_path / "t.log"
+    log.write_text("(1.000000) can0 1A1#00112233445566\n"       # 7 bytes: wrong length
+                   "(1.010000) can0 1A1#0011223344556677\n"     # bad CRC
+                   "(1.020000) can0 123#R\n"
+                   "(1.030000) can0 7AB#11\n"
+                   "not a frame at all\n"
+                   "(1.040000) can0 20000088#0000000000000000\n")
+    code, out, err = run_cli(["trace", "decode", str(log), "--dbc", str(DBC)], capsys)
+    lines = out.splitlines()
+    assert code == 1 and len(lines) == 5
+    assert lines[0].endswith(":: LCC_Command: length 7, expected 8")
+    assert ":: LCC_Command(Crc: 0," in lines[1] and "!! CRC 0x00, expected 0x" in lines[1]
+    assert lines[2].endswith(":: Unknown frame id 291 (0x123)")
+    assert lines[3].endswith(":: Unknown frame id 1963 (0x7ab)")
+    assert lines[4].endswith(":: error frame (classes 0x88)")
+    assert f"{log}:5: bad line (expected '(timestamp) channel frame')" in err
+    assert "1 LCC_Command WRONG_CRC" in err and "1 LCC_Command WRONG_LENGTH" in err
+
+
+def test_decode_errors_are_one_line(tmp_path, capsys):
+    code, _, err = run_cli(["trace", "decode", str(tmp_path / "nope.log"), "--dbc", str(DBC)], capsys)
+    assert code == 1 and err.strip().count("\n") == 0 and "does not exist" in err
+    broken = tmp_path / "broken.dbc"
+    broken.write_text("BO_ oops\n")
+    log = tmp_path / "t.log"
+    log.write_text("(1.0) can0 100#00\n")
+    code, _, err = run_cli(["trace", "decode", str(log), "--dbc", str(broken)], capsys)
+    assert code == 1 and f"{broken}:1:" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as info:
+        main(["trace", "decode"])
+    assert info.value.code == 2
+
+
+def test_plot_signals_to_png(tmp_path, capsys):
+    log = tmp_path / "mixed.log"
+    mixed_log(log, n=400)
+    png = tmp_path / "p.png"
+    code, out, _ = run_cli(["trace", "plot", str(log), "--dbc", str(DBC), "YawRate", "LCC_Command.FyfDemand",
+                            "-o", str(png)], capsys)
+    assert code == 0 and png.read_bytes()[:4] == b"\x89PNG"
+    assert "VDM_Sensors.YawRate: 21 samples" in out and "LCC_Command.FyfDemand: 21 samples" in out
+
+
+@pytest.mark.parametrize(("signal", "message"), [
+    ("NoSuchSignal", "is in no message"),
+    ("AliveCounter", "is in several messages"),
+    ("Nope.YawRate", "no message 'Nope'"),
+    ("VDM_Sensors.Nope", "has no signal 'Nope'"),
+])
+def test_plot_bad_signal_names(tmp_path, capsys, signal, message):
+    log = tmp_path / "mixed.log"
+    mixed_log(log, n=20)
+    code, _, err = run_cli(["trace", "plot", str(log), "--dbc", str(DBC), signal, "-o", str(tmp_path / "p.png")],
+                           capsys)
+    assert code == 1 and message in err and err.count("\n") == 1

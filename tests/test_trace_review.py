@@ -1,0 +1,223 @@
+"""Trace review against logs with known ground truth: delays, drops, corrupt frames, saturation, load."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canhil.bus.frame import Frame, exact_bits
+from canhil.cli import main
+from canhil.codec import CTRL_STATUS, Contract, load_database, sample_time_ms
+from canhil.trace.reader import LogReader
+from canhil.trace.review import Limits, Reviewer
+
+REPO = Path(__file__).resolve().parents[1]
+DBC = REPO / "dbc" / "canhil.dbc"
+HINF = REPO / "src" / "canhil" / "controllers" / "hinf.json"
+BITRATE = 500_000
+U_MAX = 1125.0
+
+
+@dataclass
+class Truth:
+    delays: list[float] = field(default_factory=list)
+    frames: list[tuple[float, Frame]] = field(default_factory=list)
+    commands: int = 0
+    saturated_times: list[float] = field(default_factory=list)
+    fallback_times: list[float] = field(default_factory=list)
+
+
+def build_log(path: Path, *, n: int = 200, epoch: float = 0.0, drop=(), corrupt=(), saturate=(), fallback=(),
+              late=None, garbage: bool = True) -> Truth:
+    """A log of n control periods (10 ms) with exact, known timing; returns what a review must find."""
+    contract = Contract.load(DBC)
+    late = late or {}
+    truth = Truth()
+    out: list[tuple[float, Frame]] = []
+    for k in range(n):
+        t_s = k * 0.010
+        st = sample_time_ms(round(t_s * 1e9))
+        data = contract.sensors.encode({"YawRate": 0.01, "LatAccel": 0.2, "VehSpeed": 30.0,
+                                        "SteerWheelReq": 0.001 * (k % 50), "SampleTime": st})
+        sensor = Frame(0x1A0, data)
+        queued = 0.0004 if k % 3 else 0.0  # every third sensor frame finds the bus idle
+        t_sensor = t_s + exact_bits(sensor) / BITRATE + queued
+        out.append((t_sensor, sensor))
+        chassis = contract.chassis.encode({"FyfActual": 50.0, "LatVelocity": 0.1, "SteerAngleActual": 0.002})
+        out.append((t_sensor + 0.0003, Frame(0x1A2, chassis)))
+        out.append((t_s + 0.0052, Frame(0x0B0, bytes([k % 256, 1, 2, 3, 4, 5, 6, 7]))))
+        if k % 10 == 0:
+            out.append((t_s + 0.0071, Frame(0x18FEF121, bytes(8), extended=True)))
+        delay = 0.002 + (k % 7) * 0.0005 + late.get(k, 0.0)
+        fyf = U_MAX if k in saturate else 100.0 + k
+        status = "FALLBACK" if k in fallback else ("SATURATED" if k in saturate else "ACTIVE")
+        cmd = bytearray(contract.command.encode({"FyfDemand": fyf, "SteerAngleCmd": 0.0, "EchoSampleTime": st,
+                                                 "CtrlStatus": CTRL_STATUS[status]}))
+        if k in drop:
+            continue  # sent (the counter advanced) but never on the wire
+        if k in corrupt:
+            cmd[3] ^= 0x04
+        else:
+            truth.delays.append(delay)
+            truth.commands += 1
+            if k in saturate:
+                truth.saturated_times.append(t_s + delay + epoch)
+            if k in fallback:
+                truth.fallback_times.append(t_s + delay + epoch)
+        out.append((t_s + delay, Frame(0x1A1, bytes(cmd))))
+    out.sort(key=lambda x: x[0])
+    lines = [f"({t + epoch:.6f}) can0 {f.candump()}\n".encode() for t, f in out]
+    if garbage:
+        lines.insert(10, b"this line is garbage\n")
+        lines.insert(20, b"(0.5) can0 1A1#123\n")
+        lines.insert(30, b"\x00\xff\x89PNG\x1a\n")
+    path.write_bytes(b"".join(lines))
+    truth.frames = out
+    return truth
+
+
+def review(path: Path, **kw) -> dict:
+    reviewer = Reviewer(load_database(DBC), **kw)
+    reviewer.add_all(LogReader(path))
+    return reviewer.result()
+
+
+def message(result: dict, name: str) -> dict:
+    return next(m for m in result["messages"] if m["name"] == name)
+
+
+def test_loop_delay_matches_ground_truth(tmp_path):
+    truth = build_log(tmp_path / "t.log", drop=(40, 41, 120), corrupt=(70, 71))
+    r = review(tmp_path / "t.log")
+    d = r["loop_delay_s"]
+    expected = np.asarray(truth.delays)
+    assert d["count"] == len(expected) and d["unmatched"] == 0
+    assert d["min"] == pytest.approx(expected.min(), abs=1e-6)
+    assert d["max"] == pytest.approx(expected.max(), abs=1e-6)
+    assert d["median"] == pytest.approx(np.median(expected), abs=1e-6)
+    assert d["p99"] == pytest.approx(np.percentile(expected, 99), abs=1e-6)
+    assert sum(d["histogram"]["counts"]) == len(expected)
+    assert r["time_base"] == "ecu" and r["clock_offset_s"] == 0.0
+
+
+def test_drops_and_corruption_are_counted_by_kind(tmp_path):
+    build_log(tmp_path / "t.log", drop=(40, 41, 120), corrupt=(70,))
+    r = review(tmp_path / "t.log")
+    cmd = message(r, "LCC_Command")
+    assert cmd["count"] == 200 - 3
+    # 40 and 41 lost: counter +3 (beyond max_delta 2); 70 corrupt, so 71 and (after 120) 121 come with +2
+    assert cmd["e2e"] == {"WRONG_CRC": 1, "WRONG_SEQUENCE": 1, "OK_SOME_LOST": 2}
+    assert cmd["gaps"] == 2 and cmd["period_mean_s"] == pytest.approx(199 * 0.010 / 196, rel=0.02)
+    starts = [g["start"] for g in cmd["gap_episodes"]]
+    assert starts[0] == pytest.approx(0.39 + 0.002 + (39 % 7) * 0.0005, abs=1e-6)
+    sensors = message(r, "VDM_Sensors")
+    assert sensors["count"] == 200 and sensors["gaps"] == 0 and sensors["e2e"] == {}
+    assert sensors["period_mean_s"] == pytest.approx(0.010, abs=1e-5)
+    # queuing 0, 0.4, 0.4 ms repeats, so periods are 10 ms + (0.4, 0, -0.4) ms (stuffing moves them by µs)
+    assert sensors["period_jitter_s"] == pytest.approx(0.0004 * (2 / 3) ** 0.5, rel=0.05)
+
+
+def test_timeout_and_repeated_counter(tmp_path):
+    path = tmp_path / "t.log"
+    build_log(path, garbage=False, drop=tuple(range(50, 60)))
+    lines = path.read_text().splitlines(keepends=True)
+    cmd_lines = [i for i, line in enumerate(lines) if " 1A1#" in line]
+    i = cmd_lines[100]
+    t = float(lines[i][1:lines[i].index(")")]) + 0.0001
+    lines.insert(i + 1, f"({t:.6f}) can0 {lines[i].split()[2]}\n")  # the same frame again: repeated counter
+    path.write_text("".join(lines))
+    cmd = message(review(path), "LCC_Command")
+    assert cmd["e2e"]["NO_NEW_DATA"] == 1  # 110 ms without a command: more than 3 cycles
+    assert cmd["e2e"]["WRONG_SEQUENCE"] == 1  # the counter jumped by 11 over the outage
+    assert cmd["e2e"]["REPEATED"] == 1
+
+
+def test_epoch_timestamps_give_the_same_delays(tmp_path):
+    epoch = 1_700_000_123.4567
+    truth = build_log(tmp_path / "t.log", epoch=epoch, garbage=False)
+    r = review(tmp_path / "t.log", bitrate=BITRATE)
+    assert r["time_base"] == "epoch"
+    d = r["loop_delay_s"]
+    assert d["count"] == len(truth.delays)
+    assert d["min"] == pytest.approx(min(truth.delays), abs=2e-6)
+    assert d["max"] == pytest.approx(max(truth.delays), abs=2e-6)
+
+
+def test_saturation_and_controller_states(tmp_path):
+    truth = build_log(tmp_path / "t.log", saturate=range(100, 120), fallback=range(150, 160))
+    r = review(tmp_path / "t.log", limits=Limits(u_max=U_MAX))
+    s = r["saturation"]
+    assert s["u_max_source"] == "controller file" and s["u_max"] == U_MAX
+    assert s["fraction"] == pytest.approx(20 / truth.commands)
+    assert s["episodes"] == [{"start": pytest.approx(truth.saturated_times[0], abs=1e-6),
+                              "end": pytest.approx(truth.saturated_times[-1], abs=1e-6)}]
+    fallback = [e for e in r["ctrl_status"]["episodes"] if e["status"] == "FALLBACK"]
+    assert len(fallback) == 1 and fallback[0]["commands"] == 10
+    assert fallback[0]["start"] == pytest.approx(truth.fallback_times[0], abs=1e-6)
+    assert r["ctrl_status"]["counts"] == {"ACTIVE": 170, "SATURATED": 20, "FALLBACK": 10}
+    observed = review(tmp_path / "t.log")["saturation"]
+    assert observed["u_max_source"] == "largest |FyfDemand| in the log" and observed["u_max"] == U_MAX
+
+
+def test_bus_load_counts_exact_bits(tmp_path):
+    truth = build_log(tmp_path / "t.log", garbage=False)
+    r = review(tmp_path / "t.log", bitrate=BITRATE, window_s=0.1)
+    load = r["bus_load"]
+    total_bits = sum(w["load"] for w in load["windows"]) * BITRATE * 0.1
+    assert total_bits == pytest.approx(sum(exact_bits(f) for _, f in truth.frames), rel=1e-9)
+    assert 0 < load["mean"] <= load["peak"] < 1
+    assert review(tmp_path / "t.log")["bus_load"] is None
+
+
+def run_cli(args, capsys):
+    code = main(args)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_cli_review_verdict_and_exit_codes(tmp_path, capsys):
+    log = tmp_path / "t.log"
+    build_log(log, garbage=False)
+    code, out, err = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--controller", str(HINF),
+                              "--json", "--bitrate", "500000"], capsys)
+    result = json.loads(out)
+    assert code == 0 and result["verdict"]["passed"] and err == ""
+    assert set(result["loop_delay_s"]) >= {"count", "min", "median", "p99", "max", "histogram"}
+    build_log(log, garbage=False, late={77: 0.021})
+    code, out, _ = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--controller", str(HINF)], capsys)
+    assert code == 3 and "verdict: FAIL" in out and "exceeds tau_max 20 ms" in out
+
+
+def test_cli_review_reports_bad_lines_and_still_counts_good_ones(tmp_path, capsys):
+    log = tmp_path / "t.log"
+    build_log(log)
+    code, out, err = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--plot", str(tmp_path / "r.png"),
+                              "--bitrate", "500000"], capsys)
+    assert code == 1
+    assert f"{log}:11: bad line (expected '(timestamp) channel frame')" in err
+    assert f"{log}:21: bad line (data has an odd number of hex digits)" in err
+    assert "VDM_Sensors" in out and " 200 " in out.split("VDM_Sensors")[1].split("\n")[0]
+    assert (tmp_path / "r.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("content", [b"", bytes(range(256)) * 8])
+def test_cli_review_empty_and_binary(tmp_path, capsys, content):
+    log = tmp_path / "bad.log"
+    log.write_bytes(content)
+    code, _, err = run_cli(["trace", "review", str(log), "--dbc", str(DBC)], capsys)
+    assert code == 1 and ("empty log" in err or "no frames in" in err) and "Traceback" not in err
+
+
+def test_cli_review_with_a_dbc_that_does_not_match(tmp_path, capsys):
+    log = tmp_path / "t.log"
+    build_log(log, n=20, garbage=False)
+    other = tmp_path / "other.dbc"
+    other.write_text('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\nBO_ 1024 Other: 2 A\n'
+                     ' SG_ X : 0|16@1+ (1,0) [0|65535] "" A\n')
+    code, out, err = run_cli(["trace", "review", str(log), "--dbc", str(other)], capsys)
+    assert code == 1 and "is a message of" in err and "wrong DBC?" in err
+    assert "no loop review" in out and "lacks message 'VDM_Sensors'" in out
