@@ -144,3 +144,11 @@ def test_arbitration_key_order() -> None:
     ext_remote = arbitration_key(0x123 << 18, extended=True, remote=True)
     assert std_data < std_remote < ext_same_base < ext_remote < arbitration_key(0x124)
     assert arbitration_key(0x122 << 18 | 0x3FFFF, extended=True) < std_data
+
+
+def test_with_data_is_the_same_as_a_new_frame() -> None:
+    frame = Frame(0x123, bytes(3), extended=True)
+    assert frame.with_data(b"abc") == Frame(0x123, b"abc", extended=True)
+    assert frame.with_data(b"abcd") == Frame(0x123, b"abcd", extended=True)  # other length: validated anew
+    with pytest.raises(InputError):
+        frame.with_data(bytes(9))

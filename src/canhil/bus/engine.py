@@ -80,8 +80,8 @@ class _Node:
     seen: int = 0  # sequences of 11 recessive bits seen while bus-off
     suspended_until: BitTime = 0
     head_queued: bool = False  # FIFO: its oldest frame is in the ready heap
+    plain: bool = True  # priority queue and not bus-off: a released frame goes straight into the heap
     waiting: deque = field(default_factory=deque)  # FIFO: frames behind the oldest
-    pending: dict = field(default_factory=dict)  # seq -> entry, every frame the node still has to send
 
 
 # Heap entry: (arbitration key, queue order, record, node); the first two are unique, so records never
@@ -127,7 +127,7 @@ class BusEngine:
             raise InputError(f"queue must be 'priority' or 'fifo', got {queue!r}")
         if retry_limit is not None and retry_limit < 0:
             raise InputError(f"retry limit must be >= 0, got {retry_limit}")
-        self._nodes[name] = _Node(name, queue == "fifo", retry_limit)
+        self._nodes[name] = _Node(name, queue == "fifo", retry_limit, plain=queue != "fifo")
 
     @property
     def nodes(self) -> list[str]:
@@ -153,7 +153,7 @@ class BusEngine:
         ``length="exact"`` charges the frame's real length; ``"worst"`` charges the worst-case stuffed length
         (for critical-instant checks against the response-time analysis).
         """
-        n = self._node(node)
+        n = self._nodes.get(node) or self._node(node)
         if at < self._last_at or at < self._bound:
             raise BusError(
                 f"frames must be queued in time order and not before the last advance(): "
@@ -231,8 +231,12 @@ class BusEngine:
         while True:
             if self._bus_off and not peek:
                 self._recover_due(t)
-            while arrivals and arrivals[0][2].queued <= t:
-                self._release(arrivals.popleft())  # at t = limit too: a frame queued at a bus-off node is lost
+            while arrivals and arrivals[0][2].queued <= t:  # at t = limit too: a bus-off node loses it
+                entry = arrivals.popleft()
+                if entry[3].plain:
+                    heapq.heappush(self._ready, entry)
+                else:
+                    self._release(entry)
             if limit is not None and t >= limit:
                 return None
             winner, later = self._pick(t)
@@ -255,7 +259,6 @@ class BusEngine:
                 rec.lost, rec.end = True, rec.queued
                 self._lost.append(rec)
                 return
-        node.pending[entry[1]] = entry
         if node.fifo and node.head_queued:
             node.waiting.append(entry)
             return
@@ -265,6 +268,10 @@ class BusEngine:
     def _pick(self, t: BitTime) -> tuple[_Entry | None, BitTime | None]:
         """Pop the winner among frames pending at ``t``; else (None, earliest time one becomes eligible)."""
         heap = self._ready
+        if heap:  # the usual case: the best frame is pending and its node may send
+            rec, node = heap[0][2], heap[0][3]
+            if rec.queued <= t and node.suspended_until <= t and not rec.lost:
+                return heapq.heappop(heap), None
         aside: list[_Entry] = []
         winner = None
         while heap:
@@ -296,7 +303,7 @@ class BusEngine:
     def _commit(self, t: BitTime, entry: _Entry) -> None:
         for node in self._bus_off:  # the start of frame ends the run of recessive bits they are counting
             node.seen += (t - self._run_start) // RECESSIVE_SEQUENCE_BITS
-        bits, error = self._attempt_bits(entry, consume=True)
+        bits, error = (entry[2].bits, None) if self.faults is None else self._attempt_bits(entry, consume=True)
         entry[2].start = t
         self._cur, self._cur_end, self._cur_error = entry, t + bits, error
 
@@ -309,7 +316,8 @@ class BusEngine:
         if error is None:
             rec.end = end
             done.append(rec)
-            self._settle(entry)
+            if node.fifo:
+                self._settle(entry)
             if node.tec:
                 node.tec -= 1
             if self._receivers_counting:
@@ -320,13 +328,11 @@ class BusEngine:
             node.suspended_until = end + SUSPEND_BITS
 
     def _settle(self, entry: _Entry) -> None:
-        """The frame leaves its node's queue; a FIFO node offers its next frame."""
+        """A FIFO node's oldest frame has left: it offers its next one."""
         node = entry[3]
-        del node.pending[entry[1]]
-        if node.fifo:
-            node.head_queued = bool(node.waiting)
-            if node.waiting:
-                heapq.heappush(self._ready, node.waiting.popleft())
+        node.head_queued = bool(node.waiting)
+        if node.waiting:
+            heapq.heappush(self._ready, node.waiting.popleft())
 
     def _error(self, entry: _Entry, end: BitTime, error: int, done: list[FrameRecord]) -> None:
         rec, node = entry[2], entry[3]
@@ -340,11 +346,12 @@ class BusEngine:
                 other.rec += 1
         self._receivers_counting = True
         if node.tec >= BUS_OFF_LIMIT:
-            self._go_bus_off(node, end, done)
+            self._go_bus_off(entry, end, done)
         elif node.retry_limit is not None and rec.retries > node.retry_limit:
             rec.lost, rec.end = True, end
             done.append(rec)
-            self._settle(entry)
+            if node.fifo:
+                self._settle(entry)
         else:
             heapq.heappush(self._ready, entry)  # retransmission re-arbitrates
 
@@ -356,13 +363,15 @@ class BusEngine:
             counting = counting or node.rec > 0
         self._receivers_counting = counting
 
-    def _go_bus_off(self, node: _Node, end: BitTime, done: list[FrameRecord]) -> None:
-        node.bus_off, node.seen = True, 0
-        for entry in sorted(node.pending.values(), key=lambda e: e[1]):
+    def _go_bus_off(self, current: _Entry, end: BitTime, done: list[FrameRecord]) -> None:
+        """The node stops; every frame it still holds is lost (their heap entries are skipped later)."""
+        node = current[3]
+        node.bus_off, node.seen, node.plain = True, 0, False
+        held = [current, *(e for e in self._ready if e[3] is node and not e[2].lost), *node.waiting]
+        for entry in sorted(held, key=lambda e: e[1]):
             rec = entry[2]
             rec.lost, rec.end = True, end
             done.append(rec)
-        node.pending.clear()
         node.waiting.clear()
         node.head_queued = False
         self._bus_off.append(node)
@@ -376,6 +385,6 @@ class BusEngine:
             self._recover(node)
 
     def _recover(self, node: _Node) -> None:
-        node.bus_off, node.tec, node.rec, node.seen = False, 0, 0, 0
+        node.bus_off, node.tec, node.rec, node.seen, node.plain = False, 0, 0, 0, not node.fifo
         node.suspended_until = 0
         self._bus_off.remove(node)

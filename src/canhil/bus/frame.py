@@ -98,6 +98,23 @@ class Frame:
             body = self.data.hex().upper() + (f"_{self.dlc:X}" if self.dlc > 8 else "")
         return f"{ident}#{body}"
 
+    def with_data(self, data: bytes) -> Frame:
+        """This frame with other data bytes of the same length.
+
+        Skips re-validating what cannot have changed: periodic senders make one frame per release, and
+        validation is half the cost of a new ``Frame``.
+        """
+        if type(data) is not bytes or len(data) != len(self.data) or self.remote:
+            return Frame(self.can_id, data, self.extended, self.remote)
+        new = object.__new__(Frame)
+        setter = object.__setattr__
+        setter(new, "can_id", self.can_id)
+        setter(new, "data", data)
+        setter(new, "extended", self.extended)
+        setter(new, "remote", False)
+        setter(new, "dlc", self.dlc)
+        return new
+
     @property
     def arbitration_key(self) -> int:
         """Arbitration bits as one integer: the smaller key wins (dominant 0 wins bit by bit)."""
@@ -242,8 +259,9 @@ def exact_bits(frame: Frame) -> int:
 
 def _exact_and_key(frame: Frame) -> tuple[int, int]:
     """(exact bits, arbitration key): the engine needs both, and both come from the cached header."""
-    key, crc, state, stuffs = _header(frame.can_id, frame.extended, frame.remote, frame.dlc)
-    data = b"" if frame.remote else frame.data
+    can_id, extended, remote, dlc = frame.can_id, frame.extended, frame.remote, frame.dlc
+    key, crc, state, stuffs = _HEADERS.get((can_id, extended, remote, dlc)) or _header(can_id, extended, remote, dlc)
+    data = b"" if remote else frame.data
     crc8, stuff8 = _CRC8, _STUFF8
     for byte in data:
         crc = ((crc << 8) & 0x7FFF) ^ crc8[((crc >> 7) ^ byte) & 0xFF]
@@ -253,7 +271,7 @@ def _exact_and_key(frame: Frame) -> tuple[int, int]:
     entry = _STUFF7[(state >> 1) | (crc >> 8)]
     stuffs += entry >> 11
     stuffs += stuff8[(entry & 0x700) | (crc & 0xFF)] >> 11
-    return HEADER_BITS[frame.extended] + 15 + TAIL_BITS + 8 * len(data) + stuffs, key
+    return (67 if extended else 47) + 8 * len(data) + stuffs, key
 
 
 def unstuffed_bits(frame: Frame) -> int:

@@ -65,8 +65,11 @@ class Restbus:
             if m.period <= 0 or not 0 <= m.jitter < m.period:
                 raise InputError(f"message {m.name!r}: need period > 0 and 0 <= jitter < period")
         self.payload = payload
+        self.length = "worst" if payload == "worst" else "exact"  # how the engine charges the frames
         self._rng = random.Random(f"{seed}:payload")
         self._frames = [Frame(m.can_id, bytes(m.dlc), m.extended) for m in self.messages]
+        # (offset, period, jitter bound) as ints where whole: Fraction arithmetic costs ~10x int arithmetic
+        self._timing = [(bit_time(m.offset), bit_time(m.period), math.ceil(m.jitter)) for m in self.messages]
         self._heap: list[tuple[BitTime, int, int]] = []  # (time, message index, release number)
         for i in range(len(self.messages)):
             self._schedule(i, 0)
@@ -119,25 +122,25 @@ class Restbus:
 
     def releases(self, until: BitTime) -> Iterator[Release]:
         """All releases at or before ``until`` not yet returned, in time order (ties: DBC order)."""
-        heap = self._heap
+        for t, i, frame in self._due(until):
+            m = self.messages[i]
+            yield Release(t, m.node, frame, m.name, self.length)
+
+    def _due(self, until: BitTime) -> Iterator[tuple[BitTime, int, Frame]]:
+        """(time, message index, frame) of the releases up to ``until``; no Release objects (the fast path)."""
+        heap, frames, rng, fresh = self._heap, self._frames, self._rng, self.payload == "random"
         while heap and heap[0][0] <= until:
             t, i, k = heapq.heappop(heap)
             self._schedule(i, k + 1)
-            m = self.messages[i]
-            yield Release(t, m.node, self._frame(i), m.name, "worst" if self.payload == "worst" else "exact")
+            frame = frames[i]
+            yield t, i, frame.with_data(rng.randbytes(len(frame.data))) if fresh else frame
 
     def _schedule(self, i: int, k: int) -> None:
-        m = self.messages[i]
-        t = m.offset + k * m.period
-        if m.jitter:
-            t += self._rng.randrange(math.ceil(m.jitter))
-        heapq.heappush(self._heap, (bit_time(t), i, k))
-
-    def _frame(self, i: int) -> Frame:
-        if self.payload != "random":
-            return self._frames[i]
-        m = self.messages[i]
-        return Frame(m.can_id, self._rng.randbytes(m.dlc), m.extended)
+        offset, period, jitter = self._timing[i]
+        t = offset + k * period
+        if jitter:
+            t += self._rng.randrange(jitter)
+        heapq.heappush(self._heap, (bit_time(t) if type(t) is Fraction else t, i, k))
 
 
 def run(engine: BusEngine, restbus: Restbus, until: BitTime, *, step: BitTime | None = None) -> Iterator[FrameRecord]:
@@ -150,11 +153,12 @@ def run(engine: BusEngine, restbus: Restbus, until: BitTime, *, step: BitTime | 
         if node not in engine.nodes:
             engine.add_node(node)
     step = step or 10_000
+    nodes, names = [m.node for m in restbus.messages], [m.name for m in restbus.messages]
     t = 0
     while True:
         t = min(t + step, until)
-        for r in restbus.releases(t):
-            engine.queue(r.node, r.frame, r.time, r.message, length=r.length)
+        for at, i, frame in restbus._due(t):
+            engine.queue(nodes[i], frame, at, names[i], length=restbus.length)
         yield from engine.advance(t)
         if t >= until:
             return

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
-from canhil.bus.units import exact
+from canhil.bus.units import bit_time, exact
 from canhil.errors import InputError
 
 if TYPE_CHECKING:
@@ -120,7 +120,7 @@ class LoadMeter:
         if window <= 0:
             raise InputError(f"load window must be positive, got {window_s}")
         self.bitrate = bitrate
-        self.window_bits = window * bitrate
+        self.window_bits = bit_time(window * bitrate)  # an int when whole: Fraction arithmetic is slow
         self.busy: Ticks = 0
         self._windows: list[Ticks] = []
 
@@ -128,7 +128,7 @@ class LoadMeter:
         """The bus was busy from bit time ``start`` to ``end``."""
         self.busy += end - start
         w = self.window_bits
-        i = math.floor(start / w)
+        i = int(start // w)
         while True:
             boundary = (i + 1) * w
             part_end = end if end <= boundary else boundary
