@@ -8,6 +8,7 @@ Measured, in frames per second of wall time, then as a ratio to the frames per s
 - engine:     queue + arbitrate + time pre-built frames (exact CRC-15 and stuffing computed per frame)
 - end-to-end: restbus releases (random payloads) + engine + per-message statistics (``canhil bus simulate``)
 - parts:      the cost of each stage alone, to show what limits the total
+- memory:     peak traced memory of the end-to-end run for 2 and 16 emulated seconds (must not grow)
 
 Goal: 20x required, 100x aimed at. Run: python benchmarks/bus_engine.py [--seconds S]
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import random
 import time
+import tracemalloc
 from fractions import Fraction
 
 from canhil.bus.engine import BusEngine
@@ -78,6 +80,15 @@ def bench_end_to_end(until: int) -> tuple[float, int]:
         frames += 1
     monitor.summary(until)
     return time.perf_counter() - start, frames
+
+
+def bench_memory(seconds: float) -> tuple[int, float]:
+    """(frames, peak KiB traced) of an end-to-end run; the per-frame records must not accumulate."""
+    tracemalloc.start()
+    _, frames = bench_end_to_end(int(seconds * BITRATE))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return frames, peak / 1024
 
 
 def bench_parts(rels: list) -> dict[str, float]:
@@ -146,6 +157,10 @@ def main() -> None:
     best["engine minus exact bits: queues, heap, records"] = 1e6 / engine_fps - best["exact bits (CRC + stuffing)"]
     for name, us in best.items():
         print(f"  {name:48} {us:6.2f}")
+    print("memory (end-to-end, traced peak):")
+    for seconds in (2.0, 16.0):
+        frames, kib = bench_memory(seconds)
+        print(f"  {seconds:4g} s emulated, {frames:6d} frames: {kib:7.0f} KiB")
 
 
 if __name__ == "__main__":

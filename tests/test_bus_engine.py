@@ -152,3 +152,15 @@ def test_time_conversions() -> None:
     engine = BusEngine(500_000)
     assert engine.bits_at(0.001) == 500 and engine.bits_at(Fraction(1, 3_000_000)) == 1
     assert engine.to_seconds(250) == Fraction(1, 2000)
+
+
+def test_backlog_counts_frames_not_yet_finished() -> None:
+    engine = bus("a", "b")
+    for k in range(3):
+        engine.queue("a", Frame(0x100 + k, bytes(8)), 0)
+    engine.queue("b", Frame(0x050), 500)
+    assert engine.backlog == 4
+    engine.advance(engine.next_event_time())
+    assert engine.backlog == 3
+    run_all(engine)
+    assert engine.backlog == 0

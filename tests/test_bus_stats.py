@@ -36,15 +36,14 @@ def test_large_values_within_a_tenth_of_a_percent_and_never_below() -> None:
 
 def test_memory_stays_flat() -> None:
     stats = ResponseStats()
+    for k in range(30):
+        stats.add(2**k)  # touch every power of two below 2^30
+    # 2048 exact bins + 1024 for each of the 19 powers of two from 2^11 to 2^29, allocated once
+    assert stats.histogram_bins == 2048 + 1024 * 19
     rng = random.Random(3)
     for _ in range(100_000):
-        stats.add(rng.randrange(1, 10**9))
-    # 2048 exact bins + at most 1024 per power of two up to 2^30: independent of the number of samples.
-    assert stats.histogram_bins <= 2048 + 1024 * 20
-    before = stats.histogram_bins
-    for _ in range(100_000):
-        stats.add(rng.randrange(1, 10**9))
-    assert stats.histogram_bins <= before + 1024 * 2
+        stats.add(rng.randrange(1, 2**30))
+    assert stats.histogram_bins == 2048 + 1024 * 19 and stats.count == 100_030
 
 
 def test_fraction_ticks_and_seconds() -> None:

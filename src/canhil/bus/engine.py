@@ -133,6 +133,13 @@ class BusEngine:
     def nodes(self) -> list[str]:
         return list(self._nodes)
 
+    @property
+    def backlog(self) -> int:
+        """Frames queued and not yet finished (delivered or lost); grows without bound on an overloaded bus."""
+        ready = sum(1 for e in self._ready if not e[2].lost)
+        waiting = sum(len(n.waiting) for n in self._nodes.values())
+        return len(self._arrivals) + ready + waiting + (self._cur is not None)
+
     def node_state(self, name: str) -> NodeState:
         """TEC, REC and state of a node as of the last :meth:`advance` bound."""
         node = self._node(name)

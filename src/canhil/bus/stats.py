@@ -7,7 +7,8 @@ Values are counted in integer (or Fraction) *ticks* of ``tick_s`` seconds: bit t
 from __future__ import annotations
 
 import math
-from collections import Counter
+from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
@@ -20,32 +21,50 @@ if TYPE_CHECKING:
 
 Ticks = int | Fraction
 
-_EXACT_BELOW = 2048  # histogram bins are 1 tick wide below this
-_MANTISSA_BITS = 11  # above it, 1024..2047 bins per power of two: relative width < 1/1024 < 0.1 %
 
+class _Histogram:
+    """Counts in fixed arrays: one bin per tick below 2048, then 1024 bins per power of two (11 significant
+    bits, an HDR histogram), so a bin is at most 1 tick or 1/1024 (< 0.1 %) of its value wide. An array is
+    allocated the first time a value falls in its range and never grows."""
 
-def _bin(v: int) -> int:
-    shift = v.bit_length() - _MANTISSA_BITS
-    if shift <= 0:
-        return v
-    return shift << _MANTISSA_BITS | v >> shift
+    EXACT = 2048
+    PER_OCTAVE = 1024
 
+    def __init__(self) -> None:
+        self._blocks: dict[int, array] = {}  # shift (0: exact values) -> counts
 
-def _bin_upper(index: int) -> int:
-    shift, mantissa = index >> _MANTISSA_BITS, index & (_EXACT_BELOW - 1)
-    if shift == 0:
-        return index
-    return ((mantissa + 1) << shift) - 1
+    def add(self, v: int) -> None:
+        shift = v.bit_length() - 11
+        if shift <= 0:
+            shift, i = 0, v
+        else:
+            i = (v >> shift) - self.PER_OCTAVE
+        counts = self._blocks.get(shift)
+        if counts is None:
+            size = self.EXACT if shift == 0 else self.PER_OCTAVE
+            counts = self._blocks[shift] = array("Q", bytes(8 * size))
+        counts[i] += 1
+
+    @property
+    def bins(self) -> int:
+        return sum(len(c) for c in self._blocks.values())
+
+    def upper_edges(self) -> Iterator[tuple[int, int]]:
+        """(count, largest value of the bin) for every non-empty bin, in value order."""
+        for shift in sorted(self._blocks):
+            for i, count in enumerate(self._blocks[shift]):
+                if count:
+                    yield count, i if shift == 0 else ((i + self.PER_OCTAVE + 1) << shift) - 1
 
 
 class ResponseStats:
     """Streaming response-time statistics: exact count/min/mean/max, p99 from a fixed-memory histogram.
 
     Histogram: 1-tick bins up to 2048 ticks, then log-linear bins whose width is below 0.1 % of their value
-    (an HDR histogram with 11 significant bits), so at most ~2048 + 1024 bins per power of two exist whatever
-    the number of samples. A percentile is reported as the upper edge of its bin, clipped to the maximum: never
-    below the true value, and above it by at most 1 tick (one bit time on the bus) or 0.1 %, whichever is
-    larger. Fractional ticks are binned by their ceiling.
+    (an HDR histogram with 11 significant bits) in arrays of fixed size: 16 KiB for the first 2048 ticks and
+    8 KiB per power of two in use, whatever the number of samples. A percentile is reported as the upper
+    edge of its bin, clipped to the maximum: never below the true value, and above it by at most 1 tick (one
+    bit time on the bus) or 0.1 %, whichever is larger. Fractional ticks are binned by their ceiling.
     """
 
     def __init__(self, tick_s: Fraction | int = Fraction(1, 10**9)) -> None:
@@ -54,7 +73,7 @@ class ResponseStats:
         self.total: Ticks = 0
         self.min: Ticks | None = None
         self.max: Ticks | None = None
-        self._bins: Counter[int] = Counter()
+        self._histogram = _Histogram()
 
     def add(self, ticks: Ticks) -> None:
         if ticks < 0:
@@ -65,7 +84,7 @@ class ResponseStats:
             self.min = ticks
         if self.max is None or ticks > self.max:
             self.max = ticks
-        self._bins[_bin(ticks if isinstance(ticks, int) else math.ceil(ticks))] += 1
+        self._histogram.add(ticks if isinstance(ticks, int) else math.ceil(ticks))
 
     def add_seconds(self, seconds: float | Fraction) -> None:
         """Add a value in seconds (rounded up to a whole tick; a float is read as the decimal it prints as)."""
@@ -73,8 +92,8 @@ class ResponseStats:
 
     @property
     def histogram_bins(self) -> int:
-        """Bins in use (bounded: see the class docstring)."""
-        return len(self._bins)
+        """Histogram bins allocated (bounded: see the class docstring)."""
+        return self._histogram.bins
 
     @property
     def mean(self) -> Fraction | None:
@@ -86,11 +105,10 @@ class ResponseStats:
             return None
         rank = max(1, math.ceil(exact(p, "percentile") / 100 * self.count))
         seen = 0
-        for index in sorted(self._bins):
-            seen += self._bins[index]
+        for count, upper in self._histogram.upper_edges():
+            seen += count
             if seen >= rank:
-                assert self.max is not None
-                return min(_bin_upper(index), self.max)
+                return min(upper, self.max)
         return self.max
 
     def summary(self) -> dict[str, float | int | None]:
@@ -226,6 +244,7 @@ class BusMonitor:
                 "window_s": float(self.load.window_bits / self.bitrate),
                 "mean": float(self.load.mean(until)),
                 "peak": float(self.load.peak(until)),
+                "windows": [float(w) for w in self.load.windows(until)],
             },
             "frames_per_s": self.counter.per_second(duration_s),
             "error_frames": self.counter.counts["error"],

@@ -211,6 +211,7 @@ def _simulate(args: argparse.Namespace) -> int:
         **monitor.summary(until),
     }
     summary["nodes"] = [{"name": n, **_state(engine, n)} for n in engine.nodes]
+    summary["backlog"] = engine.backlog  # frames still queued at the end: > 0 and growing means overload
     if args.json:
         print_json(summary)
     else:
@@ -226,6 +227,8 @@ def _simulate(args: argparse.Namespace) -> int:
         ]
         if states:
             print("nodes not error-active: " + ", ".join(states))
+        if summary["backlog"]:
+            print(f"{summary['backlog']} frames still queued at the end of the run")
     return 0
 
 
