@@ -140,6 +140,10 @@ def test_protocol_errors() -> None:
         engine.add_node("c", "lifo")
     with pytest.raises(InputError, match="length"):
         engine.queue("a", Frame(1), 300, length="best")
+    with pytest.raises(InputError, match="bit times"):
+        engine.queue("a", Frame(1), 300.5)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="bit times"):
+        engine.advance(400.0)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("bitrate", [0, -500_000, 1.5, True])

@@ -161,6 +161,8 @@ class BusEngine:
         (for critical-instant checks against the response-time analysis).
         """
         n = self._nodes.get(node) or self._node(node)
+        if type(at) is not int and not isinstance(at, Fraction):
+            raise InputError(f"queue time must be an int or Fraction of bit times (see bits_at), got {at!r}")
         if at < self._last_at or at < self._bound:
             raise BusError(
                 f"frames must be queued in time order and not before the last advance(): "
@@ -184,6 +186,8 @@ class BusEngine:
         Arbitration at an instant ``t < until`` is final; at ``t = until`` it waits for the next call, since a
         frame may still be queued at ``until``.
         """
+        if type(until) is not int and not isinstance(until, Fraction):
+            raise InputError(f"advance() needs an int or Fraction of bit times, got {until!r}")
         if until < self._bound:
             raise BusError(f"cannot advance to {until}: already advanced to {self._bound}")
         done: list[FrameRecord] = []
