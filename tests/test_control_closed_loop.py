@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from canhil.control.inner import default_inner, make_inner_loop
-from canhil.control.law import ControllerFile, PiLaw, default_controller_path, load_controller
+from canhil.control.law import LAWS, ControllerFile, PiLaw, default_controller_path, load_controller
 from canhil.vehicle.manoeuvres import get_manoeuvre, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant
@@ -63,7 +63,7 @@ def simulate(cf: ControllerFile, scenario: str = "slc", *, delay: float = 0.02, 
 
 @pytest.fixture(scope="module")
 def controllers() -> dict[str, ControllerFile]:
-    return {law: load_controller(default_controller_path(law)) for law in ("hinf", "lqr", "lqr-paper")}
+    return {law: load_controller(default_controller_path(law)) for law in LAWS}
 
 
 def test_inner_force_loop_is_well_damped_around_the_plant(controllers):
@@ -113,3 +113,13 @@ def test_paper_like_lqr_falls_into_a_saturated_limit_cycle_at_20ms(controllers):
     assert np.mean(np.abs(tail) >= controllers["lqr-paper"].u_max - 1e-9) > 0.5
     crossings = np.count_nonzero(np.diff(np.sign(tail)) != 0)
     assert crossings / 2.0 / 2.0 > 2.0  # cycles per second over the last 2 s: it persists
+
+
+def test_weighted_design_halves_controller_1_rms_yaw_error_within_the_limits(controllers):
+    weighted = controllers["hinf-weighted"]
+    assert weighted.certificate["ok"] and weighted.verification["ok"]
+    assert all(row["delay_margin_s"] >= weighted.tau_max for row in weighted.verification["per_lambda"])
+    for scenario in ("slc", "dlc"):
+        base, better = simulate(controllers["hinf"], scenario), simulate(weighted, scenario)
+        assert better.rms_yaw_error_deg() <= 0.5 * base.rms_yaw_error_deg()
+        assert np.max(np.abs(better.fyf)) < weighted.u_max  # the actual force, not only the clamped demand

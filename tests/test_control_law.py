@@ -31,7 +31,7 @@ def _file(**changes) -> ControllerFile:
 def test_packaged_controller_files_load_and_are_consistent(law):
     cf = load_controller(default_controller_path(law))
     assert cf.law == law
-    assert cf.needs_vy == (law != "hinf") and (cf.K[0] == 0.0) == (not cf.needs_vy)
+    assert cf.needs_vy == law.startswith("lqr") and (cf.K[0] == 0.0) == (not cf.needs_vy)
     assert cf.u_max == cf.vehicle["u1max"] == 1125.0 and cf.tau_max == cf.vehicle["tau_max"] == 0.02
     assert len(cf.verification["per_lambda"]) == 21
     assert cf.verification["ok"] == (law != "lqr-paper")

@@ -57,7 +57,8 @@ def test_three_state_design_is_feasible_at_20ms_with_gamma_near_3(design):
 
 
 def test_final_certificate_holds_and_a_wrong_gain_fails_it(design, plant):
-    ps = plant.scaled(U_MAX)
+    ps = design.lmi_plant
+    np.testing.assert_array_equal(ps.B, plant.B * U_MAX)  # z = ξ: no state scaling
     cert = check_certificate(ps, design.point, kappa=design.kappa, tau=0.02, rho=1.0)
     assert cert["ok"] and max(cert["vertex_max_eig"].values()) < 0
     p = design.point
@@ -117,3 +118,16 @@ def test_bad_bounds_are_refused_naming_the_field(plant, kwargs, field):
 def test_design_plant_checks_shapes():
     with pytest.raises(InputError, match="'B'"):
         DesignPlant(np.eye(3), np.ones((2, 1)), np.ones((3, 1)), np.ones((1, 3)), np.ones((3, 2)), np.ones((2, 3)))
+
+
+def test_state_scaling_leaves_the_lmi_problem_unchanged(plant):
+    weighted = DesignPlant(plant.A0, plant.B, plant.E, plant.F, plant.Bw, plant.C, Cz=np.diag([0.5, 100.0, 100.0]))
+    T = weighted.output_scaling()
+    np.testing.assert_allclose(T, np.diag([2.0, 0.01, 0.01]))
+    ps = weighted.scaled(U_MAX)
+    plain = synthesis._Sdp(ps, 0.02, 1.0).solve(0.03)
+    scaled = synthesis._Sdp(ps.in_coordinates(T), 0.02, 1.0).solve(0.03)
+    # Equal up to the fixed strictness margin (⪯ −1e-7·I is not coordinate-free, and unscaled X is ~1e-5):
+    assert scaled.gamma == pytest.approx(plain.gamma, rel=3e-3)
+    assert scaled.gamma <= plain.gamma
+    np.testing.assert_allclose(ps.in_coordinates(T).Cz, np.eye(3))

@@ -8,10 +8,10 @@ import json
 import pytest
 
 from canhil.cli import main
-from canhil.control.law import default_controller_path, load_controller
+from canhil.control.law import LAWS, default_controller_path, load_controller
 
 
-@pytest.mark.parametrize("law", ["hinf", "lqr", "lqr-paper"])
+@pytest.mark.parametrize("law", LAWS)
 def test_synth_regenerates_the_packaged_file(tmp_path, capsys, law):
     out = tmp_path / f"{law}.json"
     assert main(["synth", "--law", law, "-o", str(out)]) == 0

@@ -7,6 +7,8 @@ import math
 import time
 from typing import Any
 
+from canhil.control.law import LAWS  # light: the runtime module, no numpy
+
 COMMAND = "synth"
 HELP = "design a lateral controller (H-infinity LMI or LQR), verify it and write its controller file"
 DESCRIPTION = (
@@ -14,7 +16,6 @@ DESCRIPTION = (
     "gain independently (poles, delay margin and DDE roots for every rear-stiffness lambda in [-1, 1]). "
     "Prints a summary; with -o writes the controller file a controller ECU runs."
 )
-LAW_CHOICES = ("hinf", "lqr", "lqr-paper")
 
 
 def _positive(text: str) -> float:
@@ -28,7 +29,7 @@ def _positive(text: str) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--law", choices=LAW_CHOICES, default="hinf", help="control law (default: hinf)")
+    parser.add_argument("--law", choices=LAWS, default="hinf", help="control law (default: hinf)")
     parser.add_argument("--tau-max", type=_positive, metavar="S",
                         help="delay bound tau_max in s (default 0.02)")
     parser.add_argument("--u-max", type=_positive, metavar="N",

@@ -7,6 +7,7 @@ oscillation (``lqr-paper``), whose file records the failed verification.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -30,12 +31,22 @@ class LawSpec:
     needs_vy: bool
     must_verify: bool  # a failed verification is a DesignError
     description: str
+    performance: tuple[float, float, float] | None = None  # H∞ output z = diag(·)·ξ; None: z = ξ (the paper)
 
 
 LAW_TABLE: dict[str, LawSpec] = {
     "hinf": LawSpec("hinf", False, True,
                     "Controller 1: robust H-infinity static output feedback on [r - r_d, int(r - r_d)] "
                     "(Theorem 2, two-step), delay tau_max, saturation |Fyf| <= u_max, rear stiffness +-40 %"),
+    # Beyond the paper: z = ξ weighs vy (~0.5 m/s) far above the yaw-rate error (~0.03 rad/s), so Controller 1
+    # tracks loosely. Weighing 0.01 rad/s of yaw-rate error and 0.01 rad of its integral like 2 m/s of vy
+    # makes the same LMIs trade the disturbance gain for tracking: closed around the plant with a 20 ms delay
+    # the RMS yaw-rate error drops to about 40 % of Controller 1's in both lane changes, with |Fyf| below
+    # u_max and a delay margin near 85 ms. Heavier weights track better still but push |Fyf| over u_max.
+    "hinf-weighted": LawSpec("hinf", False, True,
+                             "Improved robust H-infinity SOF: same LMIs and structure as hinf, performance "
+                             "output z = [vy / 2 m/s, r_err / 0.01 rad/s, int(r_err) / 0.01 rad]",
+                             performance=(0.5, 100.0, 100.0)),
     "lqr": LawSpec("lqr", True, True,
                    "Controller 2, Bryson tuning: full-state LQR (needs vy), R = 1 on Fyf/u_max; delay margin "
                    "near 80 ms, no oscillation at a 20 ms delay"),
@@ -73,6 +84,9 @@ def design_controller(law: str, plant: DesignPlant, *, u_max: float, tau_max: fl
                              "gain_units": list(GAIN_UNITS), "sign_convention": "Fyf = K . xi"}
     gamma = kappa = solver = certificate = None
     law_rho: float | None = None
+    if spec.performance is not None:
+        plant = dataclasses.replace(plant, Cz=np.diag(spec.performance))
+        extra["performance_output"] = {"Cz_diag": list(spec.performance), "state": list(STATE)}
     if spec.kind == "hinf":
         d = design_hinf(plant, tau_max=tau_max, u_max=u_max, rho=rho, output_feedback=not spec.needs_vy)
         K = d.K.ravel()

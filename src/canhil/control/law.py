@@ -29,7 +29,7 @@ from typing import Any
 from canhil.control.inner import validate_inner
 from canhil.errors import FileAccessError, InputError, ParseError
 
-LAWS: tuple[str, ...] = ("hinf", "lqr", "lqr-paper")
+LAWS: tuple[str, ...] = ("hinf", "lqr", "lqr-paper", "hinf-weighted")
 STATE: tuple[str, ...] = ("vy", "r_err", "int_r_err")
 ANTI_WINDUP = ("clamp", "none")
 FORMAT = "canhil-controller/1"

@@ -54,6 +54,19 @@ class DesignPlant:
         """The same plant with input u/u_max, so that the LMI blocks are O(1) (B scaled, nothing else)."""
         return DesignPlant(self.A0, self.B * u_max, self.E, self.F, self.Bw, self.C, self.Cz)
 
+    def in_coordinates(self, T: np.ndarray) -> DesignPlant:
+        """The same plant in the state ξ̂ with ξ = T·ξ̂ (w, u, y and z unchanged, so the same H∞ problem)."""
+        Ti = np.linalg.inv(T)
+        return DesignPlant(Ti @ self.A0 @ T, Ti @ self.B, Ti @ self.E, self.F @ T, Ti @ self.Bw, self.C @ T,
+                           self.Cz @ T)
+
+    def output_scaling(self) -> np.ndarray:
+        """T = diag(1/|Cz_ii|) for a diagonal performance output (then z = ξ̂), else the identity."""
+        cz = self.Cz
+        if cz.shape == (self.n, self.n) and np.allclose(cz, np.diag(np.diag(cz))) and np.all(np.diag(cz) != 0):
+            return np.diag(1.0 / np.abs(np.diag(cz)))
+        return np.eye(self.n)
+
 
 def uncontrollable_modes(A: np.ndarray, B: np.ndarray, *, tol: float = 1e-9) -> list[complex]:
     """Eigenvalues s of A with Re s ≥ 0 where rank [sI − A, B] < n (the PBH test)."""

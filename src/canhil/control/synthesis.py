@@ -69,9 +69,10 @@ class HinfDesign:
     u_max: float
     solver: str
     output_feedback: bool
-    X: np.ndarray  # P⁻¹ of the final certificate
+    X: np.ndarray  # P⁻¹ of the final certificate, in the original state ξ
     certificate: dict[str, Any]
-    point: LmiPoint  # the final certificate's variables (on the plant scaled by u_max)
+    point: LmiPoint  # the final certificate's variables, for the LMI on ``lmi_plant``
+    lmi_plant: DesignPlant  # the plant as posed: input scaled by u_max, state ξ̂ = T⁻¹ξ
     sdp_count: int
     seconds: float
     kappa_search: list[dict[str, Any]] = field(default_factory=list)
@@ -231,7 +232,12 @@ def design_hinf(plant: DesignPlant, *, tau_max: float, u_max: float, rho: float 
     _validate(tau_max, u_max, rho, backoff)
     require_stabilisable(plant.A0, plant.B)
     start = time.perf_counter()
-    ps = plant.scaled(u_max)
+    # Input scaled by u_max and, for a weighted performance output, state scaled so that z = ξ̂: every block
+    # is then O(1) (Clarabel fails on the weighted problem otherwise). A change of state coordinates leaves
+    # γ and feasibility unchanged; the final margin (on the state rows) is measured in these coordinates.
+    T = plant.output_scaling()
+    Ti = np.linalg.inv(T)
+    ps = plant.scaled(u_max).in_coordinates(T)
     log: list[dict[str, Any]] = []
     sf = _search_kappa(_Sdp(ps, tau_max, rho), KAPPA_RANGE, 13, log)
     if sf is None:
@@ -252,10 +258,11 @@ def design_hinf(plant: DesignPlant, *, tau_max: float, u_max: float, rho: float 
     if final is None:
         raise DesignError(f"the margin-maximising solve at gamma = {backoff * best.gamma:.4g} has no "
                           "certified solution")
+    K_scaled = final.K @ Ti
     return HinfDesign(
-        K=final.K * u_max, K_scaled=final.K, gamma=final.gamma, gamma_min=best.gamma,
+        K=K_scaled * u_max, K_scaled=K_scaled, gamma=final.gamma, gamma_min=best.gamma,
         gamma_state_feedback=sf.gamma, kappa=final.kappa, rho=rho, tau_max=tau_max, u_max=u_max,
-        solver=final.solver, output_feedback=output_feedback, X=final.X, certificate=final.certificate,
-        point=final.point,
+        solver=final.solver, output_feedback=output_feedback, X=T @ final.X @ T.T,
+        certificate=final.certificate, point=final.point, lmi_plant=ps,
         sdp_count=len(log) + 1, seconds=time.perf_counter() - start, kappa_search=log,
     )
