@@ -131,3 +131,11 @@ def test_state_scaling_leaves_the_lmi_problem_unchanged(plant):
     assert scaled.gamma == pytest.approx(plain.gamma, rel=3e-3)
     assert scaled.gamma <= plain.gamma
     np.testing.assert_allclose(ps.in_coordinates(T).Cz, np.eye(3))
+
+
+def test_gamma_trades_against_the_certified_region(plant):
+    # A larger ellipsoid Ω(P, ρ) must fit where |H·ξ| ≤ u_max: fewer certificates qualify, so γ cannot fall.
+    ps = plant.scaled(U_MAX)
+    gammas = [synthesis._Sdp(ps, 0.02, rho).solve(0.008).gamma for rho in (0.25, 1.0, 4.0)]
+    assert gammas[0] <= gammas[1] + 1e-6 <= gammas[2] + 2e-6
+    assert gammas[2] > gammas[0] * 1.001

@@ -110,6 +110,7 @@ class _Sdp:
             self.ybar = {w: cp.Variable((1, R.shape[1])) for w in VERTICES}
             Y = {w: self.ybar[w] @ R.T for w in VERTICES}
         self.kappa = cp.Parameter(nonneg=True, value=1.0)
+        self.t = None
         if margin:
             self.g = cp.Parameter(nonneg=True, value=1.0)
             self.t = cp.Variable()
@@ -176,7 +177,7 @@ class _Sdp:
         cert = check_certificate(self.plant, point, kappa=kappa, tau=self.tau, rho=self.rho)
         if not cert["ok"]:
             return None
-        margin = float(self.t.value) if hasattr(self, "t") else None
+        margin = None if self.t is None else float(self.t.value)
         cert["margin"] = margin
         return LmiResult(point, K, H, kappa, math.sqrt(point.g), margin, solver, cert)
 
