@@ -6,7 +6,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from canhil.codec.e2e import E2EReceiver, E2EState, E2EStatus, crc8_sae_j1850, p1_crc, protect
+from canhil.codec.e2e import (
+    E2EReceiver,
+    E2EState,
+    E2EStatus,
+    crc8_sae_j1850,
+    crc_checker,
+    crc_ok,
+    p1_crc,
+    protect,
+)
 from canhil.errors import InputError
 
 DATA_ID = 0x0B11
@@ -32,6 +41,14 @@ def test_p1_crc_equals_the_autosar_call_sequence(data_id, payload):
     crc = crc8_sae_j1850(bytes([data_id >> 8]), crc)
     crc = crc8_sae_j1850(payload, crc) ^ 0xFF
     assert p1_crc(data_id, payload) == crc
+
+
+@given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8))
+def test_crc_checker_agrees_with_p1_crc(data_id, payload):
+    good = bytes([p1_crc(data_id, payload[1:])]) + payload[1:]
+    check = crc_checker(data_id)
+    assert check(good) and crc_ok(data_id, good)
+    assert not check(bytes([good[0] ^ 1]) + good[1:])
 
 
 def test_p1_crc_depends_on_data_id():

@@ -19,7 +19,6 @@ DESCRIPTION = __doc__
 
 EXIT_LOG_PROBLEMS = 1
 EXIT_VERDICT_FAILED = 3
-_BATCH = 4096
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -112,19 +111,14 @@ def _decode(args: argparse.Namespace) -> int:
     decoder = Decoder(db)
     if args.json_lines:
         out = json_lines(decoder, _filtered(reader, args.channel))
+    elif reader.is_candump:
+        out = decoder.decode_candump(reader, args.channel)
     else:
         pairs = reader.lines()
         if args.channel is not None:
             pairs = ((line, f) for line, f in pairs if f.channel == args.channel)
         out = text_lines(decoder, pairs)
-    write = sys.stdout.write
-    batch: list[str] = []
-    for line in out:
-        batch.append(line)
-        if len(batch) >= _BATCH:
-            write("".join(batch))
-            batch.clear()
-    write("".join(batch))
+    sys.stdout.writelines(out)
     sys.stdout.flush()
     counts = decoder.counts
     frames = counts.decoded + counts.unknown + sum(counts.errors.values()) + sum(counts.other.values())

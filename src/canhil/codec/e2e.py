@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import enum
 from collections import deque
+from collections.abc import Callable
 
 from canhil.errors import InputError
 
@@ -73,6 +74,16 @@ def protect(data_id: int, payload: bytearray, counter: int) -> None:
 
 def crc_ok(data_id: int, payload: bytes) -> bool:
     return len(payload) > 1 and payload[CRC_BYTE] == p1_crc(data_id, payload[1:])
+
+
+def crc_checker(data_id: int) -> Callable[[bytes], bool]:
+    """``crc_ok`` for one Data ID with the Data ID bytes already folded in (receivers check every frame)."""
+    register = p1_crc(data_id, b"")
+
+    def check(payload: bytes, _raw: Callable[[bytes, int], int] = _crc8_raw) -> bool:
+        return len(payload) > 1 and payload[0] == _raw(payload[1:], register)
+
+    return check
 
 
 class E2EStatus(enum.Enum):

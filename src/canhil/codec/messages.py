@@ -12,7 +12,7 @@ generic path.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -82,27 +82,46 @@ def _spec(message_length: int, sig: Any) -> SignalSpec:
                       minimum, maximum, sig.unit or "", dict(sig.choices or {}))
 
 
-def _compile_decoder(name: str, specs: tuple[SignalSpec, ...]):
-    """Straight-line decoder for one message: ``f(data: bytes) -> dict[str, int | float]``."""
-    lines = ["def decode(data, _from=int.from_bytes):", "    le = _from(data, 'little')"]
+def raw_expression(s: SignalSpec) -> str:
+    """Python expression for the signal's raw value, given ``le``/``be``: the payload as one integer."""
+    src = "be" if s.big_endian else "le"
+    expr = f"({src} >> {s.shift} & {s.mask})" if s.shift else f"({src} & {s.mask})"
+    if s.signed:
+        half = 1 << (s.length - 1)
+        expr = f"(({expr} ^ {half}) - {half})"  # two's complement sign extension without a branch
+    return expr
+
+
+def physical_expression(s: SignalSpec, raw: str) -> str:
+    """Python expression for the physical value from the raw one: ``raw * scale + offset`` as cantools does."""
+    expr = raw
+    if s.scale != 1:
+        expr = f"{expr} * {s.scale!r}"
+    if s.offset:
+        expr = f"{expr} + {s.offset!r}"
+    return expr
+
+
+def payload_prologue(specs: tuple[SignalSpec, ...]) -> list[str]:
+    """Source lines that read ``data`` into the integers the expressions above use."""
+    lines = ["    le = _from(data, 'little')"]
     if any(s.big_endian for s in specs):
         lines.append("    be = _from(data, 'big')")
-    items = []
-    for s in specs:
-        src = "be" if s.big_endian else "le"
-        expr = f"({src} >> {s.shift} & {s.mask})" if s.shift else f"({src} & {s.mask})"
-        if s.signed:
-            half = 1 << (s.length - 1)
-            expr = f"(({expr} ^ {half}) - {half})"  # two's complement sign extension without a branch
-        if s.scale != 1:
-            expr = f"{expr} * {s.scale!r}"
-        if s.offset:
-            expr = f"{expr} + {s.offset!r}"
-        items.append(f"{s.name!r}: {expr}")
-    lines.append("    return {" + ", ".join(items) + "}")
-    namespace: dict[str, Any] = {}
-    exec(compile("\n".join(lines), f"<canhil decoder {name}>", "exec"), namespace)  # noqa: S102 - own source
-    return namespace["decode"]
+    return lines
+
+
+def compile_function(source: list[str], name: str, namespace: dict[str, Any]) -> Any:
+    """Compile generated source (our own, from a DBC's numbers and names only) and return function ``name``."""
+    namespace = {"_from": int.from_bytes, **namespace}
+    exec(compile("\n".join(source), f"<canhil {name}>", "exec"), namespace)  # noqa: S102 - own source
+    return namespace[name]
+
+
+def _compile_decoder(name: str, specs: tuple[SignalSpec, ...]):
+    """Straight-line decoder for one message: ``f(data: bytes) -> dict[str, int | float]``."""
+    items = [f"{s.name!r}: {physical_expression(s, raw_expression(s))}" for s in specs]
+    source = ["def decode(data):", *payload_prologue(specs), "    return {" + ", ".join(items) + "}"]
+    return compile_function(source, "decode", {})
 
 
 class MessageCodec:
@@ -128,6 +147,7 @@ class MessageCodec:
         e2e_names = (CRC_SIGNAL, COUNTER_SIGNAL) if data_id is not None else ()
         self._encoded = tuple((s, *s.raw_bounds()) for s in self.signals if s.name not in e2e_names)
         self._counter = 0
+        self.crc_ok: Callable[[bytes], bool] | None = e2e.crc_checker(data_id) if data_id is not None else None
         self.clamped: tuple[str, ...] = ()
         if data_id is not None:
             self._check_e2e_layout()
@@ -145,7 +165,7 @@ class MessageCodec:
         """``WRONG_LENGTH`` or ``WRONG_CRC`` if the payload fails the codec's checks, else None."""
         if len(data) != self.length:
             return E2EStatus.WRONG_LENGTH
-        if self.data_id is not None and not e2e.crc_ok(self.data_id, data):
+        if self.crc_ok is not None and not self.crc_ok(data):
             return E2EStatus.WRONG_CRC
         return None
 
@@ -158,7 +178,7 @@ class MessageCodec:
         if len(data) != self.length:
             message = f"{self.name}: length {len(data)}, expected {self.length}"
             raise _e2e_error(message, E2EStatus.WRONG_LENGTH)
-        if check and self.data_id is not None and not e2e.crc_ok(self.data_id, data):
+        if check and self.crc_ok is not None and not self.crc_ok(data):
             expected = e2e.p1_crc(self.data_id, data[1:])
             message = f"{self.name}: CRC 0x{data[0]:02X}, expected 0x{expected:02X}"
             raise _e2e_error(message, E2EStatus.WRONG_CRC)

@@ -22,26 +22,47 @@ from canhil.codec.messages import (
     physical_expression,
     raw_expression,
 )
-from canhil.trace.candump import LogFrame
+from canhil.trace.candump import BadLine, LogFrame, format_frame, parse_line
+from canhil.trace.reader import LogReader
+
+CACHE_LIMIT = 1 << 16  # formatted values kept per signal; a full cache is emptied and refilled
 
 
 def _text_formatter(codec: MessageCodec):
-    """``f(data) -> "Name(Sig: value unit, ...)"`` for one message, as cantools prints it."""
+    """``f(data) -> "Name(Sig: value unit, ...)"`` for one message, as cantools prints it; None if the
+    payload has the wrong length or a bad CRC.
+
+    Integers are formatted directly. Scaled values and choices are looked up per raw value in a cache that
+    fills as the log is read: ``repr`` of a float is the single most expensive step of decoding a log, and
+    real signals (speeds, temperatures, states) take few distinct raw values over a trace.
+    """
     if not codec.fast:
-        return lambda data: format_values(codec, codec.decode(data, check=False))
-    source = ["def text(data):", *payload_prologue(codec.signals)]
-    namespace: dict[str, Any] = {}
+        return lambda data: None if codec.verify(data) else format_values(codec, codec.decode(data, check=False))
+    source = ["def text(data):", f"    if len(data) != {codec.length}:", "        return None"]
+    namespace: dict[str, Any] = {"_limit": CACHE_LIMIT, "_crc_ok": codec.crc_ok}
+    if codec.crc_ok is not None:
+        source += ["    if not _crc_ok(data):", "        return None"]
+    source += payload_prologue(codec.signals)
     pieces = []
     for i, spec in enumerate(codec.signals):
-        source.append(f"    r{i} = {raw_expression(spec)}")
-        phys = physical_expression(spec, f"r{i}")
-        if spec.choices:
+        r, v = f"r{i}", f"v{i}"
+        source.append(f"    {r} = {raw_expression(spec)}")
+        if not spec.choices and spec.scale == 1 and not spec.offset:
+            pieces.append(f"{_escape(spec.name)}: {{{r}}}{_escape(' ' + spec.unit) if spec.unit else ''}")
+            continue
+        phys = physical_expression(spec, r)
+        if spec.choices:  # choice names carry no unit
             namespace[f"_c{i}"] = spec.choices
-            value = f"(_c{i}[r{i}] if r{i} in _c{i} else {phys})"
-            pieces.append(f"{_escape(spec.name)}: {{{value}}}")  # choice names carry no unit
+            text = f"_c{i}[{r}] if {r} in _c{i} else str({phys})"
         else:
-            unit = f" {_escape(spec.unit)}" if spec.unit else ""
-            pieces.append(f"{_escape(spec.name)}: {{{phys}}}{unit}")
+            text = "f" + repr("{" + phys + "} " + _escape(spec.unit)) if spec.unit else f"str({phys})"
+        namespace[f"_s{i}"] = {}
+        source += [f"    {v} = _s{i}.get({r})",
+                   f"    if {v} is None:",
+                   f"        if len(_s{i}) >= _limit:",
+                   f"            _s{i}.clear()",
+                   f"        {v} = _s{i}[{r}] = {text}"]
+        pieces.append(f"{_escape(spec.name)}: {{{v}}}")
     template = f"{_escape(codec.name)}(" + ", ".join(pieces) + ")"
     source.append(f"    return f{template!r}")
     return compile_function(source, "text", namespace)
@@ -88,10 +109,60 @@ class Decoder:
     def __init__(self, db: Any) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
         self._text = {key: _text_formatter(c) for key, c in self.codecs.items()}
+        # the same formatters keyed by the identifier as candump writes it, for decode_candump's short path
+        self._by_id_text = {format_frame(c.frame_id, extended=c.extended).split("#")[0]: self._text[key]
+                            for key, c in self.codecs.items()}
         self.counts = DecodeCounts()
 
     def text(self, frame: LogFrame) -> str:
         """The part after ``" :: "`` for one frame."""
+        _, _, _, can_id, extended, data, remote, error, _, _, _ = frame
+        fmt = self._text.get((can_id, extended))
+        if fmt is not None and not (remote or error):
+            out = fmt(data)
+            if out is not None:
+                self.counts.decoded += 1
+                return out
+        return self._other_text(frame)
+
+    def decode_candump(self, reader: LogReader, channel: str | None = None) -> Iterator[str]:
+        """``cantools decode --single-line`` lines for a candump log, the hot loop of ``canhil trace decode``.
+
+        A plain data frame of a known message is decoded straight from its text (no :class:`LogFrame`, one
+        dictionary lookup on the identifier text); anything else, and any line that fails on the way, goes
+        through :func:`parse_line` and :meth:`text`, which check everything and give the reasons.
+        """
+        by_id, fromhex, text = self._by_id_text, bytes.fromhex, self.text
+        frames = decoded = 0
+        for number, line in reader.raw_lines():
+            parts = line.split()
+            if len(parts) == 3:
+                stamp, chan, frame = parts
+                ident, _, body = frame.partition("#")
+                fmt = by_id.get(ident)
+                if fmt is not None and stamp[0] == "(" and stamp[-1] == ")" and (channel is None or chan == channel):
+                    try:
+                        t = float(stamp[1:-1])
+                        out = fmt(fromhex(body)) if t - t == 0.0 else None  # t - t is nan for inf and nan
+                    except ValueError:
+                        out = None
+                    if out is not None:
+                        frames += 1
+                        decoded += 1
+                        yield f"{line.rstrip()} :: {out}\n"
+                        continue
+            try:
+                parsed = parse_line(line, number)
+            except BadLine as exc:
+                reader.bad_line(number, exc, line)
+                continue
+            frames += 1
+            if channel is None or parsed.channel == channel:
+                yield f"{line.rstrip()} :: {text(parsed)}\n"
+        reader.report.frames += frames
+        self.counts.decoded += decoded
+
+    def _other_text(self, frame: LogFrame) -> str:
         if frame.error:
             self.counts.other["error"] += 1
             return f"error frame (classes 0x{frame.can_id:X})"
@@ -104,14 +175,12 @@ class Decoder:
             self.counts.other["remote"] += 1
             return f"{codec.name} remote frame"
         problem = codec.verify(frame.data)
-        if problem is None:
-            self.counts.decoded += 1
-            return self._text[key](frame.data)
+        assert problem is not None  # text() has decoded every frame that passes
         self.counts.errors[f"{codec.name} {problem.name}"] += 1
         if problem.name == "WRONG_LENGTH":
             return f"{codec.name}: length {len(frame.data)}, expected {codec.length}"
-        expected = codec.data_id is not None and _expected_crc(codec, frame.data)
-        return f"{self._text[key](frame.data)} !! CRC 0x{frame.data[0]:02X}, expected 0x{expected:02X}"
+        values = format_values(codec, codec.decode(frame.data, check=False))
+        return f"{values} !! CRC 0x{frame.data[0]:02X}, expected 0x{_expected_crc(codec, frame.data):02X}"
 
     def record(self, frame: LogFrame) -> dict[str, Any]:
         """A JSON-ready dict for one frame."""

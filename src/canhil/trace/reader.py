@@ -84,39 +84,54 @@ class LogReader:
                 raise FileAccessError(f"log {self.path} is a directory")
 
     def __iter__(self) -> Iterator[LogFrame]:
-        for _, frame in self.lines():
-            yield frame
+        if self.is_candump:
+            return self._candump(with_text=False)
+        return (frame for _, frame in self._python_can())
+
+    @property
+    def is_candump(self) -> bool:
+        return Path(self.path).suffix.lower() not in PYTHON_CAN_SUFFIXES
 
     def lines(self) -> Iterator[tuple[str, LogFrame]]:
         """(line as read, frame) pairs; for python-can formats the line is the frame in candump form."""
-        if Path(self.path).suffix.lower() in PYTHON_CAN_SUFFIXES:
-            return self._python_can()
-        return self._candump()
+        return self._candump(with_text=True) if self.is_candump else self._python_can()
 
-    def _candump(self) -> Iterator[tuple[str, LogFrame]]:
+    def _candump(self, with_text: bool) -> Iterator[Any]:
+        frames = 0
+        try:
+            for number, line in self.raw_lines():
+                try:
+                    frame = parse_line(line, number)
+                except BadLine as exc:
+                    self.bad_line(number, exc, line)
+                    continue
+                frames += 1
+                yield (line, frame) if with_text else frame
+        finally:
+            self.report.frames += frames
+
+    def bad_line(self, number: int, exc: BadLine, line: str) -> None:
+        """Count a line that is not a frame (blank lines are ignored)."""
+        if line.strip():
+            self.report.add_bad(number, str(exc), line)
+
+    def raw_lines(self) -> Iterator[tuple[int, str]]:
+        """(line number, text) of a candump log; counts the lines and notices a cut last line. Whoever
+        parses the lines counts frames (``report.frames``) and bad lines (:meth:`bad_line`)."""
         report = self.report
         try:
             stream = sys.stdin if self.path == "-" else open(self.path, encoding="ascii", errors="replace")  # noqa: SIM115
         except OSError as exc:
             raise FileAccessError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
         number = 0
-        frames = 0
         last = ""
         try:
-            for last in stream:
-                number += 1
-                try:
-                    frame = parse_line(last, number)
-                except BadLine as exc:
-                    if last.strip():
-                        report.add_bad(number, str(exc), last)
-                    continue
-                frames += 1
-                yield last, frame
+            for number, last in enumerate(stream, 1):  # noqa: B007 - number and last are used after the loop
+                yield number, last
         except OSError as exc:
             raise FileAccessError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
         finally:
-            report.lines, report.frames = number, frames
+            report.lines = number
             if number and not last.endswith("\n"):
                 report.truncated = True
                 report.truncated_detail = f"line {number} has no end of line (the writer may have been stopped)"
