@@ -22,7 +22,7 @@ from canhil.codec.messages import (
     physical_expression,
     raw_expression,
 )
-from canhil.trace.candump import BadLine, LogFrame, format_frame, parse_line
+from canhil.trace.candump import LogFrame, format_frame
 from canhil.trace.reader import LogReader
 
 CACHE_LIMIT = 1 << 16  # formatted values kept per signal; a full cache is emptied and refilled
@@ -130,7 +130,7 @@ class Decoder:
 
         A plain data frame of a known message is decoded straight from its text (no :class:`LogFrame`, one
         dictionary lookup on the identifier text); anything else, and any line that fails on the way, goes
-        through :func:`parse_line` and :meth:`text`, which check everything and give the reasons.
+        through the checked parser and :meth:`text`, which check everything and give the reasons.
         """
         by_id, fromhex, text = self._by_id_text, bytes.fromhex, self.text
         frames = decoded = 0
@@ -151,10 +151,8 @@ class Decoder:
                         decoded += 1
                         yield f"{line.rstrip()} :: {out}\n"
                         continue
-            try:
-                parsed = parse_line(line, number)
-            except BadLine as exc:
-                reader.bad_line(number, exc, line)
+            parsed = reader.parse(number, line)
+            if parsed is None:
                 continue
             frames += 1
             if channel is None or parsed.channel == channel:

@@ -100,24 +100,25 @@ class LogReader:
         frames = 0
         try:
             for number, line in self.raw_lines():
-                try:
-                    frame = parse_line(line, number)
-                except BadLine as exc:
-                    self.bad_line(number, exc, line)
-                    continue
-                frames += 1
-                yield (line, frame) if with_text else frame
+                frame = self.parse(number, line)
+                if frame is not None:
+                    frames += 1
+                    yield (line, frame) if with_text else frame
         finally:
             self.report.frames += frames
 
-    def bad_line(self, number: int, exc: BadLine, line: str) -> None:
-        """Count a line that is not a frame (blank lines are ignored)."""
-        if line.strip():
-            self.report.add_bad(number, str(exc), line)
+    def parse(self, number: int, line: str) -> LogFrame | None:
+        """The frame of one candump line, or None after counting it as bad (blank lines are ignored)."""
+        try:
+            return parse_line(line, number)
+        except BadLine as exc:
+            if line.strip():
+                self.report.add_bad(number, str(exc), line)
+            return None
 
     def raw_lines(self) -> Iterator[tuple[int, str]]:
         """(line number, text) of a candump log; counts the lines and notices a cut last line. Whoever
-        parses the lines counts frames (``report.frames``) and bad lines (:meth:`bad_line`)."""
+        parses the lines counts frames (``report.frames``); :meth:`parse` counts bad lines."""
         report = self.report
         try:
             stream = sys.stdin if self.path == "-" else open(self.path, encoding="ascii", errors="replace")  # noqa: SIM115
