@@ -167,8 +167,12 @@ def test_bus_load_counts_exact_bits(tmp_path):
     truth = build_log(tmp_path / "t.log", garbage=False)
     r = review(tmp_path / "t.log", bitrate=BITRATE, window_s=0.1)
     load = r["bus_load"]
-    total_bits = sum(w["load"] for w in load["windows"]) * BITRATE * 0.1
-    assert total_bits == pytest.approx(sum(exact_bits(f) for _, f in truth.frames), rel=1e-9)
+    total_bits = sum(exact_bits(f) for _, f in truth.frames)
+    assert sum(w["bits"] for w in load["windows"]) == pytest.approx(total_bits, rel=1e-9)
+    full = [w for w in load["windows"] if w["covered_s"] == pytest.approx(0.1)]
+    assert all(w["load"] == pytest.approx(w["bits"] / (BITRATE * 0.1)) for w in full)
+    first_start = truth.frames[0][0] - exact_bits(truth.frames[0][1]) / BITRATE
+    assert load["mean"] == pytest.approx(total_bits / BITRATE / (truth.frames[-1][0] - first_start))
     assert 0 < load["mean"] <= load["peak"] < 1
     assert review(tmp_path / "t.log")["bus_load"] is None
 
@@ -221,3 +225,32 @@ def test_cli_review_with_a_dbc_that_does_not_match(tmp_path, capsys):
     code, out, err = run_cli(["trace", "review", str(log), "--dbc", str(other)], capsys)
     assert code == 1 and "is a message of" in err and "wrong DBC?" in err
     assert "no loop review" in out and "lacks message 'VDM_Sensors'" in out
+
+
+def test_review_of_a_canhil_run_agrees_with_the_run_itself(tmp_path, capsys):
+    log, summary = tmp_path / "sim.log", tmp_path / "sim.json"
+    code, _, _ = run_cli(["sim", "--duration", "1.5", "--trace", str(log), "--summary", str(summary)], capsys)
+    assert code == 0
+    run = json.loads(summary.read_text())
+    code, out, err = run_cli(["trace", "review", str(log), "--controller", str(HINF), "--summary", str(summary),
+                              "--window", "0.1", "--json"], capsys)
+    r = json.loads(out)
+    assert code == 0 and err == "" and r["verdict"]["passed"]
+    assert r["input"]["bad_lines"] == 0 and not r["input"]["truncated"] and r["unknown_frames"] == 0
+    assert all(m["e2e"] == {} for m in r["messages"])
+    assert r["bus_load"]["bitrate"] == run["bus"]["bitrate"]
+    assert r["loop_delay_s"]["min"] == pytest.approx(run["loop_delay_s"]["min_s"], abs=2e-6)
+    assert r["loop_delay_s"]["max"] == pytest.approx(run["loop_delay_s"]["max_s"], abs=2e-6)
+    assert r["bus_load"]["peak"] == pytest.approx(run["bus_load"]["peak"], abs=0.01)
+
+
+def test_summary_without_bitrate_is_refused(tmp_path, capsys):
+    log = tmp_path / "t.log"
+    build_log(log, n=10, garbage=False)
+    bad = tmp_path / "s.json"
+    bad.write_text('{"bus": {}}')
+    code, _, err = run_cli(["trace", "review", str(log), "--summary", str(bad)], capsys)
+    assert code == 1 and "no positive integer 'bus.bitrate'" in err
+    bad.write_text("{oops")
+    code, _, err = run_cli(["trace", "review", str(log), "--summary", str(bad)], capsys)
+    assert code == 1 and f"{bad}:1: not valid JSON" in err

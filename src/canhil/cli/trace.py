@@ -11,7 +11,7 @@ import argparse
 import sys
 from typing import Any
 
-from canhil.errors import InputError
+from canhil.errors import FileAccessError, InputError, ParseError
 
 COMMAND = "trace"
 HELP = "decode, review and plot CAN logs (candump -L, .asc, .blf) with the DBC"
@@ -36,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
     p.add_argument("--bitrate", type=_positive_int, metavar="N",
-                   help="bus bit rate in bit/s; needed for the bus load (not computed without it)")
+                   help="bus bit rate in bit/s for the bus load (else taken from --summary; no load without)")
+    p.add_argument("--summary", metavar="FILE.json",
+                   help="the run's summary (canhil sim/run --summary): its bus bit rate is used")
     p.add_argument("--window", type=_positive_float, default=1.0, metavar="S",
                    help="bus load window in seconds (default 1.0, as canbusload)")
     p.set_defaults(_action=_review)
@@ -133,8 +135,9 @@ def _review(args: argparse.Namespace) -> int:
     from canhil.trace.review import Limits, Reviewer
 
     limits = _limits(args.controller) if args.controller else Limits()
+    bitrate = args.bitrate if args.bitrate is not None or not args.summary else _summary_bitrate(args.summary)
     reader, db, dbc = _open(args)
-    reviewer = Reviewer(db, bitrate=args.bitrate, window_s=args.window, channel=args.channel, limits=limits,
+    reviewer = Reviewer(db, bitrate=bitrate, window_s=args.window, channel=args.channel, limits=limits,
                         dbc_path=dbc)
     reviewer.add_all(reader)
     result = reviewer.result()
@@ -161,6 +164,26 @@ def _limits(path: str) -> Any:
 
     cf = load_controller(path)
     return Limits(tau_max_s=float(cf.tau_max), u_max=float(cf.u_max))
+
+
+def _summary_bitrate(path: str) -> int:
+    """``bus.bitrate`` of a run summary written by ``canhil sim/run --summary``."""
+    import json
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except OSError as exc:
+        raise FileAccessError(f"cannot read summary {path}: {exc.strerror or exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ParseError(f"not valid JSON: {exc.msg}", path=path, line=exc.lineno) from None
+    except UnicodeDecodeError:
+        raise ParseError("not UTF-8 text", path=path) from None
+    bitrate = data.get("bus", {}).get("bitrate") if isinstance(data, dict) and isinstance(data.get("bus"), dict) \
+        else None
+    if not isinstance(bitrate, int) or isinstance(bitrate, bool) or bitrate <= 0:
+        raise ParseError("no positive integer 'bus.bitrate' in this summary", path=path)
+    return bitrate
 
 
 def _ms(x: float | None) -> str:

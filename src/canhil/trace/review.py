@@ -89,8 +89,11 @@ class MessageStats:
 class BusLoad:
     """Bits on the wire per time window, from each frame's exact length ending at its timestamp.
 
-    Error frames count :data:`ERROR_FRAME_BITS` (the log does not show how much of the destroyed frame was
-    sent before the error flag, so error-heavy windows are underestimated); CAN FD frames are not counted.
+    A window's load is its bits over the capacity of the part of it the log covers (the first and last
+    windows are usually partial); the peak is taken over windows covered at least half, the mean is all bits
+    over the whole covered time. Error frames count :data:`ERROR_FRAME_BITS` (the log does not show how much
+    of the destroyed frame was sent before the error flag, so error-heavy windows are underestimated); CAN FD
+    frames are not counted.
     """
 
     def __init__(self, bitrate: int, window_s: float) -> None:
@@ -102,9 +105,13 @@ class BusLoad:
         self.window_s = window_s
         self.bits: dict[int, float] = {}
         self.fd_frames = 0
+        self.begin_s = math.inf
+        self.end_s = -math.inf
 
     def add(self, end_s: float, bits: int) -> None:
         start_s = end_s - bits / self.bitrate
+        self.begin_s = min(self.begin_s, start_s)
+        self.end_s = max(self.end_s, end_s)
         w = self.window_s
         k, k_end = math.floor(start_s / w), math.floor(end_s / w)
         if k == k_end:
@@ -115,18 +122,22 @@ class BusLoad:
             self.bits[i] = self.bits.get(i, 0.0) + (hi - lo) * self.bitrate
 
     def to_dict(self) -> dict[str, Any]:
-        capacity = self.bitrate * self.window_s
+        out: dict[str, Any] = {"bitrate": self.bitrate, "window_s": self.window_s, "mean": None, "peak": None,
+                               "peak_window_start_s": None, "windows": [], "fd_frames_not_counted": self.fd_frames}
         if not self.bits:
-            return {"bitrate": self.bitrate, "window_s": self.window_s, "mean": None, "peak": None,
-                    "peak_window_start_s": None, "windows": [], "fd_frames_not_counted": self.fd_frames}
-        first, last = min(self.bits), max(self.bits)
-        loads = [(k * self.window_s, self.bits.get(k, 0.0) / capacity) for k in range(first, last + 1)]
-        peak_start, peak = max(loads, key=lambda x: x[1])
-        return {
-            "bitrate": self.bitrate, "window_s": self.window_s,
-            "mean": sum(x for _, x in loads) / len(loads), "peak": peak, "peak_window_start_s": peak_start,
-            "windows": [{"start_s": s, "load": x} for s, x in loads], "fd_frames_not_counted": self.fd_frames,
-        }
+            return out
+        w = self.window_s
+        windows = []
+        for k in range(min(self.bits), max(self.bits) + 1):
+            covered = min((k + 1) * w, self.end_s) - max(k * w, self.begin_s)
+            bits = self.bits.get(k, 0.0)
+            load = bits / (self.bitrate * covered) if covered > 0 else 0.0
+            windows.append({"start_s": k * w, "covered_s": covered, "bits": bits, "load": load})
+        ranked = [x for x in windows if x["covered_s"] >= w / 2] or windows
+        peak = max(ranked, key=lambda x: x["load"])
+        total = sum(self.bits.values()) / (self.bitrate * (self.end_s - self.begin_s))
+        return out | {"mean": total, "peak": peak["load"], "peak_window_start_s": peak["start_s"],
+                      "windows": windows}
 
 
 @dataclass
