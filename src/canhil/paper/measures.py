@@ -1,0 +1,135 @@
+"""What one run is judged by, computed from its 1 ms time series, its summary and its trace.
+
+The oscillation measure (the paper's "fluctuations" after the manoeuvre): the front axle force Fyf is
+high-pass filtered above :data:`HIGH_PASS_HZ` (4th-order Butterworth, run forward and backward so it adds no
+phase lag) over the whole run, and its RMS is taken over the window from the moment the driver's request δ_sw
+has returned to 0 for good to the end of the run. The vehicle's own response to a lane change lies below
+about 1 Hz, so a well-damped loop leaves almost nothing above 3 Hz once the steering has ended; a limit cycle
+(the paper-tuned LQR's, near 12 Hz) leaves an RMS of the order of the force limit. The dominant frequency in
+that window is reported with it.
+
+Time at saturation: the time during which the applied force demand sat at ±u_max (the controller's clamp).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canhil.codec.messages import CTRL_STATUS, Contract
+from canhil.errors import FileAccessError
+
+HIGH_PASS_HZ = 3.0
+HIGH_PASS_ORDER = 4
+STEER_ZERO_RAD = 1e-9  # |δ_sw| below this counts as "returned to 0"
+APPLIED_STATUS = frozenset({CTRL_STATUS["ACTIVE"], CTRL_STATUS["SATURATED"]})
+MS_NS = 1_000_000
+
+
+@dataclass(frozen=True)
+class Oscillation:
+    """High-frequency content of Fyf after the steering has ended."""
+
+    rms_n: float | None  # None when the steering never returns to 0 before the end
+    peak_hz: float | None
+    window_s: tuple[float, float] | None
+
+
+def post_steering_window(t: np.ndarray, steer: np.ndarray) -> tuple[float, float] | None:
+    """From the first sample after δ_sw's last non-zero value to the end; None if that leaves < 0.1 s."""
+    active = np.nonzero(np.abs(steer) > STEER_ZERO_RAD)[0]
+    first = int(active[-1]) + 1 if active.size else 0
+    if first >= t.size:
+        return None
+    start, end = float(t[first]), float(t[-1])
+    return (start, end) if end - start >= 0.1 else None
+
+
+def fyf_oscillation(t: np.ndarray, fyf: np.ndarray, steer: np.ndarray) -> Oscillation:
+    """RMS (N) and dominant frequency (Hz) of Fyf above HIGH_PASS_HZ in the post-steering window."""
+    from scipy.signal import butter, sosfiltfilt
+
+    window = post_steering_window(t, steer)
+    if window is None or t.size < 32:
+        return Oscillation(None, None, None)
+    fs = 1.0 / float(np.median(np.diff(t)))
+    sos = butter(HIGH_PASS_ORDER, HIGH_PASS_HZ, btype="highpass", fs=fs, output="sos")
+    high = sosfiltfilt(sos, fyf)
+    part = high[(t >= window[0]) & (t <= window[1])]
+    rms = float(np.sqrt(np.mean(part * part)))
+    spectrum = np.abs(np.fft.rfft(part * np.hanning(part.size)))
+    freqs = np.fft.rfftfreq(part.size, 1.0 / fs)
+    peak = float(freqs[int(np.argmax(spectrum))]) if part.size > 1 else None
+    return Oscillation(rms, peak, window)
+
+
+def time_at_saturation(t: np.ndarray, demand: np.ndarray, u_max: float, resolution: float) -> float:
+    """Seconds during which |applied demand| ≥ u_max − resolution/2 (the demand travels quantised on CAN)."""
+    if t.size < 2:
+        return 0.0
+    dt = float(np.median(np.diff(t)))
+    return float(np.count_nonzero(np.abs(demand) >= u_max - resolution / 2) * dt)
+
+
+def loop_delays_from_trace(path: Path, contract: Contract, *, command_timeout_s: float) -> np.ndarray:
+    """Every loop delay (s) the trace shows: command end of frame minus the sampling instant it echoes.
+
+    The trace stamps each frame at its end of frame. A command counts as the vehicle ECU counts it: its E2E
+    check passes (same receiver) and its status is ACTIVE or SATURATED. ``EchoSampleTime`` is the sampling
+    instant in whole milliseconds (modulo the wrap), so the instant is the latest whole millisecond before the
+    command with that value: exact when sampling happens on whole milliseconds (the DBC's periods do), to
+    within 1 ms otherwise. Timestamps have microsecond resolution.
+    """
+    from canhil.trace.candump import BadLine, parse_line
+
+    codec = contract.command
+    rx = codec.receiver(timeout_ns=round(command_timeout_s * 1e9))
+    wrap = contract.sample_time_wrap_ms
+    delays = []
+    try:
+        with open(path, encoding="ascii") as fh:
+            for number, line in enumerate(fh, 1):
+                try:
+                    frame = parse_line(line, number)
+                except BadLine:
+                    continue
+                if frame.error or frame.can_id != codec.frame_id or frame.extended != codec.extended:
+                    continue
+                t_ns = round(frame.timestamp * 1e9)
+                rx.check(frame.data, t_ns)
+                if not rx.valid:
+                    continue
+                values = codec.decode(frame.data, check=False)
+                if int(values["CtrlStatus"]) not in APPLIED_STATUS:
+                    continue
+                now_ms = t_ns // MS_NS
+                sample_ms = now_ms - (now_ms - int(values["EchoSampleTime"])) % wrap
+                delays.append(frame.timestamp - sample_ms / 1000.0)
+    except OSError as exc:
+        raise FileAccessError(f"cannot read trace {path}: {exc.strerror or exc}") from None
+    return np.asarray(delays, dtype=float)
+
+
+def run_measures(series: dict[str, np.ndarray], summary: dict[str, Any], *, resolution_n: float) -> dict[str, Any]:
+    """The numbers of one run that results.md and metrics.json report (names as in the run summary)."""
+    t, u_max = series["t"], float(summary["u_max_n"])
+    osc = fyf_oscillation(t, series["fyf"], series["steer_request"])
+    delay = summary.get("loop_delay_s", {})
+    return {
+        "rms_yaw_error_deg_s": summary["rms_yaw_error_deg_s"],
+        "peak_yaw_error_deg_s": summary["peak_yaw_error_deg_s"],
+        "peak_yaw_ref_deg_s": float(np.max(np.abs(series["r_ref"]))) * 180.0 / math.pi if t.size else 0.0,
+        "max_abs_vy_m_s": summary["max_abs_vy_m_s"],
+        "max_abs_ay_m_s2": summary["max_abs_ay_m_s2"],
+        "max_abs_fyf_n": summary["max_abs_fyf_n"],
+        "u_max_n": u_max,
+        "time_at_saturation_s": time_at_saturation(t, series["fyf_demand"], u_max, resolution_n),
+        "fyf_hf_rms_n": osc.rms_n,
+        "fyf_hf_peak_hz": osc.peak_hz,
+        "hf_window_s": list(osc.window_s) if osc.window_s else None,
+        "loop_delay_s": {k: delay.get(k) for k in ("count", "min_s", "median_s", "p99_s", "max_s", "mean_s")},
+    }

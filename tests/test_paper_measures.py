@@ -1,0 +1,92 @@
+"""The per-run measures on signals whose answer is known: the oscillation measure, saturation time, and the
+loop delays read back from a trace."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canhil.codec.dbc import load_database
+from canhil.codec.messages import CTRL_STATUS, Contract
+from canhil.errors import FileAccessError
+from canhil.paper.measures import fyf_oscillation, loop_delays_from_trace, post_steering_window, time_at_saturation
+from canhil.trace.candump import CandumpWriter
+
+T = np.arange(0, 6001) / 1000.0
+STEER = np.where((T > 1.0) & (T < 4.0), 0.02 * np.sin(2 * np.pi * (T - 1) / 3), 0.0)
+SLOW = 500.0 * np.sin(2 * np.pi * (T - 1) / 3) * ((T > 1) & (T < 4))  # the manoeuvre's own force, < 1 Hz
+
+
+def test_window_starts_when_the_request_is_back_at_zero() -> None:
+    start, end = post_steering_window(T, STEER)
+    assert start == pytest.approx(4.0, abs=0.002) and end == 6.0
+    assert post_steering_window(T, np.full_like(T, 0.01)) is None  # steering never ends
+
+
+def test_limit_cycle_after_steering_is_measured_with_its_frequency() -> None:
+    cycle = 800.0 * np.sin(2 * np.pi * 12.0 * T) * (T > 3.0)
+    osc = fyf_oscillation(T, SLOW + cycle, STEER)
+    assert osc.rms_n == pytest.approx(800 / math.sqrt(2), rel=0.05)
+    assert osc.peak_hz == pytest.approx(12.0, abs=0.5)
+
+
+def test_a_well_damped_response_leaves_almost_nothing_above_3_hz() -> None:
+    after = (T - 4.0).clip(0)
+    decay = 800.0 * after * np.exp(-2.0 * after)  # slow settling after the manoeuvre (peak 150 N)
+    osc = fyf_oscillation(T, SLOW + decay, STEER)
+    assert osc.rms_n < 0.02 * 500.0
+
+
+def test_no_window_no_measure() -> None:
+    osc = fyf_oscillation(T, SLOW, np.full_like(T, 0.01))
+    assert osc.rms_n is None and osc.window_s is None
+
+
+def test_time_at_saturation_counts_the_clamped_demand() -> None:
+    demand = np.clip(2250.0 * np.sin(2 * np.pi * T / 6.0), -1125.0, 1125.0)
+    # |sin| ≥ 1/2 for two thirds of each period
+    assert time_at_saturation(T, demand, 1125.0, 0.1) == pytest.approx(4.0, abs=0.01)
+    assert time_at_saturation(T, demand * 0.99, 1125.0, 0.1) == 0.0
+
+
+@pytest.fixture(scope="module")
+def contract() -> Contract:
+    return Contract.from_database(load_database())
+
+
+def _command(contract: Contract, status: str, echo: int) -> bytes:
+    return contract.command.encode({"FyfDemand": 10.0, "SteerAngleCmd": 0.001, "EchoSampleTime": echo,
+                                    "CtrlStatus": CTRL_STATUS[status]})
+
+
+def test_loop_delays_from_a_trace(tmp_path: Path, contract: Contract) -> None:
+    from canhil.bus.frame import Frame
+
+    codec = contract.command
+    path = tmp_path / "run.log"
+    expected = []
+    with CandumpWriter(path) as w:
+        w.write(0.0001, Frame(contract.sensors.frame_id, bytes(8)))  # other frames are ignored
+        for k in range(30):
+            sample_ms = 10 * k + (250 if k >= 20 else 0)  # crosses the 256 ms wrap of SampleTime
+            t_end = sample_ms / 1000 + 0.0042 + 0.0001 * (k % 3)
+            status = "FALLBACK" if k == 5 else "ACTIVE"
+            data = _command(contract, status, sample_ms % contract.sample_time_wrap_ms)
+            if k == 7:
+                data = bytes([data[0] ^ 0xFF]) + data[1:]  # bad CRC: the vehicle would not apply it
+            w.write(t_end, Frame(codec.frame_id, data))
+            expected.append((k, t_end - sample_ms / 1000))
+        w.write_error(0.5)
+    delays = loop_delays_from_trace(path, contract, command_timeout_s=0.05)
+    # the E2E receiver is VALID from the second good frame on; one bad CRC leaves it VALID but is not used
+    counted = [d for k, d in expected if k not in (0, 5, 7)]
+    assert delays.size == len(counted)
+    assert np.allclose(delays, counted, atol=1e-6)
+
+
+def test_missing_trace_is_a_clear_error(tmp_path: Path, contract: Contract) -> None:
+    with pytest.raises(FileAccessError, match="cannot read trace"):
+        loop_delays_from_trace(tmp_path / "absent.log", contract, command_timeout_s=0.05)
