@@ -1,0 +1,109 @@
+"""``canhil paper``: the paper's experiment end to end (figures, metrics.json, results.md, traces)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+COMMAND = "paper"
+HELP = "run the paper's experiment over the emulated bus: figures, metrics.json, results.md and traces"
+DESCRIPTION = (
+    "Run both manoeuvres x {Controller 1 (H-infinity SOF), Controller 2 as the paper tuned it, the Bryson LQR, "
+    "the improved design when it ships} x {ideal, loaded} x {axle, wheel reading of u1max}, each in virtual "
+    "time over the DBC-encoded emulated bus, and write the paper's Figures 2-15, the loop-delay histograms, "
+    "metrics.json, results.md (the paper's claims checked against this run) and every run's candump trace. "
+    "--quick: the single lane change with Controllers 1 and 2 on both networks, in seconds."
+)
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("canhil-paper"), metavar="DIR",
+                   help="output folder (default: ./canhil-paper)")
+    p.add_argument("--quick", action="store_true",
+                   help="short version: slc, Controllers 1 and 2, ideal and loaded, axle reading")
+    p.add_argument("--scenario", action="append", metavar="NAME",
+                   help="manoeuvre to run (repeatable; default: slc and dlc)")
+    p.add_argument("--law", action="append", metavar="LAW",
+                   help="controller law to compare (repeatable; default: every comparison law)")
+    p.add_argument("--bus", action="append", metavar="PRESET", help="network (repeatable; default: ideal, loaded)")
+    p.add_argument("--reading", action="append", choices=("axle", "wheel"),
+                   help="reading of u1max (repeatable; default: both)")
+    p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
+    p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
+    p.add_argument("--jobs", type=_jobs, metavar="N", help="worker processes (default: up to 2)")
+    p.add_argument("--json", action="store_true", help="print the outcome as JSON")
+
+
+def config_from(args: argparse.Namespace) -> Any:
+    from canhil.paper.experiment import PaperConfig, default_jobs
+
+    base = PaperConfig.quick_run(args.out) if args.quick else PaperConfig(out=args.out)
+    changes: dict[str, Any] = {"presets": args.presets, "dbc": args.dbc, "jobs": args.jobs or default_jobs()}
+    for field, value in (("manoeuvres", args.scenario), ("laws", args.law), ("networks", args.bus),
+                         ("readings", args.reading)):
+        if value:
+            changes[field] = tuple(dict.fromkeys(value))
+    return dataclasses.replace(base, **changes)
+
+
+def run(args: argparse.Namespace) -> int:
+    from canhil.paper.run import run_paper
+
+    outcome = run_paper(config_from(args))
+    for text in outcome.warnings():
+        print(f"canhil paper: warning: {text}", file=sys.stderr)
+    if args.json:
+        from canhil.cli._common import print_json
+
+        print_json(_json_outcome(outcome))
+    else:
+        print(_text(outcome))
+    return 0
+
+
+def _json_outcome(o: Any) -> dict[str, Any]:
+    doc = o.document
+    root = o.config.out
+    return {"out": str(root), "results": str(root / "results.md"), "metrics": str(root / "metrics.json"),
+            "figures": [str(p) for p in o.figures], "runs": len(doc["runs"]), "networks": doc["networks"],
+            "claims": doc["claims"], "wall_time_s": doc["wall_time_s"]}
+
+
+def _text(o: Any) -> str:
+    from canhil.cli._common import format_table
+
+    root = o.config.out
+    doc = o.document
+    tau = o.tau_max
+    net_rows = []
+    for net, budget in o.budgets.items():
+        observed = doc["networks"][net]["observed"]["max_s"]
+        net_rows.append({
+            "network": net,
+            "worst case (ms)": f"{1e3 * budget.total_s:.3f}" if budget.bounded else "unbounded",
+            "observed max (ms)": "-" if observed is None else f"{1e3 * observed:.3f}",
+            "tau_max (ms)": f"{1e3 * tau:.1f}",
+            "bus can exceed tau_max": "yes" if budget.exceeds(tau) else "no",
+        })
+    lines = [f"canhil paper: {len(doc['runs'])} runs in {doc['wall_time_s']:.1f} s", "",
+             format_table(net_rows, list(net_rows[0])), ""]
+    lines += [f"  {net}: {b.describe()}" for net, b in o.budgets.items()]
+    claim_rows = [{"claim": c.id, "reading": c.reading, "verdict": c.verdict} for c in o.claims]
+    lines += ["", format_table(claim_rows, ["claim", "reading", "verdict"]), ""]
+    lines += [f"figures: {root / 'figures'} ({len(o.figures)} PNG: the paper's Figures 2-15 per reading of u1max, "
+              "loop_delay_histogram.png)",
+              f"results: {root / 'results.md'}, {root / 'metrics.json'}; traces: {root / 'traces'}"]
+    return "\n".join(lines)

@@ -1,0 +1,255 @@
+"""The run matrix: manoeuvres × controllers × networks × readings of u1max, each an independent virtual-time run.
+
+Readings of the paper's u1max = 1125 N (see :mod:`canhil.vehicle.params`): ``axle`` uses the packaged
+controller files (designed for |Fyf| ≤ 1125 N); ``wheel`` designs every law once per invocation for the
+per-wheel reading (|Fyf| ≤ 2250 N), in this process while the axle runs are already going. Runs go to a
+process pool (they share nothing); each worker also computes the run's measures, so only numbers, the 1 ms
+series and the loop delays come back.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canhil.control.law import ControllerFile
+from canhil.ecu.presets import BusPreset
+from canhil.errors import CanhilError, FileAccessError, InputError
+from canhil.vehicle.manoeuvres import Manoeuvre
+from canhil.vehicle.params import VehicleParams
+
+IMPROVED = "hinf-weighted"
+READINGS = ("axle", "wheel")
+CONTROLLER_OFFSET_S = 0.004  # controller task phase: the same as `canhil sim`'s default
+
+
+@dataclass(frozen=True)
+class LawInfo:
+    label: str
+    color: str
+
+
+LAW_INFO: dict[str, LawInfo] = {
+    "hinf": LawInfo("Controller 1 (H∞ SOF)", "tab:blue"),
+    "lqr-paper": LawInfo("Controller 2 (LQR, paper tuning)", "tab:red"),
+    "lqr": LawInfo("Bryson LQR", "tab:green"),
+    IMPROVED: LawInfo("Improved H∞ (weighted)", "tab:purple"),
+}
+
+
+def comparison_laws() -> tuple[str, ...]:
+    """Controller 1, Controller 2 as the paper tuned it, the Bryson LQR, and the improved design when it ships."""
+    from canhil.control.law import LAWS, default_controller_path
+
+    laws = ("hinf", "lqr-paper", "lqr")
+    if IMPROVED in LAWS and default_controller_path(IMPROVED).is_file():
+        laws += (IMPROVED,)
+    return laws
+
+
+@dataclass(frozen=True)
+class PaperConfig:
+    """What ``canhil paper`` runs. ``quick``: the README's short version."""
+
+    out: Path
+    manoeuvres: tuple[str, ...] = ("slc", "dlc")
+    laws: tuple[str, ...] | None = None  # None: :func:`comparison_laws`
+    networks: tuple[str, ...] = ("ideal", "loaded")
+    readings: tuple[str, ...] = READINGS
+    presets: Path | None = None
+    dbc: Path | None = None
+    jobs: int = 2
+    controller_offset_s: float = CONTROLLER_OFFSET_S
+    quick: bool = False
+
+    @classmethod
+    def quick_run(cls, out: Path, **kw: Any) -> PaperConfig:
+        """SLC only, Controller 1 and Controller 2 (paper tuning), ideal and loaded, the axle reading."""
+        return cls(out=out, manoeuvres=("slc",), laws=("hinf", "lqr-paper"), readings=("axle",), quick=True, **kw)
+
+
+@dataclass(frozen=True, order=True)
+class RunKey:
+    manoeuvre: str
+    law: str
+    network: str
+    reading: str
+
+    @property
+    def id(self) -> str:
+        return f"{self.manoeuvre}_{self.law}_{self.network}_{self.reading}"
+
+
+@dataclass(frozen=True)
+class RunTask:
+    key: RunKey
+    scenario: Manoeuvre
+    params: VehicleParams
+    preset: BusPreset
+    controller: ControllerFile
+    trace: Path
+    dbc: Path | None
+    offset_s: float
+
+
+@dataclass
+class RunResult:
+    key: RunKey
+    measures: dict[str, Any]
+    summary: dict[str, Any]
+    series: dict[str, np.ndarray]
+    delays_s: np.ndarray  # every loop delay the trace shows
+    trace: Path
+    seconds: float
+
+
+@dataclass
+class ControllerSet:
+    """The controllers of one reading, and why a law is missing from it."""
+
+    reading: str
+    params: VehicleParams
+    files: dict[str, ControllerFile] = field(default_factory=dict)
+    source: dict[str, str] = field(default_factory=dict)  # "packaged" or "designed"
+    missing: dict[str, str] = field(default_factory=dict)
+
+
+def packaged_controllers(laws: Iterable[str]) -> ControllerSet:
+    """The shipped controller files (the axle reading); each must be designed for the axle limit."""
+    from canhil.control.law import default_controller_path, load_controller
+
+    params = VehicleParams()
+    out = ControllerSet("axle", params)
+    for law in laws:
+        cf = load_controller(default_controller_path(law))
+        if abs(cf.u_max - params.u_max) > 1e-9:
+            raise InputError(f"packaged controller {law!r} limits |Fyf| to {cf.u_max:g} N, not the axle "
+                             f"reading's {params.u_max:g} N")
+        out.files[law], out.source[law] = cf, "packaged"
+    return out
+
+
+def designed_controllers(laws: Iterable[str], reading: str) -> ControllerSet:
+    """Every law designed for ``reading``'s limit (the H∞ designs take a few seconds each)."""
+    from canhil.control.design import design_controller
+    from canhil.control.inner import default_inner
+    from canhil.control.model import DesignPlant
+    from canhil.vehicle.afi import design_model
+
+    params = VehicleParams(u_max_reading=reading)
+    m = design_model(params)
+    plant = DesignPlant(m.Aa, m.Ba, m.Ea, m.Fa, m.Bwa, m.Ca)
+    out = ControllerSet(reading, params)
+    for law in laws:
+        try:
+            out.files[law] = design_controller(law, plant, u_max=params.u_max, tau_max=params.tau_max,
+                                               vehicle=params.to_dict(), inner=default_inner(params.cf))
+            out.source[law] = "designed"
+        except CanhilError as exc:
+            out.missing[law] = f"not designed for the {reading} reading: {exc}"
+    return out
+
+
+def controllers_for(reading: str, laws: tuple[str, ...]) -> ControllerSet:
+    return packaged_controllers(laws) if reading == "axle" else designed_controllers(laws, reading)
+
+
+def prepare_output(out: Path) -> dict[str, Path]:
+    """Create the output folders (figures, traces) and prove they can be written, before any run."""
+    dirs = {"root": out, "figures": out / "figures", "traces": out / "traces"}
+    try:
+        for d in dirs.values():
+            d.mkdir(parents=True, exist_ok=True)
+        probe = out / ".canhil-write-test"
+        probe.write_text("", encoding="ascii")
+        probe.unlink()
+    except OSError as exc:
+        raise FileAccessError(f"cannot write the output folder {out}: {exc.strerror or exc}") from None
+    return dirs
+
+
+def run_one(task: RunTask) -> RunResult:
+    """One run in virtual time with its trace, then its measures (in the worker: they are the costly part)."""
+    from canhil.codec.dbc import default_dbc_path, load_database
+    from canhil.codec.messages import Contract
+    from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
+    from canhil.paper.measures import loop_delays_from_trace, run_measures
+
+    started = time.perf_counter()
+    vehicle = VehicleSpec(scenario=task.scenario, preset=task.preset, params=task.params, trace=task.trace,
+                          record=True)
+    controller = ControllerSpec(controller=task.controller, offset_s=task.offset_s)
+    result = simulate(vehicle, controller, dbc=task.dbc)
+    series = {k: np.asarray(v, dtype=float) for k, v in (result.series or {}).items()}
+    dbc = task.dbc if task.dbc is not None else default_dbc_path()
+    contract = Contract.from_database(load_database(dbc), path=dbc)
+    resolution = contract.command.by_name["FyfDemand"].scale
+    measures = run_measures(series, result.summary, resolution_n=resolution)
+    delays = loop_delays_from_trace(task.trace, contract, command_timeout_s=vehicle.command_timeout_s)
+    measures["loop_delay_trace"] = _trace_check(delays, result.summary.get("loop_delay_s", {}))
+    return RunResult(task.key, measures, result.summary, series, delays, task.trace,
+                     time.perf_counter() - started)
+
+
+def _trace_check(delays: np.ndarray, ecu: dict[str, Any]) -> dict[str, Any]:
+    """The trace's loop delays against the vehicle ECU's own statistics (µs timestamps, so ≤ ~1 µs apart)."""
+    out: dict[str, Any] = {"count": int(delays.size), "ecu_count": ecu.get("count")}
+    if delays.size and ecu.get("max_s") is not None:
+        out["max_s"] = float(delays.max())
+        out["max_diff_s"] = abs(float(delays.max()) - ecu["max_s"])
+        out["min_diff_s"] = abs(float(delays.min()) - ecu["min_s"])
+    out["agrees"] = out["count"] == out["ecu_count"] and out.get("max_diff_s", 0.0) < 2e-6 \
+        and out.get("min_diff_s", 0.0) < 2e-6
+    return out
+
+
+def execute(batches: Iterable[list[RunTask]], jobs: int, done: Callable[[RunResult], None]) -> list[RunResult]:
+    """Run every task of every batch (``jobs`` processes; 1: in this process), calling ``done`` as each ends.
+
+    Batches are taken one at a time, so work that produces a later batch (a design) overlaps earlier runs.
+    """
+    results = []
+    if jobs <= 1:
+        for batch in batches:
+            for task in batch:
+                results.append(run_one(task))
+                done(results[-1])
+        return results
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = [pool.submit(run_one, task) for batch in batches for task in batch]
+        for future in as_completed(futures):
+            results.append(future.result())
+            done(results[-1])
+    return sorted(results, key=lambda r: r.key)
+
+
+def default_jobs() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def build_tasks(cfg: PaperConfig, controllers: ControllerSet, scenarios: dict[str, Manoeuvre],
+                presets: dict[str, BusPreset], traces: Path) -> list[RunTask]:
+    return [
+        RunTask(RunKey(man, law, net, controllers.reading), scenarios[man], controllers.params, presets[net],
+                cf, traces / f"{RunKey(man, law, net, controllers.reading).id}.log", cfg.dbc,
+                cfg.controller_offset_s)
+        for man in cfg.manoeuvres for law, cf in controllers.files.items() for net in cfg.networks
+    ]
+
+
+def task_batches(cfg: PaperConfig, laws: tuple[str, ...], scenarios: dict[str, Manoeuvre],
+                 presets: dict[str, BusPreset], traces: Path,
+                 sets: dict[str, ControllerSet]) -> Iterator[list[RunTask]]:
+    """One batch per reading; the controllers of a reading are prepared only when its batch is asked for."""
+    for reading in cfg.readings:
+        sets[reading] = controllers_for(reading, laws)
+        yield build_tasks(cfg, sets[reading], scenarios, presets, traces)

@@ -1,0 +1,224 @@
+"""``metrics.json`` and ``results.md``: every number comes from this invocation's runs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canhil.paper import claims as cl
+from canhil.paper.experiment import LAW_INFO, ControllerSet, PaperConfig, RunResult
+from canhil.paper.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER
+
+FORMAT = "canhil-paper/1"
+
+
+def pooled_delays(results: list[RunResult], network: str) -> dict[str, Any]:
+    """Loop delays of every run on ``network``: exact min/max from the ECU, median/p99 from the traces."""
+    runs = [r for r in results if r.key.network == network]
+    ecu = [r.summary.get("loop_delay_s", {}) for r in runs]
+    ecu = [d for d in ecu if d.get("count")]
+    samples = np.concatenate([r.delays_s for r in runs] or [np.zeros(0)])
+    if not ecu or not samples.size:
+        return {"count": 0, "min_s": None, "median_s": None, "p99_s": None, "max_s": None}
+    return {
+        "count": int(sum(d["count"] for d in ecu)),
+        "min_s": min(d["min_s"] for d in ecu),
+        "median_s": float(np.percentile(samples, 50, method="inverted_cdf")),
+        "p99_s": float(np.percentile(samples, 99, method="inverted_cdf")),
+        "max_s": max(d["max_s"] for d in ecu),
+    }
+
+
+def controller_rows(sets: dict[str, ControllerSet]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for reading, cset in sets.items():
+        rows: dict[str, Any] = {}
+        for law, cf in cset.files.items():
+            margin = cf.delay_margin_s
+            rows[law] = {"label": LAW_INFO[law].label if law in LAW_INFO else law, "source": cset.source[law],
+                         "u_max_n": cf.u_max, "tau_max_s": cf.tau_max,
+                         "delay_margin_s": None if math.isinf(margin) else margin,
+                         "verification_ok": bool(cf.verification.get("ok")), "K": list(cf.K)}
+        out[reading] = {"controllers": rows, "missing": dict(cset.missing)}
+    return out
+
+
+def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, ControllerSet],
+                     presets: dict[str, Any], budgets: dict[str, Any], results: list[RunResult],
+                     claims: list[cl.Claim], wall_s: float) -> dict[str, Any]:
+    root = cfg.out
+    return {
+        "format": FORMAT,
+        "quick": cfg.quick,
+        "config": {"manoeuvres": list(cfg.manoeuvres), "laws": list(laws), "networks": list(cfg.networks),
+                   "readings": list(sets), "controller_offset_s": cfg.controller_offset_s, "jobs": cfg.jobs},
+        "definitions": {
+            "fyf_hf_rms_n": f"RMS of Fyf high-pass filtered above {HIGH_PASS_HZ} Hz (order-{HIGH_PASS_ORDER} "
+                            "Butterworth, zero phase) from the end of steering to the end of the run",
+            "time_at_saturation_s": "time the applied force demand sat at +-u_max",
+            "loop_delay_s": "sampling instant of VDM_Sensors to the end of the LCC_Command frame echoing it",
+            "oscillation_fraction": cl.OSCILLATION_FRACTION, "ay_paper_m_s2": cl.AY_PAPER_M_S2,
+            "ay_tolerance": cl.AY_TOLERANCE, "tracking_fraction": cl.TRACKING_FRACTION,
+            "rms_ratio_target": cl.RMS_RATIO_TARGET,
+        },
+        "controllers": controller_rows(sets),
+        "networks": {net: {"preset": presets[net].to_dict(), "budget": budgets[net].to_dict(),
+                           "observed": pooled_delays(results, net)} for net in cfg.networks},
+        "runs": [{"id": r.key.id, "manoeuvre": r.key.manoeuvre, "law": r.key.law, "network": r.key.network,
+                  "reading": r.key.reading, "trace": str(r.trace.relative_to(root)), "seconds": r.seconds,
+                  "metrics": r.measures} for r in results],
+        "claims": [c.to_dict() for c in claims],
+        "wall_time_s": wall_s,
+    }
+
+
+def write_json(doc: dict[str, Any], path: Path) -> None:
+    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+
+
+# -- results.md ---------------------------------------------------------------------------------------------
+def _cell(value: Any) -> str:
+    return str(value).replace("|", "\\|")
+
+
+def md_table(header: list[str], rows: list[list[Any]]) -> str:
+    lines = ["| " + " | ".join(_cell(h) for h in header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _ms(value: float | None) -> str:
+    return "—" if value is None else f"{1e3 * value:.2f}"
+
+
+def _num(value: float | None, fmt: str = ".2f") -> str:
+    return "—" if value is None else format(value, fmt)
+
+
+def _delays(d: dict[str, Any]) -> str:
+    return " / ".join(_ms(d.get(k)) for k in ("min_s", "median_s", "p99_s", "max_s"))
+
+
+def results_markdown(doc: dict[str, Any], titles: dict[str, str], figures: list[Path], root: Path) -> str:
+    out = ["# The paper's experiment over the emulated CAN bus", ""]
+    out += [_intro(doc), ""]
+    out += ["## Controllers", "", _controllers_md(doc), ""]
+    out += ["## Networks: loop delay, analysed and measured", "", _networks_md(doc), ""]
+    for reading in doc["config"]["readings"]:
+        for man in doc["config"]["manoeuvres"]:
+            out += [_manoeuvre_md(doc, man, reading, titles.get(man, man)), ""]
+    out += ["## Claims", "", _claims_md(doc), ""]
+    out += ["## Definitions", "", _definitions_md(doc), ""]
+    out += ["## Files", ""]
+    out += [f"- `{p.relative_to(root)}`" for p in figures]
+    out += ["- `metrics.json`: every number above, per run", "- `traces/`: the candump -L log of every run", ""]
+    return "\n".join(out)
+
+
+def _intro(doc: dict[str, Any]) -> str:
+    cfg = doc["config"]
+    kind = "the quick version (`--quick`)" if doc["quick"] else "the full set"
+    n = len(doc["runs"])
+    return (f"This is {kind}: {n} runs, manoeuvres {', '.join(cfg['manoeuvres'])} × controllers "
+            f"{', '.join(cfg['laws'])} × networks {', '.join(cfg['networks'])} × readings of u1max "
+            f"{', '.join(cfg['readings'])}. Every run is both ECUs in virtual time, exchanging DBC-encoded, "
+            "E2E-protected frames over python-can's virtual interface, with the vehicle ECU emulating the bus "
+            "timing (arbitration, frame lengths, the restbus of the `loaded` preset). The *axle* reading takes "
+            "u1max = 1125 N as the limit on the front axle force Fyf (the packaged controllers); the *wheel* "
+            "reading takes it per wheel, |Fyf| ≤ 2250 N, with every controller designed for it in this run. "
+            "Nothing below is stored: it was all computed by this invocation.")
+
+
+def _controllers_md(doc: dict[str, Any]) -> str:
+    rows = []
+    for reading, block in doc["controllers"].items():
+        for law, c in block["controllers"].items():
+            margin = "∞" if c["delay_margin_s"] is None else f"{1e3 * c['delay_margin_s']:.1f}"
+            rows.append([c["label"], law, reading, c["source"], f"{c['u_max_n']:.0f}", f"{1e3 * c['tau_max_s']:.0f}",
+                         margin, "yes" if c["verification_ok"] else "no"])
+        for law, why in block["missing"].items():
+            rows.append([LAW_INFO[law].label if law in LAW_INFO else law, law, reading, why, "", "", "", ""])
+    return md_table(["controller", "law", "reading", "file", "u_max (N)", "τ̄ (ms)",
+                     "delay margin, min over λ (ms)", "margin ≥ τ̄"], rows)
+
+
+def _networks_md(doc: dict[str, Any]) -> str:
+    rows, notes = [], []
+    tau = min((c["tau_max_s"] for b in doc["controllers"].values() for c in b["controllers"].values()),
+              default=None)
+    for net, block in doc["networks"].items():
+        b, obs, p = block["budget"], block["observed"], block["preset"]
+        total = b["total_s"]
+        exceeds_tau = "—" if tau is None else ("yes" if total is None or total > tau else "no")
+        within = "—" if obs["max_s"] is None or total is None else ("yes" if obs["max_s"] <= total else "**NO**")
+        rows.append([net, f"{p['bitrate'] // 1000}", "yes" if p["restbus"] else "no",
+                     f"{_ms(b['sensor_wcrt_s'])} + {_ms(b['task_wait_s'])} + {_ms(b['command_wcrt_s'])}",
+                     _ms(total), _delays(obs), within, _ms(tau), exceeds_tau])
+        if not b["assumes_no_errors"]:
+            notes.append(f"- `{net}` injects bit errors: the analysis assumes none, so it does not bound it.")
+    bad = [r["id"] for r in doc["runs"] if not r["metrics"]["loop_delay_trace"]["agrees"]]
+    notes.append("- The histogram of these delays is `figures/loop_delay_histogram.png`; it is read back from the "
+                 "traces, which " + ("agree with the vehicle ECU's own statistics in every run."
+                                     if not bad else f"disagree with the vehicle ECU in runs {', '.join(bad)}."))
+    notes.append("- Worst case = sensor frame response + one sampling period (the newest sample may just have "
+                 "been missed) + command frame response (revised Davis et al. 2007 analysis of the frames the "
+                 "preset puts on the bus) + bit rounding. A command then stays in effect for up to a further "
+                 "period: as a sampled-data loop the plant sees up to that much more.")
+    header = ["network", "kbit/s", "restbus", "sensor + sampling + command (ms)", "worst case (ms)",
+              "measured min / median / p99 / max (ms)", "max ≤ worst case", "τ̄ (ms)", "bus can exceed τ̄"]
+    return md_table(header, rows) + "\n\n" + "\n".join(notes)
+
+
+def _manoeuvre_md(doc: dict[str, Any], man: str, reading: str, title: str) -> str:
+    runs = [r for r in doc["runs"] if r["manoeuvre"] == man and r["reading"] == reading]
+    if not runs:
+        return ""
+    u_max = runs[0]["metrics"]["u_max_n"]
+    rows = []
+    for r in runs:
+        m = r["metrics"]
+        hf = _num(m["fyf_hf_rms_n"], ".1f")
+        if m["fyf_hf_rms_n"] is not None and m["fyf_hf_rms_n"] > cl.OSCILLATION_FRACTION * u_max:
+            hf += f" ({m['fyf_hf_peak_hz']:.1f} Hz)"
+        rows.append([LAW_INFO[r["law"]].label if r["law"] in LAW_INFO else r["law"], r["network"],
+                     _num(m["rms_yaw_error_deg_s"], ".3f"), _num(m["peak_yaw_error_deg_s"]),
+                     _num(m["max_abs_vy_m_s"], ".3f"), _num(m["max_abs_ay_m_s2"]), f"{m['max_abs_fyf_n']:.0f}",
+                     _num(m["time_at_saturation_s"], ".3f"), hf, _delays(m["loop_delay_s"])])
+    header = ["controller", "network", "RMS yaw err (deg/s)", "peak yaw err (deg/s)", "peak |vy| (m/s)",
+              "peak |ay| (m/s²)", "peak |Fyf| (N)", "time at saturation (s)", "Fyf > 3 Hz after steering, RMS (N)",
+              "loop delay min / median / p99 / max (ms)"]
+    return f"### {title}, {reading} reading (|Fyf| ≤ {u_max:.0f} N)\n\n" + md_table(header, rows)
+
+
+def _claims_md(doc: dict[str, Any]) -> str:
+    rows = [[c["statement"], c["reading"], f"**{c['verdict']}**", c["evidence"] or "—"] for c in doc["claims"]]
+    lines = [md_table(["claim", "reading", "verdict", "numbers from this run"], rows), ""]
+    for title, verdicts in (("Reproduced", (cl.REPRODUCED,)), ("Not reproduced", (cl.NOT_REPRODUCED,)),
+                            ("Improved design targets met", (cl.TARGET_MET,)),
+                            ("Improved design targets missed", (cl.TARGET_MISSED,)),
+                            ("Not run here", (cl.NOT_RUN,))):
+        hits = [f"{c['statement']} ({c['reading']})" for c in doc["claims"] if c["verdict"] in verdicts]
+        if hits:
+            lines.append(f"**{title}:** " + "; ".join(hits) + ".")
+            lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+def _definitions_md(doc: dict[str, Any]) -> str:
+    d = doc["definitions"]
+    return "\n".join([
+        f"- **Fyf > 3 Hz after steering** (the oscillation measure): {d['fyf_hf_rms_n']}. A loop oscillates when it "
+        f"exceeds {100 * d['oscillation_fraction']:.0f} % of u_max; the dominant frequency is given then.",
+        f"- **Time at saturation**: {d['time_at_saturation_s']}.",
+        f"- **Loop delay**: {d['loop_delay_s']}.",
+        "- **RMS / peak yaw-rate error**: r − r_d over the whole run on the 1 ms grid (r_d from eq. (50)).",
+        f"- **Close to the reference**: peak |r − r_d| ≤ {100 * d['tracking_fraction']:.0f} % of peak |r_d|.",
+        f"- **ay ≈ {d['ay_paper_m_s2']} m/s²**: peak |ay| within {100 * d['ay_tolerance']:.0f} % of it for "
+        "Controllers 1 and 2 in every manoeuvre (either network).",
+        f"- **Improved design**: its RMS yaw-rate error at most {d['rms_ratio_target']} × Controller 1's in every "
+        "manoeuvre and network; delay margin from its controller file's verification (every λ on the grid).",
+    ])

@@ -1,0 +1,126 @@
+"""``run_paper``: the whole experiment, from the configuration to the files in the output folder."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from canhil.errors import InputError
+from canhil.paper.experiment import (
+    READINGS,
+    ControllerSet,
+    PaperConfig,
+    RunResult,
+    comparison_laws,
+    execute,
+    prepare_output,
+    task_batches,
+)
+
+
+@dataclass
+class PaperOutcome:
+    config: PaperConfig
+    laws: tuple[str, ...]
+    results: list[RunResult]
+    controllers: dict[str, ControllerSet]
+    budgets: dict[str, Any]  # network → DelayBudget
+    claims: list[Any]
+    document: dict[str, Any]  # metrics.json
+    figures: list[Path]
+    wall_s: float
+
+    @property
+    def tau_max(self) -> float:
+        """The smallest delay bound any of the controllers was designed for."""
+        return min(cf.tau_max for s in self.controllers.values() for cf in s.files.values())
+
+    def warnings(self) -> list[str]:
+        out = []
+        for net, budget in self.budgets.items():
+            text = budget.warning(self.tau_max)
+            if text:
+                out.append(text)
+            observed = self.document["networks"][net]["observed"]["max_s"]
+            if observed is not None and budget.bounded and observed > budget.total_s:
+                out.append(f"network {net}: measured loop delay {1e3 * observed:.3f} ms exceeds the analytical "
+                           f"worst case {1e3 * budget.total_s:.3f} ms")
+        return out
+
+
+def _check(cfg: PaperConfig) -> tuple[dict[str, Any], dict[str, Any], tuple[str, ...]]:
+    from canhil.control.law import default_controller_path
+    from canhil.ecu.presets import get_preset
+    from canhil.vehicle.manoeuvres import get_manoeuvre
+
+    for reading in cfg.readings:
+        if reading not in READINGS:
+            raise InputError(f"unknown reading of u1max {reading!r} (known: {', '.join(READINGS)})")
+    if not cfg.manoeuvres or not cfg.networks or not cfg.readings:
+        raise InputError("nothing to run: give at least one manoeuvre, network and reading")
+    if cfg.jobs < 1:
+        raise InputError(f"jobs must be at least 1, got {cfg.jobs}")
+    scenarios = {name: get_manoeuvre(name) for name in cfg.manoeuvres}
+    presets = {name: get_preset(name, cfg.presets) for name in cfg.networks}
+    laws = cfg.laws if cfg.laws is not None else comparison_laws()
+    for law in laws:
+        if not default_controller_path(law).is_file():
+            raise InputError(f"law {law!r} has no packaged controller file")
+    return scenarios, presets, laws
+
+
+def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
+    """Run everything, write figures, metrics.json and results.md into ``cfg.out``."""
+    from tqdm import tqdm
+
+    from canhil.codec.dbc import default_dbc_path, load_database
+    from canhil.codec.messages import Contract
+    from canhil.ecu.budget import loop_delay_budget
+    from canhil.paper import claims as cl
+    from canhil.paper import figures as fg
+    from canhil.paper import report as rp
+
+    started = time.perf_counter()
+    scenarios, presets, laws = _check(cfg)
+    dirs = prepare_output(cfg.out)
+    dbc = cfg.dbc if cfg.dbc is not None else default_dbc_path()
+    db = load_database(dbc)
+    contract = Contract.from_database(db, path=dbc)
+    budgets = {net: loop_delay_budget(db, contract, p, sensor_period_s=None, controller_period_s=None,
+                                      event_triggered=False) for net, p in presets.items()}
+    sets: dict[str, ControllerSet] = {}
+    total = len(cfg.manoeuvres) * len(laws) * len(cfg.networks) * len(cfg.readings)
+    with tqdm(total=total, desc="canhil paper", unit="run", file=sys.stderr, disable=None if progress else True,
+              monitor_interval=0) as bar:
+        def done(result: RunResult) -> None:
+            bar.set_postfix_str(result.key.id, refresh=False)
+            bar.update()
+
+        batches = task_batches(cfg, laws, scenarios, presets, dirs["traces"], sets)
+        results = execute(batches, cfg.jobs, done)
+        bar.total = len(results)
+        bar.refresh()
+    results.sort(key=lambda r: (cfg.readings.index(r.key.reading), cfg.manoeuvres.index(r.key.manoeuvre),
+                                laws.index(r.key.law), cfg.networks.index(r.key.network)))
+    measures = {r.key: r.measures for r in results}
+    claims = cl.evaluate(measures, sets, cfg.manoeuvres)
+    titles = {name: s.title for name, s in scenarios.items()}
+    figures = []
+    for reading, cset in sets.items():
+        folder = dirs["figures"] / reading
+        folder.mkdir(exist_ok=True)
+        for man in cfg.manoeuvres:
+            figures += fg.paper_figures(results, man, titles[man], cset, folder)
+    tau = min(cf.tau_max for s in sets.values() for cf in s.files.values())
+    figures.append(fg.delay_histograms(results, budgets, tau, dirs["figures"] / "loop_delay_histogram.png"))
+    ay = fg.ay_readings(results, sets, cfg.manoeuvres, titles, dirs["figures"] / "ay_readings.png")
+    if ay is not None:
+        figures.append(ay)
+    wall = time.perf_counter() - started
+    doc = rp.metrics_document(cfg, laws, sets, presets, budgets, results, claims, wall)
+    rp.write_json(doc, cfg.out / "metrics.json")
+    (cfg.out / "results.md").write_text(rp.results_markdown(doc, titles, figures, cfg.out), encoding="utf-8")
+    return PaperOutcome(cfg, laws, results, sets, budgets, claims, doc, figures, wall)
