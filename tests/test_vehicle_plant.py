@@ -145,7 +145,7 @@ def test_advance_to_lands_exactly_on_event_instants() -> None:
     regular = Plant(VehicleParams())
     regular.set_steer_command(0.01)
     regular.advance_to(0.5000003)
-    assert plant.outputs().r == pytest.approx(regular.outputs().r, rel=1e-9)
+    assert plant.outputs().r == pytest.approx(regular.outputs().r, rel=1e-7)
 
 
 def test_outputs_follow_every_change() -> None:

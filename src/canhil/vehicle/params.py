@@ -52,7 +52,7 @@ class VehicleParams:
     tau_max: float = 0.02  # delay bound τ̄ the design is made for, s
     tyre_model: str = "fiala"  # "fiala" (brush) or "pacejka"
     steer_rate_max: float = 1.0  # steering actuator rate limit at the road wheel, rad/s
-    steer_lag: float = 0.02  # steering actuator first-order lag, s
+    steer_lag: float = 0.005  # steering actuator first-order lag, s (a fast steer-by-wire actuator)
     steer_max: float = 0.35  # road-wheel angle limit, rad
     dt: float = 0.001  # plant integration step (RK4), s
 
