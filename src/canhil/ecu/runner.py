@@ -189,7 +189,8 @@ def stop_on_signals(clock: Clock) -> Iterator[None]:
 
 def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | ControllerSpec, *,
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
-                 clock: RealTimeClock | None = None, stop: threading.Event | None = None) -> dict[str, Any]:
+                 clock: RealTimeClock | None = None, stop: threading.Event | None = None,
+                 on_ready: Callable[[], None] | None = None) -> dict[str, Any]:
     """One ECU on the wall clock: until its scenario ends (vehicle), ``duration_s``, a signal or ``stop``."""
     from canhil.codec.dbc import default_dbc_path, load_database
 
@@ -212,10 +213,10 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
             if stop is not None:
                 clock.every(10_000_000, lambda: clock.stop() if stop.is_set() else None, priority=9)
             ecu.start()
+            if on_ready is not None:
+                on_ready()
             clock.run(until=until)
             summary = ecu.finish() if isinstance(ecu, VehicleEcu) else ecu.summary()
-            if isinstance(ecu, VehicleEcu):
-                summary["emit_lateness_us"] = getattr(ecu, "emit_lateness", None)
     finally:
         bus.shutdown()
     summary["mode"] = "real-time"

@@ -43,21 +43,6 @@ class VehicleConfig:
     record: bool = False  # keep the 1 ms time series (for figures); off for long runs
 
 
-class _Lookahead:
-    """One-item look-ahead over an iterator of time-ordered items with a ``time`` attribute."""
-
-    def __init__(self, it: Any) -> None:
-        self._it = it
-        self.head = next(self._it, None)
-
-    def pop_until(self, until: int) -> list[Any]:
-        out = []
-        while self.head is not None and self.head.time <= until:
-            out.append(self.head)
-            self.head = next(self._it, None)
-        return out
-
-
 class VehicleEcu:
     """Plant + sensors + restbus + bus emulation. ``send`` puts a frame on the python-can transport."""
 
@@ -75,18 +60,18 @@ class VehicleEcu:
         self.engine = BusEngine(self.bitrate, faults=_fault_model(config.preset), on_error=self._error_frame)
         self.engine.add_node(VDM)
         self.engine.add_node(LCC)
-        self._restbus = None
+        self._restbus = restbus
         if restbus is not None:
-            for node in sorted({m.node for m in restbus.messages}):
+            for node in restbus.nodes:
                 if node not in (VDM, LCC):
                     self.engine.add_node(node)
-            self._restbus = _Lookahead(restbus.releases(None))
         self._wake_at: int | None = None
         self._samples: dict[int, int] = {}  # SampleTime → sampling instant (ns), bounded by the wrap
         self._last_cmd_ns: int | None = None
         self.controlled = False  # True while valid controller commands steer the car
         self.metrics = RunMetrics(u_max=p.u_max, bitrate=self.bitrate)
         self.loop_delay = ResponseStats()  # nanosecond ticks
+        self.emit_lateness = ResponseStats()  # handed to the transport this late after the emulated end of frame
         self._cmd_rx = contract.command.receiver(timeout_ns=config.command_timeout_ns)
         config.faults.check_messages([contract.sensors.name, contract.chassis.name])
         self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
@@ -131,9 +116,9 @@ class VehicleEcu:
         self._reschedule()
 
     def _schedule_restbus(self) -> None:
-        if self._restbus is None or self._restbus.head is None:
-            return
-        self.clock.call_at(self._ns_ceil(self._restbus.head.time), self._release_restbus, priority=1)
+        t = self._restbus.next_time() if self._restbus is not None else None
+        if t is not None:
+            self.clock.call_at(self._ns_ceil(t), self._release_restbus, priority=1)
 
     def _release_restbus(self) -> None:
         self._pump()
@@ -144,8 +129,8 @@ class VehicleEcu:
         """Queue due restbus releases, then let the engine run up to now and act on what completed."""
         until = self._bits_floor(self.clock.now())
         if self._restbus is not None:
-            for rel in self._restbus.pop_until(until):
-                self.engine.queue(rel.node, rel.frame, rel.time, tag=rel.message)
+            for rel in self._restbus.releases(until):
+                self.engine.queue(rel.node, rel.frame, rel.time, tag=rel.message, length=rel.length)
         for rec in self.engine.advance(until):
             self._complete(rec)
 
@@ -180,6 +165,7 @@ class VehicleEcu:
             self._apply_command(rec)
         else:
             self._send(rec.frame)
+            self.emit_lateness.add(max(0, self.clock.now() - self._ns_ceil(rec.end)))
 
     # -- the plant side -----------------------------------------------------------------------------------
     def _advance_plant(self) -> None:
@@ -276,6 +262,7 @@ class VehicleEcu:
             self._trace.flush()
         summary = self.metrics.summary(self._bits_floor(self.clock.now()))
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
+        summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
         return summary
 

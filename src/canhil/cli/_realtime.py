@@ -1,0 +1,22 @@
+"""Options of the real-time ECU processes (``canhil vehicle``, ``canhil controller``)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from canhil.cli._ecu_args import positive_float
+
+
+def add_transport(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan (virtual: one process)")
+    p.add_argument("--channel", required=True, help="channel, e.g. vcan0")
+    p.add_argument("--time-scale", type=positive_float, default=1.0, metavar="F",
+                   help="run F times slower than real time (for slow hosts; default 1)")
+    p.add_argument("--ready-file", type=Path, help=argparse.SUPPRESS)  # written once the ECU is on the bus
+
+
+def ready_callback(path: Path | None):
+    if path is None:
+        return None
+    return lambda: path.write_text("ready\n", encoding="utf-8")

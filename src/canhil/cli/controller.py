@@ -1,0 +1,35 @@
+"""``canhil controller``: the lateral-controller ECU in real time, until SIGINT/SIGTERM or ``--duration``."""
+
+from __future__ import annotations
+
+import argparse
+
+from canhil.cli import _ecu_args as ea
+from canhil.cli import _realtime as rt
+
+COMMAND = "controller"
+HELP = "run the lateral-controller ECU in real time on a python-can interface"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    rt.add_transport(p)
+    ea.add_controller(p, required=True)
+    p.add_argument("--duration", type=ea.positive_float, metavar="S", help="stop after S seconds (default: on a signal)")
+    ea.add_common(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from canhil.ecu.runner import run_realtime
+
+    spec = ea.controller_spec(args)
+    summary = run_realtime("controller", args.interface, args.channel, spec, time_scale=args.time_scale,
+                           duration_s=args.duration, dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file))
+    summary["law"] = spec.controller.law
+    ea.emit_summary(summary, args, controller_text(summary))
+    return 0
+
+
+def controller_text(s: dict) -> str:
+    n_err = sum(n for kinds in s.get("e2e_errors", {}).values() for n in kinds.values())
+    return (f"controller {s.get('law')} stopped after {s.get('duration_s', 0):.3g} s in {s.get('status')}: "
+            f"commands {s.get('commands')}, E2E errors {n_err}, fallback events {s.get('fallback_events')}")

@@ -1,0 +1,28 @@
+"""``canhil vehicle``: the vehicle-dynamics ECU (plant, sensors, restbus, bus timing) in real time."""
+
+from __future__ import annotations
+
+import argparse
+
+from canhil.cli import _ecu_args as ea
+from canhil.cli import _realtime as rt
+
+COMMAND = "vehicle"
+HELP = "run the vehicle-dynamics ECU (the HIL side) in real time on a python-can interface"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    rt.add_transport(p)
+    ea.add_vehicle(p)
+    ea.add_common(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from canhil.ecu.runner import run_realtime
+
+    spec = ea.vehicle_spec(args)
+    summary = run_realtime("vehicle", args.interface, args.channel, spec, time_scale=args.time_scale,
+                           dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file))
+    summary["scenario"] = spec.scenario.name
+    ea.emit_summary(summary, args, ea.summary_text(summary))
+    return 0
