@@ -17,6 +17,7 @@ the frame's own transmission time when the bit rate is known (exact when any sen
 
 from __future__ import annotations
 
+import itertools
 import math
 from array import array
 from collections import Counter
@@ -295,6 +296,9 @@ class Reviewer:
             return out
         wrap_s = self.contract.sample_time_wrap_ms / 1000
         offset = _clock_offset(self.control, wrap_s) if epoch else 0.0
+        if epoch and self.bitrate is None:
+            out["notes"].append("epoch timestamps without --bitrate: the clock offset estimate ignores the sensor "
+                                "frame's transmission time, so delays may read that much short")
         out["clock_offset_s"] = offset
         out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset)
         out["saturation"] = self._saturation()
@@ -306,8 +310,7 @@ class Reviewer:
         c = self.control
         if not c.cmd_fyf:
             return {"commands": 0, "u_max": self.limits.u_max, "u_max_source": None, "resolution": None,
-                    "fraction": None,
-                    "max_abs_fyf_demand": None, "episodes": [], "episode_count": 0}
+                    "fraction": None, "max_abs_fyf_demand": None, "episodes": [], "episode_count": 0}
         max_abs = max(abs(x) for x in c.cmd_fyf)
         if self.limits.u_max is not None:
             u_max, source = self.limits.u_max, "controller file"
@@ -315,51 +318,39 @@ class Reviewer:
             u_max, source = max_abs, "largest |FyfDemand| in the log"
         assert self.contract is not None
         resolution = self.contract.command.by_name["FyfDemand"].scale
-        tol = resolution / 2 + 1e-9
-        at_limit = [abs(x) >= u_max - tol for x in c.cmd_fyf]
-        episodes = _runs(c.cmd_t, at_limit)
+        limit = u_max - resolution / 2 - 1e-9
+        at_limit = (abs(x) >= limit for x in c.cmd_fyf)
+        episodes, count, _ = _episodes(c.cmd_t, at_limit, keep=lambda flag: flag)
+        saturated = sum(1 for x in c.cmd_fyf if abs(x) >= limit)
         return {"commands": len(c.cmd_fyf), "u_max": u_max, "u_max_source": source, "resolution": resolution,
-                "fraction": sum(at_limit) / len(at_limit), "max_abs_fyf_demand": max_abs,
-                "episodes": [{"start": a, "end": b} for a, b in episodes[:MAX_EPISODES]],
-                "episode_count": len(episodes)}
+                "fraction": saturated / len(c.cmd_fyf), "max_abs_fyf_demand": max_abs,
+                "episodes": [{"start": a, "end": b} for _, a, b, _ in episodes], "episode_count": count}
 
     def _ctrl_status(self) -> dict[str, Any]:
         assert self.contract is not None
         names = {v: k for k, v in self.contract.ctrl_status.items()}
-        c = self.control
-        counts = Counter(names.get(s, str(s)) for s in c.cmd_status)
-        episodes = []
-        i = 0
-        n = len(c.cmd_status)
-        while i < n:
-            j = i
-            while j + 1 < n and c.cmd_status[j + 1] == c.cmd_status[i]:
-                j += 1
-            label = names.get(c.cmd_status[i], str(c.cmd_status[i]))
-            if label != "ACTIVE":
-                episodes.append({"status": label, "start": c.cmd_t[i], "end": c.cmd_t[j], "commands": j - i + 1})
-            i = j + 1
-        return {"counts": dict(counts), "episodes": episodes[:MAX_EPISODES], "episode_count": len(episodes)}
+        labels = (names.get(s, str(s)) for s in self.control.cmd_status)
+        episodes, count, counts = _episodes(self.control.cmd_t, labels, keep=lambda label: label != "ACTIVE")
+        return {"counts": dict(counts), "episode_count": count,
+                "episodes": [{"status": k, "start": a, "end": b, "commands": n} for k, a, b, n in episodes]}
 
 
 def _key(codec: MessageCodec) -> tuple[int, bool]:
     return codec.frame_id, codec.extended
 
 
-def _runs(times: array, flags: list[bool]) -> list[tuple[float, float]]:
-    """(first, last) time of each run of consecutive True flags."""
-    runs, start = [], None
-    for t, flag in zip(times, flags):
-        if flag and start is None:
-            start = t
-        if flag:
-            end = t
-        elif start is not None:
-            runs.append((start, end))
-            start = None
-    if start is not None:
-        runs.append((start, end))
-    return runs
+def _episodes(times: Iterable[float], keys: Iterable[Any], keep: Any) -> tuple[list, int, Counter]:
+    """Runs of equal consecutive keys that ``keep`` selects: the first :data:`MAX_EPISODES` as (key, first
+    time, last time, length), how many there were, and how often each key occurred."""
+    runs, count, counts = [], 0, Counter()
+    for key, group in itertools.groupby(zip(times, keys), key=lambda tk: tk[1]):
+        members = list(group)
+        counts[key] += len(members)
+        if keep(key):
+            count += 1
+            if len(runs) < MAX_EPISODES:
+                runs.append((key, members[0][0], members[-1][0], len(members)))
+    return runs, count, counts
 
 
 def _sample_instant(t: float, sample_ms: int, wrap_ms: int, offset: float) -> float:
@@ -372,17 +363,21 @@ def _clock_offset(c: ControlFrames, wrap_s: float) -> float:
     """Log clock minus ECU clock, modulo the wrap: see the module docstring."""
     if not c.sensor_t:
         return 0.0
-    r = sorted(((t - st / 1000) % wrap_s, tx) for t, st, tx in zip(c.sensor_t, c.sensor_st, c.sensor_tx_s))
+    import numpy as np
+
+    r = np.mod(np.frombuffer(c.sensor_t) - np.asarray(c.sensor_st) / 1000, wrap_s)
+    tx = np.frombuffer(c.sensor_tx_s)
     # the residues cluster (delays << wrap); start the cluster after the largest circular gap between them
-    gaps = [(r[(i + 1) % len(r)][0] - r[i][0]) % wrap_s for i in range(len(r))]
-    start = r[(max(range(len(r)), key=gaps.__getitem__) + 1) % len(r)][0]
-    return start + min(((x - start) % wrap_s) - tx for x, tx in r)
+    ordered = np.sort(r)
+    gaps = np.diff(ordered, append=ordered[0] + wrap_s)
+    start = ordered[(int(np.argmax(gaps)) + 1) % len(ordered)]
+    return float(start + np.min(np.mod(r - start, wrap_s) - tx))
 
 
 def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, Any]:
     wrap_ms = round(wrap_s * 1000)
     latest: dict[int, float] = {}
-    delays = []
+    delays = array("d")
     unmatched = 0
     i, n = 0, len(c.sensor_t)
     for t_cmd, echo in zip(c.cmd_t, c.cmd_echo):
@@ -399,7 +394,7 @@ def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, An
         return out | {"min": None, "median": None, "p99": None, "max": None, "histogram": None}
     import numpy as np
 
-    d = np.asarray(delays)
+    d = np.frombuffer(delays)
     counts, edges = np.histogram(d, bins=HISTOGRAM_BINS)
     return out | {"min": float(d.min()), "median": float(np.median(d)), "p99": float(np.percentile(d, 99)),
                   "max": float(d.max()), "histogram": {"edges": edges.tolist(), "counts": counts.tolist()}}
