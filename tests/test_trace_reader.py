@@ -34,7 +34,8 @@ def test_variants(text, expected):
 
 @pytest.mark.parametrize(("text", "reason"), [
     ("garbage", "expected '(timestamp) channel frame'"),
-    ("1.5 can0 123#11", "is not '(seconds)'"),
+    ("1.5 can0 123#11", "expected '(timestamp) channel frame'"),
+    ("this is garbage", "expected '(timestamp) channel frame'"),
     ("(abc) can0 123#11", "is not a number"),
     ("(inf) can0 123#11", "not finite"),
     ("(1.5) can0 12311", "has no '#'"),

@@ -174,23 +174,18 @@ def parse_line(text: str, number: int = 0) -> LogFrame:
 
 def _parse_checked(text: str, number: int) -> LogFrame:
     parts = text.split()
-    if len(parts) == 4:
-        direction = parts[3]
-        if direction not in ("R", "T"):
-            raise BadLine(f"unexpected text {direction[:20]!r} after the frame")
-    elif len(parts) == 3:
-        direction = None
-    else:
+    if not 3 <= len(parts) <= 4 or parts[0][0] != "(" or parts[0][-1] != ")":
         raise BadLine("expected '(timestamp) channel frame'")
     stamp, channel, frame = parts[0], parts[1], parts[2]
-    if stamp[0] != "(" or stamp[-1] != ")":
-        raise BadLine(f"timestamp {stamp[:30]!r} is not '(seconds)'")
     try:
         timestamp = float(stamp[1:-1])
     except ValueError:
         raise BadLine(f"timestamp {stamp[:30]!r} is not a number") from None
     if not math.isfinite(timestamp):
         raise BadLine(f"timestamp {stamp[:30]!r} is not finite")
+    direction = parts[3] if len(parts) == 4 else None
+    if direction is not None and direction not in ("R", "T"):
+        raise BadLine(f"unexpected text {direction[:20]!r} after the frame")
     sep = frame.find("#")
     if sep < 0:
         raise BadLine(f"frame {frame[:30]!r} has no '#'")

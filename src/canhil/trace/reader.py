@@ -186,6 +186,7 @@ def _from_message(number: int, msg: Any) -> LogFrame:
     data = bytes(msg.data)
     fd_flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0) if msg.is_fd else None
     dlc = msg.dlc if msg.is_remote_frame or msg.dlc != len(data) else None
-    return LogFrame(number, float(msg.timestamp), str(msg.channel or ""), msg.arbitration_id & CAN_EFF_MASK,
+    channel = "can0" if msg.channel is None or msg.channel == "" else str(msg.channel)  # a one-word name
+    return LogFrame(number, float(msg.timestamp), channel, msg.arbitration_id & CAN_EFF_MASK,
                     bool(msg.is_extended_id) and not msg.is_error_frame, b"" if msg.is_remote_frame else data,
                     bool(msg.is_remote_frame), bool(msg.is_error_frame), fd_flags, dlc, None)
