@@ -286,7 +286,7 @@ class Reviewer:
             "notes": [],
         }
         if self.load is None:
-            out["notes"].append("bus load not computed: give --bitrate")
+            out["notes"].append("bus load not computed: give --bitrate (or --summary of the run)")
         if len(self.channels) > 1 and self.channel is None:
             out["notes"].append(f"several channels in one review ({', '.join(self.channels)}): use --channel")
         if self.contract is None:
