@@ -138,7 +138,7 @@ def delay_histograms(results: list[RunResult], budgets: dict[str, Any], tau_max:
                        label=f"analytical worst case {budget.total_s * 1e3:.2f} ms")
         ax.axvline(tau_max * 1e3, color="black", linestyle=":", label=f"τ̄ = {tau_max * 1e3:.0f} ms (design)")
         if delays.size:
-            ax.axvline(delays.max(), color="tab:blue", linestyle="-", linewidth=0.8,
+            ax.axvline(delays.max(), color="tab:orange", linestyle="-", linewidth=1.0,
                        label=f"observed max {delays.max():.2f} ms")
         ax.set_title(f"loop delay, sampling to command in effect: network {net}")
         ax.set_xlabel("loop delay (ms)")

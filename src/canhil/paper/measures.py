@@ -2,11 +2,13 @@
 
 The oscillation measure (the paper's "fluctuations" after the manoeuvre): the front axle force Fyf is
 high-pass filtered above :data:`HIGH_PASS_HZ` (4th-order Butterworth, run forward and backward so it adds no
-phase lag) over the whole run, and its RMS is taken over the window from the moment the driver's request δ_sw
-has returned to 0 for good to the end of the run. The vehicle's own response to a lane change lies below
-about 1 Hz, so a well-damped loop leaves almost nothing above 3 Hz once the steering has ended; a limit cycle
-(the paper-tuned LQR's, near 12 Hz) leaves an RMS of the order of the force limit. The dominant frequency in
-that window is reported with it.
+phase lag) over the whole run, and its RMS is taken over the window from :data:`SETTLE_S` after the driver's
+request δ_sw has returned to 0 for good to the end of the run. The vehicle's own response to a lane change
+lies below about 1 Hz, so a well-damped loop leaves almost nothing above 3 Hz there; the first half second
+is left out because every loop rings briefly at the end of the manoeuvre itself (a lightly damped one for
+a few tenths of a second), which is not the oscillation that "does not converge after δ_sw returns to 0".
+A sustained oscillation (a limit cycle) leaves an RMS of the order of the force limit. The dominant
+frequency in the window is reported with it.
 
 Time at saturation: the time during which the applied force demand sat at ±u_max (the controller's clamp).
 """
@@ -25,6 +27,7 @@ from canhil.errors import FileAccessError
 
 HIGH_PASS_HZ = 3.0
 HIGH_PASS_ORDER = 4
+SETTLE_S = 0.5  # left out after the steering ends (see the module docstring)
 STEER_ZERO_RAD = 1e-9  # |δ_sw| below this counts as "returned to 0"
 APPLIED_STATUS = frozenset({CTRL_STATUS["ACTIVE"], CTRL_STATUS["SATURATED"]})
 MS_NS = 1_000_000
@@ -39,13 +42,13 @@ class Oscillation:
     window_s: tuple[float, float] | None
 
 
-def post_steering_window(t: np.ndarray, steer: np.ndarray) -> tuple[float, float] | None:
-    """From the first sample after δ_sw's last non-zero value to the end; None if that leaves < 0.1 s."""
+def post_steering_window(t: np.ndarray, steer: np.ndarray, settle_s: float = SETTLE_S) -> tuple[float, float] | None:
+    """From ``settle_s`` after δ_sw's last non-zero value to the end; None if that leaves < 0.1 s."""
     active = np.nonzero(np.abs(steer) > STEER_ZERO_RAD)[0]
     first = int(active[-1]) + 1 if active.size else 0
     if first >= t.size:
         return None
-    start, end = float(t[first]), float(t[-1])
+    start, end = float(t[first]) + settle_s, float(t[-1])
     return (start, end) if end - start >= 0.1 else None
 
 

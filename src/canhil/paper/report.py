@@ -11,7 +11,7 @@ import numpy as np
 
 from canhil.paper import claims as cl
 from canhil.paper.experiment import LAW_INFO, ControllerSet, PaperConfig, RunResult
-from canhil.paper.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER
+from canhil.paper.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER, SETTLE_S
 
 FORMAT = "canhil-paper/1"
 
@@ -58,7 +58,8 @@ def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, Co
                    "readings": list(sets), "controller_offset_s": cfg.controller_offset_s, "jobs": cfg.jobs},
         "definitions": {
             "fyf_hf_rms_n": f"RMS of Fyf high-pass filtered above {HIGH_PASS_HZ} Hz (order-{HIGH_PASS_ORDER} "
-                            "Butterworth, zero phase) from the end of steering to the end of the run",
+                            f"Butterworth, zero phase) from {SETTLE_S} s after the steering request is back at "
+                            "0 to the end of the run",
             "time_at_saturation_s": "time the applied force demand sat at +-u_max",
             "loop_delay_s": "sampling instant of VDM_Sensors to the end of the LCC_Command frame echoing it",
             "oscillation_fraction": cl.OSCILLATION_FRACTION, "ay_paper_m_s2": cl.AY_PAPER_M_S2,

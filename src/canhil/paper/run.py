@@ -32,6 +32,7 @@ class PaperOutcome:
     document: dict[str, Any]  # metrics.json
     figures: list[Path]
     wall_s: float
+    phase_s: dict[str, float]  # where the time went: runs (with the wheel designs), figures, report
 
     @property
     def tau_max(self) -> float:
@@ -105,6 +106,7 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
         bar.refresh()
     results.sort(key=lambda r: (cfg.readings.index(r.key.reading), cfg.manoeuvres.index(r.key.manoeuvre),
                                 laws.index(r.key.law), cfg.networks.index(r.key.network)))
+    ran = time.perf_counter()
     measures = {r.key: r.measures for r in results}
     claims = cl.evaluate(measures, sets, cfg.manoeuvres)
     titles = {name: s.title for name, s in scenarios.items()}
@@ -119,8 +121,10 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
     ay = fg.ay_readings(results, sets, cfg.manoeuvres, titles, dirs["figures"] / "ay_readings.png")
     if ay is not None:
         figures.append(ay)
-    wall = time.perf_counter() - started
+    drawn = time.perf_counter()
+    wall = drawn - started
     doc = rp.metrics_document(cfg, laws, sets, presets, budgets, results, claims, wall)
     rp.write_json(doc, cfg.out / "metrics.json")
     (cfg.out / "results.md").write_text(rp.results_markdown(doc, titles, figures, cfg.out), encoding="utf-8")
-    return PaperOutcome(cfg, laws, results, sets, budgets, claims, doc, figures, wall)
+    phases = {"runs": ran - started, "figures": drawn - ran, "report": time.perf_counter() - drawn}
+    return PaperOutcome(cfg, laws, results, sets, budgets, claims, doc, figures, wall, phases)
