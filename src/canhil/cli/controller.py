@@ -14,7 +14,8 @@ HELP = "run the lateral-controller ECU in real time on a python-can interface"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
     ea.add_controller(p, required=True)
-    p.add_argument("--duration", type=ea.positive_float, metavar="S", help="stop after S seconds (default: on a signal)")
+    p.add_argument("--duration", type=ea.positive_float, metavar="S",
+                   help="stop after S seconds (default: on a signal)")
     ea.add_common(p)
 
 

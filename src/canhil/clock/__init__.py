@@ -164,12 +164,13 @@ class RealTimeClock(Clock):
     POLL_SLICE_S = 0.05
     SPIN_S = 0.0015  # the last stretch is busy-polled: OS sleeps overshoot by ~100 µs or more
 
-    def __init__(self, time_scale: float = 1.0) -> None:
+    def __init__(self, time_scale: float = 1.0, *, origin_ns: int | None = None) -> None:
+        """``origin_ns`` (a ``time.perf_counter_ns()`` value) lets clocks in one process share time zero."""
         super().__init__()
         if not time_scale > 0:
             raise InputError(f"--time-scale must be positive, got {time_scale}")
         self.time_scale = float(time_scale)
-        self._t0 = time.perf_counter_ns()
+        self._t0 = time.perf_counter_ns() if origin_ns is None else origin_ns
 
     def now(self) -> int:
         return int((time.perf_counter_ns() - self._t0) / self.time_scale)
@@ -186,6 +187,7 @@ class RealTimeClock(Clock):
             if remaining < self.SPIN_S:
                 if self._poll_all(0.0):
                     return False
+                time.sleep(0)  # let other threads (another ECU in this process) run while spinning
             elif self._pollers:
                 slice_s = min(remaining - self.SPIN_S, self.POLL_SLICE_S) / len(self._pollers)
                 if self._poll_all(slice_s):

@@ -221,6 +221,6 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
         bus.shutdown()
     summary["mode"] = "real-time"
     summary["role"] = role
-    summary["time_scale"] = time_scale
+    summary["time_scale"] = clock.time_scale
     summary["duration_s"] = clock.now() / NS_PER_S
     return summary

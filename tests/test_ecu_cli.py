@@ -1,0 +1,79 @@
+"""The ECU commands from the outside: a run's JSON contract, and bad input as one-line errors with non-zero exit."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from canhil.cli import main
+
+SUMMARY_FIELDS = ("rms_yaw_error_deg_s", "max_abs_fyf_n", "saturated_fraction", "loop_delay_s", "frames",
+                  "e2e_errors", "fallback_events")
+
+
+def test_sim_json_summary_has_the_contract_fields(capsys, tmp_path):
+    assert main(["sim", "--bus", "ideal", "--duration", "1", "--json", "--trace", str(tmp_path / "t.log")]) == 0
+    s = json.loads(capsys.readouterr().out)
+    for name in SUMMARY_FIELDS:
+        assert name in s
+    assert set(s["loop_delay_s"]) >= {"min_s", "median_s", "p99_s", "max_s", "count"}
+    assert s["frames"]["VDM_Sensors"] == 100 and s["frames"]["LCC_Command"] >= 98
+    assert (tmp_path / "t.log").read_text().count("\n") == sum(s["frames"].values())
+
+
+def test_sim_plain_output_is_readable(capsys):
+    assert main(["sim", "--bus", "ideal", "--duration", "0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "loop delay" in out and "yaw-rate error" in out
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["sim", "--bus", "nosuch"], "unknown bus preset 'nosuch'"),
+    (["sim", "--scenario", "nosuch"], "unknown scenario 'nosuch'"),
+    (["sim", "--law", "nosuch"], "nosuch"),
+    (["sim", "--controller", "missing.json"], "missing.json"),
+    (["sim", "--vehicle-fault", "VDM_Sensors:melt:1-2"], "unknown kind 'melt'"),
+    (["sim", "--vehicle-fault", "LCC_Command:crc:1-2"], "this ECU sends only"),
+    (["run", "--interface", "virtual", "--channel", "x"], "virtual interface works within one process"),
+    (["vehicle", "--interface", "nosuch", "--channel", "x"], "unknown interface 'nosuch'"),
+    (["vehicle", "--interface", "udp_multicast", "--channel", "x"], "not allowed"),
+])
+def test_bad_input_is_one_line_and_non_zero(capsys, argv, needle):
+    assert main(argv) != 0
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_invalid_controller_file_names_the_file(capsys, tmp_path):
+    bad = tmp_path / "ctl.json"
+    bad.write_text('{"law": "hinf"}')
+    assert main(["sim", "--controller", str(bad)]) != 0
+    err = capsys.readouterr().err
+    assert str(bad) in err and err.count("\n") == 1
+
+
+def test_bad_presets_file_names_the_file(capsys, tmp_path):
+    bad = tmp_path / "p.toml"
+    bad.write_text("[mine]\nbitrate = 0\n")
+    assert main(["sim", "--presets", str(bad), "--bus", "mine"]) != 0
+    err = capsys.readouterr().err
+    assert "bitrate" in err and err.count("\n") == 1
+
+
+def test_user_preset_is_used(capsys, tmp_path):
+    mine = tmp_path / "p.toml"
+    mine.write_text('[mine]\nbitrate = 250000\nrestbus = true\nphasing = "random"\nseed = 3\n')
+    assert main(["sim", "--presets", str(mine), "--bus", "mine", "--duration", "0.5", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["bus"]["bitrate"] == 250000 and "ESC_WheelSpeeds" in s["frames"]
+
+
+def test_socketcan_without_the_channel_is_a_clear_error():
+    """On a kernel without SocketCAN, or without vcan9: a one-line transport error, exit 1, no traceback."""
+    p = subprocess.run([sys.executable, "-m", "canhil", "vehicle", "--interface", "socketcan", "--channel",
+                        "vcan9", "--duration", "0.1"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1
+    assert "cannot open socketcan channel 'vcan9'" in p.stderr and "Traceback" not in p.stderr

@@ -1,0 +1,142 @@
+"""The whole loop in virtual time: it closes, Fyf stays within ±u_max, the delay comes from bus timing, runs are
+reproducible to the bit, E2E faults are counted, and both sides fall back and recover."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cache
+
+import numpy as np
+import pytest
+
+from canhil.bus.frame import Frame, unstuffed_bits, worst_bits
+from canhil.codec.messages import Contract
+from canhil.control.law import default_controller_path, load_controller
+from canhil.ecu.faults import FaultPlan
+from canhil.ecu.presets import get_preset
+from canhil.ecu.runner import ControllerSpec, SimResult, VehicleSpec, simulate
+from canhil.trace.reader import LogReader
+from canhil.vehicle.manoeuvres import get_manoeuvre
+
+OFFSET_S = 0.001
+UNSTUFFED = unstuffed_bits(Frame(0x1A1, bytes(8)))  # an 8-byte 11-bit frame: never shorter than this
+WORST = worst_bits(Frame(0x1A1, bytes(8)))
+
+
+def run(law: str = "hinf", bus: str = "ideal", scenario: str = "slc", *, trace=None, vehicle_faults=(),
+        controller_faults=(), preset=None, duration=None) -> SimResult:
+    vehicle = VehicleSpec(scenario=get_manoeuvre(scenario), preset=preset or get_preset(bus), record=True,
+                          trace=trace, faults=FaultPlan.parse(vehicle_faults), duration_s=duration)
+    controller = ControllerSpec(controller=load_controller(default_controller_path(law)), offset_s=OFFSET_S,
+                                faults=FaultPlan.parse(controller_faults))
+    return simulate(vehicle, controller)
+
+
+@cache
+def cached(law: str, bus: str, scenario: str = "slc") -> SimResult:
+    return run(law, bus, scenario)
+
+
+def series(result: SimResult, key: str) -> np.ndarray:
+    return np.asarray(result.series[key])
+
+
+# Controller 1 (hinf) tracks loosely by design (z = ξ weighs vy far above the yaw-rate error).
+@pytest.mark.parametrize("law, error_ratio", [("hinf", 0.8), ("lqr", 0.3), ("hinf-weighted", 0.4)])
+def test_the_loop_closes_and_the_yaw_rate_follows_the_reference(law, error_ratio):
+    res = cached(law, "loaded")
+    r, r_ref = series(res, "r"), series(res, "r_ref")
+    assert np.corrcoef(r, r_ref)[0, 1] > 0.8
+    assert np.sqrt(np.mean((r - r_ref) ** 2)) < error_ratio * np.sqrt(np.mean(r_ref**2))
+    assert series(res, "controlled")[200:].min() == 1.0  # the controller steered the whole run
+    assert res.summary["commands_applied"] > 500
+
+
+@pytest.mark.parametrize("law", ["lqr-paper", "lqr"])
+def test_fyf_demand_never_exceeds_u_max_even_when_the_law_saturates(law, tmp_path):
+    res = run(law, "loaded", trace=tmp_path / "run.log")
+    u_max = res.summary["u_max_n"]
+    assert res.summary["saturated_fraction"] > 0.05
+    assert res.summary["max_abs_fyf_demand_n"] <= u_max + 0.05
+    contract = Contract.load()
+    demands = [contract.command.decode(f.data)["FyfDemand"]
+               for f in LogReader(tmp_path / "run.log") if f.can_id == contract.command.frame_id]
+    assert len(demands) > 500
+    assert max(abs(d) for d in demands) <= u_max + 0.05  # 0.1 N resolution on the wire
+    assert max(abs(d) for d in demands) >= u_max - 0.05
+
+
+def test_loop_delay_on_loaded_is_much_larger_than_on_ideal():
+    ideal = cached("hinf", "ideal").summary["loop_delay_s"]
+    loaded = cached("hinf", "loaded").summary["loop_delay_s"]
+    assert loaded["median_s"] > 5 * ideal["median_s"]
+    assert loaded["max_s"] > 0.012  # towards the paper's 20 ms
+
+
+def test_on_the_ideal_bus_the_delay_is_the_task_phase_plus_the_command_frame():
+    """No injected constant: sampling at t, the task at t + offset, then the command frame's own bits."""
+    d = cached("hinf", "ideal").summary["loop_delay_s"]
+    bitrate = get_preset("ideal").bitrate
+    assert d["min_s"] >= OFFSET_S + UNSTUFFED / bitrate
+    assert d["max_s"] <= OFFSET_S + WORST / bitrate + 1e-9
+
+
+def test_on_a_slow_bus_without_restbus_the_command_also_waits_for_the_frame_on_the_wire():
+    """At 125 kbit/s VDM_Chassis (lower priority, but on the wire when the command is queued) blocks it."""
+    slow = dataclasses.replace(get_preset("ideal"), name="slow", bitrate=125_000)
+    d = run(preset=slow, duration=1.0).summary["loop_delay_s"]
+    assert d["min_s"] >= OFFSET_S + UNSTUFFED / 125_000
+    assert d["max_s"] <= OFFSET_S + 2 * WORST / 125_000 + 1e-9  # blocking by one frame, then its own
+    assert d["median_s"] > OFFSET_S + 1.5 * UNSTUFFED / 125_000
+
+
+def test_same_seed_same_trace_bit_for_bit_other_seed_differs(tmp_path):
+    preset = dataclasses.replace(get_preset("loaded"), phasing="random", seed=7)
+    other = dataclasses.replace(preset, seed=8)
+    run(preset=preset, trace=tmp_path / "a.log", duration=1.0)
+    run(preset=preset, trace=tmp_path / "b.log", duration=1.0)
+    run(preset=other, trace=tmp_path / "c.log", duration=1.0)
+    a, b, c = ((tmp_path / f"{n}.log").read_bytes() for n in "abc")
+    assert len(a) > 10_000 and a == b and a != c
+
+
+@pytest.mark.parametrize("kind, status", [("crc", "WRONG_CRC"), ("length", "WRONG_LENGTH"),
+                                          ("repeat", "REPEATED"), ("skip", "WRONG_SEQUENCE")])
+def test_one_faulty_sensor_frame_is_counted_and_bridged(kind, status):
+    res = run(vehicle_faults=[f"VDM_Sensors:{kind}:2.0-2.005"], duration=3.0)  # exactly one frame
+    seen = res.summary["e2e_errors"]["received_by_controller"].get("VDM_Sensors", {})
+    assert seen.get(status, 0) == 1
+    assert res.summary["fallback_events"]["controller"] == 0  # the last valid data bridge one frame
+
+
+def test_a_burst_of_faulty_sensor_frames_makes_the_controller_fall_back_until_data_are_good_again():
+    res = run(vehicle_faults=["VDM_Sensors:crc:2.0-2.2"], duration=3.0)
+    assert res.summary["e2e_errors"]["received_by_controller"]["VDM_Sensors"]["WRONG_CRC"] == 20
+    assert res.summary["fallback_events"]["controller"] == 1
+    assert series(res, "controlled")[series(res, "t") > 2.4].min() == 1.0
+
+
+def test_faulty_command_frames_are_caught_by_the_vehicle():
+    res = run(controller_faults=["LCC_Command:crc:2.0-2.05"], duration=3.0)
+    assert res.summary["e2e_errors"]["received_by_vehicle"]["LCC_Command"]["WRONG_CRC"] == 5
+
+
+def test_controller_falls_back_when_sensor_frames_stop_and_recovers():
+    res = run(vehicle_faults=["VDM_Sensors:drop:2.0-2.5"], duration=4.0)
+    assert res.summary["fallback_events"]["controller"] == 1
+    t, controlled = series(res, "t"), series(res, "controlled")
+    assert controlled[(t > 2.1) & (t < 2.5)].max() == 0.0  # the car was steered by its driver meanwhile
+    assert controlled[t > 2.7].min() == 1.0
+    steer, request = series(res, "steer_cmd"), series(res, "steer_request")
+    during = (t > 2.1) & (t < 2.5)
+    np.testing.assert_allclose(steer[during], request[during], atol=1e-12)
+
+
+def test_vehicle_falls_back_when_commands_stop_and_recovers():
+    res = run(controller_faults=["LCC_Command:drop:3.0-3.4"], duration=5.0)
+    assert res.summary["fallback_events"]["vehicle"] == 1
+    t, controlled = series(res, "t"), series(res, "controlled")
+    timeout = 0.05
+    assert controlled[(t > 3.0 + timeout + 0.005) & (t < 3.4)].max() == 0.0
+    assert controlled[(t > 3.0) & (t < 3.0 + timeout - 0.015)].min() == 1.0  # not before the timeout
+    assert controlled[t > 3.5].min() == 1.0
