@@ -80,8 +80,8 @@ def _oscillation(law: str, net: str, *, expected: bool) -> Callable[[Runs], Verd
     """Verdict: ``law`` on ``net`` oscillates (``expected=True``) or not, in every manoeuvre."""
     def judge(runs: Runs) -> Verdict:
         rows = runs.all_of(law, net)
-        if rows is None:
-            return None, ""
+        if rows is None or any(m["fyf_hf_rms_n"] is None for _, m in rows):
+            return None, "" if rows is None else "the steering does not end before the run does"
         ok = all(_oscillates(m) == expected for _, m in rows)
         return ok, "Fyf HF RMS " + ", ".join(_osc_text(man, m) for man, m in rows) + " " + _osc_limit(rows)
     return judge
@@ -108,7 +108,7 @@ def _ideal_calm(runs: Runs) -> Verdict:
     texts, ok = [], True
     for law in ("hinf", "lqr-paper"):
         rows = runs.all_of(law, IDEAL)
-        if rows is None:
+        if rows is None or any(m["fyf_hf_rms_n"] is None for _, m in rows):
             return None, ""
         ok &= not any(_oscillates(m) for _, m in rows)
         texts.append(f"{law}: " + ", ".join(_osc_text(man, m) for man, m in rows))

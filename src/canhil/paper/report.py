@@ -106,7 +106,7 @@ def _delays(d: dict[str, Any]) -> str:
 
 def results_markdown(doc: dict[str, Any], titles: dict[str, str], figures: list[Path], root: Path) -> str:
     out = ["# The paper's experiment over the emulated CAN bus", ""]
-    out += [_intro(doc), ""]
+    out += [_intro(doc), "", _summary_md(doc), ""]
     out += ["## Controllers", "", _controllers_md(doc), ""]
     out += ["## Networks: loop delay, analysed and measured", "", _networks_md(doc), ""]
     for reading in doc["config"]["readings"]:
@@ -123,15 +123,36 @@ def results_markdown(doc: dict[str, Any], titles: dict[str, str], figures: list[
 def _intro(doc: dict[str, Any]) -> str:
     cfg = doc["config"]
     kind = "the quick version (`--quick`)" if doc["quick"] else "the full set"
-    n = len(doc["runs"])
-    return (f"This is {kind}: {n} runs, manoeuvres {', '.join(cfg['manoeuvres'])} × controllers "
+    readings = {"axle": "the *axle* reading takes u1max = 1125 N as the limit on the front axle force Fyf "
+                        "(the packaged controllers)",
+                "wheel": "the *wheel* reading takes it per wheel, |Fyf| ≤ 2250 N, with every controller "
+                         "designed for it in this run"}
+    read = "; ".join(readings[r] for r in cfg["readings"])
+    return (f"This is {kind}: {len(doc['runs'])} runs, manoeuvres {', '.join(cfg['manoeuvres'])} × controllers "
             f"{', '.join(cfg['laws'])} × networks {', '.join(cfg['networks'])} × readings of u1max "
             f"{', '.join(cfg['readings'])}. Every run is both ECUs in virtual time, exchanging DBC-encoded, "
             "E2E-protected frames over python-can's virtual interface, with the vehicle ECU emulating the bus "
-            "timing (arbitration, frame lengths, the restbus of the `loaded` preset). The *axle* reading takes "
-            "u1max = 1125 N as the limit on the front axle force Fyf (the packaged controllers); the *wheel* "
-            "reading takes it per wheel, |Fyf| ≤ 2250 N, with every controller designed for it in this run. "
+            f"timing (arbitration, frame lengths, the restbus where the preset plays one). Of the readings, {read}. "
             "Nothing below is stored: it was all computed by this invocation.")
+
+
+def _summary_md(doc: dict[str, Any]) -> str:
+    """One line per reading: how many of the paper's claims reproduce, and the improved design's targets."""
+    lines = []
+    for reading in doc["config"]["readings"]:
+        mine = [c for c in doc["claims"] if c["reading"] == reading]
+        paper = [c for c in mine if c["verdict"] in (cl.REPRODUCED, cl.NOT_REPRODUCED)]
+        targets = [c for c in mine if c["verdict"] in (cl.TARGET_MET, cl.TARGET_MISSED)]
+        yes = [c["id"] for c in paper if c["verdict"] == cl.REPRODUCED]
+        no = [c["id"] for c in paper if c["verdict"] == cl.NOT_REPRODUCED]
+        line = f"- **{reading} reading**: {len(yes)} of {len(paper)} claims checked here reproduce"
+        line += f" ({', '.join(yes)})" if yes else ""
+        line += f"; not reproduced: {', '.join(no)}" if no else ""
+        if targets:
+            met = sum(c["verdict"] == cl.TARGET_MET for c in targets)
+            line += f". Improved design: {met} of {len(targets)} targets met"
+        lines.append(line + ".")
+    return "\n".join(lines)
 
 
 def _controllers_md(doc: dict[str, Any]) -> str:
