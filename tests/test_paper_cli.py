@@ -102,6 +102,9 @@ def test_unknown_bus_and_law_are_one_line_errors(tmp_path: Path, capsys) -> None
     assert rc == 1 and "unknown bus preset 'nowhere'" in err
     rc, err = _run(capsys, "--law", "pid", "--out", str(tmp_path / "o"))
     assert rc == 1 and "unknown law 'pid'" in err
+    rc, err = _run(capsys, "--dbc", str(tmp_path / "absent.dbc"), "--out", str(tmp_path / "o"))
+    assert rc == 1 and err.count("\n") == 1 and "absent.dbc does not exist" in err
+    assert not (tmp_path / "o").exists()
 
 
 def test_bad_jobs_is_an_argument_error(capsys) -> None:

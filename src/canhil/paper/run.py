@@ -86,12 +86,12 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
 
     started = time.perf_counter()
     scenarios, presets, laws = _check(cfg)
-    dirs = prepare_output(cfg.out)
     dbc = cfg.dbc if cfg.dbc is not None else default_dbc_path()
     db = load_database(dbc)
     contract = Contract.from_database(db, path=dbc)
     budgets = {net: loop_delay_budget(db, contract, p, sensor_period_s=None, controller_period_s=None,
                                       event_triggered=False) for net, p in presets.items()}
+    dirs = prepare_output(cfg.out)  # only once every input has been checked
     sets: dict[str, ControllerSet] = {}
     total = len(cfg.manoeuvres) * len(laws) * len(cfg.networks) * len(cfg.readings)
     with tqdm(total=total, desc="canhil paper", unit="run", file=sys.stderr, disable=None if progress else True,
