@@ -42,8 +42,8 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
     g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)")
     g.add_argument("--law", help="packaged controller: hinf, hinf-weighted, lqr, lqr-paper (default: hinf)")
     p.add_argument("--period", type=positive_float, metavar="S", help="controller task period (default: DBC cycle)")
-    p.add_argument("--offset", type=float, default=0.004, metavar="S",
-                   help="controller task phase after its start (default: 0.004)")
+    p.add_argument("--offset", type=float, metavar="S",
+                   help="controller task phase after its start (default: 0.001)")
     p.add_argument("--event-triggered", action="store_true", help="compute on every valid sensor frame")
     p.add_argument("--controller-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
                    help="make the controller ECU corrupt its own frames")
@@ -73,8 +73,13 @@ def controller_spec(args: argparse.Namespace) -> Any:
     path = args.controller if args.controller is not None else default_controller_path(args.law or "hinf")
     if not Path(path).exists():
         raise FileAccessError(f"controller file {path} does not exist")
-    return ControllerSpec(controller=load_controller(path), period_s=args.period, offset_s=args.offset,
+    spec = ControllerSpec(controller=load_controller(path), period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault))
+    if args.offset is not None:
+        if args.offset < 0:
+            raise InputError(f"--offset must be non-negative, got {args.offset}")
+        spec.offset_s = args.offset
+    return spec
 
 
 def emit_summary(summary: dict[str, Any], args: argparse.Namespace, text: str) -> None:

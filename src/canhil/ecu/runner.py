@@ -54,7 +54,7 @@ class VehicleSpec:
 class ControllerSpec:
     controller: ControllerFile
     period_s: float | None = None  # default: LCC_Command's GenMsgCycleTime
-    offset_s: float = 0.0
+    offset_s: float = 0.001  # the task runs this long after the ECU's time zero (the sensors sample at zero)
     event_triggered: bool = False
     data_timeout_s: float = 0.03
     faults: FaultPlan = field(default_factory=FaultPlan)

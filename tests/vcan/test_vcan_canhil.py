@@ -1,0 +1,82 @@
+"""canhil's two ECUs as two OS processes on a real vcan0 (natively, or inside the QEMU harness).
+
+One VM boot runs both scenarios: ``canhil run`` with ``candump -L vcan0`` beside it, then the vehicle and the
+controller started by hand and the controller killed with SIGKILL mid-run. Under software emulation everything
+is slow, so the emulation runs ten times slower than real time (``--time-scale 10``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from canhil.codec.messages import Contract
+from canhil.trace.reader import LogReader
+
+SCRIPT = r"""
+set -u
+candump -L vcan0 > "$OUT/candump.log" & cd_pid=$!
+for i in $(seq 100); do grep -q 'vcan0 .* raw' /proc/net/can/rcvlist_all && break; sleep 0.1; done
+canhil run --interface socketcan --channel vcan0 --bus loaded --scenario slc --duration 2 --time-scale 10 \
+    --trace "$OUT/run.log" --summary "$OUT/run.json" > "$OUT/run.txt" 2> "$OUT/run.err"
+echo "run=$?" > "$OUT/rc.txt"
+kill "$cd_pid"; wait "$cd_pid"
+
+canhil controller --interface socketcan --channel vcan0 --law hinf --time-scale 10 \
+    --ready-file "$OUT/c.ready" --summary "$OUT/c.json" > /dev/null 2> "$OUT/c.err" & c_pid=$!
+for i in $(seq 600); do test -e "$OUT/c.ready" && break; sleep 0.1; done
+canhil vehicle --interface socketcan --channel vcan0 --bus ideal --scenario slc --duration 2 --time-scale 10 \
+    --ready-file "$OUT/v.ready" --trace "$OUT/kill.log" --summary "$OUT/v.json" > /dev/null 2> "$OUT/v.err" & v_pid=$!
+for i in $(seq 600); do test -e "$OUT/v.ready" && break; sleep 0.1; done
+sleep 8
+kill -9 "$c_pid"
+wait "$v_pid"
+echo "vehicle=$?" >> "$OUT/rc.txt"
+"""
+
+
+@pytest.fixture(scope="module")
+def vm_run(vcan_vm, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("vcan-canhil")
+    result = vcan_vm(SCRIPT, timeout_s=600, out_dir=out)
+    assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
+    return out
+
+
+def frames_by_name(path: Path) -> dict[str, int]:
+    contract = Contract.load()
+    counts: dict[str, int] = {}
+    for f in LogReader(path):
+        codec = contract.by_id(f.can_id, f.extended)
+        if codec is not None:
+            codec.decode(f.data)  # raises on a bad length or CRC
+            counts[codec.name] = counts.get(codec.name, 0) + 1
+    return counts
+
+
+@pytest.mark.vcan
+@pytest.mark.slow
+def test_canhil_run_two_processes_over_vcan0_and_candump_sees_both_ecus(vm_run: Path) -> None:
+    rc = (vm_run / "rc.txt").read_text()
+    assert "run=0" in rc, (vm_run / "run.err").read_text()
+    summary = json.loads((vm_run / "run.json").read_text())
+    assert summary["processes"] == {"vehicle_exit": 0, "controller_exit": 0}
+    assert summary["loop_delay_s"]["count"] > 100  # commands came back and steered the car
+    assert summary["frames"]["LCC_Command"] > 100
+    seen = frames_by_name(vm_run / "candump.log")  # what the kernel's vcan0 carried, decoded with the DBC
+    assert seen.get("VDM_Sensors", 0) >= 150 and seen.get("VDM_Chassis", 0) >= 150
+    assert seen.get("LCC_Command", 0) >= 150
+    assert sum(1 for _ in LogReader(vm_run / "candump.log")) > sum(seen.values())  # the restbus too
+
+
+@pytest.mark.vcan
+@pytest.mark.slow
+def test_sigkill_of_the_controller_leaves_the_vehicle_running_in_fallback(vm_run: Path) -> None:
+    assert "vehicle=0" in (vm_run / "rc.txt").read_text(), (vm_run / "v.err").read_text()
+    v = json.loads((vm_run / "v.json").read_text())
+    assert v["fallback_events"]["vehicle"] >= 1
+    assert v["duration_s"] == pytest.approx(2.0, abs=0.05)  # it ran its scenario to the end
+    logged = frames_by_name(vm_run / "kill.log")
+    assert logged == v["frames"]  # every frame on the emulated wire is in the trace
