@@ -210,7 +210,8 @@ def _trace_check(delays: np.ndarray, ecu: dict[str, Any]) -> dict[str, Any]:
 
 
 def execute(batches: Iterable[list[RunTask]], jobs: int, done: Callable[[RunResult], None]) -> list[RunResult]:
-    """Run every task of every batch (``jobs`` processes; 1: in this process), calling ``done`` as each ends.
+    """Run every task of every batch (``jobs`` processes; 1: in this process), calling ``done`` as each ends;
+    results come in completion order.
 
     Batches are taken one at a time, so work that produces a later batch (a design) overlaps earlier runs.
     """
@@ -229,7 +230,7 @@ def execute(batches: Iterable[list[RunTask]], jobs: int, done: Callable[[RunResu
         for future in as_completed(futures):
             results.append(future.result())
             done(results[-1])
-    return sorted(results, key=lambda r: r.key)
+    return results
 
 
 def default_jobs() -> int:
