@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 from canhil.codec import build_codecs, default_dbc_path, load_database
+from canhil.errors import E2EError
 from canhil.trace.candump import format_frame
 
 START_S = 1_700_000_000.0
@@ -127,8 +128,11 @@ def library_canhil(log: Path) -> int:
     n = 0
     for frame in LogReader(log):
         codec = codecs.get((frame.can_id, frame.extended))
-        if codec is not None and codec.verify(frame.data) is None:
-            codec.decode(frame.data, check=False)
+        if codec is not None:
+            try:
+                codec.decode(frame.data)  # length and CRC checked
+            except E2EError:
+                pass
         n += 1
     return n
 
