@@ -111,3 +111,12 @@ def test_plot_bad_signal_names(tmp_path, capsys, signal, message):
     code, _, err = run_cli(["trace", "plot", str(log), "--dbc", str(DBC), signal, "-o", str(tmp_path / "p.png")],
                            capsys)
     assert code == 1 and message in err and err.count("\n") == 1
+
+
+def test_channel_filter(tmp_path, capsys):
+    log = tmp_path / "two.log"
+    log.write_text("(1.000000) can0 0B0#0000000000000000\n(1.001000) can1 0B0#0100000000000000\n")
+    code, out, _ = run_cli(["trace", "decode", str(log), "--dbc", str(DBC), "--channel", "can1"], capsys)
+    assert code == 0 and out.count("\n") == 1 and "can1 0B0#01" in out
+    code, out, err = run_cli(["trace", "decode", str(log), "--dbc", str(DBC), "--channel", "vcan0"], capsys)
+    assert code == 1 and out == "" and "no frames on channel 'vcan0'" in err

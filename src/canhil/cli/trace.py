@@ -94,10 +94,13 @@ def _filtered(frames: Any, channel: str | None) -> Any:
     return frames if channel is None else (f for f in frames if f.channel == channel)
 
 
-def _report_problems(reader: Any, known: int | None = None, frames: int = 0, dbc: str = "") -> int:
-    """Print the log's problems (and, given the counts, a DBC that matches none of its frames) to stderr;
-    return the exit status they call for."""
+def _report_problems(reader: Any, known: int | None = None, frames: int = 0, dbc: str = "",
+                     channel: str | None = None) -> int:
+    """Print the log's problems (and, given the counts of the frames selected, a channel with no frames or a
+    DBC that matches none) to stderr; return the exit status they call for."""
     problems = reader.report.problems()
+    if channel is not None and not frames and reader.report.frames:
+        problems.append(f"{reader.path}: no frames on channel {channel!r}")
     if frames and known == 0:
         problems.append(f"{reader.path}: none of its {frames} frames is a message of {dbc} (wrong DBC?)")
     for line in problems:
@@ -126,7 +129,7 @@ def _decode(args: argparse.Namespace) -> int:
     frames = counts.decoded + counts.unknown + sum(counts.errors.values()) + sum(counts.other.values())
     print(f"canhil trace: {reader.path}: {frames} frames: {counts.summary()}", file=sys.stderr)
     known = frames - counts.unknown - counts.other.get("error", 0)
-    return _report_problems(reader, known, frames, dbc)
+    return _report_problems(reader, known, frames, dbc, args.channel)
 
 
 # -- review ---------------------------------------------------------------------------------------------------
@@ -150,7 +153,7 @@ def _review(args: argparse.Namespace) -> int:
         from canhil.trace.plot import plot_review
 
         plot_review(result, args.plot, f"canhil trace review: {reader.path}")
-    status = _report_problems(reader, result["known_frames"], result["frames"], dbc)
+    status = _report_problems(reader, result["known_frames"], result["frames"], dbc, args.channel)
     verdict = result.get("verdict")
     if verdict is not None and not verdict["passed"]:
         return EXIT_VERDICT_FAILED
