@@ -77,3 +77,16 @@ def test_socketcan_without_the_channel_is_a_clear_error():
                         "vcan9", "--duration", "0.1"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 1
     assert "cannot open socketcan channel 'vcan9'" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_sim_prints_the_analytical_worst_case_and_warns_when_it_exceeds_tau_max(capsys):
+    assert main(["sim", "--bus", "loaded", "--duration", "1", "--json"]) == 0
+    captured = capsys.readouterr()
+    s = json.loads(captured.out)
+    budget = s["loop_delay_budget"]
+    assert s["loop_delay_s"]["max_s"] <= budget["total_s"]
+    assert budget["total_s"] > s["tau_max_s"]  # 125 kbit/s with the restbus can exceed the design's 20 ms
+    assert "can cause up to" in captured.err and "tau_max" in captured.err
+    assert main(["sim", "--bus", "ideal", "--duration", "0.5"]) == 0
+    captured = capsys.readouterr()
+    assert "analytical worst case" in captured.out and captured.err == ""

@@ -19,16 +19,17 @@ SCRIPT = r"""
 set -u
 candump -L vcan0 > "$OUT/candump.log" & cd_pid=$!
 for i in $(seq 100); do grep -q 'vcan0 .* raw' /proc/net/can/rcvlist_all && break; sleep 0.1; done
-canhil run --interface socketcan --channel vcan0 --bus loaded --scenario slc --duration 2 --time-scale 10 \
+"$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus loaded --scenario slc --duration 2 --time-scale 10 \
     --trace "$OUT/run.log" --summary "$OUT/run.json" > "$OUT/run.txt" 2> "$OUT/run.err"
 echo "run=$?" > "$OUT/rc.txt"
 kill "$cd_pid"; wait "$cd_pid"
 
-canhil controller --interface socketcan --channel vcan0 --law hinf --time-scale 10 \
+"$PYTHON" -m canhil controller --interface socketcan --channel vcan0 --law hinf --time-scale 10 \
     --ready-file "$OUT/c.ready" --summary "$OUT/c.json" > /dev/null 2> "$OUT/c.err" & c_pid=$!
 for i in $(seq 600); do test -e "$OUT/c.ready" && break; sleep 0.1; done
-canhil vehicle --interface socketcan --channel vcan0 --bus ideal --scenario slc --duration 2 --time-scale 10 \
-    --ready-file "$OUT/v.ready" --trace "$OUT/kill.log" --summary "$OUT/v.json" > /dev/null 2> "$OUT/v.err" & v_pid=$!
+"$PYTHON" -m canhil vehicle --interface socketcan --channel vcan0 --bus ideal --scenario slc --duration 2 \
+    --time-scale 10 --ready-file "$OUT/v.ready" --trace "$OUT/kill.log" --summary "$OUT/v.json" \
+    > /dev/null 2> "$OUT/v.err" & v_pid=$!
 for i in $(seq 600); do test -e "$OUT/v.ready" && break; sleep 0.1; done
 sleep 8
 kill -9 "$c_pid"

@@ -116,6 +116,12 @@ def summary_text(s: dict[str, Any]) -> str:
     load = s.get("bus_load", {})
     if load:
         lines.append(f"  bus load mean {100 * load.get('mean', 0):.1f} %, peak {100 * load.get('peak', 0):.1f} %")
+    budget, tau = s.get("loop_delay_budget"), s.get("tau_max_s")
+    if budget is not None and tau is not None:
+        worst = "unbounded" if budget["total_s"] is None else f"{1e3 * budget['total_s']:.2f} ms"
+        observed = f"{1e3 * d['max_s']:.2f} ms" if d.get("count") else "none"
+        lines.append(f"  analytical worst case {worst} (sensor + sampling + command), observed max {observed}, "
+                     f"designed for tau_max {1e3 * tau:.1f} ms")
     e2e = s.get("e2e_errors", {})
     n_e2e = sum(n for side in e2e.values() for kinds in side.values() for n in kinds.values())
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")

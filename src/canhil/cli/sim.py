@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from canhil.cli import _ecu_args as ea
 
@@ -23,7 +24,11 @@ def run(args: argparse.Namespace) -> int:
     controller = ea.controller_spec(args)
     result = simulate(vehicle, controller, dbc=args.dbc)
     s = result.summary
+    warning = result.budget.warning(controller.controller.tau_max)
     s["scenario"] = vehicle.scenario.name
     s["law"] = controller.controller.law
     ea.emit_summary(s, args, ea.summary_text(s))
+    if warning:
+        sys.stdout.flush()
+        print(f"canhil sim: warning: {warning}", file=sys.stderr)
     return 0

@@ -112,9 +112,9 @@ def _period(codec: MessageCodec, override_s: float | None) -> Fraction:
 
 def _restbus_specs(db: Any, contract: Contract, preset: BusPreset) -> list[MessageSpec]:
     """The periodic messages the vehicle ECU's restbus plays for this preset (none without a restbus)."""
-    from canhil.ecu.runner import _restbus  # the very selection the vehicle ECU makes
+    from canhil.ecu.runner import restbus_for  # the very selection the vehicle ECU makes
 
-    restbus = _restbus(contract, db, preset)
+    restbus = restbus_for(contract, db, preset)
     if restbus is None:
         return []
     bit = Fraction(1, preset.bitrate)

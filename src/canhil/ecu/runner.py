@@ -29,6 +29,7 @@ from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
 _sim_ids = itertools.count()
+DEFAULT_OFFSET_S = 0.001  # the controller task runs this long after the ECU's time zero (sensors sample at zero)
 
 
 @dataclass
@@ -54,7 +55,7 @@ class VehicleSpec:
 class ControllerSpec:
     controller: ControllerFile
     period_s: float | None = None  # default: LCC_Command's GenMsgCycleTime
-    offset_s: float = 0.001  # the task runs this long after the ECU's time zero (the sensors sample at zero)
+    offset_s: float = DEFAULT_OFFSET_S
     event_triggered: bool = False
     data_timeout_s: float = 0.03
     faults: FaultPlan = field(default_factory=FaultPlan)
@@ -77,7 +78,7 @@ def _open_trace(path: Path | None) -> Any:
         raise FileAccessError(f"cannot write trace {path}: {exc.strerror or exc}") from None
 
 
-def _restbus(contract: Contract, db: Any, preset: BusPreset) -> Any:
+def restbus_for(contract: Contract, db: Any, preset: BusPreset) -> Any:
     if not preset.restbus:
         return None
     from canhil.bus.restbus import Restbus
@@ -96,7 +97,7 @@ def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, s
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
         chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
         command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record)
-    return VehicleEcu(clock, contract, cfg, send, restbus=_restbus(contract, db, spec.preset), trace=trace)
+    return VehicleEcu(clock, contract, cfg, send, restbus=restbus_for(contract, db, spec.preset), trace=trace)
 
 
 def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send: Callable) -> ControllerEcu:
@@ -110,6 +111,7 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
 class SimResult:
     summary: dict[str, Any]
     series: dict[str, list[float]] | None
+    budget: Any = None  # canhil.ecu.budget.DelayBudget of this bus and these task periods
 
 
 def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) -> dict[str, Any]:
@@ -155,7 +157,18 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
             cbus.shutdown()
     summary["mode"] = "virtual-time"
     summary["duration_s"] = vehicle.duration_ns / NS_PER_S
-    return SimResult(summary, veh.series)
+    budget = delay_budget(db, contract, vehicle, controller)
+    summary["loop_delay_budget"] = budget.to_dict()
+    summary["tau_max_s"] = controller.controller.tau_max
+    return SimResult(summary, veh.series, budget)
+
+
+def delay_budget(db: Any, contract: Contract, vehicle: VehicleSpec, controller: ControllerSpec) -> Any:
+    """The analytical worst-case loop delay of this bus and these task periods (see :mod:`canhil.ecu.budget`)."""
+    from canhil.ecu.budget import loop_delay_budget
+
+    return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
+                             controller_period_s=controller.period_s, event_triggered=controller.event_triggered)
 
 
 @contextmanager

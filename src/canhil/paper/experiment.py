@@ -20,13 +20,14 @@ import numpy as np
 
 from canhil.control.law import ControllerFile
 from canhil.ecu.presets import BusPreset
+from canhil.ecu.runner import DEFAULT_OFFSET_S
 from canhil.errors import CanhilError, FileAccessError, InputError
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
 IMPROVED = "hinf-weighted"
 READINGS = ("axle", "wheel")
-CONTROLLER_OFFSET_S = 0.004  # controller task phase: the same as `canhil sim`'s default
+CONTROLLER_OFFSET_S = DEFAULT_OFFSET_S  # controller task phase: the same as `canhil sim` uses
 
 
 @dataclass(frozen=True)
