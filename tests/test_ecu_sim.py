@@ -140,3 +140,13 @@ def test_vehicle_falls_back_when_commands_stop_and_recovers():
     assert controlled[(t > 3.0 + timeout + 0.005) & (t < 3.4)].max() == 0.0
     assert controlled[(t > 3.0) & (t < 3.0 + timeout - 0.015)].min() == 1.0  # not before the timeout
     assert controlled[t > 3.5].min() == 1.0
+
+
+def test_bit_errors_on_the_bus_cost_error_frames_and_retransmissions_that_lengthen_the_delay(tmp_path):
+    clean = dataclasses.replace(get_preset("loaded"), name="clean")
+    noisy = dataclasses.replace(clean, name="noisy", bit_error_rate=2e-4)
+    quiet, hit = run(preset=clean, duration=2.0), run(preset=noisy, duration=2.0, trace=tmp_path / "noisy.log")
+    assert quiet.summary["error_frames"] == 0 and hit.summary["error_frames"] > 20
+    assert hit.summary["response_s"]["VDM_Sensors"]["max_s"] > quiet.summary["response_s"]["VDM_Sensors"]["max_s"]
+    errors_logged = sum(1 for f in LogReader(tmp_path / "noisy.log") if f.error)
+    assert errors_logged == hit.summary["error_frames"]

@@ -90,6 +90,9 @@ class Clock(ABC):
     def add_poller(self, poll: Poller) -> None:
         self._pollers.append(poll)
 
+    def notify_io(self) -> None:  # noqa: B027 - a hook: only the virtual clock needs to know
+        """A transport of this process sent something: a virtual clock polls again before moving on."""
+
     def stop(self) -> None:
         """Make :meth:`run` return after the current event."""
         self._stopped = True
@@ -142,11 +145,20 @@ class VirtualClock(Clock):
     def __init__(self, start: int = 0) -> None:
         super().__init__()
         self._now = int(start)
+        self._io = True  # something may be waiting in a transport
 
     def now(self) -> int:
         return self._now
 
+    def notify_io(self) -> None:
+        self._io = True
+
     def _pass_time_until(self, t: int) -> bool:
+        # In one process nothing arrives unless a transport here sent it, so poll only after a send
+        # (polling every transport after every event was a third of the run time).
+        if not self._io:
+            return True
+        self._io = False
         return not self._poll_all(0.0)
 
     def _set_time(self, t: int) -> None:

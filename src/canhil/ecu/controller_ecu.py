@@ -82,6 +82,11 @@ class ControllerEcu:
             self.clock.every(self.cfg.period_ns, self._watchdog, offset=self.cfg.offset_ns, priority=5)
 
     # -- receive ------------------------------------------------------------------------------------------
+    @property
+    def receives(self) -> list[tuple[int, bool]]:
+        """The (frame id, extended) pairs this ECU listens to on its transport."""
+        return [(c.frame_id, c.extended) for c in (self.contract.sensors, self.contract.chassis)]
+
     def on_frame(self, frame: Frame) -> None:
         codec = self.contract.by_id(frame.can_id, frame.extended)
         inp = self._inputs.get(codec.name) if codec is not None else None

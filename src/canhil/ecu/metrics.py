@@ -34,7 +34,8 @@ class RunMetrics:
         self.response: dict[str, ResponseStats] = {}
         self.load = LoadMeter(bitrate, load_window_s)
         self.e2e: Counter[tuple[str, str]] = Counter()
-        self.fallbacks: Counter[str] = Counter()
+        self.fallbacks = 0  # the vehicle went back to the driver's steering
+        self.error_frames = 0
 
     def sample(self, out: Any, r_ref: float) -> None:
         err = (out.r - r_ref) * RAD2DEG
@@ -65,8 +66,12 @@ class RunMetrics:
     def e2e_error(self, message: str, kind: str) -> None:
         self.e2e[(message, kind)] += 1
 
-    def fallback_event(self, side: str) -> None:
-        self.fallbacks[side] += 1
+    def fallback_event(self) -> None:
+        self.fallbacks += 1
+
+    def error_frame(self, start: Any, end: Any) -> None:
+        self.error_frames += 1
+        self.load.add(start, end)
 
     def summary(self, until_bits: int) -> dict[str, Any]:
         """Everything measured up to bit time ``until_bits`` (the end of the run)."""
@@ -91,7 +96,8 @@ class RunMetrics:
             "bus_load": {"window_s": float(self.load.window_bits / self.bitrate),
                          "mean": float(self.load.mean(until_bits)), "peak": float(self.load.peak(until_bits))},
             "e2e_errors": errors,
-            "fallback_events": dict(sorted(self.fallbacks.items())),
+            "error_frames": self.error_frames,
+            "fallback_events": {"vehicle": self.fallbacks},
         }
 
 

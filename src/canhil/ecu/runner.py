@@ -142,10 +142,12 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
     with _closing(trace):
         vbus, cbus = open_bus("virtual", channel), open_bus("virtual", channel)
         try:
-            vt = Transport(vbus, lambda f: veh.on_frame(f), lambda: clock.now() / NS_PER_S)
-            ct = Transport(cbus, lambda f: ctl.on_frame(f), lambda: clock.now() / NS_PER_S)
+            vt = Transport(vbus, lambda f: veh.on_frame(f), lambda: clock.now() / NS_PER_S, clock.notify_io)
+            ct = Transport(cbus, lambda f: ctl.on_frame(f), lambda: clock.now() / NS_PER_S, clock.notify_io)
             veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace)
             ctl = make_controller(clock, contract, controller, ct.send)
+            vt.accept_only(veh.receives)
+            ct.accept_only(ctl.receives)
             clock.add_poller(vt.poll)
             clock.add_poller(ct.poll)
             veh.start()
@@ -222,6 +224,7 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
             else:
                 ecu = make_controller(clock, contract, spec, transport.send)
                 until = None if duration_s is None else ns(duration_s)
+            transport.accept_only(ecu.receives)
             clock.add_poller(transport.poll)
             if stop is not None:
                 clock.every(10_000_000, lambda: clock.stop() if stop.is_set() else None, priority=9)

@@ -6,7 +6,7 @@ interface or SocketCAN; the ECU logic sees :class:`canhil.bus.frame.Frame` objec
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 import can
 
@@ -44,7 +44,7 @@ def to_message(frame: Frame, timestamp: float = 0.0) -> can.Message:
         is_remote_frame=frame.remote,
         dlc=frame.dlc if frame.dlc is not None else len(frame.data),
         data=b"" if frame.remote else frame.data,
-        check=True,
+        check=False,  # Frame already enforces classical-CAN ids, lengths and DLCs
     )
 
 
@@ -60,13 +60,20 @@ def to_frame(msg: can.Message) -> Frame:
 class Transport:
     """One ECU's connection: ``send(frame)`` and a clock poller that hands received frames to ``on_frame``."""
 
-    def __init__(self, bus: can.BusABC, on_frame: Callable[[Frame], None], now_s: Callable[[], float]) -> None:
+    def __init__(self, bus: can.BusABC, on_frame: Callable[[Frame], None], now_s: Callable[[], float],
+                 on_send: Callable[[], None] | None = None) -> None:
         self.bus = bus
         self._on_frame = on_frame
         self._now_s = now_s
+        self._on_send = on_send
         self.sent = 0
         self.received = 0
         self.ignored = 0
+
+    def accept_only(self, frames: Iterable[tuple[int, bool]]) -> None:
+        """Receive only these (frame id, extended) frames: the kernel filters on SocketCAN, python-can elsewhere."""
+        self.bus.set_filters([{"can_id": can_id, "can_mask": 0x1FFFFFFF if ext else 0x7FF, "extended": ext}
+                              for can_id, ext in frames])
 
     def send(self, frame: Frame) -> None:
         try:
@@ -74,6 +81,8 @@ class Transport:
         except can.CanError as exc:
             raise TransportError(f"send failed on {self.bus.channel_info}: {exc}") from None
         self.sent += 1
+        if self._on_send is not None:
+            self._on_send()
 
     def poll(self, timeout: float) -> bool:
         """Wait up to ``timeout`` s for a message, then drain all that are queued; True if any came."""

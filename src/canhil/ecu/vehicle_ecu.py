@@ -86,14 +86,18 @@ class VehicleEcu:
         self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
         self._schedule_restbus()
 
+    @property
+    def receives(self) -> list[tuple[int, bool]]:
+        """The (frame id, extended) pairs this ECU listens to on its transport."""
+        c = self.contract.command
+        return [(c.frame_id, c.extended)]
+
     def on_frame(self, frame: Frame) -> None:
         """A frame from the transport: only the controller's command frames enter the emulated bus."""
         codec = self.contract.by_id(frame.can_id, frame.extended)
         if codec is not self.contract.command:
             return
-        self._pump()
-        self.engine.queue(LCC, frame, self._bits_ceil(self.clock.now()), tag=codec)
-        self._reschedule()
+        self._queue(LCC, frame, codec)
 
     # -- time conversion (exact integers) -----------------------------------------------------------------
     def _bits_ceil(self, t_ns: int) -> int:
@@ -110,9 +114,13 @@ class VehicleEcu:
 
     # -- the bus emulation --------------------------------------------------------------------------------
     def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
-        frame = Frame(codec.frame_id, data, extended=codec.extended)
-        self._pump()
-        self.engine.queue(VDM, frame, self._bits_ceil(self.clock.now()), tag=codec)
+        self._queue(VDM, Frame(codec.frame_id, data, extended=codec.extended), codec)
+
+    def _queue(self, node: str, frame: Frame, codec: MessageCodec) -> None:
+        """Queue a frame now. ``now`` is read once: on the wall clock it moves between two reads."""
+        now = self.clock.now()
+        self._pump(now)
+        self.engine.queue(node, frame, self._bits_ceil(now), tag=codec)
         self._reschedule()
 
     def _schedule_restbus(self) -> None:
@@ -125,9 +133,9 @@ class VehicleEcu:
         self._schedule_restbus()
         self._reschedule()
 
-    def _pump(self) -> None:
+    def _pump(self, now: int | None = None) -> None:
         """Queue due restbus releases, then let the engine run up to now and act on what completed."""
-        until = self._bits_floor(self.clock.now())
+        until = self._bits_floor(self.clock.now() if now is None else now)
         if self._restbus is not None:
             for rel in self._restbus.releases(until):
                 self.engine.queue(rel.node, rel.frame, rel.time, tag=rel.message, length=rel.length)
@@ -150,7 +158,7 @@ class VehicleEcu:
         self._reschedule()
 
     def _error_frame(self, err: ErrorFrame) -> None:
-        self.metrics.e2e_error("bus", "ERROR_FRAME")
+        self.metrics.error_frame(err.start, err.end)
         if self._trace is not None:
             self._trace.write_error(self._seconds(err.end))
 
@@ -204,7 +212,7 @@ class VehicleEcu:
             return
         self.controlled = on
         if not on:
-            self.metrics.fallback_event("vehicle")
+            self.metrics.fallback_event()
             self.plant.set_steer_command(self._driver_steer(self.clock.now() / NS_PER_S))
 
     def _tick(self) -> None:
@@ -219,7 +227,9 @@ class VehicleEcu:
             self.plant.set_steer_command(delta_sw)
         out = self.plant.outputs()
         r_ref = yaw_rate_reference(delta_sw, out.vx, self.params)
-        self.plant.set_vx(self.cfg.scenario.speed(t))
+        vx = self.cfg.scenario.speed(t)
+        if vx != out.vx:
+            self.plant.set_vx(vx)
         self.metrics.sample(out, r_ref)
         if self.series is not None:
             row = (t, delta_sw, self.plant.delta_cmd, out.delta, out.fyf, self._fyf_demand, out.vx, out.vy,

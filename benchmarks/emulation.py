@@ -1,0 +1,115 @@
+"""Emulation speed, real-time fidelity and memory of the two-ECU loop.
+
+1. Virtual time: the 10 s double lane change on ``loaded``, as a multiple of real time (goal >= 20x, 100x).
+2. Real time: both ECUs on the wall clock (two threads, python-can virtual interface) for the same run; the
+   error between the emulated end of frame and the moment the frame reached the transport (p99 goal <= 200 us).
+3. Memory: peak resident memory of a virtual-time run of 1 minute and of 1 hour (each in its own process);
+   flat memory means the two are close.
+
+Usage: python benchmarks/emulation.py [--minutes 60] [--skip-realtime]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import threading
+import time
+
+from canhil.clock import RealTimeClock
+from canhil.control.law import default_controller_path, load_controller
+from canhil.ecu.presets import get_preset
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime, simulate
+from canhil.vehicle.manoeuvres import get_manoeuvre
+
+
+def specs(duration: float | None = None) -> tuple[VehicleSpec, ControllerSpec]:
+    vehicle = VehicleSpec(scenario=get_manoeuvre("dlc"), preset=get_preset("loaded"), duration_s=duration)
+    controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
+    return vehicle, controller
+
+
+def virtual_speed(repeats: int = 3) -> None:
+    vehicle, controller = specs()
+    simulate(vehicle, controller)  # warm up imports and caches
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = simulate(vehicle, controller)
+        best = min(best, time.perf_counter() - t0)
+    s = result.summary
+    frames = sum(s["frames"].values())
+    print(f"virtual time: 10 s double lane change on loaded in {best:.3f} s (best of {repeats}) = "
+          f"{10.0 / best:.1f}x real time; {frames} frames, {frames / best:,.0f} frames/s emulated")
+
+
+def realtime_fidelity() -> None:
+    vehicle, controller = specs()
+    origin = time.perf_counter_ns() + 300_000_000
+    stop = threading.Event()
+    out: dict[str, dict] = {}
+
+    def ctl() -> None:
+        out["c"] = run_realtime("controller", "virtual", "canhil-bench", controller, stop=stop,
+                                clock=RealTimeClock(1.0, origin_ns=origin))
+
+    th = threading.Thread(target=ctl)
+    th.start()
+    try:
+        v = run_realtime("vehicle", "virtual", "canhil-bench", vehicle, stop=threading.Event(),
+                         clock=RealTimeClock(1.0, origin_ns=origin))
+    finally:
+        stop.set()
+        th.join()
+    late = v["emit_lateness_s"]
+    print(f"real time (two threads, virtual interface): {late['count']} frames emitted; error between emulated "
+          f"end of frame and hand-over to python-can: median {1e6 * late['median_s']:.0f} us, "
+          f"p99 {1e6 * late['p99_s']:.0f} us, max {1e6 * late['max_s']:.0f} us (goal p99 <= 200 us)")
+    d = v["loop_delay_s"]
+    print(f"  loop delay median {1e3 * d['median_s']:.2f} ms, max {1e3 * d['max_s']:.2f} ms; "
+          f"fallback events {v['fallback_events']}, controller {out['c']['fallback_events']}")
+
+
+def memory_child(seconds: float) -> None:
+    vehicle, controller = specs(seconds)
+    t0 = time.perf_counter()
+    simulate(vehicle, controller)
+    peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps({"seconds": seconds, "wall_s": time.perf_counter() - t0, "peak_rss_mib": peak_mib}))
+
+
+def memory(minutes: float) -> None:
+    results = []
+    for seconds in (60.0, minutes * 60.0):
+        p = subprocess.run([sys.executable, __file__, "--memory-child", str(seconds)], capture_output=True,
+                           text=True, check=True)
+        results.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    one, end = results
+    ratio = end["peak_rss_mib"] / one["peak_rss_mib"]
+    print(f"memory: peak RSS after 1 min of emulated time {one['peak_rss_mib']:.1f} MiB; after "
+          f"{end['seconds'] / 60:.0f} min {end['peak_rss_mib']:.1f} MiB (ratio {ratio:.3f}; "
+          f"the long run took {end['wall_s']:.0f} s, {end['seconds'] / end['wall_s']:.1f}x real time)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=60.0, help="length of the long memory run (default 60)")
+    ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--memory-child", type=float, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.memory_child is not None:
+        memory_child(args.memory_child)
+        return
+    virtual_speed()
+    if not args.skip_realtime:
+        realtime_fidelity()
+    if not args.skip_memory:
+        memory(args.minutes)
+
+
+if __name__ == "__main__":
+    main()
