@@ -46,7 +46,22 @@ def virtual_speed(repeats: int = 3) -> None:
           f"{10.0 / best:.1f}x real time; {frames} frames, {frames / best:,.0f} frames/s emulated")
 
 
-def realtime_fidelity() -> None:
+def host_stalls(seconds: float = 1.5) -> str:
+    """How often this host stops a busy Python loop for more than 1 ms (the floor under any real-time figure)."""
+    gaps = []
+    end = time.perf_counter() + seconds
+    last = time.perf_counter()
+    while last < end:
+        now = time.perf_counter()
+        if now - last > 0.001:
+            gaps.append(now - last)
+        last = now
+    worst = max(gaps, default=0.0)
+    return f"{len(gaps)} stalls > 1 ms in {seconds:.1f} s of a busy loop, longest {1e3 * worst:.1f} ms, " \
+           f"{100 * sum(gaps) / seconds:.1f} % of the time"
+
+
+def realtime_fidelity(busy: bool) -> None:
     vehicle, controller = specs()
     origin = time.perf_counter_ns() + 300_000_000
     stop = threading.Event()
@@ -60,12 +75,13 @@ def realtime_fidelity() -> None:
     th.start()
     try:
         v = run_realtime("vehicle", "virtual", "canhil-bench", vehicle, stop=threading.Event(),
-                         clock=RealTimeClock(1.0, origin_ns=origin))
+                         clock=RealTimeClock(1.0, origin_ns=origin, busy=busy))
     finally:
         stop.set()
         th.join()
     late = v["emit_lateness_s"]
-    print(f"real time (two threads, virtual interface): {late['count']} frames emitted; error between emulated "
+    print(f"real time (two threads, virtual interface, vehicle {'busy-waiting' if busy else 'sleeping'}): "
+          f"{late['count']} frames emitted; error between emulated "
           f"end of frame and hand-over to python-can: median {1e6 * late['median_s']:.0f} us, "
           f"p99 {1e6 * late['p99_s']:.0f} us, max {1e6 * late['max_s']:.0f} us (goal p99 <= 200 us)")
     d = v["loop_delay_s"]
@@ -106,7 +122,10 @@ def main() -> None:
         return
     virtual_speed()
     if not args.skip_realtime:
-        realtime_fidelity()
+        sys.setswitchinterval(0.0002)  # two ECU threads share one interpreter lock: hand it over often
+        print(f"host: {host_stalls()}")
+        realtime_fidelity(busy=True)
+        realtime_fidelity(busy=False)
     if not args.skip_memory:
         memory(args.minutes)
 

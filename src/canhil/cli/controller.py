@@ -24,7 +24,8 @@ def run(args: argparse.Namespace) -> int:
 
     spec = ea.controller_spec(args)
     summary = run_realtime("controller", args.interface, args.channel, spec, time_scale=args.time_scale,
-                           duration_s=args.duration, dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file))
+                           duration_s=args.duration, dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
+                           busy_wait=args.busy_wait)
     summary["law"] = spec.controller.law
     ea.emit_summary(summary, args, controller_text(summary))
     return 0

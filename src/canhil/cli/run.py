@@ -35,6 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     common = ["--interface", args.interface, "--channel", args.channel, "--time-scale", str(args.time_scale)]
+    if args.busy_wait:
+        common.append("--busy-wait")
     if args.dbc:
         common += ["--dbc", args.dbc]
     veh = ["--bus", args.bus, "--scenario", args.scenario]

@@ -16,7 +16,7 @@ import itertools
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from canhil.errors import InputError
 
@@ -35,15 +35,15 @@ def ns(t_s: float) -> int:
     return round(t_s * NS_PER_S)
 
 
-@dataclass(order=True)
+@dataclass(eq=False, slots=True)
 class Event:
-    """A scheduled callback; ``cancel()`` makes the clock skip it."""
+    """A scheduled callback (``period`` > 0: it repeats without drift); ``cancel()`` makes the clock skip it."""
 
     time: int
     priority: int
-    seq: int
-    fn: Callable[[], None] = field(compare=False)
-    cancelled: bool = field(default=False, compare=False)
+    fn: Callable[[], None]
+    period: int = 0
+    cancelled: bool = False
 
     def cancel(self) -> None:
         self.cancelled = True
@@ -53,7 +53,8 @@ class Clock(ABC):
     """Shared event-heap logic; subclasses decide how to pass the time between events."""
 
     def __init__(self) -> None:
-        self._heap: list[Event] = []
+        # (time, priority, sequence, event): tuples compare in C, and the sequence keeps equal instants FIFO
+        self._heap: list[tuple[int, int, int, Event]] = []
         self._seq = itertools.count()
         self._pollers: list[Poller] = []
         self._stopped = False
@@ -65,8 +66,8 @@ class Clock(ABC):
 
     def call_at(self, t: int, fn: Callable[[], None], priority: int = 0) -> Event:
         """Run ``fn`` at time ``t`` (ns); lower ``priority`` first among events at the same instant."""
-        ev = Event(int(t), priority, next(self._seq), fn)
-        heapq.heappush(self._heap, ev)
+        ev = Event(int(t), priority, fn)
+        heapq.heappush(self._heap, (ev.time, priority, next(self._seq), ev))
         return ev
 
     def call_later(self, delay: int, fn: Callable[[], None], priority: int = 0) -> Event:
@@ -76,22 +77,15 @@ class Clock(ABC):
         """Run ``fn`` at ``offset + k·period`` for k = 0, 1, … (no drift); cancel the returned handle to stop."""
         if period <= 0:
             raise InputError(f"task period must be positive, got {period} ns")
-        handle = Event(offset, priority, -1, fn)
-
-        def fire(k: int) -> None:
-            if handle.cancelled:
-                return
-            fn()
-            self.call_at(offset + (k + 1) * period, lambda: fire(k + 1), priority)
-
-        self.call_at(offset, lambda: fire(0), priority)
-        return handle
+        ev = Event(int(offset), priority, fn, int(period))
+        heapq.heappush(self._heap, (ev.time, priority, next(self._seq), ev))
+        return ev
 
     def add_poller(self, poll: Poller) -> None:
         self._pollers.append(poll)
 
-    def notify_io(self) -> None:  # noqa: B027 - a hook: only the virtual clock needs to know
-        """A transport of this process sent something: a virtual clock polls again before moving on."""
+    def notify_io(self, sender: Poller | None = None) -> None:  # noqa: B027 - only the virtual clock needs it
+        """A transport of this process sent something: a virtual clock polls the others before moving on."""
 
     def stop(self) -> None:
         """Make :meth:`run` return after the current event."""
@@ -107,7 +101,7 @@ class Clock(ABC):
         self._stopped = False
         while not self._stopped:
             self._drop_cancelled()
-            t_next = self._heap[0].time if self._heap else None
+            t_next = self._heap[0][0] if self._heap else None
             if t_next is None and until is None:
                 return
             target = t_next if until is None or (t_next is not None and t_next <= until) else until
@@ -116,12 +110,15 @@ class Clock(ABC):
             if t_next is None or t_next > target:
                 self._set_time(target)
                 return
-            ev = heapq.heappop(self._heap)
-            self._set_time(ev.time)
+            t, priority, _, ev = heapq.heappop(self._heap)
+            self._set_time(t)
+            if ev.period:
+                ev.time = t + ev.period
+                heapq.heappush(self._heap, (ev.time, priority, next(self._seq), ev))
             ev.fn()
 
     def _drop_cancelled(self) -> None:
-        while self._heap and self._heap[0].cancelled:
+        while self._heap and self._heap[0][3].cancelled:
             heapq.heappop(self._heap)
 
     def _poll_all(self, timeout: float) -> bool:
@@ -145,21 +142,29 @@ class VirtualClock(Clock):
     def __init__(self, start: int = 0) -> None:
         super().__init__()
         self._now = int(start)
-        self._io = True  # something may be waiting in a transport
+        self._due: list[Poller] | None = None  # pollers that may have input; None: all of them
 
     def now(self) -> int:
         return self._now
 
-    def notify_io(self) -> None:
-        self._io = True
+    def notify_io(self, sender: Poller | None = None) -> None:
+        if self._due is None:
+            return
+        for poll in self._pollers:
+            if poll != sender and poll not in self._due:
+                self._due.append(poll)
 
     def _pass_time_until(self, t: int) -> bool:
-        # In one process nothing arrives unless a transport here sent it, so poll only after a send
-        # (polling every transport after every event was a third of the run time).
-        if not self._io:
+        # In one process nothing arrives unless a transport here sent it, so poll only the transports that
+        # may have received something (polling every transport after every event was a third of the run).
+        due = self._pollers if self._due is None else self._due
+        if not due:
             return True
-        self._io = False
-        return not self._poll_all(0.0)
+        self._due = []
+        handled = False
+        for poll in due:
+            handled = poll(0.0) or handled
+        return not handled
 
     def _set_time(self, t: int) -> None:
         if t > self._now:
@@ -170,18 +175,22 @@ class RealTimeClock(Clock):
     """Wall-clock time divided by ``time_scale`` (2.0 runs everything half as fast as real time).
 
     While waiting for the next event the clock sits in the pollers (``recv`` with a timeout), so a frame that
-    arrives is handled at once, at the time it arrived.
+    arrives is handled at once, at the time it arrived. The last ``spin_s`` before an event are busy-polled,
+    because blocking waits overshoot: on a virtual machine a 1 ms sleep came back 2 to 80 ms late in about
+    1 % of the calls. ``busy=True`` never blocks at all (one core per clock, as HIL rigs do) and is what the
+    vehicle ECU, which owns the bus timing, uses.
     """
 
     POLL_SLICE_S = 0.05
-    SPIN_S = 0.0015  # the last stretch is busy-polled: OS sleeps overshoot by ~100 µs or more
+    SPIN_S = 0.0015
 
-    def __init__(self, time_scale: float = 1.0, *, origin_ns: int | None = None) -> None:
+    def __init__(self, time_scale: float = 1.0, *, origin_ns: int | None = None, busy: bool = False) -> None:
         """``origin_ns`` (a ``time.perf_counter_ns()`` value) lets clocks in one process share time zero."""
         super().__init__()
         if not time_scale > 0:
             raise InputError(f"--time-scale must be positive, got {time_scale}")
         self.time_scale = float(time_scale)
+        self.busy = busy
         self._t0 = time.perf_counter_ns() if origin_ns is None else origin_ns
 
     def now(self) -> int:
@@ -196,10 +205,9 @@ class RealTimeClock(Clock):
             remaining = self.wall_delay_s(t)
             if remaining <= 0:
                 return True
-            if remaining < self.SPIN_S:
+            if self.busy or remaining < self.SPIN_S:
                 if self._poll_all(0.0):
                     return False
-                time.sleep(0)  # let other threads (another ECU in this process) run while spinning
             elif self._pollers:
                 slice_s = min(remaining - self.SPIN_S, self.POLL_SLICE_S) / len(self._pollers)
                 if self._poll_all(slice_s):

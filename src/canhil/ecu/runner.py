@@ -142,12 +142,15 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
     with _closing(trace):
         vbus, cbus = open_bus("virtual", channel), open_bus("virtual", channel)
         try:
-            vt = Transport(vbus, lambda f: veh.on_frame(f), lambda: clock.now() / NS_PER_S, clock.notify_io)
-            ct = Transport(cbus, lambda f: ctl.on_frame(f), lambda: clock.now() / NS_PER_S, clock.notify_io)
+            vt = Transport(vbus, lambda f: veh.on_frame(f), lambda: clock.now() / NS_PER_S)
+            ct = Transport(cbus, lambda f: ctl.on_frame(f), lambda: clock.now() / NS_PER_S)
             veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace)
             ctl = make_controller(clock, contract, controller, ct.send)
-            vt.accept_only(veh.receives)
-            ct.accept_only(ctl.receives)
+            for sender, receiver in ((vt, veh), (ct, ctl)):
+                sender.accept_only(receiver.receives)
+            # the other side needs polling only when a frame it listens to was sent (not after every restbus frame)
+            _poll_on_send(clock, vt, set(ctl.receives))
+            _poll_on_send(clock, ct, set(veh.receives))
             clock.add_poller(vt.poll)
             clock.add_poller(ct.poll)
             veh.start()
@@ -171,6 +174,14 @@ def delay_budget(db: Any, contract: Contract, vehicle: VehicleSpec, controller: 
 
     return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
                              controller_period_s=controller.period_s, event_triggered=controller.event_triggered)
+
+
+def _poll_on_send(clock: VirtualClock, sender: Transport, wanted: set[tuple[int, bool]]) -> None:
+    def on_send(frame: Any) -> None:
+        if (frame.can_id, frame.extended) in wanted:
+            clock.notify_io(sender.poll)
+
+    sender.on_send = on_send
 
 
 @contextmanager
@@ -205,14 +216,14 @@ def stop_on_signals(clock: Clock) -> Iterator[None]:
 def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | ControllerSpec, *,
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
                  clock: RealTimeClock | None = None, stop: threading.Event | None = None,
-                 on_ready: Callable[[], None] | None = None) -> dict[str, Any]:
+                 on_ready: Callable[[], None] | None = None, busy_wait: bool = False) -> dict[str, Any]:
     """One ECU on the wall clock: until its scenario ends (vehicle), ``duration_s``, a signal or ``stop``."""
     from canhil.codec.dbc import default_dbc_path, load_database
 
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_database(dbc_path)
     contract = Contract.from_database(db, path=dbc_path)
-    clock = clock or RealTimeClock(time_scale)
+    clock = clock or RealTimeClock(time_scale, busy=busy_wait)
     bus = open_bus(interface, channel)
     trace = _open_trace(spec.trace) if isinstance(spec, VehicleSpec) else None
     try:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 import can
+import can.interfaces.virtual
 
 from canhil.bus.frame import Frame
 from canhil.errors import InputError, TransportError
@@ -36,18 +37,6 @@ def open_bus(interface: str, channel: str, *, receive_own_messages: bool = False
         raise TransportError(f"cannot open {interface} channel {channel!r}: {detail}") from None
 
 
-def to_message(frame: Frame, timestamp: float = 0.0) -> can.Message:
-    return can.Message(
-        timestamp=timestamp,
-        arbitration_id=frame.can_id,
-        is_extended_id=frame.extended,
-        is_remote_frame=frame.remote,
-        dlc=frame.dlc if frame.dlc is not None else len(frame.data),
-        data=b"" if frame.remote else frame.data,
-        check=False,  # Frame already enforces classical-CAN ids, lengths and DLCs
-    )
-
-
 def to_frame(msg: can.Message) -> Frame:
     """A classical frame from a python-can message (CAN FD and error frames are not part of this network)."""
     if msg.is_fd:
@@ -61,28 +50,46 @@ class Transport:
     """One ECU's connection: ``send(frame)`` and a clock poller that hands received frames to ``on_frame``."""
 
     def __init__(self, bus: can.BusABC, on_frame: Callable[[Frame], None], now_s: Callable[[], float],
-                 on_send: Callable[[], None] | None = None) -> None:
+                 on_send: Callable[[Frame], None] | None = None) -> None:
         self.bus = bus
         self._on_frame = on_frame
         self._now_s = now_s
-        self._on_send = on_send
+        self._wanted: set[tuple[int, bool]] | None = None
+        self._scratch = can.Message(check=False)
+        self.on_send = on_send  # told of every frame sent (the virtual clock uses it to know when to poll)
         self.sent = 0
         self.received = 0
         self.ignored = 0
 
     def accept_only(self, frames: Iterable[tuple[int, bool]]) -> None:
-        """Receive only these (frame id, extended) frames: the kernel filters on SocketCAN, python-can elsewhere."""
-        self.bus.set_filters([{"can_id": can_id, "can_mask": 0x1FFFFFFF if ext else 0x7FF, "extended": ext}
-                              for can_id, ext in frames])
+        """Receive only these (frame id, extended) frames.
+
+        Real interfaces get the filters (SocketCAN applies them in the kernel). On the virtual interface we
+        filter here instead: python-can's software filter makes ``recv(0)`` return None at the first rejected
+        message even when accepted ones are queued behind it.
+        """
+        self._wanted = set(frames)
+        if not isinstance(self.bus, can.interfaces.virtual.VirtualBus):
+            self.bus.set_filters([{"can_id": i, "can_mask": 0x1FFFFFFF if ext else 0x7FF, "extended": ext}
+                                  for i, ext in self._wanted])
 
     def send(self, frame: Frame) -> None:
+        # One message object, refilled per frame: every python-can backend copies or serialises it before
+        # send() returns, and building a new Message per frame was a tenth of a virtual-time run.
+        msg = self._scratch
+        msg.timestamp = self._now_s()
+        msg.arbitration_id = frame.can_id
+        msg.is_extended_id = frame.extended
+        msg.is_remote_frame = frame.remote
+        msg.dlc = frame.dlc if frame.dlc is not None else len(frame.data)
+        msg.data = b"" if frame.remote else frame.data
         try:
-            self.bus.send(to_message(frame, self._now_s()))
+            self.bus.send(msg)
         except can.CanError as exc:
             raise TransportError(f"send failed on {self.bus.channel_info}: {exc}") from None
         self.sent += 1
-        if self._on_send is not None:
-            self._on_send()
+        if self.on_send is not None:
+            self.on_send(frame)
 
     def poll(self, timeout: float) -> bool:
         """Wait up to ``timeout`` s for a message, then drain all that are queued; True if any came."""
@@ -96,7 +103,8 @@ class Transport:
                 return handled
             timeout = 0.0
             handled = True
-            if msg.is_error_frame or msg.is_fd:
+            if msg.is_error_frame or msg.is_fd or (
+                    self._wanted is not None and (msg.arbitration_id, msg.is_extended_id) not in self._wanted):
                 self.ignored += 1
                 continue
             self.received += 1

@@ -15,7 +15,7 @@ from typing import Any
 from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
 from canhil.bus.frame import Frame
 from canhil.bus.stats import ResponseStats
-from canhil.clock import NS_PER_S, Clock
+from canhil.clock import NS_PER_S, Clock, VirtualClock
 from canhil.codec.messages import CTRL_STATUS, Contract, MessageCodec
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import RunMetrics, delay_summary
@@ -72,6 +72,7 @@ class VehicleEcu:
         self.metrics = RunMetrics(u_max=p.u_max, bitrate=self.bitrate)
         self.loop_delay = ResponseStats()  # nanosecond ticks
         self.emit_lateness = ResponseStats()  # handed to the transport this late after the emulated end of frame
+        self._real_time = not isinstance(clock, VirtualClock)  # in virtual time the lateness is zero by design
         self._cmd_rx = contract.command.receiver(timeout_ns=config.command_timeout_ns)
         config.faults.check_messages([contract.sensors.name, contract.chassis.name])
         self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
@@ -173,7 +174,8 @@ class VehicleEcu:
             self._apply_command(rec)
         else:
             self._send(rec.frame)
-            self.emit_lateness.add(max(0, self.clock.now() - self._ns_ceil(rec.end)))
+            if self._real_time:
+                self.emit_lateness.add(max(0, self.clock.now() - self._ns_ceil(rec.end)))
 
     # -- the plant side -----------------------------------------------------------------------------------
     def _advance_plant(self) -> None:
