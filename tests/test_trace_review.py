@@ -241,7 +241,9 @@ def test_review_of_a_canhil_run_agrees_with_the_run_itself(tmp_path, capsys):
     assert r["bus_load"]["bitrate"] == run["bus"]["bitrate"]
     assert r["loop_delay_s"]["min"] == pytest.approx(run["loop_delay_s"]["min_s"], abs=2e-6)
     assert r["loop_delay_s"]["max"] == pytest.approx(run["loop_delay_s"]["max_s"], abs=2e-6)
-    assert r["bus_load"]["peak"] == pytest.approx(run["bus_load"]["peak"], abs=0.01)
+    full = [w["load"] for w in r["bus_load"]["windows"] if w["covered_s"] > 0.0999]  # the run counts whole windows
+    assert max(full) == pytest.approx(run["bus_load"]["peak"], abs=0.01)
+    assert r["bus_load"]["mean"] == pytest.approx(run["bus_load"]["mean"], abs=0.01)
 
 
 def test_summary_without_bitrate_is_refused(tmp_path, capsys):

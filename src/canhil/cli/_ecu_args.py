@@ -7,17 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+from canhil.cli._common import positive_float
 from canhil.errors import FileAccessError, InputError
-
-
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
-    return value
 
 
 def add_common(p: argparse.ArgumentParser) -> None:

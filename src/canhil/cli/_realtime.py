@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from canhil.cli._ecu_args import positive_float
+from canhil.cli._common import positive_float
 
 
 def add_transport(p: argparse.ArgumentParser) -> None:

@@ -8,20 +8,10 @@ from collections import deque
 from pathlib import Path
 from typing import Any
 
-from canhil.cli._common import format_table, print_json
+from canhil.cli._common import format_table, positive_int, print_json
 
 COMMAND = "bus"
 HELP = "CAN bus timing: frame bits, worst-case response times, emulated restbus traffic"
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
-    return value
 
 
 def _float_at_least(low: float, *, strict: bool) -> Any:
@@ -70,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dbc", type=Path, metavar="DBC")
-    p.add_argument("--bitrate", type=_positive_int, required=True, metavar="N", help="bit/s")
+    p.add_argument("--bitrate", type=positive_int, required=True, metavar="N", help="bit/s")
     p.add_argument("--jitter-us", type=_NON_NEGATIVE, default=0.0, metavar="J", help="queuing jitter (µs)")
     p.add_argument("--json", action="store_true", help="print JSON")
 

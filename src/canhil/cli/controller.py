@@ -6,6 +6,7 @@ import argparse
 
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.cli._common import positive_float
 
 COMMAND = "controller"
 HELP = "run the lateral-controller ECU in real time on a python-can interface"
@@ -14,7 +15,7 @@ HELP = "run the lateral-controller ECU in real time on a python-can interface"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
     ea.add_controller(p, required=True)
-    p.add_argument("--duration", type=ea.positive_float, metavar="S",
+    p.add_argument("--duration", type=positive_float, metavar="S",
                    help="stop after S seconds (default: on a signal)")
     ea.add_common(p)
 

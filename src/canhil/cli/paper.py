@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from canhil.cli._common import positive_int
+
 COMMAND = "paper"
 HELP = "run the paper's experiment over the emulated bus: figures, metrics.json, results.md and traces"
 DESCRIPTION = (
@@ -17,16 +19,6 @@ DESCRIPTION = (
     "metrics.json, results.md (the paper's claims checked against this run) and every run's candump trace. "
     "--quick: the single lane change with Controllers 1 and 2 on both networks, in seconds."
 )
-
-
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1: {text!r}")
-    return value
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="reading of u1max (repeatable; default: both)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
-    p.add_argument("--jobs", type=_jobs, metavar="N", help="worker processes (default: up to 2)")
+    p.add_argument("--jobs", type=positive_int, metavar="N", help="worker processes (default: up to 2)")
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
 
 

@@ -7,6 +7,7 @@ import math
 import time
 from typing import Any
 
+from canhil.cli._common import positive_float
 from canhil.control.law import LAWS  # light: the runtime module, no numpy
 
 COMMAND = "synth"
@@ -18,25 +19,15 @@ DESCRIPTION = (
 )
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", choices=LAWS, default="hinf", help="control law (default: hinf)")
-    parser.add_argument("--tau-max", type=_positive, metavar="S",
+    parser.add_argument("--tau-max", type=positive_float, metavar="S",
                         help="delay bound tau_max in s (default 0.02)")
-    parser.add_argument("--u-max", type=_positive, metavar="N",
+    parser.add_argument("--u-max", type=positive_float, metavar="N",
                         help="front axle force limit |Fyf| in N (default: the vehicle's, 1125 N)")
     parser.add_argument("--reading", choices=("axle", "wheel"),
                         help="read u1max = 1125 N as the axle limit (default) or per wheel (doubled)")
-    parser.add_argument("--rho", type=_positive, default=1.0, metavar="R",
+    parser.add_argument("--rho", type=positive_float, default=1.0, metavar="R",
                         help="level of the certified ellipsoid {xi' P xi <= rho} (default 1)")
     parser.add_argument("--augmentation", choices=("pi3", "paper"), default="pi3",
                         help="pi3: xi = [vy, r - r_d, int(r - r_d)] (default); paper: the printed 4-state")

@@ -11,6 +11,7 @@ import argparse
 import sys
 from typing import Any
 
+from canhil.cli._common import positive_float, positive_int
 from canhil.errors import FileAccessError, InputError, ParseError
 
 COMMAND = "trace"
@@ -35,11 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", metavar="FILE.json", help="controller file: verdict against its tau_max/u_max")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
-    p.add_argument("--bitrate", type=_positive_int, metavar="N",
+    p.add_argument("--bitrate", type=positive_int, metavar="N",
                    help="bus bit rate in bit/s for the bus load (else taken from --summary; no load without)")
     p.add_argument("--summary", metavar="FILE.json",
                    help="the run's summary (canhil sim/run --summary): its bus bit rate is used")
-    p.add_argument("--window", type=_positive_float, default=1.0, metavar="S",
+    p.add_argument("--window", type=positive_float, default=1.0, metavar="S",
                    help="bus load window in seconds (default 1.0, as canbusload)")
     p.set_defaults(_action=_review)
 
@@ -54,26 +55,6 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", metavar="LOG", help="candump -L log ('-' for stdin), or .asc/.blf/... via python-can")
     p.add_argument("--dbc", metavar="DBC", help="DBC file (default: the packaged canhil.dbc)")
     p.add_argument("--channel", metavar="NAME", help="only frames of this channel")
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
-    return value
 
 
 def run(args: argparse.Namespace) -> int:

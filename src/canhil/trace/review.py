@@ -300,7 +300,9 @@ class Reviewer:
             out["notes"].append("epoch timestamps without --bitrate: the clock offset estimate ignores the sensor "
                                 "frame's transmission time, so delays may read that much short")
         out["clock_offset_s"] = offset
-        out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset)
+        status = self.contract.ctrl_status
+        computed = {status["ACTIVE"], status["SATURATED"]}
+        out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset, computed)
         out["saturation"] = self._saturation()
         out["ctrl_status"] = self._ctrl_status()
         out["verdict"] = _verdict(out, self.limits) if self.limits.tau_max_s is not None else None
@@ -374,16 +376,19 @@ def _clock_offset(c: ControlFrames, wrap_s: float) -> float:
     return float(start + np.min(np.mod(r - start, wrap_s) - tx))
 
 
-def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, Any]:
+def _loop_delays(c: ControlFrames, wrap_s: float, offset: float, computed: set[int]) -> dict[str, Any]:
+    """Delays of the commands whose CtrlStatus raw value is in ``computed`` (ACTIVE, SATURATED)."""
     wrap_ms = round(wrap_s * 1000)
     latest: dict[int, float] = {}
     delays = array("d")
     unmatched = 0
     i, n = 0, len(c.sensor_t)
-    for t_cmd, echo in zip(c.cmd_t, c.cmd_echo):
+    for t_cmd, echo, status in zip(c.cmd_t, c.cmd_echo, c.cmd_status):
         while i < n and c.sensor_t[i] <= t_cmd:
             latest[c.sensor_st[i]] = _sample_instant(c.sensor_t[i], c.sensor_st[i], wrap_ms, offset)
             i += 1
+        if status not in computed:
+            continue  # INIT/FALLBACK commands were not computed from the sample they echo
         t_s = latest.get(echo)
         if t_s is None or not 0 <= t_cmd - t_s < wrap_s:
             unmatched += 1
