@@ -150,3 +150,14 @@ def test_bit_errors_on_the_bus_cost_error_frames_and_retransmissions_that_length
     assert hit.summary["response_s"]["VDM_Sensors"]["max_s"] > quiet.summary["response_s"]["VDM_Sensors"]["max_s"]
     errors_logged = sum(1 for f in LogReader(tmp_path / "noisy.log") if f.error)
     assert errors_logged == hit.summary["error_frames"]
+
+
+def test_event_triggered_controller_skips_the_task_wait_and_stays_within_its_budget():
+    vehicle = VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("loaded"), duration_s=2.0)
+    periodic = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
+    triggered = dataclasses.replace(periodic, event_triggered=True)
+    p, e = simulate(vehicle, periodic), simulate(vehicle, triggered)
+    dp, de = p.summary["loop_delay_s"], e.summary["loop_delay_s"]
+    assert de["median_s"] < dp["median_s"] - 0.005  # no waiting for the next 10 ms task
+    assert de["max_s"] <= e.budget.total_s < p.budget.total_s
+    assert de["count"] > 150

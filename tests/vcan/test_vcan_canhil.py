@@ -1,8 +1,9 @@
 """canhil's two ECUs as two OS processes on a real vcan0 (natively, or inside the QEMU harness).
 
-One VM boot runs both scenarios: ``canhil run`` with ``candump -L vcan0`` beside it, then the vehicle and the
-controller started by hand and the controller killed with SIGKILL mid-run. Under software emulation everything
-is slow, so the emulation runs ten times slower than real time (``--time-scale 10``).
+One VM boot runs three scenarios: ``canhil run`` with ``candump -L vcan0`` beside it; the vehicle and the
+controller started by hand and the controller killed with SIGKILL mid-run; ``canhil run`` interrupted with
+SIGINT. Under software emulation everything is slow, so the emulation runs ten times slower than real time
+(``--time-scale 10``).
 """
 
 from __future__ import annotations
@@ -35,6 +36,13 @@ sleep 8
 kill -9 "$c_pid"
 wait "$v_pid"
 echo "vehicle=$?" >> "$OUT/rc.txt"
+
+"$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus ideal --scenario dlc --time-scale 10 \
+    --trace "$OUT/int.log" --summary "$OUT/int.json" > /dev/null 2> "$OUT/int.err" & r_pid=$!
+for i in $(seq 1500); do test -s "$OUT/int.log" && test "$(wc -l < "$OUT/int.log")" -gt 300 && break; sleep 0.2; done
+kill -INT "$r_pid"
+wait "$r_pid"
+echo "interrupted=$?" >> "$OUT/rc.txt"
 """
 
 
@@ -81,3 +89,13 @@ def test_sigkill_of_the_controller_leaves_the_vehicle_running_in_fallback(vm_run
     assert v["duration_s"] == pytest.approx(2.0, abs=0.05)  # it ran its scenario to the end
     logged = frames_by_name(vm_run / "kill.log")
     assert logged == v["frames"]  # every frame on the emulated wire is in the trace
+
+
+@pytest.mark.vcan
+@pytest.mark.slow
+def test_sigint_to_canhil_run_stops_both_ecus_with_trace_and_summary_complete(vm_run: Path) -> None:
+    assert "interrupted=130" in (vm_run / "rc.txt").read_text(), (vm_run / "int.err").read_text()
+    s = json.loads((vm_run / "int.json").read_text())
+    assert s["processes"] == {"vehicle_exit": 0, "controller_exit": 0}
+    assert 0.2 < s["duration_s"] < 9.0  # stopped mid-scenario (the double lane change lasts 10 s)
+    assert frames_by_name(vm_run / "int.log") == s["frames"]  # the trace is complete up to the last frame

@@ -105,7 +105,12 @@ def run(args: argparse.Namespace) -> int:
         for s in previous:
             signal.signal(s, forward)
         try:
-            _wait_ready(ctl, t / "controller.ready", "controller")
+            try:
+                _wait_ready(ctl, t / "controller.ready", "controller")
+            except TransportError:
+                if interrupted:
+                    raise KeyboardInterrupt from None  # stopped before the run began: nothing to summarise
+                raise
             veh = subprocess.Popen([*cmd, "vehicle", *veh_args, "--summary", str(t / "vehicle.json")],
                                    stdout=subprocess.DEVNULL)
             veh_rc = veh.wait()
