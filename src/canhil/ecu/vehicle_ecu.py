@@ -16,7 +16,7 @@ from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
 from canhil.bus.frame import Frame
 from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, VirtualClock
-from canhil.codec.messages import CTRL_STATUS, Contract, MessageCodec
+from canhil.codec.messages import Contract, MessageCodec, sample_time_ms
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import RunMetrics, delay_summary
 from canhil.ecu.presets import BusPreset
@@ -25,7 +25,6 @@ from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant
 
 VDM, LCC = "VDM", "LCC"
-SAMPLE_WRAP_MS = 256  # SampleTime is 8 bits of milliseconds
 
 
 @dataclass
@@ -77,7 +76,7 @@ class VehicleEcu:
         config.faults.check_messages([contract.sensors.name, contract.chassis.name])
         self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
         self._fyf_demand = 0.0
-        self._cmd_status = "INIT"
+        self._status_names = {raw: name for name, raw in contract.ctrl_status.items()}
 
     # -- wiring -------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -195,8 +194,7 @@ class VehicleEcu:
                 self.metrics.e2e_error(codec.name, status.name)
             return
         values = codec.decode(rec.frame.data, check=False)
-        ctrl = CTRL_STATUS_NAMES.get(int(values["CtrlStatus"]), "UNKNOWN")
-        self._cmd_status = ctrl
+        ctrl = self._status_names.get(int(values["CtrlStatus"]), "UNKNOWN")
         if ctrl not in ("ACTIVE", "SATURATED"):
             self._set_controlled(False)
             return
@@ -244,7 +242,7 @@ class VehicleEcu:
         now = self.clock.now()
         t = now / NS_PER_S
         out = self.plant.outputs()
-        sample_ms = (now // 1_000_000) % SAMPLE_WRAP_MS
+        sample_ms = sample_time_ms(now, self.contract.sample_time_wrap_ms)
         self._samples[sample_ms] = now
         values = {
             "YawRate": out.r,
@@ -281,7 +279,6 @@ class VehicleEcu:
 
 SERIES = ("t", "steer_request", "steer_cmd", "steer_actual", "fyf", "fyf_demand", "vx", "vy", "r", "r_ref",
           "ay", "controlled")
-CTRL_STATUS_NAMES = {v: k for k, v in CTRL_STATUS.items()}
 
 
 def _fault_model(preset: BusPreset) -> Any:
