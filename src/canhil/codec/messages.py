@@ -11,6 +11,7 @@ generic path.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -82,10 +83,14 @@ def _spec(message_length: int, sig: Any) -> SignalSpec:
                       minimum, maximum, sig.unit or "", dict(sig.choices or {}))
 
 
-def raw_expression(s: SignalSpec) -> str:
-    """Python expression for the signal's raw value, given ``le``/``be``: the payload as one integer."""
-    src = "be" if s.big_endian else "le"
-    expr = f"({src} >> {s.shift} & {s.mask})" if s.shift else f"({src} & {s.mask})"
+def raw_expression(s: SignalSpec, source: str | None = None, shift: int | None = None) -> str:
+    """Python expression for the signal's raw value, given ``le``/``be``: the payload as one integer.
+
+    ``source``/``shift`` read it from another integer instead (a field already cut out of the payload).
+    """
+    src = source or ("be" if s.big_endian else "le")
+    shift = s.shift if shift is None else shift
+    expr = f"({src} >> {shift} & {s.mask})" if shift else f"({src} & {s.mask})"
     if s.signed:
         half = 1 << (s.length - 1)
         expr = f"(({expr} ^ {half}) - {half})"  # two's complement sign extension without a branch
@@ -110,6 +115,48 @@ def payload_prologue(specs: tuple[SignalSpec, ...]) -> list[str]:
     return lines
 
 
+@functools.cache
+def _crc_position_tables(length: int) -> tuple[list[int], ...]:
+    """What each pair of payload bytes 1..length-1 adds to the E2E CRC, as tables indexed by the pair.
+
+    The P1 CRC (no final XOR) is affine in the payload bits: ``crc(x) = crc(0) ^ g1(x1) ^ g2(x2) ^ ...``, where
+    ``gi(b)`` is the CRC of a zero payload with byte i set to b and Data ID 0 (the Data ID only changes the
+    constant ``crc(0)``). So the CRC of a whole payload is a few table lookups instead of a loop over its
+    bytes; the tables are computed with :func:`e2e.p1_crc` itself and shared by all messages of one length.
+    """
+    def single(i: int) -> list[int]:
+        zeros = bytearray(length - 1)
+        out = []
+        for b in range(256):
+            zeros[i - 1] = b
+            out.append(e2e.p1_crc(0, bytes(zeros)))
+        return out
+
+    tables = []
+    for i in range(1, length, 2):
+        lo = single(i)
+        if i + 1 < length:
+            hi = single(i + 1)
+            tables.append([a ^ b for b in hi for a in lo])  # index = byte i + 256 * byte i+1
+        else:
+            tables.append(lo)
+    return tuple(tables)
+
+
+def crc_expression(data_id: int, length: int, namespace: dict[str, Any]) -> str:
+    """Python expression for the expected E2E CRC (byte 0) of a payload read as ``le`` (little-endian).
+
+    Adds the lookup tables it needs to ``namespace`` (as ``_crc0``, ``_crc1``, ...).
+    """
+    terms = [f"{e2e.p1_crc(data_id, bytes(length - 1))}"]
+    for k, table in enumerate(_crc_position_tables(length)):
+        namespace[f"_crc{k}"] = table
+        shift = 8 + 16 * k
+        width = 0xFFFF if len(table) > 256 else 0xFF
+        terms.append(f"_crc{k}[le >> {shift} & {width}]")
+    return " ^ ".join(terms)
+
+
 def compile_function(source: list[str], name: str, namespace: dict[str, Any]) -> Any:
     """Compile generated source (our own, from a DBC's numbers and names only) and return function ``name``."""
     namespace = {"_from": int.from_bytes, **namespace}
@@ -117,11 +164,18 @@ def compile_function(source: list[str], name: str, namespace: dict[str, Any]) ->
     return namespace[name]
 
 
-def _compile_decoder(name: str, specs: tuple[SignalSpec, ...]):
-    """Straight-line decoder for one message: ``f(data: bytes) -> dict[str, int | float]``."""
+def _compile_decoder(specs: tuple[SignalSpec, ...], data_id: int | None = None, length: int = 0):
+    """Straight-line decoder for one message: ``f(data: bytes) -> dict[str, int | float]``.
+
+    With ``data_id`` it checks the E2E CRC first and returns None for a bad one (the caller says why).
+    """
+    namespace: dict[str, Any] = {}
     items = [f"{s.name!r}: {physical_expression(s, raw_expression(s))}" for s in specs]
-    source = ["def decode(data):", *payload_prologue(specs), "    return {" + ", ".join(items) + "}"]
-    return compile_function(source, "decode", {})
+    source = ["def decode(data):", *payload_prologue(specs)]
+    if data_id is not None:
+        source += [f"    if le & 255 != {crc_expression(data_id, length, namespace)}:", "        return None"]
+    source.append("    return {" + ", ".join(items) + "}")
+    return compile_function(source, "decode", namespace)
 
 
 class MessageCodec:
@@ -143,7 +197,10 @@ class MessageCodec:
         self.signals: tuple[SignalSpec, ...] = tuple(_spec(self.length, s) for s in message.signals)
         self.by_name: dict[str, SignalSpec] = {s.name: s for s in self.signals}
         self.fast = not any(s.is_float or s.multiplexer_ids or s.is_multiplexer for s in message.signals)
-        self._decode = _compile_decoder(self.name, self.signals) if self.fast else self._decode_generic
+        self._decode = _compile_decoder(self.signals) if self.fast else self._decode_generic
+        # the same with the CRC checked inside (E2E messages: one pass over the payload instead of two)
+        self._decode_checked = _compile_decoder(self.signals, data_id, self.length) \
+            if self.fast and data_id is not None and self.length > 1 else None
         e2e_names = (CRC_SIGNAL, COUNTER_SIGNAL) if data_id is not None else ()
         self._encoded = tuple((s, *s.raw_bounds()) for s in self.signals if s.name not in e2e_names)
         self._counter = 0
@@ -178,11 +235,17 @@ class MessageCodec:
         if len(data) != self.length:
             message = f"{self.name}: length {len(data)}, expected {self.length}"
             raise _e2e_error(message, E2EStatus.WRONG_LENGTH)
-        if check and self.crc_ok is not None and not self.crc_ok(data):
-            expected = e2e.p1_crc(self.data_id, data[1:])
-            message = f"{self.name}: CRC 0x{data[0]:02X}, expected 0x{expected:02X}"
-            raise _e2e_error(message, E2EStatus.WRONG_CRC)
-        return self._decode(data)
+        if not check or self.crc_ok is None:
+            return self._decode(data)
+        if self._decode_checked is not None:
+            values = self._decode_checked(data)
+            if values is not None:
+                return values
+        elif self.crc_ok(data):
+            return self._decode(data)
+        expected = e2e.p1_crc(self.data_id, data[1:])
+        message = f"{self.name}: CRC 0x{data[0]:02X}, expected 0x{expected:02X}"
+        raise _e2e_error(message, E2EStatus.WRONG_CRC)
 
     def _decode_generic(self, data: bytes) -> dict[str, float]:
         return self.message.decode(data, decode_choices=False, scaling=True, allow_truncated=False)

@@ -16,8 +16,10 @@ from typing import Any
 
 from canhil.codec.messages import (
     MessageCodec,
+    SignalSpec,
     build_codecs,
     compile_function,
+    crc_expression,
     payload_prologue,
     physical_expression,
     raw_expression,
@@ -25,47 +27,132 @@ from canhil.codec.messages import (
 from canhil.trace.candump import LogFrame, format_frame
 from canhil.trace.reader import LogReader
 
-CACHE_LIMIT = 1 << 16  # formatted values kept per signal; a full cache is emptied and refilled
+EAGER_BITS = 10  # a field this narrow has all its texts made at start-up (at most 1024 strings)
+GROUP_BITS = 12  # neighbouring signals that fit in this many bits together are formatted by one lookup
+LAZY_BITS = 18  # a scaled signal up to this wide has a table of texts filled as its values are met
 
 
-def _text_formatter(codec: MessageCodec):
-    """``f(data) -> "Name(Sig: value unit, ...)"`` for one message, as cantools prints it; None if the
-    payload has the wrong length or a bad CRC.
+@dataclass
+class _Field:
+    """Neighbouring signals read from the payload as one integer, formatted together by one table lookup."""
 
-    Integers are formatted directly. Scaled values and choices are looked up per raw value in a cache that
-    fills as the log is read: ``repr`` of a float is the single most expensive step of decoding a log, and
-    real signals (speeds, temperatures, states) take few distinct raw values over a trace.
+    source: str  # "le" or "be": which reading of the payload the signals are in
+    shift: int
+    end: int
+    signals: list[SignalSpec]
+
+    @property
+    def width(self) -> int:
+        return self.end - self.shift
+
+    @property
+    def value(self) -> str:
+        """Python expression for the field's bits as an unsigned integer."""
+        return f"({self.source} >> {self.shift} & {(1 << self.width) - 1})"
+
+
+def _fields(signals: tuple[SignalSpec, ...]) -> list[_Field]:
+    """The signals in output order, neighbours that fit in ``GROUP_BITS`` together grouped into one field."""
+    out: list[_Field] = []
+    for spec in signals:
+        source, end = ("be" if spec.big_endian else "le"), spec.shift + spec.length
+        last = out[-1] if out else None
+        if last is not None and last.source == source and \
+                max(last.end, end) - min(last.shift, spec.shift) <= GROUP_BITS:
+            last.shift, last.end = min(last.shift, spec.shift), max(last.end, end)
+            last.signals.append(spec)
+        else:
+            out.append(_Field(source, spec.shift, end, [spec]))
+    return out
+
+
+def _value_text(spec: SignalSpec, raw: str, namespace: dict[str, Any]) -> str:
+    """Python expression for one signal's text after ``Name: `` from its raw value (``raw`` is a name or a
+    parenthesised expression): the choice name, else the physical value and unit, as cantools prints them.
+
+    ``!r``/``repr``: the same text as ``str`` for int and float, without ``format``'s detour (20 % faster).
+    """
+    phys = physical_expression(spec, raw)
+    text = "f" + repr("{" + phys + "!r} " + _escape(spec.unit)) if spec.unit else f"repr({phys})"
+    if not spec.choices:
+        return text
+    key = f"_c{len(namespace)}"
+    namespace[key] = {raw_value: str(label) for raw_value, label in spec.choices.items()}
+    return f"({key}[{raw}] if {raw} in {key} else {text})"
+
+
+def _group_text(group: _Field, var: str, namespace: dict[str, Any]) -> str:
+    """Python expression for ``"A: 1, B: ON"``, the text of all signals of ``group`` from its value ``var``."""
+    parts = [repr(f"{spec.name}: ") + " + "
+             + _value_text(spec, raw_expression(spec, var, spec.shift - group.shift), namespace)
+             for spec in group.signals]
+    return " + ', ' + ".join(parts)
+
+
+def _lazy_lookup(k: int, index: str, fill: str) -> list[str]:
+    """Source lines setting ``v{k}`` to ``_t{k}[index]``, computing it with ``fill`` (of ``i{k}``) on a miss."""
+    return [f"    i{k} = {index}",
+            f"    v{k} = _t{k}[i{k}]",
+            f"    if v{k} is None:",
+            f"        v{k} = _t{k}[i{k}] = {fill}"]
+
+
+def _text_formatters(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str | None]]):
+    """``(line(data, head), text(data))`` for one message: ``line`` gives the whole output line
+    ``"<head> :: Name(Sig: value unit, ...)\\n"``, ``text`` only the part after ``" :: "``. Both return None if
+    the payload has the wrong length or a bad CRC.
+
+    The functions are generated per message (see :func:`canhil.codec.messages.compile_function`) so that a
+    frame becomes its text in straight-line code: one ``int.from_bytes``, the CRC as a few table lookups, and
+    per signal (or group of neighbouring small signals) a shift, a mask and an index into a list of finished
+    texts. ``repr`` of a float is the most expensive step of decoding a log, so:
+
+    - fields of up to ``EAGER_BITS`` bits (flags, counters, states, a few neighbours together) get a list of
+      all their texts, names included, computed at start-up;
+    - wider groups of neighbours (up to ``GROUP_BITS``), and scaled signals up to ``LAZY_BITS`` bits, get a list
+      of ``None`` that is filled as raw values are met: a miss costs a comparison and a store more than
+      formatting without the list, a hit saves the formatting. Signals encoded alike (the four wheel speeds)
+      share one list of value texts through ``shared``, so each fills it for the others;
+    - wider or unscaled signals are formatted inline.
     """
     if not codec.fast:
-        return lambda data: None if codec.verify(data) else format_values(codec, codec.decode(data, check=False))
-    source = ["def text(data):", f"    if len(data) != {codec.length}:", "        return None"]
-    namespace: dict[str, Any] = {"_limit": CACHE_LIMIT, "_crc_ok": codec.crc_ok}
-    if codec.crc_ok is not None:
-        source += ["    if not _crc_ok(data):", "        return None"]
-    source += payload_prologue(codec.signals)
+        def text(data: bytes) -> str | None:
+            return None if codec.verify(data) else format_values(codec, codec.decode(data, check=False))
+        return (lambda data, head: None if (out := text(data)) is None else f"{head} :: {out}\n"), text
+    namespace: dict[str, Any] = {}
+    source = [f"    if len(data) != {codec.length}:", "        return None", *payload_prologue(codec.signals)]
+    if codec.data_id is not None:
+        source += [f"    if le & 255 != {crc_expression(codec.data_id, codec.length, namespace)}:",
+                   "        return None"]
     pieces = []
-    for i, spec in enumerate(codec.signals):
-        r, v = f"r{i}", f"v{i}"
-        source.append(f"    {r} = {raw_expression(spec)}")
-        if not spec.choices and spec.scale == 1 and not spec.offset:
-            pieces.append(f"{_escape(spec.name)}: {{{r}}}{_escape(' ' + spec.unit) if spec.unit else ''}")
-            continue
-        phys = physical_expression(spec, r)
-        if spec.choices:  # choice names carry no unit
-            namespace[f"_c{i}"] = spec.choices
-            text = f"_c{i}[{r}] if {r} in _c{i} else str({phys})"
+    for k, group in enumerate(_fields(codec.signals)):
+        spec = group.signals[0]
+        single = len(group.signals) == 1
+        if group.width <= EAGER_BITS:
+            fill = compile_function(["def fill(i):", f"    return {_group_text(group, 'i', namespace)}"], "fill",
+                                    namespace)
+            namespace[f"_t{k}"] = [fill(i) for i in range(1 << group.width)]
+            pieces.append(f"{{_t{k}[{group.value}]}}")
+        elif not single:
+            namespace[f"_t{k}"] = [None] * (1 << group.width)
+            source += _lazy_lookup(k, group.value, _group_text(group, f"i{k}", namespace))
+            pieces.append(f"{{v{k}}}")
+        elif not spec.choices and spec.scale == 1 and not spec.offset:  # an integer: as fast as a lookup
+            unit = _escape(" " + spec.unit) if spec.unit else ""
+            pieces.append(f"{_escape(spec.name)}: {{{raw_expression(spec)}}}{unit}")
+        elif group.width <= LAZY_BITS:
+            key = (spec.length, spec.signed, spec.scale, spec.offset, spec.unit, tuple(spec.choices.items()))
+            namespace[f"_t{k}"] = shared.setdefault(key, [None] * (1 << group.width))
+            source += _lazy_lookup(k, group.value, _value_text(spec, raw_expression(spec, f"i{k}", 0), namespace))
+            pieces.append(f"{_escape(spec.name)}: {{v{k}}}")
         else:
-            text = "f" + repr("{" + phys + "} " + _escape(spec.unit)) if spec.unit else f"str({phys})"
-        namespace[f"_s{i}"] = {}
-        source += [f"    {v} = _s{i}.get({r})",
-                   f"    if {v} is None:",
-                   f"        if len(_s{i}) >= _limit:",
-                   f"            _s{i}.clear()",
-                   f"        {v} = _s{i}[{r}] = {text}"]
-        pieces.append(f"{_escape(spec.name)}: {{{v}}}")
-    template = f"{_escape(codec.name)}(" + ", ".join(pieces) + ")"
-    source.append(f"    return f{template!r}")
-    return compile_function(source, "text", namespace)
+            source += [f"    r{k} = {raw_expression(spec)}", f"    v{k} = {_value_text(spec, f'r{k}', namespace)}"]
+            pieces.append(f"{_escape(spec.name)}: {{v{k}}}")
+    body = f"{_escape(codec.name)}(" + ", ".join(pieces) + ")"
+    line = compile_function(["def line(data, head):", *source, f"    return f{'{head} :: ' + body + chr(10)!r}"],
+                            "line", namespace)
+    text = compile_function(["def text(data):", *source, f"    return f{body!r}"], "text", namespace)
+    return line, text
 
 
 def _escape(text: str) -> str:
@@ -108,9 +195,11 @@ class Decoder:
 
     def __init__(self, db: Any) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
-        self._text = {key: _text_formatter(c) for key, c in self.codecs.items()}
-        # the same formatters keyed by the identifier as candump writes it, for decode_candump's short path
-        self._by_id_text = {format_frame(c.frame_id, extended=c.extended).split("#")[0]: self._text[key]
+        shared: dict[tuple[Any, ...], list[str | None]] = {}
+        formatters = {key: _text_formatters(c, shared) for key, c in self.codecs.items()}
+        self._text = {key: text for key, (_, text) in formatters.items()}
+        # the line formatters keyed by the identifier as candump writes it, for decode_candump's short path
+        self._by_id_line = {format_frame(c.frame_id, extended=c.extended).split("#")[0]: formatters[key][0]
                             for key, c in self.codecs.items()}
         self.counts = DecodeCounts()
 
@@ -126,39 +215,48 @@ class Decoder:
         return self._other_text(frame)
 
     def decode_candump(self, reader: LogReader, channel: str | None = None) -> Iterator[str]:
-        """``cantools decode --single-line`` lines for a candump log, the hot loop of ``canhil trace decode``.
+        """``cantools decode --single-line`` text for a candump log, the hot loop of ``canhil trace decode``.
 
-        A plain data frame of a known message is decoded straight from its text (no :class:`LogFrame`, one
-        dictionary lookup on the identifier text); anything else, and any line that fails on the way, goes
-        through the checked parser and :meth:`text`, which check everything and give the reasons.
+        Yields one string per chunk of the log (many lines: one write each). A plain data frame of a known
+        message is decoded straight from its text (no :class:`LogFrame`, one dictionary lookup on the
+        identifier text); anything else, and any line that fails on the way, goes through the checked parser
+        and :meth:`text`, which check everything and give the reasons.
         """
-        by_id, fromhex, text = self._by_id_text, bytes.fromhex, self.text
+        by_id, fromhex, text, parse = self._by_id_line, bytes.fromhex, self.text, reader.parse
         frames = decoded = 0
-        for number, line in reader.raw_lines():
-            parts = line.split()
-            if len(parts) == 3:
-                stamp, chan, frame = parts
-                ident, _, body = frame.partition("#")
-                fmt = by_id.get(ident)
-                if fmt is not None and stamp[0] == "(" and stamp[-1] == ")" and (channel is None or chan == channel):
+        try:
+            for first, lines in reader.raw_chunks():
+                out: list[str] = []
+                append = out.append
+                slow = 0  # lines of this chunk that took the checked path
+                for number, line in enumerate(lines, first):
                     try:
-                        t = float(stamp[1:-1])
-                        out = fmt(fromhex(body)) if t - t == 0.0 else None  # t - t is nan for inf and nan
-                    except ValueError:
-                        out = None
-                    if out is not None:
-                        frames += 1
-                        decoded += 1
-                        yield f"{line.rstrip()} :: {out}\n"
+                        stamp, chan, frame = line.split()
+                        ident, _, body = frame.partition("#")
+                        fmt = by_id.get(ident)
+                        if fmt is not None and stamp[0] == "(" and stamp[-1] == ")" \
+                                and (channel is None or chan == channel):
+                            t = float(stamp[1:-1])
+                            if t - t == 0.0:  # false for inf and nan
+                                decoded_line = fmt(fromhex(body), line.rstrip())
+                                if decoded_line is not None:
+                                    append(decoded_line)
+                                    continue
+                    except ValueError:  # not three words, a bad number or bad hex: the checked path says why
+                        pass
+                    parsed = parse(number, line)
+                    if parsed is None:
                         continue
-            parsed = reader.parse(number, line)
-            if parsed is None:
-                continue
-            frames += 1
-            if channel is None or parsed.channel == channel:
-                yield f"{line.rstrip()} :: {text(parsed)}\n"
-        reader.report.frames += frames
-        self.counts.decoded += decoded
+                    frames += 1
+                    if channel is None or parsed.channel == channel:
+                        append(f"{line.rstrip()} :: {text(parsed)}\n")
+                        slow += 1
+                frames += len(out) - slow
+                decoded += len(out) - slow
+                yield "".join(out)
+        finally:
+            reader.report.frames += frames
+            self.counts.decoded += decoded
 
     def _other_text(self, frame: LogFrame) -> str:
         if frame.error:

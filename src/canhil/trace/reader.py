@@ -20,6 +20,7 @@ from canhil.errors import FileAccessError, InputError
 from canhil.trace.candump import CAN_EFF_MASK, BadLine, LogFrame, candump_line, parse_line
 
 PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".trc", ".db", ".mf4")
+CHUNK_CHARS = 1 << 16  # text read at a time (about 1500 lines)
 MAX_EXAMPLES = 50  # bad lines kept with their text; all are counted
 _SNIPPET = 60
 _QUOTED = re.compile(r"'[^']*'")  # reasons are counted without the quoted text that varies per line
@@ -98,12 +99,14 @@ class LogReader:
 
     def _candump(self, with_text: bool) -> Iterator[Any]:
         frames = 0
+        parse = self.parse
         try:
-            for number, line in self.raw_lines():
-                frame = self.parse(number, line)
-                if frame is not None:
-                    frames += 1
-                    yield (line, frame) if with_text else frame
+            for first, lines in self.raw_chunks():
+                for number, line in enumerate(lines, first):
+                    frame = parse(number, line)
+                    if frame is not None:
+                        frames += 1
+                        yield (line, frame) if with_text else frame
         finally:
             self.report.frames += frames
 
@@ -117,8 +120,17 @@ class LogReader:
             return None
 
     def raw_lines(self) -> Iterator[tuple[int, str]]:
-        """(line number, text) of a candump log; counts the lines and notices a cut last line. Whoever
-        parses the lines counts frames (``report.frames``); :meth:`parse` counts bad lines."""
+        """(line number, text) of a candump log; see :meth:`raw_chunks`."""
+        for first, lines in self.raw_chunks():
+            yield from enumerate(lines, first)
+
+    def raw_chunks(self) -> Iterator[tuple[int, list[str]]]:
+        """(number of the first line, lines) of a candump log, about :data:`CHUNK_CHARS` of text at a time.
+
+        Counts the lines and notices a cut last line. Whoever parses the lines counts frames
+        (``report.frames``); :meth:`parse` counts bad lines. Chunks rather than single lines because the
+        per-line cost of a generator is a good part of decoding a log; a chunk keeps the memory bounded.
+        """
         report = self.report
         try:
             stream = sys.stdin if self.path == "-" else open(self.path, encoding="ascii", errors="replace")  # noqa: SIM115
@@ -127,8 +139,9 @@ class LogReader:
         number = 0
         last = ""
         try:
-            for number, last in enumerate(stream, 1):  # noqa: B007 - number and last are used after the loop
-                yield number, last
+            while lines := stream.readlines(CHUNK_CHARS):
+                first, number, last = number + 1, number + len(lines), lines[-1]
+                yield first, lines
         except OSError as exc:
             raise FileAccessError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
         finally:
