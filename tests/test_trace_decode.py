@@ -120,3 +120,55 @@ def test_channel_filter(tmp_path, capsys):
     assert code == 0 and out.count("\n") == 1 and "can1 0B0#01" in out
     code, out, err = run_cli(["trace", "decode", str(log), "--dbc", str(DBC), "--channel", "vcan0"], capsys)
     assert code == 1 and out == "" and "no frames on channel 'vcan0'" in err
+
+
+def odd_lines(codecs, rnd: random.Random) -> list[str]:
+    """Lines of every shape the checked parser knows, good and bad, around frames of the DBC's messages."""
+    c = rnd.choice(codecs)
+    ident = f"{c.frame_id:08X}" if c.extended else f"{c.frame_id:03X}"
+    payload = c.encode({s.name: rnd.randint(*s.raw_bounds()) * s.scale + s.offset for s in c.signals}).hex()
+    return [
+        f"(1.{rnd.randrange(10**6):06d}) can0 {ident}#{payload.upper()}\n",  # plain
+        f"(1.5) can0 {ident}#{payload}\n",  # lowercase payload
+        f"(1.5) can0 {ident.lower()}#{payload}\n",  # lowercase identifier
+        f"(1.5) can0 {ident}#{payload.upper()}  \t\n",  # trailing blanks
+        f"(1.5) can0 {ident}#{payload.upper()} R\n",  # direction
+        f"(1.5) can1 {ident}#{payload.upper()}\n",  # other channel
+        f"(1.5) ca\x1cn0 {ident}#{payload.upper()}\n",  # a separator str.split knows, the pattern does not
+        f"  (1.5) can0 {ident}#{payload.upper()}\n",  # leading blanks
+        f"(1e3) can0 {ident}#{payload.upper()}\n",  # exponent timestamp
+        f"(inf) can0 {ident}#{payload.upper()}\n",
+        f"(1.5) can0 {ident}#{payload.upper()[:-1]}\n",  # odd hex digits
+        f"(1.5) can0 {ident}#{payload.upper()[:-2]}\n",  # wrong length
+        f"(1.5) can0 {ident}#{payload.upper()[:2]}00{payload.upper()[4:]}\n",  # counter changed: bad CRC if E2E
+        f"(1.5) can0 {ident}#{'.'.join(payload[i:i + 2] for i in range(0, len(payload), 2))}\n",
+        f"(1.5) can0 {ident}#R\n",
+        f"(1.5) can0 {ident}##1{payload}\n",
+        "(1.5) can0 7AB#11\n",  # unknown identifier
+        "(1.5) can0 20000088#0000000000000000\n",  # error frame
+        "(1.5) can0 1234#00\n",
+        "garbage\n",
+        "\n",
+    ]
+
+
+@pytest.mark.parametrize("channel", [None, "can0"])
+def test_short_path_and_checked_path_agree_on_every_kind_of_line(tmp_path, channel):
+    """decode_candump (pattern + generated formatters) must give what the checked parser + text() give."""
+    from canhil.trace.decode import Decoder, text_lines
+    from canhil.trace.reader import LogReader
+
+    db = load_database(DBC)
+    codecs = list(build_codecs(db).values())
+    rnd = random.Random(11)
+    lines = [rnd.choice(odd_lines(codecs, rnd)) for _ in range(3000)]
+    lines += [lines[i] for i in range(0, 3000, 7)]  # repeated payloads: the lazily filled tables hit
+    log = tmp_path / "odd.log"
+    log.write_text("".join(lines) + "(2.0) can0 0B0#00000000000000")  # no line end at the end
+    fast, slow = Decoder(db), Decoder(db)
+    fast_reader, slow_reader = LogReader(log), LogReader(log)
+    fast_text = "".join(fast.decode_candump(fast_reader, channel))
+    pairs = ((line, f) for line, f in slow_reader.lines() if channel is None or f.channel == channel)
+    assert fast_text.splitlines() == "".join(text_lines(slow, pairs)).splitlines()
+    assert fast.counts == slow.counts and fast.counts.decoded > 1000
+    assert fast_reader.report == slow_reader.report and fast_reader.report.truncated

@@ -160,3 +160,21 @@ def test_cut_asc_is_reported(tmp_path):
     path.write_text(text[: text.index("18FEF121") + 4])
     reader = LogReader(path)
     assert len(list(reader)) == 1 and reader.report.truncated
+
+
+def test_line_numbers_run_on_across_chunks(tmp_path):
+    from canhil.trace.reader import CHUNK_CHARS
+
+    path = tmp_path / "long.log"
+    good = "(1.000000) can0 100#0102030405060708\n"
+    n = 3 * CHUNK_CHARS // len(good)
+    lines = [good] * n
+    bad = [7, n // 3, n // 3 + 1, n - 1]
+    for number in bad:
+        lines[number - 1] = "bad\n"
+    path.write_text("".join(lines) + "(1.0) can0 100#01")
+    reader = LogReader(path)
+    frames = list(reader)
+    assert len(frames) == n + 1 - len(bad) and frames[-1].line == n + 1 and frames[7].line == 9
+    assert [number for number, _, _ in reader.report.examples] == bad
+    assert (reader.report.lines, reader.report.truncated) == (n + 1, True)

@@ -8,9 +8,11 @@ text in one go, no intermediate dict): formatting is most of the cost of decodin
 
 from __future__ import annotations
 
+import functools
 import json
+import re
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -190,6 +192,24 @@ class DecodeCounts:
         return ", ".join(parts)
 
 
+@functools.cache
+def _line_pattern(channel: str | None) -> re.Pattern[str]:
+    """One match per line of a chunk: ``(head, identifier, hex payload)`` for a plain data frame line
+    ``(digits.digits) channel ID#HEX``, three empty strings for any other line.
+
+    What the plain form accepts, the checked parser accepts with the same reading: a finite timestamp in
+    parentheses, a channel of printable non-space characters (``str.split`` would not split it), 3 or 8
+    uppercase hex digits, then hex (its length is checked by ``bytes.fromhex`` and the formatter), then
+    spaces or tabs only, so ``head`` is the line without its line end as ``str.rstrip`` leaves it. Lines of
+    another channel than ``channel`` are "other" lines (the checked path counts them). ``[^\\n]*\\n``
+    matches any other line, so matches and lines pair up in order; only a last line without a line end is
+    not matched.
+    """
+    chan = re.escape(channel) if channel is not None else "[!-~]+"
+    plain = rf"(\(\d+\.\d+\) {chan} ([0-9A-F]{{3}}|[0-9A-F]{{8}})#([0-9A-Fa-f]*))[ \t]*\n"
+    return re.compile(rf"^(?:{plain}|[^\n]*\n)", re.ASCII | re.MULTILINE)
+
+
 class Decoder:
     """Decode frames of one DBC; keeps :attr:`counts`."""
 
@@ -217,46 +237,55 @@ class Decoder:
     def decode_candump(self, reader: LogReader, channel: str | None = None) -> Iterator[str]:
         """``cantools decode --single-line`` text for a candump log, the hot loop of ``canhil trace decode``.
 
-        Yields one string per chunk of the log (many lines: one write each). A plain data frame of a known
-        message is decoded straight from its text (no :class:`LogFrame`, one dictionary lookup on the
-        identifier text); anything else, and any line that fails on the way, goes through the checked parser
-        and :meth:`text`, which check everything and give the reasons.
+        Yields one string per chunk of the log (many lines: one write each). Each chunk is cut into lines
+        by one regular expression (:func:`_line_pattern`), which also picks out the identifier and the
+        payload of the plain lines; a plain data frame of a known message then costs one dictionary lookup,
+        ``bytes.fromhex`` and its message's generated formatter. Anything else, and any line that fails on
+        the way, goes through the checked parser and :meth:`text`, which check everything and give the
+        reasons.
         """
-        by_id, fromhex, text, parse = self._by_id_line, bytes.fromhex, self.text, reader.parse
-        frames = decoded = 0
+        by_id, fromhex, checked = self._by_id_line, bytes.fromhex, self._checked_line
+        findall = _line_pattern(channel).findall
+        fast = 0  # frames decoded on the short path
         try:
             for first, lines in reader.raw_chunks():
                 out: list[str] = []
                 append = out.append
-                slow = 0  # lines of this chunk that took the checked path
-                for number, line in enumerate(lines, first):
-                    try:
-                        stamp, chan, frame = line.split()
-                        ident, _, body = frame.partition("#")
-                        fmt = by_id.get(ident)
-                        if fmt is not None and stamp[0] == "(" and stamp[-1] == ")" \
-                                and (channel is None or chan == channel):
-                            t = float(stamp[1:-1])
-                            if t - t == 0.0:  # false for inf and nan
-                                decoded_line = fmt(fromhex(body), line.rstrip())
-                                if decoded_line is not None:
-                                    append(decoded_line)
-                                    continue
-                    except ValueError:  # not three words, a bad number or bad hex: the checked path says why
-                        pass
-                    parsed = parse(number, line)
-                    if parsed is None:
-                        continue
-                    frames += 1
-                    if channel is None or parsed.channel == channel:
-                        append(f"{line.rstrip()} :: {text(parsed)}\n")
-                        slow += 1
-                frames += len(out) - slow
-                decoded += len(out) - slow
+                slow = 0  # output lines of this chunk that took the checked path
+                found = findall("".join(lines))
+                for number, (head, ident, body) in enumerate(found, first):
+                    fmt = by_id.get(ident)
+                    if fmt is not None:
+                        try:
+                            decoded_line = fmt(fromhex(body), head)
+                        except ValueError:  # an odd number of hex digits
+                            decoded_line = None
+                        if decoded_line is not None:
+                            append(decoded_line)
+                            continue
+                    slow += checked(reader, number, lines[number - first], channel, append)
+                for number in range(first + len(found), first + len(lines)):  # a last line without "\n"
+                    slow += checked(reader, number, lines[number - first], channel, append)
+                fast += len(out) - slow
                 yield "".join(out)
         finally:
-            reader.report.frames += frames
-            self.counts.decoded += decoded
+            reader.report.frames += fast
+            self.counts.decoded += fast
+
+    def _checked_line(self, reader: LogReader, number: int, line: str, channel: str | None,
+                      append: Callable[[str], None]) -> int:
+        """Parse one line with every check; append its output line if it is a frame on ``channel``.
+
+        Returns the number of lines appended (0 or 1); counts the frame, or the bad line, in the reader.
+        """
+        parsed = reader.parse(number, line)
+        if parsed is None:
+            return 0
+        reader.report.frames += 1
+        if channel is not None and parsed.channel != channel:
+            return 0
+        append(f"{line.rstrip()} :: {self.text(parsed)}\n")
+        return 1
 
     def _other_text(self, frame: LogFrame) -> str:
         if frame.error:
