@@ -131,3 +131,20 @@ def test_contract_by_id():
     assert contract.by_id(0x1A1, False) is contract.command
     assert contract.by_id(0x1A1, True) is None
     assert contract.by_id(0x0B0, False) is None
+
+
+@pytest.mark.parametrize("length", range(2, 9))
+def test_table_crc_check_agrees_with_p1_crc(length):
+    from canhil.codec import e2e
+    from canhil.codec.messages import compile_function, crc_mismatch
+
+    rnd = random.Random(length)
+    for data_id in (0, 1, 2833, 0xFFFF):
+        namespace = {}
+        mismatch = compile_function(["def bad(data):", f"    return {crc_mismatch(data_id, length, namespace)}"],
+                                    "bad", namespace)
+        for _ in range(200):
+            rest = bytes(rnd.randrange(256) for _ in range(length - 1))
+            crc = e2e.p1_crc(data_id, rest)
+            assert not mismatch(bytes([crc]) + rest)
+            assert mismatch(bytes([crc ^ (1 << rnd.randrange(8))]) + rest)

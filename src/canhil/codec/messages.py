@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -143,18 +144,20 @@ def _crc_position_tables(length: int) -> tuple[list[int], ...]:
     return tuple(tables)
 
 
-def crc_expression(data_id: int, length: int, namespace: dict[str, Any]) -> str:
-    """Python expression for the expected E2E CRC (byte 0) of a payload read as ``le`` (little-endian).
+def crc_mismatch(data_id: int, length: int, namespace: dict[str, Any]) -> str:
+    """Python expression, true when byte 0 of ``data`` is not the E2E CRC of the rest (``len(data) == length``).
 
-    Adds the lookup tables it needs to ``namespace`` (as ``_crc0``, ``_crc1``, ...).
+    One ``struct`` call cuts the payload into the CRC byte and the pairs of bytes the tables are indexed by
+    (cheaper than shifting the payload as one big integer). Adds what it uses to ``namespace``.
     """
+    tables = _crc_position_tables(length)
+    pairs = "H" * ((length - 1) // 2) + ("B" if (length - 1) % 2 else "")
+    namespace["_crc_words"] = struct.Struct("<B" + pairs).unpack
     terms = [f"{e2e.p1_crc(data_id, bytes(length - 1))}"]
-    for k, table in enumerate(_crc_position_tables(length)):
+    for k, table in enumerate(tables):
         namespace[f"_crc{k}"] = table
-        shift = 8 + 16 * k
-        width = 0xFFFF if len(table) > 256 else 0xFF
-        terms.append(f"_crc{k}[le >> {shift} & {width}]")
-    return " ^ ".join(terms)
+        terms.append(f"_crc{k}[w[{k + 1}]]")
+    return "(w := _crc_words(data))[0] != " + " ^ ".join(terms)
 
 
 def compile_function(source: list[str], name: str, namespace: dict[str, Any]) -> Any:
@@ -164,16 +167,20 @@ def compile_function(source: list[str], name: str, namespace: dict[str, Any]) ->
     return namespace[name]
 
 
-def _compile_decoder(specs: tuple[SignalSpec, ...], data_id: int | None = None, length: int = 0):
-    """Straight-line decoder for one message: ``f(data: bytes) -> dict[str, int | float]``.
+def _compile_decoder(specs: tuple[SignalSpec, ...], length: int, data_id: int | None,
+                     refuse: Callable[[bytes, bool], Any]):
+    """Straight-line ``decode(data, *, check=True) -> dict[str, int | float]`` for one message.
 
-    With ``data_id`` it checks the E2E CRC first and returns None for a bad one (the caller says why).
+    A payload of the wrong length, or (with ``check``) with a bad E2E CRC, goes to ``refuse(data, check)``,
+    which raises the error that says why.
     """
-    namespace: dict[str, Any] = {}
+    namespace: dict[str, Any] = {"_refuse": refuse}
     items = [f"{s.name!r}: {physical_expression(s, raw_expression(s))}" for s in specs]
-    source = ["def decode(data):", *payload_prologue(specs)]
+    source = ["def decode(data, *, check=True):", f"    if len(data) != {length}:", "        _refuse(data, check)",
+              *payload_prologue(specs)]
     if data_id is not None:
-        source += [f"    if le & 255 != {crc_expression(data_id, length, namespace)}:", "        return None"]
+        source += [f"    if check and {crc_mismatch(data_id, length, namespace)}:",
+                   "        _refuse(data, check)"]
     source.append("    return {" + ", ".join(items) + "}")
     return compile_function(source, "decode", namespace)
 
@@ -197,10 +204,11 @@ class MessageCodec:
         self.signals: tuple[SignalSpec, ...] = tuple(_spec(self.length, s) for s in message.signals)
         self.by_name: dict[str, SignalSpec] = {s.name: s for s in self.signals}
         self.fast = not any(s.is_float or s.multiplexer_ids or s.is_multiplexer for s in message.signals)
-        self._decode = _compile_decoder(self.signals) if self.fast else self._decode_generic
-        # the same with the CRC checked inside (E2E messages: one pass over the payload instead of two)
-        self._decode_checked = _compile_decoder(self.signals, data_id, self.length) \
-            if self.fast and data_id is not None and self.length > 1 else None
+        if self.fast:
+            # The generated decoder stands in for the method on this instance: the same signature, result and
+            # errors, without a Python-level call in between (ECUs and traces decode every frame they see).
+            self.decode = _compile_decoder(  # type: ignore[method-assign]
+                self.signals, self.length, data_id if self.length > 1 else None, self._refuse)
         e2e_names = (CRC_SIGNAL, COUNTER_SIGNAL) if data_id is not None else ()
         self._encoded = tuple((s, *s.raw_bounds()) for s in self.signals if s.name not in e2e_names)
         self._counter = 0
@@ -230,25 +238,21 @@ class MessageCodec:
         """Physical values of every signal (raw integers where the DBC has no scaling), incl. AliveCounter.
 
         Wrong length always raises :class:`E2EError`; a bad CRC raises too unless ``check=False``. The error's
-        ``kind`` attribute is ``"WRONG_LENGTH"`` or ``"WRONG_CRC"`` (the :class:`E2EStatus` name).
+        ``kind`` attribute is ``"WRONG_LENGTH"`` or ``"WRONG_CRC"`` (the :class:`E2EStatus` name). This is the
+        generic path (float and multiplexed signals); other messages replace it with a generated decoder.
         """
+        if len(data) != self.length or (check and self.crc_ok is not None and not self.crc_ok(data)):
+            self._refuse(data, check)
+        return self.message.decode(data, decode_choices=False, scaling=True, allow_truncated=False)
+
+    def _refuse(self, data: bytes, check: bool) -> None:
+        """Raise the error for a payload :meth:`decode` refuses (wrong length, or a bad CRC when checked)."""
         if len(data) != self.length:
             message = f"{self.name}: length {len(data)}, expected {self.length}"
             raise _e2e_error(message, E2EStatus.WRONG_LENGTH)
-        if not check or self.crc_ok is None:
-            return self._decode(data)
-        if self._decode_checked is not None:
-            values = self._decode_checked(data)
-            if values is not None:
-                return values
-        elif self.crc_ok(data):
-            return self._decode(data)
-        expected = e2e.p1_crc(self.data_id, data[1:])
+        expected = e2e.p1_crc(self.data_id, data[1:]) if self.data_id is not None else 0
         message = f"{self.name}: CRC 0x{data[0]:02X}, expected 0x{expected:02X}"
         raise _e2e_error(message, E2EStatus.WRONG_CRC)
-
-    def _decode_generic(self, data: bytes) -> dict[str, float]:
-        return self.message.decode(data, decode_choices=False, scaling=True, allow_truncated=False)
 
     def receiver(self, *, timeout_ns: int | None = None, **options: Any) -> E2EReceiver:
         """An :class:`E2EReceiver` for this message; timeout defaults to 3 cycle times."""

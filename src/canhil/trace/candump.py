@@ -8,8 +8,10 @@ and go on. cantools' log parser is tolerant but uses a regex per line and drops 
 
 from __future__ import annotations
 
+import functools
 import math
 import os
+import re
 from typing import Any, NamedTuple
 
 from canhil.errors import FileAccessError, InputError
@@ -170,6 +172,35 @@ def parse_line(text: str, number: int = 0) -> LogFrame:
     except ValueError:
         pass
     return _parse_checked(text, number)
+
+
+@functools.cache
+def line_pattern(channel: str | None = None, *, head: bool = False) -> re.Pattern[str]:
+    """A pattern with one match per line of a block of text, for reading many lines with one call.
+
+    The plain data frame line ``(digits.digits) channel ID#HEX`` gives ``(timestamp, channel, identifier,
+    hex payload)``, or with ``head`` ``(line, identifier, hex payload)``: the line without its line end as
+    ``str.rstrip`` leaves it. Any other line gives empty strings: ``[^\\n]*\\n`` matches it, so matches and
+    lines pair up in order; only a last line without a line end is not matched.
+
+    What the plain form accepts, :func:`parse_line` reads the same way: a finite timestamp in parentheses, a
+    channel of printable non-space characters (``str.split`` would not split it; ``channel`` allows only
+    that one), 3 or 8 uppercase hex digits, then hex digits (``bytes.fromhex`` checks there is an even number
+    of them) and spaces or tabs only. The identifier's range is still to be checked.
+    """
+    stamp = r"\(\d+\.\d+\)" if head else r"\((\d+\.\d+)\)"
+    chan = re.escape(channel) if channel is not None else "[!-~]+"
+    plain = f"{stamp} {chan if head else f'({chan})'} ([0-9A-F]{{3}}|[0-9A-F]{{8}})#([0-9A-Fa-f]*)"
+    if head:
+        plain = f"({plain})"
+    return re.compile(rf"^(?:{plain}[ \t]*\n|[^\n]*\n)", re.ASCII | re.MULTILINE)
+
+
+def plain_fields(found: list[tuple[str, ...]], lines: int, groups: int) -> list[tuple[str, ...]]:
+    """``findall`` of :func:`line_pattern` padded to one entry per line (a last line without a line end)."""
+    if len(found) < lines:
+        found += [("",) * groups] * (lines - len(found))
+    return found
 
 
 def _parse_checked(text: str, number: int) -> LogFrame:

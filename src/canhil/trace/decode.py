@@ -8,9 +8,7 @@ text in one go, no intermediate dict): formatting is most of the cost of decodin
 
 from __future__ import annotations
 
-import functools
 import json
-import re
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -21,12 +19,12 @@ from canhil.codec.messages import (
     SignalSpec,
     build_codecs,
     compile_function,
-    crc_expression,
+    crc_mismatch,
     payload_prologue,
     physical_expression,
     raw_expression,
 )
-from canhil.trace.candump import LogFrame, format_frame
+from canhil.trace.candump import LogFrame, format_frame, line_pattern, plain_fields
 from canhil.trace.reader import LogReader
 
 EAGER_BITS = 10  # a field this narrow has all its texts made at start-up (at most 1024 strings)
@@ -124,7 +122,7 @@ def _text_formatters(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str
     namespace: dict[str, Any] = {}
     source = [f"    if len(data) != {codec.length}:", "        return None", *payload_prologue(codec.signals)]
     if codec.data_id is not None:
-        source += [f"    if le & 255 != {crc_expression(codec.data_id, codec.length, namespace)}:",
+        source += [f"    if {crc_mismatch(codec.data_id, codec.length, namespace)}:",
                    "        return None"]
     pieces = []
     for k, group in enumerate(_fields(codec.signals)):
@@ -192,24 +190,6 @@ class DecodeCounts:
         return ", ".join(parts)
 
 
-@functools.cache
-def _line_pattern(channel: str | None) -> re.Pattern[str]:
-    """One match per line of a chunk: ``(head, identifier, hex payload)`` for a plain data frame line
-    ``(digits.digits) channel ID#HEX``, three empty strings for any other line.
-
-    What the plain form accepts, the checked parser accepts with the same reading: a finite timestamp in
-    parentheses, a channel of printable non-space characters (``str.split`` would not split it), 3 or 8
-    uppercase hex digits, then hex (its length is checked by ``bytes.fromhex`` and the formatter), then
-    spaces or tabs only, so ``head`` is the line without its line end as ``str.rstrip`` leaves it. Lines of
-    another channel than ``channel`` are "other" lines (the checked path counts them). ``[^\\n]*\\n``
-    matches any other line, so matches and lines pair up in order; only a last line without a line end is
-    not matched.
-    """
-    chan = re.escape(channel) if channel is not None else "[!-~]+"
-    plain = rf"(\(\d+\.\d+\) {chan} ([0-9A-F]{{3}}|[0-9A-F]{{8}})#([0-9A-Fa-f]*))[ \t]*\n"
-    return re.compile(rf"^(?:{plain}|[^\n]*\n)", re.ASCII | re.MULTILINE)
-
-
 class Decoder:
     """Decode frames of one DBC; keeps :attr:`counts`."""
 
@@ -238,21 +218,21 @@ class Decoder:
         """``cantools decode --single-line`` text for a candump log, the hot loop of ``canhil trace decode``.
 
         Yields one string per chunk of the log (many lines: one write each). Each chunk is cut into lines
-        by one regular expression (:func:`_line_pattern`), which also picks out the identifier and the
+        by one regular expression (:func:`line_pattern`), which also picks out the identifier and the
         payload of the plain lines; a plain data frame of a known message then costs one dictionary lookup,
         ``bytes.fromhex`` and its message's generated formatter. Anything else, and any line that fails on
         the way, goes through the checked parser and :meth:`text`, which check everything and give the
         reasons.
         """
         by_id, fromhex, checked = self._by_id_line, bytes.fromhex, self._checked_line
-        findall = _line_pattern(channel).findall
+        findall = line_pattern(channel, head=True).findall
         fast = 0  # frames decoded on the short path
         try:
             for first, lines in reader.raw_chunks():
                 out: list[str] = []
                 append = out.append
                 slow = 0  # output lines of this chunk that took the checked path
-                found = findall("".join(lines))
+                found = plain_fields(findall("".join(lines)), len(lines), 3)
                 for number, (head, ident, body) in enumerate(found, first):
                     fmt = by_id.get(ident)
                     if fmt is not None:
@@ -263,8 +243,6 @@ class Decoder:
                         if decoded_line is not None:
                             append(decoded_line)
                             continue
-                    slow += checked(reader, number, lines[number - first], channel, append)
-                for number in range(first + len(found), first + len(lines)):  # a last line without "\n"
                     slow += checked(reader, number, lines[number - first], channel, append)
                 fast += len(out) - slow
                 yield "".join(out)

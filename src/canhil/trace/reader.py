@@ -17,7 +17,18 @@ from pathlib import Path
 from typing import Any
 
 from canhil.errors import FileAccessError, InputError
-from canhil.trace.candump import CAN_EFF_MASK, BadLine, LogFrame, candump_line, parse_line
+from canhil.trace.candump import (
+    CAN_EFF_MASK,
+    CAN_SFF_MASK,
+    BadLine,
+    LogFrame,
+    candump_line,
+    line_pattern,
+    parse_line,
+    plain_fields,
+)
+
+_new = tuple.__new__  # builds a LogFrame 4x faster than its keyword-checking constructor (hot path)
 
 PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".trc", ".db", ".mf4")
 CHUNK_CHARS = 1 << 16  # text read at a time (about 1500 lines)
@@ -98,11 +109,22 @@ class LogReader:
         return self._candump(with_text=True) if self.is_candump else self._python_can()
 
     def _candump(self, with_text: bool) -> Iterator[Any]:
+        """Frames of a candump log: plain data frame lines read by :func:`line_pattern` a chunk at a time, any
+        other line (and a plain one with an identifier out of range) by :meth:`parse`."""
         frames = 0
-        parse = self.parse
+        parse, findall, fromhex = self.parse, line_pattern().findall, bytes.fromhex
         try:
             for first, lines in self.raw_chunks():
-                for number, line in enumerate(lines, first):
+                found = plain_fields(findall("".join(lines)), len(lines), 4)
+                for number, ((stamp, channel, ident, body), line) in enumerate(zip(found, lines), first):
+                    if ident and len(body) <= 16 and not len(body) & 1:
+                        can_id = int(ident, 16)
+                        if can_id <= (CAN_SFF_MASK if len(ident) == 3 else CAN_EFF_MASK):
+                            frames += 1
+                            frame = _new(LogFrame, (number, float(stamp), channel, can_id, len(ident) == 8,
+                                                    fromhex(body), False, False, None, None, None))
+                            yield (line, frame) if with_text else frame
+                            continue
                     frame = parse(number, line)
                     if frame is not None:
                         frames += 1
