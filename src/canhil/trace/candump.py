@@ -188,12 +188,14 @@ def line_pattern(channel: str | None = None, *, head: bool = False) -> re.Patter
     that one), 3 or 8 uppercase hex digits, then hex digits (``bytes.fromhex`` checks there is an even number
     of them) and spaces or tabs only. The identifier's range is still to be checked.
     """
-    stamp = r"\(\d+\.\d+\)" if head else r"\((\d+\.\d+)\)"
-    chan = re.escape(channel) if channel is not None else "[!-~]+"
-    plain = f"{stamp} {chan if head else f'({chan})'} ([0-9A-F]{{3}}|[0-9A-F]{{8}})#([0-9A-Fa-f]*)"
+    stamp = r"\(\d++\.\d++\)" if head else r"\((\d++\.\d++)\)"
+    chan = re.escape(channel) if channel is not None else "[!-~]++"
+    plain = f"{stamp} {chan if head else f'({chan})'} ([0-9A-F]{{3}}|[0-9A-F]{{8}})#([0-9A-Fa-f]*+)"
     if head:
         plain = f"({plain})"
-    return re.compile(rf"^(?:{plain}[ \t]*\n|[^\n]*\n)", re.ASCII | re.MULTILINE)
+    # No "^" needed: every match ends with a line's "\n" and the second branch matches at any line start, so
+    # findall's matches follow each other from line start to line start. "++"/"*+" never give back.
+    return re.compile(rf"(?:{plain}[ \t]*+\n|[^\n]*+\n)", re.ASCII)
 
 
 def plain_fields(found: list[tuple[str, ...]], lines: int, groups: int) -> list[tuple[str, ...]]:

@@ -29,7 +29,7 @@ from canhil.trace.reader import LogReader
 
 EAGER_BITS = 10  # a field this narrow has all its texts made at start-up (at most 1024 strings)
 GROUP_BITS = 12  # neighbouring signals that fit in this many bits together are formatted by one lookup
-LAZY_BITS = 18  # a scaled signal up to this wide has a table of texts filled as its values are met
+LAZY_BITS = 16  # a scaled signal up to this wide has a table of texts filled as its values are met
 
 
 @dataclass
