@@ -4,7 +4,7 @@
    random phase, payloads from the codecs with values that change and valid E2E counters/CRCs).
 2. Full decode with all signals, in one run on the same file:
    - command line: ``canhil trace decode`` vs ``cantools decode --single-line`` (same output text), stdout to
-     /dev/null, wall time of each process;
+     /dev/null, CPU time (user + system) of each process;
    - library: canhil's LogReader + per-message decoders vs cantools' ``logreader.Parser`` +
      ``Database.decode_message``, both to dicts of physical values.
    Printed as lines per second and as the ratio canhil / cantools.
