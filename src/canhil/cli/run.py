@@ -68,8 +68,10 @@ def _wait_ready(proc: subprocess.Popen, ready: Path, what: str) -> None:
         time.sleep(0.05)
 
 
-def _stop(proc: subprocess.Popen, timeout: float = 30.0) -> int:
-    if proc.poll() is None:
+def _stop(proc: subprocess.Popen, signalled: set[int], timeout: float = 30.0) -> int:
+    """SIGTERM (once: a second one could land after the child restored its default handler), wait, then kill."""
+    if proc.poll() is None and proc.pid not in signalled:
+        signalled.add(proc.pid)
         proc.send_signal(signal.SIGTERM)
         try:
             proc.wait(timeout)
@@ -93,13 +95,15 @@ def run(args: argparse.Namespace) -> int:
                                 "--ready-file", str(t / "controller.ready")], stdout=subprocess.DEVNULL)
         veh = None
         interrupted = False
+        signalled: set[int] = set()
         previous = {s: signal.signal(s, lambda *_: None) for s in (signal.SIGINT, signal.SIGTERM)}
 
         def forward(signum: int, frame: object) -> None:
             nonlocal interrupted
             interrupted = True
             for child in (veh, ctl):
-                if child is not None and child.poll() is None:
+                if child is not None and child.poll() is None and child.pid not in signalled:
+                    signalled.add(child.pid)
                     child.send_signal(signal.SIGTERM)
 
         for s in previous:
@@ -115,9 +119,9 @@ def run(args: argparse.Namespace) -> int:
                                    stdout=subprocess.DEVNULL)
             veh_rc = veh.wait()
         finally:
-            ctl_rc = _stop(ctl)
+            ctl_rc = _stop(ctl, signalled)
             if veh is not None:
-                veh_rc = _stop(veh)
+                veh_rc = _stop(veh, signalled)
             for s, h in previous.items():
                 signal.signal(s, h)
         if veh_rc != 0:
