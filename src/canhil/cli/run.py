@@ -73,12 +73,11 @@ def _stop(proc: subprocess.Popen, signalled: set[int], timeout: float = 30.0) ->
     if proc.poll() is None and proc.pid not in signalled:
         signalled.add(proc.pid)
         proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
 
 
 def run(args: argparse.Namespace) -> int:
