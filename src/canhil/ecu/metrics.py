@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from fractions import Fraction
 from typing import Any
 
-from canhil.bus.stats import LoadMeter, ResponseStats
+from canhil.bus.stats import BusMonitor, ResponseStats
 
 RAD2DEG = 180.0 / math.pi
 
@@ -29,13 +28,9 @@ class RunMetrics:
         self._commands = 0
         self._saturated = 0
         self._max_demand = 0.0
-        self.frames: Counter[str] = Counter()
-        self.lost: Counter[str] = Counter()
-        self.response: dict[str, ResponseStats] = {}
-        self.load = LoadMeter(bitrate, load_window_s)
+        self.bus = BusMonitor(bitrate, load_window_s)  # per-message response times, losses, load, frame rates
         self.e2e: Counter[tuple[str, str]] = Counter()
         self.fallbacks = 0  # the vehicle went back to the driver's steering
-        self.error_frames = 0
 
     def sample(self, out: Any, r_ref: float) -> None:
         err = (out.r - r_ref) * RAD2DEG
@@ -52,16 +47,6 @@ class RunMetrics:
         self._saturated += bool(saturated)
         self._max_demand = max(self._max_demand, abs(fyf_demand))
 
-    def frame_done(self, name: str, rec: Any, bitrate: int) -> None:
-        if rec.lost:
-            self.lost[name] += 1
-            return
-        self.frames[name] += 1
-        self.load.add(rec.start, rec.end)
-        stats = self.response.get(name)
-        if stats is None:
-            stats = self.response[name] = ResponseStats(Fraction(1, bitrate))
-        stats.add(rec.end - rec.queued)
 
     def e2e_error(self, message: str, kind: str) -> None:
         self.e2e[(message, kind)] += 1
@@ -69,9 +54,6 @@ class RunMetrics:
     def fallback_event(self) -> None:
         self.fallbacks += 1
 
-    def error_frame(self, start: Any, end: Any) -> None:
-        self.error_frames += 1
-        self.load.add(start, end)
 
     def summary(self, until_bits: int) -> dict[str, Any]:
         """Everything measured up to bit time ``until_bits`` (the end of the run)."""
@@ -88,16 +70,22 @@ class RunMetrics:
             "u_max_n": self.u_max,
             "commands_applied": self._commands,
             "saturated_fraction": self._saturated / self._commands if self._commands else 0.0,
-            "frames": dict(sorted(self.frames.items())),
-            "lost_frames": dict(sorted(self.lost.items())),
-            "response_s": {k: v.summary() for k, v in sorted(self.response.items())},
-            "frames_per_s": {k: n * self.bitrate / until_bits for k, n in sorted(self.frames.items())}
-            if until_bits > 0 else {},
-            "bus_load": {"window_s": float(self.load.window_bits / self.bitrate),
-                         "mean": float(self.load.mean(until_bits)), "peak": float(self.load.peak(until_bits))},
+            **self._bus_summary(until_bits),
             "e2e_errors": errors,
-            "error_frames": self.error_frames,
             "fallback_events": {"vehicle": self.fallbacks},
+        }
+
+    def _bus_summary(self, until_bits: int) -> dict[str, Any]:
+        bus = self.bus.summary(until_bits)
+        load = {k: bus["bus_load"][k] for k in ("window_s", "mean", "peak")}  # not every window of a long run
+        messages = sorted(self.bus.messages.items())
+        return {
+            "frames": {name: m.response.count for name, m in messages},
+            "lost_frames": {name: m.lost for name, m in messages if m.lost},
+            "response_s": {name: m.response.summary() for name, m in messages},
+            "frames_per_s": bus["frames_per_s"],
+            "bus_load": load,
+            "error_frames": bus["error_frames"],
         }
 
 

@@ -158,13 +158,13 @@ class VehicleEcu:
         self._reschedule()
 
     def _error_frame(self, err: ErrorFrame) -> None:
-        self.metrics.error_frame(err.start, err.end)
+        self.metrics.bus.error(err)
         if self._trace is not None:
             self._trace.write_error(self._seconds(err.end))
 
     def _complete(self, rec: FrameRecord) -> None:
         name = rec.tag.name if isinstance(rec.tag, MessageCodec) else str(rec.tag)
-        self.metrics.frame_done(name, rec, self.bitrate)
+        self.metrics.bus.frame(rec, name)
         if rec.lost:
             return
         if self._trace is not None:
