@@ -118,8 +118,3 @@ def summary_text(s: dict[str, Any]) -> str:
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
     return "\n".join(lines)
 
-
-def check_choice(value: str, choices: tuple[str, ...], what: str) -> str:
-    if value not in choices:
-        raise InputError(f"unknown {what} {value!r} (known: {', '.join(choices)})")
-    return value

@@ -70,9 +70,6 @@ class Clock(ABC):
         heapq.heappush(self._heap, (ev.time, priority, next(self._seq), ev))
         return ev
 
-    def call_later(self, delay: int, fn: Callable[[], None], priority: int = 0) -> Event:
-        return self.call_at(self.now() + int(delay), fn, priority)
-
     def every(self, period: int, fn: Callable[[], None], offset: int = 0, priority: int = 0) -> Event:
         """Run ``fn`` at ``offset + k·period`` for k = 0, 1, … (no drift); cancel the returned handle to stop."""
         if period <= 0:
@@ -90,10 +87,6 @@ class Clock(ABC):
     def stop(self) -> None:
         """Make :meth:`run` return after the current event."""
         self._stopped = True
-
-    @property
-    def stopped(self) -> bool:
-        return self._stopped
 
     # -- the loop -----------------------------------------------------------------------------------------
     def run(self, until: int | None = None) -> None:
