@@ -126,6 +126,15 @@ def _control_spec(codec: MessageCodec, period: Fraction, jitter: Fraction = Frac
     return MessageSpec(codec.name, codec.frame_id, codec.extended, codec.length, period, jitter_s=jitter)
 
 
+def loop_message_specs(db: Any, contract: Contract, preset: BusPreset, *, sensor_period_s: float | None,
+                       controller_period_s: float | None, event_triggered: bool) -> list[MessageSpec]:
+    """Every periodic message on the bus of ``preset`` as the analysis sees it; the command frame is last."""
+    ts = _period(contract.sensors, sensor_period_s)
+    command_period = ts if event_triggered else _period(contract.command, controller_period_s)
+    return [*_restbus_specs(db, contract, preset), _control_spec(contract.sensors, ts),
+            _control_spec(contract.chassis, ts), _control_spec(contract.command, command_period)]
+
+
 def loop_delay_budget(db: Any, contract: Contract, preset: BusPreset, *, sensor_period_s: float | None,
                       controller_period_s: float | None, event_triggered: bool) -> DelayBudget:
     """The worst-case loop delay of ``preset`` with these task periods (None: the DBC's GenMsgCycleTime).
@@ -136,8 +145,8 @@ def loop_delay_budget(db: Any, contract: Contract, preset: BusPreset, *, sensor_
     ts = _period(contract.sensors, sensor_period_s)
     tc = _period(contract.command, controller_period_s)
     command_period = ts if event_triggered else tc
-    specs = [*_restbus_specs(db, contract, preset), _control_spec(contract.sensors, ts),
-             _control_spec(contract.chassis, ts), _control_spec(contract.command, command_period)]
+    specs = loop_message_specs(db, contract, preset, sensor_period_s=sensor_period_s,
+                               controller_period_s=controller_period_s, event_triggered=event_triggered)
     report = analyze(specs, preset.bitrate)
     sensor = _wcrt(report, contract.sensors.name)
     command = _wcrt(report, contract.command.name)
