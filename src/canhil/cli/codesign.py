@@ -1,0 +1,99 @@
+"""``canhil codesign``: for this bus, these priorities and task periods, which controller is certified, how
+well does it track, and what would have to change on the network?"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from canhil.cli._common import positive_float, positive_int
+from canhil.control.law import LAWS  # light: the runtime module
+
+COMMAND = "codesign"
+HELP = "design a controller for a bus's worst-case loop delay, verify and run it, or propose network changes"
+DESCRIPTION = (
+    "Response-time analysis of the sensor and command frames gives the worst-case loop delay (sensor frame, "
+    "sampling and task phase, command frame) and the hold of the controller period; the law is synthesised for "
+    "tau = safety x (loop delay + hold), checked on the loop, and run through the manoeuvres on that bus in "
+    "virtual time. When no certified design exists, the network changes that would make one feasible are "
+    "computed (bit rate, controller period, event-triggered control, Audsley's priority assignment) and each "
+    "re-analysed and designed for. Writes codesign.md, codesign.json, controller.json and figures. "
+    "Exit status 0 when a design is certified, 3 when it is not."
+)
+
+
+def _frame_id(text: str) -> int:
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an identifier: {text!r} (e.g. 0x1A0 or 416)") from None
+    if not 0 <= value < 1 << 29:
+        raise argparse.ArgumentTypeError(f"identifier out of range: {text!r}")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--bus", metavar="PRESET", help="bus preset (default: loaded)")
+    g.add_argument("--dbc", type=Path, metavar="FILE",
+                   help="a DBC holding the control messages; every other periodic message is the restbus")
+    p.add_argument("--bitrate", type=positive_int, metavar="N", help="bit rate (required with --dbc)")
+    p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
+    p.add_argument("--sensor-id", type=_frame_id, metavar="ID", help="identifier of VDM_Sensors")
+    p.add_argument("--command-id", type=_frame_id, metavar="ID", help="identifier of LCC_Command")
+    p.add_argument("--sensor-period", type=positive_float, metavar="S", help="sensor period (default: DBC)")
+    p.add_argument("--controller-period", type=positive_float, metavar="S",
+                   help="controller task period (default: DBC)")
+    p.add_argument("--event-triggered", action="store_true", help="the controller computes on each sensor frame")
+    p.add_argument("--law", choices=LAWS, default="hinf-weighted", help="control law (default: hinf-weighted)")
+    p.add_argument("--safety", type=positive_float, default=1.1, metavar="F",
+                   help="tau = F x worst-case delay, F >= 1 (default 1.1)")
+    p.add_argument("--scenario", action="append", metavar="NAME", help="manoeuvre (repeatable; default: slc, dlc)")
+    p.add_argument("--out", type=Path, default=Path("canhil-codesign"), metavar="DIR",
+                   help="output folder (default: ./canhil-codesign)")
+    p.add_argument("--json", action="store_true", help="print codesign.json")
+
+
+def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
+    import dataclasses
+
+    from canhil.codec.dbc import default_dbc_path
+    from canhil.codesign.network import Network
+    from canhil.ecu.presets import BusPreset, get_preset
+    from canhil.errors import InputError
+
+    if args.dbc is not None:
+        if args.bitrate is None:
+            raise InputError("--dbc needs --bitrate")
+        preset = BusPreset(name=args.dbc.stem, bitrate=args.bitrate, restbus=True, phasing="synchronous", seed=1)
+        dbc = args.dbc
+    else:
+        preset = get_preset(args.bus or "loaded", args.presets)
+        if args.bitrate is not None:
+            preset = dataclasses.replace(preset, bitrate=args.bitrate)
+        dbc = default_dbc_path()
+    net = Network.load(dbc, preset, sensor_period_s=args.sensor_period,
+                       controller_period_s=args.controller_period, event_triggered=args.event_triggered)
+    ids = {name: value for name, value in ((net.contract.sensors.name, args.sensor_id),
+                                           (net.contract.command.name, args.command_id)) if value is not None}
+    if ids:
+        args.out.mkdir(parents=True, exist_ok=True)
+        net = net.with_ids(ids).write_dbc(args.out / "network.dbc")
+    return net
+
+
+def run(args: argparse.Namespace) -> int:
+    from canhil.cli._common import print_json
+    from canhil.codesign import report
+    from canhil.codesign.flow import codesign
+
+    net = network(args)
+    result = codesign(net, law=args.law, safety=args.safety, manoeuvres=tuple(args.scenario or ("slc", "dlc")),
+                      say=lambda text: print(f"canhil codesign: {text}", file=sys.stderr))
+    files = report.write(result, args.out)
+    if args.json:
+        print_json(result.to_dict())
+    else:
+        print(f"verdict: {result.verdict} ({args.law} on {net.describe()}); report {files[0]}")
+    return 0 if result.verdict == "certified" else 3

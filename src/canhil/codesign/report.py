@@ -1,0 +1,156 @@
+"""``codesign.md``, ``codesign.json`` and the figures of one codesign answer."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from canhil.codesign.flow import Codesign
+from canhil.errors import FileAccessError
+
+RAD2DEG = 180.0 / math.pi
+
+
+def _ms(seconds: float | None) -> str:
+    return "unbounded" if seconds is None or not math.isfinite(seconds) else f"{1e3 * seconds:.2f} ms"
+
+
+def write(result: Codesign, out: Path) -> list[Path]:
+    """Write everything into ``out``; returns the files written."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        files = [*figures(result, out)]
+        doc = result.to_dict()
+        doc["figures"] = [f.name for f in files]
+        (out / "codesign.json").write_text(json.dumps(doc, indent=2, default=_json) + "\n", encoding="utf-8")
+        (out / "codesign.md").write_text(markdown(result, files), encoding="utf-8")
+        if result.controller is not None:
+            from canhil.control.law import save_controller
+
+            save_controller(result.controller, out / "controller.json")
+    except OSError as exc:
+        raise FileAccessError(f"cannot write the codesign report into {out}: {exc.strerror or exc}") from None
+    return [out / "codesign.md", out / "codesign.json", *files]
+
+
+def _json(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return float(obj)
+
+
+def markdown(r: Codesign, figures: list[Path]) -> str:
+    b = r.delay.budget
+    lines = [f"# Codesign: {r.law} on {r.network.describe()}", "", f"**Verdict: {r.verdict}.**", "",
+             "## Chain of numbers", "", "| step | value |", "|---|---|",
+             f"| bus | {b.messages} periodic messages, worst-case load {100 * b.utilization:.1f} % |",
+             f"| sensor frame WCRT | {_ms(b.sensor_wcrt_s)} |",
+             f"| sampling and task phase | {_ms(b.task_wait_s)} |",
+             f"| command frame WCRT | {_ms(b.command_wcrt_s)} |",
+             f"| bit rounding | {_ms(b.granularity_s)} |",
+             f"| worst-case loop delay (what the vehicle ECU measures) | {_ms(r.delay.bound_s)} |",
+             f"| hold of the command (period {_ms(b.controller_period_s)} + command WCRT) | {_ms(b.hold_s)} |",
+             f"| worst-case input delay (loop delay + hold) | {_ms(r.delay.with_hold_s)} |",
+             f"| safety factor | {r.safety:g} |",
+             f"| design delay bound tau | {_ms(r.tau_s)} |"]
+    cf = r.controller
+    if cf is not None:
+        lines += [f"| gains K (N/(m/s), N/(rad/s), N/rad) | {', '.join(f'{k:.0f}' for k in cf.K)} |",
+                  f"| gamma | {cf.gamma:.3f} |" if cf.gamma is not None else "| gamma | (LQR: none) |"]
+    if r.check is not None:
+        c = r.check
+        lines += [f"| delay margin on the loop ({c.model}) | {_ms(c.margin_s)} against {_ms(c.required_s)}: "
+                  f"{'covers' if c.ok else 'does NOT cover'} the worst case |",
+                  f"| crossover at nominal stiffness | {c.crossover_hz:.2f} Hz |" if c.crossover_hz else ""]
+    if r.design_error:
+        lines.append(f"| design | {r.design_error} |")
+    lines = [x for x in lines if x]
+    if r.runs:
+        lines += ["", "## Virtual-time runs on this bus", "",
+                  "| manoeuvre | RMS yaw-rate error | peak error | max abs Fyf | saturated | Fyf HF RMS | "
+                  "max loop delay | within bound |", "|---|---|---|---|---|---|---|---|"]
+        for run in r.runs:
+            m = run.metrics
+            hf = "n/a" if m["fyf_hf_rms_n"] is None else f"{m['fyf_hf_rms_n']:.1f} N"
+            held = m["loop_delay_max_s"] <= r.delay.bound_s + 1e-6
+            lines.append(f"| {run.scenario} | {m['rms_yaw_error_deg_s']:.3f} deg/s | "
+                         f"{m['peak_yaw_error_deg_s']:.3f} deg/s | {m['max_abs_fyf_n']:.0f} N of "
+                         f"{m['u_max_n']:.0f} N | {100 * m['saturated_fraction']:.1f} % | {hf} | "
+                         f"{_ms(m['loop_delay_max_s'])} over {m['loop_delay_count']} commands | "
+                         f"{'yes' if held else 'NO'} |")
+    if not r.certified:
+        lines += ["", "## Network changes that make it feasible", ""]
+        if r.tau_limit_s is None:
+            lines.append(f"No {r.law} design exists even for a tau of a few ms: no network change helps.")
+        else:
+            lines += [f"The largest tau with a certified {r.law} design is {_ms(r.tau_limit_s)}; a network is "
+                      f"good enough when {r.safety:g} x (loop delay + hold) stays below it. Each change is "
+                      "re-analysed, then designed for and checked:", "",
+                      "| change | loop delay | loop delay + hold | tau | margin | feasible |",
+                      "|---|---|---|---|---|---|"]
+            for p in r.proposals:
+                if p.delay is None:
+                    lines.append(f"| {p.kind}: {p.change} | | | | | no |")
+                    continue
+                margin = _ms(p.check.margin_s) if p.check else (p.design_error or "")
+                lines.append(f"| {p.change} | {_ms(p.delay.bound_s)} | {_ms(p.delay.with_hold_s)} | "
+                             f"{_ms(p.tau_s)} | {margin} | {'yes' if p.feasible else 'no'} |")
+    if figures:
+        lines += ["", "## Figures", ""] + [f"![{f.stem}](figures/{f.name})" for f in figures]
+    return "\n".join(lines) + "\n"
+
+
+def figures(r: Codesign, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = out / "figures"
+    folder.mkdir(exist_ok=True)
+    files = []
+    b = r.delay.budget
+    if r.delay.bounded:
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        parts = [("sensor WCRT", b.sensor_wcrt_s), ("sampling", b.task_wait_s), ("command WCRT", b.command_wcrt_s),
+                 ("hold", b.hold_s)]
+        left = 0.0
+        for (label, value), colour in zip(parts, ("tab:blue", "tab:orange", "tab:green", "tab:gray")):
+            ax.barh(0, 1e3 * value, left=1e3 * left, color=colour, label=label)
+            left += value
+        ax.axvline(1e3 * r.tau_s, color="k", ls="--", label=f"design tau ({r.safety:g} x)")
+        measured = [run.metrics["loop_delay_max_s"] for run in r.runs]
+        if measured:
+            ax.axvline(1e3 * max(measured), color="tab:red", label="max measured loop delay")
+        if r.check is not None:
+            ax.axvline(1e3 * r.check.margin_s, color="tab:purple", ls=":", label="delay margin")
+        ax.set_yticks([])
+        ax.set_xlabel("ms")
+        ax.set_title("worst-case loop delay, design bound and margin")
+        ax.legend(fontsize=7, loc="lower right")
+        fig.tight_layout()
+        files.append(folder / "delay_chain.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    for run in r.runs:
+        s = run.series
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+        a1.plot(s["t"], RAD2DEG * s["r_ref"], "k--", label="reference r_d")
+        a1.plot(s["t"], RAD2DEG * s["r"], label="yaw rate r")
+        a1.set_ylabel("deg/s")
+        a1.legend(fontsize=8)
+        a2.plot(s["t"], s["fyf"], label="Fyf")
+        for sign in (1, -1):
+            a2.axhline(sign * run.metrics["u_max_n"], color="tab:red", ls=":")
+        a2.set_ylabel("N")
+        a2.set_xlabel("s")
+        a1.set_title(f"{run.scenario}: {r.law} designed for tau = {_ms(r.tau_s)}")
+        fig.tight_layout()
+        files.append(folder / f"{run.scenario}.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    return files

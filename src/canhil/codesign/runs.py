@@ -1,0 +1,63 @@
+"""Deterministic virtual-time runs of a controller on a network, reduced to the numbers a design is judged by.
+
+A run is :func:`canhil.ecu.runner.simulate` (the same loop as ``canhil sim``); the judgement reuses the run
+measures of :mod:`canhil.paper.measures` (tracking, saturation, post-steering oscillation of Fyf).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from canhil.codesign.network import Network
+from canhil.control.law import ControllerFile
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
+from canhil.vehicle.manoeuvres import Manoeuvre
+from canhil.vehicle.params import VehicleParams
+
+OSCILLATION_FRACTION = 0.05  # RMS of Fyf above 3 Hz after the steering, as a fraction of u_max (as canhil paper)
+
+
+@dataclass
+class RunOutcome:
+    scenario: str
+    metrics: dict[str, Any]  # flat: one value per name (a table row's metric columns)
+    series: dict[str, np.ndarray]
+
+
+def run(net: Network, cf: ControllerFile, scenario: Manoeuvre, *, params: VehicleParams | None = None,
+        duration_s: float | None = None) -> RunOutcome:
+    """One virtual-time run of ``cf`` on ``net`` through ``scenario``."""
+    from canhil.paper.measures import run_measures
+
+    vehicle = VehicleSpec(scenario=scenario, preset=net.preset, params=params or VehicleParams(), record=True,
+                          duration_s=duration_s, sensor_period_s=net.sensor_period_s)
+    controller = ControllerSpec(controller=cf, period_s=net.controller_period_s,
+                                event_triggered=net.event_triggered)
+    result = simulate(vehicle, controller, dbc=net.dbc_path)
+    s = result.summary
+    series = {k: np.asarray(v, dtype=float) for k, v in (result.series or {}).items()}
+    resolution = net.contract.command.by_name["FyfDemand"].scale
+    m = run_measures(series, s, resolution_n=resolution)
+    delay = m.pop("loop_delay_s")
+    m.pop("hf_window_s")
+    hf = m["fyf_hf_rms_n"]
+    m.update({
+        "within_fyf_limit": bool(m["max_abs_fyf_n"] <= m["u_max_n"]),
+        "oscillating": bool(hf is not None and hf > OSCILLATION_FRACTION * m["u_max_n"]),
+        "saturated_fraction": s["saturated_fraction"],
+        "loop_delay_count": delay["count"] or 0,
+        "loop_delay_median_s": _num(delay["median_s"]),
+        "loop_delay_max_s": _num(delay["max_s"]),
+        "bus_load_mean": s["bus_load"]["mean"],
+        "bus_load_peak": s["bus_load"]["peak"],
+        "fallback_events": sum(s["fallback_events"].values()),
+    })
+    return RunOutcome(scenario.name, m, series)
+
+
+def _num(value: Any) -> float:
+    return math.nan if value is None else float(value)
