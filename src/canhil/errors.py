@@ -53,3 +53,7 @@ class E2EError(CanhilError, ValueError):
 
 class NotBuiltError(CanhilError, NotImplementedError):
     """A feature that is named but not built; the CLI says so instead of pretending."""
+
+
+class SecOCError(CanhilError, ValueError):
+    """Secured communication cannot go on as configured (freshness counter exhausted, no key for a message)."""
