@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
 
+from canhil.bus import canfd
 from canhil.bus.faults import (
     BUS_OFF_LIMIT,
     PASSIVE_LIMIT,
@@ -43,14 +44,14 @@ class FrameRecord:
     """
 
     node: str
-    frame: Frame
+    frame: Frame | canfd.FdFrame
     queued: BitTime
     start: BitTime | None = None
     end: BitTime | None = None
     retries: int = 0
     lost: bool = False
     tag: object = None
-    bits: int = 0
+    bits: BitTime = 0
 
     @property
     def response(self) -> BitTime | None:
@@ -96,10 +97,14 @@ class BusEngine:
         self,
         bitrate: int,
         *,
+        data_bitrate: int | None = None,
         faults: FaultModel | None = None,
         on_error: Callable[[ErrorFrame], None] | None = None,
     ) -> None:
         self.bitrate = check_bitrate(bitrate)
+        self.data_bitrate = None if data_bitrate is None else check_bitrate(data_bitrate)
+        if self.data_bitrate is not None and self.data_bitrate < self.bitrate:
+            raise InputError(f"data bit rate {data_bitrate} is below the arbitration bit rate {bitrate}")
         self.faults = faults
         self.on_error = on_error
         self.error_frames = 0
@@ -154,11 +159,15 @@ class BusEngine:
         return math.ceil(exact(seconds, "time") * self.bitrate)
 
     # -- traffic --------------------------------------------------------------------------------------------
-    def queue(self, node: str, frame: Frame, at: BitTime, tag: object = None, *, length: str = "exact") -> FrameRecord:
+    def queue(
+        self, node: str, frame: Frame | canfd.FdFrame, at: BitTime, tag: object = None, *, length: str = "exact"
+    ) -> FrameRecord:
         """Queue ``frame`` at ``node`` at bit time ``at``.
 
         ``length="exact"`` charges the frame's real length; ``"worst"`` charges the worst-case stuffed length
-        (for critical-instant checks against the response-time analysis).
+        (for critical-instant checks against the response-time analysis). A CAN FD frame's data phase runs at
+        the data bit rate; its time is still counted in arbitration bit times (a Fraction where not whole), and
+        an error in it is placed by that count.
         """
         n = self._nodes.get(node) or self._node(node)
         if type(at) is not int and not isinstance(at, Fraction):
@@ -168,7 +177,14 @@ class BusEngine:
                 f"frames must be queued in time order and not before the last advance(): "
                 f"got {at}, last queued {self._last_at}, advanced to {self._bound}"
             )
-        if length == "exact":
+        if type(frame) is canfd.FdFrame and length in ("exact", "worst"):
+            phases = (
+                canfd.phase_bits(frame)
+                if length == "exact"
+                else canfd.worst_phase_bits(frame.extended, len(frame.data), frame.brs)
+            )
+            bits, key = canfd.duration(phases, self.bitrate, self.data_bitrate), frame.arbitration_key
+        elif length == "exact":
             bits, key = _exact_and_key(frame)
         elif length == "worst":
             bits, key = worst_bits(frame), frame.arbitration_key

@@ -10,9 +10,11 @@ are no errors. For message m (period T, jitter J, worst-case transmission time C
     w_m(q) = B_m + q·C_m + Σ_{k ∈ hp(m)} ⌈(w_m(q) + J_k + τ)/T_k⌉·C_k
     R_m    = max_{q < Q_m} J_m + w_m(q) − q·T_m + C_m
 
-R is counted from the nominal queuing instant. All arithmetic is exact (bit times as Fractions), so the
-published examples come out to the bit. With total utilisation ≥ 1 the busy periods are unbounded: the report
-says so and gives no response times instead of iterating for ever.
+R is counted from the nominal queuing instant. A CAN FD message's C is its worst-case bus time with the data
+phase at the data bit rate (:func:`canhil.bus.canfd.worst_phase_bits`), counted in arbitration bit times.
+All arithmetic is exact (bit times as Fractions), so the published examples come out to the bit. With total
+utilisation ≥ 1 the busy periods are unbounded: the report says so and gives no response times instead of
+iterating for ever.
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ import math
 from dataclasses import dataclass
 from fractions import Fraction
 
+from canhil.bus import canfd
 from canhil.bus.frame import arbitration_key, worst_bits_for
-from canhil.bus.units import check_bitrate, exact
+from canhil.bus.units import BitTime, check_bitrate, exact
 from canhil.errors import BusError, InputError
 
 Seconds = Fraction | float | int
@@ -32,7 +35,10 @@ _MAX_ITERATIONS = 1_000_000
 
 @dataclass(frozen=True, slots=True)
 class MessageSpec:
-    """A periodic message as the analysis sees it; ``deadline_s=None`` means deadline = period."""
+    """A periodic message as the analysis sees it; ``deadline_s=None`` means deadline = period.
+
+    ``dlc`` is the number of data bytes (0..8; for CAN FD one of 0..8, 12, 16, 20, 24, 32, 48, 64).
+    """
 
     name: str
     frame_id: int
@@ -41,6 +47,8 @@ class MessageSpec:
     period_s: Seconds
     deadline_s: Seconds | None = None
     jitter_s: Seconds = 0.0
+    fd: bool = False
+    brs: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,7 +60,7 @@ class RtaResult:
     extended: bool
     dlc: int
     cycle_ms: Fraction
-    worst_bits: int
+    worst_bits: BitTime  # in arbitration bit times (a Fraction for CAN FD with BRS)
     blocking_s: Fraction
     busy_period_s: Fraction | None
     instances: int | None
@@ -74,10 +82,15 @@ class RtaReport:
         return self.utilization < 1
 
 
-def analyze(specs: list[MessageSpec], bitrate: int) -> RtaReport:
-    """Worst-case response time of every message; an empty list gives an empty, schedulable report."""
+def analyze(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None = None) -> RtaReport:
+    """Worst-case response time of every message; an empty list gives an empty, schedulable report.
+
+    ``data_bitrate`` is the CAN FD data-phase bit rate (needed once a message is CAN FD with BRS).
+    """
     check_bitrate(bitrate)
-    msgs = sorted((_Msg.of(s, bitrate) for s in specs), key=lambda m: m.key)
+    if data_bitrate is not None:
+        check_bitrate(data_bitrate)
+    msgs = sorted((_Msg.of(s, bitrate, data_bitrate) for s in specs), key=lambda m: m.key)
     for a, b in zip(msgs, msgs[1:], strict=False):
         if a.key == b.key:
             raise BusError(f"messages {a.spec.name!r} and {b.spec.name!r} share an arbitration ID")
@@ -116,16 +129,24 @@ class _Msg:
 
     spec: MessageSpec
     key: int
-    c: int
+    c: BitTime
     t: Fraction
     d: Fraction
     j: Fraction
 
     @staticmethod
-    def of(spec: MessageSpec, bitrate: int) -> _Msg:
+    def of(spec: MessageSpec, bitrate: int, data_bitrate: int | None = None) -> _Msg:
         where = f"message {spec.name!r}"
-        if not 0 <= spec.dlc <= 8:
+        if spec.fd:
+            if spec.dlc not in canfd.FD_LENGTHS:
+                raise InputError(f"{where}: {spec.dlc} data bytes is not a CAN FD length")
+            if spec.brs and data_bitrate is None:
+                raise InputError(f"{where}: CAN FD with BRS needs the data bit rate")
+            c = canfd.duration(canfd.worst_phase_bits(spec.extended, spec.dlc, spec.brs), bitrate, data_bitrate)
+        elif not 0 <= spec.dlc <= 8:
             raise InputError(f"{where}: dlc {spec.dlc} is not 0..8 (classical CAN)")
+        else:
+            c = worst_bits_for(spec.extended, spec.dlc)
         period = exact(spec.period_s, f"{where} period")
         jitter = exact(spec.jitter_s, f"{where} jitter")
         deadline = period if spec.deadline_s is None else exact(spec.deadline_s, f"{where} deadline")
@@ -134,7 +155,7 @@ class _Msg:
         return _Msg(
             spec,
             arbitration_key(spec.frame_id, spec.extended),
-            worst_bits_for(spec.extended, spec.dlc),
+            c,
             period * bitrate,
             deadline * bitrate,
             jitter * bitrate,
@@ -151,7 +172,7 @@ def _fixpoint(start: Fraction, step, what: str) -> Fraction:
     raise BusError(f"{what} did not converge in {_MAX_ITERATIONS} iterations")  # utilisation just below 1
 
 
-def _response(m: _Msg, higher: list[_Msg], blocking: int) -> tuple[Fraction, int, Fraction]:
+def _response(m: _Msg, higher: list[_Msg], blocking: BitTime) -> tuple[Fraction, int, Fraction]:
     """(busy period, instances, worst-case response time) in bit times."""
     hep = [*higher, m]
     busy = _fixpoint(
@@ -172,14 +193,16 @@ def _response(m: _Msg, higher: list[_Msg], blocking: int) -> tuple[Fraction, int
 
 
 def specs_from_database(db, *, jitter_s: Seconds = 0.0) -> list[MessageSpec]:
-    """The periodic messages of a cantools database (``cycle_time`` from ``GenMsgCycleTime``), with a
-    deadline from a ``GenMsgDeadline``-style attribute (ms) when the DBC has one; others are left out."""
+    """The periodic messages of a cantools database (``cycle_time`` from ``GenMsgCycleTime``; CAN FD ones
+    with BRS), with a deadline from a ``GenMsgDeadline``-style attribute (ms) when the DBC has one; others are
+    left out."""
     specs = []
     for msg in db.messages:
         if not msg.cycle_time:
             continue
-        if getattr(msg, "is_fd", False) or msg.length > 8:
-            raise InputError(f"message {msg.name!r} is CAN FD or longer than 8 bytes (classical CAN only)")
+        fd = bool(getattr(msg, "is_fd", False))
+        if not fd and msg.length > 8:
+            raise InputError(f"message {msg.name!r} is longer than 8 bytes and not CAN FD")
         deadline_ms = _message_attribute(db, msg, DEADLINE_ATTRIBUTES)
         specs.append(
             MessageSpec(
@@ -190,6 +213,7 @@ def specs_from_database(db, *, jitter_s: Seconds = 0.0) -> list[MessageSpec]:
                 period_s=Fraction(msg.cycle_time, 1000),
                 deadline_s=Fraction(deadline_ms, 1000) if deadline_ms else None,
                 jitter_s=jitter_s,
+                fd=fd,
             )
         )
     return specs
