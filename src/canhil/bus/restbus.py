@@ -86,10 +86,15 @@ class Restbus:
         seed: int = 0,
         jitter_s: float | Fraction = 0.0,
         payload: str = "random",
+        rate_scale: float | Fraction = 1,
     ) -> Restbus:
         """Periodic messages of a cantools database; messages sent by ``senders_excluded`` (the ECUs emulated
-        elsewhere) or named (or numbered) in ``messages_excluded`` are left out, as are aperiodic ones."""
+        elsewhere) or named (or numbered) in ``messages_excluded`` are left out, as are aperiodic ones.
+        ``rate_scale`` multiplies every message's rate (its cycle time is divided by it): the load scale."""
         check_bitrate(bitrate)
+        scale = exact(rate_scale, "rate scale")
+        if scale <= 0:
+            raise InputError(f"rate scale must be > 0, got {rate_scale}")
         if phasing not in PHASINGS:
             raise InputError(f"phasing must be one of {', '.join(PHASINGS)}, got {phasing!r}")
         jitter = exact(jitter_s, "jitter") * bitrate
@@ -105,7 +110,7 @@ class Restbus:
                 continue
             if getattr(msg, "is_fd", False) or msg.length > 8:
                 raise InputError(f"message {msg.name!r} is CAN FD or longer than 8 bytes (classical CAN only)")
-            period = Fraction(msg.cycle_time, 1000) * bitrate
+            period = Fraction(msg.cycle_time, 1000) * bitrate / scale
             offset = Fraction(rng.randrange(max(1, math.floor(period)))) if phasing == "random" else Fraction(0)
             node = msg.senders[0] if msg.senders else UNKNOWN_SENDER
             ext = bool(msg.is_extended_frame)

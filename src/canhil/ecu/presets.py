@@ -29,6 +29,7 @@ class BusPreset:
     payload: str = "random"
     jitter_us: float = 0.0
     bit_error_rate: float = 0.0
+    load_scale: float = 1.0  # restbus message rates × this (cycle times ÷ this)
     description: str = ""
     source: str = field(default="", compare=False)
 
@@ -42,6 +43,8 @@ class BusPreset:
             raise InputError(f"{where}: 'payload' must be 'random', 'zeros' or 'worst', got {self.payload!r}")
         if not 0.0 <= self.bit_error_rate < 1.0:
             raise InputError(f"{where}: 'bit_error_rate' must be in [0, 1), got {self.bit_error_rate!r}")
+        if not (isinstance(self.load_scale, (int, float)) and 0 < self.load_scale < float("inf")):
+            raise InputError(f"{where}: 'load_scale' must be a positive number, got {self.load_scale!r}")
         if self.jitter_us < 0:
             raise InputError(f"{where}: 'jitter_us' must be non-negative, got {self.jitter_us!r}")
 

@@ -87,7 +87,8 @@ def restbus_for(contract: Contract, db: Any, preset: BusPreset) -> Any:
     excluded_nodes = [n.name for n in db.nodes if preset.restbus_nodes and n.name not in preset.restbus_nodes]
     return Restbus.from_database(
         db, preset.bitrate, senders_excluded=tuple(excluded_nodes), messages_excluded=tuple(own),
-        phasing=preset.phasing, seed=preset.seed, jitter_s=preset.jitter_us * 1e-6, payload=preset.payload)
+        phasing=preset.phasing, seed=preset.seed, jitter_s=preset.jitter_us * 1e-6, payload=preset.payload,
+        rate_scale=preset.load_scale)
 
 
 def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, send: Callable,
