@@ -1,0 +1,83 @@
+"""``canhil sweep``: a design study over a grid or a random sample of parameters, on Dask distributed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from canhil.cli._common import positive_float, positive_int
+
+COMMAND = "sweep"
+HELP = "design study: a grid or random sample of bus, controller and vehicle parameters, run on Dask"
+DESCRIPTION = (
+    "Each point is a deterministic virtual-time run (plus a synthesis when the point sets tau_s, cached by its "
+    "inputs). --param NAME=v1,v2 lists values, NAME=lo:hi:n spaces n values (grid), NAME=lo:hi is a uniform "
+    "range (with --samples). Parameters: bitrate, phasing, seed, load_scale, controller_period_s, "
+    "sensor_period_s, tau_s, mu, vx, lam, manoeuvre, law. Writes results.csv (one row per run, every input and "
+    "metric a column), summary.json (with the Monte-Carlo fractions and Wilson 95 % intervals) and figures. "
+    "Runs on a LocalCluster of --workers processes, or on an existing cluster with --scheduler."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--param", action="append", default=[], metavar="NAME=SPEC", help="a parameter to vary")
+    p.add_argument("--samples", type=positive_int, metavar="N", help="random sample of N points (Monte Carlo)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the random sample (default 0)")
+    p.add_argument("--bus", default="loaded", metavar="PRESET", help="base bus preset (default: loaded)")
+    p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
+    p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
+    p.add_argument("--duration", type=positive_float, metavar="S", help="run length (default: the manoeuvre's)")
+    p.add_argument("--workers", type=positive_int, default=2, metavar="N", help="LocalCluster workers (default 2)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="use this Dask scheduler (tcp://host:port)")
+    p.add_argument("--out", type=Path, default=Path("canhil-sweep"), metavar="DIR",
+                   help="output folder (default: ./canhil-sweep)")
+    p.add_argument("--resume", action="store_true", help="reuse the rows of points already finished in --out")
+    p.add_argument("--json", action="store_true", help="print summary.json")
+
+
+def points_from(args: argparse.Namespace) -> tuple[list, dict]:
+    from canhil.ecu.presets import get_preset
+    from canhil.study import space
+
+    ranges = [space.parse_range(text) for text in args.param]
+    base = get_preset(args.bus, args.presets)
+    defaults = {"bitrate": base.bitrate, "phasing": base.phasing, "seed": base.seed, "load_scale": base.load_scale}
+    if args.samples is not None:
+        points = space.sample(ranges, args.samples, args.seed, defaults)
+    else:
+        points = space.grid(ranges, defaults)
+    return points, base.to_dict()
+
+
+def run(args: argparse.Namespace) -> int:
+    from canhil.codec.dbc import default_dbc_path
+    from canhil.study import plots, runner, stats
+    from canhil.study.cluster import client_for
+
+    points, base = points_from(args)
+    dbc = str(args.dbc if args.dbc is not None else default_dbc_path())
+    settings = runner.Settings(base_preset=base, dbc=dbc, duration_s=args.duration)
+    with client_for(args.scheduler, args.workers) as client:
+        where = args.scheduler or f"a LocalCluster of {args.workers} workers"
+        print(f"canhil sweep: {len(points)} points on {where}", file=sys.stderr)
+        outcome = runner.run_study(points, client, settings, args.out, resume=args.resume)
+    runner.write_csv(outcome.rows, args.out / "results.csv")
+    figures = plots.figures(outcome.rows, args.out / "figures")
+    summary = {"points": len(points), "computed": outcome.computed, "reused": outcome.reused,
+               "failed": outcome.failed, "designs": outcome.designs, "wall_s": outcome.wall_s,
+               "cluster": where, "mode": "random sample" if args.samples else "grid",
+               "seed": args.seed if args.samples else None, "params": args.param,
+               "monte_carlo": stats.monte_carlo(outcome.rows), "figures": [f.name for f in figures]}
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    mc = summary["monte_carlo"]["within_and_not_oscillating"]
+    frac = "n/a" if mc["fraction"] is None else f"{mc['count']}/{mc['of']} = {mc['fraction']:.3f} " \
+        f"(Wilson 95 % [{mc['wilson95'][0]:.3f}, {mc['wilson95'][1]:.3f}])"
+    print(f"{len(points)} points: {outcome.computed} run, {outcome.reused} reused, {outcome.failed} failed, "
+          f"in {outcome.wall_s:.1f} s; within |Fyf| limits and not oscillating: {frac}; "
+          f"table {args.out / 'results.csv'}")
+    return 0

@@ -1,0 +1,37 @@
+"""The Dask client of a study: a LocalCluster on this machine, or an existing scheduler."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from canhil.errors import InputError, TransportError
+
+CONNECT_TIMEOUT_S = 5
+
+
+@contextmanager
+def client_for(scheduler: str | None, workers: int) -> Iterator[Any]:
+    """A connected client: to ``scheduler`` (its workers need canhil installed), else a LocalCluster of
+    ``workers`` single-threaded worker processes on the loopback interface."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+        except ValueError as exc:
+            raise InputError(f"--scheduler {scheduler!r}: not a scheduler address ({exc})") from None
+        except (OSError, TimeoutError) as exc:
+            raise TransportError(f"cannot reach the Dask scheduler at {scheduler}: "
+                                 f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        with client:
+            yield client
+        return
+    if workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+    with cluster, Client(cluster) as client:
+        yield client
