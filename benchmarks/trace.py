@@ -3,15 +3,16 @@
 1. A 1 000 000-line candump log with this DBC's traffic mix (every message at its GenMsgCycleTime with a
    random phase, payloads from the codecs with values that change and valid E2E counters/CRCs).
 2. Full decode with all signals, in one run on the same file:
-   - command line: ``canhil trace decode`` vs ``cantools decode --single-line`` (same output text), stdout to
-     /dev/null, CPU time (user + system) of each process;
+   - command line: ``canhil trace decode`` (text and ``--json-lines``) vs ``cantools decode --single-line``
+     (same output text), stdout to /dev/null, CPU time (user + system) of each process; with ``--real-log``
+     and ``--real-dbc`` also on a recorded log of a real car;
    - library: canhil's LogReader + per-message decoders vs cantools' ``logreader.Parser`` +
      ``Database.decode_message``, both to dicts of physical values.
    Printed as lines per second and as the ratio canhil / cantools.
 3. Peak resident memory of ``canhil trace decode`` and ``canhil trace review`` on a 10 000 000-line log
    (written to a temporary directory and deleted afterwards).
 
-Run: ``python benchmarks/trace.py [--lines N] [--big-lines N] [--skip-big]``.
+Run: ``python benchmarks/trace.py [--lines N] [--big-lines N] [--skip-big] [--real-log LOG --real-dbc DBC]``.
 """
 
 from __future__ import annotations
@@ -150,12 +151,17 @@ def library_cantools(log: Path) -> int:
 
 
 def compare_cli(log: Path, lines: int, dbc: str, what: str) -> None:
-    ours = run_process([sys.executable, "-m", "canhil", "trace", "decode", str(log), "--dbc", dbc])
+    """Text and JSON lines of ``canhil trace decode`` against ``cantools decode --single-line``."""
+    decode = [sys.executable, "-m", "canhil", "trace", "decode", str(log), "--dbc", dbc]
+    ours = run_process(decode)
+    as_json = run_process([*decode, "--json-lines"])
     theirs = run_process([sys.executable, "-m", "cantools", "decode", "--single-line", dbc], stdin=log)
     print(f"command line, {lines} lines, {what}:")
     print(f"  canhil trace decode      {lines / ours:10.0f} lines per CPU second ({ours:.1f} s)")
+    print(f"  ... --json-lines         {lines / as_json:10.0f} lines per CPU second ({as_json:.1f} s)")
     print(f"  cantools decode -s       {lines / theirs:10.0f} lines per CPU second ({theirs:.1f} s)")
-    print(f"  ratio canhil / cantools  {theirs / ours:10.2f}x  [required >= 3, goal 10]")
+    print(f"  ratio canhil / cantools  {theirs / ours:10.2f}x  [required >= 5, goal 10]")
+    print(f"  ratio json / text        {ours / as_json:10.2f}x  [required >= 1]")
 
 
 def timed(fn, *args) -> tuple[float, int]:
@@ -170,8 +176,16 @@ def main() -> None:
     ap.add_argument("--lines", type=int, default=1_000_000)
     ap.add_argument("--big-lines", type=int, default=10_000_000)
     ap.add_argument("--skip-big", action="store_true")
+    ap.add_argument("--real-log", type=Path, metavar="LOG", help="also compare on this candump log (a real car's)")
+    ap.add_argument("--real-dbc", type=Path, metavar="DBC", help="the DBC of --real-log")
     args = ap.parse_args()
     dbc = str(default_dbc_path())
+    if args.real_log is not None:
+        if args.real_dbc is None:
+            ap.error("--real-log needs --real-dbc")
+        with args.real_log.open() as f:
+            lines = sum(1 for _ in f)
+        compare_cli(args.real_log, lines, str(args.real_dbc), f"real-car log {args.real_log.name}")
     with tempfile.TemporaryDirectory(prefix="canhil-trace-bench-") as tmp:
         log = Path(tmp) / "mix.log"
         start = time.perf_counter()

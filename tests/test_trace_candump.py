@@ -11,9 +11,10 @@ from pathlib import Path
 import can
 import pytest
 
+from canhil.bus.candump import CAN_ERR_BUSERROR, CAN_ERR_PROT, format_frame
+from canhil.bus.tracelog import CandumpWriter
 from canhil.codec import Contract
 from canhil.errors import FileAccessError
-from canhil.trace.candump import CAN_ERR_BUSERROR, CAN_ERR_PROT, CandumpWriter, format_frame
 
 REPO_DBC = Path(__file__).resolve().parents[1] / "dbc" / "canhil.dbc"
 

@@ -49,10 +49,20 @@ def test_json_lines(tmp_path, capsys):
     assert code == 0 and len(records) == 60
     sensors = next(r for r in records if r["message"] == "VDM_Sensors")
     assert set(sensors) == {"line", "timestamp", "channel", "id", "extended", "kind", "data", "message", "signals",
-                            "error"}
+                            "nonfinite", "error"}
     assert sensors["id"] == 0x1A0 and sensors["kind"] == "data" and sensors["error"] is None
     assert set(sensors["signals"]) >= {"YawRate", "SampleTime", "AliveCounter", "Crc"}
     assert any(r["extended"] and r["message"] == "BCM_Climate" for r in records)
+    db = load_database(DBC)
+    for r in records:  # the values (and labels) are cantools' own
+        ref = db.get_message_by_name(r["message"]).decode(bytes.fromhex(r["data"]))
+        assert r["signals"] == {k: v if isinstance(v, (int, float)) else str(v) for k, v in ref.items()}
+    code, numbers, _ = run_cli(["trace", "decode", str(log), "--dbc", str(DBC), "--json-lines", "--choices",
+                                "numbers"], capsys)
+    for line in numbers.splitlines():
+        r = json.loads(line)
+        ref = db.get_message_by_name(r["message"]).decode(bytes.fromhex(r["data"]), decode_choices=False)
+        assert r["signals"] == ref
 
 
 def test_corrupt_frames_unknown_ids_and_garbage_are_shown_and_counted(tmp_path, capsys):
@@ -65,14 +75,15 @@ def test_corrupt_frames_unknown_ids_and_garbage_are_shown_and_counted(tmp_path, 
                    "(1.040000) can0 20000088#0000000000000000\n")
     code, out, err = run_cli(["trace", "decode", str(log), "--dbc", str(DBC)], capsys)
     lines = out.splitlines()
-    assert code == 1 and len(lines) == 5
+    assert code == 0 and len(lines) == 5
     assert lines[0].endswith(":: LCC_Command: length 7, expected 8")
     assert ":: LCC_Command(Crc: 0," in lines[1] and "!! CRC 0x00, expected 0x" in lines[1]
     assert lines[2].endswith(":: Unknown frame id 291 (0x123)")
     assert lines[3].endswith(":: Unknown frame id 1963 (0x7ab)")
     assert lines[4].endswith(":: error frame (classes 0x88)")
     assert f"{log}:5: bad line (expected '(timestamp) channel frame')" in err
-    assert "1 LCC_Command WRONG_CRC" in err and "1 LCC_Command WRONG_LENGTH" in err
+    assert "1 LCC_Command WRONG_CRC" in err and "1 LCC_Command WRONG_LENGTH" in err and "1 bad lines" in err
+    assert run_cli(["trace", "decode", str(log), "--dbc", str(DBC), "--strict"], capsys)[0] == 1
 
 
 def test_decode_errors_are_one_line(tmp_path, capsys):
@@ -153,9 +164,10 @@ def odd_lines(codecs, rnd: random.Random) -> list[str]:
 
 
 @pytest.mark.parametrize("channel", [None, "can0"])
-def test_short_path_and_checked_path_agree_on_every_kind_of_line(tmp_path, channel):
+@pytest.mark.parametrize("style", ["text", "json", "json-numbers"])
+def test_short_path_and_checked_path_agree_on_every_kind_of_line(tmp_path, channel, style):
     """decode_candump (pattern + generated formatters) must give what the checked parser + text() give."""
-    from canhil.trace.decode import Decoder, text_lines
+    from canhil.trace.decode import Decoder, Style, output_lines
     from canhil.trace.reader import LogReader
 
     db = load_database(DBC)
@@ -165,10 +177,15 @@ def test_short_path_and_checked_path_agree_on_every_kind_of_line(tmp_path, chann
     lines += [lines[i] for i in range(0, 3000, 7)]  # repeated payloads: the lazily filled tables hit
     log = tmp_path / "odd.log"
     log.write_text("".join(lines) + "(2.0) can0 0B0#00000000000000")  # no line end at the end
-    fast, slow = Decoder(db), Decoder(db)
+    style = Style(json=style != "text", choices=style != "json-numbers")
+    fast, slow = Decoder(db, style), Decoder(db, style)
     fast_reader, slow_reader = LogReader(log), LogReader(log)
     fast_text = "".join(fast.decode_candump(fast_reader, channel))
     pairs = ((line, f) for line, f in slow_reader.lines() if channel is None or f.channel == channel)
-    assert fast_text.splitlines() == "".join(text_lines(slow, pairs)).splitlines()
+    slow_text = "".join(output_lines(slow, pairs))
+    if style.json:  # the same records; a timestamp may be written with other trailing zeros
+        assert [json.loads(x) for x in fast_text.splitlines()] == [json.loads(x) for x in slow_text.splitlines()]
+    else:
+        assert fast_text.splitlines() == slow_text.splitlines()
     assert fast.counts == slow.counts and fast.counts.decoded > 1000
     assert fast_reader.report == slow_reader.report and fast_reader.report.truncated

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import datetime
+
 import can
 import pytest
 
@@ -18,6 +20,17 @@ from canhil.trace.reader import LogReader
     ("(1.5) can0 123#R", dict(remote=True, data=b"", dlc=0)),
     ("(1.5) can0 123#R7", dict(remote=True, dlc=7)),
     ("(1.5) can0 123#R8_9", dict(remote=True, dlc=9)),
+    ("(1.5) can0 123#11.22.33.44", dict(data=bytes.fromhex("11223344"))),
+    ("(0000000001.500000) can0 123#", dict(data=b"")),
+    ("(1.5) can0 123#1122\r", dict(data=bytes.fromhex("1122"))),  # a CRLF line end
+    ("  vcan0  1F0   [8]  00 00 00 00 00 00 1B C1", dict(can_id=0x1F0, data=bytes.fromhex("0000000000001BC1"))),
+    ("  vcan0  1F0   [2]  00 1B   '..'", dict(data=bytes.fromhex("001B"))),
+    ("(1436509052.249713)  vcan0  12345678   [1]  AB", dict(can_id=0x12345678, extended=True, data=b"\xab")),
+    ("(000.000123)  vcan0  0C8   [0]", dict(can_id=0xC8, data=b"")),
+    ("(2020-12-19 12:04:45.485261)  vcan0  0C8   [1]  F0", dict(can_id=0xC8, data=b"\xf0")),
+    ("  vcan0  123   [4]  remote request", dict(remote=True, dlc=4)),
+    ("  vcan0  20000004   [8]  00 00 00 00 00 00 00 00   ERRORFRAME", dict(error=True, can_id=4)),
+    ("(1.5)  vcan0  TX - -  123   [1]  11", dict(direction="T", data=b"\x11")),
     ("(1.5) can0 123##1112233", dict(fd_flags=1, data=b"\x11\x22\x33")),
     ("(1.5) can0 123##F" + "AB" * 12, dict(fd_flags=15, data=b"\xab" * 12)),
     ("(1.5) can0 20000088#0000000000000000", dict(error=True, can_id=0x88, extended=False)),
@@ -27,7 +40,9 @@ from canhil.trace.reader import LogReader
 ])
 def test_variants(text, expected):
     frame = parse_line(text + "\n", 7)
-    assert frame.line == 7 and frame.timestamp == float(text[1:text.index(")")])
+    stamp = text[text.index("(") + 1:text.index(")")] if text.startswith("(") else "0"
+    local = datetime.datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S.%f").timestamp() if "-" in stamp else None
+    assert frame.line == 7 and frame.timestamp == (float(stamp) if local is None else local)
     for key, value in expected.items():
         assert getattr(frame, key) == value, key
 
@@ -36,8 +51,22 @@ def test_variants(text, expected):
     ("garbage", "expected '(timestamp) channel frame'"),
     ("1.5 can0 123#11", "expected '(timestamp) channel frame'"),
     ("this is garbage", "expected '(timestamp) channel frame'"),
-    ("(abc) can0 123#11", "is not a number"),
-    ("(inf) can0 123#11", "not finite"),
+    ("(abc) can0 123#11", "is not (seconds.fraction)"),
+    ("(inf) can0 123#11", "is not (seconds.fraction)"),
+    ("(-1.5) can0 123#11", "is not (seconds.fraction)"),
+    ("(1e3) can0 123#11", "is not (seconds.fraction)"),
+    ("(1.5e3) can0 123#11", "is not (seconds.fraction)"),
+    ("(0.24_0912) can0 123#11", "is not (seconds.fraction)"),
+    ("(15) can0 123#11", "is not (seconds.fraction)"),
+    ("(" + "9" * 309 + ".0) can0 123#11", "more than 12 digits of seconds"),
+    ("(1.000000) can0 #0011", "identifier before '#' is empty"),
+    ("(1.5) can0 463#99.1.3.A9", "'.' that does not separate two whole bytes"),
+    ("(1.5) can0 463#.11", "'.' that does not separate"),
+    ("(1.5) can0 463#11.", "'.' that does not separate"),
+    ("(1.5) can0 463#11..22", "'.' that does not separate"),
+    ("(1.5) can0 123#R9", "is not 0..8 or 8_9..8_F"),
+    ("(1.5) can0 123#11\r(1.6) can0 123#22", "control character 0x0D"),
+    ("(1.5)\tcan0\x0b123#11", "control character 0x0B"),
     ("(1.5) can0 12311", "has no '#'"),
     ("(1.5) can0 12G#11", "not hexadecimal"),
     ("(1.5) can0 0x1#11", "not hexadecimal"),
@@ -49,7 +78,7 @@ def test_variants(text, expected):
     ("(1.5) can0 123#112233445566778899", "at most 8"),
     ("(1.5) can0 123#1122_9", "needs 8 data bytes"),
     ("(1.5) can0 123#1122334455667788_5", "is not _9.._F"),
-    ("(1.5) can0 123#R77", "one hex digit"),
+    ("(1.5) can0 123#R77", "is not 0..8 or 8_9..8_F"),
     ("(1.5) can0 123##", "flags nibble"),
     ("(1.5) can0 123##1" + "00" * 9, "not a CAN FD length"),
     ("(1.5) can0 20000088#00", "error frame carries 8"),

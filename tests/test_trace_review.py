@@ -201,11 +201,13 @@ def test_cli_review_reports_bad_lines_and_still_counts_good_ones(tmp_path, capsy
     build_log(log)
     code, out, err = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--plot", str(tmp_path / "r.png"),
                               "--bitrate", "500000"], capsys)
-    assert code == 1
+    assert code == 0  # the log was read: its bad lines are reported, not a failure
     assert f"{log}:11: bad line (expected '(timestamp) channel frame')" in err
     assert f"{log}:21: bad line (data has an odd number of hex digits)" in err
     assert "VDM_Sensors" in out and " 200 " in out.split("VDM_Sensors")[1].split("\n")[0]
     assert (tmp_path / "r.png").stat().st_size > 1000
+    code, out, err = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--json", "--strict"], capsys)
+    assert code == 1 and json.loads(out)["input"]["bad_lines"] == 3 and f"{log}:31: bad line (control character" in err
 
 
 @pytest.mark.parametrize("content", [b"", bytes(range(256)) * 8])

@@ -12,14 +12,13 @@ for the next start of frame at ``t + exact_bits(frame)``.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
+from canhil.bus.candump import CAN_EFF_MASK as EFF_MASK  # the masks live with the candump grammar
+from canhil.bus.candump import CAN_SFF_MASK as SFF_MASK
+from canhil.bus.candump import BadLine, format_frame, parse_frame
 from canhil.errors import InputError
 
-SFF_MASK = 0x7FF
-EFF_MASK = 0x1FFFFFFF
-CAN_ERR_FLAG = 0x20000000
 CRC15_POLY = 0x4599
 INTERMISSION_BITS = 3
 TAIL_BITS = 3 + 7 + INTERMISSION_BITS  # CRC delimiter, ACK slot, ACK delimiter; EOF; intermission (not stuffed)
@@ -63,40 +62,20 @@ class Frame:
     @classmethod
     def parse(cls, text: str) -> Frame:
         """Read candump syntax: ``123#DEADBEEF``, ``1F334455#11.22``, ``123#R``, ``123#R7``, ``…#…_9``."""
-        m = _CANDUMP_RE.fullmatch(text.strip())
-        if m is None:
-            if "##" in text:
-                raise InputError(f"{text!r}: CAN FD frames are not supported (classical CAN only)")
-            raise InputError(
-                f"{text!r} is not a classical CAN frame in candump syntax (e.g. 123#DEADBEEF, 1F334455#11, 123#R)"
-            )
-        ident, extended = int(m["id"], 16), len(m["id"]) == 8
-        if extended and ident > EFF_MASK:
-            raise InputError(f"{text!r}: identifier carries flag bits (error frames are not data frames)")
-        if not extended and ident > SFF_MASK:
-            raise InputError(f"{text!r}: 3-digit identifier 0x{ident:X} exceeds the 11-bit range 0..0x7FF")
-        if m["rtr"]:
-            dlc = int(m["rdlc"] or "0")
-            raw = m["rraw"]
-            if raw and dlc != 8:
-                raise InputError(f"{text!r}: a raw DLC suffix needs DLC 8")
-            return cls(ident, b"", extended, True, int(raw, 16) if raw else dlc)
-        data = bytes.fromhex(m["data"].replace(".", ""))
-        raw = m["raw"]
-        if raw and len(data) != 8:
-            raise InputError(f"{text!r}: a raw DLC suffix needs 8 data bytes")
-        return cls(ident, data, extended, False, int(raw, 16) if raw else None)
+        try:
+            f = parse_frame(text.strip())
+        except BadLine as exc:
+            raise InputError(f"{text!r} is not a classical CAN frame in candump syntax ({exc}; e.g. 123#DEADBEEF, "
+                             "1F334455#11, 123#R)") from None
+        if f.fd_flags is not None:
+            raise InputError(f"{text!r}: CAN FD frames are not supported (classical CAN only)")
+        if f.error:
+            raise InputError(f"{text!r}: identifier carries the error flag (error frames are not data frames)")
+        return cls(f.can_id, f.data, f.extended, f.remote, f.dlc)
 
     def candump(self) -> str:
         """The candump text of this frame (inverse of :meth:`parse`; uppercase, no separators)."""
-        ident = f"{self.can_id:08X}" if self.extended else f"{self.can_id:03X}"
-        if self.remote:
-            body = "R"
-            if self.dlc:
-                body += f"{min(self.dlc, 8):X}" + (f"_{self.dlc:X}" if self.dlc > 8 else "")
-        else:
-            body = self.data.hex().upper() + (f"_{self.dlc:X}" if self.dlc > 8 else "")
-        return f"{ident}#{body}"
+        return format_frame(self.can_id, self.data, extended=self.extended, remote=self.remote, dlc=self.dlc)
 
     def with_data(self, data: bytes) -> Frame:
         """This frame with other data bytes of the same length.
@@ -120,13 +99,6 @@ class Frame:
         """Arbitration bits as one integer: the smaller key wins (dominant 0 wins bit by bit)."""
         return _header(self.can_id, self.extended, self.remote, self.dlc)[0]
 
-
-_HEX = "[0-9A-Fa-f]"
-_CANDUMP_RE = re.compile(
-    rf"(?P<id>{_HEX}{{3}}|{_HEX}{{8}})#"
-    rf"(?:(?P<rtr>[Rr])(?P<rdlc>[0-8])?(?:_(?P<rraw>[9A-Fa-f]))?"
-    rf"|(?P<data>(?:{_HEX}{{2}}(?:\.?{_HEX}{{2}}){{0,7}})?)(?:_(?P<raw>[9A-Fa-f]))?)"
-)
 
 
 def arbitration_key(can_id: int, extended: bool = False, remote: bool = False) -> int:

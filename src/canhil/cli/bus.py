@@ -55,7 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--bit-error-rate", type=_NON_NEGATIVE, default=0.0, metavar="P")
     p.add_argument("--load-window", type=_POSITIVE, default=1.0, metavar="S", help="load window (default 1 s)")
-    p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
+    p.add_argument("--trace", type=Path, metavar="FILE.log",
+                   help="write the emulated wire as a candump -L log (.asc, .blf, ... by suffix via python-can)")
 
 
 def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -230,9 +231,9 @@ def _state(engine: Any, node: str) -> dict[str, Any]:
 def _open_trace(path: Path | None) -> Any:
     if path is None:
         return None
-    from canhil.trace.candump import CandumpWriter
+    from canhil.bus.tracelog import open_writer
 
-    return CandumpWriter(path, channel="can0")
+    return open_writer(path, channel="can0")
 
 
 def _flush_errors(errors: deque, until: Any, monitor: Any, trace: Any, engine: Any) -> None:

@@ -1,8 +1,10 @@
 """``canhil trace decode|review|plot``: read a CAN log back with the DBC.
 
-Exit status: 0 when all is well; 1 when the log had problems (bad lines, truncation, nothing known to the
-DBC) — everything readable is still processed and reported, the problems go to stderr one per line; 3 when
-``review --controller`` gives a verdict and it fails (this takes precedence over 1); 2 for usage errors.
+Exit status: 0 when the log was read, even if some lines were bad (each bad line goes to stderr with file,
+line and reason, and is counted: in the summary on stderr, and in review's JSON); 1 when it could not be read
+at all (missing or unreadable file, no frame in it, none on --channel, none of the DBC's messages), or with
+--strict when any line was bad or the log was cut; 3 when ``review --controller`` gives a verdict and it fails
+(this takes precedence over 1); 2 for usage errors.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ COMMAND = "trace"
 HELP = "decode, review and plot CAN logs (candump -L, .asc, .blf) with the DBC"
 DESCRIPTION = __doc__
 
-EXIT_LOG_PROBLEMS = 1
+EXIT_NOT_READ = 1
 EXIT_VERDICT_FAILED = 3
 
 
@@ -27,7 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     p = sub.add_parser("decode", help="one line per frame with decoded signals (like cantools decode -s)")
     _common(p)
-    p.add_argument("--json-lines", action="store_true", help="one JSON object per frame instead of text")
+    p.add_argument("--json-lines", action="store_true",
+                   help="one JSON object per frame instead of text (NaN/infinite values as null, their text in "
+                        "'nonfinite')")
+    p.add_argument("--choices", choices=("labels", "numbers"), default="labels",
+                   help="values with a label in the DBC as the label (default) or as the number, like "
+                        "cantools' decode_choices")
     p.set_defaults(_action=_decode)
 
     p = sub.add_parser("review", help="timing, E2E, loop delay, saturation and bus load of a log",
@@ -52,8 +59,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="LOG", help="candump -L log ('-' for stdin), or .asc/.blf/... via python-can")
-    p.add_argument("--dbc", metavar="DBC", help="DBC file (default: the packaged canhil.dbc)")
+    p.epilog = ("exit status: 0 the log was read (bad lines reported and counted), 1 it could not be read at all "
+                "(or --strict and a bad line), 3 a verdict failed, 2 usage")
+    p.add_argument("log", metavar="LOG",
+                   help="candump log: -L, or candump's screen output (default, -ta/-td/-tz/-tA); '-' for stdin; "
+                        ".asc/.blf/.trc/.csv/.db/.mf4 via python-can; any of them compressed as .gz")
+    p.add_argument("--dbc", metavar="DBC", help="DBC, ARXML, KCD or SYM file (default: the packaged canhil.dbc)")
+    p.add_argument("--no-strict", action="store_true",
+                   help="load the DBC without cantools' consistency checks (as cantools decode --no-strict)")
+    p.add_argument("--strict", action="store_true", help="exit 1 if any line of the log is bad or the log is cut")
     p.add_argument("--channel", metavar="NAME", help="only frames of this channel")
 
 
@@ -67,7 +81,7 @@ def _open(args: argparse.Namespace) -> tuple[Any, Any, str]:
     from canhil.trace.reader import LogReader
 
     dbc = args.dbc if args.dbc is not None else str(default_dbc_path())
-    db = load_database(dbc)
+    db = load_database(dbc, strict=not args.no_strict)
     return LogReader(args.log), db, dbc
 
 
@@ -75,42 +89,49 @@ def _filtered(frames: Any, channel: str | None) -> Any:
     return frames if channel is None else (f for f in frames if f.channel == channel)
 
 
-def _report_problems(reader: Any, known: int | None = None, frames: int = 0, dbc: str = "",
+def _report_problems(reader: Any, strict: bool, known: int | None = None, frames: int = 0, dbc: str = "",
                      channel: str | None = None) -> int:
-    """Print the log's problems (and, given the counts of the frames selected, a channel with no frames or a
-    DBC that matches none) to stderr; return the exit status they call for."""
-    problems = reader.report.problems()
-    if channel is not None and not frames and reader.report.frames:
+    """Print the log's problems to stderr, one per line; return the exit status they call for.
+
+    Bad lines and a cut last line are reported and, unless ``strict``, do not fail: the rest of the log was
+    read. A log without frames (or none on ``channel``, or none the DBC knows) was not read at all.
+    """
+    report = reader.report
+    problems = report.problems()
+    fatal = report.frames == 0
+    if channel is not None and not frames and report.frames:
         problems.append(f"{reader.path}: no frames on channel {channel!r}")
+        fatal = True
     if frames and known == 0:
         problems.append(f"{reader.path}: none of its {frames} frames is a message of {dbc} (wrong DBC?)")
+        fatal = True
     for line in problems:
         print(f"canhil trace: {line}", file=sys.stderr)
-    return EXIT_LOG_PROBLEMS if problems else 0
+    failed = fatal or (strict and (report.bad or report.truncated))
+    return EXIT_NOT_READ if failed else 0
 
 
 # -- decode ---------------------------------------------------------------------------------------------------
 def _decode(args: argparse.Namespace) -> int:
-    from canhil.trace.decode import Decoder, json_lines, text_lines
+    from canhil.trace.decode import Decoder, Style, output_lines
 
     reader, db, dbc = _open(args)
-    decoder = Decoder(db)
-    if args.json_lines:
-        out = json_lines(decoder, _filtered(reader, args.channel))
-    elif reader.is_candump:
+    decoder = Decoder(db, Style(json=args.json_lines, choices=args.choices == "labels"))
+    if reader.is_candump:
         out = decoder.decode_candump(reader, args.channel)
     else:
         pairs = reader.lines()
         if args.channel is not None:
             pairs = ((line, f) for line, f in pairs if f.channel == args.channel)
-        out = text_lines(decoder, pairs)
+        out = output_lines(decoder, pairs)
     sys.stdout.writelines(out)
     sys.stdout.flush()
     counts = decoder.counts
     frames = counts.decoded + counts.unknown + sum(counts.errors.values()) + sum(counts.other.values())
-    print(f"canhil trace: {reader.path}: {frames} frames: {counts.summary()}", file=sys.stderr)
+    print(f"canhil trace: {reader.path}: {frames} frames: {counts.summary()}; {reader.report.bad} bad lines",
+          file=sys.stderr)
     known = frames - counts.unknown - counts.other.get("error", 0)
-    return _report_problems(reader, known, frames, dbc, args.channel)
+    return _report_problems(reader, args.strict, known, frames, dbc, args.channel)
 
 
 # -- review ---------------------------------------------------------------------------------------------------
@@ -134,7 +155,7 @@ def _review(args: argparse.Namespace) -> int:
         from canhil.trace.plot import plot_review
 
         plot_review(result, args.plot, f"canhil trace review: {reader.path}")
-    status = _report_problems(reader, result["known_frames"], result["frames"], dbc, args.channel)
+    status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel)
     verdict = result.get("verdict")
     if verdict is not None and not verdict["passed"]:
         return EXIT_VERDICT_FAILED
@@ -236,10 +257,10 @@ def _plot(args: argparse.Namespace) -> int:
     series = resolve_signals(db, args.signals)
     t0 = collect(series, _filtered(reader, args.channel))
     if not any(s.t for s in series):
-        _report_problems(reader)
+        _report_problems(reader, args.strict)
         raise InputError(f"{reader.path}: no frame carries {', '.join(s.label for s in series)}")
     plot_series(series, t0, args.output, f"canhil trace plot: {reader.path}")
     for s in series:
         print(f"{s.label}: {len(s.t)} samples")
     print(f"wrote {args.output}")
-    return _report_problems(reader)
+    return _report_problems(reader, args.strict)

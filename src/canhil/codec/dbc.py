@@ -23,8 +23,9 @@ def default_dbc_path() -> Path:
     return Path(__file__).resolve().parents[3] / "dbc" / "canhil.dbc"
 
 
-def load_database(path: str | os.PathLike[str] | None = None) -> cantools.database.Database:
-    """Load a DBC strictly (overlapping or oversized signals are errors).
+def load_database(path: str | os.PathLike[str] | None = None, *, strict: bool = True) -> cantools.database.Database:
+    """Load a DBC (or an ARXML, KCD or SYM file, by suffix) strictly: overlapping or oversized signals are
+    errors; ``strict=False`` skips those checks, as ``cantools decode --no-strict`` does.
 
     Missing or unreadable file → :class:`FileAccessError`; bad content → :class:`ParseError` naming the file
     and, for syntax errors, the line and column cantools' parser reports.
@@ -36,7 +37,7 @@ def load_database(path: str | os.PathLike[str] | None = None) -> cantools.databa
         what = "is a directory" if path.is_dir() else "does not exist"
         raise FileAccessError(f"DBC file {path} {what}")
     try:
-        return cantools.database.load_file(path, strict=True)
+        return cantools.database.load_file(path, strict=strict)
     except OSError as exc:
         raise FileAccessError(f"cannot read DBC file {path}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:

@@ -9,11 +9,18 @@ text in one go, no intermediate dict): formatting is most of the cost of decodin
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+import cantools
+from cantools.database.conversion import BaseConversion, IdentityConversion
+from cantools.database.namedsignalvalue import NamedSignalValue
+
+from canhil.bus.candump import LogFrame, format_frame, line_pattern, plain_fields
+from canhil.codec.e2e import E2EStatus, p1_crc
 from canhil.codec.messages import (
     MessageCodec,
     SignalSpec,
@@ -21,10 +28,8 @@ from canhil.codec.messages import (
     compile_function,
     crc_mismatch,
     payload_prologue,
-    physical_expression,
     raw_expression,
 )
-from canhil.trace.candump import LogFrame, format_frame, line_pattern, plain_fields
 from canhil.trace.reader import LogReader
 
 EAGER_BITS = 10  # a field this narrow has all its texts made at start-up (at most 1024 strings)
@@ -66,27 +71,86 @@ def _fields(signals: tuple[SignalSpec, ...]) -> list[_Field]:
     return out
 
 
-def _value_text(spec: SignalSpec, raw: str, namespace: dict[str, Any]) -> str:
-    """Python expression for one signal's text after ``Name: `` from its raw value (``raw`` is a name or a
-    parenthesised expression): the choice name, else the physical value and unit, as cantools prints them.
+@dataclass(frozen=True)
+class Style:
+    """How a decoded frame is written: ``cantools decode`` text or a JSON object; with ``choices`` a value
+    that has a label in the DBC is written as the label (cantools' ``decode_choices``), else as its number."""
+
+    json: bool = False
+    choices: bool = True
+
+
+TEXT = Style()
+
+
+@dataclass(frozen=True)
+class _Signal:
+    """One signal as formatting needs it: its bits, cantools' scaling, unit and labels (by raw value)."""
+
+    spec: SignalSpec
+    scale: float
+    offset: float
+    identity: bool  # cantools returns the raw integer itself
+    unit: str | None
+    labels: dict[int, str]
+
+    @classmethod
+    def of(cls, spec: SignalSpec, sig: Any) -> _Signal:
+        conv = BaseConversion.factory(sig.scale, sig.offset, None, sig.is_float)
+        labels = {int(raw): str(label) for raw, label in (sig.choices or {}).items()}
+        return cls(spec, conv.scale, conv.offset, isinstance(conv, IdentityConversion), sig.unit, labels)
+
+    def physical(self, raw: str) -> str:
+        """Python expression for the physical value: ``raw * scale + offset`` with cantools' own operands (so
+        integer scalings stay integers, and ``+ offset`` turns a -0.0 into 0.0 as it does in cantools)."""
+        return raw if self.identity else f"({raw} * {self.scale!r} + {self.offset!r})"
+
+    def finite(self) -> bool:
+        """True when every raw value scales to a finite number (then JSON needs no special case)."""
+        lo, hi = (-(1 << (self.spec.length - 1)), 1 << self.spec.length) if self.spec.signed else \
+            (0, 1 << self.spec.length)
+        return all(math.isfinite(float(r) * self.scale + self.offset) for r in (lo, hi))
+
+
+JSON_SEPARATORS = (",", ":")  # compact JSON: a third less to write than json.dumps' default
+
+
+def _prefix(sig: _Signal, style: Style) -> str:
+    return json.dumps(sig.spec.name) + ":" if style.json else f"{sig.spec.name}: "
+
+
+def _separator(style: Style) -> str:
+    return JSON_SEPARATORS[0] if style.json else ", "
+
+
+def _value_text(sig: _Signal, raw: str, namespace: dict[str, Any], style: Style) -> str:
+    """Python expression for one signal's text after its name, from its raw value (``raw`` is a name or a
+    parenthesised expression): the label looked up by raw value, else the physical value (and the unit in
+    text), exactly as cantools formats them.
 
     ``!r``/``repr``: the same text as ``str`` for int and float, without ``format``'s detour (20 % faster).
     """
-    phys = physical_expression(spec, raw)
-    text = "f" + repr("{" + phys + "!r} " + _escape(spec.unit)) if spec.unit else f"repr({phys})"
-    if not spec.choices:
+    phys = sig.physical(raw)
+    if style.json or sig.unit is None:
+        text = f"repr({phys})"
+    else:
+        text = "f" + repr("{" + phys + "!r} " + _escape(sig.unit))
+    if not (style.choices and sig.labels):
         return text
     key = f"_c{len(namespace)}"
-    namespace[key] = {raw_value: str(label) for raw_value, label in spec.choices.items()}
+    namespace[key] = {r: json.dumps(label) if style.json else label for r, label in sig.labels.items()}
     return f"({key}[{raw}] if {raw} in {key} else {text})"
 
 
-def _group_text(group: _Field, var: str, namespace: dict[str, Any]) -> str:
+def _group_text(group: _Field, signals: dict[str, _Signal], var: str, namespace: dict[str, Any],
+                style: Style) -> str:
     """Python expression for ``"A: 1, B: ON"``, the text of all signals of ``group`` from its value ``var``."""
-    parts = [repr(f"{spec.name}: ") + " + "
-             + _value_text(spec, raw_expression(spec, var, spec.shift - group.shift), namespace)
-             for spec in group.signals]
-    return " + ', ' + ".join(parts)
+    parts = []
+    for spec in group.signals:
+        sig = signals[spec.name]
+        raw = raw_expression(spec, var, spec.shift - group.shift)
+        parts.append(repr(_prefix(sig, style)) + " + " + _value_text(sig, raw, namespace, style))
+    return f" + {_separator(style)!r} + ".join(parts)
 
 
 def _lazy_lookup(k: int, index: str, fill: str) -> list[str]:
@@ -97,12 +161,36 @@ def _lazy_lookup(k: int, index: str, fill: str) -> list[str]:
             f"        v{k} = _t{k}[i{k}] = {fill}"]
 
 
-def _text_formatters(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str | None]]):
-    """``(line(data, head), text(data))`` for one message: ``line`` gives the whole output line
-    ``"<head> :: Name(Sig: value unit, ...)\\n"``, ``text`` only the part after ``" :: "``. Both return None if
-    the payload has the wrong length or a bad CRC.
+def generated(codec: MessageCodec) -> bool:
+    """Whether a message's frames are formatted by generated code (else through cantools' decode): not for
+    float or multiplexed signals, signals that overlap or do not fit in the message (cantools refuses every
+    frame of such a message) or scalings that can overflow to infinity."""
+    bits = 8 * codec.length
+    used = 0  # the payload bits taken so far, numbered as in the little-endian reading
+    for sig in _signals(codec).values():
+        spec = sig.spec
+        if not (codec.fast and 0 <= spec.shift and spec.shift + spec.length <= bits and sig.finite()):
+            return False
+        mask = spec.mask << spec.shift
+        if spec.big_endian:
+            mask = int.from_bytes(mask.to_bytes(codec.length, "big"), "little")
+        if used & mask:  # overlapping signals (loaded with --no-strict): cantools refuses every frame
+            return False
+        used |= mask
+    return True
 
-    The functions are generated per message (see :func:`canhil.codec.messages.compile_function`) so that a
+
+def _signals(codec: MessageCodec) -> dict[str, _Signal]:
+    return {spec.name: _Signal.of(spec, sig) for spec, sig in zip(codec.signals, codec.message.signals)}
+
+
+def _formatter(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str | None]], style: Style):
+    """The output line of one frame of a message, or None if the payload has the wrong length or a bad CRC.
+
+    Text: ``line(data, head)`` gives ``"<head> :: Name(Sig: value unit, ...)\n"``. JSON: ``line(data, number,
+    timestamp, channel, hexdata)`` gives the JSON object of :meth:`Decoder.record` for the frame and a newline.
+
+    The function is generated per message (see :func:`canhil.codec.messages.compile_function`) so that a
     frame becomes its text in straight-line code: one ``int.from_bytes``, the CRC as a few table lookups, and
     per signal (or group of neighbouring small signals) a shift, a mask and an index into a list of finished
     texts. ``repr`` of a float is the most expensive step of decoding a log, so:
@@ -115,10 +203,7 @@ def _text_formatters(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str
       share one list of value texts through ``shared``, so each fills it for the others;
     - wider or unscaled signals are formatted inline.
     """
-    if not codec.fast:
-        def text(data: bytes) -> str | None:
-            return None if codec.verify(data) else format_values(codec, codec.decode(data, check=False))
-        return (lambda data, head: None if (out := text(data)) is None else f"{head} :: {out}\n"), text
+    signals = _signals(codec)
     namespace: dict[str, Any] = {}
     source = [f"    if len(data) != {codec.length}:", "        return None", *payload_prologue(codec.signals)]
     if codec.data_id is not None:
@@ -127,32 +212,42 @@ def _text_formatters(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str
     pieces = []
     for k, group in enumerate(_fields(codec.signals)):
         spec = group.signals[0]
-        single = len(group.signals) == 1
+        sig = signals[spec.name]
+        prefix = _escape(_prefix(sig, style))
         if group.width <= EAGER_BITS:
-            fill = compile_function(["def fill(i):", f"    return {_group_text(group, 'i', namespace)}"], "fill",
-                                    namespace)
+            fill_text = _group_text(group, signals, "i", namespace, style)
+            fill = compile_function(["def fill(i):", f"    return {fill_text}"], "fill", namespace)
             namespace[f"_t{k}"] = [fill(i) for i in range(1 << group.width)]
             pieces.append(f"{{_t{k}[{group.value}]}}")
-        elif not single:
+        elif len(group.signals) > 1:
             namespace[f"_t{k}"] = [None] * (1 << group.width)
-            source += _lazy_lookup(k, group.value, _group_text(group, f"i{k}", namespace))
+            source += _lazy_lookup(k, group.value, _group_text(group, signals, f"i{k}", namespace, style))
             pieces.append(f"{{v{k}}}")
-        elif not spec.choices and spec.scale == 1 and not spec.offset:  # an integer: as fast as a lookup
-            unit = _escape(" " + spec.unit) if spec.unit else ""
-            pieces.append(f"{_escape(spec.name)}: {{{raw_expression(spec)}}}{unit}")
+        elif sig.identity and not (style.choices and sig.labels):  # an integer: as fast as a lookup
+            unit = _escape(" " + sig.unit) if sig.unit is not None and not style.json else ""
+            pieces.append(f"{prefix}{{{raw_expression(spec)}}}{unit}")
         elif group.width <= LAZY_BITS:
-            key = (spec.length, spec.signed, spec.scale, spec.offset, spec.unit, tuple(spec.choices.items()))
+            key = (style, spec.length, spec.signed, sig.scale, sig.offset, sig.identity, sig.unit,
+                   tuple(sig.labels.items()) if style.choices else ())
             namespace[f"_t{k}"] = shared.setdefault(key, [None] * (1 << group.width))
-            source += _lazy_lookup(k, group.value, _value_text(spec, raw_expression(spec, f"i{k}", 0), namespace))
-            pieces.append(f"{_escape(spec.name)}: {{v{k}}}")
+            source += _lazy_lookup(k, group.value, _value_text(sig, raw_expression(spec, f"i{k}", 0), namespace,
+                                                               style))
+            pieces.append(f"{prefix}{{v{k}}}")
         else:
-            source += [f"    r{k} = {raw_expression(spec)}", f"    v{k} = {_value_text(spec, f'r{k}', namespace)}"]
-            pieces.append(f"{_escape(spec.name)}: {{v{k}}}")
-    body = f"{_escape(codec.name)}(" + ", ".join(pieces) + ")"
-    line = compile_function(["def line(data, head):", *source, f"    return f{'{head} :: ' + body + chr(10)!r}"],
-                            "line", namespace)
-    text = compile_function(["def text(data):", *source, f"    return f{body!r}"], "text", namespace)
-    return line, text
+            source += [f"    r{k} = {raw_expression(spec)}",
+                       f"    v{k} = {_value_text(sig, f'r{k}', namespace, style)}"]
+            pieces.append(f"{prefix}{{v{k}}}")
+    if style.json:
+        head = _escape(json.dumps({"id": codec.frame_id, "extended": codec.extended, "kind": "data"},
+                                  separators=JSON_SEPARATORS)[1:-1])
+        body = ('{{"line":{number},"timestamp":{timestamp},"channel":"{channel}",' + head
+                + ',"data":"{hexdata}","message":' + _escape(json.dumps(codec.name)) + ',"signals":{{'
+                + ",".join(pieces) + '}},"nonfinite":null,"error":null}}\n')
+        zero = ["    if timestamp[0] == '.':", "        timestamp = '0' + timestamp"]  # seconds 0 (see line_pattern)
+        return compile_function(["def line(data, number, timestamp, channel, ident, hexdata):", *source, *zero,
+                                 f"    return f{body!r}"], "line", namespace)
+    body = "{head} :: " + _escape(codec.name) + "(" + ", ".join(pieces) + ")\n"
+    return compile_function(["def line(data, head):", *source, f"    return f{body!r}"], "line", namespace)
 
 
 def _escape(text: str) -> str:
@@ -160,18 +255,33 @@ def _escape(text: str) -> str:
 
 
 def format_values(codec: MessageCodec, values: dict[str, Any]) -> str:
-    """The same text from decoded values (messages cantools decodes for us)."""
+    """``Name(Sig: value unit, ...)`` from cantools' decoded values, as ``cantools decode`` prints them."""
     parts = []
-    for spec in codec.signals:
-        if spec.name not in values:
+    for sig in codec.message.signals:
+        if sig.name not in values:
             continue
-        value = values[spec.name]
-        label = spec.choices.get(value) if spec.choices and isinstance(value, int) else None
-        if label is not None:
-            parts.append(f"{spec.name}: {label}")
+        value = values[sig.name]
+        if sig.unit is None or isinstance(value, (NamedSignalValue, str)):
+            parts.append(f"{sig.name}: {value}")
         else:
-            parts.append(f"{spec.name}: {value}" + (f" {spec.unit}" if spec.unit else ""))
+            parts.append(f"{sig.name}: {value} {sig.unit}")
     return f"{codec.name}(" + ", ".join(parts) + ")"
+
+
+def json_values(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, str] | None]:
+    """(signals, nonfinite) for a JSON record: labels as strings; NaN and infinities, which JSON cannot
+    hold, as null in ``signals`` and their value as text (``"nan"``, ``"inf"``, ``"-inf"``) in ``nonfinite``."""
+    out: dict[str, Any] = {}
+    nonfinite: dict[str, str] | None = None
+    for name, value in values.items():
+        if isinstance(value, NamedSignalValue):
+            value = str(value)
+        elif isinstance(value, float) and not math.isfinite(value):
+            nonfinite = nonfinite or {}
+            nonfinite[name] = repr(value)
+            value = None
+        out[name] = value
+    return out, nonfinite
 
 
 @dataclass
@@ -191,53 +301,101 @@ class DecodeCounts:
 
 
 class Decoder:
-    """Decode frames of one DBC; keeps :attr:`counts`."""
+    """Decode frames of one DBC in one :class:`Style`; keeps :attr:`counts`."""
 
-    def __init__(self, db: Any) -> None:
+    def __init__(self, db: Any, style: Style = TEXT) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
+        self.style = style
         shared: dict[tuple[Any, ...], list[str | None]] = {}
-        formatters = {key: _text_formatters(c, shared) for key, c in self.codecs.items()}
-        self._text = {key: text for key, (_, text) in formatters.items()}
-        # the line formatters keyed by the identifier as candump writes it, for decode_candump's short path
-        self._by_id_line = {format_frame(c.frame_id, extended=c.extended).split("#")[0]: formatters[key][0]
-                            for key, c in self.codecs.items()}
+        self._fast = {key: _formatter(c, shared, style) for key, c in self.codecs.items() if generated(c)}
+        # the formatters keyed by the identifier as candump writes it, for the short path of decode_candump
+        self._by_id = {format_frame(c.frame_id, extended=c.extended).split("#")[0]: self._fast[key]
+                       for key, c in self.codecs.items() if key in self._fast}
         self.counts = DecodeCounts()
 
     def text(self, frame: LogFrame) -> str:
-        """The part after ``" :: "`` for one frame."""
+        """The part after ``" :: "`` for one frame (text style)."""
         _, _, _, can_id, extended, data, remote, error, _, _, _ = frame
-        fmt = self._text.get((can_id, extended))
+        key = (can_id, extended)
+        fmt = self._fast.get(key)
         if fmt is not None and not (remote or error):
-            out = fmt(data)
+            out = fmt(data, "")
             if out is not None:
                 self.counts.decoded += 1
-                return out
-        return self._other_text(frame)
+                return out[4:-1]  # without the " :: " after the empty head and the line end
+        codec = self._codec(frame)
+        if codec is None:
+            return f"error frame (classes 0x{frame.can_id:X})" if frame.error else \
+                f"Unknown frame id {frame.can_id} (0x{frame.can_id:x})"
+        if frame.remote:
+            return f"{codec.name} remote frame"
+        problem, values = self._decode(codec, frame.data)
+        if values is None:
+            return f"{codec.name}: {problem}"
+        text = format_values(codec, values)
+        if problem == "WRONG_CRC":
+            text += f" !! CRC 0x{frame.data[0]:02X}, expected 0x{_expected_crc(codec, frame.data):02X}"
+        return text
+
+    def _codec(self, frame: LogFrame) -> MessageCodec | None:
+        """The frame's message, counting error frames, unknown identifiers and remote frames."""
+        codec = None if frame.error else self.codecs.get((frame.can_id, frame.extended))
+        if codec is None:
+            if frame.error:
+                self.counts.other["error"] += 1
+            else:
+                self.counts.unknown += 1
+        elif frame.remote:
+            self.counts.other["remote"] += 1
+        return codec
+
+    def _decode(self, codec: MessageCodec, data: bytes) -> tuple[str | None, dict[str, Any] | None]:
+        """(problem, values) through cantools' decode: problem is None, ``WRONG_CRC`` (values still given),
+        ``WRONG_LENGTH`` or cantools' reason (no values); counted either way."""
+        status = codec.verify(data)
+        if status is E2EStatus.WRONG_LENGTH:
+            self.counts.errors[f"{codec.name} WRONG_LENGTH"] += 1
+            return f"length {len(data)}, expected {codec.length}", None
+        try:
+            values = codec.message.decode(data, decode_choices=self.style.choices, scaling=True,
+                                          allow_truncated=False, allow_excess=False)
+        except cantools.database.DecodeError as exc:  # e.g. a multiplexer value the DBC does not define
+            self.counts.errors[f"{codec.name} DECODE_ERROR"] += 1
+            return str(exc), None
+        if status is not None:
+            self.counts.errors[f"{codec.name} {status.name}"] += 1
+            return status.name, values
+        self.counts.decoded += 1
+        return None, values
 
     def decode_candump(self, reader: LogReader, channel: str | None = None) -> Iterator[str]:
-        """``cantools decode --single-line`` text for a candump log, the hot loop of ``canhil trace decode``.
+        """The output of ``canhil trace decode`` for a candump log, the hot loop: text as ``cantools decode
+        --single-line`` prints it, or JSON lines as :meth:`record` gives them.
 
         Yields one string per chunk of the log (many lines: one write each). Each chunk is cut into lines
-        by one regular expression (:func:`line_pattern`), which also picks out the identifier and the
-        payload of the plain lines; a plain data frame of a known message then costs one dictionary lookup,
-        ``bytes.fromhex`` and its message's generated formatter. Anything else, and any line that fails on
-        the way, goes through the checked parser and :meth:`text`, which check everything and give the
-        reasons.
+        by one regular expression (:func:`line_pattern`), which also picks out the fields of the plain lines;
+        a plain data frame of a known message then costs one dictionary lookup, ``bytes.fromhex`` and its
+        message's generated formatter. Anything else, and any line that fails on the way, goes through the
+        checked parser and :meth:`text` or :meth:`record`, which check everything and give the reasons.
         """
-        by_id, fromhex, checked = self._by_id_line, bytes.fromhex, self._checked_line
-        findall = line_pattern(channel, head=True).findall
+        by_id, fromhex, checked = self._by_id, bytes.fromhex, self._checked_line
+        as_json = self.style.json
+        findall = line_pattern(channel, head=not as_json, json=as_json).findall
         fast = 0  # frames decoded on the short path
         try:
             for first, lines in reader.raw_chunks():
                 out: list[str] = []
                 append = out.append
                 slow = 0  # output lines of this chunk that took the checked path
-                found = plain_fields(findall("".join(lines)), len(lines), 3)
-                for number, (head, ident, body) in enumerate(found, first):
-                    fmt = by_id.get(ident)
+                found = plain_fields(findall("".join(lines)), len(lines), 4 if as_json else 3)
+                for number, fields in enumerate(found, first):
+                    fmt = by_id.get(fields[-2])
                     if fmt is not None:
                         try:
-                            decoded_line = fmt(fromhex(body), head)
+                            if as_json:
+                                decoded_line = fmt(fromhex(fields[3]), number, *fields)
+                            else:
+                                decoded_line = fmt(fromhex(fields[2]), fields[0])
                         except ValueError:  # an odd number of hex digits
                             decoded_line = None
                         if decoded_line is not None:
@@ -262,62 +420,37 @@ class Decoder:
         reader.report.frames += 1
         if channel is not None and parsed.channel != channel:
             return 0
-        append(f"{line.rstrip()} :: {self.text(parsed)}\n")
+        append(self.output(line, parsed))
         return 1
 
-    def _other_text(self, frame: LogFrame) -> str:
-        if frame.error:
-            self.counts.other["error"] += 1
-            return f"error frame (classes 0x{frame.can_id:X})"
-        key = (frame.can_id, frame.extended)
-        codec = self.codecs.get(key)
-        if codec is None:
-            self.counts.unknown += 1
-            return f"Unknown frame id {frame.can_id} (0x{frame.can_id:x})"
-        if frame.remote:
-            self.counts.other["remote"] += 1
-            return f"{codec.name} remote frame"
-        problem = codec.verify(frame.data)
-        assert problem is not None  # text() has decoded every frame that passes
-        self.counts.errors[f"{codec.name} {problem.name}"] += 1
-        if problem.name == "WRONG_LENGTH":
-            return f"{codec.name}: length {len(frame.data)}, expected {codec.length}"
-        values = format_values(codec, codec.decode(frame.data, check=False))
-        return f"{values} !! CRC 0x{frame.data[0]:02X}, expected 0x{_expected_crc(codec, frame.data):02X}"
+    def output(self, line: str, frame: LogFrame) -> str:
+        """The output line of one frame read from ``line``."""
+        if self.style.json:
+            return json.dumps(self.record(frame), separators=JSON_SEPARATORS) + "\n"
+        return f"{line.rstrip()} :: {self.text(frame)}\n"
 
     def record(self, frame: LogFrame) -> dict[str, Any]:
-        """A JSON-ready dict for one frame."""
+        """A JSON-ready dict for one frame: ``signals`` as :func:`json_values` gives them, ``error`` the reason
+        a frame of a known message was not decoded (or ``WRONG_CRC``, with its values)."""
         out: dict[str, Any] = {
             "line": frame.line, "timestamp": frame.timestamp, "channel": frame.channel, "id": frame.can_id,
             "extended": frame.extended, "kind": _kind(frame), "data": frame.data.hex().upper(),
-            "message": None, "signals": None, "error": None,
+            "message": None, "signals": None, "nonfinite": None, "error": None,
         }
-        codec = None if frame.error else self.codecs.get((frame.can_id, frame.extended))
+        codec = self._codec(frame)
         if codec is None:
-            if frame.error:
-                self.counts.other["error"] += 1
-            else:
-                self.counts.unknown += 1
             return out
         out["message"] = codec.name
         if frame.remote:
-            self.counts.other["remote"] += 1
             return out
-        problem = codec.verify(frame.data)
-        if problem is not None:
-            self.counts.errors[f"{codec.name} {problem.name}"] += 1
-            out["error"] = problem.name
-            if problem.name == "WRONG_LENGTH":
-                return out
-        else:
-            self.counts.decoded += 1
-        out["signals"] = codec.decode(frame.data, check=False)
+        problem, values = self._decode(codec, frame.data)
+        out["error"] = problem
+        if values is not None:
+            out["signals"], out["nonfinite"] = json_values(values)
         return out
 
 
 def _expected_crc(codec: MessageCodec, data: bytes) -> int:
-    from canhil.codec.e2e import p1_crc
-
     return p1_crc(codec.data_id, data[1:]) if codec.data_id is not None else 0
 
 
@@ -329,13 +462,8 @@ def _kind(frame: LogFrame) -> str:
     return "fd" if frame.fd_flags is not None else "data"
 
 
-def text_lines(decoder: Decoder, lines: Iterable[tuple[str, LogFrame]]) -> Iterator[str]:
-    """``cantools decode --single-line`` lines: the log line as read, then `` :: `` and the decoded frame."""
-    text = decoder.text
+def output_lines(decoder: Decoder, lines: Iterable[tuple[str, LogFrame]]) -> Iterator[str]:
+    """Output lines for (line as read, frame) pairs: the checked path, for any log format."""
+    output = decoder.output
     for line, frame in lines:
-        yield f"{line.rstrip()} :: {text(frame)}\n"
-
-
-def json_lines(decoder: Decoder, frames: Iterable[LogFrame]) -> Iterator[str]:
-    for frame in frames:
-        yield json.dumps(decoder.record(frame)) + "\n"
+        yield output(line, frame)

@@ -7,9 +7,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from canhil.bus.candump import LogFrame
 from canhil.codec.messages import MessageCodec, build_codecs
 from canhil.errors import FileAccessError, InputError
-from canhil.trace.candump import LogFrame
 
 
 @dataclass

@@ -2,11 +2,13 @@
 
 candump text (``.log``, ``.txt``, anything not listed below, or ``-`` for stdin) goes through canhil's own
 tolerant reader; ``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.db`` and ``.mf4`` go through python-can's readers,
-chosen by suffix as python-can does.
+chosen by suffix as python-can does. A ``.gz`` suffix means compressed: the suffix before it decides.
 """
 
 from __future__ import annotations
 
+import gzip
+import io
 import os
 import re
 import sys
@@ -16,9 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from canhil.errors import FileAccessError, InputError
-from canhil.trace.candump import (
+from canhil.bus.candump import (
     CAN_EFF_MASK,
+    CAN_ERR_DLC,
     CAN_SFF_MASK,
     BadLine,
     LogFrame,
@@ -27,10 +29,11 @@ from canhil.trace.candump import (
     parse_line,
     plain_fields,
 )
+from canhil.errors import FileAccessError, InputError
 
 _new = tuple.__new__  # builds a LogFrame 4x faster than its keyword-checking constructor (hot path)
 
-PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".trc", ".db", ".mf4")
+PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".trc", ".db", ".mf4")  # as canhil.bus.tracelog writes them
 CHUNK_CHARS = 1 << 16  # text read at a time (about 1500 lines)
 MAX_EXAMPLES = 50  # bad lines kept with their text; all are counted
 _SNIPPET = 60
@@ -101,8 +104,17 @@ class LogReader:
         return (frame for _, frame in self._python_can())
 
     @property
+    def compressed(self) -> bool:
+        return self.path.lower().endswith(".gz")
+
+    @property
+    def suffix(self) -> str:
+        """The format's suffix (the one before ``.gz`` for a compressed log), lower case."""
+        return Path(self.path[:-3] if self.compressed else self.path).suffix.lower()
+
+    @property
     def is_candump(self) -> bool:
-        return Path(self.path).suffix.lower() not in PYTHON_CAN_SUFFIXES
+        return self.suffix not in PYTHON_CAN_SUFFIXES
 
     def lines(self) -> Iterator[tuple[str, LogFrame]]:
         """(line as read, frame) pairs; for python-can formats the line is the frame in candump form."""
@@ -154,8 +166,14 @@ class LogReader:
         per-line cost of a generator is a good part of decoding a log; a chunk keeps the memory bounded.
         """
         report = self.report
+        text = {"encoding": "ascii", "errors": "replace", "newline": "\n"}  # lines end at "\n" only
         try:
-            stream = sys.stdin if self.path == "-" else open(self.path, encoding="ascii", errors="replace")  # noqa: SIM115
+            if self.path == "-":
+                stream = io.TextIOWrapper(sys.stdin.buffer, **text)
+            elif self.compressed:
+                stream = gzip.open(self.path, "rt", **text)  # noqa: SIM115 - closed below
+            else:
+                stream = open(self.path, **text)  # noqa: SIM115 - closed below
         except OSError as exc:
             raise FileAccessError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
         number = 0
@@ -164,14 +182,18 @@ class LogReader:
             while lines := stream.readlines(CHUNK_CHARS):
                 first, number, last = number + 1, number + len(lines), lines[-1]
                 yield first, lines
-        except OSError as exc:
-            raise FileAccessError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
+        except (OSError, EOFError) as exc:  # also gzip's bad or cut data
+            report.truncated = True
+            report.truncated_detail = f"reading stopped after line {number}: {_one_line(exc)}"
+            last = "\n"
         finally:
             report.lines = number
             if number and not last.endswith("\n"):
                 report.truncated = True
                 report.truncated_detail = f"line {number} has no end of line (the writer may have been stopped)"
-            if stream is not sys.stdin:
+            if self.path == "-":
+                stream.detach()
+            else:
                 stream.close()
 
     def _python_can(self) -> Iterator[tuple[str, LogFrame]]:
@@ -198,13 +220,14 @@ class LogReader:
                 self._check_complete(reader)
 
     def _check_complete(self, reader: Any) -> None:
-        """python-can ends quietly at a cut: compare with the size a BLF header declares, or the last byte."""
+        """python-can ends quietly at a cut: compare with the size a BLF header declares, or the last byte of
+        an ``.asc`` (which always ends with a line end)."""
         size = os.path.getsize(self.path)
         declared = getattr(reader, "file_size", None)
         if isinstance(declared, int) and declared > size:
             self.report.truncated = True
             self.report.truncated_detail = f"the file has {size} bytes, its header declares {declared}"
-        elif declared is None and size:
+        elif declared is None and size and self.suffix == ".asc" and not self.compressed:
             with open(self.path, "rb") as f:
                 f.seek(-1, os.SEEK_END)
                 if f.read(1) not in (b"\n", b"\r"):
@@ -218,10 +241,19 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _from_message(number: int, msg: Any) -> LogFrame:
+    """A python-can message as candump would have logged it: the length from the data, a raw DLC 9..15 kept
+    only on 8 data bytes of a classical frame (``_9``..``_F``), error frames with their 8 data bytes."""
     data = bytes(msg.data)
-    fd_flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0) if msg.is_fd else None
-    dlc = msg.dlc if msg.is_remote_frame or msg.dlc != len(data) else None
-    channel = "can0" if msg.channel is None or msg.channel == "" else str(msg.channel)  # a one-word name
-    return LogFrame(number, float(msg.timestamp), channel, msg.arbitration_id & CAN_EFF_MASK,
-                    bool(msg.is_extended_id) and not msg.is_error_frame, b"" if msg.is_remote_frame else data,
-                    bool(msg.is_remote_frame), bool(msg.is_error_frame), fd_flags, dlc, None)
+    channel = "can0" if msg.channel is None or msg.channel == "" else str(msg.channel).replace(" ", "_")
+    if msg.is_error_frame:
+        return _new(LogFrame, (number, float(msg.timestamp), channel, msg.arbitration_id & CAN_EFF_MASK, False,
+                               data.ljust(CAN_ERR_DLC, b"\0")[:CAN_ERR_DLC], False, True, None, None, None))
+    fd_flags = dlc = None
+    if msg.is_fd:
+        fd_flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
+    elif msg.is_remote_frame:
+        data, dlc = b"", msg.dlc if 0 <= msg.dlc <= 15 else None
+    elif len(data) == 8 and 9 <= msg.dlc <= 15:
+        dlc = msg.dlc
+    return _new(LogFrame, (number, float(msg.timestamp), channel, msg.arbitration_id & CAN_EFF_MASK,
+                           bool(msg.is_extended_id), data, bool(msg.is_remote_frame), False, fd_flags, dlc, None))

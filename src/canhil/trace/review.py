@@ -25,11 +25,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+from canhil.bus.candump import LogFrame
 from canhil.bus.frame import Frame, exact_bits
 from canhil.codec.e2e import E2EStatus
 from canhil.codec.messages import Contract, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
-from canhil.trace.candump import LogFrame
 
 EPOCH_THRESHOLD_S = 1e8  # timestamps above this (1973) are wall-clock epoch times, not an ECU's own clock
 GAP_FACTOR = 1.5

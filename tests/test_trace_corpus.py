@@ -1,0 +1,142 @@
+"""Public DBCs and logs (tests/data/corpus, sources and licences in its README): canhil decodes every frame
+exactly as cantools does, value for value and label for label, in text and in JSON."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import random
+from pathlib import Path
+
+import cantools
+import pytest
+from cantools.subparsers.__utils__ import format_message
+
+from canhil.trace.decode import Decoder, Style
+from canhil.trace.reader import LogReader
+
+CORPUS = Path(__file__).resolve().parent / "data" / "corpus"
+DATABASES = sorted(p for p in CORPUS.glob("*/*") if p.name.endswith((".dbc", ".dbc.gz", ".kcd", ".sym", ".arxml")))
+LOGS = sorted((CORPUS / "python-can").iterdir())
+FRAMES_PER_MESSAGE = 40
+
+
+def load(path: Path) -> cantools.database.Database:
+    """As ``cantools decode`` loads it: strictly, else as ``--no-strict`` does."""
+    if path.suffix == ".gz":
+        text = gzip.decompress(path.read_bytes()).decode("cp1252")
+        return _strict_or_not(lambda strict: cantools.database.load_string(text, "dbc", strict=strict))
+    return _strict_or_not(lambda strict: cantools.database.load_file(path, strict=strict))
+
+
+def _strict_or_not(loader):
+    try:
+        return loader(True)
+    except cantools.database.Error:
+        return loader(False)
+
+
+def random_log(db: cantools.database.Database, path: Path, seed: int = 3) -> list[tuple[int, bytes]]:
+    """Random payloads (and some of a wrong length) for every classical CAN message of ``db``."""
+    rnd = random.Random(seed)
+    frames = []
+    by_id = {(m.frame_id, m.is_extended_frame): m for m in db.messages}  # the one cantools finds by its ID
+    for msg in by_id.values():
+        if msg.length > 8 or msg.is_container:
+            continue
+        for i in range(FRAMES_PER_MESSAGE):
+            n = msg.length if i % 10 else rnd.randint(0, 8)
+            frames.append((msg, rnd.randbytes(n)))
+    rnd.shuffle(frames)
+    with path.open("w") as f:
+        for i, (msg, data) in enumerate(frames):
+            ident = f"{msg.frame_id:08X}" if msg.is_extended_frame else f"{msg.frame_id:03X}"
+            f.write(f"({1_600_000_000 + i / 1000:.6f}) can0 {ident}#{data.hex().upper()}\n")
+    return frames
+
+
+def cantools_text(msg, data: bytes) -> str:
+    """What ``cantools decode --single-line`` prints after `` :: `` for a frame of ``msg``."""
+    values = msg.decode_simple(data, True, allow_truncated=False, allow_excess=False)
+    return format_message(msg, values, True).strip()
+
+
+def cantools_values(msg, data: bytes, choices: bool) -> dict | None:
+    try:
+        values = msg.decode(data, decode_choices=choices, allow_truncated=False, allow_excess=False)
+    except cantools.database.DecodeError:
+        return None
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v if isinstance(v, (int, float))
+            else str(v) for k, v in values.items()}
+
+
+@pytest.mark.parametrize("path", DATABASES, ids=lambda p: p.name)
+def test_text_equals_cantools_frame_by_frame(tmp_path, path):
+    db = load(path)
+    log = tmp_path / "random.log"
+    frames = random_log(db, log)
+    decoder = Decoder(db)
+    reader = LogReader(log)
+    lines = "".join(decoder.decode_candump(reader)).splitlines()
+    assert len(lines) == len(frames) and reader.report.bad == 0
+    errors = 0
+    for line, (msg, data) in zip(lines, frames):
+        ours = line.split(" :: ", 1)[1]
+        try:
+            msg.decode(data, allow_truncated=False, allow_excess=False)
+        except cantools.database.DecodeError:  # cantools refuses it: so does canhil, counting it
+            errors += 1
+            assert not ours.startswith(f"{msg.name}("), line
+            continue
+        assert ours == cantools_text(msg, data), line
+    assert sum(decoder.counts.errors.values()) == errors
+    assert decoder.counts.decoded == len(frames) - errors
+
+
+@pytest.mark.parametrize("choices", [True, False], ids=["labels", "numbers"])
+@pytest.mark.parametrize("path", DATABASES, ids=lambda p: p.name)
+def test_json_equals_cantools_frame_by_frame(tmp_path, path, choices):
+    db = load(path)
+    log = tmp_path / "random.log"
+    frames = random_log(db, log, seed=4)
+    out = "".join(Decoder(db, Style(json=True, choices=choices)).decode_candump(LogReader(log)))
+    records = [json.loads(line) for line in out.splitlines()]  # strict JSON: no NaN or Infinity
+    assert len(records) == len(frames)
+    for record, (msg, data) in zip(records, frames):
+        assert record["message"] == msg.name and bytes.fromhex(record["data"]) == data
+        assert record["signals"] == cantools_values(msg, data, choices), record
+        assert (record["error"] is None) == (record["signals"] is not None)
+
+
+def test_the_corpus_has_what_real_databases_have():
+    """The cases that broke decoding of real DBCs are in the corpus (else the tests above prove less)."""
+    signals = [(db, m, s) for p in DATABASES for db in [load(p)] for m in db.messages for s in m.signals]
+    assert any(s.choices and 11 <= s.length <= 16 for _, _, s in signals)  # value table on a wide signal
+    assert any(s.is_multiplexer for _, _, s in signals)
+    assert any(s.is_float for _, _, s in signals)
+    assert any(s.scale < 0 for _, _, s in signals)
+    assert any(s.byte_order == "big_endian" for _, _, s in signals)
+    assert any(s.choices and s.scale != 1 for _, _, s in signals)  # labels by raw value, not scaled
+    assert len(DATABASES) >= 25
+
+
+@pytest.mark.parametrize("path", LOGS, ids=lambda p: p.name)
+def test_python_can_logs_decode_like_cantools(path):
+    """python-can's own sample logs (.asc, .asc.gz, .blf, .trc): every frame is read, each decoded line is
+    cantools' text for the same frame."""
+    import can
+
+    db = load(CORPUS / "cantools" / "abs.dbc")
+    reader = LogReader(path)
+    decoder = Decoder(db)
+    messages = [m for m in can.LogReader(path) if not m.is_error_frame]
+    decoded = [(line, f) for line, f in reader.lines() if not f.error]
+    assert len(decoded) == len(messages) and not reader.report.truncated
+    for (_, frame), msg in zip(decoded, messages):
+        assert frame.can_id == msg.arbitration_id and frame.data == (b"" if msg.is_remote_frame else msg.data)
+        text = decoder.text(frame)
+        if (frame.can_id, frame.extended) in decoder.codecs and not frame.remote and frame.fd_flags is None:
+            codec = decoder.codecs[frame.can_id, frame.extended]
+            if len(frame.data) == codec.length:
+                assert text == cantools_text(codec.message, frame.data)
