@@ -258,3 +258,17 @@ def test_summary_without_bitrate_is_refused(tmp_path, capsys):
     bad.write_text("{oops")
     code, _, err = run_cli(["trace", "review", str(log), "--summary", str(bad)], capsys)
     assert code == 1 and f"{bad}:1: not valid JSON" in err
+
+
+def test_bus_load_is_bounded_by_frames_not_by_time(tmp_path, capsys):
+    """Two frames a billion seconds apart, two with one timestamp: sparse windows, never above 100 %."""
+    log = tmp_path / "far.log"
+    log.write_text("(1.000000) can0 0B0#0000000000000000\n(1000000001.000000) can0 0B0#0000000000000000\n"
+                   "(1000000001.000000) can0 0B0#0000000000000000\n(99999999999.000000) can0 0B0#00\n")
+    code, out, err = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--json", "--bitrate", "500000",
+                              "--window", "1e-6"], capsys)
+    load = json.loads(out)["bus_load"]
+    assert code == 0 and load["busy_windows"] < 1000 and 0 < load["peak"] <= 1 and load["mean"] < 1e-6
+    with pytest.raises(SystemExit) as info:
+        main(["trace", "review", str(log), "--bitrate", "500000", "--window", "1e-300"])
+    assert info.value.code == 2 and "at least 1e-6" in capsys.readouterr().err

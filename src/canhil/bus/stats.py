@@ -126,33 +126,38 @@ class ResponseStats:
         }
 
 
+MIN_LOAD_WINDOW_S = Fraction(1, 1_000_000)  # 1 µs: shorter windows than any frame say nothing more
+
+
 class LoadMeter:
     """Busy bits per fixed window (exact), so bus load per window and its peak.
 
     An interval that straddles a window boundary is split at it. Frames count with their intermission, as
-    can-utils ``canbusload`` does; error frames count too. Memory: one number per window.
+    can-utils ``canbusload`` does; error frames count too. Windows are kept sparsely (a dict of the windows
+    that saw traffic), so memory follows the traffic, not the time span: two frames a billion seconds apart
+    cost two entries. The peak is taken over windows the observation covers completely; a partial window
+    (a run's last milliseconds, a log's first frame) would otherwise report the load of a fraction of it.
     """
 
     def __init__(self, bitrate: int, window_s: float | Fraction = 1.0) -> None:
         window = exact(window_s, "load window")
-        if window <= 0:
-            raise InputError(f"load window must be positive, got {window_s}")
+        if window < MIN_LOAD_WINDOW_S:
+            raise InputError(f"load window must be at least 1 µs, got {window_s}")
         self.bitrate = bitrate
         self.window_bits = bit_time(window * bitrate)  # an int when whole: Fraction arithmetic is slow
         self.busy: Ticks = 0
-        self._windows: list[Ticks] = []
+        self._windows: dict[int, Ticks] = {}
 
     def add(self, start: Ticks, end: Ticks) -> None:
         """The bus was busy from bit time ``start`` to ``end``."""
         self.busy += end - start
         w = self.window_bits
+        windows = self._windows
         i = int(start // w)
         while True:
             boundary = (i + 1) * w
             part_end = end if end <= boundary else boundary
-            if i >= len(self._windows):
-                self._windows.extend([0] * (i + 1 - len(self._windows)))
-            self._windows[i] += part_end - start
+            windows[i] = windows.get(i, 0) + (part_end - start)
             if end <= boundary:
                 return
             start, i = boundary, i + 1
@@ -162,16 +167,29 @@ class LoadMeter:
         n = math.ceil(until / self.window_bits) if until > 0 else 0
         loads = []
         for i in range(n):
-            busy = self._windows[i] if i < len(self._windows) else 0
             length = min(self.window_bits, until - i * self.window_bits)
-            loads.append(Fraction(busy) / length)
+            loads.append(Fraction(self._windows.get(i, 0)) / length)
         return loads
 
-    def mean(self, until: Ticks) -> Fraction:
-        return Fraction(self.busy) / until if until > 0 else Fraction(0)
+    def busy_windows(self) -> list[tuple[int, Ticks]]:
+        """(window index, busy bits) of the windows that saw traffic, in time order."""
+        return sorted(self._windows.items())
 
-    def peak(self, until: Ticks) -> Fraction:
-        return max(self.windows(until), default=Fraction(0))
+    def mean(self, until: Ticks, begin: Ticks = 0) -> Fraction:
+        return Fraction(self.busy) / (until - begin) if until > begin else Fraction(0)
+
+    def peak_window(self, until: Ticks, begin: Ticks = 0) -> tuple[Fraction, int | None]:
+        """(load, window index) of the busiest window lying completely in ``[begin, until]``; when no window
+        does (an observation shorter than a window), the mean over the observation and None."""
+        w = self.window_bits
+        first, stop = math.ceil(begin / w), math.floor(until / w)  # windows first .. stop-1 are covered
+        if stop <= first:
+            return self.mean(until, begin), None
+        busy, index = max(((b, i) for i, b in self._windows.items() if first <= i < stop), default=(0, first))
+        return Fraction(busy) / w, index
+
+    def peak(self, until: Ticks, begin: Ticks = 0) -> Fraction:
+        return self.peak_window(until, begin)[0]
 
 
 class FrameCounter:

@@ -13,6 +13,7 @@ import argparse
 import sys
 from typing import Any
 
+from canhil.bus.stats import MIN_LOAD_WINDOW_S
 from canhil.cli._common import positive_float, positive_int
 from canhil.errors import FileAccessError, InputError, ParseError
 
@@ -20,6 +21,7 @@ COMMAND = "trace"
 HELP = "decode, review and plot CAN logs (candump -L, .asc, .blf) with the DBC"
 DESCRIPTION = __doc__
 
+MIN_BITRATE, MAX_BITRATE = 10_000, 8_000_000  # classical CAN to CAN FD data phases
 EXIT_NOT_READ = 1
 EXIT_VERDICT_FAILED = 3
 
@@ -43,12 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", metavar="FILE.json", help="controller file: verdict against its tau_max/u_max")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
-    p.add_argument("--bitrate", type=positive_int, metavar="N",
+    p.add_argument("--bitrate", type=_bitrate, metavar="N",
                    help="bus bit rate in bit/s for the bus load (else taken from --summary; no load without)")
     p.add_argument("--summary", metavar="FILE.json",
                    help="the run's summary (canhil sim/run --summary): its bus bit rate is used")
-    p.add_argument("--window", type=positive_float, default=1.0, metavar="S",
-                   help="bus load window in seconds (default 1.0, as canbusload)")
+    p.add_argument("--window", type=_window, default=1.0, metavar="S",
+                   help="bus load window in seconds, at least 1e-6 (default 1.0, as canbusload)")
     p.set_defaults(_action=_review)
 
     p = sub.add_parser("plot", help="plot signals against time to a PNG")
@@ -56,6 +58,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("signals", nargs="+", metavar="SIGNAL", help="Signal or Msg.Signal")
     p.add_argument("-o", "--output", required=True, metavar="FILE.png")
     p.set_defaults(_action=_plot)
+
+
+def _bitrate(text: str) -> int:
+    """argparse type: a CAN bit rate, 10 kbit/s .. 8 Mbit/s."""
+    value = positive_int(text)
+    if not MIN_BITRATE <= value <= MAX_BITRATE:
+        raise argparse.ArgumentTypeError(f"must be {MIN_BITRATE}..{MAX_BITRATE} bit/s: {text!r}")
+    return value
+
+
+def _window(text: str) -> float:
+    """argparse type: a load window of at least 1 µs (shorter ones only multiply the windows)."""
+    value = positive_float(text)
+    if value < float(MIN_LOAD_WINDOW_S):
+        raise argparse.ArgumentTypeError(f"must be at least 1e-6 s: {text!r}")
+    return value
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -237,8 +255,10 @@ def format_review(r: dict[str, Any]) -> str:
                 for e in c["episodes"][:20]]
     b = r.get("bus_load")
     if b is not None and b["peak"] is not None:
+        where = "no complete window: the whole log" if b["peak_window_start_s"] is None else \
+            f"window at {b['peak_window_start_s']:.3f} s"
         out += ["", f"bus load at {b['bitrate']} bit/s in {b['window_s']:g} s windows: mean {b['mean'] * 100:.2f} %,"
-                    f" peak {b['peak'] * 100:.2f} % (window at {b['peak_window_start_s']:.3f} s)"]
+                    f" peak {b['peak'] * 100:.2f} % ({where})"]
     v = r.get("verdict")
     if v is not None:
         word = "PASS" if v["passed"] else "FAIL"

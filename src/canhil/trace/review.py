@@ -26,7 +26,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from canhil.bus.candump import LogFrame
-from canhil.bus.frame import Frame, exact_bits
+from canhil.bus.faults import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS
+from canhil.bus.frame import INTERMISSION_BITS, Frame, exact_bits
+from canhil.bus.stats import LoadMeter
 from canhil.codec.e2e import E2EStatus
 from canhil.codec.messages import Contract, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
@@ -34,7 +36,8 @@ from canhil.errors import InputError, ParseError
 EPOCH_THRESHOLD_S = 1e8  # timestamps above this (1973) are wall-clock epoch times, not an ECU's own clock
 GAP_FACTOR = 1.5
 TIMEOUT_CYCLES = 3
-ERROR_FRAME_BITS = 17  # 6-bit flag + 8-bit delimiter + 3-bit intermission: a lower bound (see BusLoad)
+ERROR_FRAME_BITS = ERROR_FLAG_BITS + ERROR_DELIMITER_BITS + INTERMISSION_BITS  # a lower bound (see BusLoad)
+MAX_LISTED_WINDOWS = 100_000  # windows with traffic listed in the result (all are counted)
 MAX_EPISODES = 200
 HISTOGRAM_BINS = 20
 NS = 1_000_000_000
@@ -88,57 +91,54 @@ class MessageStats:
 
 
 class BusLoad:
-    """Bits on the wire per time window, from each frame's exact length ending at its timestamp.
+    """Bits on the wire per time window (a :class:`~canhil.bus.stats.LoadMeter`), from each frame's exact
+    length ending at its timestamp.
 
-    A window's load is its bits over the capacity of the part of it the log covers (the first and last
-    windows are usually partial); the peak is taken over windows covered at least half, the mean is all bits
-    over the whole covered time. Error frames count :data:`ERROR_FRAME_BITS` (the log does not show how much
-    of the destroyed frame was sent before the error flag, so error-heavy windows are underestimated); CAN FD
-    frames are not counted.
+    Frames are serialised: one bus carries one frame at a time, so a frame whose timestamp would make it start
+    before the previous one ended (a log's timestamps are coarser than a frame) is moved to start then; no
+    window reads above 100 %. The peak is over windows the log covers completely, the mean is all bits over
+    the whole covered time. Error frames count their flag, delimiter and intermission (the log does not show
+    how much of the destroyed frame was sent before, so error-heavy windows are underestimated); CAN FD frames
+    are not counted.
     """
 
     def __init__(self, bitrate: int, window_s: float) -> None:
         if bitrate <= 0:
             raise InputError(f"--bitrate must be positive, got {bitrate}")
-        if not window_s > 0:
-            raise InputError(f"--window must be positive, got {window_s}")
+        self.meter = LoadMeter(bitrate, window_s)
         self.bitrate = bitrate
         self.window_s = window_s
-        self.bits: dict[int, float] = {}
         self.fd_frames = 0
-        self.begin_s = math.inf
-        self.end_s = -math.inf
+        self.begin: int | None = None  # bit times
+        self.end = 0
 
     def add(self, end_s: float, bits: int) -> None:
-        start_s = end_s - bits / self.bitrate
-        self.begin_s = min(self.begin_s, start_s)
-        self.end_s = max(self.end_s, end_s)
-        w = self.window_s
-        k, k_end = math.floor(start_s / w), math.floor(end_s / w)
-        if k == k_end:
-            self.bits[k] = self.bits.get(k, 0.0) + bits
-            return
-        for i in range(k, k_end + 1):  # a frame spanning window edges is shared by time on the wire
-            lo, hi = max(start_s, i * w), min(end_s, (i + 1) * w)
-            self.bits[i] = self.bits.get(i, 0.0) + (hi - lo) * self.bitrate
+        end = round(end_s * self.bitrate)
+        start = end - bits
+        if self.begin is None:
+            self.begin = start
+        elif start < self.end:
+            start, end = self.end, self.end + bits
+        self.end = end
+        self.meter.add(start, end)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"bitrate": self.bitrate, "window_s": self.window_s, "mean": None, "peak": None,
-                               "peak_window_start_s": None, "windows": [], "fd_frames_not_counted": self.fd_frames}
-        if not self.bits:
+                               "peak_window_start_s": None, "windows": [], "windows_listed": 0,
+                               "fd_frames_not_counted": self.fd_frames}
+        if self.begin is None:
             return out
-        w = self.window_s
+        w = self.meter.window_bits
+        busy = self.meter.busy_windows()
         windows = []
-        for k in range(min(self.bits), max(self.bits) + 1):
-            covered = min((k + 1) * w, self.end_s) - max(k * w, self.begin_s)
-            bits = self.bits.get(k, 0.0)
-            load = bits / (self.bitrate * covered) if covered > 0 else 0.0
-            windows.append({"start_s": k * w, "covered_s": covered, "bits": bits, "load": load})
-        ranked = [x for x in windows if x["covered_s"] >= w / 2] or windows
-        peak = max(ranked, key=lambda x: x["load"])
-        total = sum(self.bits.values()) / (self.bitrate * (self.end_s - self.begin_s))
-        return out | {"mean": total, "peak": peak["load"], "peak_window_start_s": peak["start_s"],
-                      "windows": windows}
+        for i, bits in busy[:MAX_LISTED_WINDOWS]:  # a window's load is over the part of it the log covers
+            covered = min((i + 1) * w, self.end) - max(i * w, self.begin)
+            windows.append({"start_s": float(i * w / self.bitrate), "covered_s": float(covered / self.bitrate),
+                            "bits": float(bits), "load": float(bits / covered)})
+        peak, index = self.meter.peak_window(self.end, self.begin)
+        return out | {"mean": float(self.meter.mean(self.end, self.begin)), "peak": float(peak),
+                      "peak_window_start_s": None if index is None else float(index * w / self.bitrate),
+                      "windows": windows, "windows_listed": len(windows), "busy_windows": len(busy)}
 
 
 @dataclass
