@@ -147,3 +147,17 @@ def test_simulate_with_bit_errors_logs_error_frames_and_responds_later(capsys, t
     assert len(errors) == noisy["error_frames"] and all(len(line.split("#")[1]) == 16 for line in errors)
     rc, out, _ = cli(capsys, "bus", "simulate", str(DBC), *args, "--bit-error-rate", "1e-4")
     assert rc == 0 and "bus load" in out and out.split("\n")[0].split()[:2] == ["name", "count"]
+
+
+def test_analyze_says_what_each_message_was_analysed_as(capsys, tmp_path: Path) -> None:
+    timing = Path(__file__).resolve().parent / "data" / "corpus" / "cantools" / "timing.dbc"
+    report = cli_json(capsys, "bus", "analyze", str(timing), "--bitrate", "500000")
+    assert [(m["name"], m["analysed_as"]) for m in report["messages"]] == [("Foo", "periodic")]
+    assert report["blocking_only"] == ["Bar"] and report["messages"][0]["wcrt_s"] == pytest.approx(0.00054)
+    rc, out, _ = cli(capsys, "bus", "analyze", str(timing), "--bitrate", "500000", "--sporadic-ms", "5")
+    assert rc == 0 and "sporadic" in out and "blocking only" not in out
+    nothing = tmp_path / "nothing.dbc"
+    nothing.write_text(timing.read_text().replace('BA_ "GenMsgCycleTime" BO_ 1 200;', ""))
+    rc, out, err = cli(capsys, "bus", "analyze", str(nothing), "--bitrate", "500000", "--check")
+    assert_one_line_error(rc, err, "nothing to analyse")
+    assert "schedulable" not in out

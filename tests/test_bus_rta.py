@@ -9,7 +9,7 @@ from pathlib import Path
 import cantools
 import pytest
 
-from canhil.bus.rta import MessageSpec, analyze, aperiodic_messages, specs_from_database
+from canhil.bus.rta import BLOCKING, MessageSpec, analyze, specs_from_database
 from canhil.errors import BusError, InputError
 
 MS = Fraction(1, 1000)
@@ -102,10 +102,40 @@ def test_specs_from_a_dbc(tmp_path: Path) -> None:
     path.write_text(DBC)
     db = cantools.database.load_file(path)
     specs = {s.name: s for s in specs_from_database(db, jitter_s=0.001)}
-    assert set(specs) == {"Fast", "Slow", "Ext"} and aperiodic_messages(db) == ["Event"]
+    assert specs.pop("Event").kind == BLOCKING and set(specs) == {"Fast", "Slow", "Ext"}
     assert specs["Slow"].deadline_s == Fraction(5, 1000) and specs["Fast"].deadline_s is None
     assert specs["Ext"].extended and specs["Ext"].frame_id == 0x18FEF121 and specs["Ext"].dlc == 8
     assert specs["Fast"].period_s == Fraction(1, 100) and specs["Fast"].jitter_s == 0.001
     report = analyze(list(specs.values()), 500_000)
     assert [r.name for r in report.results] == ["Fast", "Slow", "Ext"]
     assert report.results[1].deadline_s == Fraction(5, 1000)
+
+
+TIMING_DBC = Path(__file__).resolve().parent / "data" / "corpus" / "cantools" / "timing.dbc"
+
+
+def test_messages_without_cycle_time_still_block() -> None:
+    """cantools' timing.dbc: Foo (ID 1, 8 bytes, 200 ms) and Bar (ID 2, 8 bytes, no cycle time).
+
+    By hand: an 8-byte 11-bit frame is at worst 34 + 64 + 13 + floor(97 / 4) = 135 bits. Bar, lower priority,
+    can have just started when Foo is queued: R(Foo) = B + C = 135 + 135 = 270 bits = 0.54 ms at 500 kbit/s
+    (leaving Bar out gives 0.27 ms, an optimistic bound).
+    """
+    db = cantools.database.load_file(TIMING_DBC)
+    report = analyze(specs_from_database(db), 500_000)
+    foo, = report.results
+    assert foo.name == "Foo" and foo.kind == "periodic" and foo.worst_bits == 135
+    assert foo.blocking_s == Fraction(135, 500_000) and foo.wcrt_s == Fraction(540, 1_000_000)
+    assert report.blocking_only == ("Bar",) and report.schedulable is True
+    sporadic = analyze(specs_from_database(db, sporadic_s=Fraction(1, 1000)), 500_000)
+    bar = sporadic.results[1]
+    assert bar.kind == "sporadic" and bar.wcrt_s == Fraction(270, 500_000)  # Foo interferes once, no blocking
+
+
+def test_blocking_only_above_makes_the_bound_a_lower_bound() -> None:
+    specs = [MessageSpec("Event", 0x10, False, 8, None, kind="blocking"),
+             MessageSpec("Ctrl", 0x20, False, 8, Fraction(1, 100))]
+    report = analyze(specs, 500_000)
+    ctrl, = report.results
+    assert ctrl.assumes_no_interference_from == ("Event",) and ctrl.schedulable is None
+    assert report.schedulable is None

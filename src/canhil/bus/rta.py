@@ -1,5 +1,5 @@
-"""Worst-case response times of periodic CAN messages: the revised analysis of Davis, Burns, Bril and
-Lukkien (2007), with queuing jitter.
+"""Worst-case response times of periodic and sporadic CAN messages: the revised analysis of Davis, Burns,
+Bril and Lukkien (2007), with queuing jitter. Messages without a rate still block higher-priority ones.
 
 Every node is assumed to offer its highest-priority pending frame (priority-ordered transmit queues) and there
 are no errors. For message m (period T, jitter J, worst-case transmission time C, bit time τ):
@@ -33,22 +33,31 @@ DEADLINE_ATTRIBUTES = ("GenMsgDeadline", "GenMsgDeadlineTime")  # ms; used when 
 _MAX_ITERATIONS = 1_000_000
 
 
+PERIODIC, SPORADIC, BLOCKING = "periodic", "sporadic", "blocking"  # how a message is analysed
+MIN_INTERVAL_ATTRIBUTE = "GenMsgMinimumInterval"  # ms between two frames of an event-driven message
+
+
 @dataclass(frozen=True, slots=True)
 class MessageSpec:
-    """A periodic message as the analysis sees it; ``deadline_s=None`` means deadline = period.
+    """A message as the analysis sees it; ``deadline_s=None`` means deadline = period.
 
-    ``dlc`` is the number of data bytes (0..8; for CAN FD one of 0..8, 12, 16, 20, 24, 32, 48, 64).
+    ``period_s`` is the cycle time of a periodic message or the minimum inter-arrival time of a sporadic one
+    (the analysis treats both alike); ``None`` for a message with neither: it is analysed as ``blocking``
+    only, i.e. it can delay higher-priority frames by one frame but its own rate is unknown, so neither its
+    response time nor its interference on lower-priority messages can be bounded. ``dlc`` is the number of
+    data bytes (0..8; for CAN FD one of 0..8, 12, 16, 20, 24, 32, 48, 64).
     """
 
     name: str
     frame_id: int
     extended: bool
     dlc: int
-    period_s: Seconds
+    period_s: Seconds | None
     deadline_s: Seconds | None = None
     jitter_s: Seconds = 0.0
     fd: bool = False
     brs: bool = True
+    kind: str = PERIODIC
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,15 +75,18 @@ class RtaResult:
     instances: int | None
     wcrt_s: Fraction | None
     deadline_s: Fraction
-    schedulable: bool
+    schedulable: bool | None  # None: the WCRT is only a lower bound (see assumes_no_interference_from)
+    kind: str = PERIODIC
+    assumes_no_interference_from: tuple[str, ...] = ()  # higher-priority messages analysed as blocking only
 
 
 @dataclass(frozen=True, slots=True)
 class RtaReport:
-    results: list[RtaResult]  # highest priority first
+    results: list[RtaResult]  # periodic and sporadic messages, highest priority first
     utilization: Fraction
-    schedulable: bool
+    schedulable: bool | None  # None: no deadline is missed, but some bound rests on blocking-only messages
     bitrate: int
+    blocking_only: tuple[str, ...] = ()  # messages without a rate: only their blocking is counted
 
     @property
     def bounded(self) -> bool:
@@ -83,8 +95,12 @@ class RtaReport:
 
 
 def analyze(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None = None) -> RtaReport:
-    """Worst-case response time of every message; an empty list gives an empty, schedulable report.
+    """Worst-case response time of every periodic and sporadic message; an empty list gives an empty,
+    schedulable report.
 
+    Blocking-only messages (``period_s=None``) count in the blocking term B of every higher-priority message.
+    A message with a blocking-only message above it gets the response time without that message's
+    interference, which is then a lower bound: ``schedulable`` is None unless even that misses the deadline.
     ``data_bitrate`` is the CAN FD data-phase bit rate (needed once a message is CAN FD with BRS).
     """
     check_bitrate(bitrate)
@@ -94,15 +110,20 @@ def analyze(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None = N
     for a, b in zip(msgs, msgs[1:], strict=False):
         if a.key == b.key:
             raise BusError(f"messages {a.spec.name!r} and {b.spec.name!r} share an arbitration ID")
-    utilization = sum((m.c / m.t for m in msgs), Fraction(0))
+    utilization = sum((m.c / m.t for m in msgs if m.t is not None), Fraction(0))
     bounded = utilization < 1
+    to_s = Fraction(1, bitrate)
     results = []
     for i, m in enumerate(msgs):
+        if m.t is None:
+            continue
         blocking = max((k.c for k in msgs[i + 1 :]), default=0)
-        to_s = Fraction(1, bitrate)
+        higher = [k for k in msgs[:i] if k.t is not None]
+        unknown = tuple(k.spec.name for k in msgs[:i] if k.t is None)
         busy = instances = wcrt = None
         if bounded:
-            busy, instances, wcrt = _response(m, msgs[:i], blocking)
+            busy, instances, wcrt = _response(m, higher, blocking)
+        meets = wcrt is not None and wcrt <= m.d
         spec = m.spec
         results.append(
             RtaResult(
@@ -117,10 +138,15 @@ def analyze(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None = N
                 instances=instances,
                 wcrt_s=None if wcrt is None else wcrt * to_s,
                 deadline_s=m.d * to_s,
-                schedulable=wcrt is not None and wcrt <= m.d,
+                schedulable=None if meets and unknown else meets,
+                kind=spec.kind,
+                assumes_no_interference_from=unknown,
             )
         )
-    return RtaReport(results, utilization, all(r.schedulable for r in results), bitrate)
+    verdicts = [r.schedulable for r in results]
+    schedulable = False if False in verdicts else None if None in verdicts else True
+    blocking_only = tuple(m.spec.name for m in msgs if m.t is None)
+    return RtaReport(results, utilization, schedulable, bitrate, blocking_only)
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,8 +156,8 @@ class _Msg:
     spec: MessageSpec
     key: int
     c: BitTime
-    t: Fraction
-    d: Fraction
+    t: Fraction | None  # None: blocking only
+    d: Fraction | None
     j: Fraction
 
     @staticmethod
@@ -147,19 +173,15 @@ class _Msg:
             raise InputError(f"{where}: dlc {spec.dlc} is not 0..8 (classical CAN)")
         else:
             c = worst_bits_for(spec.extended, spec.dlc)
-        period = exact(spec.period_s, f"{where} period")
         jitter = exact(spec.jitter_s, f"{where} jitter")
+        key = arbitration_key(spec.frame_id, spec.extended)
+        if spec.period_s is None:
+            return _Msg(spec, key, c, None, None, jitter * bitrate)
+        period = exact(spec.period_s, f"{where} period")
         deadline = period if spec.deadline_s is None else exact(spec.deadline_s, f"{where} deadline")
         if period <= 0 or deadline <= 0 or jitter < 0:
             raise InputError(f"{where}: period and deadline must be > 0 and jitter >= 0")
-        return _Msg(
-            spec,
-            arbitration_key(spec.frame_id, spec.extended),
-            c,
-            period * bitrate,
-            deadline * bitrate,
-            jitter * bitrate,
-        )
+        return _Msg(spec, key, c, period * bitrate, deadline * bitrate, jitter * bitrate)
 
 
 def _fixpoint(start: Fraction, step, what: str) -> Fraction:
@@ -192,36 +214,40 @@ def _response(m: _Msg, higher: list[_Msg], blocking: BitTime) -> tuple[Fraction,
     return busy, instances, worst
 
 
-def specs_from_database(db, *, jitter_s: Seconds = 0.0) -> list[MessageSpec]:
-    """The periodic messages of a cantools database (``cycle_time`` from ``GenMsgCycleTime``; CAN FD ones
-    with BRS), with a deadline from a ``GenMsgDeadline``-style attribute (ms) when the DBC has one; others are
-    left out."""
+def specs_from_database(db, *, jitter_s: Seconds = 0.0, sporadic_s: Seconds | None = None) -> list[MessageSpec]:
+    """Every message of a cantools database (CAN FD ones with BRS): periodic with ``cycle_time``
+    (``GenMsgCycleTime``); else sporadic with the minimum inter-arrival time of ``GenMsgMinimumInterval``
+    (ms) or, failing that, ``sporadic_s``; else blocking only. The deadline comes from a
+    ``GenMsgDeadline``-style attribute (ms) when the DBC has one, else it is the period."""
     specs = []
     for msg in db.messages:
-        if not msg.cycle_time:
-            continue
         fd = bool(getattr(msg, "is_fd", False))
         if not fd and msg.length > 8:
             raise InputError(f"message {msg.name!r} is longer than 8 bytes and not CAN FD")
         deadline_ms = _message_attribute(db, msg, DEADLINE_ATTRIBUTES)
+        interval_ms = _message_attribute(db, msg, (MIN_INTERVAL_ATTRIBUTE,))
+        if msg.cycle_time:
+            kind, period = PERIODIC, Fraction(msg.cycle_time, 1000)
+        elif interval_ms:
+            kind, period = SPORADIC, Fraction(interval_ms) / 1000
+        elif sporadic_s is not None:
+            kind, period = SPORADIC, exact(sporadic_s, "sporadic minimum inter-arrival time")
+        else:
+            kind, period = BLOCKING, None
         specs.append(
             MessageSpec(
                 name=msg.name,
                 frame_id=msg.frame_id,
                 extended=bool(msg.is_extended_frame),
                 dlc=msg.length,
-                period_s=Fraction(msg.cycle_time, 1000),
-                deadline_s=Fraction(deadline_ms, 1000) if deadline_ms else None,
+                period_s=period,
+                deadline_s=Fraction(deadline_ms) / 1000 if deadline_ms and period is not None else None,
                 jitter_s=jitter_s,
                 fd=fd,
+                kind=kind,
             )
         )
     return specs
-
-
-def aperiodic_messages(db) -> list[str]:
-    """Messages without a cycle time (event-driven): the analysis cannot bound them and leaves them out."""
-    return [msg.name for msg in db.messages if not msg.cycle_time]
 
 
 def _message_attribute(db, msg, names: tuple[str, ...]):

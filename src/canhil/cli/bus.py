@@ -38,9 +38,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("frames", nargs="+", metavar="ID#DATA", help="e.g. 044#2A366C2BBA, 1F334455#11, 123#R4")
     p.add_argument("--json", action="store_true", help="print JSON")
 
-    p = sub.add_parser("analyze", help="worst-case response times of a DBC's periodic messages")
+    p = sub.add_parser("analyze", help="worst-case response times of a DBC's periodic and sporadic messages")
     _add_bus_arguments(p)
-    p.add_argument("--check", action="store_true", help="exit with status 1 if any deadline can be missed")
+    p.add_argument("--sporadic-ms", type=_POSITIVE, metavar="MS",
+                   help="minimum inter-arrival time of messages with neither GenMsgCycleTime nor "
+                        "GenMsgMinimumInterval (else they only count as blocking)")
+    p.add_argument("--check", action="store_true",
+                   help="exit with status 1 unless every deadline is proven met")
 
     p = sub.add_parser("simulate", help="emulate a DBC's periodic traffic and measure response times")
     _add_bus_arguments(p)
@@ -97,16 +101,23 @@ def _load(path: Path) -> Any:
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from canhil.bus.rta import analyze, aperiodic_messages, specs_from_database
+    from canhil.bus.rta import analyze, specs_from_database
+    from canhil.errors import InputError
 
     db = _load(args.dbc)
-    report = analyze(specs_from_database(db, jitter_s=args.jitter_us * 1e-6), args.bitrate)
+    sporadic_s = None if args.sporadic_ms is None else args.sporadic_ms / 1000
+    specs = specs_from_database(db, jitter_s=args.jitter_us * 1e-6, sporadic_s=sporadic_s)
+    if not any(s.period_s is not None for s in specs):
+        raise InputError(f"{args.dbc}: no message has a cycle time (GenMsgCycleTime) or a minimum inter-arrival "
+                         "time (GenMsgMinimumInterval): nothing to analyse; give --sporadic-ms")
+    report = analyze(specs, args.bitrate)
     rows = [
         {
             "name": r.name,
             "frame_id": r.frame_id,
             "extended": r.extended,
             "dlc": r.dlc,
+            "analysed_as": r.kind,
             "cycle_ms": float(r.cycle_ms),
             "worst_bits": r.worst_bits,
             "wcrt_s": None if r.wcrt_s is None else float(r.wcrt_s),
@@ -115,10 +126,11 @@ def _analyze(args: argparse.Namespace) -> int:
             "busy_period_s": None if r.busy_period_s is None else float(r.busy_period_s),
             "instances": r.instances,
             "schedulable": r.schedulable,
+            "assumes_no_interference_from": list(r.assumes_no_interference_from),
         }
         for r in report.results
     ]
-    skipped = aperiodic_messages(db)
+    verdict = {True: "yes", False: "NO", None: "unknown"}[report.schedulable]
     if args.json:
         print_json(
             {
@@ -127,7 +139,7 @@ def _analyze(args: argparse.Namespace) -> int:
                 "bounded": report.bounded,
                 "schedulable": report.schedulable,
                 "messages": rows,
-                "not_periodic": skipped,
+                "blocking_only": list(report.blocking_only),
             }
         )
     else:
@@ -136,35 +148,23 @@ def _analyze(args: argparse.Namespace) -> int:
                 r,
                 frame_id=f"0x{r['frame_id']:X}",
                 wcrt_s="unbounded" if r["wcrt_s"] is None else r["wcrt_s"],
-                schedulable="yes" if r["schedulable"] else "NO",
+                schedulable={True: "yes", False: "NO", None: "lower bound"}[r["schedulable"]],
             )
             for r in rows
         ]
-        print(
-            format_table(
-                table,
-                [
-                    "name",
-                    "frame_id",
-                    "extended",
-                    "dlc",
-                    "cycle_ms",
-                    "worst_bits",
-                    "wcrt_s",
-                    "deadline_s",
-                    "schedulable",
-                ],
-            )
-        )
-        print(
-            f"utilization {float(report.utilization):.4f} at {args.bitrate} bit/s; "
-            f"schedulable: {'yes' if report.schedulable else 'NO'}"
-        )
+        columns = ["name", "frame_id", "extended", "dlc", "analysed_as", "cycle_ms", "worst_bits", "wcrt_s",
+                   "deadline_s", "schedulable"]
+        print(format_table(table, columns))
+        print(f"utilization {float(report.utilization):.4f} at {args.bitrate} bit/s; schedulable: {verdict}")
         if not report.bounded:
             print("utilization >= 1: the bus is overloaded and response times are unbounded")
-        if skipped:
-            print(f"not analysed (no cycle time): {', '.join(skipped)}")
-    return 1 if args.check and not report.schedulable else 0
+        if report.blocking_only:
+            print(f"blocking only (no cycle time or minimum inter-arrival; give --sporadic-ms to bound them): "
+                  f"{', '.join(report.blocking_only)}")
+        if report.schedulable is None:
+            print("unknown: messages below a blocking-only message have lower bounds only (cycle_ms is the period "
+                  "or minimum inter-arrival time)")
+    return 1 if args.check and report.schedulable is not True else 0
 
 
 def _simulate(args: argparse.Namespace) -> int:
