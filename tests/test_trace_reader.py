@@ -6,6 +6,8 @@ import datetime
 
 import can
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from canhil.errors import FileAccessError
 from canhil.trace.candump import BadLine, parse_line
@@ -207,3 +209,34 @@ def test_line_numbers_run_on_across_chunks(tmp_path):
     assert len(frames) == n + 1 - len(bad) and frames[-1].line == n + 1 and frames[7].line == 9
     assert [number for number, _, _ in reader.report.examples] == bad
     assert (reader.report.lines, reader.report.truncated) == (n + 1, True)
+
+
+_GOOD_FRAMES = st.builds(
+    lambda ident, ext, data: (f"{ident & 0x1FFFFFFF:08X}" if ext else f"{ident & 0x7FF:03X}") + "#" + data.hex(),
+    st.integers(0, 0x1FFFFFFF), st.booleans(), st.binary(max_size=8))
+_GOOD_LINES = st.builds(lambda sec, usec, chan, frame: f"({sec}.{usec:06d}) {chan} {frame}\n",
+                        st.integers(0, 10**10), st.integers(0, 999_999), st.sampled_from(["can0", "vcan1", "x"]),
+                        _GOOD_FRAMES)
+_ANY_LINES = st.one_of(
+    st.text(st.characters(codec="ascii"), max_size=60),
+    st.builds(lambda line, at, ch: line[:at % len(line)] + ch + line[at % len(line) + 1:],  # one character changed
+              _GOOD_LINES, st.integers(0, 80), st.characters(codec="ascii")),
+).map(lambda t: t.replace("\n", "") + "\n")
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.booleans(), _GOOD_LINES, _ANY_LINES), max_size=40))
+def test_random_lines_never_crash_and_every_good_line_counts(tmp_path, lines):
+    """Any ASCII line is a frame or a counted bad line with a reason; good lines all come out as frames."""
+    text = [good if pick else junk for pick, good, junk in lines]
+    path = tmp_path / "fuzz.log"
+    path.write_text("".join(text))
+    reader = LogReader(path)
+    frames = list(reader)
+    expected_good = sum(1 for pick, _, _ in lines if pick)
+    blank = sum(1 for line in text if not line.strip())
+    assert len(frames) >= expected_good
+    assert len(frames) + reader.report.bad + blank == len(text) == reader.report.lines
+    assert all(reason for _, reason, _ in reader.report.examples)
+    good_numbers = {i for i, (pick, _, _) in enumerate(lines, 1) if pick}
+    assert good_numbers <= {f.line for f in frames}

@@ -159,8 +159,22 @@ def test_saturation_and_controller_states(tmp_path):
     assert len(fallback) == 1 and fallback[0]["commands"] == 10
     assert fallback[0]["start"] == pytest.approx(truth.fallback_times[0], abs=1e-6)
     assert r["ctrl_status"]["counts"] == {"ACTIVE": 170, "SATURATED": 20, "FALLBACK": 10}
-    observed = review(tmp_path / "t.log")["saturation"]
-    assert observed["u_max_source"] == "largest |FyfDemand| in the log" and observed["u_max"] == U_MAX
+    without = review(tmp_path / "t.log")["saturation"]  # u_max from the DBC's range, never from the log
+    assert without["u_max_source"] == "DBC range of FyfDemand" and without["u_max"] == 13107.2
+    assert without["fraction"] == 0 and without["max_abs_fyf_demand"] == U_MAX
+
+
+def test_saturation_without_any_limit_is_unknown(tmp_path):
+    build_log(tmp_path / "t.log", saturate=range(100, 120))
+    text = DBC.read_text().replace("(0.1,0) [-13107.2|13107.1]", "(0.1,0) [0|0]", 1)
+    assert "[0|0]" in text.split("FyfDemand")[1].split("\n")[0]
+    dbc = tmp_path / "norange.dbc"
+    dbc.write_text(text)
+    reviewer = Reviewer(load_database(dbc))
+    reviewer.add_all(LogReader(tmp_path / "t.log"))
+    s = reviewer.result()["saturation"]
+    assert s["u_max"] is None and s["u_max_source"].startswith("unknown") and s["fraction"] is None
+    assert s["episodes"] == [] and s["max_abs_fyf_demand"] == U_MAX
 
 
 def test_bus_load_counts_exact_bits(tmp_path):

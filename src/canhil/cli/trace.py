@@ -242,7 +242,10 @@ def format_review(r: dict[str, Any]) -> str:
             for lo, hi, n in zip(h["edges"], h["edges"][1:], h["counts"]):
                 out.append(f"  {lo * 1000:8.3f} .. {hi * 1000:8.3f} ms {n:7d} {'#' * round(40 * n / top)}")
     s = r.get("saturation")
-    if s is not None and s["commands"]:
+    if s is not None and s["commands"] and s["u_max"] is None:
+        out += ["", f"saturation: u_max {s['u_max_source']}; max |FyfDemand| {s['max_abs_fyf_demand']:g} N over "
+                    f"{s['commands']} commands"]
+    elif s is not None and s["commands"]:
         out += ["", f"saturation: {s['fraction'] * 100:.2f} % of {s['commands']} commands at |FyfDemand| = u_max "
                     f"{s['u_max']:g} N ({s['u_max_source']}); {s['episode_count']} episodes; "
                     f"max |FyfDemand| {s['max_abs_fyf_demand']:g} N"]

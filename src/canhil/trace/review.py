@@ -314,12 +314,17 @@ class Reviewer:
             return {"commands": 0, "u_max": self.limits.u_max, "u_max_source": None, "resolution": None,
                     "fraction": None, "max_abs_fyf_demand": None, "episodes": [], "episode_count": 0}
         max_abs = max(abs(x) for x in c.cmd_fyf)
-        if self.limits.u_max is not None:
-            u_max, source = self.limits.u_max, "controller file"
-        else:
-            u_max, source = max_abs, "largest |FyfDemand| in the log"
         assert self.contract is not None
         resolution = self.contract.command.by_name["FyfDemand"].scale
+        if self.limits.u_max is not None:
+            u_max, source = self.limits.u_max, "controller file"
+        else:  # never from the commands being judged: a log would always reach its own largest value
+            u_max, source = _range_limit(self.contract.command.message.get_signal_by_name("FyfDemand")), \
+                "DBC range of FyfDemand"
+        if u_max is None:
+            return {"commands": len(c.cmd_fyf), "u_max": None, "u_max_source": "unknown (give --controller)",
+                    "resolution": resolution, "fraction": None, "max_abs_fyf_demand": max_abs, "episodes": [],
+                    "episode_count": 0}
         limit = u_max - resolution / 2 - 1e-9
         at_limit = (abs(x) >= limit for x in c.cmd_fyf)
         episodes, count, _ = _episodes(c.cmd_t, at_limit, keep=lambda flag: flag)
@@ -335,6 +340,12 @@ class Reviewer:
         episodes, count, counts = _episodes(self.control.cmd_t, labels, keep=lambda label: label != "ACTIVE")
         return {"counts": dict(counts), "episode_count": count,
                 "episodes": [{"status": k, "start": a, "end": b, "commands": n} for k, a, b, n in episodes]}
+
+
+def _range_limit(signal: Any) -> float | None:
+    """The largest magnitude of a signal's DBC range, None when the DBC gives none (or ``[0|0]``)."""
+    bounds = [abs(b) for b in (signal.minimum, signal.maximum) if b is not None]
+    return max(bounds) if bounds and max(bounds) > 0 else None
 
 
 def _key(codec: MessageCodec) -> tuple[int, bool]:
