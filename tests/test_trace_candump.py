@@ -112,3 +112,43 @@ def test_flushes_without_close_so_a_killed_writer_keeps_its_lines(tmp_path):
 def test_unwritable_path_is_a_file_error(tmp_path):
     with pytest.raises(FileAccessError, match="cannot write trace"):
         CandumpWriter(tmp_path / "missing-dir" / "t.log")
+
+
+def test_format_and_parse_are_inverse():
+    from canhil.bus.candump import parse_frame
+    from canhil.bus.frame import Frame
+
+    texts = ["044#2A366C2BBA", "1F334455#11", "123#R", "123#R7", "123#R8_9", "123#1122334455667788_C",
+             "123##1" + "AB" * 12, "20000088#0000000000000000", "7FF#"]
+    for text in texts:
+        f = parse_frame(text)
+        assert format_frame(f.can_id, f.data, extended=f.extended, remote=f.remote, dlc=f.dlc, fd_flags=f.fd_flags,
+                            error=f.error) == text
+    assert Frame.parse("123#R8_9").candump() == "123#R8_9" and Frame(0x123, b"", remote=True, dlc=9).dlc == 9
+    assert parse_frame("123#11.22.33") == parse_frame("123#112233")
+
+
+def test_writer_is_a_python_can_listener_and_other_formats_by_suffix(tmp_path):
+    from canhil.bus.frame import Frame
+    from canhil.bus.tracelog import open_writer
+    from canhil.trace.reader import LogReader
+
+    path = tmp_path / "t.log"
+    with CandumpWriter(path) as w:
+        assert isinstance(w, can.Listener)
+        w(can.Message(timestamp=1.5, arbitration_id=0x123, is_extended_id=False, data=b"\x01\x02"))
+        w.on_message_received(can.Message(timestamp=1.6, arbitration_id=0x1, is_extended_id=False,
+                                          is_remote_frame=True, dlc=3))
+    assert path.read_text() == "(1.500000) can0 123#0102\n(1.600000) can0 001#R3\n"
+    for suffix in (".asc", ".blf"):
+        other = tmp_path / f"t{suffix}"
+        writer = open_writer(other)
+        writer.write(2.0, Frame(0x1A0, bytes(range(8))))
+        writer.write(2.001, Frame(0x18FEF121, b"\x07", extended=True))
+        writer.write_error(2.002)
+        writer.close()
+        frames = list(LogReader(other))
+        classes = CAN_ERR_PROT | CAN_ERR_BUSERROR if suffix == ".blf" else 0  # .asc keeps no error classes
+        assert [(f.can_id, f.extended, f.data, f.error) for f in frames] == [
+            (0x1A0, False, bytes(range(8)), False), (0x18FEF121, True, b"\x07", False),
+            (classes, False, bytes(8), True)]

@@ -189,3 +189,12 @@ def test_short_path_and_checked_path_agree_on_every_kind_of_line(tmp_path, chann
         assert fast_text.splitlines() == slow_text.splitlines()
     assert fast.counts == slow.counts and fast.counts.decoded > 1000
     assert fast_reader.report == slow_reader.report and fast_reader.report.truncated
+
+
+def test_plot_writes_exactly_the_path_it_names(tmp_path, capsys):
+    log = tmp_path / "mixed.log"
+    mixed_log(log, n=60)
+    out_path = tmp_path / "plot_without_suffix"
+    code, out, _ = run_cli(["trace", "plot", str(log), "--dbc", str(DBC), "YawRate", "-o", str(out_path)], capsys)
+    assert code == 0 and f"wrote {out_path}" in out and out_path.read_bytes()[:4] == b"\x89PNG"
+    assert not out_path.with_suffix(".png").exists()

@@ -286,3 +286,15 @@ def test_bus_load_is_bounded_by_frames_not_by_time(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(["trace", "review", str(log), "--bitrate", "500000", "--window", "1e-300"])
     assert info.value.code == 2 and "at least 1e-6" in capsys.readouterr().err
+
+
+def test_lines_that_used_to_crash_the_readers_are_bad_lines(tmp_path, capsys):
+    log = tmp_path / "crash.log"
+    good = "(1.000000) can0 0B0#0000000000000000\n"
+    log.write_text(good + "(1.000000) can0 #0011\n" + "(" + "9" * 309 + ".0) can0 0B0#00\n"
+                   + "(100000000000000000000.000000) can0 0B0#00\n" + "(1e20) can0 0B0#00\n" + good)
+    for argv in (["decode"], ["decode", "--json-lines"], ["review", "--bitrate", "500000", "--json"]):
+        code, out, err = run_cli(["trace", argv[0], str(log), "--dbc", str(DBC), *argv[1:]], capsys)
+        assert code == 0 and "Traceback" not in err and f"{log}:5: bad line" in err
+        assert f"{log}:2: bad line (the identifier before '#' is empty)" in err
+    assert json.loads(out)["input"]["bad_lines"] == 4 and json.loads(out)["frames"] == 2

@@ -433,7 +433,8 @@ class Decoder:
         """A JSON-ready dict for one frame: ``signals`` as :func:`json_values` gives them, ``error`` the reason
         a frame of a known message was not decoded (or ``WRONG_CRC``, with its values)."""
         out: dict[str, Any] = {
-            "line": frame.line, "timestamp": frame.timestamp, "channel": frame.channel, "id": frame.can_id,
+            "line": frame.line, "timestamp": frame.timestamp if math.isfinite(frame.timestamp) else None,
+            "channel": frame.channel, "id": frame.can_id,
             "extended": frame.extended, "kind": _kind(frame), "data": frame.data.hex().upper(),
             "message": None, "signals": None, "nonfinite": None, "error": None,
         }

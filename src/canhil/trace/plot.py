@@ -81,8 +81,11 @@ def _pyplot():
 
 
 def _save(fig: Any, path: str | os.PathLike[str]) -> None:
+    """Write exactly ``path``: in the format its suffix names, PNG without one (matplotlib would append
+    ``.png`` to the name and write another file than the one reported)."""
+    suffix = os.path.splitext(os.fspath(path))[1].lstrip(".").lower()
     try:
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=110, format=suffix or "png")
     except (OSError, ValueError) as exc:
         raise FileAccessError(f"cannot write plot {path}: {exc}") from None
 
