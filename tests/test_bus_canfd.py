@@ -250,3 +250,8 @@ def test_rta_and_the_engine_agree_on_the_revised_example_with_fd_frames():
     bound = {r.name: r.wcrt_s for r in report.results}
     assert engine.to_seconds(worst["C"]) == bound["C"]  # no blocking for the lowest: the bound is reached
     assert all(engine.to_seconds(worst[n]) <= bound[n] for n in "AB")  # the others' bound adds one blocking
+
+
+def test_fd_frames_print_in_candump_fd_syntax():
+    assert FdFrame(0x1A1, bytes(range(12))).candump() == "1A1##1000102030405060708090A0B"
+    assert FdFrame(0x1ABCDEF, b"", extended=True, brs=False, esi=True).candump() == "01ABCDEF##2"

@@ -71,6 +71,18 @@ def test_lost_frames_within_the_window_are_tolerated_and_beyond_it_rejected():
     assert receiver.failures["window"] == 1 and receiver.last == 17
 
 
+def test_after_a_long_outage_the_receiver_resynchronises_within_its_window_only():
+    sender, receiver = pair()  # window 1024: four epochs of the 8-bit truncated freshness value
+    assert receiver.verify(sender.protect(PDU)) == PDU
+    for _ in range(700):
+        sender.protect(PDU)  # lost: e.g. while the sender was bus-off
+    assert receiver.verify(sender.protect(PDU)) == PDU and receiver.last == 702
+    for _ in range(1100):
+        sender.protect(PDU)
+    assert receiver.verify(sender.protect(PDU)) is None and receiver.last == 702
+    assert receiver.rejected == 1
+
+
 def test_a_reordered_frame_is_stale_and_rejected_after_the_newer_one():
     sender, receiver = pair()
     first, second = sender.protect(PDU), sender.protect(PDU)
@@ -87,7 +99,7 @@ def test_a_replayed_frame_is_rejected_at_once_and_later():
     for _ in range(300):
         receiver.verify(sender.protect(PDU))
     assert receiver.verify(recorded) is None  # much later: the low byte comes round again
-    assert receiver.failures["stale"] + receiver.failures["window"] == 2 and receiver.accepted == 301
+    assert receiver.failures["stale"] == 1 and receiver.rejected == 2 and receiver.accepted == 301
 
 
 def test_a_frame_with_a_wrong_mac_or_changed_payload_is_rejected_and_leaves_the_state_alone():
@@ -133,7 +145,7 @@ def test_thousands_of_forged_and_replayed_frames_are_all_rejected():
         assert receiver.verify(rng.choice(recorded)) is None
     assert used == receiver.accepted == 4000
     assert receiver.rejected == 3 * 4000
-    assert receiver.failures["stale"] > 0 and receiver.failures["mac"] > 0 and receiver.failures["window"] > 0
+    assert receiver.failures["stale"] > 0 and receiver.failures["mac"] > 0
 
 
 def test_the_sender_stops_when_its_freshness_counter_is_exhausted():
@@ -147,7 +159,7 @@ def test_the_sender_stops_when_its_freshness_counter_is_exhausted():
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"mac_bits": 20}, {"mac_bits": 0}, {"fv_bits": 0}, {"fv_bits": 40}, {"window": 0}, {"window": 257}]
+    "kwargs", [{"mac_bits": 20}, {"mac_bits": 0}, {"fv_bits": 0}, {"fv_bits": 40}, {"window": 0}, {"window": 4097}]
 )
 def test_profiles_that_do_not_fit_are_input_errors(kwargs):
     with pytest.raises(InputError):
@@ -162,3 +174,10 @@ def test_no_key_material_in_reprs_or_errors():
     with pytest.raises(CanhilError) as err:
         SecOCSender(0x10000, Key(RFC_KEY))
     assert RFC_KEY.hex() not in str(err.value)
+
+
+def test_a_receiver_with_a_pdu_length_refuses_other_lengths():
+    sender = SecOCSender(DATA_ID, Key(RFC_KEY))
+    receiver = SecOCReceiver(DATA_ID, Key(RFC_KEY), pdu_length=8)
+    assert receiver.verify(sender.protect(PDU[:7])) is None and receiver.failures["length"] == 1
+    assert receiver.verify(sender.protect(PDU)) == PDU

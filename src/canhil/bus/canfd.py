@@ -77,6 +77,11 @@ class FdFrame:
     def with_data(self, data: bytes) -> FdFrame:
         return FdFrame(self.can_id, data, self.extended, self.brs, self.esi)
 
+    def candump(self) -> str:
+        """candump text: ``123##<flags><data>``, flags nibble 1 = BRS, 2 = ESI."""
+        ident = f"{self.can_id:08X}" if self.extended else f"{self.can_id:03X}"
+        return f"{ident}##{self.brs | self.esi << 1:X}{self.data.hex().upper()}"
+
 
 def fd_length(n_bytes: int) -> int:
     """The smallest CAN FD data length that holds ``n_bytes`` (the rest is padding)."""

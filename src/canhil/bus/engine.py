@@ -108,6 +108,7 @@ class BusEngine:
         self.faults = faults
         self.on_error = on_error
         self.error_frames = 0
+        self.bus_offs: dict[str, int] = {}  # how often each node went bus-off
         self._nodes: dict[str, _Node] = {}
         self._arrivals: deque[_Entry] = deque()
         self._ready: list[_Entry] = []
@@ -394,6 +395,7 @@ class BusEngine:
         """The node stops; every frame it still holds is lost (their heap entries are skipped later)."""
         node = current[3]
         node.bus_off, node.seen, node.plain = True, 0, False
+        self.bus_offs[node.name] = self.bus_offs.get(node.name, 0) + 1
         held = [current, *(e for e in self._ready if e[3] is node and not e[2].lost), *node.waiting]
         for entry in sorted(held, key=lambda e: e[1]):
             rec = entry[2]

@@ -88,6 +88,14 @@ class FaultModel:
             raise InputError(f"aimed error needs count >= 1 and bit >= 0, got count={count}, bit={bit}")
         self._aims.append(_Aim(can_id, extended, node, count, bit))
 
+    def aimed(self, can_id: int, *, extended: bool = False, node: str | None = None) -> int:
+        """How many aimed errors at this frame ID (from ``node``) are still to come."""
+        return sum(a.count for a in self._aims if a.can_id == can_id and a.extended == extended and a.node == node)
+
+    def disarm(self, can_id: int, *, extended: bool = False, node: str | None = None) -> None:
+        """Drop the aimed errors at this frame ID (from ``node``) that are still to come."""
+        self._aims = [a for a in self._aims if not (a.can_id == can_id and a.extended == extended and a.node == node)]
+
     def peek(self, node: str, frame: Frame, bits: int) -> int | None:
         """The error bit of the next attempt of ``frame`` (``bits`` long), or None; changes nothing."""
         return self._decide(node, frame, bits, consume=False)

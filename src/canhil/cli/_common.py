@@ -23,6 +23,16 @@ def _jsonable(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+def write_text(path: Any, text: str, what: str) -> None:
+    """Write an output file; a failure is a one-line error naming it."""
+    from canhil.errors import FileAccessError
+
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise FileAccessError(f"cannot write {what} {path}: {exc.strerror or exc}") from None
+
+
 def format_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> str:
     """A plain, aligned text table; floats get 6 significant digits."""
 

@@ -75,13 +75,10 @@ def controller_spec(args: argparse.Namespace) -> Any:
 
 def emit_summary(summary: dict[str, Any], args: argparse.Namespace, text: str) -> None:
     """Print the summary (text or JSON) and write it to ``--summary`` if asked."""
-    from canhil.cli._common import print_json
+    from canhil.cli._common import print_json, write_text
 
     if args.summary is not None:
-        try:
-            args.summary.write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
-        except OSError as exc:
-            raise FileAccessError(f"cannot write summary {args.summary}: {exc.strerror or exc}") from None
+        write_text(args.summary, json.dumps(summary, indent=2, default=float) + "\n", "summary")
     if args.json:
         print_json(summary)
     else:

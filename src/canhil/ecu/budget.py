@@ -122,38 +122,50 @@ def _restbus_specs(db: Any, contract: Contract, preset: BusPreset) -> list[Messa
             for m in restbus.messages]
 
 
-def _control_spec(codec: MessageCodec, period: Fraction, jitter: Fraction = Fraction(0)) -> MessageSpec:
+def _control_spec(codec: MessageCodec, period: Fraction, jitter: Fraction = Fraction(0),
+                  fd_bytes: int | None = None) -> MessageSpec:
+    if fd_bytes is not None:
+        return MessageSpec(codec.name, codec.frame_id, codec.extended, fd_bytes, period, jitter_s=jitter, fd=True)
     return MessageSpec(codec.name, codec.frame_id, codec.extended, codec.length, period, jitter_s=jitter)
 
 
 def loop_message_specs(db: Any, contract: Contract, preset: BusPreset, *, sensor_period_s: float | None,
-                       controller_period_s: float | None, event_triggered: bool) -> list[MessageSpec]:
-    """Every periodic message on the bus of ``preset`` as the analysis sees it; the command frame is last."""
+                       controller_period_s: float | None, event_triggered: bool, secured_bytes: int | None = None,
+                       extra: tuple[MessageSpec, ...] = ()) -> list[MessageSpec]:
+    """Every periodic message on the bus of ``preset`` as the analysis sees it; the command frame is last.
+
+    ``secured_bytes``: the command is a CAN FD frame of that many bytes (SecOC). ``extra``: more periodic
+    messages (an attacker's).
+    """
     ts = _period(contract.sensors, sensor_period_s)
     command_period = ts if event_triggered else _period(contract.command, controller_period_s)
-    return [*_restbus_specs(db, contract, preset), _control_spec(contract.sensors, ts),
-            _control_spec(contract.chassis, ts), _control_spec(contract.command, command_period)]
+    return [*_restbus_specs(db, contract, preset), *extra, _control_spec(contract.sensors, ts),
+            _control_spec(contract.chassis, ts),
+            _control_spec(contract.command, command_period, fd_bytes=secured_bytes)]
 
 
 def loop_delay_budget(db: Any, contract: Contract, preset: BusPreset, *, sensor_period_s: float | None,
-                      controller_period_s: float | None, event_triggered: bool) -> DelayBudget:
+                      controller_period_s: float | None, event_triggered: bool, secured_bytes: int | None = None,
+                      extra: tuple[MessageSpec, ...] = ()) -> DelayBudget:
     """The worst-case loop delay of ``preset`` with these task periods (None: the DBC's GenMsgCycleTime).
 
     ``db`` is the cantools database the contract came from; the sensor period applies to both vehicle
-    messages (as in the vehicle ECU).
+    messages (as in the vehicle ECU). ``secured_bytes``: the command is a CAN FD frame of that many bytes
+    (SecOC), with the preset's data bit rate. ``extra``: more periodic messages on the bus (an attacker's).
     """
     ts = _period(contract.sensors, sensor_period_s)
     tc = _period(contract.command, controller_period_s)
     command_period = ts if event_triggered else tc
     specs = loop_message_specs(db, contract, preset, sensor_period_s=sensor_period_s,
-                               controller_period_s=controller_period_s, event_triggered=event_triggered)
-    report = analyze(specs, preset.bitrate)
+                               controller_period_s=controller_period_s, event_triggered=event_triggered,
+                               secured_bytes=secured_bytes, extra=extra)
+    report = analyze(specs, preset.bitrate, preset.data_bitrate)
     sensor = _wcrt(report, contract.sensors.name)
     command = _wcrt(report, contract.command.name)
     if event_triggered and sensor is not None:
         # The command is queued on the sensor frame's arrival: R_s of jitter on its queuing instant.
         specs[-1] = replace(specs[-1], jitter_s=sensor)
-        report = analyze(specs, preset.bitrate)
+        report = analyze(specs, preset.bitrate, preset.data_bitrate)
         command = _wcrt(report, contract.command.name)
     bit = Fraction(1, preset.bitrate)
     granularity = 2 * bit

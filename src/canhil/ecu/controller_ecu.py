@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from canhil.bus.canfd import FdFrame, fd_length
 from canhil.bus.frame import Frame
 from canhil.clock import NS_PER_S, Clock
 from canhil.codec.e2e import E2EReceiver, E2EState
@@ -19,6 +20,7 @@ from canhil.codec.messages import Contract, MessageCodec
 from canhil.control.inner import make_inner_loop
 from canhil.control.law import ControllerFile, PiLaw
 from canhil.ecu.faults import FaultPlan
+from canhil.secure.secoc import SecOCSender
 from canhil.vehicle.manoeuvres import yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.tyre import make_tyre
@@ -31,6 +33,7 @@ class ControllerConfig:
     event_triggered: bool = False  # compute on every valid sensor frame instead of periodically
     data_timeout_ns: int = 30_000_000  # sensor data older than this are not used
     faults: FaultPlan = field(default_factory=FaultPlan)
+    secoc: SecOCSender | None = None  # set: commands are SecOC-secured CAN FD frames
 
 
 class _Input:
@@ -161,8 +164,14 @@ class ControllerEcu:
         values = {"FyfDemand": fyf, "SteerAngleCmd": delta, "EchoSampleTime": echo,
                   "CtrlStatus": self.contract.ctrl_status[self.status]}
         self.commands[self.status] += 1
+        secoc = self.cfg.secoc
         for data in self.cfg.faults.outgoing(codec, values, self.clock.now()):
-            self._send(Frame(codec.frame_id, data, extended=codec.extended))
+            if secoc is None:
+                self._send(Frame(codec.frame_id, data, extended=codec.extended))
+            else:  # the E2E-protected PDU is the authentic PDU of the secured one
+                secured = secoc.protect(data)
+                secured += bytes(fd_length(len(secured)) - len(secured))  # padding, if a fault shortened it
+                self._send(FdFrame(codec.frame_id, secured, extended=codec.extended))
 
     def summary(self) -> dict[str, Any]:
         errors: dict[str, dict[str, int]] = {}

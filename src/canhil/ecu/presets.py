@@ -30,6 +30,7 @@ class BusPreset:
     jitter_us: float = 0.0
     bit_error_rate: float = 0.0
     load_scale: float = 1.0  # restbus message rates × this (cycle times ÷ this)
+    data_bitrate: int | None = None  # CAN FD data phase (BRS); None: the bus carries classical frames only
     description: str = ""
     source: str = field(default="", compare=False)
 
@@ -45,6 +46,9 @@ class BusPreset:
             raise InputError(f"{where}: 'bit_error_rate' must be in [0, 1), got {self.bit_error_rate!r}")
         if not (isinstance(self.load_scale, (int, float)) and 0 < self.load_scale < float("inf")):
             raise InputError(f"{where}: 'load_scale' must be a positive number, got {self.load_scale!r}")
+        rate = self.data_bitrate
+        if rate is not None and (not isinstance(rate, int) or isinstance(rate, bool) or rate < self.bitrate):
+            raise InputError(f"{where}: 'data_bitrate' must be an integer >= 'bitrate', got {rate!r}")
         if self.jitter_us < 0:
             raise InputError(f"{where}: 'jitter_us' must be non-negative, got {self.jitter_us!r}")
 

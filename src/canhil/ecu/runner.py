@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from canhil.bus.canfd import fd_length
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns
 from canhil.codec.messages import Contract
 from canhil.control.law import ControllerFile
@@ -25,6 +26,9 @@ from canhil.ecu.presets import BusPreset
 from canhil.ecu.transport import Transport, open_bus
 from canhil.ecu.vehicle_ecu import VehicleConfig, VehicleEcu
 from canhil.errors import FileAccessError
+from canhil.secure.attacks import Attacker, AttackSpec
+from canhil.secure.keys import key_for
+from canhil.secure.secoc import PROFILE_1, SecOCReceiver, SecOCSender
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
@@ -45,6 +49,8 @@ class VehicleSpec:
     duration_s: float | None = None  # default: the scenario's duration
     sensor_period_s: float | None = None  # default: the DBC's GenMsgCycleTime
     command_timeout_s: float = 0.05
+    secoc: Path | None = None  # key file: commands must be SecOC-secured (CAN FD) to be used
+    attacks: tuple[AttackSpec, ...] = ()  # attacker nodes on the emulated bus
 
     @property
     def duration_ns(self) -> int:
@@ -59,6 +65,7 @@ class ControllerSpec:
     event_triggered: bool = False
     data_timeout_s: float = 0.03
     faults: FaultPlan = field(default_factory=FaultPlan)
+    secoc: Path | None = None  # key file: send the commands SecOC-secured as CAN FD frames
 
 
 def _cycle_ns(codec: Any, override_s: float | None) -> int:
@@ -98,13 +105,22 @@ def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, s
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
         chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
         command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record)
-    return VehicleEcu(clock, contract, cfg, send, restbus=restbus_for(contract, db, spec.preset), trace=trace)
+    if spec.secoc is not None:
+        cmd = contract.command
+        cfg.secoc = SecOCReceiver(cmd.frame_id, key_for(spec.secoc, cmd.name), pdu_length=cmd.length)
+    veh = VehicleEcu(clock, contract, cfg, send, restbus=restbus_for(contract, db, spec.preset), trace=trace)
+    for attack in spec.attacks:
+        veh.attackers.append(Attacker(attack, veh))
+    return veh
 
 
 def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send: Callable) -> ControllerEcu:
     cfg = ControllerConfig(period_ns=_cycle_ns(contract.command, spec.period_s), offset_ns=ns(spec.offset_s),
                            event_triggered=spec.event_triggered, data_timeout_ns=ns(spec.data_timeout_s),
                            faults=spec.faults)
+    if spec.secoc is not None:
+        cmd = contract.command
+        cfg.secoc = SecOCSender(cmd.frame_id, key_for(spec.secoc, cmd.name))
     return ControllerEcu(clock, contract, spec.controller, cfg, send)
 
 
@@ -174,7 +190,13 @@ def delay_budget(db: Any, contract: Contract, vehicle: VehicleSpec, controller: 
     from canhil.ecu.budget import loop_delay_budget
 
     return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
-                             controller_period_s=controller.period_s, event_triggered=controller.event_triggered)
+                             controller_period_s=controller.period_s, event_triggered=controller.event_triggered,
+                             secured_bytes=secured_length(contract) if controller.secoc is not None else None)
+
+
+def secured_length(contract: Contract) -> int:
+    """Data bytes of the SecOC-secured command frame (CAN FD): authentic PDU, freshness, MAC, padding."""
+    return fd_length(contract.command.length + PROFILE_1.trailer_bytes)
 
 
 def _poll_on_send(clock: VirtualClock, sender: Transport, wanted: set[tuple[int, bool]]) -> None:

@@ -11,6 +11,7 @@ from collections.abc import Callable, Iterable
 import can
 import can.interfaces.virtual
 
+from canhil.bus.canfd import FdFrame
 from canhil.bus.frame import Frame
 from canhil.errors import InputError, TransportError
 
@@ -37,10 +38,11 @@ def open_bus(interface: str, channel: str, *, receive_own_messages: bool = False
         raise TransportError(f"cannot open {interface} channel {channel!r}: {detail}") from None
 
 
-def to_frame(msg: can.Message) -> Frame:
-    """A classical frame from a python-can message (CAN FD and error frames are not part of this network)."""
+def to_frame(msg: can.Message) -> Frame | FdFrame:
+    """A classical or CAN FD frame from a python-can message (error frames are not part of this network)."""
     if msg.is_fd:
-        raise InputError(f"CAN FD frame 0x{msg.arbitration_id:X} on a classical CAN network")
+        return FdFrame(msg.arbitration_id, bytes(msg.data), extended=msg.is_extended_id,
+                       brs=msg.bitrate_switch, esi=msg.error_state_indicator)
     data = b"" if msg.is_remote_frame else bytes(msg.data)
     return Frame(msg.arbitration_id, data, extended=msg.is_extended_id, remote=msg.is_remote_frame,
                  dlc=msg.dlc if msg.is_remote_frame else None)
@@ -73,7 +75,7 @@ class Transport:
             self.bus.set_filters([{"can_id": i, "can_mask": 0x1FFFFFFF if ext else 0x7FF, "extended": ext}
                                   for i, ext in self._wanted])
 
-    def send(self, frame: Frame) -> None:
+    def send(self, frame: Frame | FdFrame) -> None:
         # One message object, refilled per frame: every python-can backend copies or serialises it before
         # send() returns, and building a new Message per frame was a tenth of a virtual-time run.
         msg = self._scratch
@@ -81,7 +83,11 @@ class Transport:
         msg.arbitration_id = frame.can_id
         msg.is_extended_id = frame.extended
         msg.is_remote_frame = frame.remote
-        msg.dlc = frame.dlc if frame.dlc is not None else len(frame.data)
+        fd = type(frame) is FdFrame
+        msg.is_fd = fd
+        msg.bitrate_switch = fd and frame.brs
+        msg.error_state_indicator = fd and frame.esi
+        msg.dlc = len(frame.data) if fd else frame.dlc if frame.dlc is not None else len(frame.data)
         msg.data = b"" if frame.remote else frame.data
         try:
             self.bus.send(msg)
@@ -103,7 +109,7 @@ class Transport:
                 return handled
             timeout = 0.0
             handled = True
-            if msg.is_error_frame or msg.is_fd or (
+            if msg.is_error_frame or (
                     self._wanted is not None and (msg.arbitration_id, msg.is_extended_id) not in self._wanted):
                 self.ignored += 1
                 continue

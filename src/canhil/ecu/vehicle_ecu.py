@@ -8,18 +8,22 @@ controller, which only speaks python-can, experiences the delays of the configur
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Any
 
 from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
 from canhil.bus.frame import Frame
 from canhil.bus.stats import ResponseStats
+from canhil.bus.units import BitTime, bit_time
 from canhil.clock import NS_PER_S, Clock, VirtualClock
 from canhil.codec.messages import Contract, MessageCodec, sample_time_ms
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import RunMetrics, delay_summary
 from canhil.ecu.presets import BusPreset
+from canhil.secure.secoc import SecOCReceiver
 from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant
@@ -40,6 +44,7 @@ class VehicleConfig:
     tick_ns: int = 1_000_000  # plant bookkeeping, driver steering and metrics grid
     faults: FaultPlan = field(default_factory=FaultPlan)
     record: bool = False  # keep the 1 ms time series (for figures); off for long runs
+    secoc: SecOCReceiver | None = None  # set: commands must carry a valid SecOC authenticator (checked first)
 
 
 class VehicleEcu:
@@ -56,7 +61,8 @@ class VehicleEcu:
         self.params = p
         self.plant = Plant(p, vx=config.scenario.speed(0.0))
         self.bitrate = config.preset.bitrate
-        self.engine = BusEngine(self.bitrate, faults=_fault_model(config.preset), on_error=self._error_frame)
+        self.engine = BusEngine(self.bitrate, data_bitrate=config.preset.data_bitrate,
+                                faults=_fault_model(config.preset), on_error=self._error_frame)
         self.engine.add_node(VDM)
         self.engine.add_node(LCC)
         self._restbus = restbus
@@ -77,6 +83,10 @@ class VehicleEcu:
         self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
         self._fyf_demand = 0.0
         self._status_names = {raw: name for name, raw in contract.ctrl_status.items()}
+        self.observers: list[Callable[[FrameRecord], None]] = []  # told of every frame the bus delivered
+        self.used_from: Counter[str] = Counter()  # commands used, by the node that really sent them
+        self.control_changes: list[tuple[int, bool]] = []  # (ns, controlled) at every change
+        self.attackers: list[Any] = []  # attacker nodes (canhil.secure.attacks), started with this ECU
 
     # -- wiring -------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -85,6 +95,8 @@ class VehicleEcu:
         self.clock.every(c.sensor_period_ns, self._sample_sensors, priority=3)
         self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
         self._schedule_restbus()
+        for attacker in self.attackers:
+            attacker.start()
 
     @property
     def receives(self) -> list[tuple[int, bool]]:
@@ -99,12 +111,26 @@ class VehicleEcu:
             return
         self._queue(LCC, frame, codec)
 
+    def add_node(self, name: str) -> None:
+        """Another node on the emulated bus (an attacker): it sends with :meth:`inject`."""
+        self.engine.add_node(name)
+
+    def inject(self, node: str, frame: Any, tag: object, *, length: str = "exact") -> None:
+        """Queue a frame of another node now; if it carries the command ID the vehicle treats it as a command.
+
+        ``length="worst"`` charges it the worst-case stuffed length (see :meth:`BusEngine.queue`)."""
+        self._queue(node, frame, tag, length)
+
     # -- time conversion (exact integers) -----------------------------------------------------------------
     def _bits_ceil(self, t_ns: int) -> int:
         return -((-t_ns * self.bitrate) // NS_PER_S)
 
     def _bits_floor(self, t_ns: int) -> int:
         return (t_ns * self.bitrate) // NS_PER_S
+
+    def _bits_at(self, t_ns: int) -> BitTime:
+        """The exact bit time of ``t_ns``: a CAN FD frame's data phase ends between whole bit times."""
+        return bit_time(Fraction(t_ns * self.bitrate, NS_PER_S))
 
     def _ns_ceil(self, bits: int) -> int:
         return -((-bits * NS_PER_S) // self.bitrate)
@@ -116,11 +142,11 @@ class VehicleEcu:
     def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
         self._queue(VDM, Frame(codec.frame_id, data, extended=codec.extended), codec)
 
-    def _queue(self, node: str, frame: Frame, codec: MessageCodec) -> None:
+    def _queue(self, node: str, frame: Any, tag: object, length: str = "exact") -> None:
         """Queue a frame now. ``now`` is read once: on the wall clock it moves between two reads."""
         now = self.clock.now()
         self._pump(now)
-        self.engine.queue(node, frame, self._bits_ceil(now), tag=codec)
+        self.engine.queue(node, frame, self._bits_ceil(now), tag=tag, length=length)
         self._reschedule()
 
     def _schedule_restbus(self) -> None:
@@ -135,7 +161,7 @@ class VehicleEcu:
 
     def _pump(self, now: int | None = None) -> None:
         """Queue due restbus releases, then let the engine run up to now and act on what completed."""
-        until = self._bits_floor(self.clock.now() if now is None else now)
+        until = self._bits_at(self.clock.now() if now is None else now)
         if self._restbus is not None:
             for rel in self._restbus.releases(until):
                 self.engine.queue(rel.node, rel.frame, rel.time, tag=rel.message, length=rel.length)
@@ -169,8 +195,11 @@ class VehicleEcu:
             return
         if self._trace is not None:
             self._trace.write(self._seconds(rec.end), rec.frame)
-        if rec.node == LCC:
-            self._apply_command(rec)
+        for observe in self.observers:
+            observe(rec)
+        command = self.contract.command
+        if rec.frame.can_id == command.frame_id and rec.frame.extended == command.extended:
+            self._apply_command(rec)  # whoever sent it: a receiver cannot tell
         else:
             self._send(rec.frame)
             if self._real_time:
@@ -188,12 +217,17 @@ class VehicleEcu:
         self._advance_plant()
         now = self.clock.now()
         codec = self.contract.command
-        status = self._cmd_rx.check(rec.frame.data, now)
+        data = rec.frame.data
+        if self.cfg.secoc is not None:
+            data = self.cfg.secoc.verify(data)
+            if data is None:
+                return  # counted by kind in the SecOC receiver
+        status = self._cmd_rx.check(data, now)
         if not self._cmd_rx.valid:
             if not status.usable:
                 self.metrics.e2e_error(codec.name, status.name)
             return
-        values = codec.decode(rec.frame.data, check=False)
+        values = codec.decode(data, check=False)
         ctrl = self._status_names.get(int(values["CtrlStatus"]), "UNKNOWN")
         if ctrl not in ("ACTIVE", "SATURATED"):
             self._set_controlled(False)
@@ -201,8 +235,9 @@ class VehicleEcu:
         self._last_cmd_ns = now
         self._fyf_demand = values["FyfDemand"]
         self.metrics.command(values["FyfDemand"], saturated=ctrl == "SATURATED")
+        self.used_from[rec.node] += 1
         sample_ns = self._samples.get(int(values["EchoSampleTime"]))
-        if sample_ns is not None and sample_ns <= now:
+        if sample_ns is not None and sample_ns <= now and rec.node == LCC:  # the real loop, not an attacker's
             self.loop_delay.add(now - sample_ns)
         self.plant.set_steer_command(values["SteerAngleCmd"])
         self._set_controlled(True)
@@ -211,6 +246,7 @@ class VehicleEcu:
         if on == self.controlled:
             return
         self.controlled = on
+        self.control_changes.append((self.clock.now(), on))
         if not on:
             self.metrics.fallback_event()
             self.plant.set_steer_command(self._driver_steer(self.clock.now() / NS_PER_S))
@@ -274,6 +310,14 @@ class VehicleEcu:
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
+        summary["commands_used_by_sender"] = dict(self.used_from)
+        if self.cfg.secoc is not None:
+            rx = self.cfg.secoc
+            summary["secoc"] = {"accepted": rx.accepted, "rejected": dict(rx.failures)}
+        if self.engine.bus_offs:
+            summary["bus_off_events"] = dict(self.engine.bus_offs)
+        if self.attackers:
+            summary["attacks"] = [a.summary() for a in self.attackers]
         return summary
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import tomllib
 
-from canhil.errors import FileAccessError, ParseError
+from canhil.errors import FileAccessError, ParseError, SecOCError
 
 KEY_BYTES = 16  # AES-128
 _HEX = re.compile(r"[0-9A-Fa-f]*")
@@ -82,3 +82,11 @@ def load_keys(path: str | Path) -> dict[str, Key]:
             )
         keys[name] = Key(bytes.fromhex(text))
     return keys
+
+
+def key_for(path: str | Path, message: str) -> Key:
+    """The key of one message from a key file; a file without it is a one-line error naming file and message."""
+    keys = load_keys(path)
+    if message not in keys:
+        raise SecOCError(f"{path}: no key for {message}")
+    return keys[message]

@@ -6,9 +6,12 @@ MAC (the ``mac_bits`` most significant bits of the CMAC). The CMAC covers
     Data ID (16 bits, big-endian) ‖ authentic PDU ‖ full freshness value (``counter_bits``, big-endian)
 
 The receiver rebuilds the full freshness value from its last accepted value L and the received low bits: the
-candidate is the smallest value above L with those low bits, so it is always in (L, L + 2^fv_bits]. It accepts
-only a candidate within ``window`` of L whose MAC verifies, and only then sets L to it: an old frame (replay)
-or a frame from an attacker without the key is discarded before any use. Failures are counted by kind.
+first candidate is the smallest value above L with those low bits, in (L, L + 2^fv_bits]. If its MAC does not
+verify, the candidates one, two, ... epochs (2^fv_bits) further up are tried while they stay within ``window``
+of L, so the receiver resynchronises after a long outage (frames lost while the sender kept counting, e.g. a
+bus-off attack); each extra candidate is one more chance for a guessed MAC, so ``window`` is a security
+parameter. Only a verifying candidate is accepted and only then becomes L: an old frame (replay) or a frame from
+an attacker without the key is discarded before any use. Failures are counted by kind.
 
 The CMAC is the ``cryptography`` package's; only the framing, truncation and freshness logic are written here.
 """
@@ -47,7 +50,7 @@ class SecOCProfile:
     mac_bits: int = 24
     fv_bits: int = 8
     counter_bits: int = 32
-    window: int = 64  # accept a candidate at most this far above the last accepted value (frames lost in between)
+    window: int = 1024  # accept a value at most this far above the last accepted one (frames lost in between)
 
     def __post_init__(self) -> None:
         if self.mac_bits % 8 or not 8 <= self.mac_bits <= 128:
@@ -56,8 +59,8 @@ class SecOCProfile:
             raise InputError(f"SecOC truncated freshness must be whole bytes within the counter, got {self.fv_bits}")
         if self.counter_bits % 8 or not 8 <= self.counter_bits <= 64:
             raise InputError(f"SecOC freshness counter must be 8..64 bits in whole bytes, got {self.counter_bits}")
-        if not 1 <= self.window <= 1 << self.fv_bits:
-            raise InputError(f"SecOC acceptance window must be 1..{1 << self.fv_bits}, got {self.window}")
+        if not 1 <= self.window <= 16 << self.fv_bits:
+            raise InputError(f"SecOC acceptance window must be 1..{16 << self.fv_bits}, got {self.window}")
 
     @property
     def trailer_bytes(self) -> int:
@@ -117,9 +120,12 @@ class SecOCSender(_Authenticator):
 class SecOCReceiver(_Authenticator):
     """Verifies secured PDUs; :meth:`verify` returns the authentic PDU only for a fresh, authentic one."""
 
-    def __init__(self, data_id: int, key: Key, profile: SecOCProfile = PROFILE_1, *, last: int = 0) -> None:
+    def __init__(
+        self, data_id: int, key: Key, profile: SecOCProfile = PROFILE_1, *, last: int = 0, pdu_length: int | None = None
+    ) -> None:
         super().__init__(data_id, key, profile)
         self.last = last  # last accepted freshness value
+        self.pdu_length = pdu_length  # when given, a secured PDU of any other length is refused
         self.accepted = 0
         self.failures: Counter[str] = Counter({kind: 0 for kind in FAILURE_KINDS})
 
@@ -137,17 +143,19 @@ class SecOCReceiver(_Authenticator):
         """The authentic PDU if ``secured`` is fresh and authentic, else None (and the failure is counted)."""
         p = self.profile
         trailer = p.trailer_bytes
-        if len(secured) <= trailer:
+        if len(secured) <= trailer or (self.pdu_length is not None and len(secured) != self.pdu_length + trailer):
             self.failures["length"] += 1
             return None
         cut = len(secured) - p.mac_bits // 8
         pdu, low, mac = secured[: len(secured) - trailer], secured[len(secured) - trailer : cut], secured[cut:]
-        fresh = self.candidate(int.from_bytes(low, "big"))
-        in_window = fresh - self.last <= p.window and fresh <= p.counter_max
-        if not (in_window and hmac.compare_digest(self._mac(pdu, fresh), mac)):
-            older = fresh - (1 << p.fv_bits)  # an authentic frame re-sent within the last 2^fv_bits verifies here
+        first = self.candidate(int.from_bytes(low, "big"))
+        step = 1 << p.fv_bits
+        limit = min(self.last + p.window, p.counter_max)
+        fresh = next((c for c in range(first, limit + 1, step) if hmac.compare_digest(self._mac(pdu, c), mac)), None)
+        if fresh is None:
+            older = first - step  # an authentic frame re-sent within the last 2^fv_bits verifies here
             stale = older >= 0 and hmac.compare_digest(self._mac(pdu, older), mac)
-            self.failures["stale" if stale else "mac" if in_window else "window"] += 1
+            self.failures["stale" if stale else "mac" if first <= limit else "window"] += 1
             return None
         self.last = fresh
         self.accepted += 1

@@ -1,0 +1,51 @@
+"""``canhil attack report``: attacks on the control loop with E2E only and with SecOC, and SecOC's cost."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from canhil.errors import FileAccessError
+
+COMMAND = "attack"
+HELP = "attacks on the control loop (injection, replay, flooding, bus-off) with and without SecOC"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    r = sub.add_parser("report", help="run every attack with E2E only and with E2E + SecOC; print the tables")
+    r.add_argument("--bus", action="append", metavar="PRESET", help="bus preset (repeatable; default: ideal, loaded)")
+    r.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
+    r.add_argument("--attack", action="append", metavar="KIND:T0-T1[:k=v,...]",
+                   help="attack (repeatable; default: injection, replay, flood, busoff, each 2-3 s)")
+    r.add_argument("--scenario", default="slc", help="manoeuvre (default: slc)")
+    r.add_argument("--law", default="hinf", help="packaged controller (default: hinf)")
+    r.add_argument("--secoc", type=Path, metavar="KEYS.toml", help="key file (default: a fresh random key)")
+    r.add_argument("--out", type=Path, metavar="FILE.md", help="also write the tables to this file")
+    r.add_argument("--json", action="store_true", help="print the results as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from canhil.cli._common import print_json, write_text
+    from canhil.control.law import default_controller_path, load_controller
+    from canhil.ecu.presets import get_preset
+    from canhil.ecu.runner import ControllerSpec, VehicleSpec
+    from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
+    from canhil.secure.attacks import AttackSpec
+    from canhil.vehicle.manoeuvres import get_manoeuvre
+
+    presets = [get_preset(name, args.presets) for name in args.bus or ("ideal", "loaded")]
+    attacks = [AttackSpec.parse(a) for a in args.attack or DEFAULT_ATTACKS]
+    if args.secoc is not None and not args.secoc.is_file():
+        raise FileAccessError(f"{args.secoc}: key file not found")
+    vehicle = VehicleSpec(scenario=get_manoeuvre(args.scenario), preset=presets[0])
+    controller = ControllerSpec(controller=load_controller(default_controller_path(args.law)))
+    report = attack_report(vehicle, controller, presets, attacks, key_file=args.secoc)
+    text = markdown(report)
+    if args.out is not None:
+        write_text(args.out, text + "\n", "report")
+    if args.json:
+        print_json(report)
+    else:
+        print(text)
+    return 0

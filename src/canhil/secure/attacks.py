@@ -1,0 +1,232 @@
+"""Attacker nodes on the emulated bus: injection, replay, flooding and the bus-off attack.
+
+An attack is ``KIND:START-END[:key=value,...]`` (seconds of emulated time), e.g. ``injection:2-3:steer=0.02``:
+
+=========  ==============================================================================================
+kind       what the attacker node does between START and END
+=========  ==============================================================================================
+injection  forges the command: right after each command it sniffs (or at ``rate`` frames/s) it sends one
+           with ``steer`` (rad) and ``fyf`` (N), status ACTIVE, a valid E2E CRC and the sniffed alive
+           counter + 1; on a SecOC bus in the secured frame's shape, with the sniffed freshness + 1 and a
+           guessed (seeded random) MAC, since it has no key
+replay     re-sends command frames it recorded earlier in the run, one right after each command it sniffs
+           (or at ``rate`` frames/s), each time the oldest recorded one whose alive counter continues the
+           sequence, so E2E takes it for the next frame
+flood      sends frames of ID 0x000 (the highest priority) at ``load`` of the bus (1 = back to back), each
+           as long as the worst-case stuffing makes an 8-byte frame (135 bits): the most bus time per frame
+busoff     destroys the controller's command frames with aimed error frames (its own frames collide) until
+           the controller's transmit error counter drives it bus-off; again after each recovery
+=========  ==============================================================================================
+
+``seed`` makes the guessed MACs and the flood payload reproducible. An attacker is a node of the vehicle ECU's
+emulated bus (the only place frames meet); it needs from it the clock, the command codec, ``add_node``,
+``inject`` (queue a frame), ``observers`` (every delivered frame) and the bus engine (aimed errors).
+"""
+
+from __future__ import annotations
+
+import random
+from collections import deque
+from dataclasses import dataclass, fields
+from fractions import Fraction
+from typing import Any
+
+from canhil.bus.canfd import FdFrame
+from canhil.bus.faults import FaultModel
+from canhil.bus.frame import Frame, worst_bits
+from canhil.bus.rta import MessageSpec
+from canhil.codec.e2e import COUNTER_BYTE, COUNTER_MODULO
+from canhil.errors import InputError
+
+KINDS = ("injection", "replay", "flood", "busoff")
+ATTACKER = "ATK"
+CONTROLLER = "LCC"
+FLOOD_ID = 0x000
+BUS_OFF_HITS = 32  # 32 errors × 8 = TEC 256: bus-off
+_RECORD_DEPTH = 2000
+_POLL_NS = 1_000_000
+NS_PER_S = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class AttackSpec:
+    kind: str
+    start_s: float
+    end_s: float
+    steer: float = 0.02  # injection: forged front road-wheel angle command (rad)
+    fyf: float = 3000.0  # injection: forged FyfDemand (N)
+    rate: float = 0.0  # injection/replay: frames/s; 0: one right after each sniffed command
+    load: float = 1.0  # flood: share of the bus
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        where = f"attack {self.kind}:{self.start_s:g}-{self.end_s:g}"
+        if self.kind not in KINDS:
+            raise InputError(f"attack kind {self.kind!r} unknown (known: {', '.join(KINDS)})")
+        if not 0 <= self.start_s < self.end_s:
+            raise InputError(f"{where}: needs 0 <= START < END")
+        if self.rate < 0 or not 0 < self.load <= 1:
+            raise InputError(f"{where}: rate must be >= 0 and load within (0, 1]")
+
+    @classmethod
+    def parse(cls, text: str) -> AttackSpec:
+        parts = text.split(":")
+        if len(parts) not in (2, 3) or "-" not in parts[1]:
+            raise InputError(f"attack {text!r}: expected KIND:START-END[:key=value,...], e.g. injection:2-3:steer=0.02")
+        start, _, end = parts[1].partition("-")
+        values: dict[str, Any] = {}
+        numeric = {f.name: f.type for f in fields(cls) if f.name not in ("kind", "start_s", "end_s")}
+        for item in parts[2].split(",") if len(parts) == 3 and parts[2] else []:
+            key, eq, value = item.partition("=")
+            if not eq or key not in numeric:
+                raise InputError(f"attack {text!r}: unknown option {key!r} (known: {', '.join(numeric)})")
+            values[key] = value
+        try:
+            return cls(parts[0], float(start), float(end), **{k: _number(v, numeric[k]) for k, v in values.items()})
+        except ValueError as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(f"attack {text!r}: not a number ({exc})") from None
+
+    @property
+    def start_ns(self) -> int:
+        return round(self.start_s * NS_PER_S)
+
+    @property
+    def end_ns(self) -> int:
+        return round(self.end_s * NS_PER_S)
+
+    def label(self) -> str:
+        return f"{self.kind}:{self.start_s:g}-{self.end_s:g}"
+
+
+def _number(text: str, kind: Any) -> float | int:
+    return int(text) if kind in (int, "int") else float(text)
+
+
+def flood_frame(seed: int = 0) -> Frame:
+    """The flooding frame: ID 0x000, 8 data bytes (charged the worst-case length on the bus)."""
+    return Frame(FLOOD_ID, random.Random(seed).randbytes(8))
+
+
+def flood_spec(spec: AttackSpec, bitrate: int) -> MessageSpec:
+    """The flood as a periodic message, for the response-time analysis of the attacked bus."""
+    return MessageSpec("flood", FLOOD_ID, False, 8, flood_period_bits(spec) / Fraction(bitrate))
+
+
+def flood_period_bits(spec: AttackSpec) -> Fraction:
+    return Fraction(worst_bits(flood_frame(spec.seed))) / Fraction(str(spec.load))
+
+
+class Attacker:
+    """One attack on a vehicle ECU's emulated bus; :meth:`start` before the clock runs."""
+
+    def __init__(self, spec: AttackSpec, vehicle: Any) -> None:
+        self.spec = spec
+        self.vehicle = vehicle
+        self.clock = vehicle.clock
+        self.command = vehicle.contract.command
+        self._ready = vehicle.contract.ctrl_status["ACTIVE"]
+        self.rng = random.Random(spec.seed)
+        self.sent = 0
+        self._last: Any = None  # the last genuine command frame seen
+        self._recorded: deque[Any] = deque(maxlen=_RECORD_DEPTH)
+        self._task: Any = None
+
+    # -- schedule -----------------------------------------------------------------------------------------
+    def start(self) -> None:
+        if ATTACKER not in self.vehicle.engine.nodes:
+            self.vehicle.add_node(ATTACKER)
+        self.vehicle.observers.append(self._observe)
+        self.clock.call_at(self.spec.start_ns, self._begin, priority=6)
+        self.clock.call_at(self.spec.end_ns, self._end, priority=6)
+
+    def active(self, now: int | None = None) -> bool:
+        now = self.clock.now() if now is None else now
+        return self.spec.start_ns <= now < self.spec.end_ns
+
+    def _begin(self) -> None:
+        kind, spec = self.spec.kind, self.spec
+        if kind == "flood":
+            period = flood_period_bits(spec)
+            period_ns = max(1, round(period * NS_PER_S / self.vehicle.bitrate))
+            if spec.load >= 1:
+                self._send(flood_frame(spec.seed), "flood", "worst")  # one always pending: the bus is never free
+            self._task = self.clock.every(period_ns, self._flood, offset=self.clock.now(), priority=6)
+        elif kind == "busoff":
+            engine = self.vehicle.engine
+            if engine.faults is None:
+                engine.faults = FaultModel(seed=spec.seed)
+            self._task = self.clock.every(_POLL_NS, self._aim, offset=self.clock.now(), priority=6)
+        elif spec.rate > 0:
+            period_ns = max(1, round(NS_PER_S / spec.rate))
+            self._task = self.clock.every(period_ns, self._forge_now, offset=self.clock.now(), priority=6)
+
+    def _end(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+        if self.spec.kind == "busoff":
+            self.vehicle.engine.faults.disarm(self.command.frame_id, extended=self.command.extended, node=CONTROLLER)
+
+    # -- what it sees -------------------------------------------------------------------------------------
+    def _observe(self, rec: Any) -> None:
+        frame = rec.frame
+        if rec.node != CONTROLLER or frame.can_id != self.command.frame_id:
+            return
+        self._last = frame
+        if not self.active():
+            self._recorded.append(frame)
+        elif self.spec.kind in ("injection", "replay") and self.spec.rate == 0:
+            # right after the genuine frame; not from inside the bus's own bookkeeping
+            self.clock.call_at(self.clock.now(), self._forge_now, priority=6)
+
+    # -- what it sends ------------------------------------------------------------------------------------
+    def _send(self, frame: Any, tag: str, length: str = "exact") -> None:
+        self.vehicle.inject(ATTACKER, frame, f"{ATTACKER}:{tag}", length=length)
+        self.sent += 1
+
+    def _flood(self) -> None:
+        if self.active():
+            self._send(flood_frame(self.spec.seed), "flood", "worst")
+
+    def _aim(self) -> None:
+        engine, cmd = self.vehicle.engine, self.command
+        if not self.active() or engine.node_state(CONTROLLER).state == "bus-off":
+            return
+        if engine.faults.aimed(cmd.frame_id, extended=cmd.extended, node=CONTROLLER) == 0:
+            engine.faults.aim(cmd.frame_id, extended=cmd.extended, count=BUS_OFF_HITS, node=CONTROLLER)
+
+    def _forge_now(self) -> None:
+        if not self.active() or self._last is None:
+            return
+        frame = self._forged() if self.spec.kind == "injection" else self._replayed()
+        if frame is not None:
+            self._send(frame, self.spec.kind)
+
+    def _next_counter(self) -> int:
+        return ((self._last.data[COUNTER_BYTE] & 0x0F) + 1) % COUNTER_MODULO
+
+    def _forged(self) -> Any:
+        codec, last = self.command, self._last
+        values = codec.decode(last.data[: codec.length], check=False)
+        values.update({"SteerAngleCmd": self.spec.steer, "FyfDemand": self.spec.fyf, "CtrlStatus": self._ready})
+        pdu = codec.encode(values, counter=self._next_counter(), clamp=True)
+        if type(last) is not FdFrame:
+            return Frame(codec.frame_id, pdu, extended=codec.extended)
+        # the secured shape: PDU ‖ freshness low byte + 1 ‖ a guessed MAC
+        trailer = len(last.data) - codec.length
+        fv = bytes([(last.data[codec.length] + 1) & 0xFF])
+        return last.with_data(pdu + fv + self.rng.randbytes(trailer - 1))
+
+    def _replayed(self) -> Any:
+        if not self._recorded:
+            return None
+        want = self._next_counter()
+        for i, frame in enumerate(self._recorded):
+            if frame.data[COUNTER_BYTE] & 0x0F == want:
+                del self._recorded[i]
+                return frame
+        return self._recorded.popleft()
+
+    def summary(self) -> dict[str, Any]:
+        return {"attack": self.spec.label(), "frames_sent": self.sent}
