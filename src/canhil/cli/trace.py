@@ -51,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="the run's summary (canhil sim/run --summary): its bus bit rate is used")
     p.add_argument("--window", type=_window, default=1.0, metavar="S",
                    help="bus load window in seconds, at least 1e-6 (default 1.0, as canbusload)")
+    p.add_argument("--secoc", metavar="KEYS.toml", help="key file: verify the SecOC authenticators of secured frames")
     p.set_defaults(_action=_review)
 
     p = sub.add_parser("plot", help="plot signals against time to a PNG")
@@ -159,9 +160,14 @@ def _review(args: argparse.Namespace) -> int:
 
     limits = _limits(args.controller) if args.controller else Limits()
     bitrate = args.bitrate if args.bitrate is not None or not args.summary else _summary_bitrate(args.summary)
+    keys = None
+    if args.secoc:
+        from canhil.secure.keys import load_keys
+
+        keys = load_keys(args.secoc)
     reader, db, dbc = _open(args)
     reviewer = Reviewer(db, bitrate=bitrate, window_s=args.window, channel=args.channel, limits=limits,
-                        dbc_path=dbc)
+                        dbc_path=dbc, keys=keys)
     reviewer.add_all(reader)
     result = reviewer.result()
     result = {"log": reader.path, "dbc": dbc, "input": reader.report.to_dict(), **result}
@@ -262,6 +268,8 @@ def format_review(r: dict[str, Any]) -> str:
             f"window at {b['peak_window_start_s']:.3f} s"
         out += ["", f"bus load at {b['bitrate']} bit/s in {b['window_s']:g} s windows: mean {b['mean'] * 100:.2f} %,"
                     f" peak {b['peak'] * 100:.2f} % ({where})"]
+    alerts = r.get("intrusion", {}).get("alerts", [])
+    out += ["", f"intrusion checks: {len(alerts)} findings"] + [f"  {a}" for a in alerts]
     v = r.get("verdict")
     if v is not None:
         word = "PASS" if v["passed"] else "FAIL"

@@ -8,16 +8,15 @@ controller, which only speaks python-can, experiences the delays of the configur
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from fractions import Fraction
 from typing import Any
 
 from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
 from canhil.bus.frame import Frame
 from canhil.bus.stats import ResponseStats
-from canhil.bus.units import BitTime, bit_time
 from canhil.clock import NS_PER_S, Clock, VirtualClock
 from canhil.codec.messages import Contract, MessageCodec, sample_time_ms
 from canhil.ecu.faults import FaultPlan
@@ -128,10 +127,6 @@ class VehicleEcu:
     def _bits_floor(self, t_ns: int) -> int:
         return (t_ns * self.bitrate) // NS_PER_S
 
-    def _bits_at(self, t_ns: int) -> BitTime:
-        """The exact bit time of ``t_ns``: a CAN FD frame's data phase ends between whole bit times."""
-        return bit_time(Fraction(t_ns * self.bitrate, NS_PER_S))
-
     def _ns_ceil(self, bits: int) -> int:
         return -((-bits * NS_PER_S) // self.bitrate)
 
@@ -161,7 +156,7 @@ class VehicleEcu:
 
     def _pump(self, now: int | None = None) -> None:
         """Queue due restbus releases, then let the engine run up to now and act on what completed."""
-        until = self._bits_at(self.clock.now() if now is None else now)
+        until = self._bits_floor(self.clock.now() if now is None else now)
         if self._restbus is not None:
             for rel in self._restbus.releases(until):
                 self.engine.queue(rel.node, rel.frame, rel.time, tag=rel.message, length=rel.length)
@@ -172,7 +167,7 @@ class VehicleEcu:
         t = self.engine.next_event_time()
         if t is None:
             return
-        t_ns = self._ns_ceil(t)
+        t_ns = self._ns_ceil(math.ceil(t))  # the next whole bit: a CAN FD data phase ends between them
         if self._wake_at is None or t_ns < self._wake_at or self._wake_at < self.clock.now():
             self._wake_at = t_ns
             self.clock.call_at(t_ns, self._wake, priority=0)

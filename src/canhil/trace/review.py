@@ -32,6 +32,7 @@ from canhil.bus.stats import LoadMeter
 from canhil.codec.e2e import E2EStatus
 from canhil.codec.messages import Contract, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
+from canhil.trace.ids import IntrusionDetector
 
 EPOCH_THRESHOLD_S = 1e8  # timestamps above this (1973) are wall-clock epoch times, not an ECU's own clock
 GAP_FACTOR = 1.5
@@ -166,8 +167,10 @@ class Reviewer:
     """Feed frames with :meth:`add`, then :meth:`result`."""
 
     def __init__(self, db: Any, *, bitrate: int | None = None, window_s: float = 1.0,
-                 channel: str | None = None, limits: Limits | None = None, dbc_path: object = None) -> None:
+                 channel: str | None = None, limits: Limits | None = None, dbc_path: object = None,
+                 keys: dict[str, Any] | None = None) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
+        self.ids = IntrusionDetector(self.codecs, keys)
         self.stats = {key: MessageStats(c.name, c.frame_id, c.extended,
                                         c.cycle_time_ms / 1000 if c.cycle_time_ms else None)
                       for key, c in self.codecs.items()}
@@ -204,6 +207,7 @@ class Reviewer:
             return
         self.channels[frame.channel] += 1
         self.frames += 1
+        frame = self.ids.add(frame)  # SecOC-secured frames go on as their authentic PDU
         t = frame.timestamp
         if self.first_t is None:
             self.first_t = t
@@ -284,6 +288,7 @@ class Reviewer:
             "messages": [s.to_dict() for s in self.stats.values() if s.count],
             "bus_load": self.load.to_dict() if self.load is not None else None,
             "notes": [],
+            "intrusion": self.ids.result(),
         }
         if self.load is None:
             out["notes"].append("bus load not computed: give --bitrate (or --summary of the run)")
