@@ -255,3 +255,18 @@ def test_rta_and_the_engine_agree_on_the_revised_example_with_fd_frames():
 def test_fd_frames_print_in_candump_fd_syntax():
     assert FdFrame(0x1A1, bytes(range(12))).candump() == "1A1##1000102030405060708090A0B"
     assert FdFrame(0x1ABCDEF, b"", extended=True, brs=False, esi=True).candump() == "01ABCDEF##2"
+
+
+def test_bus_frame_reads_fd_frames_and_gives_both_phases(capsys):
+    import json
+
+    from canhil.cli import main
+
+    assert main(["bus", "frame", "000##100", "15555555##1" + "55" * 20, "--json"]) == 0
+    a, c = json.loads(capsys.readouterr().out)["frames"]
+    assert a["exact_bits"] == 73 and a["phases"]["exact"] == [32, 41] and a["unstuffed_bits"] == 70
+    assert c["phases"]["exact"] == [49, 197]
+    assert main(["bus", "frame", "123##5AA"]) == 1 and "flags nibble" in capsys.readouterr().err
+    assert FdFrame.parse("1A1##3" + "00." * 11 + "00") == FdFrame(0x1A1, bytes(12), brs=True, esi=True)
+    with pytest.raises(InputError, match="data bytes"):
+        FdFrame.parse("1A1##1" + "00" * 9)

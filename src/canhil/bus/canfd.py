@@ -23,6 +23,7 @@ this is written here: :func:`wire_bits` builds the frame a bit at a time and is 
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
@@ -69,6 +70,20 @@ class FdFrame:
     def dlc(self) -> int:
         return FD_LENGTHS.index(len(self.data))
 
+    @classmethod
+    def parse(cls, text: str) -> FdFrame:
+        """Read candump CAN FD syntax: ``123##1DEADBEEF`` (flags nibble: 1 = BRS, 2 = ESI; ``.`` separators)."""
+        m = _CANDUMP_FD_RE.fullmatch(text.strip())
+        if m is None:
+            raise InputError(f"{text!r} is not a CAN FD frame in candump syntax (e.g. 123##1DEADBEEF)")
+        ident, extended = int(m["id"], 16), len(m["id"]) == 8
+        if (ident > EFF_MASK) if extended else (ident > SFF_MASK):
+            raise InputError(f"{text!r}: identifier 0x{ident:X} is out of range")
+        flags = int(m["flags"], 16)
+        if flags > 3:
+            raise InputError(f"{text!r}: flags nibble {flags:X} is not 0..3 (1 = BRS, 2 = ESI)")
+        return cls(ident, bytes.fromhex(m["data"].replace(".", "")), extended, bool(flags & 1), bool(flags & 2))
+
     @property
     def arbitration_key(self) -> int:
         """As a classical data frame's: RRS sits where RTR does and is dominant."""
@@ -81,6 +96,10 @@ class FdFrame:
         """candump text: ``123##<flags><data>``, flags nibble 1 = BRS, 2 = ESI."""
         ident = f"{self.can_id:08X}" if self.extended else f"{self.can_id:03X}"
         return f"{ident}##{self.brs | self.esi << 1:X}{self.data.hex().upper()}"
+
+
+_CANDUMP_FD_RE = re.compile(r"(?P<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})##(?P<flags>[0-9A-Fa-f])"
+                            r"(?P<data>(?:[0-9A-Fa-f]{2}(?:\.?[0-9A-Fa-f]{2}){0,63})?)")
 
 
 def fd_length(n_bytes: int) -> int:

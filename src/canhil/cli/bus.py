@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="bus_command", metavar="ACTION", required=True, parser_class=type(parser))
 
     p = sub.add_parser("frame", help="exact, worst-case and unstuffed bits of frames (candump syntax)")
-    p.add_argument("frames", nargs="+", metavar="ID#DATA", help="e.g. 044#2A366C2BBA, 1F334455#11, 123#R4")
+    p.add_argument("frames", nargs="+", metavar="ID#DATA",
+                   help="e.g. 044#2A366C2BBA, 1F334455#11, 123#R4; CAN FD 1A1##1DEADBEEF")
     p.add_argument("--json", action="store_true", help="print JSON")
 
     p = sub.add_parser("analyze", help="worst-case response times of a DBC's periodic and sporadic messages")
@@ -75,18 +76,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _frame(args: argparse.Namespace) -> int:
+    from canhil.bus import canfd
     from canhil.bus.frame import Frame, exact_bits, unstuffed_bits, worst_bits
 
-    frames = [Frame.parse(text) for text in args.frames]
-    rows = [
-        {
-            "frame": f.candump(),
-            "exact_bits": exact_bits(f),
-            "worst_bits": worst_bits(f),
-            "unstuffed_bits": unstuffed_bits(f),
-        }
-        for f in frames
-    ]
+    rows = []
+    for text in args.frames:
+        if "##" in text:  # CAN FD: bits of both phases together, and each phase (arbitration, data)
+            f = canfd.FdFrame.parse(text)
+            n = len(f.data)
+            phases = {"exact": canfd.phase_bits(f), "worst": canfd.worst_phase_bits(f.extended, n, f.brs),
+                      "unstuffed": canfd.unstuffed_phase_bits(f.extended, n, f.brs)}
+            row: dict[str, Any] = {"frame": f.candump(), **{f"{k}_bits": sum(v) for k, v in phases.items()},
+                                   "phases": {k: list(v) for k, v in phases.items()}}
+        else:
+            f = Frame.parse(text)
+            row = {"frame": f.candump(), "exact_bits": exact_bits(f), "worst_bits": worst_bits(f),
+                   "unstuffed_bits": unstuffed_bits(f)}
+        rows.append(row)
     if args.json:
         print_json({"frames": rows})
     else:
