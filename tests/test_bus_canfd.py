@@ -181,8 +181,11 @@ def test_the_engine_charges_fd_frames_their_two_phase_time_and_arbitrates_them_w
 def test_an_fd_frame_with_brs_needs_a_data_bit_rate_and_one_not_below_the_arbitration_rate():
     with pytest.raises(InputError, match="data bit rate"):
         _queue_on_classic_bus()
+    slow = BusEngine(500_000, data_bitrate=250_000)  # fine for classical frames, refused for an FD data phase
+    slow.add_node("a")
+    slow.queue("a", Frame(0x100, b""), 0)
     with pytest.raises(InputError, match="below"):
-        BusEngine(500_000, data_bitrate=250_000)
+        slow.queue("a", FdFrame(0x100, b""), 0)
     plain = BusEngine(500_000)
     plain.add_node("a")
     rec = plain.queue("a", FdFrame(0x100, b"", brs=False), 0)

@@ -159,3 +159,50 @@ def test_sim_with_a_bad_key_file_is_a_one_line_error(tmp_path, capsys, content, 
     assert _sim("--duration", "0.1", "--secoc", str(keys)) == 1
     err = capsys.readouterr().err
     assert says in err and str(keys) in err and err.count("\n") == 1 and KEY_HEX not in err
+
+
+def test_the_attacker_as_a_process_of_its_own_forges_each_command_it_sniffs():
+    import threading
+    import time
+
+    import can
+
+    from canhil.ecu.attacker import run_attacker
+
+    contract = Contract.from_database(load_database(default_dbc_path()))
+    cmd = contract.command
+    channel = f"canhil-attack-{time.monotonic_ns()}"
+    ready = threading.Event()
+    result: dict = {}
+    spec = AttackSpec.parse("injection:0.1-0.45:steer=0.02")
+    worker = threading.Thread(target=lambda: result.update(run_attacker(spec, "virtual", channel,
+                                                                        on_ready=ready.set)))
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        worker.start()
+        assert ready.wait(5)
+        values = {"FyfDemand": 100.0, "SteerAngleCmd": 0.0, "EchoSampleTime": 0, "CtrlStatus": 1}
+        forged = []
+        for i in range(50):
+            bus.send(can.Message(arbitration_id=cmd.frame_id, is_extended_id=False,
+                                 data=cmd.encode(values, counter=i % 15)))
+            deadline = time.monotonic() + 0.01
+            while (msg := bus.recv(max(0.0, deadline - time.monotonic()))) is not None:
+                forged.append((i, msg))
+        worker.join(5)
+    finally:
+        bus.shutdown()
+    assert not worker.is_alive() and result["frames_sent"] == len(forged) >= 20
+    for i, msg in forged:
+        data = bytes(msg.data)
+        assert cmd.verify(data) is None  # a valid E2E CRC
+        assert data[1] & 0x0F == (i + 1) % 15  # the sniffed counter + 1
+        assert cmd.decode(data)["SteerAngleCmd"] == pytest.approx(0.02)
+
+
+def test_the_bus_off_attack_is_not_built_for_a_transport():
+    from canhil.ecu.attacker import run_attacker
+    from canhil.errors import NotBuiltError
+
+    with pytest.raises(NotBuiltError, match="emulated bus"):
+        run_attacker(AttackSpec.parse("busoff:0-0.1"), "virtual", "canhil-attack-busoff")

@@ -103,8 +103,6 @@ class BusEngine:
     ) -> None:
         self.bitrate = check_bitrate(bitrate)
         self.data_bitrate = None if data_bitrate is None else check_bitrate(data_bitrate)
-        if self.data_bitrate is not None and self.data_bitrate < self.bitrate:
-            raise InputError(f"data bit rate {data_bitrate} is below the arbitration bit rate {bitrate}")
         self.faults = faults
         self.on_error = on_error
         self.error_frames = 0
@@ -184,6 +182,8 @@ class BusEngine:
                 if length == "exact"
                 else canfd.worst_phase_bits(frame.extended, len(frame.data), frame.brs)
             )
+            if phases[1] and self.data_bitrate is not None and self.data_bitrate < self.bitrate:
+                raise InputError(f"data bit rate {self.data_bitrate} is below the arbitration bit rate {self.bitrate}")
             bits, key = canfd.duration(phases, self.bitrate, self.data_bitrate), frame.arbitration_key
         elif length == "exact":
             bits, key = _exact_and_key(frame)

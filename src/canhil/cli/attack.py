@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from canhil.cli import _ecu_args as ea
+from canhil.cli import _realtime as rt
+from canhil.cli._common import positive_int
 from canhil.errors import FileAccessError
 
 COMMAND = "attack"
@@ -24,8 +27,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--out", type=Path, metavar="FILE.md", help="also write the tables to this file")
     r.add_argument("--json", action="store_true", help="print the results as JSON")
 
+    a = sub.add_parser("run", help="one attack as a process of its own on a python-can bus (e.g. vcan0)")
+    a.add_argument("attack", metavar="KIND:T0-T1[:k=v,...]", help="injection, replay or flood (T from its start)")
+    rt.add_transport(a)
+    a.add_argument("--bitrate", type=positive_int, default=500_000, metavar="N",
+                   help="bit/s the flood's load refers to (default 500000)")
+    ea.add_common(a)
+
 
 def run(args: argparse.Namespace) -> int:
+    return _report(args) if args.action == "report" else _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from canhil.ecu.attacker import run_attacker
+    from canhil.secure.attacks import AttackSpec
+
+    spec = AttackSpec.parse(args.attack)
+    summary = run_attacker(spec, args.interface, args.channel, bitrate=args.bitrate, time_scale=args.time_scale,
+                           dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
+                           busy_wait=args.busy_wait)
+    ea.emit_summary(summary, args, f"attack {summary['attack']} on {args.channel}: {summary['frames_sent']} "
+                                   f"frames sent in {summary['duration_s']:.3g} s")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
     from canhil.cli._common import print_json, write_text
     from canhil.control.law import default_controller_path, load_controller
     from canhil.ecu.presets import get_preset

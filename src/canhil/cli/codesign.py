@@ -56,7 +56,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
-    import dataclasses
 
     from canhil.codec.dbc import default_dbc_path
     from canhil.codesign.network import Network
@@ -71,7 +70,7 @@ def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
     else:
         preset = get_preset(args.bus or "loaded", args.presets)
         if args.bitrate is not None:
-            preset = dataclasses.replace(preset, bitrate=args.bitrate)
+            preset = preset.with_bitrate(args.bitrate)
         dbc = default_dbc_path()
     net = Network.load(dbc, preset, sensor_period_s=args.sensor_period,
                        controller_period_s=args.controller_period, event_triggered=args.event_triggered)

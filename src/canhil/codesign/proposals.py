@@ -70,7 +70,7 @@ def _first(kind: str, candidates: list[tuple[str, Network]], safety: float, tau_
 def by_bitrate(net: Network, safety: float, tau_limit: float) -> Proposal:
     now = net.preset.bitrate
     candidates = [(f"bit rate {b // 1000} kbit/s instead of {now // 1000} kbit/s",
-                   net.replace(preset=dataclasses.replace(net.preset, bitrate=b)))
+                   net.replace(preset=net.preset.with_bitrate(b)))
                   for b in STANDARD_BITRATES if b > now]
     return _first("bitrate", candidates, safety, tau_limit, "no standard bit rate up to 1 Mbit/s is enough")
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -47,13 +47,18 @@ class BusPreset:
         if not (isinstance(self.load_scale, (int, float)) and 0 < self.load_scale < float("inf")):
             raise InputError(f"{where}: 'load_scale' must be a positive number, got {self.load_scale!r}")
         rate = self.data_bitrate
-        if rate is not None and (not isinstance(rate, int) or isinstance(rate, bool) or rate < self.bitrate):
-            raise InputError(f"{where}: 'data_bitrate' must be an integer >= 'bitrate', got {rate!r}")
+        if rate is not None and (not isinstance(rate, int) or isinstance(rate, bool) or rate <= 0):
+            raise InputError(f"{where}: 'data_bitrate' must be a positive integer, got {rate!r}")
         if self.jitter_us < 0:
             raise InputError(f"{where}: 'jitter_us' must be non-negative, got {self.jitter_us!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "source"}
+
+    def with_bitrate(self, bitrate: int) -> BusPreset:
+        """This bus at another bit rate; a CAN FD data phase keeps its ratio to it."""
+        data = None if self.data_bitrate is None else self.data_bitrate * bitrate // self.bitrate
+        return replace(self, bitrate=bitrate, data_bitrate=data)
 
 
 _FIELDS = {f.name for f in fields(BusPreset)} - {"name", "source"}

@@ -112,7 +112,8 @@ class VehicleEcu:
 
     def add_node(self, name: str) -> None:
         """Another node on the emulated bus (an attacker): it sends with :meth:`inject`."""
-        self.engine.add_node(name)
+        if name not in self.engine.nodes:
+            self.engine.add_node(name)
 
     def inject(self, node: str, frame: Any, tag: object, *, length: str = "exact") -> None:
         """Queue a frame of another node now; if it carries the command ID the vehicle treats it as a command.

@@ -18,9 +18,11 @@ busoff     destroys the controller's command frames with aimed error frames (its
            the controller's transmit error counter drives it bus-off; again after each recovery
 =========  ==============================================================================================
 
-``seed`` makes the guessed MACs and the flood payload reproducible. An attacker is a node of the vehicle ECU's
-emulated bus (the only place frames meet); it needs from it the clock, the command codec, ``add_node``,
-``inject`` (queue a frame), ``observers`` (every delivered frame) and the bus engine (aimed errors).
+``seed`` makes the guessed MACs and the flood payload reproducible. An attacker works on a *port*: the vehicle
+ECU's emulated bus (the only place frames meet in one process) or a python-can transport of its own (a real
+process on vcan0). A port gives ``clock``, ``contract``, ``bitrate``, ``add_node(name)``, ``inject(node, frame,
+tag, length=)``, ``observers`` (told of every delivered frame, as a record with ``node`` and ``frame``) and
+``engine`` (the bus engine, for the aimed errors of the bus-off attack; None on a transport).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from canhil.bus.faults import FaultModel
 from canhil.bus.frame import Frame, worst_bits
 from canhil.bus.rta import MessageSpec
 from canhil.codec.e2e import COUNTER_BYTE, COUNTER_MODULO
-from canhil.errors import InputError
+from canhil.errors import InputError, NotBuiltError
 
 KINDS = ("injection", "replay", "flood", "busoff")
 ATTACKER = "ATK"
@@ -122,6 +124,9 @@ class Attacker:
     """One attack on a vehicle ECU's emulated bus; :meth:`start` before the clock runs."""
 
     def __init__(self, spec: AttackSpec, vehicle: Any) -> None:
+        if spec.kind == "busoff" and vehicle.engine is None:
+            raise NotBuiltError("the bus-off attack needs the emulated bus (its error frames are bits inside "
+                                "another node's frame); a transport carries only whole frames")
         self.spec = spec
         self.vehicle = vehicle
         self.clock = vehicle.clock
@@ -135,8 +140,7 @@ class Attacker:
 
     # -- schedule -----------------------------------------------------------------------------------------
     def start(self) -> None:
-        if ATTACKER not in self.vehicle.engine.nodes:
-            self.vehicle.add_node(ATTACKER)
+        self.vehicle.add_node(ATTACKER)
         self.vehicle.observers.append(self._observe)
         self.clock.call_at(self.spec.start_ns, self._begin, priority=6)
         self.clock.call_at(self.spec.end_ns, self._end, priority=6)
