@@ -273,3 +273,12 @@ def test_bus_frame_reads_fd_frames_and_gives_both_phases(capsys):
     assert FdFrame.parse("1A1##3" + "00." * 11 + "00") == FdFrame(0x1A1, bytes(12), brs=True, esi=True)
     with pytest.raises(InputError, match="data bytes"):
         FdFrame.parse("1A1##1" + "00" * 9)
+
+
+def test_a_preset_at_another_bit_rate_keeps_its_data_phase_ratio():
+    from canhil.ecu.presets import get_preset
+
+    loaded = get_preset("loaded")
+    faster = loaded.with_bitrate(250_000)
+    assert (faster.bitrate, faster.data_bitrate) == (250_000, 1_000_000)
+    assert faster.restbus == loaded.restbus and faster.seed == loaded.seed
