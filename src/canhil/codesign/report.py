@@ -65,10 +65,10 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
         c = r.check
         lines += [f"| delay margin on the loop ({c.model}) | {_ms(c.margin_s)} against {_ms(c.required_s)}: "
                   f"{'covers' if c.ok else 'does NOT cover'} the worst case |",
-                  f"| crossover at nominal stiffness | {c.crossover_hz:.2f} Hz |" if c.crossover_hz else ""]
+                  f"| crossover at nominal stiffness | {c.crossover_hz:.2f} Hz |" if c.crossover_hz else None]
     if r.design_error:
         lines.append(f"| design | {r.design_error} |")
-    lines = [x for x in lines if x]
+    lines = [x for x in lines if x is not None]
     if r.runs:
         lines += ["", "## Virtual-time runs on this bus", "",
                   "| manoeuvre | RMS yaw-rate error | peak error | max abs Fyf | saturated | Fyf HF RMS | "

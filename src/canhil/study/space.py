@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from canhil.codesign.design import DEFAULT_LAW
 from canhil.control.law import LAWS
 from canhil.errors import InputError
 from canhil.vehicle.manoeuvres import MANOEUVRES
@@ -48,7 +49,7 @@ PARAMETERS: dict[str, Parameter] = {
     "lam": Parameter(float, 0.0, "rear cornering stiffness: Cr = Cr0 (1 + 0.4 lam)", lambda v: -2.5 < v < 10,
                      "in (-2.5, 10): the stiffness stays positive"),
     "manoeuvre": Parameter(str, "slc", "manoeuvre", lambda v: v in MANOEUVRES, "one of " + ", ".join(MANOEUVRES)),
-    "law": Parameter(str, "hinf-weighted", "control law", lambda v: v in LAWS, "one of " + ", ".join(LAWS)),
+    "law": Parameter(str, DEFAULT_LAW, "control law", lambda v: v in LAWS, "one of " + ", ".join(LAWS)),
 }
 INPUTS = tuple(PARAMETERS)
 
