@@ -90,7 +90,8 @@ class Restbus:
     ) -> Restbus:
         """Periodic messages of a cantools database; messages sent by ``senders_excluded`` (the ECUs emulated
         elsewhere) or named (or numbered) in ``messages_excluded`` are left out, as are aperiodic ones.
-        ``rate_scale`` multiplies every message's rate (its cycle time is divided by it): the load scale."""
+        ``rate_scale`` multiplies every message's rate (its cycle time is divided by it, to the nearest bit time):
+        the load scale."""
         check_bitrate(bitrate)
         scale = exact(rate_scale, "rate scale")
         if scale <= 0:
@@ -110,7 +111,9 @@ class Restbus:
                 continue
             if getattr(msg, "is_fd", False) or msg.length > 8:
                 raise InputError(f"message {msg.name!r} is CAN FD or longer than 8 bytes (classical CAN only)")
-            period = Fraction(msg.cycle_time, 1000) * bitrate / scale
+            period = Fraction(msg.cycle_time, 1000) * bitrate
+            if scale != 1:  # a scaled period is rounded to whole bit times: Fraction periods cost ~100x in the engine
+                period = Fraction(max(1, round(period / scale)))
             offset = Fraction(rng.randrange(max(1, math.floor(period)))) if phasing == "random" else Fraction(0)
             node = msg.senders[0] if msg.senders else UNKNOWN_SENDER
             ext = bool(msg.is_extended_frame)
