@@ -1,4 +1,10 @@
-"""The same ECU classes on the wall clock (two threads, python-can virtual interface) agree with virtual time."""
+"""The same ECU classes on the wall clock (two threads, python-can virtual interface) agree with virtual time.
+
+What the code guarantees is checked always: every event's lateness is measured and reported, and a run whose
+events fall further behind than the bound stops with an error instead of producing results. Agreement with
+virtual time is only promised while the lateness stayed under the bound; when the host itself stalled the
+threads (a loaded machine), the test says so and skips instead of failing on the neighbours' load.
+"""
 
 from __future__ import annotations
 
@@ -7,15 +13,17 @@ import time
 
 import pytest
 
-from canhil.clock import RealTimeClock
+from canhil.clock import RealTimeClock, ns
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.presets import get_preset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime, simulate
+from canhil.errors import LatenessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
-# Half speed: the host this runs on stalls a busy loop for up to ~50 ms now and then, and a stall during the
-# manoeuvre costs a fallback; the comparison is of medians and of RMS/peak within 35 %.
+# Half speed, and a bound of 15 ms of emulated time: sensor data then stay younger than the controller's 30 ms
+# timeout (10 ms period + 15 ms late), so a run that stayed within the bound must behave as in virtual time.
 TIME_SCALE = 2.0
+MAX_LATENESS_S = 0.015
 
 
 def specs() -> tuple[VehicleSpec, ControllerSpec]:
@@ -25,23 +33,36 @@ def specs() -> tuple[VehicleSpec, ControllerSpec]:
 
 
 def run_threads() -> tuple[dict, dict]:
+    """Both ECUs on clocks that share time zero; skip (with the lateness seen) if the host stalled them."""
     vehicle, controller = specs()
     origin = time.perf_counter_ns() + 300_000_000  # both clocks start together, once both threads are up
     stop = threading.Event()
     out: dict[str, dict] = {}
+    errors: list[BaseException] = []
+
+    def clock() -> RealTimeClock:
+        return RealTimeClock(TIME_SCALE, origin_ns=origin, max_lateness_ns=ns(MAX_LATENESS_S))
 
     def controller_thread() -> None:
-        out["controller"] = run_realtime("controller", "virtual", "canhil-rt-test", controller, stop=stop,
-                                         clock=RealTimeClock(TIME_SCALE, origin_ns=origin))
+        try:
+            out["controller"] = run_realtime("controller", "virtual", "canhil-rt-test", controller, stop=stop,
+                                             clock=clock())
+        except LatenessError as exc:
+            errors.append(exc)
 
     th = threading.Thread(target=controller_thread)
     th.start()
     try:
         out["vehicle"] = run_realtime("vehicle", "virtual", "canhil-rt-test", vehicle, stop=threading.Event(),
-                                      clock=RealTimeClock(TIME_SCALE, origin_ns=origin))
+                                      clock=clock())
+    except LatenessError as exc:
+        errors.append(exc)
     finally:
         stop.set()
         th.join(30)
+    if errors:
+        pytest.skip(f"the host stalled the real-time threads beyond the bound, so no agreement is promised: "
+                    f"{errors[0]}")
     return out["vehicle"], out["controller"]
 
 
@@ -51,6 +72,10 @@ def test_real_time_run_agrees_with_virtual_time():
     virtual = simulate(vehicle, controller).summary
     real, ctl = run_threads()
     assert real["mode"] == "real-time"
+    for summary in (real, ctl):  # lateness is measured and reported, and it stayed under the bound
+        late = summary["lateness_s"]
+        assert late["count"] > 1000 if summary is real else late["count"] > 500
+        assert 0 <= late["median_s"] <= late["p99_s"] <= late["max_s"] <= late["bound_s"] == MAX_LATENESS_S
     assert real["rms_yaw_error_deg_s"] == pytest.approx(virtual["rms_yaw_error_deg_s"], rel=0.35)
     assert real["max_abs_fyf_n"] == pytest.approx(virtual["max_abs_fyf_n"], rel=0.35)
     dv, dr = virtual["loop_delay_s"], real["loop_delay_s"]
@@ -60,3 +85,4 @@ def test_real_time_run_agrees_with_virtual_time():
     assert real["emit_lateness_s"]["median_s"] < 0.001
     assert real["frames"]["VDM_Sensors"] == pytest.approx(virtual["frames"]["VDM_Sensors"], abs=2)
     assert ctl["commands"].get("ACTIVE", 0) + ctl["commands"].get("SATURATED", 0) > 500
+    assert real["fallback_events"].get("vehicle", 0) == 0 and ctl["fallback_events"] == 0

@@ -18,7 +18,8 @@ def start(tmp_path: Path, role: str, *extra: str) -> subprocess.Popen:
     ready = tmp_path / f"{role}.ready"
     proc = subprocess.Popen([sys.executable, "-m", "canhil", role, "--interface", "virtual", "--channel",
                              f"canhil-signal-{role}", "--ready-file", str(ready),
-                             "--summary", str(tmp_path / f"{role}.json"), *extra],
+                             "--summary", str(tmp_path / f"{role}.json"),
+                             "--max-lateness", "5", *extra],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while not ready.exists():

@@ -47,6 +47,10 @@ class TransportError(CanhilError, OSError):
     """The python-can transport (interface or channel) cannot be opened or used."""
 
 
+class LatenessError(CanhilError, TimeoutError):
+    """A real-time run fell further behind emulated time than its bound allows (the host cannot keep up)."""
+
+
 class E2EError(CanhilError, ValueError):
     """A received frame fails its end-to-end protection (length, CRC, counter)."""
 

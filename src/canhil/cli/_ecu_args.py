@@ -110,8 +110,21 @@ def summary_text(s: dict[str, Any]) -> str:
         observed = f"{1e3 * d['max_s']:.2f} ms" if d.get("count") else "none"
         lines.append(f"  analytical worst case {worst} (sensor + sampling + command), observed max {observed}, "
                      f"designed for tau_max {1e3 * tau:.1f} ms")
+    lines += lateness_lines(s)
     e2e = s.get("e2e_errors", {})
     n_e2e = sum(n for side in e2e.values() for kinds in side.values() for n in kinds.values())
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
     return "\n".join(lines)
 
+
+
+def lateness_lines(s: dict[str, Any]) -> list[str]:
+    """How far behind emulated time a real-time run's events ran (nothing for virtual time)."""
+    late = s.get("lateness_s")
+    if not late:
+        return []
+    if not late.get("count"):
+        return ["  real time: no event ran"]
+    return [f"  real time at scale {s.get('time_scale', 1):g}: events late p50 {1e3 * late['median_s']:.3f} ms, "
+            f"p99 {1e3 * late['p99_s']:.3f} ms, max {1e3 * late['max_s']:.3f} ms over {late['count']} events; "
+            f"{late['overruns']} overruns (bound {1e3 * late['bound_s']:.3g} ms)"]

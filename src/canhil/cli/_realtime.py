@@ -13,6 +13,9 @@ def add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--channel", required=True, help="channel, e.g. vcan0")
     p.add_argument("--time-scale", type=positive_float, default=1.0, metavar="F",
                    help="run F times slower than real time (for slow hosts; default 1)")
+    p.add_argument("--max-lateness", type=positive_float, metavar="S",
+                   help="stop with an error once an event runs S seconds of emulated time late "
+                        "(default: three controller periods)")
     p.add_argument("--busy-wait", action="store_true",
                    help="never sleep between events (one core; tighter timing on hosts whose sleeps overshoot)")
     p.add_argument("--ready-file", type=Path, help=argparse.SUPPRESS)  # written once the ECU is on the bus

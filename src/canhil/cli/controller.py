@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     spec = ea.controller_spec(args)
     summary = run_realtime("controller", args.interface, args.channel, spec, time_scale=args.time_scale,
                            duration_s=args.duration, dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
-                           busy_wait=args.busy_wait)
+                           busy_wait=args.busy_wait, max_lateness_s=args.max_lateness)
     summary["law"] = spec.controller.law
     ea.emit_summary(summary, args, controller_text(summary))
     return 0
@@ -34,5 +34,7 @@ def run(args: argparse.Namespace) -> int:
 
 def controller_text(s: dict) -> str:
     n_err = sum(n for kinds in s.get("e2e_errors", {}).values() for n in kinds.values())
-    return (f"controller {s.get('law')} stopped after {s.get('duration_s', 0):.3g} s in {s.get('status')}: "
-            f"commands {s.get('commands')}, E2E errors {n_err}, fallback events {s.get('fallback_events')}")
+    return "\n".join([
+        f"controller {s.get('law')} stopped after {s.get('duration_s', 0):.3g} s in {s.get('status')}: "
+        f"commands {s.get('commands')}, E2E errors {n_err}, fallback events {s.get('fallback_events')}",
+        *ea.lateness_lines(s)])

@@ -37,6 +37,8 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     common = ["--interface", args.interface, "--channel", args.channel, "--time-scale", str(args.time_scale)]
     if args.busy_wait:
         common.append("--busy-wait")
+    if args.max_lateness is not None:
+        common += ["--max-lateness", str(args.max_lateness)]
     if args.dbc:
         common += ["--dbc", args.dbc]
     veh = ["--bus", args.bus, "--scenario", args.scenario]

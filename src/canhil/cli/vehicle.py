@@ -23,7 +23,7 @@ def run(args: argparse.Namespace) -> int:
     spec = ea.vehicle_spec(args)
     summary = run_realtime("vehicle", args.interface, args.channel, spec, time_scale=args.time_scale,
                            dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
-                           busy_wait=args.busy_wait)
+                           busy_wait=args.busy_wait, max_lateness_s=args.max_lateness)
     summary["scenario"] = spec.scenario.name
     ea.emit_summary(summary, args, ea.summary_text(summary))
     return 0

@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from canhil.errors import InputError
+from canhil.errors import InputError, LatenessError
 
 NS_PER_S = 1_000_000_000
 
@@ -100,11 +101,13 @@ class Clock(ABC):
             target = t_next if until is None or (t_next is not None and t_next <= until) else until
             if not self._pass_time_until(target):
                 continue  # a poller handled input; it may have scheduled something earlier
+            if self._stopped:
+                return  # stopped while waiting (a signal): do not run the next event early
             if t_next is None or t_next > target:
                 self._set_time(target)
                 return
             t, priority, _, ev = heapq.heappop(self._heap)
-            self._set_time(t)
+            self._reach_event(t, ev.period)
             if ev.period:
                 ev.time = t + ev.period
                 heapq.heappush(self._heap, (ev.time, priority, next(self._seq), ev))
@@ -127,6 +130,10 @@ class Clock(ABC):
     @abstractmethod
     def _set_time(self, t: int) -> None:
         """Called when the loop reaches ``t`` (virtual clocks jump; real clocks are already there)."""
+
+    def _reach_event(self, t: int, period: int) -> None:
+        """The loop is about to run an event due at ``t`` (``period`` 0: not periodic)."""
+        self._set_time(t)
 
 
 class VirtualClock(Clock):
@@ -163,6 +170,10 @@ class VirtualClock(Clock):
         if t > self._now:
             self._now = t
 
+    def _reach_event(self, t: int, period: int) -> None:
+        if t > self._now:  # inlined, not a call of _set_time: this runs once per event
+            self._now = t
+
 
 class RealTimeClock(Clock):
     """Wall-clock time divided by ``time_scale`` (2.0 runs everything half as fast as real time).
@@ -172,30 +183,56 @@ class RealTimeClock(Clock):
     because blocking waits overshoot: on a virtual machine a 1 ms sleep came back 2 to 80 ms late in about
     1 % of the calls. ``busy=True`` never blocks at all (one core per clock, as HIL rigs do) and is what the
     vehicle ECU, which owns the bus timing, uses.
+
+    Every event's lateness (emulated time between when it was due and when it ran) goes to ``on_lateness``;
+    a periodic event that ran a whole period late is an overrun. Past ``max_lateness_ns`` the clock raises
+    :class:`LatenessError`: a host that cannot keep up would otherwise fall ever further behind, with ever
+    more work per event (this is SimPy's ``RealtimeEnvironment(strict=True)``). Waits aim at absolute
+    wall-clock deadlines, so the time spent handling input on the way never accumulates as drift.
     """
 
     POLL_SLICE_S = 0.05
     SPIN_S = 0.0015
 
-    def __init__(self, time_scale: float = 1.0, *, origin_ns: int | None = None, busy: bool = False) -> None:
-        """``origin_ns`` (a ``time.perf_counter_ns()`` value) lets clocks in one process share time zero."""
+    def __init__(self, time_scale: float = 1.0, *, origin_ns: int | None = None, busy: bool = False,
+                 max_lateness_ns: int | None = None, on_lateness: Callable[[int], None] | None = None) -> None:
+        """``origin_ns`` (a ``time.perf_counter_ns()`` value) lets clocks in one process share time zero;
+        without it time zero is the first call of :meth:`run`, so the set-up is not counted as lateness."""
         super().__init__()
-        if not time_scale > 0:
-            raise InputError(f"--time-scale must be positive, got {time_scale}")
+        if not (math.isfinite(time_scale) and time_scale > 0):
+            raise InputError(f"--time-scale must be positive and finite, got {time_scale}")
+        if max_lateness_ns is not None and max_lateness_ns <= 0:
+            raise InputError(f"the lateness bound must be positive, got {max_lateness_ns} ns")
         self.time_scale = float(time_scale)
         self.busy = busy
+        self.max_lateness_ns = max_lateness_ns
+        self.on_lateness = on_lateness
+        self.overruns = 0
+        self.worst_lateness_ns = 0
+        self._origin_fixed = origin_ns is not None
         self._t0 = time.perf_counter_ns() if origin_ns is None else origin_ns
 
     def now(self) -> int:
         return int((time.perf_counter_ns() - self._t0) / self.time_scale)
 
+    def wall_deadline_ns(self, t: int) -> int:
+        """The ``time.perf_counter_ns()`` value at which emulated time ``t`` is due."""
+        return self._t0 + round(t * self.time_scale)
+
     def wall_delay_s(self, t: int) -> float:
         """Wall-clock seconds from now until emulated time ``t``."""
-        return (t - self.now()) * self.time_scale / NS_PER_S
+        return (self.wall_deadline_ns(t) - time.perf_counter_ns()) / NS_PER_S
+
+    def run(self, until: int | None = None) -> None:
+        if not self._origin_fixed:
+            self._t0 = time.perf_counter_ns()
+            self._origin_fixed = True
+        super().run(until)
 
     def _pass_time_until(self, t: int) -> bool:
+        deadline = self.wall_deadline_ns(t)
         while True:
-            remaining = self.wall_delay_s(t)
+            remaining = (deadline - time.perf_counter_ns()) / NS_PER_S
             if remaining <= 0:
                 return True
             if self.busy or remaining < self.SPIN_S:
@@ -212,3 +249,17 @@ class RealTimeClock(Clock):
 
     def _set_time(self, t: int) -> None:
         pass
+
+    def _reach_event(self, t: int, period: int) -> None:
+        late = max(0, self.now() - t)
+        if self.on_lateness is not None:
+            self.on_lateness(late)
+        if late > self.worst_lateness_ns:
+            self.worst_lateness_ns = late
+        if period and late >= period:
+            self.overruns += 1
+        if self.max_lateness_ns is not None and late > self.max_lateness_ns:
+            raise LatenessError(
+                f"real time fell behind: an event ran {late / 1e6:.3g} ms late in emulated time (bound "
+                f"{self.max_lateness_ns / 1e6:.3g} ms) at --time-scale {self.time_scale:g}; this host cannot "
+                f"keep up at this speed: use a larger --time-scale or --max-lateness")

@@ -17,11 +17,13 @@ from pathlib import Path
 from typing import Any
 
 from canhil.bus.canfd import fd_length
+from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns
 from canhil.codec.messages import Contract
 from canhil.control.law import ControllerFile
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
+from canhil.ecu.metrics import delay_summary
 from canhil.ecu.presets import BusPreset
 from canhil.ecu.transport import Transport, open_bus
 from canhil.ecu.vehicle_ecu import VehicleConfig, VehicleEcu
@@ -34,6 +36,7 @@ from canhil.vehicle.params import VehicleParams
 
 _sim_ids = itertools.count()
 DEFAULT_OFFSET_S = 0.001  # the controller task runs this long after the ECU's time zero (sensors sample at zero)
+LATENESS_PERIODS = 3  # default lateness bound of a real-time ECU, in controller periods
 
 
 @dataclass
@@ -218,13 +221,19 @@ def _closing(obj: Any) -> Iterator[Any]:
 
 @contextmanager
 def stop_on_signals(clock: Clock) -> Iterator[None]:
-    """SIGINT/SIGTERM stop the clock after the current event, so the ECU can finish cleanly."""
+    """SIGINT/SIGTERM stop the clock after the current event, so the ECU can finish cleanly; a second signal
+    interrupts at once (KeyboardInterrupt, exit status 130) whatever the ECU is doing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     previous = {}
+    signalled = False
 
     def handler(signum: int, frame: Any) -> None:
+        nonlocal signalled
+        if signalled:
+            raise KeyboardInterrupt
+        signalled = True
         clock.stop()
 
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -239,14 +248,26 @@ def stop_on_signals(clock: Clock) -> Iterator[None]:
 def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | ControllerSpec, *,
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
                  clock: RealTimeClock | None = None, stop: threading.Event | None = None,
-                 on_ready: Callable[[], None] | None = None, busy_wait: bool = False) -> dict[str, Any]:
-    """One ECU on the wall clock: until its scenario ends (vehicle), ``duration_s``, a signal or ``stop``."""
+                 on_ready: Callable[[], None] | None = None, busy_wait: bool = False,
+                 max_lateness_s: float | None = None) -> dict[str, Any]:
+    """One ECU on the wall clock: until its scenario ends (vehicle), ``duration_s``, a signal or ``stop``.
+
+    The clock stops the run with :class:`canhil.errors.LatenessError` once an event runs more than
+    ``max_lateness_s`` (default: three controller periods) of emulated time late; the summary reports the
+    lateness of every event (``lateness_s``) and the periodic tasks that overran their period.
+    """
     from canhil.codec.dbc import default_dbc_path, load_database
 
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_database(dbc_path)
     contract = Contract.from_database(db, path=dbc_path)
     clock = clock or RealTimeClock(time_scale, busy=busy_wait)
+    if clock.max_lateness_ns is None:
+        period_s = spec.period_s if isinstance(spec, ControllerSpec) else None
+        clock.max_lateness_ns = (ns(max_lateness_s) if max_lateness_s is not None
+                                 else LATENESS_PERIODS * _cycle_ns(contract.command, period_s))
+    lateness = ResponseStats()
+    clock.on_lateness = lateness.add
     bus = open_bus(interface, channel)
     trace = _open_trace(spec.trace) if isinstance(spec, VehicleSpec) else None
     try:
@@ -273,4 +294,6 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
     summary["role"] = role
     summary["time_scale"] = clock.time_scale
     summary["duration_s"] = clock.now() / NS_PER_S
+    summary["lateness_s"] = {**delay_summary(lateness), "overruns": clock.overruns,
+                             "bound_s": clock.max_lateness_ns / NS_PER_S}
     return summary
