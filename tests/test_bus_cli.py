@@ -95,7 +95,7 @@ def test_analyze_overload_is_an_explicit_flag(capsys, tmp_path: Path) -> None:
         (["analyze", "{bad}", "--bitrate", "500000"], "bad.dbc:1"),
         (["analyze", "{missing}", "--bitrate", "500000"], "missing.dbc"),
         (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "0"], "--duration"),
-        (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "1", "--bit-error-rate", "2"], "bit error rate"),
+        (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "1", "--bit-error-rate", "2"], "--bit-error-rate"),
         (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "1", "--phasing", "late"], "--phasing"),
         (["simulate", "{dbc}", "--bitrate", "500000", "--duration", "1", "--trace", "{nodir}"], "cannot write"),
         (["frobnicate"], "invalid choice"),

@@ -61,7 +61,7 @@ def test_save_to_a_missing_folder_is_a_file_error(tmp_path):
 
 
 def test_missing_file_is_a_file_error(tmp_path):
-    with pytest.raises(FileAccessError, match="cannot read controller file"):
+    with pytest.raises(FileAccessError, match="controller file .*absent.json does not exist"):
         load_controller(tmp_path / "absent.json")
 
 

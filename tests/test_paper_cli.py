@@ -110,4 +110,4 @@ def test_unknown_bus_and_law_are_one_line_errors(tmp_path: Path, capsys) -> None
 def test_bad_jobs_is_an_argument_error(capsys) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["paper", "--jobs", "0"])
-    assert exc.value.code == 2 and "must be positive" in capsys.readouterr().err
+    assert exc.value.code == 2 and "must be from 1 to 64" in capsys.readouterr().err

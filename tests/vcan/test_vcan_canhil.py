@@ -2,8 +2,10 @@
 
 One VM boot runs three scenarios: ``canhil run`` with ``candump -L vcan0`` beside it; the vehicle and the
 controller started by hand and the controller killed with SIGKILL mid-run; ``canhil run`` interrupted with
-SIGINT. Under software emulation everything is slow, so the emulation runs ten times slower than real time
-(``--time-scale 10``).
+SIGINT; and ``canhil run`` at a time scale the VM cannot follow, which must stop with the lateness error.
+Under software emulation everything is slow, so the emulation runs ten times slower than real time
+(``--time-scale 10``), and the first three scenarios, which check function and not timing, allow events to run
+up to a second late (``--max-lateness 1``): the emulator stalls for hundreds of milliseconds now and then.
 """
 
 from __future__ import annotations
@@ -21,15 +23,15 @@ set -u
 candump -L vcan0 > "$OUT/candump.log" & cd_pid=$!
 for i in $(seq 100); do grep -q 'vcan0 .* raw' /proc/net/can/rcvlist_all && break; sleep 0.1; done
 "$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus loaded --scenario slc --duration 2 --time-scale 10 \
-    --trace "$OUT/run.log" --summary "$OUT/run.json" > "$OUT/run.txt" 2> "$OUT/run.err"
+    --max-lateness 1 --trace "$OUT/run.log" --summary "$OUT/run.json" > "$OUT/run.txt" 2> "$OUT/run.err"
 echo "run=$?" > "$OUT/rc.txt"
 kill "$cd_pid"; wait "$cd_pid"
 
-"$PYTHON" -m canhil controller --interface socketcan --channel vcan0 --law hinf --time-scale 10 \
+"$PYTHON" -m canhil controller --interface socketcan --channel vcan0 --law hinf --time-scale 10 --max-lateness 1 \
     --ready-file "$OUT/c.ready" --summary "$OUT/c.json" > /dev/null 2> "$OUT/c.err" & c_pid=$!
 for i in $(seq 600); do test -e "$OUT/c.ready" && break; sleep 0.1; done
 "$PYTHON" -m canhil vehicle --interface socketcan --channel vcan0 --bus ideal --scenario slc --duration 2 \
-    --time-scale 10 --ready-file "$OUT/v.ready" --trace "$OUT/kill.log" --summary "$OUT/v.json" \
+    --time-scale 10 --max-lateness 1 --ready-file "$OUT/v.ready" --trace "$OUT/kill.log" --summary "$OUT/v.json" \
     > /dev/null 2> "$OUT/v.err" & v_pid=$!
 for i in $(seq 600); do test -e "$OUT/v.ready" && break; sleep 0.1; done
 sleep 8
@@ -38,11 +40,16 @@ wait "$v_pid"
 echo "vehicle=$?" >> "$OUT/rc.txt"
 
 "$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus ideal --scenario dlc --time-scale 10 \
-    --trace "$OUT/int.log" --summary "$OUT/int.json" > /dev/null 2> "$OUT/int.err" & r_pid=$!
+    --max-lateness 1 --trace "$OUT/int.log" --summary "$OUT/int.json" > /dev/null 2> "$OUT/int.err" & r_pid=$!
 for i in $(seq 1500); do test -s "$OUT/int.log" && test "$(wc -l < "$OUT/int.log")" -gt 300 && break; sleep 0.2; done
 kill -INT "$r_pid"
 wait "$r_pid"
 echo "interrupted=$?" >> "$OUT/rc.txt"
+
+t0=$(date +%s)
+"$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus loaded --scenario slc --duration 6 \
+    --time-scale 0.2 > /dev/null 2> "$OUT/fast.err"
+echo "fast=$? seconds=$(( $(date +%s) - t0 ))" >> "$OUT/rc.txt"
 """
 
 
@@ -99,3 +106,14 @@ def test_sigint_to_canhil_run_stops_both_ecus_with_trace_and_summary_complete(vm
     assert s["processes"] == {"vehicle_exit": 0, "controller_exit": 0}
     assert 0.2 < s["duration_s"] < 9.0  # stopped mid-scenario (the double lane change lasts 10 s)
     assert frames_by_name(vm_run / "int.log") == s["frames"]  # the trace is complete up to the last frame
+
+
+@pytest.mark.vcan
+@pytest.mark.slow
+def test_a_time_scale_the_host_cannot_follow_ends_with_the_lateness_error(vm_run: Path) -> None:
+    """Five times faster than real time under software emulation: stopped early, not run for minutes."""
+    rc = dict(item.split("=") for item in (vm_run / "rc.txt").read_text().split() if item.startswith(("fast", "sec")))
+    err = (vm_run / "fast.err").read_text()
+    assert rc["fast"] == "1" and "Traceback" not in err, err
+    assert "real time fell behind" in err and "--time-scale 0.2" in err
+    assert int(rc["seconds"]) < 120  # start-up of two Python processes under emulation, then a prompt stop

@@ -114,6 +114,9 @@ class Restbus:
             period = Fraction(msg.cycle_time, 1000) * bitrate
             if scale != 1:  # a scaled period is rounded to whole bit times: Fraction periods cost ~100x in the engine
                 period = Fraction(max(1, round(period / scale)))
+            if jitter >= period:
+                raise InputError(f"jitter {float(jitter_s) * 1e6:g} µs is not below the period of message "
+                                 f"{msg.name!r} ({float(period / bitrate) * 1e3:g} ms)")
             offset = Fraction(rng.randrange(max(1, math.floor(period)))) if phasing == "random" else Fraction(0)
             node = msg.senders[0] if msg.senders else UNKNOWN_SENDER
             ext = bool(msg.is_extended_frame)

@@ -22,7 +22,12 @@ def bit_time(value: Fraction) -> BitTime:
     return value.numerator if value.denominator == 1 else value
 
 
+MIN_BITRATE, MAX_BITRATE = 10_000, 8_000_000  # slowest classical CAN (ISO 11898-3) .. fastest CAN FD data phase
+
+
 def check_bitrate(bitrate: object) -> int:
-    if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
-        raise InputError(f"bit rate must be a positive whole number of bit/s, got {bitrate!r}")
+    if (isinstance(bitrate, bool) or not isinstance(bitrate, int)
+            or not MIN_BITRATE <= bitrate <= MAX_BITRATE):
+        raise InputError(f"bit rate must be a whole number of bit/s from {MIN_BITRATE} to {MAX_BITRATE}, "
+                         f"got {bitrate!r}")
     return bitrate

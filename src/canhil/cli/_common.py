@@ -1,4 +1,4 @@
-"""Small helpers shared by the subcommand modules (output as a table or as JSON)."""
+"""Small helpers shared by the subcommand modules: output as a table or as JSON, typed option ranges."""
 
 from __future__ import annotations
 
@@ -6,8 +6,11 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
+
+from canhil.bus.units import MAX_BITRATE, MIN_BITRATE
+from canhil.files import write_text  # noqa: F401 - the one writer, for the subcommands
 
 
 def print_json(obj: Any) -> None:
@@ -23,16 +26,6 @@ def _jsonable(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def write_text(path: Any, text: str, what: str) -> None:
-    """Write an output file; a failure is a one-line error naming it."""
-    from canhil.errors import FileAccessError
-
-    try:
-        path.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise FileAccessError(f"cannot write {what} {path}: {exc.strerror or exc}") from None
-
-
 def format_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> str:
     """A plain, aligned text table; floats get 6 significant digits."""
 
@@ -46,6 +39,46 @@ def format_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> s
     lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths)).rstrip()]
     lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)).rstrip() for b in body]
     return "\n".join(lines)
+
+
+def number(low: float, high: float, *, integer: bool = False, low_open: bool = False, unit: str = "s"
+           ) -> Callable[[str], Any]:
+    """argparse type: a finite number in [low, high] (``low_open``: above ``low``), whole if ``integer``.
+
+    Every numeric option has a range that means something, checked where it is parsed, so that no value
+    reaches the code that would overflow, hang or allocate per step on it (1e300 s, 1e-300 s, nan)."""
+    unit_text = f" {unit}" if unit else ""
+    span = f"{'above' if low_open else 'from'} {low:g} to {high:g}{unit_text}"
+
+    def parse(text: str) -> Any:
+        try:
+            value: Any = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a {'whole number' if integer else 'number'}: {text!r}") from None
+        if not math.isfinite(value) or value > high or value < low or (low_open and value == low):
+            raise argparse.ArgumentTypeError(f"must be {span}: {text!r}")
+        return value
+
+    return parse
+
+
+# The ranges of the options (reasons next to each). Durations count emulated time.
+MIN_DURATION_S, MAX_DURATION_S = 0.001, 86_400.0  # the plant's 1 ms grid .. a day (statistics use flat memory)
+MIN_PERIOD_S, MAX_PERIOD_S = 1e-4, 10.0  # task periods: 10 000 activations per second at most
+MIN_WINDOW_S = 1e-6  # load windows: a microsecond (a bit at 1 Mbit/s); at most the run's duration
+
+bitrate = number(MIN_BITRATE, MAX_BITRATE, integer=True, unit="bit/s")
+duration = number(MIN_DURATION_S, MAX_DURATION_S)
+period = number(MIN_PERIOD_S, MAX_PERIOD_S)
+window = number(MIN_WINDOW_S, MAX_DURATION_S)
+offset = number(0.0, MAX_PERIOD_S)  # a task's phase after the ECU's start
+jitter_us = number(0.0, 1e6 * MAX_PERIOD_S, unit="µs")  # below each message's period, checked with the DBC
+time_scale = number(0.001, 1000.0, unit="")  # 1000 times faster .. slower than real time
+max_lateness = number(1e-6, 1.0)  # beyond a second the work behind one event (and a signal's wait) grows too long
+probability = number(0.0, 1.0, unit="")
+friction = number(0.0, 2.0, low_open=True, unit="")  # road friction coefficient mu
+seed = number(0, 2**63 - 1, integer=True, unit="")
+jobs = number(1, 64, integer=True, unit="")  # worker processes (and never more than there are runs)
 
 
 def positive_int(text: str) -> int:

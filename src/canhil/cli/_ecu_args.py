@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from canhil.cli._common import positive_float
-from canhil.errors import FileAccessError, InputError
+from canhil.cli import _common as t
+from canhil.files import check_writable, write_text
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -21,8 +21,8 @@ def add_vehicle(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bus", default="loaded", metavar="PRESET", help="bus preset (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--scenario", default="slc", help="manoeuvre: slc, dlc, step, sweep (default: slc)")
-    p.add_argument("--mu", type=positive_float, help="road friction (default: the scenario's)")
-    p.add_argument("--duration", type=positive_float, metavar="S", help="run length (default: the scenario's)")
+    p.add_argument("--mu", type=t.friction, help="road friction (default: the scenario's)")
+    p.add_argument("--duration", type=t.duration, metavar="S", help="run length (default: the scenario's)")
     p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
     p.add_argument("--vehicle-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
                    help="make the vehicle ECU corrupt its own frames (kinds: drop crc repeat skip stale length)")
@@ -32,8 +32,8 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
     g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)")
     g.add_argument("--law", help="packaged controller: hinf, hinf-weighted, lqr, lqr-paper (default: hinf)")
-    p.add_argument("--period", type=positive_float, metavar="S", help="controller task period (default: DBC cycle)")
-    p.add_argument("--offset", type=float, metavar="S",
+    p.add_argument("--period", type=t.period, metavar="S", help="controller task period (default: DBC cycle)")
+    p.add_argument("--offset", type=t.offset, metavar="S",
                    help="controller task phase after its start (default: 0.001)")
     p.add_argument("--event-triggered", action="store_true", help="compute on every valid sensor frame")
     p.add_argument("--controller-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
@@ -62,20 +62,24 @@ def controller_spec(args: argparse.Namespace) -> Any:
     from canhil.ecu.runner import ControllerSpec
 
     path = args.controller if args.controller is not None else default_controller_path(args.law or "hinf")
-    if not Path(path).exists():
-        raise FileAccessError(f"controller file {path} does not exist")
     spec = ControllerSpec(controller=load_controller(path), period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault))
     if args.offset is not None:
-        if args.offset < 0:
-            raise InputError(f"--offset must be non-negative, got {args.offset}")
         spec.offset_s = args.offset
     return spec
 
 
+def check_outputs(args: argparse.Namespace) -> None:
+    """Before any work: the files this run will write can be written."""
+    for attr, what in (("summary", "summary"), ("trace", "trace")):
+        path = getattr(args, attr, None)
+        if path is not None:
+            check_writable(path, what)
+
+
 def emit_summary(summary: dict[str, Any], args: argparse.Namespace, text: str) -> None:
     """Print the summary (text or JSON) and write it to ``--summary`` if asked."""
-    from canhil.cli._common import print_json, write_text
+    from canhil.cli._common import print_json
 
     if args.summary is not None:
         write_text(args.summary, json.dumps(summary, indent=2, default=float) + "\n", "summary")
@@ -88,8 +92,9 @@ def emit_summary(summary: dict[str, Any], args: argparse.Namespace, text: str) -
 def summary_text(s: dict[str, Any]) -> str:
     """A short readable account of a run."""
     d = s.get("loop_delay_s", {})
+    law = f", law {s['law']}" if s.get("law") else ""  # the vehicle ECU alone does not know the controller
     lines = [
-        f"scenario {s.get('scenario', '?')}, law {s.get('law', '?')}, bus {s.get('bus', {}).get('name', '?')} "
+        f"scenario {s.get('scenario', '?')}{law}, bus {s.get('bus', {}).get('name', '?')} "
         f"({s.get('mode', '?')}, {s.get('duration_s', 0):.3g} s)",
         f"  yaw-rate error RMS {s['rms_yaw_error_deg_s']:.3f} deg/s, peak {s['peak_yaw_error_deg_s']:.3f} deg/s",
         f"  |Fyf| max {s['max_abs_fyf_n']:.1f} N (demand max {s['max_abs_fyf_demand_n']:.1f} N, "

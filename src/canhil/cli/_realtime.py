@@ -5,15 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from canhil.cli._common import positive_float
+from canhil.cli import _common as t
 
 
 def add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan (virtual: one process)")
     p.add_argument("--channel", required=True, help="channel, e.g. vcan0")
-    p.add_argument("--time-scale", type=positive_float, default=1.0, metavar="F",
+    p.add_argument("--time-scale", type=t.time_scale, default=1.0, metavar="F",
                    help="run F times slower than real time (for slow hosts; default 1)")
-    p.add_argument("--max-lateness", type=positive_float, metavar="S",
+    p.add_argument("--max-lateness", type=t.max_lateness, metavar="S",
                    help="stop with an error once an event runs S seconds of emulated time late "
                         "(default: three controller periods)")
     p.add_argument("--busy-wait", action="store_true",

@@ -3,32 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import math
 from collections import deque
 from pathlib import Path
 from typing import Any
 
-from canhil.cli._common import format_table, positive_int, print_json
+from canhil.cli import _common as t
+from canhil.cli._common import format_table, print_json
+from canhil.errors import InputError
 
 COMMAND = "bus"
+MAX_LOAD_WINDOWS = 1_000_000
 HELP = "CAN bus timing: frame bits, worst-case response times, emulated restbus traffic"
-
-
-def _float_at_least(low: float, *, strict: bool) -> Any:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not math.isfinite(value) or not (value > low if strict else value >= low):
-            raise argparse.ArgumentTypeError(f"must be {'>' if strict else '>='} {low:g}: {text!r}")
-        return value
-
-    return parse
-
-
-_POSITIVE = _float_at_least(0, strict=True)
-_NON_NEGATIVE = _float_at_least(0, strict=False)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     p = sub.add_parser("analyze", help="worst-case response times of a DBC's periodic and sporadic messages")
     _add_bus_arguments(p)
-    p.add_argument("--sporadic-ms", type=_POSITIVE, metavar="MS",
+    p.add_argument("--sporadic-ms", type=t.number(0.1, 1e4, unit="ms"), metavar="MS",
                    help="minimum inter-arrival time of messages with neither GenMsgCycleTime nor "
                         "GenMsgMinimumInterval (else they only count as blocking)")
     p.add_argument("--check", action="store_true",
@@ -49,25 +34,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     p = sub.add_parser("simulate", help="emulate a DBC's periodic traffic and measure response times")
     _add_bus_arguments(p)
-    p.add_argument("--duration", type=_POSITIVE, required=True, metavar="S")
+    p.add_argument("--duration", type=t.duration, required=True, metavar="S")
     p.add_argument("--phasing", choices=("synchronous", "random"), default="synchronous")
-    p.add_argument("--seed", type=int, default=0, help="for random phasing, payloads and bit errors")
+    p.add_argument("--seed", type=t.seed, default=0, help="for random phasing, payloads and bit errors")
     p.add_argument(
         "--payload",
         choices=("random", "zeros", "worst"),
         default="random",
         help="frame content; 'worst' charges the worst-case stuffed length (default: random)",
     )
-    p.add_argument("--bit-error-rate", type=_NON_NEGATIVE, default=0.0, metavar="P")
-    p.add_argument("--load-window", type=_POSITIVE, default=1.0, metavar="S", help="load window (default 1 s)")
+    p.add_argument("--bit-error-rate", type=t.probability, default=0.0, metavar="P")
+    p.add_argument("--load-window", type=t.window, default=1.0, metavar="S",
+                   help="load window (default 1 s, at most the duration)")
     p.add_argument("--trace", type=Path, metavar="FILE.log",
                    help="write the emulated wire as a candump -L log (.asc, .blf, ... by suffix via python-can)")
 
 
 def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dbc", type=Path, metavar="DBC")
-    p.add_argument("--bitrate", type=positive_int, required=True, metavar="N", help="bit/s")
-    p.add_argument("--jitter-us", type=_NON_NEGATIVE, default=0.0, metavar="J", help="queuing jitter (µs)")
+    p.add_argument("--bitrate", type=t.bitrate, required=True, metavar="N", help="bit/s")
+    p.add_argument("--jitter-us", type=t.jitter_us, default=0.0, metavar="J", help="queuing jitter (µs)")
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
@@ -179,6 +165,11 @@ def _simulate(args: argparse.Namespace) -> int:
     from canhil.bus.restbus import Restbus, run
     from canhil.bus.stats import BusMonitor
 
+    if args.load_window > args.duration:
+        raise InputError(f"--load-window {args.load_window:g} s is longer than --duration {args.duration:g} s")
+    if args.duration / args.load_window > MAX_LOAD_WINDOWS:  # the summary lists the load of every window
+        raise InputError(f"--load-window {args.load_window:g} s makes more than {MAX_LOAD_WINDOWS} windows over "
+                         f"--duration {args.duration:g} s")
     db = _load(args.dbc)
     restbus = Restbus.from_database(
         db, args.bitrate, phasing=args.phasing, seed=args.seed, jitter_s=args.jitter_us * 1e-6, payload=args.payload

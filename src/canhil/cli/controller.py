@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from canhil.cli import _common as t
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
-from canhil.cli._common import positive_float
 
 COMMAND = "controller"
 HELP = "run the lateral-controller ECU in real time on a python-can interface"
@@ -15,12 +15,13 @@ HELP = "run the lateral-controller ECU in real time on a python-can interface"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
     ea.add_controller(p, required=True)
-    p.add_argument("--duration", type=positive_float, metavar="S",
+    p.add_argument("--duration", type=t.duration, metavar="S",
                    help="stop after S seconds (default: on a signal)")
     ea.add_common(p)
 
 
 def run(args: argparse.Namespace) -> int:
+    ea.check_outputs(args)
     from canhil.ecu.runner import run_realtime
 
     spec = ea.controller_spec(args)

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from canhil.cli._common import positive_int
+from canhil.cli import _common as t
 
 COMMAND = "paper"
 HELP = "run the paper's experiment over the emulated bus: figures, metrics.json, results.md and traces"
@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="reading of u1max (repeatable; default: both)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
-    p.add_argument("--jobs", type=positive_int, metavar="N", help="worker processes (default: up to 2)")
+    p.add_argument("--jobs", type=t.jobs, metavar="N", help="worker processes (default: up to 2)")
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
 
 

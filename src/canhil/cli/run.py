@@ -86,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
     if args.interface == "virtual":
         raise InputError("the virtual interface works within one process only: use 'canhil sim' for the whole "
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
+    ea.check_outputs(args)
     ea.vehicle_spec(args)  # validate scenario, preset and faults before starting anything
     ea.controller_spec(args)
     veh_args, ctl_args = _passthrough(args)

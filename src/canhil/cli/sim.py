@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    ea.check_outputs(args)
     from canhil.ecu.runner import simulate
     from canhil.secure.attacks import AttackSpec
 

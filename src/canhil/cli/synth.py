@@ -7,8 +7,9 @@ import math
 import time
 from typing import Any
 
-from canhil.cli._common import positive_float
+from canhil.cli._common import number
 from canhil.control.law import LAWS  # light: the runtime module, no numpy
+from canhil.files import check_writable
 
 COMMAND = "synth"
 HELP = "design a lateral controller (H-infinity LMI or LQR), verify it and write its controller file"
@@ -21,13 +22,13 @@ DESCRIPTION = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", choices=LAWS, default="hinf", help="control law (default: hinf)")
-    parser.add_argument("--tau-max", type=positive_float, metavar="S",
+    parser.add_argument("--tau-max", type=number(1e-4, 1.0), metavar="S",
                         help="delay bound tau_max in s (default 0.02)")
-    parser.add_argument("--u-max", type=positive_float, metavar="N",
+    parser.add_argument("--u-max", type=number(1.0, 1e6, unit="N"), metavar="N",
                         help="front axle force limit |Fyf| in N (default: the vehicle's, 1125 N)")
     parser.add_argument("--reading", choices=("axle", "wheel"),
                         help="read u1max = 1125 N as the axle limit (default) or per wheel (doubled)")
-    parser.add_argument("--rho", type=positive_float, default=1.0, metavar="R",
+    parser.add_argument("--rho", type=number(0.0, 1e6, low_open=True, unit=""), default=1.0, metavar="R",
                         help="level of the certified ellipsoid {xi' P xi <= rho} (default 1)")
     parser.add_argument("--augmentation", choices=("pi3", "paper"), default="pi3",
                         help="pi3: xi = [vy, r - r_d, int(r - r_d)] (default); paper: the printed 4-state")
@@ -59,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     from canhil.errors import NotBuiltError
     from canhil.vehicle.afi import design_model, paper_augmentation
 
+    if args.output:
+        check_writable(args.output, "controller file")
     params = vehicle_params(args)
     if args.augmentation == "paper":
         A, B = paper_augmentation(params)

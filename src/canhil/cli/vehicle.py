@@ -18,6 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    ea.check_outputs(args)
     from canhil.ecu.runner import run_realtime
 
     spec = ea.vehicle_spec(args)

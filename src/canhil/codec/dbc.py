@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from canhil.errors import FileAccessError, ParseError
+from canhil.files import read_text
 
 if TYPE_CHECKING:
     import cantools.database
@@ -23,6 +24,9 @@ def default_dbc_path() -> Path:
     return Path(__file__).resolve().parents[3] / "dbc" / "canhil.dbc"
 
 
+_OTHER_FORMATS = {".arxml": "arxml", ".kcd": "kcd", ".sym": "sym"}
+
+
 def load_database(path: str | os.PathLike[str] | None = None, *, strict: bool = True) -> cantools.database.Database:
     """Load a DBC (or an ARXML, KCD or SYM file, by suffix) strictly: overlapping or oversized signals are
     errors; ``strict=False`` skips those checks, as ``cantools decode --no-strict`` does.
@@ -33,15 +37,15 @@ def load_database(path: str | os.PathLike[str] | None = None, *, strict: bool = 
     import cantools  # heavy: imported only when a database is needed
 
     path = Path(path) if path is not None else default_dbc_path()
-    if not path.is_file():
-        what = "is a directory" if path.is_dir() else "does not exist"
-        raise FileAccessError(f"DBC file {path} {what}")
+    fmt = _OTHER_FORMATS.get(path.suffix.lower(), "dbc")
+    # cantools' own encodings; any other suffix is read as a DBC (cantools would refuse net.txt as 'txt')
+    text = read_text(path, f"{fmt.upper()} file", encoding="cp1252" if fmt == "dbc" else "utf-8")
     try:
-        return cantools.database.load_file(path, strict=strict)
+        if fmt == "dbc":
+            return cantools.database.load_string(text, database_format="dbc", strict=strict)
+        return cantools.database.load_file(path, database_format=fmt, strict=strict)
     except OSError as exc:
-        raise FileAccessError(f"cannot read DBC file {path}: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise ParseError("not a text DBC file (undecodable bytes)", path=path) from None
+        raise FileAccessError(f"cannot read {fmt.upper()} file {path}: {exc.strerror or exc}") from None
     except cantools.database.Error as exc:
         raise _parse_error(path, exc) from None
 

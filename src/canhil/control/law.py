@@ -27,7 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from canhil.control.inner import validate_inner
-from canhil.errors import FileAccessError, InputError, ParseError
+from canhil.errors import InputError, ParseError
+from canhil.files import read_json, write_text
 
 LAWS: tuple[str, ...] = ("hinf", "lqr", "lqr-paper", "hinf-weighted")
 STATE: tuple[str, ...] = ("vy", "r_err", "int_r_err")
@@ -106,6 +107,8 @@ def controller_from_dict(data: Any) -> ControllerFile:
                            "vehicle") if k not in data]
     if missing:
         raise InputError(f"missing field(s): {', '.join(missing)}")
+    if data.get("format", FORMAT) != FORMAT:
+        raise InputError(f"field 'format': unknown format {data['format']!r} (this canhil reads {FORMAT!r})")
     law = data["law"]
     if law not in LAWS:
         raise InputError(f"field 'law': unknown law {law!r} (known: {', '.join(LAWS)})")
@@ -153,16 +156,7 @@ def controller_from_dict(data: Any) -> ControllerFile:
 def load_controller(path: str | Path) -> ControllerFile:
     """Read and validate a controller file; ParseError names the file and the field."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise FileAccessError(f"cannot read controller file {path}: {exc.strerror or exc}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ParseError(f"not valid JSON: {exc.msg}", path=path, line=exc.lineno) from None
-    except UnicodeDecodeError:
-        raise ParseError("not UTF-8 text", path=path) from None
+    data = read_json(path, "controller file")
     try:
         return controller_from_dict(data)
     except InputError as exc:
@@ -171,13 +165,7 @@ def load_controller(path: str | Path) -> ControllerFile:
 
 def save_controller(cf: ControllerFile, path: str | Path) -> None:
     """Write the controller as indented JSON (written to a temporary name, then renamed into place)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(json.dumps(cf.to_dict(), indent=2) + "\n", encoding="utf-8")
-        tmp.replace(path)
-    except OSError as exc:
-        raise FileAccessError(f"cannot write controller file {path}: {exc.strerror or exc}") from None
+    write_text(path, json.dumps(cf.to_dict(), indent=2) + "\n", "controller file")
 
 
 def default_controller_path(law: str) -> Path:

@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import sys
+import math
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
-from canhil.errors import FileAccessError, InputError, ParseError
+from canhil.bus.units import check_bitrate
+from canhil.errors import InputError, ParseError
+from canhil.files import parse_toml, read_text
 
 
 @dataclass(frozen=True)
@@ -36,21 +33,35 @@ class BusPreset:
 
     def __post_init__(self) -> None:
         where = f"bus preset {self.name!r}" + (f" ({self.source})" if self.source else "")
-        if not isinstance(self.bitrate, int) or isinstance(self.bitrate, bool) or self.bitrate <= 0:
-            raise InputError(f"{where}: 'bitrate' must be a positive integer, got {self.bitrate!r}")
+        try:
+            check_bitrate(self.bitrate)
+        except InputError as exc:
+            raise InputError(f"{where}: 'bitrate': {exc}") from None
         if self.phasing not in ("synchronous", "random"):
             raise InputError(f"{where}: 'phasing' must be 'synchronous' or 'random', got {self.phasing!r}")
         if self.payload not in ("random", "zeros", "worst"):
             raise InputError(f"{where}: 'payload' must be 'random', 'zeros' or 'worst', got {self.payload!r}")
+        for key in ("jitter_us", "bit_error_rate"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise InputError(f"{where}: {key!r} must be a finite number, got {value!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise InputError(f"{where}: 'seed' must be a whole number, got {self.seed!r}")
+        if not all(isinstance(n, str) for n in self.restbus_nodes):
+            raise InputError(f"{where}: 'restbus_nodes' must be a list of node names, got {self.restbus_nodes!r}")
         if not 0.0 <= self.bit_error_rate < 1.0:
             raise InputError(f"{where}: 'bit_error_rate' must be in [0, 1), got {self.bit_error_rate!r}")
-        if not (isinstance(self.load_scale, (int, float)) and 0 < self.load_scale < float("inf")):
-            raise InputError(f"{where}: 'load_scale' must be a positive number, got {self.load_scale!r}")
-        rate = self.data_bitrate
-        if rate is not None and (not isinstance(rate, int) or isinstance(rate, bool) or rate <= 0):
-            raise InputError(f"{where}: 'data_bitrate' must be a positive integer, got {rate!r}")
-        if self.jitter_us < 0:
-            raise InputError(f"{where}: 'jitter_us' must be non-negative, got {self.jitter_us!r}")
+        if (isinstance(self.load_scale, bool) or not isinstance(self.load_scale, (int, float))
+                or not 0 < self.load_scale <= 100):
+            raise InputError(f"{where}: 'load_scale' must be a number above 0 and at most 100, "
+                             f"got {self.load_scale!r}")
+        if self.data_bitrate is not None:
+            try:
+                check_bitrate(self.data_bitrate)
+            except InputError as exc:
+                raise InputError(f"{where}: 'data_bitrate': {exc}") from None
+        if not 0 <= self.jitter_us <= 1e7:
+            raise InputError(f"{where}: 'jitter_us' must be from 0 to 1e7 µs, got {self.jitter_us!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "source"}
@@ -65,10 +76,7 @@ _FIELDS = {f.name for f in fields(BusPreset)} - {"name", "source"}
 
 
 def _parse(text: str, source: str) -> dict[str, BusPreset]:
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParseError(f"not valid TOML: {exc}", path=source) from None
+    doc = parse_toml(text, source)
     presets = {}
     for name, table in doc.items():
         if not isinstance(table, dict):
@@ -80,7 +88,11 @@ def _parse(text: str, source: str) -> dict[str, BusPreset]:
             raise ParseError(f"preset {name!r}: missing 'bitrate'", path=source)
         values = dict(table)
         if "restbus_nodes" in values:
+            if not isinstance(values["restbus_nodes"], list):
+                raise ParseError(f"preset {name!r}: 'restbus_nodes' must be a list of node names", path=source)
             values["restbus_nodes"] = tuple(values["restbus_nodes"])
+        if not isinstance(values.get("restbus", False), bool):
+            raise ParseError(f"preset {name!r}: 'restbus' must be true or false", path=source)
         try:
             presets[name] = BusPreset(name=name, source=source, **values)
         except TypeError as exc:
@@ -93,12 +105,7 @@ def load_presets(extra: str | Path | None = None) -> dict[str, BusPreset]:
     packaged = resources.files("canhil.presets").joinpath("buses.toml")
     presets = _parse(packaged.read_text(encoding="utf-8"), "buses.toml")
     if extra is not None:
-        path = Path(extra)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise FileAccessError(f"cannot read presets file {path}: {exc.strerror or exc}") from None
-        presets.update(_parse(text, str(path)))
+        presets.update(_parse(read_text(extra, "presets file"), str(extra)))
     return presets
 
 

@@ -27,7 +27,7 @@ from canhil.ecu.metrics import delay_summary
 from canhil.ecu.presets import BusPreset
 from canhil.ecu.transport import Transport, open_bus
 from canhil.ecu.vehicle_ecu import VehicleConfig, VehicleEcu
-from canhil.errors import FileAccessError
+from canhil.errors import InputError
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import key_for
 from canhil.secure.secoc import PROFILE_1, SecOCReceiver, SecOCSender
@@ -82,10 +82,7 @@ def _open_trace(path: Path | None) -> Any:
         return None
     from canhil.trace.candump import CandumpWriter
 
-    try:
-        return CandumpWriter(path)
-    except OSError as exc:
-        raise FileAccessError(f"cannot write trace {path}: {exc.strerror or exc}") from None
+    return CandumpWriter(path)  # a FileAccessError of its own names the trace
 
 
 def restbus_for(contract: Contract, db: Any, preset: BusPreset) -> Any:
@@ -94,6 +91,10 @@ def restbus_for(contract: Contract, db: Any, preset: BusPreset) -> Any:
     from canhil.bus.restbus import Restbus
 
     own = {contract.sensors.name, contract.chassis.name, contract.command.name}
+    unknown = sorted(set(preset.restbus_nodes) - {n.name for n in db.nodes})
+    if unknown:
+        raise InputError(f"bus preset {preset.name!r}: restbus_nodes {', '.join(unknown)} not in the DBC "
+                         f"(its nodes: {', '.join(n.name for n in db.nodes)})")
     excluded_nodes = [n.name for n in db.nodes if preset.restbus_nodes and n.name not in preset.restbus_nodes]
     return Restbus.from_database(
         db, preset.bitrate, senders_excluded=tuple(excluded_nodes), messages_excluded=tuple(own),
@@ -268,28 +269,29 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
                                  else LATENESS_PERIODS * _cycle_ns(contract.command, period_s))
     lateness = ResponseStats()
     clock.on_lateness = lateness.add
-    bus = open_bus(interface, channel)
     trace = _open_trace(spec.trace) if isinstance(spec, VehicleSpec) else None
-    try:
-        with _closing(trace), stop_on_signals(clock) if stop is None else nullcontext():
-            transport = Transport(bus, lambda f: ecu.on_frame(f), lambda: clock.now() / NS_PER_S)
-            if isinstance(spec, VehicleSpec):
-                ecu: Any = make_vehicle(clock, contract, db, spec, transport.send, trace)
-                until = spec.duration_ns if duration_s is None else ns(duration_s)
-            else:
-                ecu = make_controller(clock, contract, spec, transport.send)
-                until = None if duration_s is None else ns(duration_s)
-            transport.accept_only(ecu.receives)
-            clock.add_poller(transport.poll)
-            if stop is not None:
-                clock.every(10_000_000, lambda: clock.stop() if stop.is_set() else None, priority=9)
-            ecu.start()
-            if on_ready is not None:
-                on_ready()
-            clock.run(until=until)
-            summary = ecu.finish() if isinstance(ecu, VehicleEcu) else ecu.summary()
-    finally:
-        bus.shutdown()
+    with _closing(trace):
+        bus = open_bus(interface, channel)
+        try:
+            with stop_on_signals(clock) if stop is None else nullcontext():
+                transport = Transport(bus, lambda f: ecu.on_frame(f), lambda: clock.now() / NS_PER_S)
+                if isinstance(spec, VehicleSpec):
+                    ecu: Any = make_vehicle(clock, contract, db, spec, transport.send, trace)
+                    until = spec.duration_ns if duration_s is None else ns(duration_s)
+                else:
+                    ecu = make_controller(clock, contract, spec, transport.send)
+                    until = None if duration_s is None else ns(duration_s)
+                transport.accept_only(ecu.receives)
+                clock.add_poller(transport.poll)
+                if stop is not None:
+                    clock.every(10_000_000, lambda: clock.stop() if stop.is_set() else None, priority=9)
+                ecu.start()
+                if on_ready is not None:
+                    on_ready()
+                clock.run(until=until)
+                summary = ecu.finish() if isinstance(ecu, VehicleEcu) else ecu.summary()
+        finally:
+            bus.shutdown()
     summary["mode"] = "real-time"
     summary["role"] = role
     summary["time_scale"] = clock.time_scale

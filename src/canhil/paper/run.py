@@ -101,7 +101,7 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
             bar.update()
 
         batches = task_batches(cfg, laws, scenarios, presets, dirs["traces"], sets)
-        results = execute(batches, cfg.jobs, done)
+        results = execute(batches, min(cfg.jobs, total), done)  # never more processes than runs
         bar.total = len(results)
         bar.refresh()
     results.sort(key=lambda r: (cfg.readings.index(r.key.reading), cfg.manoeuvres.index(r.key.manoeuvre),
