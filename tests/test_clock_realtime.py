@@ -72,7 +72,7 @@ def test_a_time_scale_this_host_cannot_follow_ends_with_the_lateness_error():
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_ends_a_run_that_is_falling_behind_within_a_second(tmp_path, sig):
     ready = tmp_path / "ready"
-    proc = _vehicle("--time-scale", "0.05", "--max-lateness", "1", "--duration", "600", "--ready-file", str(ready))
+    proc = _vehicle("--time-scale", "0.05", "--max-lateness", "0.25", "--duration", "600", "--ready-file", str(ready))
     deadline = time.monotonic() + 60
     while not ready.exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)

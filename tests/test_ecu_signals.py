@@ -19,7 +19,7 @@ def start(tmp_path: Path, role: str, *extra: str) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "canhil", role, "--interface", "virtual", "--channel",
                              f"canhil-signal-{role}", "--ready-file", str(ready),
                              "--summary", str(tmp_path / f"{role}.json"),
-                             "--max-lateness", "1", *extra],
+                             "--max-lateness", "0.25", *extra],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while not ready.exists():

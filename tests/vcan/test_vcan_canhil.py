@@ -1,11 +1,12 @@
 """canhil's two ECUs as two OS processes on a real vcan0 (natively, or inside the QEMU harness).
 
-One VM boot runs three scenarios: ``canhil run`` with ``candump -L vcan0`` beside it; the vehicle and the
+One VM boot runs four scenarios: ``canhil run`` with ``candump -L vcan0`` beside it; the vehicle and the
 controller started by hand and the controller killed with SIGKILL mid-run; ``canhil run`` interrupted with
 SIGINT; and ``canhil run`` at a time scale the VM cannot follow, which must stop with the lateness error.
 Under software emulation everything is slow, so the emulation runs ten times slower than real time
-(``--time-scale 10``), and the first three scenarios, which check function and not timing, allow events to run
-up to a second late (``--max-lateness 1``): the emulator stalls for hundreds of milliseconds now and then.
+(``--time-scale 10``), and the first three scenarios, which check function and not timing, let events run a
+quarter of a second of emulated time late (``--max-lateness 0.25``, 2.5 s of wall time): the emulator stalls
+for hundreds of milliseconds now and then.
 """
 
 from __future__ import annotations
@@ -23,15 +24,15 @@ set -u
 candump -L vcan0 > "$OUT/candump.log" & cd_pid=$!
 for i in $(seq 100); do grep -q 'vcan0 .* raw' /proc/net/can/rcvlist_all && break; sleep 0.1; done
 "$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus loaded --scenario slc --duration 2 --time-scale 10 \
-    --max-lateness 1 --trace "$OUT/run.log" --summary "$OUT/run.json" > "$OUT/run.txt" 2> "$OUT/run.err"
+    --max-lateness 0.25 --trace "$OUT/run.log" --summary "$OUT/run.json" > "$OUT/run.txt" 2> "$OUT/run.err"
 echo "run=$?" > "$OUT/rc.txt"
 kill "$cd_pid"; wait "$cd_pid"
 
-"$PYTHON" -m canhil controller --interface socketcan --channel vcan0 --law hinf --time-scale 10 --max-lateness 1 \
+"$PYTHON" -m canhil controller --interface socketcan --channel vcan0 --law hinf --time-scale 10 --max-lateness 0.25 \
     --ready-file "$OUT/c.ready" --summary "$OUT/c.json" > /dev/null 2> "$OUT/c.err" & c_pid=$!
 for i in $(seq 600); do test -e "$OUT/c.ready" && break; sleep 0.1; done
 "$PYTHON" -m canhil vehicle --interface socketcan --channel vcan0 --bus ideal --scenario slc --duration 2 \
-    --time-scale 10 --max-lateness 1 --ready-file "$OUT/v.ready" --trace "$OUT/kill.log" --summary "$OUT/v.json" \
+    --time-scale 10 --max-lateness 0.25 --ready-file "$OUT/v.ready" --trace "$OUT/kill.log" --summary "$OUT/v.json" \
     > /dev/null 2> "$OUT/v.err" & v_pid=$!
 for i in $(seq 600); do test -e "$OUT/v.ready" && break; sleep 0.1; done
 sleep 8
@@ -40,7 +41,7 @@ wait "$v_pid"
 echo "vehicle=$?" >> "$OUT/rc.txt"
 
 "$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus ideal --scenario dlc --time-scale 10 \
-    --max-lateness 1 --trace "$OUT/int.log" --summary "$OUT/int.json" > /dev/null 2> "$OUT/int.err" & r_pid=$!
+    --max-lateness 0.25 --trace "$OUT/int.log" --summary "$OUT/int.json" > /dev/null 2> "$OUT/int.err" & r_pid=$!
 for i in $(seq 1500); do test -s "$OUT/int.log" && test "$(wc -l < "$OUT/int.log")" -gt 300 && break; sleep 0.2; done
 kill -INT "$r_pid"
 wait "$r_pid"

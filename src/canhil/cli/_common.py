@@ -55,7 +55,7 @@ def number(low: float, high: float, *, integer: bool = False, low_open: bool = F
             value: Any = int(text) if integer else float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"not a {'whole number' if integer else 'number'}: {text!r}") from None
-        if not math.isfinite(value) or value > high or value < low or (low_open and value == low):
+        if (not integer and not math.isfinite(value)) or not low <= value <= high or (low_open and value == low):
             raise argparse.ArgumentTypeError(f"must be {span}: {text!r}")
         return value
 
@@ -74,7 +74,7 @@ window = number(MIN_WINDOW_S, MAX_DURATION_S)
 offset = number(0.0, MAX_PERIOD_S)  # a task's phase after the ECU's start
 jitter_us = number(0.0, 1e6 * MAX_PERIOD_S, unit="µs")  # below each message's period, checked with the DBC
 time_scale = number(0.001, 1000.0, unit="")  # 1000 times faster .. slower than real time
-max_lateness = number(1e-6, 1.0)  # beyond a second the work behind one event (and a signal's wait) grows too long
+max_lateness = number(1e-6, 0.25)  # 25 controller periods; more makes the work behind one late event too long
 probability = number(0.0, 1.0, unit="")
 friction = number(0.0, 2.0, low_open=True, unit="")  # road friction coefficient mu
 seed = number(0, 2**63 - 1, integer=True, unit="")

@@ -44,8 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="frame content; 'worst' charges the worst-case stuffed length (default: random)",
     )
     p.add_argument("--bit-error-rate", type=t.probability, default=0.0, metavar="P")
-    p.add_argument("--load-window", type=t.window, default=1.0, metavar="S",
-                   help="load window (default 1 s, at most the duration)")
+    p.add_argument("--load-window", type=t.window, metavar="S",
+                   help="load window (default 1 s, or the duration if shorter)")
     p.add_argument("--trace", type=Path, metavar="FILE.log",
                    help="write the emulated wire as a candump -L log (.asc, .blf, ... by suffix via python-can)")
 
@@ -165,6 +165,8 @@ def _simulate(args: argparse.Namespace) -> int:
     from canhil.bus.restbus import Restbus, run
     from canhil.bus.stats import BusMonitor
 
+    if args.load_window is None:
+        args.load_window = min(1.0, args.duration)
     if args.load_window > args.duration:
         raise InputError(f"--load-window {args.load_window:g} s is longer than --duration {args.duration:g} s")
     if args.duration / args.load_window > MAX_LOAD_WINDOWS:  # the summary lists the load of every window

@@ -52,6 +52,8 @@ def vehicle_params(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.output:
+        check_writable(args.output, "controller file")
     from canhil.cli._common import format_table, print_json
     from canhil.control.design import design_controller
     from canhil.control.inner import default_inner
@@ -60,8 +62,6 @@ def run(args: argparse.Namespace) -> int:
     from canhil.errors import NotBuiltError
     from canhil.vehicle.afi import design_model, paper_augmentation
 
-    if args.output:
-        check_writable(args.output, "controller file")
     params = vehicle_params(args)
     if args.augmentation == "paper":
         A, B = paper_augmentation(params)

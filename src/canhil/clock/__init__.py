@@ -219,10 +219,6 @@ class RealTimeClock(Clock):
         """The ``time.perf_counter_ns()`` value at which emulated time ``t`` is due."""
         return self._t0 + round(t * self.time_scale)
 
-    def wall_delay_s(self, t: int) -> float:
-        """Wall-clock seconds from now until emulated time ``t``."""
-        return (self.wall_deadline_ns(t) - time.perf_counter_ns()) / NS_PER_S
-
     def run(self, until: int | None = None) -> None:
         if not self._origin_fixed:
             self._t0 = time.perf_counter_ns()
