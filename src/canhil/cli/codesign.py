@@ -7,7 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from canhil.cli._common import positive_float, positive_int
+from canhil.cli import _common as t
+from canhil.cli._common import positive_float
 from canhil.control.law import LAWS  # light: the runtime module
 
 COMMAND = "codesign"
@@ -38,12 +39,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bus", metavar="PRESET", help="bus preset (default: loaded)")
     g.add_argument("--dbc", type=Path, metavar="FILE",
                    help="a DBC holding the control messages; every other periodic message is the restbus")
-    p.add_argument("--bitrate", type=positive_int, metavar="N", help="bit rate (required with --dbc)")
+    p.add_argument("--bitrate", type=t.bitrate, metavar="N", help="bit rate (required with --dbc)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--sensor-id", type=_frame_id, metavar="ID", help="identifier of VDM_Sensors")
     p.add_argument("--command-id", type=_frame_id, metavar="ID", help="identifier of LCC_Command")
-    p.add_argument("--sensor-period", type=positive_float, metavar="S", help="sensor period (default: DBC)")
-    p.add_argument("--controller-period", type=positive_float, metavar="S",
+    p.add_argument("--sensor-period", type=t.period, metavar="S", help="sensor period (default: DBC)")
+    p.add_argument("--controller-period", type=t.period, metavar="S",
                    help="controller task period (default: DBC)")
     p.add_argument("--event-triggered", action="store_true", help="the controller computes on each sensor frame")
     p.add_argument("--law", choices=LAWS, default="hinf-weighted", help="control law (default: hinf-weighted)")
