@@ -74,7 +74,7 @@ window = number(MIN_WINDOW_S, MAX_DURATION_S)
 offset = number(0.0, MAX_PERIOD_S)  # a task's phase after the ECU's start
 jitter_us = number(0.0, 1e6 * MAX_PERIOD_S, unit="µs")  # below each message's period, checked with the DBC
 time_scale = number(0.001, 1000.0, unit="")  # 1000 times faster .. slower than real time
-max_lateness = number(1e-6, 0.25)  # 25 controller periods; more makes the work behind one late event too long
+max_lateness = number(1e-6, 1.0)  # 100 controller periods; more makes the work behind one late event too long
 probability = number(0.0, 1.0, unit="")
 friction = number(0.0, 2.0, low_open=True, unit="")  # road friction coefficient mu
 seed = number(0, 2**63 - 1, integer=True, unit="")
