@@ -42,8 +42,12 @@ echo "vehicle=$?" >> "$OUT/rc.txt"
 
 "$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus ideal --scenario dlc --time-scale 10 \
     --max-lateness 1 --trace "$OUT/int.log" --summary "$OUT/int.json" > /dev/null 2> "$OUT/int.err" & r_pid=$!
-for i in $(seq 1500); do test -s "$OUT/int.log" && test "$(wc -l < "$OUT/int.log")" -gt 300 && break; sleep 0.2; done
-kill -INT "$r_pid"
+for i in $(seq 1500); do
+    test -s "$OUT/int.log" && test "$(wc -l < "$OUT/int.log")" -gt 300 && break
+    kill -0 "$r_pid" 2> /dev/null || break  # it ended on its own (an error): nothing to interrupt
+    sleep 0.2
+done
+kill -INT "$r_pid" 2> /dev/null
 wait "$r_pid"
 echo "interrupted=$?" >> "$OUT/rc.txt"
 
