@@ -61,7 +61,7 @@ echo "fast=$? seconds=$(( $(date +%s) - t0 ))" >> "$OUT/rc.txt"
 @pytest.fixture(scope="module")
 def vm_run(vcan_vm, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("vcan-canhil")
-    result = vcan_vm(SCRIPT, timeout_s=600, out_dir=out)
+    result = vcan_vm(SCRIPT, timeout_s=900, out_dir=out)  # four scenarios, each slow under emulation
     assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
     return out
 
