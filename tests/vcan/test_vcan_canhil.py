@@ -135,4 +135,6 @@ def test_a_time_scale_the_host_cannot_follow_ends_with_the_lateness_error(vm_run
     err = (vm_run / "fast.err").read_text()
     assert rc["fast"] == "1" and "Traceback" not in err, err
     assert "real time fell behind" in err and "--time-scale 0.2" in err
-    assert int(rc["seconds"]) < 120  # start-up of two Python processes under emulation, then a prompt stop
+    # not the twelve minutes it once ran: the start-up of two Pythons under emulation (142 s on a busy host),
+    # then a prompt stop
+    assert int(rc["seconds"]) < 300
