@@ -109,6 +109,9 @@ def test_sigkill_of_the_controller_leaves_the_vehicle_running_in_fallback(vm_run
         skip_if_the_host_stalled(vm_run / "v.err")
     assert "vehicle=0" in (vm_run / "rc.txt").read_text(), (vm_run / "v.err").read_text()
     v = json.loads((vm_run / "v.json").read_text())
+    late = v["lateness_s"]["max_s"]
+    if late > 0.05:  # beyond the command timeout: the timing below is the host's, not canhil's
+        pytest.skip(f"the emulated host ran the vehicle ECU up to {1e3 * late:.0f} ms late")
     assert v["fallback_events"]["vehicle"] >= 1
     assert v["duration_s"] == pytest.approx(2.0, abs=0.05)  # it ran its scenario to the end
     logged = frames_by_name(vm_run / "kill.log")
