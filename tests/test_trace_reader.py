@@ -70,6 +70,8 @@ def test_variants(text, expected):
     ("(1.5) can0 123#11\r(1.6) can0 123#22", "control character 0x0D"),
     ("(1.5)\tcan0\x0b123#11", "control character 0x0B"),
     ("(1.5) can0 12311", "has no '#'"),
+    ("(1.5) can0 123", "has no '#'"),
+    ("(1.5) can0 12345678", "has no '#'"),
     ("(1.5) can0 12G#11", "not hexadecimal"),
     ("(1.5) can0 0x1#11", "not hexadecimal"),
     ("(1.5) can0 1234#11", "3 or 8 hex digits"),

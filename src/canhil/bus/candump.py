@@ -183,9 +183,9 @@ def parse_line(text: str, number: int = 0) -> LogFrame:
     """
     try:
         stamp, channel, frame = text.split()
-        ident_text, _, body = frame.partition("#")
+        ident_text, sep, body = frame.partition("#")
         n = len(ident_text)
-        if (n == 3 or n == 8) and _STAMP.fullmatch(stamp) and _HEX_DIGITS.issuperset(ident_text) \
+        if sep and (n == 3 or n == 8) and _STAMP.fullmatch(stamp) and _HEX_DIGITS.issuperset(ident_text) \
                 and _CONTROL.search(text.rstrip("\r\n")) is None:
             ident = int(ident_text, 16)
             data = bytes.fromhex(body)  # fails on R, #, '.', '_': those take the full grammar

@@ -128,13 +128,12 @@ def _value_text(sig: _Signal, raw: str, namespace: dict[str, Any], style: Style)
     parenthesised expression): the label looked up by raw value, else the physical value (and the unit in
     text), exactly as cantools formats them.
 
-    ``!r``/``repr``: the same text as ``str`` for int and float, without ``format``'s detour (20 % faster).
+    ``!r`` in an f-string: the same text as ``str`` for int and float, without ``format``'s detour (20 %
+    faster) and without a call of ``repr`` (another 30 %).
     """
     phys = sig.physical(raw)
-    if style.json or sig.unit is None:
-        text = f"repr({phys})"
-    else:
-        text = "f" + repr("{" + phys + "!r} " + _escape(sig.unit))
+    unit = "" if style.json or sig.unit is None else " " + _escape(sig.unit)
+    text = "f" + repr("{" + phys + "!r}" + unit)
     if not (style.choices and sig.labels):
         return text
     key = f"_c{len(namespace)}"

@@ -57,7 +57,7 @@ class ReadReport:
         self.bad += 1
         self.reasons[_QUOTED.sub("…", reason)] += 1
         if len(self.examples) < MAX_EXAMPLES:
-            shown = "".join(ch if ch.isprintable() else "?" for ch in text.rstrip("\r\n"))[:_SNIPPET]
+            shown = "".join(ch if " " <= ch <= "~" else "?" for ch in text.rstrip("\r\n"))[:_SNIPPET]
             self.examples.append((line, reason, shown))
 
     @property
