@@ -140,3 +140,26 @@ def test_python_can_logs_decode_like_cantools(path):
             codec = decoder.codecs[frame.can_id, frame.extended]
             if len(frame.data) == codec.length:
                 assert text == cantools_text(codec.message, frame.data)
+
+
+@pytest.mark.parametrize("form", ["default", "-ta", "-tz", "-tA"])
+def test_candump_screen_output_decodes_like_cantools(tmp_path, form):
+    """candump's screen output, which cantools decode reads too: each decoded line is cantools' text."""
+    db = load(CORPUS / "opendbc" / "tesla_model3_party.dbc.gz")
+    frames = random_log(db, tmp_path / "random.log", seed=5)[:400]
+    stamps = {"default": "", "-ta": "(1600000000.{i:06d})  ", "-tz": "(000.{i:06d})  ",
+              "-tA": "(2020-12-19 12:04:45.{i:06d})  "}[form]
+    with (tmp_path / "screen.log").open("w") as f:
+        for i, (msg, data) in enumerate(frames):
+            ident = f"{msg.frame_id:08X}" if msg.is_extended_frame else f"{msg.frame_id:03X}"
+            hexes = " ".join(f"{b:02X}" for b in data)
+            f.write(f"{stamps.format(i=i)} vcan0  {ident}   [{len(data)}]  {hexes}\n")
+    reader = LogReader(tmp_path / "screen.log")
+    lines = "".join(Decoder(db).decode_candump(reader)).splitlines()
+    assert len(lines) == len(frames) and reader.report.bad == 0
+    for line, (msg, data) in zip(lines, frames):
+        try:
+            expected = cantools_text(msg, data)
+        except cantools.database.DecodeError:
+            continue
+        assert line.split(" :: ", 1)[1] == expected

@@ -19,7 +19,7 @@ import cantools
 from cantools.database.conversion import BaseConversion, IdentityConversion
 from cantools.database.namedsignalvalue import NamedSignalValue
 
-from canhil.bus.candump import LogFrame, format_frame, line_pattern, plain_fields
+from canhil.bus.candump import CAN_EFF_MASK, CAN_SFF_MASK, LogFrame, format_frame, line_pattern, plain_fields
 from canhil.codec.e2e import E2EStatus, p1_crc
 from canhil.codec.messages import (
     MessageCodec,
@@ -242,11 +242,14 @@ def _formatter(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str | Non
         body = ('{{"line":{number},"timestamp":{timestamp},"channel":"{channel}",' + head
                 + ',"data":"{hexdata}","message":' + _escape(json.dumps(codec.name)) + ',"signals":{{'
                 + ",".join(pieces) + '}},"nonfinite":null,"error":null}}\n')
-        zero = ["    if timestamp[0] == '.':", "        timestamp = '0' + timestamp"]  # seconds 0 (see line_pattern)
-        return compile_function(["def line(data, number, timestamp, channel, ident, hexdata):", *source, *zero,
+        return compile_function(["def line(data, number, timestamp, channel, ident, hexdata):", *source,
+                                 *_ZERO_SECONDS,
                                  f"    return f{body!r}"], "line", namespace)
     body = "{head} :: " + _escape(codec.name) + "(" + ", ".join(pieces) + ")\n"
     return compile_function(["def line(data, head):", *source, f"    return f{body!r}"], "line", namespace)
+
+
+_ZERO_SECONDS = ["    if timestamp[0] == '.':", "        timestamp = '0' + timestamp"]  # see line_pattern(json=True)
 
 
 def _escape(text: str) -> str:
@@ -311,6 +314,26 @@ class Decoder:
         self._by_id = {format_frame(c.frame_id, extended=c.extended).split("#")[0]: self._fast[key]
                        for key, c in self.codecs.items() if key in self._fast}
         self.counts = DecodeCounts()
+        self._fast_unknown = [0]  # frames of unknown identifiers on decode_candump's short path
+
+    def _unknown_formatter(self, ident: str) -> Callable[..., str | None] | None:
+        """The short path's formatter for an identifier the DBC does not know (its text is the same for every
+        frame); None for an identifier out of range or with flag bits (the checked path says why) and for the
+        messages the generated formatters leave to cantools."""
+        can_id, extended = int(ident, 16), len(ident) == 8
+        if can_id > (CAN_EFF_MASK if extended else CAN_SFF_MASK) or (can_id, extended) in self.codecs:
+            return None  # flags or out of range; or a message cantools decodes
+        source = ["    if len(data) > 8:", "        return None", "    _n[0] += 1"]
+        if self.style.json:
+            head = _escape(json.dumps({"id": can_id, "extended": extended, "kind": "data"},
+                                      separators=JSON_SEPARATORS)[1:-1])
+            body = ('{{"line":{number},"timestamp":{timestamp},"channel":"{channel}",' + head
+                    + ',"data":"{hexdata}","message":null,"signals":null,"nonfinite":null,"error":null}}\n')
+            source = ["def line(data, number, timestamp, channel, ident, hexdata):", *source, *_ZERO_SECONDS]
+        else:
+            body = "{head} :: " + _escape(f"Unknown frame id {can_id} (0x{can_id:x})") + "\n"
+            source = ["def line(data, head):", *source]
+        return compile_function([*source, f"    return f{body!r}"], "line", {"_n": self._fast_unknown})
 
     def text(self, frame: LogFrame) -> str:
         """The part after ``" :: "`` for one frame (text style)."""
@@ -388,7 +411,9 @@ class Decoder:
                 slow = 0  # output lines of this chunk that took the checked path
                 found = plain_fields(findall("".join(lines)), len(lines), 4 if as_json else 3)
                 for number, fields in enumerate(found, first):
-                    fmt = by_id.get(fields[-2])
+                    fmt = by_id.get(fields[-2], by_id)  # by_id itself: not met yet
+                    if fmt is by_id:
+                        fmt = by_id[fields[-2]] = self._unknown_formatter(fields[-2]) if fields[-2] else None
                     if fmt is not None:
                         try:
                             if as_json:
@@ -405,7 +430,9 @@ class Decoder:
                 yield "".join(out)
         finally:
             reader.report.frames += fast
-            self.counts.decoded += fast
+            self.counts.decoded += fast - self._fast_unknown[0]
+            self.counts.unknown += self._fast_unknown[0]
+            self._fast_unknown[0] = 0
 
     def _checked_line(self, reader: LogReader, number: int, line: str, channel: str | None,
                       append: Callable[[str], None]) -> int:
