@@ -48,12 +48,18 @@ def test_three_state_design_is_feasible_at_20ms_with_gamma_near_3(design):
     assert 2.85 < design.gamma_state_feedback < 2.98
     assert design.gamma_state_feedback <= design.gamma_min + 1e-6  # output feedback cannot beat state feedback
     assert 2.93 < design.gamma_min < 3.05
-    assert design.gamma == pytest.approx(1.05 * design.gamma_min, rel=1e-6)
+    assert design.gamma == pytest.approx(design.gamma_min, rel=1e-3)  # the min-γ gain, no back-off
     assert 1e-3 < design.kappa < 0.05
     assert design.solver in synthesis.SOLVERS
     assert design.K[0, 0] == 0.0  # output feedback: no vy gain
     assert design.K[0, 1] < 0 and design.K[0, 2] < 0  # yaw-rate excess → negative front force
     np.testing.assert_allclose(design.K, design.K_scaled * U_MAX)
+
+
+def test_final_gain_is_the_minimum_gamma_gain_not_a_weaker_one(design):
+    # The min-γ output-feedback gain of the corrected Theorem 2 (CVXOPT and Clarabel agree within ~4 %); a
+    # margin-maximising second step would shrink it about fourfold and stop the controller tracking.
+    np.testing.assert_allclose(design.K[0, 1:], [-25945.0, -4357.0], rtol=0.05)
 
 
 def test_final_certificate_holds_and_a_wrong_gain_fails_it(design, plant):
@@ -107,7 +113,7 @@ def test_a_solution_whose_certificate_fails_is_not_a_design(plant, monkeypatch):
 
 @pytest.mark.parametrize(("kwargs", "field"), [
     ({"tau_max": 0.0}, "tau_max"), ({"tau_max": -0.01}, "tau_max"), ({"u_max": 0.0}, "u_max"),
-    ({"u_max": float("nan")}, "u_max"), ({"rho": -1.0}, "rho"), ({"backoff": 0.9}, "backoff"),
+    ({"u_max": float("nan")}, "u_max"), ({"rho": -1.0}, "rho"),
 ])
 def test_bad_bounds_are_refused_naming_the_field(plant, kwargs, field):
     args = {"tau_max": 0.02, "u_max": U_MAX, **kwargs}

@@ -5,11 +5,11 @@ Procedure (the design notes' corrections applied):
 1. γ² is minimised (it enters linearly) with the descriptor scalar κ line-searched on a log scale.
 2. Step 1 (state feedback) gives X; step 2 restricts X̃ = U·XU·Uᵀ + R·XR·Rᵀ and Ỹ = Ȳ·Rᵀ with
    R = C† + U·L, L = U†XCᵀ(CXCᵀ)⁻¹, so that the output gain is K̃ = ȲK·XR⁻¹ and K = K̃·C.
-3. The gain at γ_min is not unique (the K vertex is loosely constrained), so the final gain comes from one
-   more SDP at a backed-off γ = backoff·γ_min that maximises the LMI margin t on the state rows
-   [ξ, ξ(t−τ), ξ̇] of every vertex LMI (M ⪯ −t·diag(I_3n, 0) − STRICT·I). A margin on the whole matrix is
-   no good: it is capped by the −τ̄Q̄ and −ε blocks, which do not involve the gain, and leaves the gain free
-   (CVXOPT and Clarabel then return gains 2× apart); on the state rows both return the same gain to 0.2 %.
+3. The final gain is the minimum-γ gain itself (γ = γ_min at the best κ): no second SDP. A second solve at a
+   backed-off γ that maximises an LMI margin is tempting (the gain at γ_min is loosely constrained), but with
+   z = ξ the γ bound hardly depends on the gain, so such a step walks to the weakest gain the bound allows
+   (about a quarter of the min-γ gain, slowest closed-loop pole near −0.03 s⁻¹) and the controller stops
+   tracking. Performance, not margin, picks the gain; margins are verified afterwards on the loop that runs.
 
 Every solve is re-checked in numpy (:func:`canhil.control.lmi.check_certificate`); a solver result whose
 certificate fails counts as no result, and the next solver is tried. CVXOPT is tried first (the most
@@ -45,7 +45,6 @@ class LmiResult:
     H: np.ndarray  # 1×n, auxiliary saturation gain
     kappa: float
     gamma: float
-    margin: float | None
     solver: str
     certificate: dict[str, Any]
 
@@ -60,8 +59,8 @@ class HinfDesign:
 
     K: np.ndarray  # 1×n in SI units (N per state unit): Fyf = K·ξ
     K_scaled: np.ndarray
-    gamma: float  # γ the final gain is certified for (backoff·γ_min)
-    gamma_min: float  # minimal γ of the output-feedback step
+    gamma: float  # γ the final gain is certified for: γ_min itself
+    gamma_min: float  # minimal γ of the output-feedback step (of step 1 without output feedback)
     gamma_state_feedback: float  # minimal γ of step 1
     kappa: float
     rho: float
@@ -78,23 +77,20 @@ class HinfDesign:
     kappa_search: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _validate(tau_max: float, u_max: float, rho: float, backoff: float) -> None:
+def _validate(tau_max: float, u_max: float, rho: float) -> None:
     for name, value in (("tau_max", tau_max), ("u_max", u_max), ("rho", rho)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise InputError(f"{name} must be a positive number, got {value!r}")
-    if not backoff >= 1.0:
-        raise InputError(f"backoff must be at least 1, got {backoff!r}")
 
 
 class _Sdp:
-    """One cvxpy problem, compiled once and re-solved for other κ (and γ in margin mode) via parameters.
+    """One cvxpy problem minimising γ², compiled once and re-solved for other κ via a parameter.
 
     ``R`` None: full X (state feedback). Otherwise the two-step structure X̃ = U·XU·Uᵀ + R·XR·Rᵀ, Ỹ = Ȳ·Rᵀ.
-    ``margin`` False: minimise γ². True: γ² is a parameter and the LMI margin t is maximised.
     """
 
     def __init__(self, plant: DesignPlant, tau: float, rho: float, *, R: np.ndarray | None = None,
-                 U: np.ndarray | None = None, margin: bool = False) -> None:
+                 U: np.ndarray | None = None) -> None:
         import cvxpy as cp
 
         n = plant.n
@@ -110,41 +106,24 @@ class _Sdp:
             self.ybar = {w: cp.Variable((1, R.shape[1])) for w in VERTICES}
             Y = {w: self.ybar[w] @ R.T for w in VERTICES}
         self.kappa = cp.Parameter(nonneg=True, value=1.0)
-        self.t = None
-        if margin:
-            self.g = cp.Parameter(nonneg=True, value=1.0)
-            self.t = cp.Variable()
-            objective = cp.Maximize(self.t)
-        else:
-            self.g = cp.Variable()
-            objective = cp.Minimize(self.g)
+        self.g = cp.Variable()
         eps = {w: cp.Variable() for w in VERTICES}
         v = LmiPoint(X, cp.Variable((n, n), symmetric=True), cp.Variable((n, n)), cp.Variable((n, n)),
                      cp.Variable((n, n)), Y, eps, self.g)
         cons = [v.X >> STRICT * np.eye(n), v.Qb >> STRICT * np.eye(n)] + [eps[w] >= STRICT for w in VERTICES]
         for w in VERTICES:
             M = vertex_matrix(plant, v, w, self.kappa, tau, cp.bmat)
-            size = M.shape[0]
-            bound = -STRICT * np.eye(size)
-            if margin:
-                state_rows = np.zeros((size, size))
-                state_rows[: 3 * n, : 3 * n] = np.eye(3 * n)
-                bound = bound - self.t * state_rows
-            cons.append(0.5 * (M + M.T) << bound)
+            cons.append(0.5 * (M + M.T) << -STRICT * np.eye(M.shape[0]))
         S = saturation_matrix(v, rho, cp.bmat)
         cons.append(0.5 * (S + S.T) << 0)
-        if margin:
-            cons.append(self.t <= 1.0)  # keeps the problem bounded whatever the plant
         self.v = v
-        self.problem = cp.Problem(objective, cons)
+        self.problem = cp.Problem(cp.Minimize(self.g), cons)
 
-    def solve(self, kappa: float, g: float | None = None) -> LmiResult | None:
-        """Solve at κ (and γ² = g in margin mode); None when no solver gives a certified solution."""
+    def solve(self, kappa: float) -> LmiResult | None:
+        """Solve at κ; None when no solver gives a certified solution."""
         import cvxpy as cp
 
         self.kappa.value = kappa
-        if g is not None:
-            self.g.value = g
         for solver in SOLVERS:
             try:
                 with warnings.catch_warnings():  # "may be inaccurate": the certificate check decides
@@ -177,9 +156,7 @@ class _Sdp:
         cert = check_certificate(self.plant, point, kappa=kappa, tau=self.tau, rho=self.rho)
         if not cert["ok"]:
             return None
-        margin = None if self.t is None else float(self.t.value)
-        cert["margin"] = margin
-        return LmiResult(point, K, H, kappa, math.sqrt(point.g), margin, solver, cert)
+        return LmiResult(point, K, H, kappa, math.sqrt(point.g), solver, cert)
 
 
 def _search_kappa(sdp: _Sdp, bracket: tuple[float, float], points: int,
@@ -225,17 +202,17 @@ def _two_step_basis(C: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def design_hinf(plant: DesignPlant, *, tau_max: float, u_max: float, rho: float = 1.0,
-                output_feedback: bool = True, backoff: float = 1.05) -> HinfDesign:
-    """The full design: κ search, step 1, step 2 (if ``output_feedback``), backed-off margin-maximised gain.
+                output_feedback: bool = True) -> HinfDesign:
+    """The full design: κ search, step 1, step 2 (if ``output_feedback``); the gain is the minimum-γ one.
 
     Raises DesignError when the plant is not stabilisable or no certified solution exists at ``tau_max``.
     """
-    _validate(tau_max, u_max, rho, backoff)
+    _validate(tau_max, u_max, rho)
     require_stabilisable(plant.A0, plant.B)
     start = time.perf_counter()
     # Input scaled by u_max and, for a weighted performance output, state scaled so that z = ξ̂: every block
     # is then O(1) (Clarabel fails on the weighted problem otherwise). A change of state coordinates leaves
-    # γ and feasibility unchanged; the final margin (on the state rows) is measured in these coordinates.
+    # γ and feasibility unchanged.
     T = plant.output_scaling()
     Ti = np.linalg.inv(T)
     ps = plant.scaled(u_max).in_coordinates(T)
@@ -246,24 +223,19 @@ def design_hinf(plant: DesignPlant, *, tau_max: float, u_max: float, rho: float 
                           f"are infeasible for every kappa in [{KAPPA_RANGE[0]:g}, {KAPPA_RANGE[1]:g}]; "
                           "try a smaller tau_max or rho")
     best = sf
-    structure: dict[str, Any] = {}
     if output_feedback:
         U, R = _two_step_basis(ps.C, sf.X)
-        structure = {"R": R, "U": U}
         bracket = (max(sf.kappa / 4, KAPPA_RANGE[0]), min(sf.kappa * 4, KAPPA_RANGE[1]))
-        best = _search_kappa(_Sdp(ps, tau_max, rho, **structure), bracket, 5, log)
+        best = _search_kappa(_Sdp(ps, tau_max, rho, R=R, U=U), bracket, 5, log)
         if best is None:
             raise DesignError(f"the state-feedback step is feasible at tau_max = {tau_max:g} s (gamma = "
                               f"{sf.gamma:.4g}) but the output-feedback step is not")
-    final = _Sdp(ps, tau_max, rho, margin=True, **structure).solve(best.kappa, (backoff * best.gamma) ** 2)
-    if final is None:
-        raise DesignError(f"the margin-maximising solve at gamma = {backoff * best.gamma:.4g} has no "
-                          "certified solution")
+    final = best
     K_scaled = final.K @ Ti
     return HinfDesign(
         K=K_scaled * u_max, K_scaled=K_scaled, gamma=final.gamma, gamma_min=best.gamma,
         gamma_state_feedback=sf.gamma, kappa=final.kappa, rho=rho, tau_max=tau_max, u_max=u_max,
         solver=final.solver, output_feedback=output_feedback, X=T @ final.X @ T.T,
         certificate=final.certificate, point=final.point, lmi_plant=ps,
-        sdp_count=len(log) + 1, seconds=time.perf_counter() - start, kappa_search=log,
+        sdp_count=len(log), seconds=time.perf_counter() - start, kappa_search=log,
     )
