@@ -1,4 +1,4 @@
-"""Synthesis speed: one SDP, a full H∞ design (κ search, both steps, margin solve) and the LQR baselines.
+"""Synthesis speed: one SDP, a full H∞ design (κ search, both steps) and the LQR baselines.
 
 Goal: a full design in under 10 s on a 2-core machine. Run: python benchmarks/synthesis.py [--sweep]
 (--sweep also prints γ_min against τ̄, which takes about a minute).

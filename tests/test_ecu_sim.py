@@ -41,8 +41,8 @@ def series(result: SimResult, key: str) -> np.ndarray:
     return np.asarray(result.series[key])
 
 
-# Controller 1 (hinf) tracks loosely by design (z = ξ weighs vy far above the yaw-rate error).
-@pytest.mark.parametrize("law, error_ratio", [("hinf", 0.8), ("lqr", 0.3), ("hinf-weighted", 0.4)])
+# Controller 1 as printed (hinf) tracks loosely (z = ξ weighs vy far above the yaw-rate error).
+@pytest.mark.parametrize("law, error_ratio", [("hinf", 0.8), ("lqr", 0.3), ("hinf-tracking", 0.2)])
 def test_the_loop_closes_and_the_yaw_rate_follows_the_reference(law, error_ratio):
     res = cached(law, "loaded")
     r, r_ref = series(res, "r"), series(res, "r_ref")

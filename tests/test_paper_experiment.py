@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from canhil.cli import main
+from canhil.control.design import BusRequirement
 from canhil.control.law import LAWS
 from canhil.errors import FileAccessError
 from canhil.paper.experiment import (
@@ -21,10 +22,12 @@ from canhil.paper.experiment import (
     prepare_output,
 )
 
+LOADED = BusRequirement("loaded", 0.0257)
+
 
 def test_wheel_reading_designs_for_twice_the_axle_limit() -> None:
     axle = packaged_controllers(("lqr", "lqr-paper"))
-    wheel = designed_controllers(("lqr", "lqr-paper"), "wheel")
+    wheel = designed_controllers(("lqr", "lqr-paper"), "wheel", LOADED)
     assert wheel.params.u_max == 2 * axle.params.u_max == 2250.0
     for law in ("lqr", "lqr-paper"):
         assert wheel.files[law].u_max == 2250.0 and wheel.source[law] == "designed"
@@ -35,7 +38,7 @@ def test_wheel_reading_designs_for_twice_the_axle_limit() -> None:
 
 
 def test_a_law_that_cannot_be_designed_is_reported_not_fatal() -> None:
-    cset = designed_controllers(("lqr", "no-such-law"), "wheel")
+    cset = designed_controllers(("lqr", "no-such-law"), "wheel", LOADED)
     assert set(cset.files) == {"lqr"}
     assert "no-such-law" in cset.missing and "unknown law" in cset.missing["no-such-law"]
 

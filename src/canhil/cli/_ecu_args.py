@@ -31,7 +31,9 @@ def add_vehicle(p: argparse.ArgumentParser) -> None:
 def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> None:
     g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)")
-    g.add_argument("--law", help="packaged controller: hinf, hinf-weighted, lqr, lqr-paper (default: hinf)")
+    g.add_argument("--law", help="packaged controller: hinf, hinf-tracking, lqr, lqr-paper (default: hinf)")
+    p.add_argument("--unverified", action="store_true",
+                   help="run a controller file without re-verifying its gains (every summary says so)")
     p.add_argument("--period", type=t.period, metavar="S", help="controller task period (default: DBC cycle)")
     p.add_argument("--offset", type=t.offset, metavar="S",
                    help="controller task phase after its start (default: 0.001)")
@@ -62,7 +64,10 @@ def controller_spec(args: argparse.Namespace) -> Any:
     from canhil.ecu.runner import ControllerSpec
 
     path = args.controller if args.controller is not None else default_controller_path(args.law or "hinf")
-    spec = ControllerSpec(controller=load_controller(path), period_s=args.period,
+    controller = load_controller(path)
+    if not args.unverified:
+        _reverify(controller, path)
+    spec = ControllerSpec(controller=controller, period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault))
     if args.offset is not None:
         spec.offset_s = args.offset
@@ -77,10 +82,28 @@ def check_outputs(args: argparse.Namespace) -> None:
             check_writable(path, what)
 
 
+def _reverify(controller: Any, path: Path) -> None:
+    """Refuse a controller file whose gains do not match its certificate and verification."""
+    from canhil.control.model import DesignPlant
+    from canhil.control.reverify import reverify
+    from canhil.errors import InputError, ParseError
+    from canhil.vehicle.afi import design_model
+    from canhil.vehicle.params import VehicleParams
+
+    try:
+        m = design_model(VehicleParams.from_dict(controller.vehicle))
+        reverify(controller, DesignPlant(m.Aa, m.Ba, m.Ea, m.Fa, m.Bwa, m.Ca))
+    except InputError as exc:
+        raise ParseError(f"{exc} (--unverified runs it anyway)", path=path) from None
+
+
 def emit_summary(summary: dict[str, Any], args: argparse.Namespace, text: str) -> None:
     """Print the summary (text or JSON) and write it to ``--summary`` if asked."""
     from canhil.cli._common import print_json
 
+    if getattr(args, "unverified", False):
+        summary["controller_verified"] = False
+        text += "\n  controller file NOT re-verified (--unverified): its gains may not be what was certified"
     if args.summary is not None:
         write_text(args.summary, json.dumps(summary, indent=2, default=float) + "\n", "summary")
     if args.json:

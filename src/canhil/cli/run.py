@@ -50,6 +50,7 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
         veh += ["--vehicle-fault", fault]
     ctl = [] if args.offset is None else ["--offset", str(args.offset)]
     ctl += ["--controller", str(args.controller)] if args.controller else ["--law", args.law or "hinf"]
+    ctl += ["--unverified"] if args.unverified else []
     if args.period is not None:
         ctl += ["--period", str(args.period)]
     if args.event_triggered:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 from canhil.cli._common import number
@@ -15,8 +16,10 @@ COMMAND = "synth"
 HELP = "design a lateral controller (H-infinity LMI or LQR), verify it and write its controller file"
 DESCRIPTION = (
     "Design the yaw-rate controller for the vehicle's AFI model, check the LMI certificate and verify the "
-    "gain independently (poles, delay margin and DDE roots for every rear-stiffness lambda in [-1, 1]). "
-    "Prints a summary; with -o writes the controller file a controller ECU runs."
+    "gain independently for every rear-stiffness lambda in [-1, 1]: on the AFI model (poles, delay margin, DDE "
+    "roots) and on the loop the ECUs run (inner force loop, actuator, controller period, loop delay), whose "
+    "margin must cover the bus's worst-case loop delay plus half a period. Prints a summary; with -o writes "
+    "the controller file a controller ECU runs."
 )
 
 
@@ -32,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="level of the certified ellipsoid {xi' P xi <= rho} (default 1)")
     parser.add_argument("--augmentation", choices=("pi3", "paper"), default="pi3",
                         help="pi3: xi = [vy, r - r_d, int(r - r_d)] (default); paper: the printed 4-state")
+    parser.add_argument("--bus", default="loaded", metavar="PRESET",
+                        help="bus whose worst-case loop delay the real-loop margin must cover (default: loaded)")
+    parser.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     parser.add_argument("-o", "--output", metavar="FILE.json", help="write the controller file here")
     parser.add_argument("--json", action="store_true", help="print the controller as JSON")
 
@@ -49,6 +55,24 @@ def vehicle_params(args: argparse.Namespace) -> Any:
     if args.u_max is not None:  # an explicit limit is the axle force itself
         params = params.replace(u1max=args.u_max, u_max_reading="axle")
     return params
+
+
+def bus_requirement(name: str, presets: Path | None = None) -> Any:
+    """The worst-case loop delay of bus preset ``name`` with the DBC's task periods, as a design requirement."""
+    from canhil.codec.dbc import default_dbc_path, load_database
+    from canhil.codec.messages import Contract
+    from canhil.control.design import BusRequirement
+    from canhil.ecu.budget import loop_delay_budget
+    from canhil.ecu.presets import get_preset
+    from canhil.errors import InputError
+
+    db = load_database(default_dbc_path())
+    contract = Contract.from_database(db, path=default_dbc_path())
+    budget = loop_delay_budget(db, contract, get_preset(name, presets), sensor_period_s=None,
+                               controller_period_s=None, event_triggered=False)
+    if not budget.bounded:
+        raise InputError(f"bus {name}: the worst-case loop delay is unbounded (overloaded), nothing can cover it")
+    return BusRequirement(name, budget.total_s)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,8 +95,9 @@ def run(args: argparse.Namespace) -> int:
     m = design_model(params)
     plant = DesignPlant(m.Aa, m.Ba, m.Ea, m.Fa, m.Bwa, m.Ca)
     start = time.perf_counter()
+    bus = bus_requirement(args.bus, args.presets)
     cf = design_controller(args.law, plant, u_max=params.u_max, tau_max=params.tau_max, rho=args.rho,
-                           vehicle=params.to_dict(), inner=default_inner(params.cf))
+                           vehicle=params.to_dict(), inner=default_inner(params.cf), bus=bus)
     seconds = time.perf_counter() - start
     if args.output:
         save_controller(cf, args.output)
@@ -107,10 +132,20 @@ def _summary_rows(cf: Any, seconds: float, output: str | None) -> list[dict[str,
             {"quantity": "Omega |r_err|", "value": math.degrees(ell[1]), "unit": "deg/s"},
             {"quantity": "Omega |int_r_err|", "value": math.degrees(ell[2]), "unit": "deg"},
         ]
+    real = ver["real_loop"]
     rows += [
-        {"quantity": "delay margin (min over lambda)", "value": cf.delay_margin_s, "unit": "s"},
-        {"quantity": "verification", "value": "ok" if ver["ok"] else "FAILS (delay margin below tau_max)"},
+        {"quantity": "AFI delay margin (min over lambda)", "value": cf.delay_margin_s, "unit": "s"},
+        {"quantity": "real-loop margin (min over lambda)", "value": real["loop_delay_margin_s"], "unit": "s"},
+        {"quantity": "real-loop crossover", "value": real["crossover_hz"], "unit": "Hz"},
+        {"quantity": f"needed on bus {real['bus']}", "value": real["required_s"], "unit": "s"},
+        {"quantity": "verification", "value": "ok" if ver["ok"] else _failure(ver)},
         {"quantity": "design time", "value": seconds, "unit": "s"},
         {"quantity": "written to", "value": output or "(not written: use -o FILE.json)"},
     ]
     return rows
+
+
+def _failure(ver: dict[str, Any]) -> str:
+    if not ver["afi_ok"]:
+        return "FAILS (AFI delay margin below tau_max)"
+    return f"FAILS (real-loop margin below the {ver['real_loop']['bus']} bus's worst case + half a period)"

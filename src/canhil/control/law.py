@@ -30,7 +30,7 @@ from canhil.control.inner import validate_inner
 from canhil.errors import InputError, ParseError
 from canhil.files import read_json, write_text
 
-LAWS: tuple[str, ...] = ("hinf", "lqr", "lqr-paper", "hinf-weighted")
+LAWS: tuple[str, ...] = ("hinf", "lqr", "lqr-paper", "hinf-tracking")
 STATE: tuple[str, ...] = ("vy", "r_err", "int_r_err")
 ANTI_WINDUP = ("clamp", "none")
 FORMAT = "canhil-controller/1"

@@ -4,7 +4,8 @@ Two tunings share Bryson's state weights Q = diag(1/0.5², 1/(2°/s)², 1/(1°)�
 
 * ``lqr``        R = 1: delay margin near 80 ms, does not oscillate with a 20 ms delay;
 * ``lqr-paper``  R = 0.02 (anything below about 0.05 behaves alike): delay margin below 20 ms. This is the one
-  that reproduces the paper's observation: with a 20 ms delay it falls into a ±u_max limit cycle near 12 Hz.
+  that reproduces the paper's observation: with a 20 ms delay it falls into a ±u_max limit cycle (near 12 Hz
+  with Fyf as a direct input; near 5 Hz in the loop the ECUs run, see :mod:`canhil.control.realloop`).
 """
 
 from __future__ import annotations

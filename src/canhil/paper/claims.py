@@ -1,8 +1,10 @@
-"""The paper's claims (and the improved design's targets), judged from this run's numbers.
+"""The paper's claims (and the tracking design's targets), judged from this run's numbers.
 
 Each claim is a row of :data:`CLAIMS`: a statement and a function that looks at the runs of one reading of
 u1max and returns a verdict with the numbers behind it. Nothing here is a stored result: thresholds are the
-only constants, and each is defined next to the claim it decides.
+only constants, and each is defined next to the claim it decides. Tracking claims are read against the
+tracking floor (:mod:`canhil.paper.floor`, computed in the same invocation): where even the floor misses a
+threshold, no controller can meet it, and the evidence says so.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ OSCILLATION_FRACTION = 0.05  # Fyf above 3 Hz after steering, RMS > 5 % of u_max
 AY_PAPER_M_S2 = 2.5  # the paper's Figure 8: "ay = 2.5 m/s², close to μg"
 AY_TOLERANCE = 0.10  # reproduced when the peak |ay| is within 10 % of it
 TRACKING_FRACTION = 0.20  # "close to the reference": peak |r − r_d| ≤ 20 % of peak |r_d|
-RMS_RATIO_TARGET = 0.5  # the improved design at least halves Controller 1's RMS yaw-rate error
+FLOOR_RATIO_TARGET = 1.5  # the tracking design's RMS yaw-rate error within 1.5 × the floor (single lane change)
+FLOOR_MANOEUVRE = "slc"
 
 REPRODUCED, NOT_REPRODUCED, NOT_RUN = "reproduced", "not reproduced", "not run"
 TARGET_MET, TARGET_MISSED = "met", "missed"
@@ -42,8 +45,9 @@ class Runs:
     """The measures of one reading's runs, by (manoeuvre, law, network)."""
 
     def __init__(self, measures: dict[RunKey, dict[str, Any]], reading: str, manoeuvres: tuple[str, ...],
-                 controllers: ControllerSet) -> None:
+                 controllers: ControllerSet, floors: dict[str, Any] | None = None) -> None:
         self.m = {(k.manoeuvre, k.law, k.network): v for k, v in measures.items() if k.reading == reading}
+        self.floors = floors or {}  # manoeuvre → Floor of this reading
         self.reading = reading
         self.manoeuvres = manoeuvres
         self.controllers = controllers
@@ -87,8 +91,12 @@ def _oscillation(law: str, net: str, *, expected: bool) -> Callable[[Runs], Verd
     return judge
 
 
-def _within_limit(law: str, nets: tuple[str, ...] | None = None) -> Callable[[Runs], Verdict]:
-    """Peak |Fyf| ≤ u_max for ``law`` on ``nets`` (None: every network that was run) in every manoeuvre."""
+def _within_limit(law: str, nets: tuple[str, ...] | None = None, *,
+                  demand: bool = False) -> Callable[[Runs], Verdict]:
+    """Peak |Fyf| (``demand``: the commanded Fyf) ≤ u_max for ``law`` on ``nets`` (None: every network that
+    was run) in every manoeuvre."""
+    key, what = ("max_abs_fyf_demand_n", "peak |Fyf demand| ") if demand else ("max_abs_fyf_n", "peak |Fyf| ")
+
     def judge(runs: Runs) -> Verdict:
         parts, ok = [], True
         for net in nets if nets is not None else runs.networks:
@@ -96,11 +104,11 @@ def _within_limit(law: str, nets: tuple[str, ...] | None = None) -> Callable[[Ru
             if rows is None:
                 return None, ""
             for man, m in rows:
-                ok &= m["max_abs_fyf_n"] <= m["u_max_n"]
-                parts.append(f"{man}/{net}: {m['max_abs_fyf_n']:.0f} N")
+                ok &= m[key] <= m["u_max_n"] + 1e-6
+                parts.append(f"{man}/{net}: {m[key]:.0f} N")
         if not parts:
             return None, ""
-        return ok, "peak |Fyf| " + ", ".join(parts) + f" (limit {runs.controllers.params.u_max:.0f} N)"
+        return ok, what + ", ".join(parts) + f" (limit {runs.controllers.params.u_max:.0f} N)"
     return judge
 
 
@@ -114,19 +122,34 @@ def _ideal_calm(runs: Runs) -> Verdict:
         texts.append(f"{law}: " + ", ".join(_osc_text(man, m) for man, m in rows))
     cf = runs.controllers.files["lqr-paper"]
     delay = max(m["loop_delay_s"]["max_s"] or 0.0 for _, m in runs.all_of("lqr-paper", IDEAL) or [])
+    real = cf.verification.get("real_loop", {})
     return ok, (f"Fyf HF RMS on ideal, {'; '.join(texts)}. The paper's ideal case has no delay at all; here the "
-                f"loop delay still reaches {1e3 * delay:.1f} ms plus the sampled-data hold, against the "
-                f"lqr-paper delay margin of {1e3 * cf.delay_margin_s:.1f} ms")
+                f"loop delay still reaches {1e3 * delay:.1f} ms (plus the hold of one period), against the "
+                f"lqr-paper real-loop margin of {1e3 * real.get('loop_delay_margin_s', math.nan):.1f} ms")
 
 
-def _tracks(runs: Runs) -> Verdict:
-    rows = runs.all_of("hinf", DELAYED)
-    if rows is None:
-        return None, ""
-    ok = all(m["peak_yaw_error_deg_s"] <= TRACKING_FRACTION * m["peak_yaw_ref_deg_s"] for _, m in rows)
-    parts = [f"{man}: peak |r − r_d| {m['peak_yaw_error_deg_s']:.2f} deg/s of peak |r_d| "
-             f"{m['peak_yaw_ref_deg_s']:.2f} deg/s, RMS {m['rms_yaw_error_deg_s']:.2f} deg/s" for man, m in rows]
-    return ok, "; ".join(parts) + f" (close: within {100 * TRACKING_FRACTION:.0f} %)"
+def _floor_text(runs: Runs, man: str, m: dict[str, Any]) -> str:
+    floor = runs.floors.get(man)
+    if floor is None:
+        return ""
+    text = f" (floor {floor.rms_deg_s:.3f} RMS / {floor.peak_deg_s:.2f} peak)"
+    if floor.peak_deg_s > TRACKING_FRACTION * m["peak_yaw_ref_deg_s"]:
+        text += " — impossible for any controller: even the floor's peak error exceeds the threshold"
+    return text
+
+
+def _tracks_close(law: str) -> Callable[[Runs], Verdict]:
+    """Peak |r − r_d| ≤ TRACKING_FRACTION of peak |r_d| for ``law`` on the delayed network, every manoeuvre."""
+    def judge(runs: Runs) -> Verdict:
+        rows = runs.all_of(law, DELAYED)
+        if rows is None:
+            return None, ""
+        ok = all(m["peak_yaw_error_deg_s"] <= TRACKING_FRACTION * m["peak_yaw_ref_deg_s"] for _, m in rows)
+        parts = [f"{man}: peak |r − r_d| {m['peak_yaw_error_deg_s']:.2f} deg/s of peak |r_d| "
+                 f"{m['peak_yaw_ref_deg_s']:.2f} deg/s, RMS {m['rms_yaw_error_deg_s']:.3f} deg/s"
+                 + _floor_text(runs, man, m) for man, m in rows]
+        return ok, "; ".join(parts) + f" (close: within {100 * TRACKING_FRACTION:.0f} %)"
+    return judge
 
 
 def ay_bound(params: Any) -> float:
@@ -152,34 +175,26 @@ def _ay_paper(runs: Runs) -> Verdict:
                 f"{ay_bound(p):.2f} m/s² (μg = {p.mu * 9.81:.2f})")
 
 
-def _improved_rms(runs: Runs) -> Verdict:
-    parts, ok = [], True
-    for net in (IDEAL, DELAYED):
-        base, new = runs.all_of("hinf", net), runs.all_of(IMPROVED, net)
-        if base is None or new is None:
-            continue
-        for (man, b), (_, n) in zip(base, new):
-            ratio = n["rms_yaw_error_deg_s"] / b["rms_yaw_error_deg_s"] if b["rms_yaw_error_deg_s"] else math.inf
-            ok &= ratio <= RMS_RATIO_TARGET
-            parts.append(f"{man}/{net}: {n['rms_yaw_error_deg_s']:.3f} vs {b['rms_yaw_error_deg_s']:.3f} deg/s "
-                         f"(ratio {ratio:.2f})")
-    if not parts:
+def _near_floor(runs: Runs) -> Verdict:
+    m, floor = runs.get(FLOOR_MANOEUVRE, IMPROVED, DELAYED), runs.floors.get(FLOOR_MANOEUVRE)
+    if m is None or floor is None:
         return None, ""
-    return ok, "RMS yaw-rate error improved vs Controller 1: " + "; ".join(parts)
+    ratio = m["rms_yaw_error_deg_s"] / floor.rms_deg_s if floor.rms_deg_s > 0 else math.inf
+    return ratio <= FLOOR_RATIO_TARGET, (f"{FLOOR_MANOEUVRE}/{DELAYED}: RMS {m['rms_yaw_error_deg_s']:.3f} deg/s vs "
+                                          f"floor {floor.rms_deg_s:.3f} deg/s (ratio {ratio:.2f})")
 
 
-def _improved_margin(runs: Runs) -> Verdict:
+def _real_loop_margin(runs: Runs) -> Verdict:
     cf = runs.controllers.files.get(IMPROVED)
     if cf is None:
         return None, runs.controllers.missing.get(IMPROVED, "")
-    rows = cf.verification.get("per_lambda", [])
-    margins = [math.inf if r["delay_margin_s"] is None else r["delay_margin_s"] for r in rows]
-    if not margins:
-        return False, "the controller file's verification has no per-lambda rows"
-    worst = min(margins)
-    return all(m >= cf.tau_max for m in margins), (
-        f"delay margin min over {len(margins)} lambda values {1e3 * worst:.1f} ms vs tau_max "
-        f"{1e3 * cf.tau_max:.0f} ms (controller file verification)")
+    real = cf.verification.get("real_loop")
+    if real is None:
+        return False, "the controller file has no real-loop verification"
+    return bool(real["ok"]), (
+        f"real-loop margin {1e3 * real['loop_delay_margin_s']:.1f} ms (min over {len(real['per_lambda'])} lambda "
+        f"values, crossover {real['crossover_hz']:.2f} Hz) vs {1e3 * real['required_s']:.1f} ms needed on "
+        f"{real['bus']} ({1e3 * real['worst_case_loop_delay_s']:.1f} ms worst-case loop delay + half a period)")
 
 
 @dataclass(frozen=True)
@@ -201,24 +216,30 @@ CLAIMS: tuple[ClaimSpec, ...] = (
               _oscillation("lqr", DELAYED, expected=False)),
     ClaimSpec("ideal-no-oscillation", "On the ideal network neither Controller 1 nor Controller 2 oscillates",
               _ideal_calm),
-    ClaimSpec("c1-tracks", "Controller 1's yaw rate is close to the reference on the delayed network", _tracks),
+    ClaimSpec("c1-tracks", "Controller 1's yaw rate is close to the reference on the delayed network",
+              _tracks_close("hinf")),
     ClaimSpec("ay-2.5", "The lateral acceleration reaches about 2.5 m/s² (close to μg) with both controllers",
               _ay_paper),
-    ClaimSpec("improved-halves-rms", "The improved design at least halves Controller 1's RMS yaw-rate error "
-              "in every manoeuvre", _improved_rms, target=True),
-    ClaimSpec("improved-delay-margin", "The improved design keeps a delay margin of at least tau_max for "
-              "every lambda", _improved_margin, target=True),
-    ClaimSpec("improved-within-limit", "The improved design keeps |Fyf| within the limit on every network",
-              _within_limit(IMPROVED), target=True),
+    ClaimSpec("tracking-close", "Controller 1 for tracking: yaw rate close to the reference on the delayed "
+              "network in every manoeuvre", _tracks_close(IMPROVED), target=True),
+    ClaimSpec("tracking-near-floor", "Controller 1 for tracking: RMS yaw-rate error within 1.5 x the tracking "
+              "floor in the single lane change on the delayed network", _near_floor, target=True),
+    ClaimSpec("tracking-real-margin", "Controller 1 for tracking: real-loop margin covers the worst-case loop "
+              "delay of the bus it is certified for plus half a period", _real_loop_margin, target=True),
+    ClaimSpec("tracking-demand-within-limit", "Controller 1 for tracking keeps |Fyf demand| within u_max on every "
+              "network", _within_limit(IMPROVED, demand=True), target=True),
+    ClaimSpec("tracking-no-oscillation", "Controller 1 for tracking does not oscillate on the delayed network",
+              _oscillation(IMPROVED, DELAYED, expected=False), target=True),
 )
 
 
 def evaluate(measures: dict[RunKey, dict[str, Any]], controllers: dict[str, ControllerSet],
-             manoeuvres: tuple[str, ...]) -> list[Claim]:
-    """Every claim under every reading that was run."""
+             manoeuvres: tuple[str, ...], floors: dict[tuple[str, str], Any] | None = None) -> list[Claim]:
+    """Every claim under every reading that was run; ``floors`` by (reading, manoeuvre)."""
     out = []
     for reading, cset in controllers.items():
-        runs = Runs(measures, reading, manoeuvres, cset)
+        mine = {man: f for (rd, man), f in (floors or {}).items() if rd == reading}
+        runs = Runs(measures, reading, manoeuvres, cset, mine)
         for spec in CLAIMS:
             ok, evidence = spec.judge(runs)
             if ok is None:

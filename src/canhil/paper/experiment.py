@@ -25,7 +25,7 @@ from canhil.errors import CanhilError, FileAccessError, InputError
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
-IMPROVED = "hinf-weighted"
+IMPROVED = "hinf-tracking"
 READINGS = ("axle", "wheel")
 CONTROLLER_OFFSET_S = DEFAULT_OFFSET_S  # controller task phase: the same as `canhil sim` uses
 
@@ -40,7 +40,7 @@ LAW_INFO: dict[str, LawInfo] = {
     "hinf": LawInfo("Controller 1 (H∞ SOF)", "tab:blue"),
     "lqr-paper": LawInfo("Controller 2 (LQR, paper tuning)", "tab:red"),
     "lqr": LawInfo("Bryson LQR", "tab:green"),
-    IMPROVED: LawInfo("Improved H∞ (weighted)", "tab:purple"),
+    IMPROVED: LawInfo("Controller 1 for tracking (H∞, weighted z)", "tab:purple"),
 }
 
 
@@ -136,8 +136,10 @@ def packaged_controllers(laws: Iterable[str]) -> ControllerSet:
     return out
 
 
-def designed_controllers(laws: Iterable[str], reading: str) -> ControllerSet:
-    """Every law designed for ``reading``'s limit (the H∞ designs take a few seconds each)."""
+def designed_controllers(laws: Iterable[str], reading: str, bus: Any) -> ControllerSet:
+    """Every law designed for ``reading``'s limit (the H∞ designs take a few seconds each). ``bus`` is the
+    :class:`canhil.control.design.BusRequirement` their real-loop margin is checked against; a law that fails
+    it is still run (its file says so and the report shows it), since the experiment is there to show it."""
     from canhil.control.design import design_controller
     from canhil.control.inner import default_inner
     from canhil.control.model import DesignPlant
@@ -150,15 +152,16 @@ def designed_controllers(laws: Iterable[str], reading: str) -> ControllerSet:
     for law in laws:
         try:
             out.files[law] = design_controller(law, plant, u_max=params.u_max, tau_max=params.tau_max,
-                                               vehicle=params.to_dict(), inner=default_inner(params.cf))
+                                               vehicle=params.to_dict(), inner=default_inner(params.cf),
+                                               bus=bus, enforce=False)
             out.source[law] = "designed"
         except CanhilError as exc:
             out.missing[law] = f"not designed for the {reading} reading: {exc}"
     return out
 
 
-def controllers_for(reading: str, laws: tuple[str, ...]) -> ControllerSet:
-    return packaged_controllers(laws) if reading == "axle" else designed_controllers(laws, reading)
+def controllers_for(reading: str, laws: tuple[str, ...], bus: Any) -> ControllerSet:
+    return packaged_controllers(laws) if reading == "axle" else designed_controllers(laws, reading, bus)
 
 
 def prepare_output(out: Path) -> dict[str, Path]:
@@ -194,8 +197,19 @@ def run_one(task: RunTask) -> RunResult:
     measures = run_measures(series, result.summary, resolution_n=resolution)
     delays = loop_delays_from_trace(task.trace, contract, command_timeout_s=vehicle.command_timeout_s)
     measures["loop_delay_trace"] = _trace_check(delays, result.summary.get("loop_delay_s", {}))
+    measures["ringing_prediction"] = _ringing(task.controller, measures["loop_delay_s"].get("median_s"))
     return RunResult(task.key, measures, result.summary, series, delays, task.trace,
                      time.perf_counter() - started)
+
+
+def _ringing(cf: ControllerFile, median_delay_s: float | None) -> dict[str, Any] | None:
+    """The real-loop model's prediction of the saturated ringing at this run's median loop delay (the plant
+    runs the nominal rear stiffness, λ = 0); None when that loop is stable."""
+    from canhil.control.realloop import RealLoop, saturated_ringing
+
+    if median_delay_s is None:
+        return None
+    return saturated_ringing(RealLoop.from_file(cf.vehicle, cf.inner, cf.K), 0.0, median_delay_s)
 
 
 def _trace_check(delays: np.ndarray, ecu: dict[str, Any]) -> dict[str, Any]:
@@ -249,9 +263,9 @@ def build_tasks(cfg: PaperConfig, controllers: ControllerSet, scenarios: dict[st
 
 
 def task_batches(cfg: PaperConfig, laws: tuple[str, ...], scenarios: dict[str, Manoeuvre],
-                 presets: dict[str, BusPreset], traces: Path,
-                 sets: dict[str, ControllerSet]) -> Iterator[list[RunTask]]:
+                 presets: dict[str, BusPreset], traces: Path, sets: dict[str, ControllerSet],
+                 bus: Any) -> Iterator[list[RunTask]]:
     """One batch per reading; the controllers of a reading are prepared only when its batch is asked for."""
     for reading in cfg.readings:
-        sets[reading] = controllers_for(reading, laws)
+        sets[reading] = controllers_for(reading, laws, bus)
         yield build_tasks(cfg, sets[reading], scenarios, presets, traces)

@@ -67,8 +67,9 @@ def _hline_pair(ax: Any, value: float, label: str, style: str, color: str = "bla
 
 
 def paper_figures(results: list[RunResult], manoeuvre: str, title: str, cset: ControllerSet,
-                  folder: Path) -> list[Path]:
-    """Figures 2–8 (slc) or 9–15 (dlc) for one reading; other manoeuvres get the same set, unnumbered."""
+                  folder: Path, floor: Any = None) -> list[Path]:
+    """Figures 2–8 (slc) or 9–15 (dlc) for one reading; other manoeuvres get the same set, unnumbered. The
+    yaw-rate figure also draws the tracking floor's trajectory (``floor``: :class:`canhil.paper.floor.Floor`)."""
     runs = [r for r in results if r.key.manoeuvre == manoeuvre and r.key.reading == cset.reading]
     if not runs:
         return []
@@ -85,6 +86,10 @@ def paper_figures(results: list[RunResult], manoeuvre: str, title: str, cset: Co
             if panel.key == "r":
                 ax.plot(runs[0].series["t"], runs[0].series["r_ref"] * DEG, color="black", linewidth=1.6,
                         label="reference r_d")
+                if floor is not None:
+                    ax.plot(floor.t, floor.r_deg_s, color="grey", linewidth=2.4, alpha=0.6,
+                            label=f"tracking floor (|Fyf| ≤ u_max, full preview): RMS error "
+                                  f"{floor.rms_deg_s:.3f} deg/s")
             for r in runs:
                 info = LAW_INFO.get(r.key.law)
                 ax.plot(r.series["t"], r.series[panel.key] * panel.scale, linewidth=1.0,

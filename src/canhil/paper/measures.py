@@ -129,6 +129,7 @@ def run_measures(series: dict[str, np.ndarray], summary: dict[str, Any], *, reso
         "max_abs_vy_m_s": summary["max_abs_vy_m_s"],
         "max_abs_ay_m_s2": summary["max_abs_ay_m_s2"],
         "max_abs_fyf_n": summary["max_abs_fyf_n"],
+        "max_abs_fyf_demand_n": summary["max_abs_fyf_demand_n"],
         "u_max_n": u_max,
         "time_at_saturation_s": time_at_saturation(t, series["fyf_demand"], u_max, resolution_n),
         "fyf_hf_rms_n": osc.rms_n,

@@ -14,6 +14,7 @@ from canhil.paper.experiment import LAW_INFO, ControllerSet, PaperConfig, RunRes
 from canhil.paper.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER, SETTLE_S
 
 FORMAT = "canhil-paper/1"
+FLOOR_ZERO_DEG_S = 0.01  # a floor below this is "the reference can be tracked": a ratio to it means nothing
 
 
 def pooled_delays(results: list[RunResult], network: str) -> dict[str, Any]:
@@ -39,17 +40,28 @@ def controller_rows(sets: dict[str, ControllerSet]) -> dict[str, Any]:
         rows: dict[str, Any] = {}
         for law, cf in cset.files.items():
             margin = cf.delay_margin_s
+            real = cf.verification.get("real_loop", {})
             rows[law] = {"label": LAW_INFO[law].label if law in LAW_INFO else law, "source": cset.source[law],
                          "u_max_n": cf.u_max, "tau_max_s": cf.tau_max,
                          "delay_margin_s": None if math.isinf(margin) else margin,
+                         "crossover_rad_s": _worst_afi_crossover(cf.verification),
+                         "real_loop_margin_s": real.get("loop_delay_margin_s"),
+                         "real_loop_crossover_hz": real.get("crossover_hz"),
+                         "real_loop_required_s": real.get("required_s"), "real_loop_bus": real.get("bus"),
+                         "gamma": cf.gamma, "solver": cf.solver,
                          "verification_ok": bool(cf.verification.get("ok")), "K": list(cf.K)}
         out[reading] = {"controllers": rows, "missing": dict(cset.missing)}
     return out
 
 
+def _worst_afi_crossover(ver: dict[str, Any]) -> float | None:
+    rows = [r for r in ver.get("per_lambda", []) if r.get("delay_margin_s") is not None]
+    return min(rows, key=lambda r: r["delay_margin_s"])["crossover_rad_s"] if rows else None
+
+
 def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, ControllerSet],
                      presets: dict[str, Any], budgets: dict[str, Any], results: list[RunResult],
-                     claims: list[cl.Claim], wall_s: float) -> dict[str, Any]:
+                     claims: list[cl.Claim], wall_s: float, floors: dict[tuple[str, str], Any]) -> dict[str, Any]:
     root = cfg.out
     return {
         "format": FORMAT,
@@ -64,8 +76,10 @@ def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, Co
             "loop_delay_s": "sampling instant of VDM_Sensors to the end of the LCC_Command frame echoing it",
             "oscillation_fraction": cl.OSCILLATION_FRACTION, "ay_paper_m_s2": cl.AY_PAPER_M_S2,
             "ay_tolerance": cl.AY_TOLERANCE, "tracking_fraction": cl.TRACKING_FRACTION,
-            "rms_ratio_target": cl.RMS_RATIO_TARGET,
+            "floor_ratio_target": cl.FLOOR_RATIO_TARGET,
         },
+        "floors": {reading: {man: f.to_dict() for (rd, man), f in floors.items() if rd == reading}
+                   for reading in sets},
         "controllers": controller_rows(sets),
         "networks": {net: {"preset": presets[net].to_dict(), "budget": budgets[net].to_dict(),
                            "observed": pooled_delays(results, net)} for net in cfg.networks},
@@ -73,6 +87,7 @@ def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, Co
                   "reading": r.key.reading, "trace": str(r.trace.relative_to(root)), "seconds": r.seconds,
                   "metrics": r.measures} for r in results],
         "claims": [c.to_dict() for c in claims],
+        "controller_period_s": next(iter(budgets.values())).controller_period_s,
         "wall_time_s": wall_s,
     }
 
@@ -109,6 +124,9 @@ def results_markdown(doc: dict[str, Any], titles: dict[str, str], figures: list[
     out += [_intro(doc), "", _summary_md(doc), ""]
     out += ["## Controllers", "", _controllers_md(doc), ""]
     out += ["## Networks: loop delay, analysed and measured", "", _networks_md(doc), ""]
+    story = _controller2_md(doc)
+    if story:
+        out += [story, ""]
     for reading in doc["config"]["readings"]:
         for man in doc["config"]["manoeuvres"]:
             out += [_manoeuvre_md(doc, man, reading, titles.get(man, man)), ""]
@@ -160,12 +178,59 @@ def _controllers_md(doc: dict[str, Any]) -> str:
     for reading, block in doc["controllers"].items():
         for law, c in block["controllers"].items():
             margin = "∞" if c["delay_margin_s"] is None else f"{1e3 * c['delay_margin_s']:.1f}"
-            rows.append([c["label"], law, reading, c["source"], f"{c['u_max_n']:.0f}", f"{1e3 * c['tau_max_s']:.0f}",
-                         margin, "yes" if c["verification_ok"] else "no"])
+            afi_hz = "—" if c["crossover_rad_s"] is None else f"{c['crossover_rad_s'] / (2 * math.pi):.2f}"
+            gamma = "—" if c["gamma"] is None else f"{c['gamma']:.3f} ({c['solver']})"
+            needed = "—" if c["real_loop_required_s"] is None else \
+                f"{1e3 * c['real_loop_required_s']:.1f} ({c['real_loop_bus']})"
+            rows.append([c["label"], law, reading, c["source"], f"{c['u_max_n']:.0f}",
+                         ", ".join(f"{k:.0f}" for k in c["K"]), gamma, f"{margin} @ {afi_hz} Hz",
+                         f"{_ms(c['real_loop_margin_s'])} @ {_num(c['real_loop_crossover_hz'])} Hz", needed,
+                         "yes" if c["verification_ok"] else "**no**"])
         for law, why in block["missing"].items():
-            rows.append([LAW_INFO[law].label if law in LAW_INFO else law, law, reading, why, "", "", "", ""])
-    return md_table(["controller", "law", "reading", "file", "u_max (N)", "τ̄ (ms)",
-                     "delay margin, min over λ (ms)", "margin ≥ τ̄"], rows)
+            rows.append([LAW_INFO[law].label if law in LAW_INFO else law, law, reading, why] + [""] * 7)
+    table = md_table(["controller", "law", "reading", "file", "u_max (N)", "K (N per vy, r_err, ∫r_err)",
+                      "γ (solver)", "AFI delay margin (ms) @ crossover", "real-loop margin (ms) @ crossover",
+                      "needed: worst-case loop delay + T/2 (ms, bus)", "verified"], rows)
+    return table + "\n\n" + (
+        "- **AFI margin**: Fyf taken as the input of the design model, a pure delay; min over the λ grid.\n"
+        "- **Real-loop margin**: the loop the ECUs run, linearised — front and rear tyre stiffness, the 5 ms "
+        "actuator, the law and its inner force loop (eq. (49) PI) in discrete time at the controller period, "
+        "the samples the command is computed from, the command taking effect a loop delay later and held for a "
+        "period. It is the largest loop delay (sampling → command in effect, what the vehicle ECU measures) at "
+        "which that loop is still stable, min over λ; the crossover is the frequency it would ring at there. "
+        "A controller is verified when its real-loop margin covers the bus's worst-case loop delay plus half a "
+        "period (an allowance for the delay varying from frame to frame).")
+
+
+def _controller2_md(doc: dict[str, Any]) -> str:
+    """Why the paper-tuned LQR rings: its effective delay against its real-loop margin, and the frequency."""
+    lines = []
+    for reading, block in doc["controllers"].items():
+        c = block["controllers"].get("lqr-paper")
+        runs = [r for r in doc["runs"] if r["law"] == "lqr-paper" and r["reading"] == reading
+                and r["network"] == cl.DELAYED]
+        if c is None or not runs or c["real_loop_margin_s"] is None:
+            continue
+        period = doc["controller_period_s"]
+        for r in runs:
+            m, d = r["metrics"], r["metrics"]["loop_delay_s"]
+            if d.get("median_s") is None:
+                continue
+            ring = m.get("ringing_prediction") or {}
+            measured = f"{m['fyf_hf_peak_hz']:.2f} Hz" if m["fyf_hf_peak_hz"] else "none"
+            lines.append(
+                f"- **{reading}, {r['manoeuvre']}**: loop delay {_ms(d['min_s'])}–{_ms(d['max_s'])} ms (median "
+                f"{_ms(d['median_s'])}), so with the hold the plant sees on average "
+                f"{_ms(d['median_s'] + period / 2)} ms (up to {_ms(d['max_s'] + period)} ms) against a real-loop "
+                f"margin of {_ms(c['real_loop_margin_s'])} ms (AFI model: {_ms(c['delay_margin_s'])} ms). "
+                f"Fyf rings at {measured} (Fyf > 3 Hz after steering: {_num(m['fyf_hf_rms_n'], '.0f')} N RMS); the "
+                f"real loop crosses over at {_num(c['real_loop_crossover_hz'])} Hz at its margin, and at the "
+                f"measured median loop delay the saturated loop (describing function of the ±u_max clamp: the "
+                f"gain that makes it marginal, ×{_num(ring.get('gain_factor'))}) rings at "
+                f"{_num(ring.get('frequency_hz'))} Hz.")
+    if not lines:
+        return ""
+    return "## Controller 2 on the delayed network: why it oscillates\n\n" + "\n".join(lines)
 
 
 def _networks_md(doc: dict[str, Any]) -> str:
@@ -200,17 +265,25 @@ def _manoeuvre_md(doc: dict[str, Any], man: str, reading: str, title: str) -> st
     if not runs:
         return ""
     u_max = runs[0]["metrics"]["u_max_n"]
+    floor = doc.get("floors", {}).get(reading, {}).get(man)
     rows = []
+    if floor:
+        rows.append(["**tracking floor** (|Fyf| ≤ u_max, full preview)", "—",
+                     f"{floor['rms_yaw_error_deg_s']:.3f}", "1×", f"{floor['peak_yaw_error_deg_s']:.2f}"]
+                    + ["—"] * 6)
     for r in runs:
         m = r["metrics"]
         hf = _num(m["fyf_hf_rms_n"], ".1f")
         if m["fyf_hf_rms_n"] is not None and m["fyf_hf_rms_n"] > cl.OSCILLATION_FRACTION * u_max:
             hf += f" ({m['fyf_hf_peak_hz']:.1f} Hz)"
+        ratio = "—" if not floor or floor["rms_yaw_error_deg_s"] < FLOOR_ZERO_DEG_S else \
+            f"{m['rms_yaw_error_deg_s'] / floor['rms_yaw_error_deg_s']:.1f}×"
         rows.append([LAW_INFO[r["law"]].label if r["law"] in LAW_INFO else r["law"], r["network"],
-                     _num(m["rms_yaw_error_deg_s"], ".3f"), _num(m["peak_yaw_error_deg_s"]),
+                     _num(m["rms_yaw_error_deg_s"], ".3f"), ratio, _num(m["peak_yaw_error_deg_s"]),
                      _num(m["max_abs_vy_m_s"], ".3f"), _num(m["max_abs_ay_m_s2"]), f"{m['max_abs_fyf_n']:.0f}",
                      _num(m["time_at_saturation_s"], ".3f"), hf, _delays(m["loop_delay_s"])])
-    header = ["controller", "network", "RMS yaw err (deg/s)", "peak yaw err (deg/s)", "peak |vy| (m/s)",
+    header = ["controller", "network", "RMS yaw err (deg/s)", "RMS / floor", "peak yaw err (deg/s)",
+              "peak |vy| (m/s)",
               "peak |ay| (m/s²)", "peak |Fyf| (N)", "time at saturation (s)", "Fyf > 3 Hz after steering, RMS (N)",
               "loop delay min / median / p99 / max (ms)"]
     return f"### {title}, {reading} reading (|Fyf| ≤ {u_max:.0f} N)\n\n" + md_table(header, rows)
@@ -241,6 +314,8 @@ def _definitions_md(doc: dict[str, Any]) -> str:
         f"- **Close to the reference**: peak |r − r_d| ≤ {100 * d['tracking_fraction']:.0f} % of peak |r_d|.",
         f"- **ay ≈ {d['ay_paper_m_s2']} m/s²**: peak |ay| within {100 * d['ay_tolerance']:.0f} % of it for "
         "Controllers 1 and 2 in every manoeuvre (either network).",
-        f"- **Improved design**: its RMS yaw-rate error at most {d['rms_ratio_target']} × Controller 1's in every "
-        "manoeuvre and network; delay margin from its controller file's verification (every λ on the grid).",
+        f"- **Tracking floor**: the least RMS (and, separately, peak) yaw-rate error any controller could reach "
+        "with |Fyf| ≤ u_max and the whole manoeuvre known in advance: an optimal-control problem on the single-track "
+        "plant (Fiala rear tyre, sequential convex programming, cvxpy), no delay. Controller 1 for tracking aims at "
+        f"an RMS error within {d['floor_ratio_target']} × the floor in the single lane change.",
     ])

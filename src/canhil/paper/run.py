@@ -28,11 +28,12 @@ class PaperOutcome:
     results: list[RunResult]
     controllers: dict[str, ControllerSet]
     budgets: dict[str, Any]  # network → DelayBudget
+    floors: dict[tuple[str, str], Any]  # (reading, manoeuvre) → tracking Floor
     claims: list[Any]
     document: dict[str, Any]  # metrics.json
     figures: list[Path]
     wall_s: float
-    phase_s: dict[str, float]  # where the time went: runs (with the wheel designs), figures, report
+    phase_s: dict[str, float]  # where the time went: runs (with the wheel designs and the floors), figures, report
 
     @property
     def tau_max(self) -> float:
@@ -73,6 +74,15 @@ def _check(cfg: PaperConfig) -> tuple[dict[str, Any], dict[str, Any], tuple[str,
     return scenarios, presets, laws
 
 
+def design_bus(budgets: dict[str, Any]) -> Any:
+    """The requirement a design made here must meet: the worst bounded network of the run."""
+    from canhil.control.design import BusRequirement
+
+    bounded = [b for b in budgets.values() if b.bounded]
+    worst = max(bounded, key=lambda b: b.total_s) if bounded else None
+    return BusRequirement(worst.preset, worst.total_s) if worst else BusRequirement("none", 0.0)
+
+
 def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
     """Run everything, write figures, metrics.json and results.md into ``cfg.out``."""
     from tqdm import tqdm
@@ -83,6 +93,7 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
     from canhil.paper import claims as cl
     from canhil.paper import figures as fg
     from canhil.paper import report as rp
+    from canhil.paper.floor import tracking_floor
 
     started = time.perf_counter()
     scenarios, presets, laws = _check(cfg)
@@ -100,22 +111,24 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
             bar.set_postfix_str(result.key.id, refresh=False)
             bar.update()
 
-        batches = task_batches(cfg, laws, scenarios, presets, dirs["traces"], sets)
+        batches = task_batches(cfg, laws, scenarios, presets, dirs["traces"], sets, design_bus(budgets))
         results = execute(batches, min(cfg.jobs, total), done)  # never more processes than runs
         bar.total = len(results)
         bar.refresh()
     results.sort(key=lambda r: (cfg.readings.index(r.key.reading), cfg.manoeuvres.index(r.key.manoeuvre),
                                 laws.index(r.key.law), cfg.networks.index(r.key.network)))
+    floors = {(reading, man): tracking_floor(scenarios[man], cset.params)
+              for reading, cset in sets.items() for man in cfg.manoeuvres}
     ran = time.perf_counter()
     measures = {r.key: r.measures for r in results}
-    claims = cl.evaluate(measures, sets, cfg.manoeuvres)
+    claims = cl.evaluate(measures, sets, cfg.manoeuvres, floors)
     titles = {name: s.title for name, s in scenarios.items()}
     figures = []
     for reading, cset in sets.items():
         folder = dirs["figures"] / reading
         folder.mkdir(exist_ok=True)
         for man in cfg.manoeuvres:
-            figures += fg.paper_figures(results, man, titles[man], cset, folder)
+            figures += fg.paper_figures(results, man, titles[man], cset, folder, floors.get((reading, man)))
     tau = min(cf.tau_max for s in sets.values() for cf in s.files.values())
     figures.append(fg.delay_histograms(results, budgets, tau, dirs["figures"] / "loop_delay_histogram.png"))
     ay = fg.ay_readings(results, sets, cfg.manoeuvres, titles, dirs["figures"] / "ay_readings.png")
@@ -123,8 +136,8 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
         figures.append(ay)
     drawn = time.perf_counter()
     wall = drawn - started
-    doc = rp.metrics_document(cfg, laws, sets, presets, budgets, results, claims, wall)
+    doc = rp.metrics_document(cfg, laws, sets, presets, budgets, results, claims, wall, floors)
     rp.write_json(doc, cfg.out / "metrics.json")
     (cfg.out / "results.md").write_text(rp.results_markdown(doc, titles, figures, cfg.out), encoding="utf-8")
     phases = {"runs": ran - started, "figures": drawn - ran, "report": time.perf_counter() - drawn}
-    return PaperOutcome(cfg, laws, results, sets, budgets, claims, doc, figures, wall, phases)
+    return PaperOutcome(cfg, laws, results, sets, budgets, floors, claims, doc, figures, wall, phases)

@@ -111,6 +111,11 @@ class Plant:
         self._target = min(limit, max(-limit, self._delta_cmd))
         self._outputs = None
 
+    def set_motion(self, vy: float, r: float, delta: float) -> None:
+        """Put the plant in this lateral motion (m/s, rad/s, road-wheel rad), e.g. to linearise it around it."""
+        self._vy, self._r, self._delta = _finite("vy", vy), _finite("r", r), _finite("delta", delta)
+        self._outputs = None
+
     def set_vx(self, vx: float) -> None:
         """Change the imposed longitudinal speed (m/s) from now on."""
         self._vx = _check_vx(vx)
