@@ -84,3 +84,14 @@ def test_ellipsoid_extent():
     ext = ellipsoid_extent(X, rho=4.0)
     assert ext["half_width"] == pytest.approx([4.0, 2.0, 1.0])
     assert ext["semi_axes"] == pytest.approx([1.0, 2.0, 4.0])
+
+
+def test_dde_root_is_a_root_not_a_stalled_newton_step():
+    # A min-γ gain for τ̄ = 23 ms: at λ = 0.9 Newton once stalled at s ≈ 0.175 + 0.05j (σ_min 0.2, not a root)
+    # and the stable loop (delay margin 116 ms) was reported unstable.
+    K = np.array([[0.0, -22139.70854053432, -3506.425373501615]])
+    for lam in (0.8, 0.9, 1.0):
+        A = MODEL.Aa + lam * (MODEL.Ea @ MODEL.Fa)
+        root = dde_rightmost_root(A, MODEL.Ba @ K, 0.0231902)
+        M = root * np.eye(3) - A - MODEL.Ba @ K * np.exp(-root * 0.0231902)
+        assert root.real < 0 and np.linalg.svd(M, compute_uv=False)[-1] < 1e-6

@@ -20,10 +20,17 @@ def test_synth_regenerates_the_packaged_file(tmp_path, capsys, law):
     assert made.K == pytest.approx(shipped.K, rel=5e-3, abs=1e-6)
     assert made.delay_margin_s == pytest.approx(shipped.delay_margin_s, rel=5e-3)
     assert made.vehicle == shipped.vehicle and made.inner == shipped.inner
+    real, shipped_real = made.verification["real_loop"], shipped.verification["real_loop"]
+    assert real["loop_delay_margin_s"] == pytest.approx(shipped_real["loop_delay_margin_s"], rel=5e-3)
+    assert made.verification["ok"] == (real["loop_delay_margin_s"] >= real["required_s"]) == (law != "lqr-paper")
     if made.gamma is not None:
         assert made.gamma == pytest.approx(shipped.gamma, rel=1e-3)
+        # the minimum-γ gain itself: γ within 0.1 % of γ_min, no back-off
+        assert made.gamma == pytest.approx(made.raw["design"]["gamma_min"], rel=1e-3)
+    if law == "hinf":
+        assert made.K == pytest.approx((0.0, -25945.0, -4357.0), rel=0.05)
     text = capsys.readouterr().out
-    assert "delay margin (min over lambda)" in text and str(out) in text
+    assert "AFI delay margin (min over lambda)" in text and "real-loop margin" in text and str(out) in text
 
 
 def test_synth_json_has_the_issue_field_names(tmp_path, capsys):

@@ -136,8 +136,10 @@ def summary_text(s: dict[str, Any]) -> str:
     if budget is not None and tau is not None:
         worst = "unbounded" if budget["total_s"] is None else f"{1e3 * budget['total_s']:.2f} ms"
         observed = f"{1e3 * d['max_s']:.2f} ms" if d.get("count") else "none"
+        real = s.get("real_loop_margin_s")
+        verified = "" if real is None else f", real-loop margin {1e3 * real:.1f} ms"
         lines.append(f"  analytical worst case {worst} (sensor + sampling + command), observed max {observed}, "
-                     f"designed for tau_max {1e3 * tau:.1f} ms")
+                     f"designed for tau_max {1e3 * tau:.1f} ms{verified}")
     lines += lateness_lines(s)
     e2e = s.get("e2e_errors", {})
     n_e2e = sum(n for side in e2e.values() for kinds in side.values() for n in kinds.values())

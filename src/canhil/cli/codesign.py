@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller-period", type=t.period, metavar="S",
                    help="controller task period (default: DBC)")
     p.add_argument("--event-triggered", action="store_true", help="the controller computes on each sensor frame")
-    p.add_argument("--law", choices=LAWS, default="hinf-weighted", help="control law (default: hinf-weighted)")
+    p.add_argument("--law", choices=LAWS, default="hinf", help="control law (default: hinf)")
     p.add_argument("--safety", type=positive_float, default=1.1, metavar="F",
                    help="tau = F x worst-case delay, F >= 1 (default 1.1)")
     p.add_argument("--scenario", action="append", metavar="NAME", help="manoeuvre (repeatable; default: slc, dlc)")

@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     vehicle.attacks = tuple(AttackSpec.parse(a) for a in args.attack)
     result = simulate(vehicle, controller, dbc=args.dbc)
     s = result.summary
-    warning = result.budget.warning(controller.controller.tau_max)
+    warning = _margin_warning(controller.controller, result.budget, s)
     s["scenario"] = vehicle.scenario.name
     s["law"] = controller.controller.law
     ea.emit_summary(s, args, ea.summary_text(s) + _security_text(s))
@@ -56,3 +56,19 @@ def _security_text(s: dict) -> str:
     if s.get("bus_off_events"):
         lines.append(f"  bus-off events {s['bus_off_events']}")
     return "".join("\n" + line for line in lines)
+
+
+def _margin_warning(cf, budget, summary: dict) -> str | None:
+    """Warn when the bus can exceed what the controller was verified for: its real-loop margin (the largest
+    loop delay its loop stays stable at) against the worst case plus half a period; τ̄ for an older file."""
+    real = cf.verification.get("real_loop")
+    if not real or not budget.bounded:
+        return budget.warning(cf.tau_max)
+    margin = real["loop_delay_margin_s"]
+    needed = budget.total_s + budget.controller_period_s / 2
+    summary["real_loop_margin_s"] = margin
+    if margin >= needed:
+        return None
+    return (f"bus {budget.preset} can cause up to {1e3 * budget.total_s:.3f} ms of loop delay; the controller's "
+            f"real-loop margin {1e3 * margin:.3f} ms does not cover it plus half a period "
+            f"({1e3 * needed:.3f} ms): it may oscillate")

@@ -15,7 +15,7 @@ from canhil.control.law import ControllerFile
 from canhil.errors import DesignError
 from canhil.vehicle.params import VehicleParams
 
-DEFAULT_LAW = "hinf-weighted"
+DEFAULT_LAW = "hinf"
 DEFAULT_SAFETY = 1.1
 TAU_RESOLUTION_S = 0.002  # how finely the largest feasible τ̄ of a law is searched
 

@@ -75,8 +75,17 @@ def dde_rightmost_root(A: np.ndarray, Ad: np.ndarray, tau: float) -> complex:
     G[:n, :n] = A
     G[:n, -n:] = Ad
     candidates = sorted(np.linalg.eigvals(G), key=lambda s: -s.real)[: 4 * n]
-    polished = [_newton(A, Ad, tau, s) for s in candidates]
-    return max(polished, key=lambda s: s.real)
+    # Newton can stall away from a root (a spurious collocation eigenvalue, a flat determinant): keep only
+    # the polished points that satisfy the characteristic equation; none doing so keeps the collocation's own.
+    roots = [r for r in (_newton(A, Ad, tau, s) for s in candidates) if _is_root(A, Ad, tau, r)]
+    return max(roots or candidates, key=lambda s: s.real)
+
+
+def _is_root(A: np.ndarray, Ad: np.ndarray, tau: float, s: complex) -> bool:
+    """σ_min(sI − A − Ad·e^{−sτ}) is zero up to round-off relative to the matrix's size."""
+    M = s * np.eye(A.shape[0]) - A - Ad * np.exp(-s * tau)
+    sv = np.linalg.svd(M, compute_uv=False)
+    return bool(np.isfinite(sv).all() and sv[-1] <= 1e-9 * max(1.0, sv[0]))
 
 
 def _newton(A: np.ndarray, Ad: np.ndarray, tau: float, s: complex) -> complex:
