@@ -14,9 +14,10 @@ COMMAND = "paper"
 HELP = "run the paper's experiment over the emulated bus: figures, metrics.json, results.md and traces"
 DESCRIPTION = (
     "Run both manoeuvres x {Controller 1 (H-infinity SOF), Controller 2 as the paper tuned it, the Bryson LQR, "
-    "the improved design when it ships} x {ideal, loaded} x {axle, wheel reading of u1max}, each in virtual "
+    "Controller 1 for tracking (hinf-tracking)} x {ideal, loaded} x {axle, wheel reading of u1max}, each in virtual "
     "time over the DBC-encoded emulated bus, and write the paper's Figures 2-15, the loop-delay histograms, "
-    "metrics.json, results.md (the paper's claims checked against this run) and every run's candump trace. "
+    "metrics.json, results.md (the paper's claims checked against this run, every error beside the tracking floor) "
+    "and every run's candump trace. "
     "--quick: the single lane change with Controllers 1 and 2 on both networks, in seconds."
 )
 

@@ -45,7 +45,8 @@ LAW_INFO: dict[str, LawInfo] = {
 
 
 def comparison_laws() -> tuple[str, ...]:
-    """Controller 1, Controller 2 as the paper tuned it, the Bryson LQR, and the improved design when it ships."""
+    """Controller 1, Controller 2 as the paper tuned it, the Bryson LQR, and Controller 1 for tracking
+    (hinf-tracking) when it ships."""
     from canhil.control.law import LAWS, default_controller_path
 
     laws = ("hinf", "lqr-paper", "lqr")

@@ -155,7 +155,7 @@ def _intro(doc: dict[str, Any]) -> str:
 
 
 def _summary_md(doc: dict[str, Any]) -> str:
-    """One line per reading: how many of the paper's claims reproduce, and the improved design's targets."""
+    """One line per reading: how many of the paper's claims reproduce, and the tracking design's targets."""
     lines = []
     for reading in doc["config"]["readings"]:
         mine = [c for c in doc["claims"] if c["reading"] == reading]
@@ -168,7 +168,7 @@ def _summary_md(doc: dict[str, Any]) -> str:
         line += f"; not reproduced: {', '.join(no)}" if no else ""
         if targets:
             met = sum(c["verdict"] == cl.TARGET_MET for c in targets)
-            line += f". Improved design: {met} of {len(targets)} targets met"
+            line += f". Controller 1 for tracking: {met} of {len(targets)} targets met"
         lines.append(line + ".")
     return "\n".join(lines)
 
@@ -293,8 +293,8 @@ def _claims_md(doc: dict[str, Any]) -> str:
     rows = [[c["statement"], c["reading"], f"**{c['verdict']}**", c["evidence"] or "—"] for c in doc["claims"]]
     lines = [md_table(["claim", "reading", "verdict", "numbers from this run"], rows), ""]
     for title, verdicts in (("Reproduced", (cl.REPRODUCED,)), ("Not reproduced", (cl.NOT_REPRODUCED,)),
-                            ("Improved design targets met", (cl.TARGET_MET,)),
-                            ("Improved design targets missed", (cl.TARGET_MISSED,)),
+                            ("Tracking design targets met", (cl.TARGET_MET,)),
+                            ("Tracking design targets missed", (cl.TARGET_MISSED,)),
                             ("Not run here", (cl.NOT_RUN,))):
         hits = [f"{c['statement']} ({c['reading']})" for c in doc["claims"] if c["verdict"] in verdicts]
         if hits:
