@@ -80,13 +80,16 @@ def test_socketcan_without_the_channel_is_a_clear_error():
 
 
 def test_sim_prints_the_analytical_worst_case_and_warns_when_it_exceeds_tau_max(capsys):
-    assert main(["sim", "--bus", "loaded", "--duration", "1", "--json"]) == 0
+    # lqr-paper's real-loop margin (10 ms) cannot cover loaded's worst case (25.7 ms) + half a period
+    assert main(["sim", "--bus", "loaded", "--duration", "1", "--law", "lqr-paper", "--json"]) == 0
     captured = capsys.readouterr()
     s = json.loads(captured.out)
     budget = s["loop_delay_budget"]
     assert s["loop_delay_s"]["max_s"] <= budget["total_s"]
     assert budget["total_s"] > s["tau_max_s"]  # 125 kbit/s with the restbus can exceed the design's 20 ms
-    assert "can cause up to" in captured.err and "tau_max" in captured.err
+    assert "can cause up to" in captured.err and "real-loop margin" in captured.err
+    assert main(["sim", "--bus", "loaded", "--duration", "1", "--law", "hinf"]) == 0  # covered: no warning
+    assert capsys.readouterr().err == ""
     assert main(["sim", "--bus", "ideal", "--duration", "0.5"]) == 0
     captured = capsys.readouterr()
     assert "analytical worst case" in captured.out and captured.err == ""

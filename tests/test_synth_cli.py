@@ -34,20 +34,28 @@ def test_synth_regenerates_the_packaged_file(tmp_path, capsys, law):
 
 
 def test_synth_json_has_the_issue_field_names(tmp_path, capsys):
-    assert main(["synth", "--law", "lqr", "--tau-max", "0.03", "--u-max", "2000", "--json"]) == 0
+    assert main(["synth", "--law", "lqr", "--tau-max", "0.03", "--u-max", "2000", "--bus", "ideal", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     for key in ("law", "state", "K", "gamma", "tau_max", "u_max", "rho", "kappa", "solver", "certificate",
                 "verification", "vehicle", "inner"):
         assert key in data
     assert data["state"] == ["vy", "r_err", "int_r_err"] and data["output"] is None
     assert data["tau_max"] == 0.03 and data["u_max"] == 2000.0 and data["vehicle"]["u1max"] == 2000.0
-    assert {"delay_margin_s", "per_lambda"} <= set(data["verification"])
+    assert {"delay_margin_s", "per_lambda", "real_loop"} <= set(data["verification"])
+    assert data["verification"]["real_loop"]["bus"] == "ideal"
 
 
 def test_wheel_reading_doubles_the_axle_limit(capsys):
-    assert main(["synth", "--law", "lqr", "--reading", "wheel", "--json"]) == 0
+    assert main(["synth", "--law", "lqr", "--reading", "wheel", "--bus", "ideal", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["u_max"] == 2250.0 and data["vehicle"]["u_max_reading"] == "wheel"
+
+
+def test_a_design_whose_real_loop_does_not_cover_the_bus_is_refused(capsys):
+    # The Bryson weights on twice the force limit give a faster gain: real-loop margin ≈ 28 ms < 30.7 ms.
+    assert main(["synth", "--law", "lqr", "--reading", "wheel", "--bus", "loaded"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "real-loop margin" in err and "bus loaded needs 30.7 ms" in err
 
 
 def test_paper_augmentation_is_refused(capsys):

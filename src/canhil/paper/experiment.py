@@ -265,8 +265,17 @@ def build_tasks(cfg: PaperConfig, controllers: ControllerSet, scenarios: dict[st
 
 def task_batches(cfg: PaperConfig, laws: tuple[str, ...], scenarios: dict[str, Manoeuvre],
                  presets: dict[str, BusPreset], traces: Path, sets: dict[str, ControllerSet],
-                 bus: Any) -> Iterator[list[RunTask]]:
-    """One batch per reading; the controllers of a reading are prepared only when its batch is asked for."""
+                 bus: Any, floors: dict[tuple[str, str], Any]) -> Iterator[list[RunTask]]:
+    """One batch per reading; the controllers of a reading are prepared only when its batch is asked for,
+    and its tracking floors (:mod:`canhil.paper.floor`) right after, while the runs already go."""
+    from canhil.paper.floor import tracking_floor
+
+    previous = None
     for reading in cfg.readings:
         sets[reading] = controllers_for(reading, laws, bus)
+        if previous is not None:
+            floors.update({(previous, m): tracking_floor(scenarios[m], sets[previous].params) for m in scenarios})
         yield build_tasks(cfg, sets[reading], scenarios, presets, traces)
+        previous = reading
+    if previous is not None:
+        floors.update({(previous, m): tracking_floor(scenarios[m], sets[previous].params) for m in scenarios})

@@ -93,7 +93,6 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
     from canhil.paper import claims as cl
     from canhil.paper import figures as fg
     from canhil.paper import report as rp
-    from canhil.paper.floor import tracking_floor
 
     started = time.perf_counter()
     scenarios, presets, laws = _check(cfg)
@@ -111,14 +110,13 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
             bar.set_postfix_str(result.key.id, refresh=False)
             bar.update()
 
-        batches = task_batches(cfg, laws, scenarios, presets, dirs["traces"], sets, design_bus(budgets))
+        floors: dict[tuple[str, str], Any] = {}
+        batches = task_batches(cfg, laws, scenarios, presets, dirs["traces"], sets, design_bus(budgets), floors)
         results = execute(batches, min(cfg.jobs, total), done)  # never more processes than runs
         bar.total = len(results)
         bar.refresh()
     results.sort(key=lambda r: (cfg.readings.index(r.key.reading), cfg.manoeuvres.index(r.key.manoeuvre),
                                 laws.index(r.key.law), cfg.networks.index(r.key.network)))
-    floors = {(reading, man): tracking_floor(scenarios[man], cset.params)
-              for reading, cset in sets.items() for man in cfg.manoeuvres}
     ran = time.perf_counter()
     measures = {r.key: r.measures for r in results}
     claims = cl.evaluate(measures, sets, cfg.manoeuvres, floors)
