@@ -28,7 +28,8 @@ def _packaged(law: str) -> dict:
 def test_every_packaged_file_passes_its_own_reverification(law):
     cf = load_controller(default_controller_path(law))
     fresh = reverify(cf, _afi(cf))
-    assert fresh["real_loop_margin_s"] == pytest.approx(cf.verification["real_loop"]["loop_delay_margin_s"])
+    assert fresh["radius_below"] < 1.0 <= fresh["radius_above"]
+    assert fresh["crossover_hz"] == pytest.approx(cf.verification["real_loop"]["crossover_hz"], rel=0.02)
 
 
 @pytest.mark.parametrize("law", ["hinf", "lqr", "hinf-tracking"])
@@ -36,7 +37,7 @@ def test_an_edited_gain_is_refused_naming_the_field(law):
     data = _packaged(law)
     data["K"][2] *= 1.02  # a 2 % tweak of the integral gain
     cf = controller_from_dict(data)
-    with pytest.raises(InputError, match="field 'K'"):
+    with pytest.raises(InputError, match="'K'"):
         reverify(cf, _afi(cf))
 
 
@@ -64,6 +65,16 @@ def test_sim_refuses_a_hand_edited_file_in_one_line(capsys, tmp_path):
     assert main(["sim", "--controller", str(path), "--bus", "ideal", "--duration", "0.2"]) != 0
     err = capsys.readouterr().err
     assert str(path) in err and "field 'K'" in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_an_edited_lqr_gain_is_refused_in_one_line(capsys, tmp_path):
+    data = _packaged("lqr")
+    data["K"][1] *= 1.01
+    path = tmp_path / "lqr.json"
+    path.write_text(json.dumps(data))
+    assert main(["sim", "--controller", str(path), "--bus", "ideal", "--duration", "0.2"]) != 0
+    err = capsys.readouterr().err
+    assert "'K'" in err and err.count("\n") == 1
 
 
 def test_sim_runs_it_with_unverified_and_every_summary_says_so(capsys, tmp_path):

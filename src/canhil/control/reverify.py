@@ -4,13 +4,14 @@ A controller file is plain JSON, so a gain can be edited by hand and still parse
 cheap parts of the design's checks are recomputed from the file's own content:
 
 * H∞ files: the gain the LMI solution implies (K = Y_K·X⁻¹ on the scaled plant, back to newtons) must be the
-  file's K, and every LMI must still hold at the recorded point (numpy only, no solver);
-* LQR files: the Riccati solution for the recorded weights must give the file's K;
-* every file: the AFI delay margin and the real-loop margin at the worst λ the file records are recomputed
-  from K and must be the recorded ones.
+  file's K, and every LMI must still hold at the recorded point;
+* every file: at the worst λ the file records, the real-loop margin must be a stability boundary of the loop
+  with the file's K (stable just below it, not just above) at the recorded crossover frequency.
 
-A mismatch is an InputError naming the field. The caller passes the AFI model as matrices (control does not
-import the vehicle model).
+numpy only, a handful of small eigenvalue problems: an ECU starts in milliseconds, also under emulation (the
+full scan over λ and delay, the AFI margins and the Riccati redesign are the design's job, and the tests
+re-run them). A mismatch is an InputError naming the field. The caller passes the AFI model as matrices
+(control does not import the vehicle model).
 """
 
 from __future__ import annotations
@@ -23,19 +24,12 @@ import numpy as np
 
 from canhil.control.law import ControllerFile
 from canhil.control.lmi import LmiPoint, check_certificate
-from canhil.control.lqr import design_lqr
 from canhil.control.model import DesignPlant
 from canhil.control.realloop import RealLoop
-from canhil.control.verify import delay_margin
 from canhil.errors import InputError
 
 REL_TOL = 1e-4  # recomputed from the same numbers: anything beyond round-off is an edit
-
-
-def _close(a: float | None, b: float | None) -> bool:
-    if a is None or b is None or math.isinf(a) or math.isinf(b):
-        return (a is None or math.isinf(a)) == (b is None or math.isinf(b))
-    return abs(a - b) <= REL_TOL * max(abs(a), abs(b), 1e-12)
+BOUNDARY = 1e-3  # the recorded margin must separate stable (−0.1 %) from unstable (+0.1 %)
 
 
 def _gains_equal(K: Any, expected: Any, what: str) -> None:
@@ -72,39 +66,27 @@ def _check_certificate(cf: ControllerFile, afi: DesignPlant) -> None:
         raise InputError("field 'certificate': the LMIs do not hold at the recorded point")
 
 
-def _check_lqr(cf: ControllerFile, afi: DesignPlant) -> None:
-    design = cf.raw.get("design") or {}
-    try:
-        R, Q = float(design["R"]), tuple(float(q) for q in design["Q"])
-    except (KeyError, TypeError, ValueError):
-        raise InputError("field 'design' lacks the LQR weights Q and R: the file cannot be re-verified") from None
-    _gains_equal(cf.K, design_lqr(afi.A0, afi.B, u_max=cf.u_max, R=R, Q=Q).K, "the LQR design of its weights")
-
-
 def reverify(cf: ControllerFile, afi: DesignPlant) -> dict[str, Any]:
     """Raise InputError naming the field if ``cf`` is not what its design and verification say; else return
-    the recomputed numbers."""
+    the spectral radii that bracket its real-loop margin."""
     if cf.gamma is not None:
         _check_certificate(cf, afi)
-    else:
-        _check_lqr(cf, afi)
-    ver = cf.verification
-    real = ver.get("real_loop")
+    real = cf.verification.get("real_loop")
     if not isinstance(real, dict) or "worst_lambda" not in real or "loop_delay_margin_s" not in real:
         raise InputError("field 'verification.real_loop' is missing: the file was not verified on the loop that "
                          "runs (design it again with canhil synth)")
-    lam = float(real["worst_lambda"])
-    K = np.array([cf.K])
-    recorded = next((r for r in ver.get("per_lambda", []) if abs(r.get("lambda", math.nan) - lam) < 1e-9), None)
-    if recorded is None:
-        raise InputError(f"field 'verification.per_lambda' has no row for lambda = {lam:g}")
-    afi_margin = delay_margin(afi.A(lam), afi.B, K)["delay_margin_s"]
-    if not _close(afi_margin, recorded["delay_margin_s"]):
-        raise InputError(f"field 'verification.per_lambda' records an AFI delay margin of "
-                         f"{recorded['delay_margin_s']!r} s at lambda = {lam:g}, the gains give {afi_margin:.6g} s")
+    lam, tau = float(real["worst_lambda"]), real["loop_delay_margin_s"]
     loop = RealLoop.from_file(cf.vehicle, cf.inner, cf.K, real.get("period_s"))
-    fresh = loop.margin(lam)["loop_delay_margin_s"]
-    if not _close(fresh, real["loop_delay_margin_s"]):
-        raise InputError(f"field 'verification.real_loop.loop_delay_margin_s' = {real['loop_delay_margin_s']!r} s, "
-                         f"the gains give {fresh:.6g} s")
-    return {"afi_delay_margin_s": afi_margin, "real_loop_margin_s": fresh, "lambda": lam}
+    what = f"fields 'K' and 'verification.real_loop.loop_delay_margin_s' = {tau!r} s disagree"
+    if tau is None or tau <= 0:  # no finite margin recorded: stable at any delay, or unstable at none
+        if (loop.spectral_radius(lam, 0.0)[0] < 1.0) != (tau is None):
+            raise InputError(f"{what}: the loop's stability without delay says otherwise")
+        return {"lambda": lam}
+    below, _ = loop.spectral_radius(lam, tau * (1 - BOUNDARY))
+    above, z = loop.spectral_radius(lam, tau * (1 + BOUNDARY))
+    freq = abs(math.atan2(z.imag, z.real)) / (2 * math.pi * loop.period_s)
+    recorded = real.get("crossover_hz")
+    if not below < 1.0 <= above or (recorded is not None and abs(freq - recorded) > 0.02 * recorded):
+        raise InputError(f"{what}: the gains do not go unstable there (spectral radius {below:.4f} just below, "
+                         f"{above:.4f} just above, at {freq:.2f} Hz): edited by hand?")
+    return {"lambda": lam, "radius_below": below, "radius_above": above, "crossover_hz": freq}
