@@ -7,7 +7,7 @@
    scheduling, transfer, the row written to disk) should add under 10 % to the task.
 
 The points are the single lane change on ``loaded`` with random restbus phasing, one seed per point, the
-packaged hinf-weighted controller (no synthesis). The host's load average is printed with the figures: on a
+packaged hinf-tracking controller (no synthesis). The host's load average is printed with the figures: on a
 shared machine they move with it.
 
 Usage: python benchmarks/sweep.py [--points 24]
@@ -45,7 +45,7 @@ def in_process(points: list[dict]) -> tuple[float, float]:
     """Seconds per point of a bare simulate() and of the point's task, in this process."""
     import dataclasses
 
-    cf = load_controller(default_controller_path("hinf-weighted"))
+    cf = load_controller(default_controller_path("hinf-tracking"))
     base = get_preset("loaded")
     sim = task = 0.0
     run_task(points[0], None, settings().base_preset, settings().dbc, None)  # warm up imports
