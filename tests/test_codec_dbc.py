@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from canhil.codec import CTRL_STATUS, Contract, default_dbc_path, load_database
+from canhil.codec import Contract, CtrlStatus, default_dbc_path, load_database
 from canhil.errors import FileAccessError, ParseError
 
 REPO_DBC = Path(__file__).resolve().parents[1] / "dbc" / "canhil.dbc"
@@ -33,7 +33,8 @@ def test_contract_loads_from_the_real_dbc():
     assert ids == (0x1A0, 0x1A1, 0x1A2)
     assert len({contract.sensors.data_id, contract.chassis.data_id, contract.command.data_id}) == 3
     assert all(c.cycle_time_ms == 10 for c in (contract.sensors, contract.chassis, contract.command))
-    assert {k: contract.ctrl_status[k] for k in CTRL_STATUS} == CTRL_STATUS
+    choices = contract.command.by_name["CtrlStatus"].choices
+    assert {str(v): int(k) for k, v in choices.items()} == {s.name: s.value for s in CtrlStatus}
     assert "SteerAngleActual" in contract.chassis.by_name
 
 

@@ -11,7 +11,7 @@ import pytest
 from canhil.bus.frame import Frame
 from canhil.clock import VirtualClock
 from canhil.codec.dbc import load_database
-from canhil.codec.messages import Contract, MessageCodec
+from canhil.codec.messages import Contract, CtrlStatus, MessageCodec
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 
@@ -62,8 +62,7 @@ class Bench:
         return [self.contract.command.decode(f.data) for f in self.sent]
 
     def statuses(self) -> list[str]:
-        names = {v: k for k, v in self.contract.ctrl_status.items()}
-        return [names[int(c["CtrlStatus"])] for c in self.commands]
+        return [CtrlStatus(int(c["CtrlStatus"])).name for c in self.commands]
 
 
 def absurd_frame(bench: Bench, t_ms: int, fault: str) -> bytes:

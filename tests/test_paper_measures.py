@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from canhil.codec.dbc import load_database
-from canhil.codec.messages import CTRL_STATUS, Contract
-from canhil.errors import FileAccessError
+from canhil.codec.messages import Contract, CtrlStatus
+from canhil.errors import FileAccessError, ParseError
 from canhil.paper.measures import fyf_oscillation, loop_delays_from_trace, post_steering_window, time_at_saturation
 from canhil.trace.candump import CandumpWriter
 
@@ -66,7 +66,12 @@ def contract() -> Contract:
 
 def _command(contract: Contract, status: str, echo: int) -> bytes:
     return contract.command.encode({"FyfDemand": 10.0, "SteerAngleCmd": 0.001, "EchoSampleTime": echo,
-                                    "CtrlStatus": CTRL_STATUS[status]})
+                                    "CtrlStatus": CtrlStatus[status]})
+
+
+def _sensors(contract: Contract, sample_ms: int) -> bytes:
+    return contract.sensors.encode({"YawRate": 0.0, "LatAccel": 0.0, "VehSpeed": 20.0, "SteerWheelReq": 0.0,
+                                    "SampleTime": sample_ms % contract.sample_time_wrap_ms})
 
 
 def test_loop_delays_from_a_trace(tmp_path: Path, contract: Contract) -> None:
@@ -76,12 +81,14 @@ def test_loop_delays_from_a_trace(tmp_path: Path, contract: Contract) -> None:
     path = tmp_path / "run.log"
     expected = []
     with CandumpWriter(path) as w:
-        w.write(0.0001, Frame(contract.sensors.frame_id, bytes(8)))  # other frames are ignored
+        w.write(0.0001, Frame(contract.chassis.frame_id, bytes(8)))  # other frames are ignored
         for k in range(30):
             sample_ms = 10 * k + (250 if k >= 20 else 0)  # crosses the 256 ms wrap of SampleTime
+            w.write(sample_ms / 1000 + 0.0003, Frame(contract.sensors.frame_id, _sensors(contract, sample_ms)))
             t_end = sample_ms / 1000 + 0.0042 + 0.0001 * (k % 3)
             status = "FALLBACK" if k == 5 else "ACTIVE"
-            data = _command(contract, status, sample_ms % contract.sample_time_wrap_ms)
+            echo = (sample_ms if k != 9 else sample_ms + 1) % contract.sample_time_wrap_ms  # 9: no such sample
+            data = _command(contract, status, echo)
             if k == 7:
                 data = bytes([data[0] ^ 0xFF]) + data[1:]  # bad CRC: the vehicle would not apply it
             w.write(t_end, Frame(codec.frame_id, data))
@@ -89,11 +96,18 @@ def test_loop_delays_from_a_trace(tmp_path: Path, contract: Contract) -> None:
         w.write_error(0.5)
     delays = loop_delays_from_trace(path, contract, command_timeout_s=0.05)
     # the E2E receiver is VALID from the second good frame on; one bad CRC leaves it VALID but is not used
-    counted = [d for k, d in expected if k not in (0, 5, 7)]
+    counted = [d for k, d in expected if k not in (0, 5, 7, 9)]
     assert delays.size == len(counted)
     assert np.allclose(delays, counted, atol=1e-6)
 
 
+def test_a_bad_line_in_the_trace_is_an_error_naming_it(tmp_path: Path, contract: Contract) -> None:
+    path = tmp_path / "run.log"
+    path.write_text("(0.010300) can0 1A0#0011\n(0.0104) can0 1A1#zz\n", encoding="ascii")
+    with pytest.raises(ParseError, match=r"run.log:2: bad line"):
+        loop_delays_from_trace(path, contract, command_timeout_s=0.05)
+
+
 def test_missing_trace_is_a_clear_error(tmp_path: Path, contract: Contract) -> None:
-    with pytest.raises(FileAccessError, match="cannot read trace"):
+    with pytest.raises(FileAccessError, match="absent.log"):
         loop_delays_from_trace(tmp_path / "absent.log", contract, command_timeout_s=0.05)

@@ -11,7 +11,7 @@ import pytest
 
 from canhil.bus.frame import Frame, exact_bits
 from canhil.cli import main
-from canhil.codec import CTRL_STATUS, Contract, load_database, sample_time_ms
+from canhil.codec import Contract, CtrlStatus, load_database, sample_time_ms
 from canhil.trace.reader import LogReader
 from canhil.trace.review import Limits, Reviewer
 
@@ -56,7 +56,7 @@ def build_log(path: Path, *, n: int = 200, epoch: float = 0.0, drop=(), corrupt=
         fyf = U_MAX if k in saturate else 100.0 + k
         status = "FALLBACK" if k in fallback else ("SATURATED" if k in saturate else "ACTIVE")
         cmd = bytearray(contract.command.encode({"FyfDemand": fyf, "SteerAngleCmd": 0.0, "EchoSampleTime": st,
-                                                 "CtrlStatus": CTRL_STATUS[status]}))
+                                                 "CtrlStatus": CtrlStatus[status]}))
         if k in drop:
             continue  # sent (the counter advanced) but never on the wire
         if k in corrupt:

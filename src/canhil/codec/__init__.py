@@ -2,11 +2,11 @@
 
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.e2e import E2EReceiver, E2EState, E2EStatus, crc8_sae_j1850, p1_crc
-from canhil.codec.messages import CTRL_STATUS, Contract, MessageCodec, build_codecs, sample_time_ms
+from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs, sample_time_ms
 
 __all__ = [
-    "CTRL_STATUS",
     "Contract",
+    "CtrlStatus",
     "E2EReceiver",
     "E2EState",
     "E2EStatus",

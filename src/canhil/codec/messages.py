@@ -11,6 +11,7 @@ generic path.
 
 from __future__ import annotations
 
+import enum
 import functools
 import math
 import struct
@@ -29,8 +30,29 @@ DATA_ID_ATTRIBUTE = "E2E_DataID"
 CRC_SIGNAL = "Crc"
 COUNTER_SIGNAL = "AliveCounter"
 
-CTRL_STATUS: dict[str, int] = {"INIT": 0, "ACTIVE": 1, "SATURATED": 2, "FALLBACK": 3, "FAULT": 4}
-"""Raw values of ``LCC_Command.CtrlStatus``; :meth:`Contract.from_database` checks the DBC agrees."""
+
+
+class CtrlStatus(enum.IntEnum):
+    """Raw values of ``LCC_Command.CtrlStatus``; :meth:`Contract.from_database` checks the DBC agrees."""
+
+    INIT = 0
+    ACTIVE = 1
+    SATURATED = 2
+    FALLBACK = 3
+    FAULT = 4
+
+    @property
+    def applied(self) -> bool:
+        """The command was computed from sensor data and may steer the car (INIT/FALLBACK/FAULT may not)."""
+        return self is CtrlStatus.ACTIVE or self is CtrlStatus.SATURATED
+
+    @classmethod
+    def of(cls, raw: float) -> CtrlStatus | None:
+        """The status of a decoded raw value, or None for a value the contract does not name."""
+        try:
+            return cls(int(raw))
+        except ValueError:
+            return None
 
 NS_PER_MS = 1_000_000
 
@@ -355,7 +377,6 @@ class Contract:
     sensors: MessageCodec
     chassis: MessageCodec
     command: MessageCodec
-    ctrl_status: dict[str, int]
     sample_time_wrap_ms: int
 
     @classmethod
@@ -390,11 +411,11 @@ class Contract:
                              "(unsigned, same width and scale)", path=where)
         status = codecs["LCC_Command"].by_name["CtrlStatus"].choices
         named = {str(v): int(k) for k, v in status.items()}
-        for label, raw in CTRL_STATUS.items():
-            if named.get(label) != raw:
-                raise ParseError(f"'LCC_Command.CtrlStatus' must map {label} to {raw}", path=where)
+        for member in CtrlStatus:
+            if named.get(member.name) != member.value:
+                raise ParseError(f"'LCC_Command.CtrlStatus' must map {member.name} to {member.value}", path=where)
         wrap = round((1 << sample.length) * sample.scale)
-        return cls(codecs["VDM_Sensors"], codecs["VDM_Chassis"], codecs["LCC_Command"], named, wrap)
+        return cls(codecs["VDM_Sensors"], codecs["VDM_Chassis"], codecs["LCC_Command"], wrap)
 
     @classmethod
     def load(cls, path: object = None) -> Contract:

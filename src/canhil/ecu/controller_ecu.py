@@ -16,7 +16,7 @@ from canhil.bus.canfd import FdFrame, fd_length
 from canhil.bus.frame import Frame
 from canhil.clock import NS_PER_S, Clock
 from canhil.codec.e2e import E2EReceiver, E2EState
-from canhil.codec.messages import Contract, MessageCodec
+from canhil.codec.messages import Contract, CtrlStatus, MessageCodec
 from canhil.control.inner import make_inner_loop
 from canhil.control.law import ControllerFile, PiLaw
 from canhil.ecu.faults import FaultPlan
@@ -72,11 +72,11 @@ class ControllerEcu:
         self.chassis = _Input(contract.chassis, config.data_timeout_ns)
         self._inputs = {contract.sensors.name: self.sensors, contract.chassis.name: self.chassis}
         config.faults.check_messages([contract.command.name])
-        self.status = "INIT"
+        self.status = CtrlStatus.INIT
         self._last_compute_ns: int | None = None
         self.e2e_errors: Counter[tuple[str, str]] = Counter()
         self.fallback_events = 0
-        self.commands = Counter()
+        self.commands: Counter[str] = Counter()
 
     def start(self) -> None:
         if not self.cfg.event_triggered:
@@ -130,7 +130,7 @@ class ControllerEcu:
         s, c = self.sensors, self.chassis
         ok = s.fresh(now) and (c.fresh(now) or not self._needs_chassis_vy)
         if not ok:
-            self._enter("FALLBACK" if self.status != "INIT" else "INIT")
+            self._enter(CtrlStatus.FALLBACK if self.status is not CtrlStatus.INIT else CtrlStatus.INIT)
             self._last_compute_ns = None
             echo = int(s.values["SampleTime"]) if s.values is not None else 0
             self._transmit(0.0, 0.0, echo)
@@ -149,11 +149,11 @@ class ControllerEcu:
         fyf_actual = c.values["FyfActual"] if chassis_ok else None
         vy_inner = c.values["LatVelocity"] if chassis_ok else None
         delta = self.inner.update(step.fyf_demand, fyf_actual, r, vy_inner, vx, dt)
-        self._enter("SATURATED" if step.saturated else "ACTIVE")
+        self._enter(CtrlStatus.SATURATED if step.saturated else CtrlStatus.ACTIVE)
         self._transmit(step.fyf_demand, delta, int(sv["SampleTime"]))
 
-    def _enter(self, status: str) -> None:
-        if status == "FALLBACK" and self.status != "FALLBACK":
+    def _enter(self, status: CtrlStatus) -> None:
+        if status is CtrlStatus.FALLBACK and self.status is not CtrlStatus.FALLBACK:
             self.fallback_events += 1
             self.law.reset()
             self.inner.reset()
@@ -162,8 +162,8 @@ class ControllerEcu:
     def _transmit(self, fyf: float, delta: float, echo: int) -> None:
         codec = self.contract.command
         values = {"FyfDemand": fyf, "SteerAngleCmd": delta, "EchoSampleTime": echo,
-                  "CtrlStatus": self.contract.ctrl_status[self.status]}
-        self.commands[self.status] += 1
+                  "CtrlStatus": self.status.value}
+        self.commands[self.status.name] += 1
         secoc = self.cfg.secoc
         for data in self.cfg.faults.outgoing(codec, values, self.clock.now()):
             if secoc is None:
@@ -178,4 +178,4 @@ class ControllerEcu:
         for (msg, kind), n in sorted(self.e2e_errors.items()):
             errors.setdefault(msg, {})[kind] = n
         return {"commands": dict(self.commands), "e2e_errors": errors, "fallback_events": self.fallback_events,
-                "status": self.status}
+                "status": self.status.name}

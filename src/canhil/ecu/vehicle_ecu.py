@@ -18,11 +18,12 @@ from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
 from canhil.bus.frame import Frame
 from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, VirtualClock
-from canhil.codec.messages import Contract, MessageCodec, sample_time_ms
+from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, sample_time_ms
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import RunMetrics, delay_summary
 from canhil.ecu.presets import BusPreset
 from canhil.secure.secoc import SecOCReceiver
+from canhil.trace.loop_delay import LoopDelay
 from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant
@@ -70,7 +71,7 @@ class VehicleEcu:
                 if node not in (VDM, LCC):
                     self.engine.add_node(node)
         self._wake_at: int | None = None
-        self._samples: dict[int, int] = {}  # SampleTime → sampling instant (ns), bounded by the wrap
+        self._loop: LoopDelay[int] = LoopDelay(contract.sample_time_wrap_ms * 1_000_000)  # instants in ns
         self._last_cmd_ns: int | None = None
         self.controlled = False  # True while valid controller commands steer the car
         self.metrics = RunMetrics(u_max=p.u_max, bitrate=self.bitrate)
@@ -81,7 +82,6 @@ class VehicleEcu:
         config.faults.check_messages([contract.sensors.name, contract.chassis.name])
         self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
         self._fyf_demand = 0.0
-        self._status_names = {raw: name for name, raw in contract.ctrl_status.items()}
         self.observers: list[Callable[[FrameRecord], None]] = []  # told of every frame the bus delivered
         self.used_from: Counter[str] = Counter()  # commands used, by the node that really sent them
         self.control_changes: list[tuple[int, bool]] = []  # (ns, controlled) at every change
@@ -224,17 +224,18 @@ class VehicleEcu:
                 self.metrics.e2e_error(codec.name, status.name)
             return
         values = codec.decode(data, check=False)
-        ctrl = self._status_names.get(int(values["CtrlStatus"]), "UNKNOWN")
-        if ctrl not in ("ACTIVE", "SATURATED"):
+        ctrl = CtrlStatus.of(values["CtrlStatus"])
+        if ctrl is None or not ctrl.applied:
             self._set_controlled(False)
             return
         self._last_cmd_ns = now
         self._fyf_demand = values["FyfDemand"]
-        self.metrics.command(values["FyfDemand"], saturated=ctrl == "SATURATED")
+        self.metrics.command(values["FyfDemand"], saturated=ctrl is CtrlStatus.SATURATED)
         self.used_from[rec.node] += 1
-        sample_ns = self._samples.get(int(values["EchoSampleTime"]))
-        if sample_ns is not None and sample_ns <= now and rec.node == LCC:  # the real loop, not an attacker's
-            self.loop_delay.add(now - sample_ns)
+        if rec.node == LCC:  # the real loop, not an attacker's
+            delay = self._loop.command(int(values["EchoSampleTime"]), now)
+            if delay is not None:
+                self.loop_delay.add(delay)
         self.plant.set_steer_command(values["SteerAngleCmd"])
         self._set_controlled(True)
 
@@ -275,7 +276,7 @@ class VehicleEcu:
         t = now / NS_PER_S
         out = self.plant.outputs()
         sample_ms = sample_time_ms(now, self.contract.sample_time_wrap_ms)
-        self._samples[sample_ms] = now
+        self._loop.sensor(sample_ms, now)
         values = {
             "YawRate": out.r,
             "LatAccel": out.ay,

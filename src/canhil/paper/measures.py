@@ -22,15 +22,15 @@ from typing import Any
 
 import numpy as np
 
-from canhil.codec.messages import CTRL_STATUS, Contract
-from canhil.errors import FileAccessError
+from canhil.codec.messages import Contract, CtrlStatus
+from canhil.errors import FileAccessError, ParseError
+from canhil.trace.loop_delay import LoopDelay, sample_instant
+from canhil.trace.reader import LogReader
 
 HIGH_PASS_HZ = 3.0
 HIGH_PASS_ORDER = 4
 SETTLE_S = 0.5  # left out after the steering ends (see the module docstring)
 STEER_ZERO_RAD = 1e-9  # |δ_sw| below this counts as "returned to 0"
-APPLIED_STATUS = frozenset({CTRL_STATUS["ACTIVE"], CTRL_STATUS["SATURATED"]})
-MS_NS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -82,38 +82,42 @@ def loop_delays_from_trace(path: Path, contract: Contract, *, command_timeout_s:
     """Every loop delay (s) the trace shows: command end of frame minus the sampling instant it echoes.
 
     The trace stamps each frame at its end of frame. A command counts as the vehicle ECU counts it: its E2E
-    check passes (same receiver) and its status is ACTIVE or SATURATED. ``EchoSampleTime`` is the sampling
-    instant in whole milliseconds (modulo the wrap), so the instant is the latest whole millisecond before the
-    command with that value: exact when sampling happens on whole milliseconds (the DBC's periods do), to
-    within 1 ms otherwise. Timestamps have microsecond resolution.
+    check passes (same receiver) and its status is applied (ACTIVE or SATURATED); it is matched to the sensor
+    frame it echoes by :class:`~canhil.trace.loop_delay.LoopDelay`, the routine the ECU uses. Sampling
+    instants are recovered from the sensor frames' timestamps (exact when sampling happens on whole
+    milliseconds, as the DBC's periods do); timestamps have microsecond resolution. The trace is the run's own:
+    a line that cannot be read is an error, not something to skip.
     """
-    from canhil.trace.candump import BadLine, parse_line
-
-    codec = contract.command
-    rx = codec.receiver(timeout_ns=round(command_timeout_s * 1e9))
-    wrap = contract.sample_time_wrap_ms
+    sensors, command = contract.sensors, contract.command
+    rx = command.receiver(timeout_ns=round(command_timeout_s * 1e9))
+    wrap_ms = contract.sample_time_wrap_ms
+    matcher: LoopDelay[float] = LoopDelay(wrap_ms / 1000)
     delays = []
+    reader = LogReader(path)
     try:
-        with open(path, encoding="ascii") as fh:
-            for number, line in enumerate(fh, 1):
-                try:
-                    frame = parse_line(line, number)
-                except BadLine:
-                    continue
-                if frame.error or frame.can_id != codec.frame_id or frame.extended != codec.extended:
-                    continue
-                t_ns = round(frame.timestamp * 1e9)
-                rx.check(frame.data, t_ns)
-                if not rx.valid:
-                    continue
-                values = codec.decode(frame.data, check=False)
-                if int(values["CtrlStatus"]) not in APPLIED_STATUS:
-                    continue
-                now_ms = t_ns // MS_NS
-                sample_ms = now_ms - (now_ms - int(values["EchoSampleTime"])) % wrap
-                delays.append(frame.timestamp - sample_ms / 1000.0)
+        for frame in reader:
+            if frame.error or frame.remote:
+                continue
+            if frame.can_id == sensors.frame_id and frame.extended == sensors.extended:
+                if sensors.verify(frame.data) is None:
+                    st = int(sensors.decode(frame.data, check=False)["SampleTime"])
+                    matcher.sensor(st, sample_instant(frame.timestamp, st, wrap_ms))
+                continue
+            if frame.can_id != command.frame_id or frame.extended != command.extended:
+                continue
+            rx.check(frame.data, round(frame.timestamp * 1e9))
+            if not rx.valid:
+                continue
+            values = command.decode(frame.data, check=False)
+            status = CtrlStatus.of(values["CtrlStatus"])
+            if status is not None and status.applied:
+                delay = matcher.command(int(values["EchoSampleTime"]), frame.timestamp)
+                if delay is not None:
+                    delays.append(delay)
     except OSError as exc:
         raise FileAccessError(f"cannot read trace {path}: {exc.strerror or exc}") from None
+    if reader.report.bad or reader.report.truncated:
+        raise ParseError("; ".join(reader.report.problems()))  # each problem names the file and line
     return np.asarray(delays, dtype=float)
 
 

@@ -38,6 +38,7 @@ from canhil.bus.faults import FaultModel
 from canhil.bus.frame import Frame, worst_bits
 from canhil.bus.rta import MessageSpec
 from canhil.codec.e2e import COUNTER_BYTE, COUNTER_MODULO
+from canhil.codec.messages import CtrlStatus
 from canhil.errors import InputError, NotBuiltError
 
 KINDS = ("injection", "replay", "flood", "busoff")
@@ -131,7 +132,7 @@ class Attacker:
         self.vehicle = vehicle
         self.clock = vehicle.clock
         self.command = vehicle.contract.command
-        self._ready = vehicle.contract.ctrl_status["ACTIVE"]
+        self._ready = CtrlStatus.ACTIVE.value
         self.rng = random.Random(spec.seed)
         self.sent = 0
         self._last: Any = None  # the last genuine command frame seen

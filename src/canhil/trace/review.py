@@ -30,9 +30,10 @@ from canhil.bus.faults import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS
 from canhil.bus.frame import INTERMISSION_BITS, Frame, exact_bits
 from canhil.bus.stats import LoadMeter
 from canhil.codec.e2e import E2EStatus
-from canhil.codec.messages import Contract, MessageCodec, build_codecs
+from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
 from canhil.trace.ids import IntrusionDetector
+from canhil.trace.loop_delay import LoopDelay, sample_instant
 
 EPOCH_THRESHOLD_S = 1e8  # timestamps above this (1973) are wall-clock epoch times, not an ECU's own clock
 GAP_FACTOR = 1.5
@@ -305,9 +306,7 @@ class Reviewer:
             out["notes"].append("epoch timestamps without --bitrate: the clock offset estimate ignores the sensor "
                                 "frame's transmission time, so delays may read that much short")
         out["clock_offset_s"] = offset
-        status = self.contract.ctrl_status
-        computed = {status["ACTIVE"], status["SATURATED"]}
-        out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset, computed)
+        out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset)
         out["saturation"] = self._saturation()
         out["ctrl_status"] = self._ctrl_status()
         out["verdict"] = _verdict(out, self.limits) if self.limits.tau_max_s is not None else None
@@ -340,9 +339,9 @@ class Reviewer:
 
     def _ctrl_status(self) -> dict[str, Any]:
         assert self.contract is not None
-        names = {v: k for k, v in self.contract.ctrl_status.items()}
-        labels = (names.get(s, str(s)) for s in self.control.cmd_status)
-        episodes, count, counts = _episodes(self.control.cmd_t, labels, keep=lambda label: label != "ACTIVE")
+        labels = (_status_label(s) for s in self.control.cmd_status)
+        episodes, count, counts = _episodes(self.control.cmd_t, labels,
+                                            keep=lambda label: label != CtrlStatus.ACTIVE.name)
         return {"counts": dict(counts), "episode_count": count,
                 "episodes": [{"status": k, "start": a, "end": b, "commands": n} for k, a, b, n in episodes]}
 
@@ -351,6 +350,11 @@ def _range_limit(signal: Any) -> float | None:
     """The largest magnitude of a signal's DBC range, None when the DBC gives none (or ``[0|0]``)."""
     bounds = [abs(b) for b in (signal.minimum, signal.maximum) if b is not None]
     return max(bounds) if bounds and max(bounds) > 0 else None
+
+
+def _status_label(raw: int) -> str:
+    status = CtrlStatus.of(raw)
+    return status.name if status is not None else str(raw)
 
 
 def _key(codec: MessageCodec) -> tuple[int, bool]:
@@ -371,12 +375,6 @@ def _episodes(times: Iterable[float], keys: Iterable[Any], keep: Any) -> tuple[l
     return runs, count, counts
 
 
-def _sample_instant(t: float, sample_ms: int, wrap_ms: int, offset: float) -> float:
-    """Start of the latest millisecond at or before ``t`` (log time) whose ECU ms value mod wrap is sample_ms."""
-    m = math.floor((t - offset) * 1000 + 1e-6)
-    return offset + (m - (m - sample_ms) % wrap_ms) / 1000
-
-
 def _clock_offset(c: ControlFrames, wrap_s: float) -> float:
     """Log clock minus ECU clock, modulo the wrap: see the module docstring."""
     if not c.sensor_t:
@@ -392,25 +390,23 @@ def _clock_offset(c: ControlFrames, wrap_s: float) -> float:
     return float(start + np.min(np.mod(r - start, wrap_s) - tx))
 
 
-def _loop_delays(c: ControlFrames, wrap_s: float, offset: float, computed: set[int]) -> dict[str, Any]:
-    """Delays of the commands whose CtrlStatus raw value is in ``computed`` (ACTIVE, SATURATED)."""
+def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, Any]:
+    """Delays of the applied commands (ACTIVE, SATURATED): INIT/FALLBACK ones were not computed from the
+    sample they echo."""
     wrap_ms = round(wrap_s * 1000)
-    latest: dict[int, float] = {}
+    matcher: LoopDelay[float] = LoopDelay(wrap_s)
     delays = array("d")
-    unmatched = 0
     i, n = 0, len(c.sensor_t)
     for t_cmd, echo, status in zip(c.cmd_t, c.cmd_echo, c.cmd_status):
         while i < n and c.sensor_t[i] <= t_cmd:
-            latest[c.sensor_st[i]] = _sample_instant(c.sensor_t[i], c.sensor_st[i], wrap_ms, offset)
+            matcher.sensor(c.sensor_st[i], sample_instant(c.sensor_t[i], c.sensor_st[i], wrap_ms, offset))
             i += 1
-        if status not in computed:
-            continue  # INIT/FALLBACK commands were not computed from the sample they echo
-        t_s = latest.get(echo)
-        if t_s is None or not 0 <= t_cmd - t_s < wrap_s:
-            unmatched += 1
-        else:
-            delays.append(t_cmd - t_s)
-    out: dict[str, Any] = {"count": len(delays), "unmatched": unmatched}
+        ctrl = CtrlStatus.of(status)
+        if ctrl is not None and ctrl.applied:
+            delay = matcher.command(echo, t_cmd)
+            if delay is not None:
+                delays.append(delay)
+    out: dict[str, Any] = {"count": len(delays), "unmatched": matcher.unmatched}
     if not delays:
         return out | {"min": None, "median": None, "p99": None, "max": None, "histogram": None}
     import numpy as np

@@ -1,0 +1,49 @@
+"""The loop delay: from the instant a sensor frame was sampled to the command computed from it taking effect.
+
+The vehicle ECU sends ``SampleTime`` (the sampling instant in whole milliseconds modulo the wrap) in
+VDM_Sensors; the controller echoes it in ``LCC_Command.EchoSampleTime``. A command's delay is the instant it
+took effect minus the sampling instant of the latest sensor frame, at or before the command, with the
+``SampleTime`` it echoes. The vehicle ECU knows that instant exactly; a reader of a trace recovers it from the
+sensor frame's timestamp with :func:`sample_instant`. This one routine serves the ECU's run metrics, the
+paper's trace check and the trace review, so all three count the same delays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Generic, TypeVar
+
+T = TypeVar("T", int, float)
+
+
+class LoopDelay(Generic[T]):
+    """Streaming matcher of applied commands to the sensor samples they echo (memory: one entry per value).
+
+    Feed, in time order, :meth:`sensor` for every sensor frame and :meth:`command` for every command that was
+    applied (its ``CtrlStatus`` is ``applied``); instants are in any one unit (ns as ``int``, s as ``float``).
+    A command whose echo matches no sensor frame within one wrap before it counts as :attr:`unmatched`.
+    """
+
+    def __init__(self, wrap: T) -> None:
+        self.wrap = wrap  # the span of SampleTime in the instants' unit (256 ms)
+        self._instants: dict[int, T] = {}
+        self.unmatched = 0
+
+    def sensor(self, sample_time: int, instant: T) -> None:
+        """A sensor frame with ``SampleTime`` = ``sample_time`` was sampled at ``instant``."""
+        self._instants[sample_time] = instant
+
+    def command(self, echo: int, instant: T) -> T | None:
+        """An applied command echoing ``echo`` took effect at ``instant``: its delay, or None if unmatched."""
+        sampled = self._instants.get(echo)
+        if sampled is None or not 0 <= instant - sampled < self.wrap:
+            self.unmatched += 1
+            return None
+        return instant - sampled
+
+
+def sample_instant(t: float, sample_time: int, wrap_ms: int, offset: float = 0.0) -> float:
+    """Start of the latest millisecond at or before ``t`` (log time, s) whose ECU millisecond (log time minus
+    ``offset``) modulo ``wrap_ms`` is ``sample_time``: the sampling instant of a sensor frame logged at ``t``."""
+    m = math.floor((t - offset) * 1000 + 1e-6)
+    return offset + (m - (m - sample_time) % wrap_ms) / 1000
