@@ -93,3 +93,19 @@ def test_sim_prints_the_analytical_worst_case_and_warns_when_it_exceeds_tau_max(
     assert main(["sim", "--bus", "ideal", "--duration", "0.5"]) == 0
     captured = capsys.readouterr()
     assert "analytical worst case" in captured.out and captured.err == ""
+
+
+def test_the_vehicle_reports_and_checks_the_limit_of_the_controller_it_runs_with(capsys, tmp_path):
+    from canhil.control.law import default_controller_path
+
+    doc = json.loads(default_controller_path("lqr-paper").read_text())
+    doc["u_max"] = 2250.0  # the per-wheel reading of u1max: the vehicle must not report the axle's 1125 N
+    wheel = tmp_path / "lqr-paper-wheel.json"
+    wheel.write_text(json.dumps(doc))
+    assert main(["sim", "--bus", "ideal", "--scenario", "dlc", "--duration", "3", "--controller", str(wheel)]) == 0
+    out = capsys.readouterr().out
+    assert "limit 2250 N" in out
+    assert main(["sim", "--bus", "ideal", "--duration", "1", "--json", "--controller", str(wheel)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["u_max_n"] == 2250.0 and s["commands_over_limit"] == 0
+    assert s["max_abs_fyf_demand_n"] <= s["u_max_n"] + 0.05

@@ -161,3 +161,14 @@ def test_event_triggered_controller_skips_the_task_wait_and_stays_within_its_bud
     assert de["median_s"] < dp["median_s"] - 0.005  # no waiting for the next 10 ms task
     assert de["max_s"] <= e.budget.total_s < p.budget.total_s
     assert de["count"] > 150
+
+
+def test_run_metrics_count_applied_commands_above_the_controller_limit():
+    from canhil.ecu.metrics import RunMetrics
+
+    m = RunMetrics(u_max=1000.0, resolution=0.1, bitrate=500_000)
+    for demand in (999.0, -1000.04, 1000.06, -1200.0):  # within half a quantum of the limit is the limit
+        m.command(demand, saturated=abs(demand) >= 1000)
+    s = m.summary(0)
+    assert s["commands_over_limit"] == 2 and s["u_max_n"] == 1000.0
+    assert RunMetrics(u_max=None, resolution=0.1, bitrate=500_000).summary(0)["commands_over_limit"] is None

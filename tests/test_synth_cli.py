@@ -9,6 +9,7 @@ import pytest
 
 from canhil.cli import main
 from canhil.control.law import LAWS, default_controller_path, load_controller
+from canhil.vehicle.params import VehicleParams
 
 
 @pytest.mark.parametrize("law", LAWS)
@@ -19,7 +20,8 @@ def test_synth_regenerates_the_packaged_file(tmp_path, capsys, law):
     assert made.law == shipped.law and made.needs_vy == shipped.needs_vy
     assert made.K == pytest.approx(shipped.K, rel=5e-3, abs=1e-6)
     assert made.delay_margin_s == pytest.approx(shipped.delay_margin_s, rel=5e-3)
-    assert made.vehicle == shipped.vehicle and made.inner == shipped.inner
+    assert VehicleParams.from_dict(made.vehicle) == VehicleParams.from_dict(shipped.vehicle)
+    assert made.inner == shipped.inner
     real, shipped_real = made.verification["real_loop"], shipped.verification["real_loop"]
     assert real["loop_delay_margin_s"] == pytest.approx(shipped_real["loop_delay_margin_s"], rel=5e-3)
     assert made.verification["ok"] == (real["loop_delay_margin_s"] >= real["required_s"]) == (law != "lqr-paper")

@@ -36,3 +36,9 @@ def test_defaults_are_table_1_with_derived_front_stiffness() -> None:
     understeer = p.m / p.l**2 * (p.lr / p.cf - p.lf / p.cr0)
     assert understeer == pytest.approx(p.kus, rel=1e-12)
     assert p.fzf + p.fzr == pytest.approx(p.m * 9.81)
+
+
+def test_the_delay_bound_is_not_a_vehicle_parameter():
+    # the controller file is the one source of tau_max; files that also carry it in "vehicle" still load
+    assert not hasattr(VehicleParams(), "tau_max")
+    assert VehicleParams.from_dict({**VehicleParams().to_dict(), "tau_max": 0.02}) == VehicleParams()

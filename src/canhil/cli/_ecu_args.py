@@ -28,12 +28,16 @@ def add_vehicle(p: argparse.ArgumentParser) -> None:
                    help="make the vehicle ECU corrupt its own frames (kinds: drop crc repeat skip stale length)")
 
 
-def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> None:
+def add_controller_file(p: argparse.ArgumentParser, *, required: bool = False, what: str = "") -> None:
     g = p.add_mutually_exclusive_group(required=required)
-    g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)")
+    g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)" + what)
     g.add_argument("--law", help="packaged controller: hinf, hinf-tracking, lqr, lqr-paper (default: hinf)")
     p.add_argument("--unverified", action="store_true",
                    help="run a controller file without re-verifying its gains (every summary says so)")
+
+
+def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> None:
+    add_controller_file(p, required=required)
     p.add_argument("--period", type=t.period, metavar="S", help="controller task period (default: DBC cycle)")
     p.add_argument("--offset", type=t.offset, metavar="S",
                    help="controller task phase after its start (default: 0.001)")
@@ -53,21 +57,30 @@ def vehicle_spec(args: argparse.Namespace) -> Any:
         import dataclasses
 
         scenario = dataclasses.replace(scenario, mu=args.mu)
-    return VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
+    spec = VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
                        duration_s=args.duration)
+    if args.controller is not None or args.law is not None:
+        spec.u_max = controller_file(args).u_max  # the limit of the controller the vehicle runs with
+    return spec
 
 
-def controller_spec(args: argparse.Namespace) -> Any:
+def controller_file(args: argparse.Namespace) -> Any:
+    """The controller file ``--controller`` or ``--law`` names (default: the packaged hinf)."""
     from canhil.control.law import default_controller_path, load_controller
-    from canhil.ecu.faults import FaultPlan
-    from canhil.ecu.runner import ControllerSpec
 
     path = args.controller if args.controller is not None else default_controller_path(args.law or "hinf")
     controller = load_controller(path)
     if not args.unverified:
         _reverify(controller, path)
-    spec = ControllerSpec(controller=controller, period_s=args.period,
+    return controller
+
+
+def controller_spec(args: argparse.Namespace) -> Any:
+    from canhil.ecu.faults import FaultPlan
+    from canhil.ecu.runner import ControllerSpec
+
+    spec = ControllerSpec(controller=controller_file(args), period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault))
     if args.offset is not None:
         spec.offset_s = args.offset
@@ -112,6 +125,11 @@ def emit_summary(summary: dict[str, Any], args: argparse.Namespace, text: str) -
         print(text)
 
 
+def _limit(s: dict[str, Any]) -> str:
+    u_max = s.get("u_max_n")
+    return "unknown (no --controller/--law)" if u_max is None else f"{u_max:.0f} N"
+
+
 def summary_text(s: dict[str, Any]) -> str:
     """A short readable account of a run."""
     d = s.get("loop_delay_s", {})
@@ -121,8 +139,10 @@ def summary_text(s: dict[str, Any]) -> str:
         f"({s.get('mode', '?')}, {s.get('duration_s', 0):.3g} s)",
         f"  yaw-rate error RMS {s['rms_yaw_error_deg_s']:.3f} deg/s, peak {s['peak_yaw_error_deg_s']:.3f} deg/s",
         f"  |Fyf| max {s['max_abs_fyf_n']:.1f} N (demand max {s['max_abs_fyf_demand_n']:.1f} N, "
-        f"limit {s['u_max_n']:.0f} N), saturated {100 * s['saturated_fraction']:.1f} % of commands",
+        f"limit {_limit(s)}), saturated {100 * s['saturated_fraction']:.1f} % of commands",
     ]
+    if s.get("commands_over_limit"):
+        lines.append(f"  {s['commands_over_limit']} applied commands exceeded the controller's limit")
     if d.get("count"):
         lines.append(f"  loop delay (sampling -> command in effect) min {1e3 * d['min_s']:.2f} ms, median "
                      f"{1e3 * d['median_s']:.2f} ms, p99 {1e3 * d['p99_s']:.2f} ms, max {1e3 * d['max_s']:.2f} ms "

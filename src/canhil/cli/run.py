@@ -48,8 +48,10 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
             veh += [opt, str(value)]
     for fault in args.vehicle_fault:
         veh += ["--vehicle-fault", fault]
+    which = ["--controller", str(args.controller)] if args.controller else ["--law", args.law or "hinf"]
+    veh += which
     ctl = [] if args.offset is None else ["--offset", str(args.offset)]
-    ctl += ["--controller", str(args.controller)] if args.controller else ["--law", args.law or "hinf"]
+    ctl += which
     ctl += ["--unverified"] if args.unverified else []
     if args.period is not None:
         ctl += ["--period", str(args.period)]

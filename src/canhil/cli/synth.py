@@ -47,8 +47,6 @@ def vehicle_params(args: argparse.Namespace) -> Any:
     from canhil.vehicle.params import VehicleParams
 
     changes: dict[str, Any] = {}
-    if args.tau_max is not None:
-        changes["tau_max"] = args.tau_max
     if args.reading is not None:
         changes["u_max_reading"] = args.reading
     params = VehicleParams().replace(**changes)
@@ -79,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     if args.output:
         check_writable(args.output, "controller file")
     from canhil.cli._common import format_table, print_json
-    from canhil.control.design import design_controller
+    from canhil.control.design import DEFAULT_TAU_MAX_S, design_controller
     from canhil.control.inner import default_inner
     from canhil.control.law import save_controller
     from canhil.control.model import DesignPlant, require_stabilisable
@@ -96,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     plant = DesignPlant(m.Aa, m.Ba, m.Ea, m.Fa, m.Bwa, m.Ca)
     start = time.perf_counter()
     bus = bus_requirement(args.bus, args.presets)
-    cf = design_controller(args.law, plant, u_max=params.u_max, tau_max=params.tau_max, rho=args.rho,
+    tau_max = args.tau_max if args.tau_max is not None else DEFAULT_TAU_MAX_S
+    cf = design_controller(args.law, plant, u_max=params.u_max, tau_max=tau_max, rho=args.rho,
                            vehicle=params.to_dict(), inner=default_inner(params.cf), bus=bus)
     seconds = time.perf_counter() - start
     if args.output:

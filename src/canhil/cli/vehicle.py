@@ -14,6 +14,7 @@ HELP = "run the vehicle-dynamics ECU (the HIL side) in real time on a python-can
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
     ea.add_vehicle(p)
+    ea.add_controller_file(p, what=": the vehicle reports and checks its u_max")
     ea.add_common(p)
 
 

@@ -35,9 +35,8 @@ def synthesise(law: str, tau_s: float, params: VehicleParams) -> ControllerFile:
 
     if not (math.isfinite(tau_s) and tau_s > 0):
         raise DesignError(f"no design for an unbounded loop delay (tau = {tau_s})")
-    p = params.replace(tau_max=tau_s)
-    return design_controller(law, _plant(p), u_max=p.u_max, tau_max=tau_s, vehicle=p.to_dict(),
-                             inner=default_inner(p.cf))
+    return design_controller(law, _plant(params), u_max=params.u_max, tau_max=tau_s, vehicle=params.to_dict(),
+                             inner=default_inner(params.cf))
 
 
 @dataclass(frozen=True)

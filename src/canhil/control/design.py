@@ -95,6 +95,11 @@ def _finite_json(obj: Any) -> Any:
     return obj
 
 
+DEFAULT_TAU_MAX_S = 0.02
+"""The delay bound τ̄ designs are made for unless told otherwise (the paper's 20 ms); once designed, the
+controller file's ``tau_max`` is the one source of τ̄."""
+
+
 def point_to_dict(point: Any) -> dict[str, Any]:
     """The certificate's decision variables (scaled plant), so that a reader can re-check the LMIs."""
     return {"X": point.X, "Qb": point.Qb, "S1": point.S1, "S2": point.S2, "S3": point.S3,

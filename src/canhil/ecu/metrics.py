@@ -19,9 +19,10 @@ RAD2DEG = 180.0 / math.pi
 class RunMetrics:
     """Streaming accumulators over the 1 ms plant grid, the frames on the bus and the received commands."""
 
-    def __init__(self, u_max: float, bitrate: int, load_window_s: float = 0.1) -> None:
-        self.bitrate = bitrate
-        self.u_max = u_max
+    def __init__(self, u_max: float | None, resolution: float, bitrate: int, load_window_s: float = 0.1) -> None:
+        self.u_max = u_max  # the limit of the controller the vehicle runs with (None: not known)
+        self._over_limit_at = None if u_max is None else u_max + resolution / 2  # FyfDemand travels quantised
+        self._over_limit = 0
         self._n = 0
         self._sq_err = 0.0
         self.peak = {"yaw_error_deg_s": 0.0, "vy_m_s": 0.0, "ay_m_s2": 0.0, "fyf_n": 0.0}
@@ -46,14 +47,14 @@ class RunMetrics:
         self._commands += 1
         self._saturated += bool(saturated)
         self._max_demand = max(self._max_demand, abs(fyf_demand))
-
+        if self._over_limit_at is not None and abs(fyf_demand) > self._over_limit_at:
+            self._over_limit += 1
 
     def e2e_error(self, message: str, kind: str) -> None:
         self.e2e[(message, kind)] += 1
 
     def fallback_event(self) -> None:
         self.fallbacks += 1
-
 
     def summary(self, until_bits: int) -> dict[str, Any]:
         """Everything measured up to bit time ``until_bits`` (the end of the run)."""
@@ -69,6 +70,7 @@ class RunMetrics:
             "max_abs_fyf_demand_n": self._max_demand,
             "u_max_n": self.u_max,
             "commands_applied": self._commands,
+            "commands_over_limit": None if self.u_max is None else self._over_limit,
             "saturated_fraction": self._saturated / self._commands if self._commands else 0.0,
             **self._bus_summary(until_bits),
             "e2e_errors": errors,

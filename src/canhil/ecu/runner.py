@@ -54,6 +54,7 @@ class VehicleSpec:
     command_timeout_s: float = 0.05
     secoc: Path | None = None  # key file: commands must be SecOC-secured (CAN FD) to be used
     attacks: tuple[AttackSpec, ...] = ()  # attacker nodes on the emulated bus
+    u_max: float | None = None  # the Fyf limit of the controller it runs with (that file's u_max), if known
 
     @property
     def duration_ns(self) -> int:
@@ -103,12 +104,12 @@ def restbus_for(contract: Contract, db: Any, preset: BusPreset) -> Any:
 
 
 def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, send: Callable,
-                 trace: Any) -> VehicleEcu:
+                 trace: Any, u_max: float | None) -> VehicleEcu:
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
         chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
-        command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record)
+        command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max)
     if spec.secoc is not None:
         cmd = contract.command
         cfg.secoc = SecOCReceiver(cmd.frame_id, key_for(spec.secoc, cmd.name), pdu_length=cmd.length)
@@ -165,7 +166,7 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
         try:
             vt = Transport(vbus, lambda f: veh.on_frame(f), lambda: clock.now() / NS_PER_S)
             ct = Transport(cbus, lambda f: ctl.on_frame(f), lambda: clock.now() / NS_PER_S)
-            veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace)
+            veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace, controller.controller.u_max)
             ctl = make_controller(clock, contract, controller, ct.send)
             for sender, receiver in ((vt, veh), (ct, ctl)):
                 sender.accept_only(receiver.receives)
@@ -276,7 +277,7 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
             with stop_on_signals(clock) if stop is None else nullcontext():
                 transport = Transport(bus, lambda f: ecu.on_frame(f), lambda: clock.now() / NS_PER_S)
                 if isinstance(spec, VehicleSpec):
-                    ecu: Any = make_vehicle(clock, contract, db, spec, transport.send, trace)
+                    ecu: Any = make_vehicle(clock, contract, db, spec, transport.send, trace, spec.u_max)
                     until = spec.duration_ns if duration_s is None else ns(duration_s)
                 else:
                     ecu = make_controller(clock, contract, spec, transport.send)

@@ -45,6 +45,7 @@ class VehicleConfig:
     faults: FaultPlan = field(default_factory=FaultPlan)
     record: bool = False  # keep the 1 ms time series (for figures); off for long runs
     secoc: SecOCReceiver | None = None  # set: commands must carry a valid SecOC authenticator (checked first)
+    u_max: float | None = None  # the Fyf limit of the controller it runs with (its file's u_max), if known
 
 
 class VehicleEcu:
@@ -74,7 +75,8 @@ class VehicleEcu:
         self._loop: LoopDelay[int] = LoopDelay(contract.sample_time_wrap_ms * 1_000_000)  # instants in ns
         self._last_cmd_ns: int | None = None
         self.controlled = False  # True while valid controller commands steer the car
-        self.metrics = RunMetrics(u_max=p.u_max, bitrate=self.bitrate)
+        resolution = contract.command.by_name["FyfDemand"].scale
+        self.metrics = RunMetrics(config.u_max, resolution, self.bitrate)
         self.loop_delay = ResponseStats()  # nanosecond ticks
         self.emit_lateness = ResponseStats()  # handed to the transport this late after the emulated end of frame
         self._real_time = not isinstance(clock, VirtualClock)  # in virtual time the lateness is zero by design

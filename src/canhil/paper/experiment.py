@@ -141,7 +141,7 @@ def designed_controllers(laws: Iterable[str], reading: str, bus: Any) -> Control
     """Every law designed for ``reading``'s limit (the H∞ designs take a few seconds each). ``bus`` is the
     :class:`canhil.control.design.BusRequirement` their real-loop margin is checked against; a law that fails
     it is still run (its file says so and the report shows it), since the experiment is there to show it."""
-    from canhil.control.design import design_controller
+    from canhil.control.design import DEFAULT_TAU_MAX_S, design_controller
     from canhil.control.inner import default_inner
     from canhil.control.model import DesignPlant
     from canhil.vehicle.afi import design_model
@@ -152,7 +152,7 @@ def designed_controllers(laws: Iterable[str], reading: str, bus: Any) -> Control
     out = ControllerSet(reading, params)
     for law in laws:
         try:
-            out.files[law] = design_controller(law, plant, u_max=params.u_max, tau_max=params.tau_max,
+            out.files[law] = design_controller(law, plant, u_max=params.u_max, tau_max=DEFAULT_TAU_MAX_S,
                                                vehicle=params.to_dict(), inner=default_inner(params.cf),
                                                bus=bus, enforce=False)
             out.source[law] = "designed"

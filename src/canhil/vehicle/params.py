@@ -21,6 +21,9 @@ from canhil.errors import InputError
 G = 9.81
 
 
+_FORMER_FIELDS = frozenset({"tau_max"})
+
+
 def _is_number(value: Any) -> bool:
     """A finite real number (not a bool, not NaN or infinity)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -49,7 +52,6 @@ class VehicleParams:
     cf: float = field(default=0.0)  # front cornering stiffness; 0 → derived from kus (see module docstring)
     u1max: float = 1125.0  # the paper's front lateral force limit, N
     u_max_reading: str = "axle"  # "axle": u1max bounds Fyf; "wheel": u1max per wheel, Fyf bound 2·u1max
-    tau_max: float = 0.02  # delay bound τ̄ the design is made for, s
     tyre_model: str = "fiala"  # "fiala" (brush) or "pacejka"
     steer_rate_max: float = 1.0  # steering actuator rate limit at the road wheel, rad/s
     steer_lag: float = 0.005  # steering actuator first-order lag, s (a fast steer-by-wire actuator)
@@ -57,7 +59,7 @@ class VehicleParams:
     dt: float = 0.001  # plant integration step (RK4), s
 
     def __post_init__(self) -> None:
-        for name in ("m", "iz", "lf", "lr", "half_track", "vx", "cr0", "kus", "u1max", "tau_max",
+        for name in ("m", "iz", "lf", "lr", "half_track", "vx", "cr0", "kus", "u1max",
                      "steer_rate_max", "steer_max", "dt"):
             value = getattr(self, name)
             if not (_is_number(value) and value > 0):
@@ -112,6 +114,9 @@ class VehicleParams:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> VehicleParams:
+        # Controller files written before the delay bound τ̄ moved out of the vehicle carry it here as well;
+        # the file's own top-level tau_max is the one that counts.
+        data = {k: v for k, v in data.items() if k not in _FORMER_FIELDS}
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
