@@ -29,7 +29,7 @@ from fractions import Fraction
 from functools import lru_cache
 from typing import ClassVar
 
-from canhil.bus.frame import EFF_MASK, INTERMISSION_BITS, SFF_MASK, arbitration_key
+from canhil.bus.frame import EFF_MASK, INTERMISSION_BITS, SFF_MASK, arbitration_key, check_identifier
 from canhil.bus.units import BitTime, bit_time
 from canhil.errors import InputError
 
@@ -57,10 +57,7 @@ class FdFrame:
     def __post_init__(self) -> None:
         if not isinstance(self.data, bytes):
             object.__setattr__(self, "data", bytes(self.data))
-        mask = EFF_MASK if self.extended else SFF_MASK
-        if not isinstance(self.can_id, int) or not 0 <= self.can_id <= mask:
-            kind = "29-bit" if self.extended else "11-bit"
-            raise InputError(f"can_id {self.can_id!r} is not a valid {kind} identifier (0..0x{mask:X})")
+        check_identifier(self.can_id, self.extended)
         if len(self.data) not in FD_LENGTHS:
             raise InputError(
                 f"a CAN FD frame carries {', '.join(map(str, FD_LENGTHS))} data bytes, got {len(self.data)}"

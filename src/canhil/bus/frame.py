@@ -25,6 +25,14 @@ TAIL_BITS = 3 + 7 + INTERMISSION_BITS  # CRC delimiter, ACK slot, ACK delimiter;
 HEADER_BITS = {False: 19, True: 39}  # SOF .. DLC: 1+11+1+1+1+4 and 1+11+1+1+18+1+1+1+4
 
 
+
+def check_identifier(can_id: object, extended: bool) -> None:
+    """An 11-bit or 29-bit identifier in range, for classical and CAN FD frames alike."""
+    mask = EFF_MASK if extended else SFF_MASK
+    if not isinstance(can_id, int) or not 0 <= can_id <= mask:
+        kind = "29-bit" if extended else "11-bit"
+        raise InputError(f"can_id {can_id!r} is not a valid {kind} identifier (0..0x{mask:X})")
+
 @dataclass(frozen=True, slots=True)
 class Frame:
     """A classical CAN data or remote frame (no CAN FD).
@@ -43,10 +51,7 @@ class Frame:
     def __post_init__(self) -> None:
         if not isinstance(self.data, bytes):
             object.__setattr__(self, "data", bytes(self.data))
-        mask = EFF_MASK if self.extended else SFF_MASK
-        if not isinstance(self.can_id, int) or not 0 <= self.can_id <= mask:
-            kind = "29-bit" if self.extended else "11-bit"
-            raise InputError(f"can_id {self.can_id!r} is not a valid {kind} identifier (0..0x{mask:X})")
+        check_identifier(self.can_id, self.extended)
         n = len(self.data)
         if n > 8:
             raise InputError(f"a classical CAN frame carries at most 8 data bytes, got {n}")
