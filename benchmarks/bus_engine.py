@@ -10,16 +10,25 @@ Measured, in frames per second of wall time, then as a ratio to the frames per s
 - parts:      the cost of each stage alone, to show what limits the total
 - memory:     peak traced memory of the end-to-end run for 2 and 16 emulated seconds (must not grow)
 
-Goal: 20x required, 100x aimed at. Run: python benchmarks/bus_engine.py [--seconds S]
+- bus simulate: ``canhil bus simulate`` as a fresh process (start-up included) on a DBC of 40 messages of
+              the same kind at whole-millisecond cycle times, frames per wall second against the physical maximum
+
+Required: engine 50x, end to end 25x; goal 100x. Run: python benchmarks/bus_engine.py [--quick] [--seconds S]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import random
+import tempfile
 import time
 import tracemalloc
 from fractions import Fraction
+from pathlib import Path
+
+from _report import CANHIL, best_child, host_load, row, verdict
+from cantools.database.can import Database, Message, Node
 
 from canhil.bus.engine import BusEngine
 from canhil.bus.frame import _exact_and_key
@@ -29,7 +38,8 @@ from canhil.bus.stats import BusMonitor
 BITRATE = 1_000_000
 TARGET_LOAD = 0.95
 MEAN_FRAME_BITS = 115  # an 8-byte 11-bit frame with typical stuffing, for sizing the periods
-REQUIRED, GOAL = 20.0, 100.0
+ENGINE_REQUIRED, E2E_REQUIRED, GOAL = 50.0, 25.0, 100.0  # x the physical maximum
+CLI_PERIODS_MS = [2, 3, 3, 7, 7, 7, 14, 14, 14, 14] * 4  # whole ms for a DBC: about 86 % load at 1 Mbit/s
 
 
 def messages() -> list[PeriodicMessage]:
@@ -121,11 +131,37 @@ def bench_parts(rels: list) -> dict[str, float]:
     return {k: v / len(frames) * 1e6 for k, v in out.items()}
 
 
+def cli_dbc(path: Path) -> None:
+    """A DBC of 40 periodic 8-byte messages from 8 nodes (cantools writes it)."""
+    rng = random.Random(0)
+    ids = sorted(rng.sample(range(0x7FF), len(CLI_PERIODS_MS)))
+    msgs = [Message(ids[i], f"m{i:02d}", 8, [], cycle_time=p, senders=[f"node{i % 8}"])
+            for i, p in enumerate(CLI_PERIODS_MS)]
+    path.write_text(Database(messages=msgs, nodes=[Node(f"node{i}") for i in range(8)]).as_dbc_string())
+
+
+def bench_cli(seconds: float, repeat: int) -> tuple[float, float, int, float]:
+    """(best wall s, best CPU s, frames, mean exact bits) of ``canhil bus simulate`` at 1 Mbit/s."""
+    with tempfile.TemporaryDirectory() as tmp:
+        dbc = Path(tmp) / "bench.dbc"
+        cli_dbc(dbc)
+        cmd = [*CANHIL, "bus", "simulate", str(dbc), "--bitrate", str(BITRATE), "--duration", f"{seconds:g}",
+               "--phasing", "random", "--json"]
+        wall, cpu, out = best_child(cmd, repeat)
+    doc = json.loads(out)
+    frames = sum(m["count"] for m in doc["messages"])
+    return wall, cpu, frames, doc["bus_load"]["mean"] * seconds * BITRATE / frames
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="emulated seconds per measurement")
     ap.add_argument("--repeat", type=int, default=3, help="keep the best of this many runs (shared CPUs)")
+    ap.add_argument("--quick", action="store_true", help="1 emulated second, one run each, no parts or memory (CI)")
     args = ap.parse_args()
+    if args.quick:
+        args.seconds, args.repeat = 1.0, 1
+    print(host_load())
     until = int(args.seconds * BITRATE)
     rels = releases(args.seconds)
 
@@ -139,18 +175,26 @@ def main() -> None:
     )
     print(f"physical maximum of the bus: {physical:.0f} frames/s")
     engine_fps = frames / elapsed
-    print(
-        f"engine:     {engine_fps:9.0f} frames/s  = {engine_fps / physical:5.1f}x the physical maximum, "
-        f"{elapsed / args.seconds:.3f} s per emulated second ({args.seconds / elapsed:.1f}x real time "
-        f"at {bus_fps:.0f} frames/s)"
-    )
+    row("bus engine, 1 Mbit/s, exact stuffing", f"{engine_fps:.0f} frames/s = {engine_fps / physical:.1f}x physical "
+        f"({args.seconds / elapsed:.1f}x real time at {bus_fps:.0f} frames/s)",
+        f"physical maximum {physical:.0f} frames/s", f">= {ENGINE_REQUIRED:g}x", f">= {GOAL:g}x",
+        verdict(engine_fps / physical, ENGINE_REQUIRED, GOAL))
     elapsed, frames = min(bench_end_to_end(until) for _ in range(args.repeat))
     e2e_fps = frames / elapsed
-    print(f"end-to-end: {e2e_fps:9.0f} frames/s  = {e2e_fps / physical:5.1f}x the physical maximum")
-    print(
-        f"required {REQUIRED:g}x, goal {GOAL:g}x: engine {'meets' if engine_fps / physical >= REQUIRED else 'MISSES'}"
-        f" the requirement, end-to-end {'meets' if e2e_fps / physical >= REQUIRED else 'MISSES'} it"
-    )
+    row("end to end in process (restbus + engine + statistics)", f"{e2e_fps:.0f} frames/s = "
+        f"{e2e_fps / physical:.1f}x physical", f"physical maximum {physical:.0f} frames/s",
+        f">= {E2E_REQUIRED:g}x", f">= {GOAL:g}x", verdict(e2e_fps / physical, E2E_REQUIRED, GOAL))
+    cli_seconds = 2.0 if args.quick else 10.0
+    wall, cpu, frames, cli_bits = bench_cli(cli_seconds, args.repeat)
+    cli_physical = BITRATE / cli_bits
+    row(f"canhil bus simulate ({cli_seconds:g} s emulated), incl. start-up",
+        f"{frames / wall:.0f} frames/s by wall ({wall:.3f} s) = {frames / wall / cli_physical:.1f}x physical, "
+        f"{frames / cpu / cli_physical:.1f}x by CPU", f"physical maximum {cli_physical:.0f} frames/s "
+        f"(mean frame {cli_bits:.1f} bits)", f">= {E2E_REQUIRED:g}x", f">= {GOAL:g}x",
+        verdict(frames / wall / cli_physical, E2E_REQUIRED, GOAL))
+    if args.quick:
+        print(host_load())
+        return
     print("cost per frame of each stage alone (µs):")
     parts = [bench_parts(rels) for _ in range(args.repeat)]
     best = {name: min(p[name] for p in parts) for name in parts[0]}
@@ -161,6 +205,7 @@ def main() -> None:
     for seconds in (2.0, 16.0):
         frames, kib = bench_memory(seconds)
         print(f"  {seconds:4g} s emulated, {frames:6d} frames: {kib:7.0f} KiB")
+    print(host_load())
 
 
 if __name__ == "__main__":

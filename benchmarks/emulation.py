@@ -1,12 +1,15 @@
 """Emulation speed, real-time fidelity and memory of the two-ECU loop.
 
-1. Virtual time: the 10 s double lane change on ``loaded``, as a multiple of real time (goal >= 20x, 100x).
+1. Virtual time: ``canhil sim`` of the 10 s double lane change on ``loaded`` as a fresh process (start-up
+   included), as a multiple of real time, against python-can's own ``virtual`` hand-off cost for the same frames
+   (required >= 40x, goal >= 100x).
 2. Real time: both ECUs on the wall clock (two threads, python-can virtual interface) for the same run; the
-   error between the emulated end of frame and the moment the frame reached the transport (p99 goal <= 200 us).
+   error between the emulated end of frame and the moment the frame reached the transport (p99 required
+   <= 1 ms, goal <= 200 us).
 3. Memory: peak resident memory of a virtual-time run of 1 minute and of 1 hour (each in its own process);
    flat memory means the two are close.
 
-Usage: python benchmarks/emulation.py [--minutes 60] [--skip-realtime]
+Usage: python benchmarks/emulation.py [--quick] [--minutes 60] [--skip-realtime] [--skip-memory]
 """
 
 from __future__ import annotations
@@ -19,11 +22,18 @@ import sys
 import threading
 import time
 
+import can
+from _report import CANHIL, best_child, host_load, row, verdict
+
 from canhil.clock import RealTimeClock
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.presets import get_preset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime, simulate
 from canhil.vehicle.manoeuvres import get_manoeuvre
+
+SIM_SECONDS = 10.0  # the double lane change
+SIM_REQUIRED, SIM_GOAL = 40.0, 100.0  # x real time, wall, including start-up
+RT_REQUIRED_S, RT_GOAL_S = 1e-3, 200e-6  # p99 emission error
 
 
 def specs(duration: float | None = None) -> tuple[VehicleSpec, ControllerSpec]:
@@ -32,18 +42,37 @@ def specs(duration: float | None = None) -> tuple[VehicleSpec, ControllerSpec]:
     return vehicle, controller
 
 
-def virtual_speed(repeats: int = 3) -> None:
-    vehicle, controller = specs()
-    simulate(vehicle, controller)  # warm up imports and caches
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        result = simulate(vehicle, controller)
-        best = min(best, time.perf_counter() - t0)
-    s = result.summary
-    frames = sum(s["frames"].values())
-    print(f"virtual time: 10 s double lane change on loaded in {best:.3f} s (best of {repeats}) = "
-          f"{10.0 / best:.1f}x real time; {frames} frames, {frames / best:,.0f} frames/s emulated")
+def virtual_handoff_s(n: int = 20_000) -> float:
+    """Seconds per frame for python-can's ``virtual`` interface to hand one frame from one Bus to another."""
+    a = can.Bus(interface="virtual", channel="canhil-bench-handoff")
+    b = can.Bus(interface="virtual", channel="canhil-bench-handoff")
+    msg = can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False)
+    try:
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                a.send(msg)
+                b.recv(0)
+            best = min(best, (time.perf_counter() - t0) / n)
+        return best
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def virtual_speed(repeats: int) -> None:
+    """``canhil sim --scenario dlc --bus loaded`` as a fresh process: wall and CPU time including start-up."""
+    cmd = [*CANHIL, "sim", "--scenario", "dlc", "--bus", "loaded", "--json"]
+    wall, cpu, out = best_child(cmd, repeats)
+    summary = json.loads(out)
+    frames = sum(summary["frames"].values())
+    handoff = virtual_handoff_s()
+    anchor = SIM_SECONDS / (frames * handoff)
+    row("canhil sim --scenario dlc --bus loaded (10 s), incl. start-up",
+        f"{SIM_SECONDS / wall:.1f}x real time by wall ({wall:.3f} s), {SIM_SECONDS / cpu:.1f}x by CPU ({cpu:.3f} s)",
+        f"python-can virtual hand-off {1e6 * handoff:.1f} us/frame x {frames} frames = {anchor:.0f}x real time",
+        f">= {SIM_REQUIRED:g}x", f">= {SIM_GOAL:g}x", verdict(SIM_SECONDS / wall, SIM_REQUIRED, SIM_GOAL))
 
 
 def host_stalls(seconds: float = 1.5) -> str:
@@ -61,8 +90,8 @@ def host_stalls(seconds: float = 1.5) -> str:
            f"{100 * sum(gaps) / seconds:.1f} % of the time"
 
 
-def realtime_fidelity(busy: bool) -> None:
-    vehicle, controller = specs()
+def realtime_fidelity(busy: bool, duration: float | None) -> None:
+    vehicle, controller = specs(duration)
     origin = time.perf_counter_ns() + 300_000_000
     stop = threading.Event()
     out: dict[str, dict] = {}
@@ -80,10 +109,12 @@ def realtime_fidelity(busy: bool) -> None:
         stop.set()
         th.join()
     late = v["emit_lateness_s"]
-    print(f"real time (two threads, virtual interface, vehicle {'busy-waiting' if busy else 'sleeping'}): "
-          f"{late['count']} frames emitted; error between emulated "
-          f"end of frame and hand-over to python-can: median {1e6 * late['median_s']:.0f} us, "
-          f"p99 {1e6 * late['p99_s']:.0f} us, max {1e6 * late['max_s']:.0f} us (goal p99 <= 200 us)")
+    p99 = late["p99_s"]
+    row(f"real-time emission error (two threads, virtual interface, vehicle {'busy-waiting' if busy else 'sleeping'})",
+        f"p50 {1e6 * late['median_s']:.0f} us, p99 {1e6 * p99:.0f} us, max {1e6 * late['max_s']:.0f} us "
+        f"over {late['count']} frames", "the kernel's timer latency (host stalls above)",
+        f"p99 <= {1e6 * RT_REQUIRED_S:.0f} us", f"p99 <= {1e6 * RT_GOAL_S:.0f} us",
+        verdict(p99, RT_REQUIRED_S, RT_GOAL_S, lower_is_better=True))
     d = v["loop_delay_s"]
     print(f"  loop delay median {1e3 * d['median_s']:.2f} ms, max {1e3 * d['max_s']:.2f} ms; "
           f"fallback events {v['fallback_events']}, controller {out['c']['fallback_events']}")
@@ -112,6 +143,7 @@ def memory(minutes: float) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one run each, 2 s real-time runs, no memory runs (CI)")
     ap.add_argument("--minutes", type=float, default=60.0, help="length of the long memory run (default 60)")
     ap.add_argument("--skip-realtime", action="store_true")
     ap.add_argument("--skip-memory", action="store_true")
@@ -120,14 +152,17 @@ def main() -> None:
     if args.memory_child is not None:
         memory_child(args.memory_child)
         return
-    virtual_speed()
+    print(host_load())
+    virtual_speed(1 if args.quick else 5)
     if not args.skip_realtime:
         sys.setswitchinterval(0.0002)  # two ECU threads share one interpreter lock: hand it over often
         print(f"host: {host_stalls()}")
-        realtime_fidelity(busy=True)
-        realtime_fidelity(busy=False)
-    if not args.skip_memory:
+        duration = 2.0 if args.quick else None
+        realtime_fidelity(busy=True, duration=duration)
+        realtime_fidelity(busy=False, duration=duration)
+    if not args.skip_memory and not args.quick:
         memory(args.minutes)
+    print(host_load())
 
 
 if __name__ == "__main__":
