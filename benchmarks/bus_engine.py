@@ -32,8 +32,10 @@ from cantools.database.can import Database, Message, Node
 
 from canhil.bus.engine import BusEngine
 from canhil.bus.frame import _exact_and_key
-from canhil.bus.restbus import PeriodicMessage, Restbus, run
+from canhil.bus.restbus import PeriodicMessage, Restbus
+from canhil.bus.session import BusSession
 from canhil.bus.stats import BusMonitor
+from canhil.bus.units import BitTiming
 
 BITRATE = 1_000_000
 TARGET_LOAD = 0.95
@@ -61,7 +63,7 @@ def releases(seconds: float) -> list:
 
 def bench_engine(rels: list, until: int, step: int = 10_000) -> tuple[float, int, int]:
     """(seconds, frames, busy bits) to queue and run pre-built frames."""
-    engine = BusEngine(BITRATE)
+    engine = BusEngine(BitTiming(BITRATE))
     for node in dict.fromkeys(r.node for r in rels):
         engine.add_node(node)
     frames = busy = 0
@@ -82,13 +84,11 @@ def bench_engine(rels: list, until: int, step: int = 10_000) -> tuple[float, int
 
 def bench_end_to_end(until: int) -> tuple[float, int]:
     start = time.perf_counter()
-    engine = BusEngine(BITRATE)
-    monitor = BusMonitor(BITRATE)
+    bus = BusSession(BitTiming(BITRATE), restbus=Restbus(messages(), seed=1))  # the monitor sees every frame
     frames = 0
-    for rec in run(engine, Restbus(messages(), seed=1), until):
-        monitor.frame(rec)
+    for _ in bus.run(until):
         frames += 1
-    monitor.summary(until)
+    bus.summary(until)
     return time.perf_counter() - start, frames
 
 
@@ -118,8 +118,8 @@ def bench_parts(rels: list) -> dict[str, float]:
     for f in frames:
         f.with_data(f.data)
     out["  of which a new Frame()"] = time.perf_counter() - start
-    monitor = BusMonitor(BITRATE)
-    engine = BusEngine(BITRATE)
+    monitor = BusMonitor(BitTiming(BITRATE))
+    engine = BusEngine(BitTiming(BITRATE))
     engine.add_node("n")
     recs = [engine.queue("n", f, 0, "m") for f in frames[:1]]
     rec = recs[0]

@@ -25,9 +25,9 @@ import time
 import can
 from _report import CANHIL, best_child, host_load, row, verdict
 
+from canhil.bus.presets import get_preset
 from canhil.clock import RealTimeClock
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu.presets import get_preset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime, simulate
 from canhil.vehicle.manoeuvres import get_manoeuvre
 

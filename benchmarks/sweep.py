@@ -24,9 +24,9 @@ from pathlib import Path
 
 from distributed import Client, LocalCluster
 
+from canhil.bus.presets import get_preset
 from canhil.codec.dbc import default_dbc_path
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu.presets import get_preset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.study import runner, space
 from canhil.study.tasks import run_task

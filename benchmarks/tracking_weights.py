@@ -14,11 +14,11 @@ from __future__ import annotations
 import argparse
 import time
 
+from canhil.bus.presets import get_preset
 from canhil.cli.synth import bus_requirement
 from canhil.control.design import design_controller
 from canhil.control.inner import default_inner
 from canhil.control.model import DesignPlant
-from canhil.ecu.presets import get_preset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.errors import CanhilError
 from canhil.vehicle.afi import design_model

@@ -25,6 +25,7 @@ from canhil.bus.engine import BusEngine
 from canhil.bus.faults import FaultModel
 from canhil.bus.frame import Frame, worst_bits
 from canhil.bus.rta import MessageSpec, analyze
+from canhil.bus.units import BitTiming
 from canhil.errors import InputError
 
 
@@ -154,7 +155,7 @@ def test_bad_fd_frames_are_input_errors():
 
 # -- the arbitration engine with CAN FD frames ------------------------------------------------------------
 def _engine(**kw) -> BusEngine:
-    engine = BusEngine(500_000, data_bitrate=2_000_000, **kw)
+    engine = BusEngine(BitTiming(500_000, data_bitrate=2_000_000), **kw)
     for name in ("fd", "cc"):
         engine.add_node(name)
     return engine
@@ -181,19 +182,19 @@ def test_the_engine_charges_fd_frames_their_two_phase_time_and_arbitrates_them_w
 def test_an_fd_frame_with_brs_needs_a_data_bit_rate_and_one_not_below_the_arbitration_rate():
     with pytest.raises(InputError, match="data bit rate"):
         _queue_on_classic_bus()
-    slow = BusEngine(500_000, data_bitrate=250_000)  # fine for classical frames, refused for an FD data phase
+    slow = BusEngine(BitTiming(500_000, data_bitrate=250_000))  # classical frames fine, an FD data phase refused
     slow.add_node("a")
     slow.queue("a", Frame(0x100, b""), 0)
     with pytest.raises(InputError, match="below"):
         slow.queue("a", FdFrame(0x100, b""), 0)
-    plain = BusEngine(500_000)
+    plain = BusEngine(BitTiming(500_000))
     plain.add_node("a")
     rec = plain.queue("a", FdFrame(0x100, b"", brs=False), 0)
     assert rec.bits == phase_bits(FdFrame(0x100, b"", brs=False))[0]
 
 
 def _queue_on_classic_bus() -> None:
-    engine = BusEngine(500_000)
+    engine = BusEngine(BitTiming(500_000))
     engine.add_node("a")
     engine.queue("a", FdFrame(0x100, b""), 0)
 
@@ -241,7 +242,7 @@ def test_rta_and_the_engine_agree_on_the_revised_example_with_fd_frames():
     specs = [MessageSpec(n, ids[n], False, 12, t / 500_000, fd=True) for n, t in periods.items()]
     report = analyze(specs, 500_000, 2_000_000)
     assert report.results[-1].wcrt_s == Fraction(7, 2) * c / 500_000
-    engine = BusEngine(500_000, data_bitrate=2_000_000)
+    engine = BusEngine(BitTiming(500_000, data_bitrate=2_000_000))
     for name in periods:
         engine.add_node(name)
     releases = sorted((k * t, n) for n, t in periods.items() for k in range(12))
@@ -251,8 +252,8 @@ def test_rta_and_the_engine_agree_on_the_revised_example_with_fd_frames():
     for rec in _run(engine):
         worst[rec.node] = max(worst.get(rec.node, 0), rec.response)
     bound = {r.name: r.wcrt_s for r in report.results}
-    assert engine.to_seconds(worst["C"]) == bound["C"]  # no blocking for the lowest: the bound is reached
-    assert all(engine.to_seconds(worst[n]) <= bound[n] for n in "AB")  # the others' bound adds one blocking
+    assert engine.timing.to_seconds(worst["C"]) == bound["C"]  # no blocking for the lowest: the bound is reached
+    assert all(engine.timing.to_seconds(worst[n]) <= bound[n] for n in "AB")  # the others' bound adds one blocking
 
 
 def test_fd_frames_print_in_candump_fd_syntax():
@@ -276,7 +277,7 @@ def test_bus_frame_reads_fd_frames_and_gives_both_phases(capsys):
 
 
 def test_a_preset_at_another_bit_rate_keeps_its_data_phase_ratio():
-    from canhil.ecu.presets import get_preset
+    from canhil.bus.presets import get_preset
 
     loaded = get_preset("loaded")
     faster = loaded.with_bitrate(250_000)

@@ -8,6 +8,7 @@ import pytest
 
 from canhil.bus.engine import BusEngine, FrameRecord
 from canhil.bus.frame import Frame, exact_bits, worst_bits
+from canhil.bus.units import BitTiming
 from canhil.errors import BusError, InputError
 
 
@@ -19,8 +20,8 @@ def run_all(engine: BusEngine) -> list[FrameRecord]:
     return out
 
 
-def bus(*nodes: str, bitrate: int = 500_000, **kw) -> BusEngine:
-    engine = BusEngine(bitrate, **kw)
+def bus(*nodes: str, **kw) -> BusEngine:
+    engine = BusEngine(BitTiming(500_000), **kw)
     for name in nodes:
         engine.add_node(name)
     return engine
@@ -74,7 +75,7 @@ def test_frame_queued_at_the_idle_instant_takes_part_in_that_arbitration() -> No
 
 def test_priority_queue_versus_fifo_priority_inversion() -> None:
     def medium_start(queue: str) -> tuple[int, int]:
-        engine = BusEngine(500_000)
+        engine = BusEngine(BitTiming(500_000))
         engine.add_node("ecu", queue)
         engine.add_node("other")
         engine.queue("ecu", Frame(0x700), 0)
@@ -112,14 +113,14 @@ def test_three_message_example_reaches_the_revised_bound() -> None:
     bitrate = 125_000  # 7 data bytes worst case = 125 bits = 1 ms
     periods_ms = {"A": Fraction(5, 2), "B": Fraction(7, 2), "C": Fraction(7, 2)}
     ids = {"A": 0x10, "B": 0x20, "C": 0x30}
-    engine = bus(*periods_ms, bitrate=bitrate)
+    engine = bus(*periods_ms)
     releases = sorted((k * period * bitrate / 1000, name) for name, period in periods_ms.items() for k in range(12))
     for at, name in releases:
         engine.queue(name, Frame(ids[name], bytes(7)), at, length="worst")
     worst = {}
     for rec in run_all(engine):
         worst[rec.node] = max(worst.get(rec.node, 0), rec.response)
-    assert engine.to_seconds(worst["C"]) == Fraction(35, 10_000)
+    assert BitTiming(bitrate).to_seconds(worst["C"]) == Fraction(35, 10_000)
 
 
 def test_protocol_errors() -> None:
@@ -149,13 +150,15 @@ def test_protocol_errors() -> None:
 @pytest.mark.parametrize("bitrate", [0, -500_000, 1.5, True])
 def test_bitrate_must_be_a_positive_integer(bitrate: object) -> None:
     with pytest.raises(InputError, match="bit rate"):
-        BusEngine(bitrate)  # type: ignore[arg-type]
+        BitTiming(bitrate)  # type: ignore[arg-type]
 
 
 def test_time_conversions() -> None:
-    engine = BusEngine(500_000)
-    assert engine.bits_at(0.001) == 500 and engine.bits_at(Fraction(1, 3_000_000)) == 1
-    assert engine.to_seconds(250) == Fraction(1, 2000)
+    timing = BitTiming(500_000)
+    assert timing.bits_at(0.001) == 500 and timing.bits_at(Fraction(1, 3_000_000)) == 1
+    assert timing.to_seconds(250) == Fraction(1, 2000) and timing.seconds(250) == 0.0005
+    assert timing.bits_ceil(1_001) == 1 and timing.bits_floor(1_999) == 0 and timing.bits_floor(2_000) == 1
+    assert timing.ns_ceil(1) == 2_000 and timing.ns_ceil(Fraction(1, 3)) == 667
 
 
 def test_backlog_counts_frames_not_yet_finished() -> None:

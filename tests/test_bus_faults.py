@@ -7,7 +7,9 @@ import pytest
 from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
 from canhil.bus.faults import FaultModel
 from canhil.bus.frame import Frame, exact_bits
-from canhil.bus.restbus import PeriodicMessage, Restbus, run
+from canhil.bus.restbus import PeriodicMessage, Restbus
+from canhil.bus.session import BusSession
+from canhil.bus.units import BitTiming
 from canhil.errors import InputError
 
 FRAME = Frame(0x100, bytes(8))
@@ -21,7 +23,7 @@ def run_all(engine: BusEngine) -> list[FrameRecord]:
 
 
 def engine_with(faults: FaultModel, *nodes: str, errors: list | None = None) -> BusEngine:
-    engine = BusEngine(500_000, faults=faults, on_error=None if errors is None else errors.append)
+    engine = BusEngine(BitTiming(500_000), faults=faults, on_error=None if errors is None else errors.append)
     for n in nodes:
         engine.add_node(n)
     return engine
@@ -56,9 +58,9 @@ def test_error_at_a_chosen_bit_and_flag_superposition() -> None:
 def test_random_bit_errors_are_seeded_and_lengthen_response_times() -> None:
     def mean_response(ber: float, seed: int) -> tuple[float, int]:
         msgs = [PeriodicMessage(f"m{i}", f"n{i}", 0x100 + i, False, 8, 2000 + 100 * i) for i in range(6)]
-        engine = BusEngine(500_000, faults=FaultModel(ber, seed=seed))
-        recs = list(run(engine, Restbus(msgs, seed=1), 2_000_000))
-        return sum(r.response for r in recs) / len(recs), engine.error_frames
+        bus = BusSession(BitTiming(500_000), restbus=Restbus(msgs, seed=1), faults=FaultModel(ber, seed=seed))
+        recs = list(bus.run(2_000_000))
+        return sum(r.response for r in recs) / len(recs), bus.engine.error_frames
 
     clean, no_errors = mean_response(0.0, 1)
     noisy, n_errors = mean_response(1e-4, 1)
@@ -127,7 +129,7 @@ def test_traffic_delays_bus_off_recovery() -> None:
 def test_one_shot_mode_gives_up_after_the_first_error() -> None:
     faults = FaultModel()
     faults.aim(0x100, count=1)
-    engine = BusEngine(500_000, faults=faults)
+    engine = BusEngine(BitTiming(500_000), faults=faults)
     engine.add_node("tx", retry_limit=0)
     rec = engine.queue("tx", FRAME, 0)
     nxt = engine.queue("tx", Frame(0x200), 0)

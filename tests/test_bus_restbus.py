@@ -8,9 +8,10 @@ from pathlib import Path
 import cantools
 import pytest
 
-from canhil.bus.engine import BusEngine
-from canhil.bus.restbus import PeriodicMessage, Restbus, run
+from canhil.bus.restbus import PeriodicMessage, Restbus
 from canhil.bus.rta import MessageSpec, analyze, specs_from_database
+from canhil.bus.session import BusSession
+from canhil.bus.units import BitTiming
 from canhil.errors import InputError
 
 DBC_PATH = Path(__file__).parents[1] / "dbc" / "canhil.dbc"
@@ -21,16 +22,17 @@ def db():
     return cantools.database.load_file(DBC_PATH)
 
 
-def worst_observed(engine: BusEngine, restbus: Restbus, until: int) -> dict[str, Fraction]:
+def worst_observed(bitrate: int, restbus: Restbus, until: int) -> dict[str, Fraction]:
+    bus = BusSession(BitTiming(bitrate), restbus=restbus)
     worst: dict[str, Fraction] = {}
-    for rec in run(engine, restbus, until):
-        assert not rec.lost
+    for rec in bus.run(until):
         worst[rec.tag] = max(worst.get(rec.tag, 0), rec.response)
-    return {name: engine.to_seconds(bits) for name, bits in worst.items()}
+    assert not any(m.lost for m in bus.monitor.messages.values())
+    return {name: bus.timing.to_seconds(bits) for name, bits in worst.items()}
 
 
 def test_synchronous_releases_are_exact_multiples_of_the_period(db) -> None:
-    rb = Restbus.from_database(db, 500_000, payload="zeros")
+    rb = Restbus.from_database(db, BitTiming(500_000), payload="zeros")
     first = list(rb.releases(0))
     assert [r.message for r in first] == [m.name for m in db.messages if m.cycle_time]
     later = [r for r in rb.releases(500_000) if r.message == "ESC_WheelSpeeds"]  # 10 ms = 5000 bits
@@ -47,7 +49,8 @@ def test_fractional_periods_do_not_drift() -> None:
 
 def test_random_phasing_is_seeded_and_within_one_period(db) -> None:
     def offsets(seed: int) -> dict[str, Fraction]:
-        return {m.name: m.offset for m in Restbus.from_database(db, 500_000, phasing="random", seed=seed).messages}
+        rb = Restbus.from_database(db, BitTiming(500_000), phasing="random", seed=seed)
+        return {m.name: m.offset for m in rb.messages}
 
     a, b = offsets(1), offsets(2)
     assert a == offsets(1) and a != b
@@ -56,7 +59,7 @@ def test_random_phasing_is_seeded_and_within_one_period(db) -> None:
 
 
 def test_jitter_stays_within_its_bound_and_order_is_kept(db) -> None:
-    rb = Restbus.from_database(db, 500_000, jitter_s=0.0005)  # 250 bits
+    rb = Restbus.from_database(db, BitTiming(500_000), jitter_s=0.0005)  # 250 bits
     rels = list(rb.releases(500_000))
     assert [r.time for r in rels] == sorted(r.time for r in rels)
     fast = [r.time for r in rels if r.message == "ESC_WheelSpeeds"]
@@ -65,25 +68,26 @@ def test_jitter_stays_within_its_bound_and_order_is_kept(db) -> None:
 
 
 def test_exclusions_and_payloads(db) -> None:
-    rb = Restbus.from_database(db, 500_000, senders_excluded=["VDM", "LCC"], messages_excluded=["ABG_Status", 0x3D0])
+    rb = Restbus.from_database(db, BitTiming(500_000), senders_excluded=["VDM", "LCC"],
+                               messages_excluded=["ABG_Status", 0x3D0])
     names = {m.name for m in rb.messages}
     assert not names & {"VDM_Sensors", "VDM_Chassis", "LCC_Command", "ABG_Status", "BCM_Doors"}
     assert "ESC_Status" in names and "VDM" not in rb.nodes
-    random_payloads = [r.frame.data for r in Restbus.from_database(db, 500_000).releases(50_000)]
+    random_payloads = [r.frame.data for r in Restbus.from_database(db, BitTiming(500_000)).releases(50_000)]
     assert len(set(random_payloads)) > len(random_payloads) // 2
-    worst = list(Restbus.from_database(db, 500_000, payload="worst").releases(0))
+    worst = list(Restbus.from_database(db, BitTiming(500_000), payload="worst").releases(0))
     assert {r.length for r in worst} == {"worst"}
 
 
 def test_bad_parameters(db) -> None:
     with pytest.raises(InputError, match="phasing"):
-        Restbus.from_database(db, 500_000, phasing="staggered")
+        Restbus.from_database(db, BitTiming(500_000), phasing="staggered")
     with pytest.raises(InputError, match="payload"):
-        Restbus.from_database(db, 500_000, payload="ones")
+        Restbus.from_database(db, BitTiming(500_000), payload="ones")
     with pytest.raises(InputError, match="jitter"):
-        Restbus.from_database(db, 500_000, jitter_s=0.02)  # longer than the 10 ms periods
+        Restbus.from_database(db, BitTiming(500_000), jitter_s=0.02)  # longer than the 10 ms periods
     with pytest.raises(InputError, match="bit rate"):
-        Restbus.from_database(db, -1)
+        Restbus.from_database(db, BitTiming(-1))
 
 
 def test_three_message_example_through_the_restbus() -> None:
@@ -96,7 +100,7 @@ def test_three_message_example_through_the_restbus() -> None:
             ("C", 0x30, Fraction(7, 2)),
         ]
     ]
-    worst = worst_observed(BusEngine(bitrate), Restbus(msgs, payload="worst"), 20 * bitrate // 1000)
+    worst = worst_observed(bitrate, Restbus(msgs, payload="worst"), 20 * bitrate // 1000)
     specs = [MessageSpec(m.name, m.can_id, False, 7, m.period / bitrate) for m in msgs]
     bound = {r.name: r.wcrt_s for r in analyze(specs, bitrate).results}
     assert worst["C"] == bound["C"] == Fraction(35, 10_000)
@@ -110,8 +114,8 @@ def test_three_message_example_through_the_restbus() -> None:
 def test_simulated_maximum_never_exceeds_the_bound(db, bitrate, phasing, payload, jitter_s) -> None:
     report = analyze(specs_from_database(db, jitter_s=jitter_s), bitrate)
     assert report.schedulable  # 125 kbit/s: utilisation 0.81
-    rb = Restbus.from_database(db, bitrate, phasing=phasing, payload=payload, seed=7, jitter_s=jitter_s)
-    worst = worst_observed(BusEngine(bitrate), rb, 10 * bitrate)
+    rb = Restbus.from_database(db, BitTiming(bitrate), phasing=phasing, payload=payload, seed=7, jitter_s=jitter_s)
+    worst = worst_observed(bitrate, rb, 10 * bitrate)
     assert set(worst) == {r.name for r in report.results}
     for r in report.results:
         assert worst[r.name] <= r.wcrt_s, r.name

@@ -8,6 +8,7 @@ from fractions import Fraction
 import pytest
 
 from canhil.bus.stats import FrameCounter, LoadMeter, ResponseStats
+from canhil.bus.units import BitTiming
 from canhil.errors import InputError
 
 
@@ -58,7 +59,7 @@ def test_fraction_ticks_and_seconds() -> None:
 
 
 def test_load_windows_split_intervals() -> None:
-    meter = LoadMeter(1000, window_s=0.1)  # 100-bit windows
+    meter = LoadMeter(BitTiming(10_000), window_s=0.01)  # 100-bit windows
     meter.add(0, 50)
     meter.add(90, 130)  # 10 bits in window 0, 30 in window 1
     meter.add(250, 260)
@@ -67,25 +68,25 @@ def test_load_windows_split_intervals() -> None:
     assert meter.windows(280)[-1] == Fraction(10, 80)  # a partial last window counts its own length
     assert meter.mean(300) == Fraction(100, 300) and meter.peak(300) == Fraction(6, 10)
     with pytest.raises(InputError):
-        LoadMeter(1000, window_s=0)
+        LoadMeter(BitTiming(10_000), window_s=0)
     with pytest.raises(InputError, match="at least 1 µs"):
-        LoadMeter(1000, window_s=1e-300)
+        LoadMeter(BitTiming(10_000), window_s=1e-300)
 
 
 def test_load_peak_only_from_covered_windows() -> None:
-    meter = LoadMeter(1000, window_s=0.1)  # 100-bit windows
+    meter = LoadMeter(BitTiming(10_000), window_s=0.01)  # 100-bit windows
     meter.add(0, 40)  # 40 % in the one full window
     meter.add(100, 110)  # then a 10-bit tail: 100 % of the part of the window the run covers
     assert meter.windows(110)[-1] == 1
     assert meter.peak_window(110) == (Fraction(40, 100), 0)
-    short = LoadMeter(1000, window_s=0.1)
+    short = LoadMeter(BitTiming(10_000), window_s=0.01)
     short.add(0, 40)
     assert short.peak_window(90) == (Fraction(40, 90), None)  # no complete window: the mean over the run
     assert meter.peak_window(250, begin=50) == (Fraction(10, 100), 1)  # window 0 is cut at the start
 
 
 def test_load_windows_are_sparse() -> None:
-    meter = LoadMeter(500_000, window_s=0.001)  # 500-bit windows
+    meter = LoadMeter(BitTiming(500_000), window_s=0.001)  # 500-bit windows
     meter.add(0, 111)
     meter.add(500_000 * 10**9, 500_000 * 10**9 + 111)  # a billion seconds later
     assert meter.busy_windows() == [(0, 111), (10**12, 111)]

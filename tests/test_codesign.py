@@ -5,11 +5,11 @@ import json
 
 import pytest
 
+from canhil.bus.presets import get_preset
 from canhil.cli import main
 from canhil.codec.dbc import default_dbc_path
 from canhil.codesign.flow import codesign
 from canhil.codesign.network import Network, loop_delay
-from canhil.ecu.presets import get_preset
 
 
 @pytest.fixture(scope="module")

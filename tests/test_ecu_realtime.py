@@ -13,9 +13,9 @@ import time
 
 import pytest
 
+from canhil.bus.presets import get_preset
 from canhil.clock import RealTimeClock, ns
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu.presets import get_preset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime, simulate
 from canhil.errors import LatenessError
 from canhil.vehicle.manoeuvres import get_manoeuvre

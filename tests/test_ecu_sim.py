@@ -10,10 +10,13 @@ import numpy as np
 import pytest
 
 from canhil.bus.frame import Frame, unstuffed_bits, worst_bits
+from canhil.bus.presets import get_preset
+from canhil.bus.session import BusSession
+from canhil.bus.units import BitTiming
 from canhil.codec.messages import Contract
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.faults import FaultPlan
-from canhil.ecu.presets import get_preset
+from canhil.ecu.metrics import RunMetrics
 from canhil.ecu.runner import ControllerSpec, SimResult, VehicleSpec, simulate
 from canhil.trace.reader import LogReader
 from canhil.vehicle.manoeuvres import get_manoeuvre
@@ -164,11 +167,11 @@ def test_event_triggered_controller_skips_the_task_wait_and_stays_within_its_bud
 
 
 def test_run_metrics_count_applied_commands_above_the_controller_limit():
-    from canhil.ecu.metrics import RunMetrics
 
-    m = RunMetrics(u_max=1000.0, resolution=0.1, bitrate=500_000)
+    m = RunMetrics(u_max=1000.0, resolution=0.1)
     for demand in (999.0, -1000.04, 1000.06, -1200.0):  # within half a quantum of the limit is the limit
         m.command(demand, saturated=abs(demand) >= 1000)
-    s = m.summary(0)
+    bus = BusSession(BitTiming(500_000)).summary(0)
+    s = m.summary(bus)
     assert s["commands_over_limit"] == 2 and s["u_max_n"] == 1000.0
-    assert RunMetrics(u_max=None, resolution=0.1, bitrate=500_000).summary(0)["commands_over_limit"] is None
+    assert RunMetrics(u_max=None, resolution=0.1).summary(bus)["commands_over_limit"] is None

@@ -7,11 +7,11 @@ import math
 
 import pytest
 
+from canhil.bus.presets import get_preset
 from canhil.codec.dbc import load_database
 from canhil.codec.messages import Contract
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.budget import loop_delay_budget
-from canhil.ecu.presets import get_preset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.vehicle.manoeuvres import get_manoeuvre
 

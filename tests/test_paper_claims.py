@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from canhil.bus.presets import get_preset
 from canhil.cli.synth import bus_requirement
 from canhil.control.realloop import RealLoop, verify_real_loop
-from canhil.ecu.presets import get_preset
 from canhil.paper import claims as cl
 from canhil.paper.experiment import IMPROVED, PaperConfig, build_tasks, packaged_controllers, run_one
 from canhil.paper.floor import tracking_floor

@@ -7,11 +7,11 @@ from fractions import Fraction
 
 import pytest
 
+from canhil.bus.presets import get_preset
 from canhil.bus.rta import MessageSpec, analyze
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu.presets import get_preset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.errors import InputError
 from canhil.paper.attacks import run_attacks

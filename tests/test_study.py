@@ -9,10 +9,10 @@ import signal
 import distributed
 import pytest
 
+from canhil.bus.presets import get_preset
 from canhil.cli import main
 from canhil.codec.dbc import default_dbc_path
 from canhil.codesign.network import Network, loop_delay
-from canhil.ecu.presets import get_preset
 from canhil.errors import InputError
 from canhil.study import runner, space, stats
 

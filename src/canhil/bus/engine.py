@@ -14,7 +14,6 @@ in one heap ordered by (arbitration key, queue order); a FIFO node keeps only it
 from __future__ import annotations
 
 import heapq
-import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,7 +30,7 @@ from canhil.bus.faults import (
     NodeState,
 )
 from canhil.bus.frame import Frame, _exact_and_key, worst_bits
-from canhil.bus.units import BitTime, check_bitrate, exact
+from canhil.bus.units import BitTime, BitTiming
 from canhil.errors import BusError, InputError
 
 
@@ -91,18 +90,20 @@ _Entry = tuple[int, int, FrameRecord, _Node]
 
 
 class BusEngine:
-    """One CAN bus. Queue frames at nodes, then :meth:`advance` time to collect the finished ones."""
+    """One CAN bus. Queue frames at nodes, then :meth:`advance` time to collect the finished ones.
+
+    It counts in nominal bit times; the bit rates and the conversions to seconds live in the
+    :class:`~canhil.bus.units.BitTiming` it is given (the :class:`~canhil.bus.session.BusSession`'s).
+    """
 
     def __init__(
         self,
-        bitrate: int,
+        timing: BitTiming,
         *,
-        data_bitrate: int | None = None,
         faults: FaultModel | None = None,
         on_error: Callable[[ErrorFrame], None] | None = None,
     ) -> None:
-        self.bitrate = check_bitrate(bitrate)
-        self.data_bitrate = None if data_bitrate is None else check_bitrate(data_bitrate)
+        self.timing = timing  # bit rates, for the length of a CAN FD frame's data phase in nominal bit times
         self.faults = faults
         self.on_error = on_error
         self.error_frames = 0
@@ -149,14 +150,6 @@ class BusEngine:
         node = self._node(name)
         return NodeState.of(node.tec, node.rec, node.bus_off)
 
-    def to_seconds(self, bits: BitTime) -> Fraction:
-        return Fraction(bits) / self.bitrate
-
-    def bits_at(self, seconds: Fraction | float | int) -> int:
-        """The first whole bit time at or after ``seconds``; floats are read as the decimal they print as
-        (0.001 s at 500 kbit/s is 500 bits, not 501)."""
-        return math.ceil(exact(seconds, "time") * self.bitrate)
-
     # -- traffic --------------------------------------------------------------------------------------------
     def queue(
         self, node: str, frame: Frame | canfd.FdFrame, at: BitTime, tag: object = None, *, length: str = "exact"
@@ -170,7 +163,7 @@ class BusEngine:
         """
         n = self._nodes.get(node) or self._node(node)
         if type(at) is not int and not isinstance(at, Fraction):
-            raise InputError(f"queue time must be an int or Fraction of bit times (see bits_at), got {at!r}")
+            raise InputError(f"queue time must be an int or Fraction of bit times (see BitTiming.bits_at), got {at!r}")
         if at < self._last_at or at < self._bound:
             raise BusError(
                 f"frames must be queued in time order and not before the last advance(): "
@@ -182,9 +175,10 @@ class BusEngine:
                 if length == "exact"
                 else canfd.worst_phase_bits(frame.extended, len(frame.data), frame.brs)
             )
-            if phases[1] and self.data_bitrate is not None and self.data_bitrate < self.bitrate:
-                raise InputError(f"data bit rate {self.data_bitrate} is below the arbitration bit rate {self.bitrate}")
-            bits, key = canfd.duration(phases, self.bitrate, self.data_bitrate), frame.arbitration_key
+            rate, data_rate = self.timing.bitrate, self.timing.data_bitrate
+            if phases[1] and data_rate is not None and data_rate < rate:
+                raise InputError(f"data bit rate {data_rate} is below the arbitration bit rate {rate}")
+            bits, key = canfd.duration(phases, rate, data_rate), frame.arbitration_key
         elif length == "exact":
             bits, key = _exact_and_key(frame)
         elif length == "worst":

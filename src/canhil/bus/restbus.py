@@ -19,9 +19,8 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 
-from canhil.bus.engine import BusEngine, FrameRecord
 from canhil.bus.frame import Frame
-from canhil.bus.units import BitTime, bit_time, check_bitrate, exact
+from canhil.bus.units import BitTime, BitTiming, bit_time, exact
 from canhil.errors import InputError
 
 PHASINGS = ("synchronous", "random")
@@ -78,7 +77,7 @@ class Restbus:
     def from_database(
         cls,
         db,
-        bitrate: int,
+        timing: BitTiming,
         *,
         senders_excluded: Iterable[str] = (),
         messages_excluded: Iterable[str | int] = (),
@@ -92,7 +91,7 @@ class Restbus:
         elsewhere) or named (or numbered) in ``messages_excluded`` are left out, as are aperiodic ones.
         ``rate_scale`` multiplies every message's rate (its cycle time is divided by it, to the nearest bit time):
         the load scale."""
-        check_bitrate(bitrate)
+        bitrate = timing.bitrate
         scale = exact(rate_scale, "rate scale")
         if scale <= 0:
             raise InputError(f"rate scale must be > 0, got {rate_scale}")
@@ -153,23 +152,3 @@ class Restbus:
             t += self._rng.randrange(jitter)
         heapq.heappush(self._heap, (bit_time(t) if type(t) is Fraction else t, i, k))
 
-
-def run(engine: BusEngine, restbus: Restbus, until: BitTime, *, step: BitTime | None = None) -> Iterator[FrameRecord]:
-    """Feed the restbus into the engine up to ``until`` and yield every finished frame record.
-
-    Releases do not depend on what happens on the bus, so all releases up to a step's end are queued before
-    the engine advances to it; ``step`` (default: 10 000 bit times) only bounds how many wait in memory.
-    """
-    for node in restbus.nodes:
-        if node not in engine.nodes:
-            engine.add_node(node)
-    step = step or 10_000
-    nodes, names = [m.node for m in restbus.messages], [m.name for m in restbus.messages]
-    t = 0
-    while True:
-        t = min(t + step, until)
-        for at, i, frame in restbus._due(t):
-            engine.queue(nodes[i], frame, at, names[i], length=restbus.length)
-        yield from engine.advance(t)
-        if t >= until:
-            return

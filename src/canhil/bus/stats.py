@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
-from canhil.bus.units import bit_time, exact
+from canhil.bus.units import BitTiming, bit_time, exact
 from canhil.errors import InputError
 
 if TYPE_CHECKING:
@@ -139,12 +139,11 @@ class LoadMeter:
     (a run's last milliseconds, a log's first frame) would otherwise report the load of a fraction of it.
     """
 
-    def __init__(self, bitrate: int, window_s: float | Fraction = 1.0) -> None:
+    def __init__(self, timing: BitTiming, window_s: float | Fraction = 1.0) -> None:
         window = exact(window_s, "load window")
         if window < MIN_LOAD_WINDOW_S:
             raise InputError(f"load window must be at least 1 µs, got {window_s}")
-        self.bitrate = bitrate
-        self.window_bits = bit_time(window * bitrate)  # an int when whole: Fraction arithmetic is slow
+        self.window_bits = bit_time(window * timing.bitrate)  # an int when whole: Fraction arithmetic is slow
         self.busy: Ticks = 0
         self._windows: dict[int, Ticks] = {}
 
@@ -222,9 +221,9 @@ class BusMonitor:
     the number of distinct messages and load windows, never with the number of frames.
     """
 
-    def __init__(self, bitrate: int, window_s: float | Fraction = 1.0) -> None:
-        self.bitrate = bitrate
-        self.load = LoadMeter(bitrate, window_s)
+    def __init__(self, timing: BitTiming, window_s: float | Fraction = 1.0) -> None:
+        self.timing = timing
+        self.load = LoadMeter(timing, window_s)
         self.counter = FrameCounter()
         self.messages: dict[str, _MessageStats] = {}
 
@@ -235,7 +234,7 @@ class BusMonitor:
         stats = self.messages.get(name)
         if stats is None:
             stats = self.messages[name] = _MessageStats(
-                rec.frame.arbitration_key, ResponseStats(Fraction(1, self.bitrate))
+                rec.frame.arbitration_key, ResponseStats(self.timing.bit_s)
             )
         if rec.lost:
             stats.lost += 1
@@ -250,7 +249,7 @@ class BusMonitor:
 
     def summary(self, until: Ticks) -> dict[str, Any]:
         """Field names as ``canhil bus simulate --json`` prints them; ``until`` is the run's end in bit times."""
-        duration_s = Fraction(until) / self.bitrate
+        duration_s = self.timing.to_seconds(until)
         messages = [
             {"name": name, **s.response.summary(), "lost": s.lost}
             for name, s in sorted(self.messages.items(), key=lambda item: item[1].key)
@@ -259,7 +258,7 @@ class BusMonitor:
             "duration_s": float(duration_s),
             "messages": messages,
             "bus_load": {
-                "window_s": float(self.load.window_bits / self.bitrate),
+                "window_s": float(self.timing.to_seconds(self.load.window_bits)),
                 "mean": float(self.load.mean(until)),
                 "peak": float(self.load.peak(until)),
                 "windows": [float(w) for w in self.load.windows(until)],

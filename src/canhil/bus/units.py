@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from fractions import Fraction
 
 from canhil.errors import InputError
@@ -31,3 +33,53 @@ def check_bitrate(bitrate: object) -> int:
         raise InputError(f"bit rate must be a whole number of bit/s from {MIN_BITRATE} to {MAX_BITRATE}, "
                          f"got {bitrate!r}")
     return bitrate
+
+
+NS_PER_S = 1_000_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class BitTiming:
+    """The bit rate of one bus and every conversion between its bit times and seconds or nanoseconds.
+
+    The one holder of the bit rate (and of the CAN FD data-phase rate, when the bus switches to one): the
+    engine counts in nominal bit times, and whoever needs seconds (the
+    monitor, the restbus, the ECU that maps its clock onto the bus, the trace) asks this object. Conversions
+    are exact integer arithmetic; a clock instant maps to the bit time at or after it (``bits_ceil``) when a
+    frame is queued, and to the last bit time at or before it (``bits_floor``) when the bus is run up to it.
+    """
+
+    bitrate: int
+    data_bitrate: int | None = None
+
+    def __post_init__(self) -> None:
+        check_bitrate(self.bitrate)
+        if self.data_bitrate is not None:
+            check_bitrate(self.data_bitrate)  # below the bit rate is refused only when a frame needs it (engine)
+
+    @property
+    def bit_s(self) -> Fraction:
+        """One bit time in seconds."""
+        return Fraction(1, self.bitrate)
+
+    def bits_ceil(self, t_ns: int) -> int:
+        return -((-t_ns * self.bitrate) // NS_PER_S)
+
+    def bits_floor(self, t_ns: int) -> int:
+        return (t_ns * self.bitrate) // NS_PER_S
+
+    def ns_ceil(self, bits: BitTime) -> int:
+        """The first whole nanosecond at or after bit time ``bits``."""
+        return -((-bits * NS_PER_S) // self.bitrate)
+
+    def seconds(self, bits: BitTime) -> float:
+        """Bit time as float seconds (correctly rounded: int / int and Fraction / int are exact until then)."""
+        return float(bits / self.bitrate)
+
+    def to_seconds(self, bits: BitTime) -> Fraction:
+        return Fraction(bits) / self.bitrate
+
+    def bits_at(self, seconds: Fraction | float | int) -> int:
+        """The first whole bit time at or after ``seconds``; floats are read as the decimal they print as
+        (0.001 s at 500 kbit/s is 500 bits, not 501)."""
+        return math.ceil(exact(seconds, "time") * self.bitrate)

@@ -47,8 +47,8 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
 
 
 def vehicle_spec(args: argparse.Namespace) -> Any:
+    from canhil.bus.presets import get_preset
     from canhil.ecu.faults import FaultPlan
-    from canhil.ecu.presets import get_preset
     from canhil.ecu.runner import VehicleSpec
     from canhil.vehicle.manoeuvres import get_manoeuvre
 

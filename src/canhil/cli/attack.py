@@ -53,9 +53,9 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from canhil.bus.presets import get_preset
     from canhil.cli._common import print_json, write_text
     from canhil.control.law import default_controller_path, load_controller
-    from canhil.ecu.presets import get_preset
     from canhil.ecu.runner import ControllerSpec, VehicleSpec
     from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
     from canhil.secure.attacks import AttackSpec

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from collections import deque
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -160,10 +160,11 @@ def _analyze(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from canhil.bus.engine import BusEngine, ErrorFrame
     from canhil.bus.faults import FaultModel
-    from canhil.bus.restbus import Restbus, run
-    from canhil.bus.stats import BusMonitor
+    from canhil.bus.restbus import Restbus
+    from canhil.bus.session import BusSession
+    from canhil.bus.tracelog import open_writer
+    from canhil.bus.units import BitTiming
 
     if args.load_window is None:
         args.load_window = min(1.0, args.duration)
@@ -173,35 +174,28 @@ def _simulate(args: argparse.Namespace) -> int:
         raise InputError(f"--load-window {args.load_window:g} s makes more than {MAX_LOAD_WINDOWS} windows over "
                          f"--duration {args.duration:g} s")
     db = _load(args.dbc)
+    timing = BitTiming(args.bitrate)
     restbus = Restbus.from_database(
-        db, args.bitrate, phasing=args.phasing, seed=args.seed, jitter_s=args.jitter_us * 1e-6, payload=args.payload
-    )
-    errors: deque[ErrorFrame] = deque()
+        db, timing, phasing=args.phasing, seed=args.seed, jitter_s=args.jitter_us * 1e-6,
+        payload=args.payload)
     faults = FaultModel(args.bit_error_rate, seed=args.seed) if args.bit_error_rate else None
-    engine = BusEngine(args.bitrate, faults=faults, on_error=errors.append)
-    until = engine.bits_at(args.duration)
-    monitor = BusMonitor(args.bitrate, args.load_window)
-    trace = _open_trace(args.trace)
-    try:
-        for rec in run(engine, restbus, until):
-            _flush_errors(errors, rec.end, monitor, trace, engine)
-            monitor.frame(rec)
-            if trace is not None and not rec.lost:
-                trace.write(float(engine.to_seconds(rec.end)), rec.frame)
-        _flush_errors(errors, until, monitor, trace, engine)
-    finally:
+    bus = BusSession(timing, restbus=restbus, faults=faults, load_window_s=args.load_window)
+    until = timing.bits_at(args.duration)
+    with open_writer(args.trace, channel="can0") if args.trace is not None else nullcontext() as trace:
         if trace is not None:
-            trace.close()
+            bus.add_observer(trace)
+        for _ in bus.run(until):
+            pass
     summary = {
         "bitrate": args.bitrate,
         "phasing": args.phasing,
         "seed": args.seed,
         "payload": args.payload,
         "bit_error_rate": args.bit_error_rate,
-        **monitor.summary(until),
+        **bus.summary(until),
     }
-    summary["nodes"] = [{"name": n, **_state(engine, n)} for n in engine.nodes]
-    summary["backlog"] = engine.backlog  # frames still queued at the end: > 0 and growing means overload
+    summary["nodes"] = bus.node_states()
+    summary["backlog"] = bus.engine.backlog  # frames still queued at the end: > 0 and growing means overload
     if args.json:
         print_json(summary)
     else:
@@ -220,25 +214,3 @@ def _simulate(args: argparse.Namespace) -> int:
         if summary["backlog"]:
             print(f"{summary['backlog']} frames still queued at the end of the run")
     return 0
-
-
-def _state(engine: Any, node: str) -> dict[str, Any]:
-    s = engine.node_state(node)
-    return {"tec": s.tec, "rec": s.rec, "state": s.state}
-
-
-def _open_trace(path: Path | None) -> Any:
-    if path is None:
-        return None
-    from canhil.bus.tracelog import open_writer
-
-    return open_writer(path, channel="can0")
-
-
-def _flush_errors(errors: deque, until: Any, monitor: Any, trace: Any, engine: Any) -> None:
-    """Error frames that ended by ``until``, in time order, before the frame that ends at ``until``."""
-    while errors and errors[0].end <= until:
-        err = errors.popleft()
-        monitor.error(err)
-        if trace is not None:
-            trace.write_error(float(engine.to_seconds(err.end)))

@@ -58,9 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
 
+    from canhil.bus.presets import BusPreset, get_preset
     from canhil.codec.dbc import default_dbc_path
     from canhil.codesign.network import Network
-    from canhil.ecu.presets import BusPreset, get_preset
     from canhil.errors import InputError
 
     if args.dbc is not None:

@@ -38,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def points_from(args: argparse.Namespace) -> tuple[list, dict]:
-    from canhil.ecu.presets import get_preset
+    from canhil.bus.presets import get_preset
     from canhil.study import space
 
     ranges = [space.parse_range(text) for text in args.param]

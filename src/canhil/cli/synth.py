@@ -57,11 +57,11 @@ def vehicle_params(args: argparse.Namespace) -> Any:
 
 def bus_requirement(name: str, presets: Path | None = None) -> Any:
     """The worst-case loop delay of bus preset ``name`` with the DBC's task periods, as a design requirement."""
+    from canhil.bus.presets import get_preset
     from canhil.codec.dbc import default_dbc_path, load_database
     from canhil.codec.messages import Contract
     from canhil.control.design import BusRequirement
     from canhil.ecu.budget import loop_delay_budget
-    from canhil.ecu.presets import get_preset
     from canhil.errors import InputError
 
     db = load_database(default_dbc_path())

@@ -425,6 +425,11 @@ class Contract:
         path = path if path is not None else default_dbc_path()
         return cls.from_database(load_database(path), path=path)
 
+    @property
+    def names(self) -> tuple[str, str, str]:
+        """The control messages' names (the ECUs send them; a restbus leaves them out)."""
+        return self.sensors.name, self.chassis.name, self.command.name
+
     def by_id(self, frame_id: int, extended: bool) -> MessageCodec | None:
         for codec in (self.sensors, self.chassis, self.command):
             if codec.frame_id == frame_id and codec.extended == extended:

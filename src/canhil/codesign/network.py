@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from canhil.bus.presets import BusPreset
 from canhil.bus.rta import MessageSpec
 from canhil.codec.dbc import load_database
 from canhil.codec.messages import Contract
 from canhil.ecu.budget import DelayBudget, loop_delay_budget, loop_message_specs
-from canhil.ecu.presets import BusPreset
 from canhil.errors import FileAccessError, InputError
 
 

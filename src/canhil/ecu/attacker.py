@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from canhil.bus.units import BitTiming
 from canhil.clock import NS_PER_S, RealTimeClock
 from canhil.codec.messages import Contract
 from canhil.ecu.runner import stop_on_signals
@@ -26,12 +27,12 @@ class _Seen(NamedTuple):
 class TransportPort:
     """What an :class:`Attacker` needs, on a transport: every command frame received counts as the controller's."""
 
-    engine = None
+    bus = None  # no emulated bus: frames go whole onto the transport
 
-    def __init__(self, clock: RealTimeClock, contract: Contract, transport: Transport, bitrate: int) -> None:
+    def __init__(self, clock: RealTimeClock, contract: Contract, transport: Transport, timing: BitTiming) -> None:
         self.clock = clock
         self.contract = contract
-        self.bitrate = bitrate
+        self.timing = timing
         self.transport = transport
         self.observers: list[Callable[[Any], None]] = []
 
@@ -60,7 +61,7 @@ def run_attacker(spec: AttackSpec, interface: str, channel: str, *, bitrate: int
         with stop_on_signals(clock):
             port: TransportPort
             transport = Transport(bus, lambda f: port.on_frame(f), lambda: clock.now() / NS_PER_S)
-            port = TransportPort(clock, contract, transport, bitrate)
+            port = TransportPort(clock, contract, transport, BitTiming(bitrate))
             transport.accept_only([(contract.command.frame_id, contract.command.extended)])
             clock.add_poller(transport.poll)
             attacker = Attacker(spec, port)

@@ -34,9 +34,11 @@ from dataclasses import dataclass, replace
 from fractions import Fraction
 from typing import Any
 
+from canhil.bus.presets import BusPreset
 from canhil.bus.rta import MessageSpec, RtaReport, analyze, exact
+from canhil.bus.session import restbus_for_preset
+from canhil.bus.units import BitTiming
 from canhil.codec.messages import Contract, MessageCodec
-from canhil.ecu.presets import BusPreset
 
 DEFAULT_PERIOD_S = Fraction(1, 100)  # a control message without GenMsgCycleTime runs at 10 ms, as the ECUs do
 
@@ -112,12 +114,11 @@ def _period(codec: MessageCodec, override_s: float | None) -> Fraction:
 
 def _restbus_specs(db: Any, contract: Contract, preset: BusPreset) -> list[MessageSpec]:
     """The periodic messages the vehicle ECU's restbus plays for this preset (none without a restbus)."""
-    from canhil.ecu.runner import restbus_for  # the very selection the vehicle ECU makes
-
-    restbus = restbus_for(contract, db, preset)
+    timing = BitTiming(preset.bitrate)
+    restbus = restbus_for_preset(db, preset, timing, messages_excluded=contract.names)  # the vehicle's selection
     if restbus is None:
         return []
-    bit = Fraction(1, preset.bitrate)
+    bit = timing.bit_s
     return [MessageSpec(m.name, m.can_id, m.extended, m.dlc, m.period * bit, jitter_s=m.jitter * bit)
             for m in restbus.messages]
 

@@ -11,7 +11,7 @@ import math
 from collections import Counter
 from typing import Any
 
-from canhil.bus.stats import BusMonitor, ResponseStats
+from canhil.bus.stats import ResponseStats
 
 RAD2DEG = 180.0 / math.pi
 
@@ -19,7 +19,7 @@ RAD2DEG = 180.0 / math.pi
 class RunMetrics:
     """Streaming accumulators over the 1 ms plant grid, the frames on the bus and the received commands."""
 
-    def __init__(self, u_max: float | None, resolution: float, bitrate: int, load_window_s: float = 0.1) -> None:
+    def __init__(self, u_max: float | None, resolution: float) -> None:
         self.u_max = u_max  # the limit of the controller the vehicle runs with (None: not known)
         self._over_limit_at = None if u_max is None else u_max + resolution / 2  # FyfDemand travels quantised
         self._over_limit = 0
@@ -29,7 +29,6 @@ class RunMetrics:
         self._commands = 0
         self._saturated = 0
         self._max_demand = 0.0
-        self.bus = BusMonitor(bitrate, load_window_s)  # per-message response times, losses, load, frame rates
         self.e2e: Counter[tuple[str, str]] = Counter()
         self.fallbacks = 0  # the vehicle went back to the driver's steering
 
@@ -56,8 +55,8 @@ class RunMetrics:
     def fallback_event(self) -> None:
         self.fallbacks += 1
 
-    def summary(self, until_bits: int) -> dict[str, Any]:
-        """Everything measured up to bit time ``until_bits`` (the end of the run)."""
+    def summary(self, bus: dict[str, Any]) -> dict[str, Any]:
+        """Everything measured, with the bus figures of :meth:`BusSession.summary` at the end of the run."""
         errors: dict[str, dict[str, int]] = {}
         for (msg, kind), n in sorted(self.e2e.items()):
             errors.setdefault(msg, {})[kind] = n
@@ -72,23 +71,25 @@ class RunMetrics:
             "commands_applied": self._commands,
             "commands_over_limit": None if self.u_max is None else self._over_limit,
             "saturated_fraction": self._saturated / self._commands if self._commands else 0.0,
-            **self._bus_summary(until_bits),
+            **_bus_summary(bus),
             "e2e_errors": errors,
             "fallback_events": {"vehicle": self.fallbacks},
         }
 
-    def _bus_summary(self, until_bits: int) -> dict[str, Any]:
-        bus = self.bus.summary(until_bits)
-        load = {k: bus["bus_load"][k] for k in ("window_s", "mean", "peak")}  # not every window of a long run
-        messages = sorted(self.bus.messages.items())
-        return {
-            "frames": {name: m.response.count for name, m in messages},
-            "lost_frames": {name: m.lost for name, m in messages if m.lost},
-            "response_s": {name: m.response.summary() for name, m in messages},
-            "frames_per_s": bus["frames_per_s"],
-            "bus_load": load,
-            "error_frames": bus["error_frames"],
-        }
+
+
+def _bus_summary(bus: dict[str, Any]) -> dict[str, Any]:
+    load = {k: bus["bus_load"][k] for k in ("window_s", "mean", "peak")}  # not every window of a long run
+    messages = sorted(bus["messages"], key=lambda m: m["name"])
+    return {
+        "frames": {m["name"]: m["count"] for m in messages},
+        "lost_frames": {m["name"]: m["lost"] for m in messages if m["lost"]},
+        "response_s": {m["name"]: {k: m[k] for k in ("count", "min_s", "mean_s", "p99_s", "max_s")}
+                       for m in messages},
+        "frames_per_s": bus["frames_per_s"],
+        "bus_load": load,
+        "error_frames": bus["error_frames"],
+    }
 
 
 def delay_summary(stats: ResponseStats) -> dict[str, Any]:

@@ -17,26 +17,29 @@ from pathlib import Path
 from typing import Any
 
 from canhil.bus.canfd import fd_length
+from canhil.bus.presets import BusPreset
+from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns
 from canhil.codec.messages import Contract
 from canhil.control.law import ControllerFile
+from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import delay_summary
-from canhil.ecu.presets import BusPreset
 from canhil.ecu.transport import Transport, open_bus
-from canhil.ecu.vehicle_ecu import VehicleConfig, VehicleEcu
-from canhil.errors import InputError
+from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import key_for
 from canhil.secure.secoc import PROFILE_1, SecOCReceiver, SecOCSender
+from canhil.trace.candump import CandumpWriter
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
 _sim_ids = itertools.count()
 DEFAULT_OFFSET_S = 0.001  # the controller task runs this long after the ECU's time zero (sensors sample at zero)
 LATENESS_PERIODS = 3  # default lateness bound of a real-time ECU, in controller periods
+LOAD_WINDOW_S = 0.1  # bus load is reported per window of this length (and its peak over the windows)
 
 
 @dataclass
@@ -78,33 +81,18 @@ def _cycle_ns(codec: Any, override_s: float | None) -> int:
     return int(codec.cycle_time_ms or 10) * 1_000_000
 
 
-def _open_trace(path: Path | None) -> Any:
-    if path is None:
-        return None
-    from canhil.trace.candump import CandumpWriter
-
-    return CandumpWriter(path)  # a FileAccessError of its own names the trace
+def _open_trace(path: Path | None) -> CandumpWriter | None:
+    return CandumpWriter(path) if path is not None else None
 
 
-def restbus_for(contract: Contract, db: Any, preset: BusPreset) -> Any:
-    if not preset.restbus:
-        return None
-    from canhil.bus.restbus import Restbus
-
-    own = {contract.sensors.name, contract.chassis.name, contract.command.name}
-    unknown = sorted(set(preset.restbus_nodes) - {n.name for n in db.nodes})
-    if unknown:
-        raise InputError(f"bus preset {preset.name!r}: restbus_nodes {', '.join(unknown)} not in the DBC "
-                         f"(its nodes: {', '.join(n.name for n in db.nodes)})")
-    excluded_nodes = [n.name for n in db.nodes if preset.restbus_nodes and n.name not in preset.restbus_nodes]
-    return Restbus.from_database(
-        db, preset.bitrate, senders_excluded=tuple(excluded_nodes), messages_excluded=tuple(own),
-        phasing=preset.phasing, seed=preset.seed, jitter_s=preset.jitter_us * 1e-6, payload=preset.payload,
-        rate_scale=preset.load_scale)
+def vehicle_bus(contract: Contract, db: Any, preset: BusPreset) -> BusSession:
+    """The bus the vehicle ECU emulates: itself (VDM), the controller (LCC) and the preset's restbus."""
+    return BusSession.from_preset(preset, db, nodes=(VDM, LCC), messages_excluded=contract.names,
+                                  load_window_s=LOAD_WINDOW_S)
 
 
 def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, send: Callable,
-                 trace: Any, u_max: float | None) -> VehicleEcu:
+                 trace: CandumpWriter | None, u_max: float | None) -> VehicleEcu:
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
@@ -113,7 +101,10 @@ def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, s
     if spec.secoc is not None:
         cmd = contract.command
         cfg.secoc = SecOCReceiver(cmd.frame_id, key_for(spec.secoc, cmd.name), pdu_length=cmd.length)
-    veh = VehicleEcu(clock, contract, cfg, send, restbus=restbus_for(contract, db, spec.preset), trace=trace)
+    bus = vehicle_bus(contract, db, spec.preset)
+    if trace is not None:
+        bus.add_observer(trace)
+    veh = VehicleEcu(clock, contract, cfg, send, bus)
     for attack in spec.attacks:
         veh.attackers.append(Attacker(attack, veh))
     return veh
@@ -133,7 +124,7 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
 class SimResult:
     summary: dict[str, Any]
     series: dict[str, list[float]] | None
-    budget: Any = None  # canhil.ecu.budget.DelayBudget of this bus and these task periods
+    budget: DelayBudget | None = None  # of this bus and these task periods
 
 
 def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) -> dict[str, Any]:
@@ -190,10 +181,8 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
     return SimResult(summary, veh.series, budget)
 
 
-def delay_budget(db: Any, contract: Contract, vehicle: VehicleSpec, controller: ControllerSpec) -> Any:
+def delay_budget(db: Any, contract: Contract, vehicle: VehicleSpec, controller: ControllerSpec) -> DelayBudget:
     """The analytical worst-case loop delay of this bus and these task periods (see :mod:`canhil.ecu.budget`)."""
-    from canhil.ecu.budget import loop_delay_budget
-
     return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
                              controller_period_s=controller.period_s, event_triggered=controller.event_triggered,
                              secured_bytes=secured_length(contract) if controller.secoc is not None else None)

@@ -14,14 +14,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
+from canhil.bus.canfd import FdFrame
+from canhil.bus.engine import FrameRecord
 from canhil.bus.frame import Frame
+from canhil.bus.presets import BusPreset
+from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, VirtualClock
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, sample_time_ms
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import RunMetrics, delay_summary
-from canhil.ecu.presets import BusPreset
+from canhil.secure.attacks import Attacker
 from canhil.secure.secoc import SecOCReceiver
 from canhil.trace.loop_delay import LoopDelay
 from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
@@ -49,34 +52,29 @@ class VehicleConfig:
 
 
 class VehicleEcu:
-    """Plant + sensors + restbus + bus emulation. ``send`` puts a frame on the python-can transport."""
+    """Plant + sensors + the emulated bus (a :class:`BusSession` with nodes VDM and LCC and the restbus).
+    ``send`` puts a frame on the python-can transport."""
 
     def __init__(self, clock: Clock, contract: Contract, config: VehicleConfig, send: Callable[[Frame], None],
-                 *, restbus: Any = None, trace: Any = None) -> None:
+                 bus: BusSession) -> None:
         self.clock = clock
         self.contract = contract
         self.cfg = config
         self._send = send
-        self._trace = trace
+        self.bus = bus
+        self.timing = bus.timing
+        # the bus's own conversions, bound once (they run for every frame and every wake-up)
+        self._bits_ceil, self._bits_floor, self._ns_ceil = bus.timing.bits_ceil, bus.timing.bits_floor, \
+            bus.timing.ns_ceil
         p = config.scenario.params_for(config.params)
         self.params = p
         self.plant = Plant(p, vx=config.scenario.speed(0.0))
-        self.bitrate = config.preset.bitrate
-        self.engine = BusEngine(self.bitrate, data_bitrate=config.preset.data_bitrate,
-                                faults=_fault_model(config.preset), on_error=self._error_frame)
-        self.engine.add_node(VDM)
-        self.engine.add_node(LCC)
-        self._restbus = restbus
-        if restbus is not None:
-            for node in restbus.nodes:
-                if node not in (VDM, LCC):
-                    self.engine.add_node(node)
         self._wake_at: int | None = None
         self._loop: LoopDelay[int] = LoopDelay(contract.sample_time_wrap_ms * 1_000_000)  # instants in ns
         self._last_cmd_ns: int | None = None
         self.controlled = False  # True while valid controller commands steer the car
         resolution = contract.command.by_name["FyfDemand"].scale
-        self.metrics = RunMetrics(config.u_max, resolution, self.bitrate)
+        self.metrics = RunMetrics(config.u_max, resolution)
         self.loop_delay = ResponseStats()  # nanosecond ticks
         self.emit_lateness = ResponseStats()  # handed to the transport this late after the emulated end of frame
         self._real_time = not isinstance(clock, VirtualClock)  # in virtual time the lateness is zero by design
@@ -87,7 +85,7 @@ class VehicleEcu:
         self.observers: list[Callable[[FrameRecord], None]] = []  # told of every frame the bus delivered
         self.used_from: Counter[str] = Counter()  # commands used, by the node that really sent them
         self.control_changes: list[tuple[int, bool]] = []  # (ns, controlled) at every change
-        self.attackers: list[Any] = []  # attacker nodes (canhil.secure.attacks), started with this ECU
+        self.attackers: list[Attacker] = []  # attacker nodes (canhil.secure.attacks), started with this ECU
 
     # -- wiring -------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -114,41 +112,27 @@ class VehicleEcu:
 
     def add_node(self, name: str) -> None:
         """Another node on the emulated bus (an attacker): it sends with :meth:`inject`."""
-        if name not in self.engine.nodes:
-            self.engine.add_node(name)
+        self.bus.add_node(name)
 
-    def inject(self, node: str, frame: Any, tag: object, *, length: str = "exact") -> None:
+    def inject(self, node: str, frame: Frame | FdFrame, tag: object, *, length: str = "exact") -> None:
         """Queue a frame of another node now; if it carries the command ID the vehicle treats it as a command.
 
         ``length="worst"`` charges it the worst-case stuffed length (see :meth:`BusEngine.queue`)."""
         self._queue(node, frame, tag, length)
 
-    # -- time conversion (exact integers) -----------------------------------------------------------------
-    def _bits_ceil(self, t_ns: int) -> int:
-        return -((-t_ns * self.bitrate) // NS_PER_S)
-
-    def _bits_floor(self, t_ns: int) -> int:
-        return (t_ns * self.bitrate) // NS_PER_S
-
-    def _ns_ceil(self, bits: int) -> int:
-        return -((-bits * NS_PER_S) // self.bitrate)
-
-    def _seconds(self, bits: int) -> float:
-        return float(bits) / self.bitrate
-
     # -- the bus emulation --------------------------------------------------------------------------------
     def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
         self._queue(VDM, Frame(codec.frame_id, data, extended=codec.extended), codec)
 
-    def _queue(self, node: str, frame: Any, tag: object, length: str = "exact") -> None:
+    def _queue(self, node: str, frame: Frame | FdFrame, tag: object, length: str = "exact") -> None:
         """Queue a frame now. ``now`` is read once: on the wall clock it moves between two reads."""
         now = self.clock.now()
         self._pump(now)
-        self.engine.queue(node, frame, self._bits_ceil(now), tag=tag, length=length)
+        self.bus.queue(node, frame, self._bits_ceil(now), tag, length=length)
         self._reschedule()
 
     def _schedule_restbus(self) -> None:
-        t = self._restbus.next_time() if self._restbus is not None else None
+        t = self.bus.next_release()
         if t is not None:
             self.clock.call_at(self._ns_ceil(t), self._release_restbus, priority=1)
 
@@ -158,16 +142,12 @@ class VehicleEcu:
         self._reschedule()
 
     def _pump(self, now: int | None = None) -> None:
-        """Queue due restbus releases, then let the engine run up to now and act on what completed."""
-        until = self._bits_floor(self.clock.now() if now is None else now)
-        if self._restbus is not None:
-            for rel in self._restbus.releases(until):
-                self.engine.queue(rel.node, rel.frame, rel.time, tag=rel.message, length=rel.length)
-        for rec in self.engine.advance(until):
-            self._complete(rec)
+        """Run the bus up to now and act on the frames delivered by then."""
+        for rec in self.bus.advance(self._bits_floor(self.clock.now() if now is None else now)):
+            self._delivered(rec)
 
     def _reschedule(self) -> None:
-        t = self.engine.next_event_time()
+        t = self.bus.next_event_time()
         if t is None:
             return
         t_ns = self._ns_ceil(math.ceil(t))  # the next whole bit: a CAN FD data phase ends between them
@@ -181,18 +161,9 @@ class VehicleEcu:
         self._pump()
         self._reschedule()
 
-    def _error_frame(self, err: ErrorFrame) -> None:
-        self.metrics.bus.error(err)
-        if self._trace is not None:
-            self._trace.write_error(self._seconds(err.end))
-
-    def _complete(self, rec: FrameRecord) -> None:
-        name = rec.tag.name if isinstance(rec.tag, MessageCodec) else str(rec.tag)
-        self.metrics.bus.frame(rec, name)
-        if rec.lost:
-            return
-        if self._trace is not None:
-            self._trace.write(self._seconds(rec.end), rec.frame)
+    def _delivered(self, rec: FrameRecord) -> None:
+        """A frame reached its end of frame (the bus has counted and traced it): a command takes effect, any
+        other goes to the transport."""
         for observe in self.observers:
             observe(rec)
         command = self.contract.command
@@ -300,12 +271,10 @@ class VehicleEcu:
 
     # -- end of run ---------------------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:
-        """Bring the bus and plant up to now, flush the trace, return the summary."""
+        """Bring the bus and plant up to now, return the summary."""
         self._pump()
         self._advance_plant()
-        if self._trace is not None:
-            self._trace.flush()
-        summary = self.metrics.summary(self._bits_floor(self.clock.now()))
+        summary = self.metrics.summary(self.bus.summary(self._bits_floor(self.clock.now())))
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
@@ -313,8 +282,8 @@ class VehicleEcu:
         if self.cfg.secoc is not None:
             rx = self.cfg.secoc
             summary["secoc"] = {"accepted": rx.accepted, "rejected": dict(rx.failures)}
-        if self.engine.bus_offs:
-            summary["bus_off_events"] = dict(self.engine.bus_offs)
+        if self.bus.engine.bus_offs:
+            summary["bus_off_events"] = dict(self.bus.engine.bus_offs)
         if self.attackers:
             summary["attacks"] = [a.summary() for a in self.attackers]
         return summary
@@ -323,10 +292,3 @@ class VehicleEcu:
 SERIES = ("t", "steer_request", "steer_cmd", "steer_actual", "fyf", "fyf_demand", "vx", "vy", "r", "r_ref",
           "ay", "controlled")
 
-
-def _fault_model(preset: BusPreset) -> Any:
-    if preset.bit_error_rate <= 0:
-        return None
-    from canhil.bus.faults import FaultModel
-
-    return FaultModel(bit_error_rate=preset.bit_error_rate, seed=preset.seed)

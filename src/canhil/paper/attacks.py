@@ -25,10 +25,10 @@ from typing import Any
 
 from canhil.bus.canfd import duration, worst_phase_bits
 from canhil.bus.frame import worst_bits_for
+from canhil.bus.presets import BusPreset
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
 from canhil.ecu.budget import loop_delay_budget
-from canhil.ecu.presets import BusPreset
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, secured_length, simulate
 from canhil.secure.attacks import ATTACKER, CONTROLLER, AttackSpec
 from canhil.secure.secoc import PROFILE_1

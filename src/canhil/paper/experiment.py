@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from canhil.bus.presets import BusPreset
 from canhil.control.law import ControllerFile
-from canhil.ecu.presets import BusPreset
 from canhil.ecu.runner import DEFAULT_OFFSET_S
 from canhil.errors import CanhilError, FileAccessError, InputError
 from canhil.vehicle.manoeuvres import Manoeuvre

@@ -54,8 +54,8 @@ class PaperOutcome:
 
 
 def _check(cfg: PaperConfig) -> tuple[dict[str, Any], dict[str, Any], tuple[str, ...]]:
+    from canhil.bus.presets import get_preset
     from canhil.control.law import default_controller_path
-    from canhil.ecu.presets import get_preset
     from canhil.vehicle.manoeuvres import get_manoeuvre
 
     for reading in cfg.readings:

@@ -20,9 +20,10 @@ busoff     destroys the controller's command frames with aimed error frames (its
 
 ``seed`` makes the guessed MACs and the flood payload reproducible. An attacker works on a *port*: the vehicle
 ECU's emulated bus (the only place frames meet in one process) or a python-can transport of its own (a real
-process on vcan0). A port gives ``clock``, ``contract``, ``bitrate``, ``add_node(name)``, ``inject(node, frame,
-tag, length=)``, ``observers`` (told of every delivered frame, as a record with ``node`` and ``frame``) and
-``engine`` (the bus engine, for the aimed errors of the bus-off attack; None on a transport).
+process on vcan0). A port gives ``clock``, ``contract``, ``timing`` (the bus's bit timing), ``add_node(name)``,
+``inject(node, frame, tag, length=)``, ``observers`` (told of every delivered frame, as a record with ``node`` and
+``frame``) and ``bus`` (the emulated bus session, for the aimed errors of the bus-off attack; None on a
+transport).
 """
 
 from __future__ import annotations
@@ -125,7 +126,7 @@ class Attacker:
     """One attack on a vehicle ECU's emulated bus; :meth:`start` before the clock runs."""
 
     def __init__(self, spec: AttackSpec, vehicle: Any) -> None:
-        if spec.kind == "busoff" and vehicle.engine is None:
+        if spec.kind == "busoff" and vehicle.bus is None:
             raise NotBuiltError("the bus-off attack needs the emulated bus (its error frames are bits inside "
                                 "another node's frame); a transport carries only whole frames")
         self.spec = spec
@@ -154,12 +155,12 @@ class Attacker:
         kind, spec = self.spec.kind, self.spec
         if kind == "flood":
             period = flood_period_bits(spec)
-            period_ns = max(1, round(period * NS_PER_S / self.vehicle.bitrate))
+            period_ns = max(1, round(period * NS_PER_S / self.vehicle.timing.bitrate))
             if spec.load >= 1:
                 self._send(flood_frame(spec.seed), "flood", "worst")  # one always pending: the bus is never free
             self._task = self.clock.every(period_ns, self._flood, offset=self.clock.now(), priority=6)
         elif kind == "busoff":
-            engine = self.vehicle.engine
+            engine = self.vehicle.bus.engine
             if engine.faults is None:
                 engine.faults = FaultModel(seed=spec.seed)
             self._task = self.clock.every(_POLL_NS, self._aim, offset=self.clock.now(), priority=6)
@@ -171,7 +172,8 @@ class Attacker:
         if self._task is not None:
             self._task.cancel()
         if self.spec.kind == "busoff":
-            self.vehicle.engine.faults.disarm(self.command.frame_id, extended=self.command.extended, node=CONTROLLER)
+            cmd = self.command
+            self.vehicle.bus.engine.faults.disarm(cmd.frame_id, extended=cmd.extended, node=CONTROLLER)
 
     # -- what it sees -------------------------------------------------------------------------------------
     def _observe(self, rec: Any) -> None:
@@ -195,7 +197,7 @@ class Attacker:
             self._send(flood_frame(self.spec.seed), "flood", "worst")
 
     def _aim(self) -> None:
-        engine, cmd = self.vehicle.engine, self.command
+        engine, cmd = self.vehicle.bus.engine, self.command
         if not self.active() or engine.node_state(CONTROLLER).state == "bus-off":
             return
         if engine.faults.aimed(cmd.frame_id, extended=cmd.extended, node=CONTROLLER) == 0:

@@ -11,11 +11,11 @@ import math
 from pathlib import Path
 from typing import Any
 
+from canhil.bus.presets import BusPreset
 from canhil.codesign.design import synthesise
 from canhil.codesign.network import Network, loop_delay
 from canhil.codesign.runs import run
 from canhil.control.law import ControllerFile, controller_from_dict, default_controller_path, load_controller
-from canhil.ecu.presets import BusPreset
 from canhil.errors import CanhilError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams

@@ -29,6 +29,7 @@ from canhil.bus.candump import LogFrame
 from canhil.bus.faults import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS
 from canhil.bus.frame import INTERMISSION_BITS, Frame, exact_bits
 from canhil.bus.stats import LoadMeter
+from canhil.bus.units import BitTiming
 from canhil.codec.e2e import E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
@@ -107,7 +108,7 @@ class BusLoad:
     def __init__(self, bitrate: int, window_s: float) -> None:
         if bitrate <= 0:
             raise InputError(f"--bitrate must be positive, got {bitrate}")
-        self.meter = LoadMeter(bitrate, window_s)
+        self.meter = LoadMeter(BitTiming(bitrate), window_s)
         self.bitrate = bitrate
         self.window_s = window_s
         self.fd_frames = 0

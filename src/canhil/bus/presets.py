@@ -102,7 +102,7 @@ def _parse(text: str, source: str) -> dict[str, BusPreset]:
 
 def load_presets(extra: str | Path | None = None) -> dict[str, BusPreset]:
     """The packaged presets, overridden/extended by ``extra`` (a TOML file) when given."""
-    packaged = resources.files("canhil.presets").joinpath("buses.toml")
+    packaged = resources.files("canhil.bus").joinpath("buses.toml")
     presets = _parse(packaged.read_text(encoding="utf-8"), "buses.toml")
     if extra is not None:
         presets.update(_parse(read_text(extra, "presets file"), str(extra)))
