@@ -1,15 +1,38 @@
-"""canhil codesign: the design covers the bus's worst case, the runs stay within it, infeasible buses get
-network changes that are re-analysed and designed for."""
+"""canhil codesign: the design is judged on the loop that runs (as canhil sim judges a file at load), the runs
+stay within the worst case, buses that do not certify the law get network changes judged the same way.
+
+Every verdict is checked here against the real loop itself (the closed loop's spectral radius over delays and
+rear stiffnesses) and against the check canhil sim makes, not against the numbers codesign reports."""
 
 import json
 
+import numpy as np
 import pytest
 
 from canhil.bus.presets import get_preset
 from canhil.cli import main
+from canhil.cli.sim import _margin_warning
 from canhil.codec.dbc import default_dbc_path
 from canhil.codesign.flow import codesign
-from canhil.codesign.network import Network, loop_delay
+from canhil.codesign.network import Network, loop_delay, loop_period
+from canhil.control.realloop import RealLoop
+
+LAMBDAS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+
+
+def radii(cf, period_s, delays):
+    """The real loop's spectral radius at each loop delay, worst over the rear stiffnesses."""
+    loop = RealLoop.from_file(cf.vehicle, cf.inner, cf.K, period_s)
+    return np.array([max(loop.spectral_radius(lam, float(tau))[0] for lam in LAMBDAS) for tau in delays])
+
+
+def stable_up_to(cf, period_s, tau_s):
+    return bool(np.all(radii(cf, period_s, np.linspace(0.0, tau_s, 30)) < 1.0))
+
+
+def sim_warns(cf, net):
+    """What canhil sim says at load about this controller file on this network."""
+    return _margin_warning(cf, loop_delay(net).budget, {})
 
 
 @pytest.fixture(scope="module")
@@ -31,14 +54,15 @@ def test_loaded_design_covers_the_worst_case_and_runs_stay_within_it(answers):
     assert doc["verdict"] == "certified"
     assert doc["tau_s"] >= doc["loop_delay"]["with_hold_s"] > worst
     assert doc["controller"]["tau_max"] == doc["tau_s"]
-    assert doc["check"]["ok"] and doc["check"]["margin_s"] >= doc["check"]["required_s"]
+    assert doc["check"]["ok"] and doc["check"]["real_margin_s"] >= doc["check"]["real_required_s"]
+    assert doc["decided_by"] == "real loop"
     for run in doc["runs"]:
         assert 0 < run["loop_delay_max_s"] <= worst
         assert run["loop_delay_count"] > 500
     folder = doc["folder"]
     assert (folder / "controller.json").is_file() and (folder / "figures" / "slc.png").is_file()
     text = (folder / "codesign.md").read_text()
-    assert "Verdict: certified" in text and "25.66 ms" in text
+    assert "Verdict: certified" in text and "25.66 ms" in text and "real-loop margin" in text and "AFI" in text
 
 
 @pytest.mark.slow
@@ -49,30 +73,64 @@ def test_ideal_bus_gives_a_smaller_tau_and_a_faster_controller(answers):
     assert abs(ideal["controller"]["K"][1]) > abs(loaded["controller"]["K"][1])
 
 
+def test_lqr_on_loaded_is_certified_and_the_real_loop_agrees():
+    net = Network.load(default_dbc_path(), get_preset("loaded"))
+    result = codesign(net, law="lqr", manoeuvres=())
+    assert result.verdict == "certified" and result.decided_by == "real loop"
+    worst = loop_delay(net).bound_s
+    needed = worst + 0.01 / 2  # worst-case loop delay + half the 10 ms period
+    assert result.check.real_required_s == pytest.approx(needed)
+    assert stable_up_to(result.controller, 0.01, needed)
+    assert sim_warns(result.controller, net) is None
+
+
+def test_the_real_loop_decides_where_the_afi_model_would_pass():
+    # a 50 ms sensor on the fast ideal bus: 50.7 ms of worst-case loop delay; the Bryson LQR's AFI margin
+    # (78.5 ms) covers loop delay + hold, but the loop that runs goes unstable before 50.7 + 5 ms
+    net = Network.load(default_dbc_path(), get_preset("ideal"), sensor_period_s=0.05)
+    result = codesign(net, law="lqr", manoeuvres=())
+    assert result.verdict == "infeasible" and result.decided_by == "real loop"
+    assert result.check.afi_ok and not result.check.ok
+    cf, worst = result.controller, loop_delay(net).bound_s
+    assert radii(cf, 0.01, [worst + 0.005]).max() >= 1.0  # unstable at the worst case + half a period
+    assert "may oscillate" in sim_warns(cf, net)
+    kinds = {p.kind: p for p in result.proposals}
+    assert kinds["bitrate"].network is None and kinds["controller_period"].network is None
+    assert kinds["priorities"].network is None
+    event = kinds["event_triggered"]
+    assert event.feasible
+    again = loop_delay(event.network)  # independent re-analysis of the changed network
+    assert again.bound_s == pytest.approx(event.delay.bound_s)
+    period = loop_period(again.budget)
+    assert period == 0.05 and stable_up_to(event.judgement.controller, period, again.bound_s + period / 2)
+
+
 @pytest.fixture(scope="module")
 def infeasible():
     net = Network.load(default_dbc_path(), get_preset("loaded"), controller_period_s=0.05)
     return net, codesign(net, law="lqr", manoeuvres=())
 
 
-def test_infeasible_bus_is_reported_with_the_laws_limit(infeasible):
+def test_a_slow_controller_is_not_certified_for_the_right_reason(infeasible):
     net, result = infeasible
-    assert result.verdict == "infeasible" and result.controller is None
-    margin = 0.0785  # the Bryson LQR's verified delay margin: its largest tau
-    assert result.tau_limit_s == pytest.approx(margin, abs=0.003)
-    assert result.tau_s > result.tau_limit_s
+    assert result.verdict == "infeasible" and result.decided_by == "real loop"
+    needed = loop_delay(net).bound_s + 0.05 / 2
+    assert radii(result.controller, 0.05, [needed]).max() >= 1.0
+    assert "may oscillate" in sim_warns(result.controller, net)
 
 
-def test_each_proposal_is_re_analysed_and_makes_it_feasible(infeasible):
+def test_each_proposal_is_re_analysed_and_certified_on_the_real_loop(infeasible):
     net, result = infeasible
     kinds = {p.kind: p for p in result.proposals}
     assert set(kinds) == {"bitrate", "controller_period", "event_triggered", "priorities"}
     for p in result.proposals:
-        assert p.network is not None, p.change
+        assert p.network is not None and p.feasible, p.change
         again = loop_delay(p.network)  # independent re-analysis of the changed network
-        assert again.with_hold_s == pytest.approx(p.delay.with_hold_s)
-        assert result.safety * again.with_hold_s <= result.tau_limit_s
-        assert p.feasible and p.check.margin_s >= again.with_hold_s
+        assert again.bound_s == pytest.approx(p.delay.bound_s)
+        period = loop_period(again.budget)
+        cf = p.judgement.controller
+        assert stable_up_to(cf, period, again.bound_s + period / 2), p.change
+        assert sim_warns(cf, p.network) is None, p.change
     assert kinds["bitrate"].network.preset.bitrate > net.preset.bitrate
     assert kinds["controller_period"].network.controller_period_s < 0.05
     moved = kinds["priorities"].network

@@ -104,7 +104,7 @@ def test_resume_recomputes_nothing_that_was_done(four, reference, tmp_path):
 
 
 def test_a_failing_point_is_recorded_and_the_study_goes_on(four, tmp_path):
-    pts = space.grid([space.parse_range("law=lqr"), space.parse_range("tau_s=0.03,0.5")])
+    pts = space.grid([space.parse_range("law=hinf"), space.parse_range("tau_s=0.03,0.5")])  # no LMI solution at 0.5 s
     outcome = runner.run_study(pts, four, SETTINGS, tmp_path, progress=False)
     ok, bad = outcome.rows
     assert ok["error"] == "" and "DesignError" in bad["error"] and outcome.failed == 1

@@ -16,10 +16,12 @@ HELP = "design a controller for a bus's worst-case loop delay, verify and run it
 DESCRIPTION = (
     "Response-time analysis of the sensor and command frames gives the worst-case loop delay (sensor frame, "
     "sampling and task phase, command frame) and the hold of the controller period; the law is synthesised for "
-    "tau = safety x (loop delay + hold), checked on the loop, and run through the manoeuvres on that bus in "
-    "virtual time. When no certified design exists, the network changes that would make one feasible are "
-    "computed (bit rate, controller period, event-triggered control, Audsley's priority assignment) and each "
-    "re-analysed and designed for. Writes codesign.md, codesign.json, controller.json and figures. "
+    "tau = safety x (loop delay + hold) and certified when its real-loop margin (the linearised loop the ECUs "
+    "run: plant, actuator, law and inner loop at the period, stale data and hold) covers the worst-case loop "
+    "delay plus half a period, as canhil sim checks at load; then it is run through the manoeuvres on that bus "
+    "in virtual time. When it is not certified, the network changes that certify it are searched (bit rate, "
+    "controller period, event-triggered control, Audsley's priority assignment), each re-analysed, designed for "
+    "and judged the same way. Writes codesign.md, codesign.json, controller.json and figures. "
     "Exit status 0 when a design is certified, 3 when it is not."
 )
 

@@ -105,3 +105,8 @@ def loop_delay(net: Network) -> LoopDelay:
     b = loop_delay_budget(net.db, net.contract, net.preset, sensor_period_s=net.sensor_period_s,
                           controller_period_s=net.controller_period_s, event_triggered=net.event_triggered)
     return LoopDelay(b, b.total_s, b.total_s + b.hold_s)
+
+
+def loop_period(budget: DelayBudget) -> float:
+    """The period the controller samples and commands at: its task's, or the sensor's when event-triggered."""
+    return budget.sensor_period_s if budget.event_triggered else budget.controller_period_s

@@ -1,134 +1,180 @@
-"""Network changes that make a law feasible, each computed and re-analysed, never guessed.
+"""Network changes that certify a law, each computed, re-analysed and judged, never guessed.
 
-Given the largest delay bound τ̄_lim for which the law has a certified design, a network is good enough when
-``safety × (worst-case loop delay + hold) ≤ τ̄_lim``. Four kinds of change are searched:
+A changed network is judged as the bus itself was (:meth:`canhil.codesign.flow.Designer.judge`): its
+worst-case loop delay by the response-time analysis, the law designed for its τ̄, the gain checked on the loop
+that runs (real-loop margin ≥ worst-case loop delay + half a period). Four kinds of change are searched, each
+taking the first candidate that is certified:
 
-* **bit rate** — the lowest standard bit rate above the current one that is good enough;
-* **controller period** — the longest period among standard ones below the current that is good enough
-  (a shorter period shortens the hold, but adds command frames);
-* **event-triggered control** — compute on each sensor frame's arrival: no sampling wait in the hold;
+* **bit rate** — the standard bit rates above the current one, lowest first;
+* **controller period** — the standard periods below the current one, longest first (a shorter period shortens
+  the hold, but adds command frames);
+* **event-triggered control** — compute on each sensor frame's arrival: no sampling wait;
 * **priorities** — Audsley's optimal assignment over every periodic message of the DBC: each keeps its own
   deadline, the sensor and command frames get deadlines that share what the law can tolerate, and the
   identifiers that realise the order are the proposal (see :mod:`canhil.codesign.priority`).
 
-Every candidate is re-analysed with :func:`canhil.codesign.network.loop_delay` on the changed network (for
-priorities, on a copy of the DBC with the new identifiers), then designed for its own τ̄ and checked on the loop.
+A candidate whose τ̄ is above the largest τ̄ the synthesis solves (when that is known) is skipped unjudged.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
 from canhil.codesign import priority
-from canhil.codesign.network import LoopDelay, Network, loop_delay
+from canhil.codesign.network import Network, loop_delay
 
 STANDARD_BITRATES = (125_000, 250_000, 500_000, 1_000_000)
 STANDARD_PERIODS_S = (0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
-COMMAND_SHARES = (1 / 3, 1 / 4, 2 / 5, 1 / 5, 9 / 20)  # of the frames' budget R_s + 2·R_c given to R_c
+COMMAND_SHARES = (1 / 2, 1 / 3, 2 / 3, 1 / 4, 1 / 5)  # of the frames' budget R_s + R_c given to R_c
+
+
+@dataclass(frozen=True)
+class Search:
+    """What the searches share: the judge of a network, and what bounds a good one."""
+
+    judge: Callable[[Network], Any]  # Network -> flow.Judgement
+    safety: float
+    tau_limit_s: float | None  # the largest τ̄ the synthesis solves (None: not searched)
+    real_margin_s: float | None  # the real-loop margin of the gain designed for the bus now (None: no gain)
+
+    def solvable(self, net: Network) -> bool:
+        d = loop_delay(net)
+        return d.bounded and (self.tau_limit_s is None or self.safety * d.with_hold_s <= self.tau_limit_s)
 
 
 @dataclass
 class Proposal:
     kind: str  # "bitrate", "controller_period", "event_triggered", "priorities"
     change: str  # what to change, in words
-    network: Network | None  # None: nothing of this kind is good enough
-    delay: LoopDelay | None = None
-    tau_s: float | None = None
+    network: Network | None  # None: nothing of this kind is certified
+    judgement: Any = None  # flow.Judgement of the changed network
     details: dict[str, Any] = field(default_factory=dict)
-    check: Any = None  # LoopCheck of the design for tau_s (filled by the flow)
-    design_error: str | None = None
+    tried: int = 0  # candidates judged
 
     @property
     def feasible(self) -> bool:
-        return self.check is not None and self.check.ok
+        return self.judgement is not None and self.judgement.ok
+
+    @property
+    def delay(self) -> Any:
+        return None if self.judgement is None else self.judgement.delay
+
+    @property
+    def check(self) -> Any:
+        return None if self.judgement is None else self.judgement.check
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "change": self.change, "found": self.network is not None,
-                "loop_delay": None if self.delay is None else self.delay.to_dict(), "tau_s": self.tau_s,
-                "feasible": self.feasible, "check": None if self.check is None else self.check.to_dict(),
-                "design_error": self.design_error, **self.details}
+        j = self.judgement
+        return {"kind": self.kind, "change": self.change, "found": self.network is not None, "tried": self.tried,
+                "loop_delay": None if j is None else j.delay.to_dict(), "tau_s": None if j is None else j.tau_s,
+                "feasible": self.feasible, "check": None if j is None or j.check is None else j.check.to_dict(),
+                "design_error": None if j is None else j.error, **self.details}
 
 
-def _good(net: Network, safety: float, tau_limit: float) -> tuple[LoopDelay, bool]:
-    d = loop_delay(net)
-    return d, d.bounded and safety * d.with_hold_s <= tau_limit
-
-
-def _first(kind: str, candidates: list[tuple[str, Network]], safety: float, tau_limit: float,
-           none: str) -> Proposal:
+def _first(kind: str, candidates: list[tuple[str, Network]], search: Search, none: str) -> Proposal:
+    tried = 0
     for change, net in candidates:
-        d, ok = _good(net, safety, tau_limit)
-        if ok:
-            return Proposal(kind, change, net, d, safety * d.with_hold_s)
-    return Proposal(kind, none, None)
+        if not search.solvable(net):
+            continue
+        tried += 1
+        j = search.judge(net)
+        if j.ok:
+            return Proposal(kind, change, net, j, tried=tried)
+    return Proposal(kind, none, None, tried=tried)
 
 
-def by_bitrate(net: Network, safety: float, tau_limit: float) -> Proposal:
+def by_bitrate(net: Network, search: Search) -> Proposal:
     now = net.preset.bitrate
     candidates = [(f"bit rate {b // 1000} kbit/s instead of {now // 1000} kbit/s",
                    net.replace(preset=net.preset.with_bitrate(b)))
                   for b in STANDARD_BITRATES if b > now]
-    return _first("bitrate", candidates, safety, tau_limit, "no standard bit rate up to 1 Mbit/s is enough")
+    return _first("bitrate", candidates, search, "no standard bit rate up to 1 Mbit/s is enough")
 
 
-def by_controller_period(net: Network, safety: float, tau_limit: float) -> Proposal:
+def by_controller_period(net: Network, search: Search) -> Proposal:
     now = loop_delay(net).budget.controller_period_s
     candidates = [(f"controller period {1e3 * p:g} ms instead of {1e3 * now:g} ms",
                    net.replace(controller_period_s=p)) for p in STANDARD_PERIODS_S if p < now - 1e-12]
-    return _first("controller_period", candidates, safety, tau_limit,
-                  "no standard controller period down to 1 ms is enough")
+    return _first("controller_period", candidates, search, "no standard controller period down to 1 ms is enough")
 
 
-def by_event_trigger(net: Network, safety: float, tau_limit: float) -> Proposal:
+def by_event_trigger(net: Network, search: Search) -> Proposal:
     if net.event_triggered:
         return Proposal("event_triggered", "the controller is event-triggered already", None)
     return _first("event_triggered", [("event-triggered controller (computes on each sensor frame)",
-                                       net.replace(event_triggered=True))], safety, tau_limit,
+                                       net.replace(event_triggered=True))], search,
                   "event-triggered control is not enough")
 
 
-def by_priorities(net: Network, safety: float, tau_limit: float) -> Proposal:
-    """Audsley's assignment with deadlines for the control frames that fit τ̄_lim."""
+def frames_budget(net: Network, search: Search, command_share: float) -> Fraction | None:
+    """What R_s + R_c may add up to for the law, with R_c = ``command_share`` of it (None: nothing).
+
+    Two bounds, the tighter counts: the synthesis solves τ̄ = safety·(R_s + task + R_c + bits + T + R_c) only up
+    to its limit, and the gain designed now stays stable on the loop that runs up to its real-loop margin
+    ≥ R_s + task + R_c + bits + T/2 (a new τ̄ gives a new gain: the judge checks it again)."""
+    b = loop_delay(net).budget
+    fixed = Fraction(b.task_wait_s) + Fraction(b.granularity_s)
+    bounds = []
+    if search.tau_limit_s is not None:  # R_s + 2 R_c = (1 + share)(R_s + R_c)
+        room = Fraction(search.tau_limit_s / search.safety) - fixed - Fraction(b.controller_period_s)
+        bounds.append(room / (1 + Fraction(command_share).limit_denominator(100)))
+    if search.real_margin_s is not None and math.isfinite(search.real_margin_s):
+        bounds.append(Fraction(search.real_margin_s) - fixed - Fraction(b.controller_period_s) / 2)
+    if not bounds:
+        return None
+    frames = min(bounds)
+    return frames if frames > 0 else None
+
+
+def by_priorities(net: Network, search: Search) -> Proposal:
+    """Audsley's assignment with deadlines for the control frames that fit what the law tolerates."""
     kind = "priorities"
     if net.event_triggered:
         return Proposal(kind, "priority assignment is searched for a periodic controller only", None)
-    b = loop_delay(net).budget
-    frames = Fraction(tau_limit / safety) - Fraction(b.task_wait_s) - Fraction(b.controller_period_s) \
-        - Fraction(b.granularity_s)  # what R_s + 2·R_c may use (R_c counts in the delay and in the hold)
-    if frames <= 0:
-        return Proposal(kind, "the task periods alone exceed what the law tolerates: no priority order helps",
-                        None)
     specs = net.specs()
     sensor, command = net.contract.sensors.name, net.contract.command.name
+    tried = 0
+    budgets = 0
     for share in COMMAND_SHARES:
+        frames = frames_budget(net, search, share)
+        if frames is None:
+            continue
+        budgets += 1
         d_c = frames * Fraction(share).limit_denominator(100)
-        d_s = frames - 2 * d_c
+        d_s = frames - d_c
         a = priority.assign(_with_deadlines(specs, {sensor: d_s, command: d_c}), net.preset.bitrate)
         if a is None:
             continue
         moved = net.with_ids({name: new for name, (_, new) in a.changed.items()})
-        d, ok = _good(moved, safety, tau_limit)
-        if ok:
+        if not search.solvable(moved):
+            continue
+        tried += 1
+        j = search.judge(moved)
+        if j.ok:
             words = ", ".join(f"{n} 0x{old:X} -> 0x{new:X}" for n, (old, new) in a.changed.items())
-            return Proposal(kind, f"new identifiers: {words}", moved, d, safety * d.with_hold_s,
+            return Proposal(kind, f"new identifiers: {words}", moved, j,
                             {"order": list(a.order), "changed_ids": {n: list(v) for n, v in a.changed.items()},
                              "deadlines_s": {sensor: float(d_s), command: float(d_c)},
-                             "all_schedulable": a.report.schedulable})
+                             "all_schedulable": a.report.schedulable}, tried=tried)
+    if not budgets:
+        return Proposal(kind, "the task periods alone exceed what the law tolerates: no priority order helps",
+                        None)
     return Proposal(kind, "no priority order meets the control frames' deadlines and every other message's",
-                    None)
+                    None, tried=tried)
 
 
 def _with_deadlines(specs: list[Any], deadlines: dict[str, Fraction]) -> list[Any]:
     return [dataclasses.replace(s, deadline_s=deadlines[s.name]) if s.name in deadlines else s for s in specs]
 
 
-SEARCHES: tuple[Callable[[Network, float, float], Proposal], ...] = (
+SEARCHES: tuple[Callable[[Network, Search], Proposal], ...] = (
     by_bitrate, by_controller_period, by_event_trigger, by_priorities)
 
 
-def propose(net: Network, safety: float, tau_limit: float) -> list[Proposal]:
-    return [search(net, safety, tau_limit) for search in SEARCHES]
+def propose(net: Network, search: Search) -> list[Proposal]:
+    return [s(net, search) for s in SEARCHES]

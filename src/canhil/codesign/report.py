@@ -63,11 +63,17 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
                   f"| gamma | {cf.gamma:.3f} |" if cf.gamma is not None else "| gamma | (LQR: none) |"]
     if r.check is not None:
         c = r.check
-        lines += [f"| delay margin on the loop ({c.model}) | {_ms(c.margin_s)} against {_ms(c.required_s)}: "
-                  f"{'covers' if c.ok else 'does NOT cover'} the worst case |",
-                  f"| crossover at nominal stiffness | {c.crossover_hz:.2f} Hz |" if c.crossover_hz else None]
+        lines += [f"| controller period the loop runs at | {_ms(c.period_s)} |",
+                  f"| **real-loop margin** (loop that runs, min over lambda, worst lambda {c.worst_lambda:+.1f}) | "
+                  f"{_ms(c.real_margin_s)} against worst-case loop delay + half a period {_ms(c.real_required_s)}: "
+                  f"{'covers' if c.ok else 'does NOT cover'} it (this decides) |",
+                  f"| real-loop crossover at the margin | {c.crossover_hz:.2f} Hz |" if c.crossover_hz else None,
+                  f"| AFI delay margin (Fyf as input, loop delay + hold as a pure delay) | {_ms(c.afi_margin_s)} "
+                  f"against {_ms(c.afi_required_s)}: {'would cover' if c.afi_ok else 'would NOT cover'} it "
+                  "(for comparison) |"]
+    lines.append(f"| decided by | {r.decided_by} |")
     if r.design_error:
-        lines.append(f"| design | {r.design_error} |")
+        lines.append(f"| not certified | {r.design_error} |")
     lines = [x for x in lines if x is not None]
     if r.runs:
         lines += ["", "## Virtual-time runs on this bus", "",
@@ -83,22 +89,25 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
                          f"{_ms(m['loop_delay_max_s'])} over {m['loop_delay_count']} commands | "
                          f"{'yes' if held else 'NO'} |")
     if not r.certified:
-        lines += ["", "## Network changes that make it feasible", ""]
-        if r.tau_limit_s is None:
-            lines.append(f"No {r.law} design exists even for a tau of a few ms: no network change helps.")
+        lines += ["", "## Network changes that certify it", ""]
+        if r.hopeless is not None:
+            lines.append(f"No network change helps: {r.hopeless}.")
         else:
-            lines += [f"The largest tau with a certified {r.law} design is {_ms(r.tau_limit_s)}; a network is "
-                      f"good enough when {r.safety:g} x (loop delay + hold) stays below it. Each change is "
-                      "re-analysed, then designed for and checked:", "",
-                      "| change | loop delay | loop delay + hold | tau | margin | feasible |",
-                      "|---|---|---|---|---|---|"]
+            if r.tau_limit_s is not None:
+                lines += [f"The largest tau the {r.law} synthesis solves is {_ms(r.tau_limit_s)}; changes whose "
+                          f"{r.safety:g} x (loop delay + hold) exceeds it are skipped.", ""]
+            lines += ["Each change is re-analysed, designed for and judged as the bus was: the real-loop margin "
+                      "of its gain must cover its worst-case loop delay + half a period.", "",
+                      "| change | loop delay | loop delay + hold | tau | real-loop margin / needed | AFI margin | "
+                      "certified |", "|---|---|---|---|---|---|---|"]
             for p in r.proposals:
-                if p.delay is None:
-                    lines.append(f"| {p.kind}: {p.change} | | | | | no |")
+                if p.network is None:
+                    lines.append(f"| {p.kind}: {p.change} ({p.tried} judged) | | | | | | no |")
                     continue
-                margin = _ms(p.check.margin_s) if p.check else (p.design_error or "")
+                c = p.check
                 lines.append(f"| {p.change} | {_ms(p.delay.bound_s)} | {_ms(p.delay.with_hold_s)} | "
-                             f"{_ms(p.tau_s)} | {margin} | {'yes' if p.feasible else 'no'} |")
+                             f"{_ms(p.judgement.tau_s)} | {_ms(c.real_margin_s)} / {_ms(c.real_required_s)} | "
+                             f"{_ms(c.afi_margin_s)} | {'yes' if p.feasible else 'no'} |")
     if figures:
         lines += ["", "## Figures", ""] + [f"![{f.stem}](figures/{f.name})" for f in figures]
     return "\n".join(lines) + "\n"
@@ -127,7 +136,9 @@ def figures(r: Codesign, out: Path) -> list[Path]:
         if measured:
             ax.axvline(1e3 * max(measured), color="tab:red", label="max measured loop delay")
         if r.check is not None:
-            ax.axvline(1e3 * r.check.margin_s, color="tab:purple", ls=":", label="delay margin")
+            ax.axvline(1e3 * r.check.real_required_s, color="tab:olive", ls="-.", label="loop delay + T/2 (needed)")
+            if math.isfinite(r.check.real_margin_s):
+                ax.axvline(1e3 * r.check.real_margin_s, color="tab:purple", ls=":", label="real-loop margin")
         ax.set_yticks([])
         ax.set_xlabel("ms")
         ax.set_title("worst-case loop delay, design bound and margin")
