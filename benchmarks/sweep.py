@@ -1,27 +1,30 @@
 """Throughput of ``canhil sweep`` and the cost of its machinery.
 
-1. Runs per second of a study on a LocalCluster of 1 and of 2 workers (cluster start-up and the workers' first
-   imports excluded) and their ratio: the scaling.
-2. Time per point on 1 worker against the same run in this process: a bare ``simulate`` (what ``canhil sim``
-   does) and the point's task itself (the run plus its analysis and measures). The study machinery (Dask
-   scheduling, transfer, the row written to disk) should add under 10 % to the task.
+1. Time per point of a study on a LocalCluster of 1 worker against the same points run directly in this
+   process, one after another: a bare ``simulate`` (what ``canhil sim`` does) and the point's task itself (the
+   run plus its analysis and measures). Required: the study adds under 10 % to the direct runs (ratio ≤ 1.10);
+   goal: under 5 %. The direct runs are timed before and after the study and averaged, since the host's load
+   drifts.
+2. Runs per second on 1 and on 2 workers (cluster start-up and the workers' first imports excluded) and their
+   ratio, the scaling. Required 1.5x, goal 1.8x on two cores — reachable only when the host has them free.
 
 The points are the single lane change on ``loaded`` with random restbus phasing, one seed per point, the
-packaged hinf-tracking controller (no synthesis). The host's load average is printed with the figures: on a
-shared machine they move with it.
+packaged hinf-tracking controller (no synthesis), at a 5 ms controller period (so that every point needs the
+real-loop margin at a period the file was not verified at: the worker-side cache must absorb it).
 
-Usage: python benchmarks/sweep.py [--points 24]
+Usage: python benchmarks/sweep.py [--quick] [--points N]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
-import os
 import tempfile
 import time
 from pathlib import Path
 
+from _report import host_load, row, verdict
 from distributed import Client, LocalCluster
 
 from canhil.bus.presets import get_preset
@@ -32,32 +35,35 @@ from canhil.study import runner, space
 from canhil.study.tasks import run_task
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
+LAW = "hinf-tracking"
+PERIOD_S = 0.005
+OVERHEAD_REQUIRED, OVERHEAD_GOAL = 1.10, 1.05  # study time per point / direct time per point
+SCALING_REQUIRED, SCALING_GOAL = 1.5, 1.8  # 2 workers against 1
+
 
 def study_points(n: int, offset: int) -> list[dict]:
-    return space.grid([space.parse_range(f"seed={offset}:{offset + n - 1}:{n}")], {"phasing": "random"})
+    return space.grid([space.parse_range(f"seed={offset}:{offset + n - 1}:{n}")],
+                      {"phasing": "random", "law": LAW, "controller_period_s": PERIOD_S})
 
 
 def settings() -> runner.Settings:
     return runner.Settings(base_preset=get_preset("loaded").to_dict(), dbc=str(default_dbc_path()))
 
 
-def in_process(points: list[dict]) -> tuple[float, float]:
-    """Seconds per point of a bare simulate() and of the point's task, in this process."""
-    import dataclasses
-
-    cf = load_controller(default_controller_path("hinf-tracking"))
+def direct(points: list[dict]) -> tuple[float, float]:
+    """Seconds per point of a bare simulate() and of the point's task, run in this process."""
+    cf = load_controller(default_controller_path(LAW))
     base = get_preset("loaded")
     sim = task = 0.0
-    run_task(points[0], None, settings().base_preset, settings().dbc, None)  # warm up imports
     for p in points:
         preset = dataclasses.replace(base, phasing="random", seed=p["seed"])
         t0 = time.perf_counter()
         simulate(VehicleSpec(scenario=get_manoeuvre("slc"), preset=preset, record=True),
-                 ControllerSpec(controller=cf))
+                 ControllerSpec(controller=cf, period_s=PERIOD_S))
         t1 = time.perf_counter()
-        row = run_task(p, None, settings().base_preset, settings().dbc, None)
+        r = run_task(p, None, settings().base_preset, settings().dbc, None)
         t2 = time.perf_counter()
-        assert not row["error"], row["error"]
+        assert not r["error"], r["error"]
         sim += t1 - t0
         task += t2 - t1
     return sim / len(points), task / len(points)
@@ -70,7 +76,7 @@ def on_cluster(workers: int, points: list[dict]) -> float:
             tempfile.TemporaryDirectory() as tmp:
         warm = [client.submit(run_task, p, None, settings().base_preset, settings().dbc, None, pure=False)
                 for p in study_points(workers, 10_000)]
-        client.gather(warm)  # each worker imports canhil and runs once
+        client.gather(warm)  # each worker imports canhil and fills its caches once
         outcome = runner.run_study(points, client, settings(), Path(tmp), progress=False)
         assert outcome.failed == 0 and outcome.computed == len(points)
         return outcome.wall_s
@@ -78,19 +84,33 @@ def on_cluster(workers: int, points: list[dict]) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=24)
+    ap.add_argument("--points", type=int, default=16, help="points of each study (default 16)")
+    ap.add_argument("--quick", action="store_true", help="6 points: a smoke run, not a measurement")
     args = ap.parse_args()
-    print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    sim, task = in_process(study_points(min(args.points, 8), 0))
-    one = on_cluster(1, study_points(args.points, 100))
-    two = on_cluster(2, study_points(args.points, 200))
-    per_point = one / args.points
-    print(f"in this process: simulate (canhil sim) {sim:.3f} s per run, the point's task {task:.3f} s")
-    print(f"1 worker: {args.points / one:.2f} runs/s ({per_point:.3f} s per point)")
-    print(f"2 workers: {args.points / two:.2f} runs/s; scaling 2 vs 1 worker = {one / two:.2f}x")
-    print(f"per point on 1 worker against the task in this process: {100 * (per_point / task - 1):+.1f} % "
-          f"(goal < 10 %); against a bare canhil sim run: {100 * (per_point / sim - 1):+.1f} %")
-    print(f"load average at end: {os.getloadavg()[0]:.1f}")
+    n = 6 if args.quick else args.points
+    print(host_load(), "(at start)")
+    points = study_points(n, 100)
+    run_task(points[0], None, settings().base_preset, settings().dbc, None)  # imports and caches, as a worker
+    sim_a, task_a = direct(points[: n // 2])
+    one = on_cluster(1, points)
+    sim_b, task_b = direct(points[n // 2:])
+    sim, task = (sim_a + sim_b) / 2, (task_a + task_b) / 2
+    two = on_cluster(2, study_points(n, 200))
+    per_point = one / n
+    print(f"direct, in this process: simulate (canhil sim) {sim:.3f} s per run, the point's task {task:.3f} s")
+    print(f"study on 1 worker: {per_point:.3f} s per point ({n / one:.2f} runs/s); on 2 workers {n / two:.2f} runs/s")
+    ratio = per_point / task
+    row("study overhead (1 worker vs the same tasks run directly)", f"{ratio:.3f}x", f"{task:.3f} s per task",
+        f"<= {OVERHEAD_REQUIRED:.2f}x", f"<= {OVERHEAD_GOAL:.2f}x",
+        verdict(ratio, OVERHEAD_REQUIRED, OVERHEAD_GOAL, lower_is_better=True))
+    vs_sim = per_point / sim
+    row("study point vs a bare canhil sim run", f"{vs_sim:.3f}x", f"{sim:.3f} s per run",
+        f"<= {OVERHEAD_REQUIRED:.2f}x", f"<= {OVERHEAD_GOAL:.2f}x",
+        verdict(vs_sim, OVERHEAD_REQUIRED, OVERHEAD_GOAL, lower_is_better=True))
+    scaling = one / two
+    row("scaling, 2 workers vs 1", f"{scaling:.2f}x", f"{n / one:.2f} runs/s on 1 worker",
+        f">= {SCALING_REQUIRED:.1f}x", f">= {SCALING_GOAL:.1f}x", verdict(scaling, SCALING_REQUIRED, SCALING_GOAL))
+    print(host_load(), "(at end)")
 
 
 if __name__ == "__main__":

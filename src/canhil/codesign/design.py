@@ -11,6 +11,8 @@ it is what the LMIs reason about, but it does not decide: it leaves out the inne
 
 from __future__ import annotations
 
+import functools
+import json
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -86,7 +88,14 @@ def real_loop_margin(cf: ControllerFile, period_s: float) -> dict[str, Any]:
     recorded = cf.verification.get("real_loop") or {}
     if recorded.get("period_s") == period_s and recorded.get("loop_delay_margin_s") is not None:
         return recorded
-    return verify_real_loop(RealLoop.from_file(cf.vehicle, cf.inner, cf.K, period_s))
+    return _real_loop(tuple(cf.K), json.dumps(cf.inner, sort_keys=True), json.dumps(cf.vehicle, sort_keys=True),
+                      period_s)
+
+
+@functools.lru_cache(maxsize=256)
+def _real_loop(K: tuple[float, ...], inner: str, vehicle: str, period_s: float) -> dict[str, Any]:
+    """Cached by everything the loop depends on: a study asks for the same gain at the same period many times."""
+    return verify_real_loop(RealLoop.from_file(json.loads(vehicle), json.loads(inner), K, period_s))
 
 
 def check_loop(cf: ControllerFile, *, period_s: float, loop_delay_s: float, with_hold_s: float) -> LoopCheck:

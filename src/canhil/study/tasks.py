@@ -7,16 +7,20 @@ A task never raises for a bad point: the row records the error, and the study go
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import os
 from pathlib import Path
 from typing import Any
 
 from canhil.bus.presets import BusPreset
+from canhil.codec.dbc import load_database
+from canhil.codec.messages import Contract
 from canhil.codesign.design import check_loop, synthesise
 from canhil.codesign.network import Network, loop_delay, loop_period
 from canhil.codesign.runs import run
 from canhil.control.law import ControllerFile, controller_from_dict, default_controller_path, load_controller
-from canhil.errors import CanhilError
+from canhil.errors import CanhilError, FileAccessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams
 
@@ -38,9 +42,22 @@ def design_task(law: str, tau_s: float) -> dict[str, Any]:
         return {"controller": None, "error": f"{type(exc).__name__}: {exc}"}
 
 
+# Worker-side caches, keyed by everything the value depends on: a worker runs many points on the same DBC and
+# laws, and parsing the DBC or a controller file again for each would cost more than the study machinery.
+@functools.lru_cache(maxsize=8)
+def _database(dbc: str, mtime_ns: int) -> tuple[Any, Contract]:
+    db = load_database(dbc)
+    return db, Contract.from_database(db, path=dbc)
+
+
+@functools.lru_cache(maxsize=16)
+def _packaged(law: str) -> ControllerFile:
+    return load_controller(default_controller_path(law))
+
+
 def _controller(inputs: dict[str, Any], design: dict[str, Any] | None) -> ControllerFile:
     if inputs["tau_s"] is None:
-        return load_controller(default_controller_path(inputs["law"]))
+        return _packaged(inputs["law"])
     if design is None or design["controller"] is None:
         raise _PointError("design: " + (design or {}).get("error", "no design"))
     return controller_from_dict(design["controller"])
@@ -53,8 +70,12 @@ class _PointError(Exception):
 def _network(inputs: dict[str, Any], base: dict[str, Any], dbc: str) -> Network:
     preset = BusPreset(**{**base, "bitrate": inputs["bitrate"], "phasing": inputs["phasing"], "seed": inputs["seed"],
                           "load_scale": inputs["load_scale"]})
-    return Network.load(Path(dbc), preset, sensor_period_s=inputs["sensor_period_s"],
-                        controller_period_s=inputs["controller_period_s"])
+    try:
+        db, contract = _database(dbc, os.stat(dbc).st_mtime_ns)
+    except OSError as exc:
+        raise FileAccessError(f"cannot read {dbc}: {exc.strerror or exc}") from None
+    return Network(db, contract, Path(dbc), preset, sensor_period_s=inputs["sensor_period_s"],
+                   controller_period_s=inputs["controller_period_s"])
 
 
 def _params(lam: float) -> VehicleParams:
