@@ -69,7 +69,8 @@ def generate(path: Path, lines: int, seed: int = 1, t0: float = START_S, smooth:
                 values = {s.name: w.next() * s.scale + s.offset for s, w in signals[i]}
             else:
                 values = {s.name: rnd.randint(w.lo, w.hi) * s.scale + s.offset for s, w in signals[i]}
-            text = format_frame(c.frame_id, c.encode(values), extended=c.extended)
+            counter = int(values["AliveCounter"]) % 15 if c.data_id is not None else None
+            text = format_frame(c.frame_id, c.encode(values, counter=counter), extended=c.extended)
             out.append(f"({t0 + t:.6f}) can0 {text}\n")
             heapq.heappush(heap, (t + c.cycle_time_ms / 1000 + rnd.uniform(-2e-5, 2e-5), i))
             if len(out) >= 10_000:

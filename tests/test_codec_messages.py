@@ -47,20 +47,25 @@ def test_control_messages_round_trip_within_resolution(data):
                 continue
             label = f"{codec.name}.{spec.name}"
             values[spec.name] = data.draw(st.floats(spec.minimum, spec.maximum), label=label)
-        payload = codec.encode(values)
+        payload = codec.encode(values, counter=3)
         decoded = codec.decode(payload)
+        assert decoded["AliveCounter"] == 3
         for name, value in values.items():
             assert abs(decoded[name] - value) <= codec.by_name[name].scale / 2 + 1e-9, name
         assert codec.verify(payload) is None
 
 
-def test_alive_counter_rolls_over_0_to_14():
+def test_the_sender_rolls_the_alive_counter_over_0_to_14_and_the_codec_keeps_no_state():
     codec = Contract.from_database(DB).chassis
     values = {"FyfActual": 1000.0, "LatVelocity": 0.1, "SteerAngleActual": 0.01}
-    counters = [codec.decode(codec.encode(values))["AliveCounter"] for _ in range(17)]
+    tx = codec.sender()
+    counters = [codec.decode(codec.encode(values, counter=tx.next_counter()))["AliveCounter"] for _ in range(17)]
     assert counters == list(range(15)) + [0, 1]
-    assert codec.decode(codec.encode(values, counter=7))["AliveCounter"] == 7
-    assert codec.decode(codec.encode(values))["AliveCounter"] == 2  # an override leaves the own counter
+    other = codec.sender()  # a second stream of the same message (another ECU) starts on its own
+    assert other.next_counter() == 0 and tx.next_counter() == 2
+    assert codec.encode(values, counter=7) == codec.encode(values, counter=7)  # same input, same frame
+    with pytest.raises(InputError, match="needs its alive counter"):
+        codec.encode(values)
 
 
 def test_physics_ranges_are_covered():
@@ -83,7 +88,7 @@ def test_wrong_length_names_message_and_lengths():
 def test_bad_crc_is_an_error_naming_the_message():
     command = Contract.from_database(DB).command
     payload = bytearray(command.encode({"FyfDemand": -812.5, "SteerAngleCmd": 0.02, "CtrlStatus": 1,
-                                        "EchoSampleTime": 40}))
+                                        "EchoSampleTime": 40}, counter=0))
     payload[4] ^= 0x01
     with pytest.raises(E2EError, match="LCC_Command: CRC") as info:
         command.decode(bytes(payload))
@@ -92,20 +97,17 @@ def test_bad_crc_is_an_error_naming_the_message():
     assert command.decode(bytes(payload), check=False)["EchoSampleTime"] == 40
 
 
-def test_out_of_range_is_refused_or_clamped_with_a_flag():
+def test_out_of_range_is_refused_or_clamped():
     sensors = Contract.from_database(DB).sensors
     values = {"YawRate": 2.5, "LatAccel": 0.0, "VehSpeed": 30.0, "SteerWheelReq": 0.0, "SampleTime": 3}
     with pytest.raises(InputError, match=r"VDM_Sensors\.YawRate = 2\.5 rad/s is outside"):
-        sensors.encode(values)
-    payload = sensors.encode(values, clamp=True)
-    assert sensors.clamped == ("YawRate",)
+        sensors.encode(values, counter=0)
+    payload = sensors.encode(values, counter=0, clamp=True)
     assert sensors.decode(payload)["YawRate"] == pytest.approx(1.6383)
-    sensors.encode({**values, "YawRate": 0.1})
-    assert sensors.clamped == ()
     with pytest.raises(InputError, match="no value for signal 'VehSpeed'"):
-        sensors.encode({k: v for k, v in values.items() if k != "VehSpeed"} | {"YawRate": 0.0})
+        sensors.encode({k: v for k, v in values.items() if k != "VehSpeed"} | {"YawRate": 0.0}, counter=0)
     with pytest.raises(InputError, match="not finite"):
-        sensors.encode({**values, "YawRate": float("nan")})
+        sensors.encode({**values, "YawRate": float("nan")}, counter=0)
 
 
 def test_sample_time_wraps_at_the_dbc_width():
@@ -120,7 +122,7 @@ def test_receiver_from_codec_uses_data_id_and_cycle_time():
     rx = sensors.receiver()
     assert rx.timeout_ns == 30_000_000 and rx.data_id == sensors.data_id
     values = {"YawRate": 0.01, "LatAccel": 0.3, "VehSpeed": 25.0, "SteerWheelReq": 0.001, "SampleTime": 0}
-    statuses = [rx.check(sensors.encode(values), i * 10_000_000) for i in range(3)]
+    statuses = [rx.check(sensors.encode(values, counter=i), i * 10_000_000) for i in range(3)]
     assert statuses == [E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK] and rx.valid
     with pytest.raises(InputError, match="not E2E protected"):
         CODECS[(0xB0, False)].receiver()

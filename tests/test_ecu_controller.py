@@ -31,6 +31,8 @@ class Bench:
                                  ControllerConfig(offset_ns=1 * MS), self.sent.append)
         self.sensors = MessageCodec.from_message(db.get_message_by_name("VDM_Sensors"))
         self.chassis = MessageCodec.from_message(db.get_message_by_name("VDM_Chassis"))
+        self.tx = self.sensors.sender()  # the bench's own alive counters, as a vehicle ECU keeps them
+        self.chassis_tx = self.chassis.sender()
         self.ecu.start()
         self._next_ms = 0
         self.history: dict[int, bytes] = {}  # sensor payload sent at each ms
@@ -47,9 +49,10 @@ class Bench:
         for t in range(start, until_ms, 10):
             if t in skip:
                 continue
-            data = special[t] if t in special else self.sensors.encode(self.values(t))
+            data = special[t] if t in special else self.sensors.encode(self.values(t), counter=self.tx.next_counter())
             self.history[t] = data
-            chassis = self.chassis.encode({"FyfActual": 100.0, "LatVelocity": 0.0, "SteerAngleActual": 0.0})
+            chassis = self.chassis.encode({"FyfActual": 100.0, "LatVelocity": 0.0, "SteerAngleActual": 0.0},
+                                          counter=self.chassis_tx.next_counter())
             self.clock.call_at(t * MS + 200_000, lambda d=data: self.deliver(self.sensors, d))
             self.clock.call_at(t * MS + 300_000, lambda d=chassis: self.deliver(self.chassis, d))
         self.clock.run(until=until_ms * MS)
@@ -67,19 +70,18 @@ class Bench:
 
 def absurd_frame(bench: Bench, t_ms: int, fault: str) -> bytes:
     """A sensor frame at ``t_ms`` whose yaw rate would saturate the law, damaged as ``fault`` says."""
-    codec = bench.sensors
+    codec, values = bench.sensors, bench.values(t_ms, ABSURD_YAW)
+    if fault == "repeat":  # the previous frame's counter again, with new (absurd) content
+        return codec.encode(values, counter=(bench.tx.counter - 1) % 15)
+    if fault == "skip":  # counter jumps far ahead
+        return codec.encode(values, counter=(bench.tx.counter + 6) % 15)
+    data = codec.encode(values, counter=bench.tx.next_counter())
     if fault == "valid":
-        return codec.encode(bench.values(t_ms, ABSURD_YAW))
+        return data
     if fault == "crc":
-        data = codec.encode(bench.values(t_ms, ABSURD_YAW))
         return bytes([data[0] ^ 0xFF]) + data[1:]
     if fault == "length":
-        return codec.encode(bench.values(t_ms, ABSURD_YAW))[:7]
-    if fault == "repeat":  # the previous frame's counter again, with new (absurd) content
-        previous = (codec._counter - 1) % 15
-        return codec.encode(bench.values(t_ms, ABSURD_YAW), counter=previous)
-    if fault == "skip":  # counter jumps far ahead
-        return codec.encode(bench.values(t_ms, ABSURD_YAW), counter=(codec._counter + 6) % 15)
+        return data[:7]
     raise AssertionError(fault)
 
 
@@ -108,7 +110,7 @@ def test_a_caught_crc_fault_is_as_if_the_frame_never_came():
     a.play(50)
     ref.play(50)
     a.play(150, special={50: absurd_frame(a, 50, "crc")})
-    ref.sensors.encode(ref.values(50))  # keep the reference sender's counter in step
+    ref.tx.next_counter()  # keep the reference sender's counter in step
     ref.play(150, skip=frozenset({50}))
     assert [c["FyfDemand"] for c in a.commands] == [c["FyfDemand"] for c in ref.commands]
 

@@ -64,14 +64,14 @@ def contract() -> Contract:
     return Contract.from_database(load_database())
 
 
-def _command(contract: Contract, status: str, echo: int) -> bytes:
+def _command(contract: Contract, status: str, echo: int, k: int) -> bytes:
     return contract.command.encode({"FyfDemand": 10.0, "SteerAngleCmd": 0.001, "EchoSampleTime": echo,
-                                    "CtrlStatus": CtrlStatus[status]})
+                                    "CtrlStatus": CtrlStatus[status]}, counter=k % 15)
 
 
-def _sensors(contract: Contract, sample_ms: int) -> bytes:
+def _sensors(contract: Contract, sample_ms: int, k: int) -> bytes:
     return contract.sensors.encode({"YawRate": 0.0, "LatAccel": 0.0, "VehSpeed": 20.0, "SteerWheelReq": 0.0,
-                                    "SampleTime": sample_ms % contract.sample_time_wrap_ms})
+                                    "SampleTime": sample_ms % contract.sample_time_wrap_ms}, counter=k % 15)
 
 
 def test_loop_delays_from_a_trace(tmp_path: Path, contract: Contract) -> None:
@@ -84,11 +84,11 @@ def test_loop_delays_from_a_trace(tmp_path: Path, contract: Contract) -> None:
         w.write(0.0001, Frame(contract.chassis.frame_id, bytes(8)))  # other frames are ignored
         for k in range(30):
             sample_ms = 10 * k + (250 if k >= 20 else 0)  # crosses the 256 ms wrap of SampleTime
-            w.write(sample_ms / 1000 + 0.0003, Frame(contract.sensors.frame_id, _sensors(contract, sample_ms)))
+            w.write(sample_ms / 1000 + 0.0003, Frame(contract.sensors.frame_id, _sensors(contract, sample_ms, k)))
             t_end = sample_ms / 1000 + 0.0042 + 0.0001 * (k % 3)
             status = "FALLBACK" if k == 5 else "ACTIVE"
             echo = (sample_ms if k != 9 else sample_ms + 1) % contract.sample_time_wrap_ms  # 9: no such sample
-            data = _command(contract, status, echo)
+            data = _command(contract, status, echo, k)
             if k == 7:
                 data = bytes([data[0] ^ 0xFF]) + data[1:]  # bad CRC: the vehicle would not apply it
             w.write(t_end, Frame(codec.frame_id, data))

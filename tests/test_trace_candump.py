@@ -52,10 +52,11 @@ def test_lines_are_candump_L(tmp_path):
 def write_control_log(path: Path, n: int = 30) -> list[bytes]:
     contract = Contract.load(REPO_DBC)
     payloads = []
+    tx = contract.command.sender()
     with CandumpWriter(path, channel="vcan0") as w:
         for i in range(n):
             values = {"FyfDemand": 10.0 * i, "SteerAngleCmd": 0.001 * i, "CtrlStatus": 1, "EchoSampleTime": i}
-            data = contract.command.encode(values)
+            data = contract.command.encode(values, counter=tx.next_counter())
             payloads.append(data)
             w.write(1.0 + 0.01 * i, PlainFrame(contract.command.frame_id, data))
         w.write(1.5, PlainFrame(0x123, remote=True))

@@ -23,11 +23,13 @@ def mixed_log(path: Path, n: int = 600, seed: int = 5) -> None:
     """Frames of every message of the DBC with random in-range values, written by canhil's writer."""
     codecs = list(build_codecs(load_database(DBC)).values())
     rnd = random.Random(seed)
+    tx = {c.name: c.sender() for c in codecs if c.data_id is not None}
     with CandumpWriter(path) as w:
         for i in range(n):
             c = codecs[i % len(codecs)]
             values = {s.name: rnd.randint(*s.raw_bounds()) * s.scale + s.offset for s in c.signals}
-            w.write(1_600_000_000 + i * 0.0005, Frame(c.frame_id, c.encode(values), extended=c.extended))
+            data = c.encode(values, counter=tx[c.name].next_counter() if c.name in tx else None)
+            w.write(1_600_000_000 + i * 0.0005, Frame(c.frame_id, data, extended=c.extended))
 
 
 def test_text_is_identical_to_cantools_decode(tmp_path, capsys):
@@ -137,7 +139,8 @@ def odd_lines(codecs, rnd: random.Random) -> list[str]:
     """Lines of every shape the checked parser knows, good and bad, around frames of the DBC's messages."""
     c = rnd.choice(codecs)
     ident = f"{c.frame_id:08X}" if c.extended else f"{c.frame_id:03X}"
-    payload = c.encode({s.name: rnd.randint(*s.raw_bounds()) * s.scale + s.offset for s in c.signals}).hex()
+    values = {s.name: rnd.randint(*s.raw_bounds()) * s.scale + s.offset for s in c.signals}
+    payload = c.encode(values, counter=rnd.randrange(15) if c.data_id is not None else None).hex()
     return [
         f"(1.{rnd.randrange(10**6):06d}) can0 {ident}#{payload.upper()}\n",  # plain
         f"(1.5) can0 {ident}#{payload}\n",  # lowercase payload

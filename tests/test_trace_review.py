@@ -38,16 +38,19 @@ def build_log(path: Path, *, n: int = 200, epoch: float = 0.0, drop=(), corrupt=
     late = late or {}
     truth = Truth()
     out: list[tuple[float, Frame]] = []
+    tx = {c.name: c.sender() for c in (contract.sensors, contract.chassis, contract.command)}
     for k in range(n):
         t_s = k * 0.010
         st = sample_time_ms(round(t_s * 1e9))
         data = contract.sensors.encode({"YawRate": 0.01, "LatAccel": 0.2, "VehSpeed": 30.0,
-                                        "SteerWheelReq": 0.001 * (k % 50), "SampleTime": st})
+                                        "SteerWheelReq": 0.001 * (k % 50), "SampleTime": st},
+                                       counter=tx["VDM_Sensors"].next_counter())
         sensor = Frame(0x1A0, data)
         queued = 0.0004 if k % 3 else 0.0  # every third sensor frame finds the bus idle
         t_sensor = t_s + exact_bits(sensor) / BITRATE + queued
         out.append((t_sensor, sensor))
-        chassis = contract.chassis.encode({"FyfActual": 50.0, "LatVelocity": 0.1, "SteerAngleActual": 0.002})
+        chassis = contract.chassis.encode({"FyfActual": 50.0, "LatVelocity": 0.1, "SteerAngleActual": 0.002},
+                                          counter=tx["VDM_Chassis"].next_counter())
         out.append((t_sensor + 0.0003, Frame(0x1A2, chassis)))
         out.append((t_s + 0.0052, Frame(0x0B0, bytes([k % 256, 1, 2, 3, 4, 5, 6, 7]))))
         if k % 10 == 0:
@@ -56,7 +59,8 @@ def build_log(path: Path, *, n: int = 200, epoch: float = 0.0, drop=(), corrupt=
         fyf = U_MAX if k in saturate else 100.0 + k
         status = "FALLBACK" if k in fallback else ("SATURATED" if k in saturate else "ACTIVE")
         cmd = bytearray(contract.command.encode({"FyfDemand": fyf, "SteerAngleCmd": 0.0, "EchoSampleTime": st,
-                                                 "CtrlStatus": CtrlStatus[status]}))
+                                                 "CtrlStatus": CtrlStatus[status]},
+                                                counter=tx["LCC_Command"].next_counter()))
         if k in drop:
             continue  # sent (the counter advanced) but never on the wire
         if k in corrupt:

@@ -122,6 +122,24 @@ def counter_delta(previous: int, current: int) -> int:
     return (current - previous) % COUNTER_MODULO
 
 
+class E2ESender:
+    """One per sent message: the Profile 1 alive counter 0..14, the sending side of :class:`E2EReceiver`.
+
+    The codec is stateless (like cantools' ``Message``): the counter of a message's stream lives here, with the
+    ECU that sends it, so one contract can serve every ECU.
+    """
+
+    def __init__(self, data_id: int) -> None:
+        self.data_id = data_id
+        self.counter = 0  # the counter of the next frame
+
+    def next_counter(self) -> int:
+        """The counter for the frame about to be sent; the stream moves on by one."""
+        counter = self.counter
+        self.counter = (counter + 1) % COUNTER_MODULO
+        return counter
+
+
 class E2EReceiver:
     """One per received message: Profile 1 check plus the NODATA → INIT → VALID/INVALID state machine.
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from canhil.codec import e2e
-from canhil.codec.e2e import E2EReceiver, E2EStatus
+from canhil.codec.e2e import E2EReceiver, E2ESender, E2EStatus
 from canhil.errors import E2EError, InputError, ParseError
 
 if TYPE_CHECKING:
@@ -210,9 +210,11 @@ def _compile_decoder(specs: tuple[SignalSpec, ...], length: int, data_id: int | 
 class MessageCodec:
     """Encode and decode one message; E2E-protected when the DBC gives it an ``E2E_DataID``.
 
+    Stateless, like cantools' ``Message``: the alive counter of a sent stream is the sender's
+    (:meth:`sender`), the receive state the receiver's (:meth:`receiver`), so one codec serves every ECU.
     Encoding checks every value against the signal's range and raises :class:`InputError` naming the signal,
-    unless ``clamp=True``: then values are saturated and :attr:`clamped` names the signals that were. An ECU
-    should clamp only values it knows may exceed the range (and report :attr:`clamped`), never hide a bug.
+    unless ``clamp=True``: then values are saturated. An ECU should clamp only values it knows may exceed the
+    range, never to hide a bug.
     """
 
     def __init__(self, message: Any, data_id: int | None = None) -> None:
@@ -226,16 +228,14 @@ class MessageCodec:
         self.signals: tuple[SignalSpec, ...] = tuple(_spec(self.length, s) for s in message.signals)
         self.by_name: dict[str, SignalSpec] = {s.name: s for s in self.signals}
         self.fast = not any(s.is_float or s.multiplexer_ids or s.is_multiplexer for s in message.signals)
-        if self.fast:
-            # The generated decoder stands in for the method on this instance: the same signature, result and
-            # errors, without a Python-level call in between (ECUs and traces decode every frame they see).
-            self.decode = _compile_decoder(  # type: ignore[method-assign]
-                self.signals, self.length, data_id if self.length > 1 else None, self._refuse)
+        # ``decoder`` is what :meth:`decode` calls: the generated function where the message allows it, else
+        # cantools' generic path. Hot loops (trace decoding) may bind it directly and save the method call.
+        self.decoder: Callable[..., dict[str, float]] = (
+            _compile_decoder(self.signals, self.length, data_id if self.length > 1 else None, self._refuse)
+            if self.fast else self._generic_decode)
         e2e_names = (CRC_SIGNAL, COUNTER_SIGNAL) if data_id is not None else ()
         self._encoded = tuple((s, *s.raw_bounds()) for s in self.signals if s.name not in e2e_names)
-        self._counter = 0
         self.crc_ok: Callable[[bytes], bool] | None = e2e.crc_checker(data_id) if data_id is not None else None
-        self.clamped: tuple[str, ...] = ()
         if data_id is not None:
             self._check_e2e_layout()
 
@@ -260,9 +260,12 @@ class MessageCodec:
         """Physical values of every signal (raw integers where the DBC has no scaling), incl. AliveCounter.
 
         Wrong length always raises :class:`E2EError`; a bad CRC raises too unless ``check=False``. The error's
-        ``kind`` attribute is ``"WRONG_LENGTH"`` or ``"WRONG_CRC"`` (the :class:`E2EStatus` name). This is the
-        generic path (float and multiplexed signals); other messages replace it with a generated decoder.
+        ``kind`` attribute is ``"WRONG_LENGTH"`` or ``"WRONG_CRC"`` (the :class:`E2EStatus` name).
         """
+        return self.decoder(data, check=check)
+
+    def _generic_decode(self, data: bytes, *, check: bool = True) -> dict[str, float]:
+        """cantools' path, for float and multiplexed signals; the same checks as the generated decoders."""
         if len(data) != self.length or (check and self.crc_ok is not None and not self.crc_ok(data)):
             self._refuse(data, check)
         return self.message.decode(data, decode_choices=False, scaling=True, allow_truncated=False)
@@ -276,6 +279,12 @@ class MessageCodec:
         message = f"{self.name}: CRC 0x{data[0]:02X}, expected 0x{expected:02X}"
         raise _e2e_error(message, E2EStatus.WRONG_CRC)
 
+    def sender(self) -> E2ESender:
+        """An :class:`E2ESender` (the alive counter) for one stream of this message."""
+        if self.data_id is None:
+            raise InputError(f"{self.name} is not E2E protected (no {DATA_ID_ATTRIBUTE} in the DBC)")
+        return E2ESender(self.data_id)
+
     def receiver(self, *, timeout_ns: int | None = None, **options: Any) -> E2EReceiver:
         """An :class:`E2EReceiver` for this message; timeout defaults to 3 cycle times."""
         if self.data_id is None:
@@ -287,13 +296,13 @@ class MessageCodec:
     # -- send -----------------------------------------------------------------------------------------------
     def encode(self, values: Mapping[str, float], *, counter: int | None = None,
                clamp: bool = False) -> bytes:
-        """Payload from physical values. E2E messages get ``AliveCounter`` and ``Crc`` filled in here.
-
-        ``counter`` overrides the message's own rolling counter 0..14 (fault injection); otherwise the own
-        counter is used and advanced. Values given for ``AliveCounter``/``Crc`` of E2E messages are ignored.
+        """Payload from physical values. E2E messages need ``counter`` (from their :class:`E2ESender`, or any
+        0..15 for fault injection) and get ``AliveCounter`` and ``Crc`` filled in here; values given for those
+        two signals are ignored.
         """
+        if self.data_id is not None and counter is None:
+            raise InputError(f"{self.name} is E2E protected: encode needs its alive counter (see sender())")
         le = be = 0
-        clamped = []
         for spec, lo, hi in self._encoded:
             try:
                 value = values[spec.name]
@@ -305,20 +314,15 @@ class MessageCodec:
                     raise InputError(f"{self.name}.{spec.name} = {value!r} {spec.unit}".rstrip()
                                      + f" is outside [{spec.minimum:g}, {spec.maximum:g}]")
                 raw = min(max(raw, lo), hi)
-                clamped.append(spec.name)
             bits = (raw & spec.mask) << spec.shift
             if spec.big_endian:
                 be |= bits
             else:
                 le |= bits
-        self.clamped = tuple(clamped)
         if be:
             le |= int.from_bytes(be.to_bytes(self.length, "big"), "little")
         payload = bytearray(le.to_bytes(self.length, "little"))
         if self.data_id is not None:
-            if counter is None:
-                counter = self._counter
-                self._counter = (self._counter + 1) % e2e.COUNTER_MODULO
             e2e.protect(self.data_id, payload, counter)
         return bytes(payload)
 

@@ -20,6 +20,7 @@ from canhil.codec.messages import Contract, CtrlStatus, MessageCodec
 from canhil.control.inner import make_inner_loop
 from canhil.control.law import ControllerFile, PiLaw
 from canhil.ecu.faults import FaultPlan
+from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCSender
 from canhil.vehicle.manoeuvres import yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
@@ -33,7 +34,7 @@ class ControllerConfig:
     event_triggered: bool = False  # compute on every valid sensor frame instead of periodically
     data_timeout_ns: int = 30_000_000  # sensor data older than this are not used
     faults: FaultPlan = field(default_factory=FaultPlan)
-    secoc: SecOCSender | None = None  # set: commands are SecOC-secured CAN FD frames
+    secoc_key: Key | None = None  # set: commands are SecOC-secured CAN FD frames, authenticated with this key
 
 
 class _Input:
@@ -72,6 +73,9 @@ class ControllerEcu:
         self.chassis = _Input(contract.chassis, config.data_timeout_ns)
         self._inputs = {contract.sensors.name: self.sensors, contract.chassis.name: self.chassis}
         config.faults.check_messages([contract.command.name])
+        self._tx = contract.command.sender()  # the command stream's alive counter
+        cmd = contract.command  # and its SecOC freshness counter, when secured
+        self._secoc_tx = SecOCSender(cmd.frame_id, config.secoc_key) if config.secoc_key is not None else None
         self.status = CtrlStatus.INIT
         self._last_compute_ns: int | None = None
         self.e2e_errors: Counter[tuple[str, str]] = Counter()
@@ -164,8 +168,8 @@ class ControllerEcu:
         values = {"FyfDemand": fyf, "SteerAngleCmd": delta, "EchoSampleTime": echo,
                   "CtrlStatus": self.status.value}
         self.commands[self.status.name] += 1
-        secoc = self.cfg.secoc
-        for data in self.cfg.faults.outgoing(codec, values, self.clock.now()):
+        secoc = self._secoc_tx
+        for data in self.cfg.faults.outgoing(codec, self._tx, values, self.clock.now()):
             if secoc is None:
                 self._send(Frame(codec.frame_id, data, extended=codec.extended))
             else:  # the E2E-protected PDU is the authentic PDU of the secured one

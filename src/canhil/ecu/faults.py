@@ -20,6 +20,7 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
+from canhil.codec.e2e import E2ESender
 from canhil.codec.messages import MessageCodec
 from canhil.errors import InputError
 
@@ -76,8 +77,10 @@ class FaultPlan:
                 return f.kind
         return None
 
-    def outgoing(self, codec: MessageCodec, values: Mapping[str, float], now_ns: int) -> list[bytes]:
-        """The payloads to send for one release of ``codec``'s message (none, one normal, or one faulty)."""
+    def outgoing(self, codec: MessageCodec, sender: E2ESender, values: Mapping[str, float],
+                 now_ns: int) -> list[bytes]:
+        """The payloads to send for one release of ``codec``'s message (none, one normal, or one faulty);
+        ``sender`` is the ECU's alive counter of that message."""
         kind = self.active(codec.name, now_ns) if self.faults else None
         history = self._history.setdefault(codec.name, deque(maxlen=_STALE_DEPTH))
         if kind == "drop":
@@ -87,9 +90,9 @@ class FaultPlan:
         if kind == "stale" and len(history) == _STALE_DEPTH:
             return [history[0]]
         if kind == "skip":
-            codec.encode(values, clamp=True)
-            codec.encode(values, clamp=True)
-        data = codec.encode(values, clamp=True)
+            sender.next_counter()
+            sender.next_counter()
+        data = codec.encode(values, counter=sender.next_counter(), clamp=True)
         history.append(data)
         if kind == "crc":
             return [bytes([data[0] ^ 0x5A]) + data[1:]]

@@ -31,7 +31,7 @@ from canhil.ecu.transport import Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import key_for
-from canhil.secure.secoc import PROFILE_1, SecOCReceiver, SecOCSender
+from canhil.secure.secoc import PROFILE_1
 from canhil.trace.candump import CandumpWriter
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
@@ -99,8 +99,7 @@ def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, s
         chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
         command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max)
     if spec.secoc is not None:
-        cmd = contract.command
-        cfg.secoc = SecOCReceiver(cmd.frame_id, key_for(spec.secoc, cmd.name), pdu_length=cmd.length)
+        cfg.secoc_key = key_for(spec.secoc, contract.command.name)
     bus = vehicle_bus(contract, db, spec.preset)
     if trace is not None:
         bus.add_observer(trace)
@@ -115,8 +114,7 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
                            event_triggered=spec.event_triggered, data_timeout_ns=ns(spec.data_timeout_s),
                            faults=spec.faults)
     if spec.secoc is not None:
-        cmd = contract.command
-        cfg.secoc = SecOCSender(cmd.frame_id, key_for(spec.secoc, cmd.name))
+        cfg.secoc_key = key_for(spec.secoc, contract.command.name)
     return ControllerEcu(clock, contract, spec.controller, cfg, send)
 
 

@@ -25,6 +25,7 @@ from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, sample_tim
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import RunMetrics, delay_summary
 from canhil.secure.attacks import Attacker
+from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCReceiver
 from canhil.trace.loop_delay import LoopDelay
 from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
@@ -47,7 +48,7 @@ class VehicleConfig:
     tick_ns: int = 1_000_000  # plant bookkeeping, driver steering and metrics grid
     faults: FaultPlan = field(default_factory=FaultPlan)
     record: bool = False  # keep the 1 ms time series (for figures); off for long runs
-    secoc: SecOCReceiver | None = None  # set: commands must carry a valid SecOC authenticator (checked first)
+    secoc_key: Key | None = None  # set: commands must carry a valid SecOC authenticator of this key (checked first)
     u_max: float | None = None  # the Fyf limit of the controller it runs with (its file's u_max), if known
 
 
@@ -78,7 +79,11 @@ class VehicleEcu:
         self.loop_delay = ResponseStats()  # nanosecond ticks
         self.emit_lateness = ResponseStats()  # handed to the transport this late after the emulated end of frame
         self._real_time = not isinstance(clock, VirtualClock)  # in virtual time the lateness is zero by design
-        self._cmd_rx = contract.command.receiver(timeout_ns=config.command_timeout_ns)
+        cmd = contract.command
+        self._cmd_rx = cmd.receiver(timeout_ns=config.command_timeout_ns)
+        self._secoc_rx = (SecOCReceiver(cmd.frame_id, config.secoc_key, pdu_length=cmd.length)
+                          if config.secoc_key is not None else None)
+        self._tx = {c.name: c.sender() for c in (contract.sensors, contract.chassis)}  # alive counters
         config.faults.check_messages([contract.sensors.name, contract.chassis.name])
         self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
         self._fyf_demand = 0.0
@@ -187,8 +192,8 @@ class VehicleEcu:
         now = self.clock.now()
         codec = self.contract.command
         data = rec.frame.data
-        if self.cfg.secoc is not None:
-            data = self.cfg.secoc.verify(data)
+        if self._secoc_rx is not None:
+            data = self._secoc_rx.verify(data)
             if data is None:
                 return  # counted by kind in the SecOC receiver
         status = self._cmd_rx.check(data, now)
@@ -266,7 +271,7 @@ class VehicleEcu:
         self._emit(self.contract.chassis, values, self.clock.now())
 
     def _emit(self, codec: MessageCodec, values: dict[str, float], now: int) -> None:
-        for data in self.cfg.faults.outgoing(codec, values, now):
+        for data in self.cfg.faults.outgoing(codec, self._tx[codec.name], values, now):
             self._queue_own(codec, data)
 
     # -- end of run ---------------------------------------------------------------------------------------
@@ -279,8 +284,8 @@ class VehicleEcu:
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
         summary["commands_used_by_sender"] = dict(self.used_from)
-        if self.cfg.secoc is not None:
-            rx = self.cfg.secoc
+        rx = self._secoc_rx
+        if rx is not None:
             summary["secoc"] = {"accepted": rx.accepted, "rejected": dict(rx.failures)}
         if self.bus.engine.bus_offs:
             summary["bus_off_events"] = dict(self.bus.engine.bus_offs)
