@@ -2,8 +2,8 @@
 
 Traffic: 40 periodic 8-byte messages from 8 nodes, periods scaled so the bus is ~95 % loaded with exact
 frame lengths; every payload is fresh random bytes (a cached frame would hide the CRC and stuffing cost).
-Measured, in frames per second of wall time, then as a ratio to the frames per second the emulated bus carries
-(bit rate / mean exact frame length, ~8 700 for 8-byte frames):
+Measured in frames per second of CPU time (the host is shared; one thread), then as a ratio to the frames per
+second the emulated bus carries (bit rate / mean exact frame length, ~8 700 for 8-byte frames):
 
 - engine:     queue + arbitrate + time pre-built frames (exact CRC-15 and stuffing computed per frame)
 - end-to-end: restbus releases (random payloads) + engine + per-message statistics (``canhil bus simulate``)
@@ -31,7 +31,7 @@ from _report import CANHIL, best_child, host_load, row, verdict
 from cantools.database.can import Database, Message, Node
 
 from canhil.bus.engine import BusEngine
-from canhil.bus.frame import _exact_and_key
+from canhil.bus.frame import frame_bits
 from canhil.bus.restbus import PeriodicMessage, Restbus
 from canhil.bus.session import BusSession
 from canhil.bus.stats import BusMonitor
@@ -68,7 +68,7 @@ def bench_engine(rels: list, until: int, step: int = 10_000) -> tuple[float, int
         engine.add_node(node)
     frames = busy = 0
     i, n = 0, len(rels)
-    start = time.perf_counter()
+    start = time.process_time()
     t = 0
     while t < until:
         t = min(t + step, until)
@@ -79,17 +79,17 @@ def bench_engine(rels: list, until: int, step: int = 10_000) -> tuple[float, int
         for rec in engine.advance(t):
             frames += 1
             busy += rec.bits
-    return time.perf_counter() - start, frames, busy
+    return time.process_time() - start, frames, busy
 
 
 def bench_end_to_end(until: int) -> tuple[float, int]:
-    start = time.perf_counter()
+    start = time.process_time()
     bus = BusSession(BitTiming(BITRATE), restbus=Restbus(messages(), seed=1))  # the monitor sees every frame
     frames = 0
     for _ in bus.run(until):
         frames += 1
     bus.summary(until)
-    return time.perf_counter() - start, frames
+    return time.process_time() - start, frames
 
 
 def bench_memory(seconds: float) -> tuple[int, float]:
@@ -105,29 +105,29 @@ def bench_parts(rels: list) -> dict[str, float]:
     """Microseconds per frame of each stage on its own."""
     frames = [r.frame for r in rels]
     out = {}
-    start = time.perf_counter()
+    start = time.process_time()
     for f in frames:
-        _exact_and_key(f)
-    out["exact bits (CRC + stuffing)"] = time.perf_counter() - start
-    start = time.perf_counter()
+        frame_bits(f)
+    out["exact bits (CRC + stuffing)"] = time.process_time() - start
+    start = time.process_time()
     rb = Restbus(messages(), seed=1)
     for _ in rb.releases(rels[-1].time):
         pass
-    out["restbus release + random frame"] = time.perf_counter() - start
-    start = time.perf_counter()
+    out["restbus release + random frame"] = time.process_time() - start
+    start = time.process_time()
     for f in frames:
         f.with_data(f.data)
-    out["  of which a new Frame()"] = time.perf_counter() - start
+    out["  of which a new Frame()"] = time.process_time() - start
     monitor = BusMonitor(BitTiming(BITRATE))
     engine = BusEngine(BitTiming(BITRATE))
     engine.add_node("n")
     recs = [engine.queue("n", f, 0, "m") for f in frames[:1]]
     rec = recs[0]
     rec.start, rec.end = 0, 100
-    start = time.perf_counter()
+    start = time.process_time()
     for _ in frames:
         monitor.frame(rec)
-    out["statistics per frame"] = time.perf_counter() - start
+    out["statistics per frame"] = time.process_time() - start
     return {k: v / len(frames) * 1e6 for k, v in out.items()}
 
 

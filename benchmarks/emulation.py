@@ -43,18 +43,18 @@ def specs(duration: float | None = None) -> tuple[VehicleSpec, ControllerSpec]:
 
 
 def virtual_handoff_s(n: int = 20_000) -> float:
-    """Seconds per frame for python-can's ``virtual`` interface to hand one frame from one Bus to another."""
+    """CPU seconds per frame for python-can's ``virtual`` interface to hand one frame from one Bus to another."""
     a = can.Bus(interface="virtual", channel="canhil-bench-handoff")
     b = can.Bus(interface="virtual", channel="canhil-bench-handoff")
     msg = can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False)
     try:
         best = float("inf")
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for _ in range(n):
                 a.send(msg)
                 b.recv(0)
-            best = min(best, (time.perf_counter() - t0) / n)
+            best = min(best, (time.process_time() - t0) / n)
         return best
     finally:
         a.shutdown()

@@ -32,12 +32,12 @@ def bench(model: str, off_grid_per_s: int) -> tuple[int, float, float]:
     params = dlc.params_for(VehicleParams(tyre_model=model))
     plant = Plant(params)
     calls = instants(dlc.duration, off_grid_per_s)
-    start = time.perf_counter()
+    start = time.process_time()
     for t in calls:
         plant.advance_to(t)
         plant.set_steer_command(dlc.steer(t))
         plant.outputs()
-    elapsed = time.perf_counter() - start
+    elapsed = time.process_time() - start
     steps = len(calls) - 1  # every interval between calls is at most one step
     return len(calls), elapsed / steps, dlc.duration / elapsed
 

@@ -74,9 +74,37 @@ def test_exact_between_unstuffed_and_worst(frame: Frame) -> None:
     assert unstuffed_bits(frame) <= exact_bits(frame) <= worst_bits(frame)
 
 
+def reference_wire_bits(frame: Frame) -> str:
+    """An independent, plain construction of the frame on the wire (ISO 11898-1), to check the compiled one."""
+
+    def field(value: int, width: int) -> list[int]:
+        return [(value >> i) & 1 for i in range(width - 1, -1, -1)]
+
+    rtr = int(frame.remote)
+    if frame.extended:
+        head = [0] + field(frame.can_id >> 18, 11) + [1, 1] + field(frame.can_id & 0x3FFFF, 18) + [rtr, 0, 0]
+    else:
+        head = [0] + field(frame.can_id, 11) + [rtr, 0, 0]
+    bits = head + field(frame.dlc, 4) + [b for byte in frame.data for b in field(byte, 8)]
+    crc = 0
+    for bit in bits:
+        crc = ((crc << 1) & 0x7FFF) ^ (0x4599 if bit ^ (crc >> 14) else 0)
+    stuffed, last, run = [], None, 0
+    for bit in bits + field(crc, 15):
+        stuffed.append(bit)
+        run = run + 1 if bit == last else 1
+        last = bit
+        if run == 5:
+            stuffed.append(1 - bit)
+            last, run = 1 - bit, 1
+    return "".join(map(str, stuffed)) + "1011111111111"  # CRC and ACK delimiters, ACK slot, EOF, intermission
+
+
 @given(frames)
-def test_fast_path_matches_bit_by_bit_reference(frame: Frame) -> None:
-    assert exact_bits(frame) == len(wire_bits(frame))
+def test_compiled_bits_match_a_plain_reference(frame: Frame) -> None:
+    reference = reference_wire_bits(frame)
+    assert wire_bits(frame) == reference
+    assert exact_bits(frame) == len(reference)
 
 
 @given(frames)

@@ -29,7 +29,7 @@ from canhil.bus.faults import (
     FaultModel,
     NodeState,
 )
-from canhil.bus.frame import Frame, _exact_and_key, worst_bits
+from canhil.bus.frame import Frame, frame_bits, worst_bits
 from canhil.bus.units import BitTime, BitTiming
 from canhil.errors import BusError, InputError
 
@@ -180,7 +180,7 @@ class BusEngine:
                 raise InputError(f"data bit rate {data_rate} is below the arbitration bit rate {rate}")
             bits, key = canfd.duration(phases, rate, data_rate), frame.arbitration_key
         elif length == "exact":
-            bits, key = _exact_and_key(frame)
+            bits, key = frame_bits(frame)
         elif length == "worst":
             bits, key = worst_bits(frame), frame.arbitration_key
         else:

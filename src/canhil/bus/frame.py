@@ -1,10 +1,10 @@
 """Classical CAN frames and their length on the wire: exact (real content), worst case and unstuffed.
 
 The exact length needs the CRC-15 of the frame and the stuff bits over SOF..CRC, so it depends on the content.
-python-can and cantools know nothing of bits on the wire, so this is written here. The fast path
-(:func:`exact_bits`) works a byte at a time from two small tables (CRC-15 per byte; stuffing per
-(run state, byte)) and caches the header part per (ID, flags, DLC); :func:`wire_bits` builds the same frame a
-bit at a time, plainly, and is the reference the fast path is tested against.
+python-can and cantools know nothing of bits on the wire, so this is written here, in C (``canhil._core``):
+the bus engine needs the exact length of every frame it arbitrates, and a bit-at-a-time loop in Python was the
+largest part of its cost. One routine builds the frame a bit at a time and either counts it
+(:func:`exact_bits`, :func:`frame_bits`) or spells it out (:func:`wire_bits`).
 
 All lengths include the 3-bit intermission, so a frame that starts at bit time ``t`` leaves the bus free
 for the next start of frame at ``t + exact_bits(frame)``.
@@ -14,16 +14,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from canhil._core import arbitration_key, crc15, frame_bits, wire_bits
 from canhil.bus.candump import CAN_EFF_MASK as EFF_MASK  # the masks live with the candump grammar
 from canhil.bus.candump import CAN_SFF_MASK as SFF_MASK
 from canhil.bus.candump import BadLine, format_frame, parse_frame
 from canhil.errors import InputError
 
-CRC15_POLY = 0x4599
 INTERMISSION_BITS = 3
 TAIL_BITS = 3 + 7 + INTERMISSION_BITS  # CRC delimiter, ACK slot, ACK delimiter; EOF; intermission (not stuffed)
 HEADER_BITS = {False: 19, True: 39}  # SOF .. DLC: 1+11+1+1+1+4 and 1+11+1+1+18+1+1+1+4
 
+__all__ = ["Frame", "arbitration_key", "check_identifier", "crc15", "exact_bits", "frame_bits", "unstuffed_bits",
+           "wire_bits", "worst_bits", "worst_bits_for"]
 
 
 def check_identifier(can_id: object, extended: bool) -> None:
@@ -102,153 +104,13 @@ class Frame:
     @property
     def arbitration_key(self) -> int:
         """Arbitration bits as one integer: the smaller key wins (dominant 0 wins bit by bit)."""
-        return _header(self.can_id, self.extended, self.remote, self.dlc)[0]
+        return arbitration_key(self.can_id, self.extended, self.remote)
 
-
-
-def arbitration_key(can_id: int, extended: bool = False, remote: bool = False) -> int:
-    """The arbitration bits of a frame as an integer, aligned so 11-bit and 29-bit frames compare correctly.
-
-    Layout (32 bits): base ID (11) | RTR or SRR (1) | IDE (1) | ID extension (18) | RTR of extended (1).
-    SRR and IDE are recessive in extended frames, so an 11-bit data frame beats an extended frame with the
-    same base ID; a data frame beats a remote frame with the same ID.
-    """
-    if extended:
-        return (can_id >> 18) << 21 | 3 << 19 | (can_id & 0x3FFFF) << 1 | int(remote)
-    return can_id << 21 | int(remote) << 20
-
-
-# -- plain reference: every bit -------------------------------------------------------------------------
-def _header_bitlist(can_id: int, extended: bool, remote: bool, dlc: int) -> list[int]:
-    def field(value: int, width: int) -> list[int]:
-        return [(value >> i) & 1 for i in range(width - 1, -1, -1)]
-
-    rtr = int(remote)
-    if extended:
-        arb = field(can_id >> 18, 11) + [1, 1] + field(can_id & 0x3FFFF, 18) + [rtr] + [0, 0]
-    else:
-        arb = field(can_id, 11) + [rtr] + [0, 0]
-    return [0] + arb + field(dlc, 4)
-
-
-def crc15(bits: list[int], crc: int = 0) -> int:
-    """CRC-15 (CAN) over a list of bits, one bit at a time."""
-    for bit in bits:
-        nxt = bit ^ (crc >> 14)
-        crc = (crc << 1) & 0x7FFF
-        if nxt:
-            crc ^= CRC15_POLY
-    return crc
-
-
-def _stuff(bits: list[int]) -> list[int]:
-    """Insert a complementary bit after five equal bits; the stuff bit starts the next run."""
-    out: list[int] = []
-    run_bit, run = -1, 0
-    for bit in bits:
-        out.append(bit)
-        run = run + 1 if bit == run_bit else 1
-        run_bit = bit
-        if run == 5:
-            out.append(1 - bit)
-            run_bit, run = 1 - bit, 1
-    return out
-
-
-def wire_bits(frame: Frame) -> str:
-    """The frame as it appears on the bus, SOF through intermission, as a string of '0'/'1' (acknowledged).
-
-    Plain bit-by-bit construction, kept as the reference for :func:`exact_bits` and for showing a frame.
-    """
-    bits = _header_bitlist(frame.can_id, frame.extended, frame.remote, frame.dlc)
-    for byte in b"" if frame.remote else frame.data:
-        bits += [(byte >> i) & 1 for i in range(7, -1, -1)]
-    crc = crc15(bits)
-    bits += [(crc >> i) & 1 for i in range(14, -1, -1)]
-    tail = [1, 0, 1] + [1] * 7 + [1] * INTERMISSION_BITS
-    return "".join(map(str, _stuff(bits) + tail))
-
-
-# -- fast path: a byte at a time ------------------------------------------------------------------------
-# Stuffing state after a bit: the last bit b and its run length r (1..4; a run of 5 is stuffed at once),
-# kept as (b*4 + r-1) << 8 so that ``state | byte`` indexes the table directly.
-# Table entry: stuffs << 11 | next state.
-
-
-def _stuff_step(state: int, value: int, width: int) -> int:
-    b, r = state >> 2, (state & 3) + 1
-    stuffs = 0
-    for i in range(width - 1, -1, -1):
-        bit = (value >> i) & 1
-        r = r + 1 if bit == b else 1
-        b = bit
-        if r == 5:
-            stuffs += 1
-            b, r = 1 - bit, 1
-    return stuffs << 11 | (b * 4 + r - 1) << 8
-
-
-def _crc_byte_table() -> list[int]:
-    table = []
-    for i in range(256):
-        crc = i << 7
-        for _ in range(8):
-            crc = (crc << 1) ^ (0xC599 if crc & 0x4000 else 0)
-        table.append(crc & 0x7FFF)
-    return table
-
-
-_CRC8 = _crc_byte_table()
-_STUFF8 = [_stuff_step(s, v, 8) for s in range(8) for v in range(256)]
-_STUFF7 = [_stuff_step(s, v, 7) for s in range(8) for v in range(128)]
-_HEADERS: dict[tuple[int, bool, bool, int], tuple[int, int, int, int]] = {}
-_HEADER_CACHE_MAX = 8192
-
-
-def _header(can_id: int, extended: bool, remote: bool, dlc: int) -> tuple[int, int, int, int]:
-    """(arbitration key, CRC register, stuff state, stuff bits) after SOF..DLC, cached per header."""
-    key = (can_id, extended, remote, dlc)
-    hit = _HEADERS.get(key)
-    if hit is not None:
-        return hit
-    bits = _header_bitlist(can_id, extended, remote, dlc)
-    stuffed = _stuff(bits)
-    b = stuffed[-1]
-    r = 1
-    while r < len(stuffed) and stuffed[-1 - r] == b:
-        r += 1
-    entry = (
-        arbitration_key(can_id, extended, remote),
-        crc15(bits),
-        (b * 4 + r - 1) << 8,
-        len(stuffed) - len(bits),
-    )
-    if len(_HEADERS) >= _HEADER_CACHE_MAX:
-        _HEADERS.clear()  # random-ID fuzzing must not grow memory; real buses have few IDs
-    _HEADERS[key] = entry
-    return entry
 
 
 def exact_bits(frame: Frame) -> int:
     """Bits on the wire for this frame's real content: stuffing SOF..CRC, fixed tail, 3-bit intermission."""
-    return _exact_and_key(frame)[0]
-
-
-def _exact_and_key(frame: Frame) -> tuple[int, int]:
-    """(exact bits, arbitration key): the engine needs both, and both come from the cached header."""
-    can_id, extended, remote, dlc = frame.can_id, frame.extended, frame.remote, frame.dlc
-    key, crc, state, stuffs = _HEADERS.get((can_id, extended, remote, dlc)) or _header(can_id, extended, remote, dlc)
-    data = b"" if remote else frame.data
-    crc8, stuff8 = _CRC8, _STUFF8
-    for byte in data:
-        crc = ((crc << 8) & 0x7FFF) ^ crc8[((crc >> 7) ^ byte) & 0xFF]
-        entry = stuff8[state | byte]
-        stuffs += entry >> 11
-        state = entry & 0x700
-    entry = _STUFF7[(state >> 1) | (crc >> 8)]
-    stuffs += entry >> 11
-    stuffs += stuff8[(entry & 0x700) | (crc & 0xFF)] >> 11
-    return (67 if extended else 47) + 8 * len(data) + stuffs, key
+    return frame_bits(frame)[0]
 
 
 def unstuffed_bits(frame: Frame) -> int:

@@ -9,7 +9,8 @@ The magic formula uses the lateral shape factor C = 1.3 (Pacejka's usual passeng
 E = 0, which keeps both the curve and its inverse in closed form; its peak then lies at 3.4·μ·Fz/Cα, close
 to the brush model's 3·μ·Fz/Cα, so the two models describe a similar tyre.
 
-Both are written by hand: each is two lines of algebra, and the plant calls them four times per RK4 step.
+Both are written by hand: each is two lines of algebra, and the plant calls them four times per RK4 step, so
+the force lives in C (``canhil._core``, with the plant's step); these classes validate and invert.
 """
 
 from __future__ import annotations
@@ -17,16 +18,17 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 
+from canhil._core import PACEJKA_SHAPE, TYRE_FIALA, TYRE_PACEJKA, tyre_force
 from canhil.errors import InputError
 
-PACEJKA_SHAPE = 1.3  # C of the magic formula
 _PACEJKA_PEAK_ARG = math.tan(math.pi / (2.0 * PACEJKA_SHAPE))  # B·α at the force peak
 
 
 class Tyre(ABC):
     """One axle's tyre characteristic: validated once, then ``force`` / ``slip`` are cheap per call."""
 
-    __slots__ = ("c_alpha", "mu", "fz", "fmax", "peak_slip")
+    __slots__ = ("c_alpha", "mu", "fz", "fmax", "peak_slip", "coef")
+    MODEL: int  # the model's number in canhil._core
 
     def __init__(self, c_alpha: float, mu: float, fz: float) -> None:
         for name, value in (("c_alpha", c_alpha), ("mu", mu), ("fz", fz)):
@@ -40,11 +42,11 @@ class Tyre(ABC):
 
     @abstractmethod
     def _setup(self) -> float:
-        """Precompute the model's constants; return the slip angle at the force peak."""
+        """Precompute the model's constant ``coef``; return the slip angle at the force peak."""
 
-    @abstractmethod
     def force(self, alpha: float) -> float:
         """Lateral force (N) at slip angle ``alpha`` (rad)."""
+        return tyre_force(self.MODEL, self.coef, self.fmax, alpha)
 
     def slip(self, fy: float) -> float:
         """Slip angle giving ``fy`` on the unsaturated branch; |fy| ≥ μ·Fz gives the slip at the peak."""
@@ -60,40 +62,30 @@ class Tyre(ABC):
 class FialaTyre(Tyre):
     """Brush model with one friction coefficient: Fy = μFz·(1 − (1 − z)³)·sign(z), z = Cα·tan α / (3μFz)."""
 
-    __slots__ = ("_k",)
+    __slots__ = ()
+    MODEL = TYRE_FIALA
 
     def _setup(self) -> float:
-        self._k = self.c_alpha / (3.0 * self.fmax)
-        return math.atan(1.0 / self._k)
-
-    def force(self, alpha: float) -> float:
-        z = self._k * math.tan(alpha)
-        if z >= 1.0:
-            return self.fmax
-        if z <= -1.0:
-            return -self.fmax
-        rest = 1.0 - abs(z)
-        return math.copysign(self.fmax * (1.0 - rest * rest * rest), z)
+        self.coef = self.c_alpha / (3.0 * self.fmax)  # k
+        return math.atan(1.0 / self.coef)
 
     def _slip_below_peak(self, fy: float) -> float:
         z = 1.0 - (1.0 - abs(fy) / self.fmax) ** (1.0 / 3.0)
-        return math.copysign(math.atan(z / self._k), fy)
+        return math.copysign(math.atan(z / self.coef), fy)
 
 
 class PacejkaTyre(Tyre):
     """Magic formula Fy = D·sin(C·atan(B·α)), D = μFz, B = Cα/(C·D) so the slope at zero slip is Cα."""
 
-    __slots__ = ("_b",)
+    __slots__ = ()
+    MODEL = TYRE_PACEJKA
 
     def _setup(self) -> float:
-        self._b = self.c_alpha / (PACEJKA_SHAPE * self.fmax)
-        return _PACEJKA_PEAK_ARG / self._b
-
-    def force(self, alpha: float) -> float:
-        return self.fmax * math.sin(PACEJKA_SHAPE * math.atan(self._b * alpha))
+        self.coef = self.c_alpha / (PACEJKA_SHAPE * self.fmax)  # B
+        return _PACEJKA_PEAK_ARG / self.coef
 
     def _slip_below_peak(self, fy: float) -> float:
-        return math.tan(math.asin(fy / self.fmax) / PACEJKA_SHAPE) / self._b
+        return math.tan(math.asin(fy / self.fmax) / PACEJKA_SHAPE) / self.coef
 
 
 TYRE_MODELS: dict[str, type[Tyre]] = {"fiala": FialaTyre, "pacejka": PacejkaTyre}

@@ -1,0 +1,29 @@
+"""The parts of the build pyproject.toml cannot declare: the C extension and the packaged DBC."""
+
+import shutil
+from pathlib import Path
+
+from setuptools import Extension, setup
+from setuptools.command.build_py import build_py
+
+CORE = Extension(
+    "canhil._core",
+    sources=["src/canhil/_core.c"],
+    # No fused multiply-adds: the compiled arithmetic must give the same bits as the Python it replaced.
+    extra_compile_args=["-O2", "-ffp-contract=off"],
+)
+
+
+class BuildPy(build_py):
+    """Also put the network definition into the wheel as canhil/data/canhil.dbc (an editable install reads
+    dbc/canhil.dbc of the checkout instead)."""
+
+    def run(self) -> None:
+        super().run()
+        if not self.editable_mode:
+            target = Path(self.build_lib) / "canhil" / "data"
+            target.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(Path(__file__).parent / "dbc" / "canhil.dbc", target / "canhil.dbc")
+
+
+setup(ext_modules=[CORE], cmdclass={"build_py": BuildPy})
