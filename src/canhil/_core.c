@@ -385,10 +385,26 @@ static PyObject *SingleTrack_advance(SingleTrack *self, PyObject *args) {
     return PyBool_FromLong(changed);
 }
 
+static PyObject *SingleTrack_snapshot(SingleTrack *self, PyObject *arg) {
+    double delta_cmd = PyFloat_AsDouble(arg);
+    if (delta_cmd == -1.0 && PyErr_Occurred())
+        return NULL;
+    double vy = self->vy, r = self->r, delta = self->delta, vx = self->vx;
+    double alpha_f = delta - atan((vy + self->lf * r) / vx);
+    double alpha_r = atan((self->lr * r - vy) / vx);
+    double fyf = tyre_force(&self->front, alpha_f), fyr = tyre_force(&self->rear, alpha_r);
+    double ay = (fyf * cos(delta) + fyr) / self->m;
+    return Py_BuildValue("(dddddddddddddd)", self->t, vx, vy, r, ay, fyf, fyr, delta, delta_cmd, alpha_f, alpha_r,
+                         self->psi, self->x, self->y);
+}
+
 static PyMethodDef SingleTrack_methods[] = {
     {"advance", (PyCFunction)SingleTrack_advance, METH_VARARGS,
      "advance(t, dt, eps) -> changed: RK4 steps of dt to time t, the last one shortened to end at t; a last "
      "interval not longer than eps is absorbed into the step before it. True if the state or time changed."},
+    {"snapshot", (PyCFunction)SingleTrack_snapshot, METH_O,
+     "snapshot(delta_cmd) -> (t, vx, vy, r, ay, fyf, fyr, delta, delta_cmd, alpha_f, alpha_r, psi, x, y), the "
+     "fields of canhil.vehicle.plant.PlantOutputs in order."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -128,12 +128,5 @@ class Plant:
     def outputs(self) -> PlantOutputs:
         """The current snapshot (cached until the state, the command or the speed changes)."""
         if self._outputs is None:
-            p, core = self.params, self._core
-            vy, r, delta, vx = core.vy, core.r, core.delta, core.vx
-            alpha_f = delta - math.atan((vy + p.lf * r) / vx)
-            alpha_r = math.atan((p.lr * r - vy) / vx)
-            fyf, fyr = self._front.force(alpha_f), self._rear.force(alpha_r)
-            ay = (fyf * math.cos(delta) + fyr) / p.m
-            self._outputs = PlantOutputs(core.t, vx, vy, r, ay, fyf, fyr, delta, self._delta_cmd,
-                                         alpha_f, alpha_r, core.psi, core.x, core.y)
+            self._outputs = PlantOutputs(*self._core.snapshot(self._delta_cmd))
         return self._outputs
