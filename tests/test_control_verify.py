@@ -49,6 +49,15 @@ def test_bryson_lqr_has_a_delay_margin_near_80ms_for_every_lambda():
     assert result["dde_max_real_at_tau"] < 0
 
 
+def test_bryson_lqr_dde_check_agrees_with_its_margin_at_every_delay():
+    # the DDE check once reported a spurious unstable root at a 5 ms delay (a stalled Newton iterate)
+    d = design_lqr(MODEL.Aa, MODEL.Ba, u_max=PARAMS.u_max, R=LQR_R["lqr"])
+    margin = verify_gain(MODEL.Aa, MODEL.Ba, MODEL.Ea, MODEL.Fa, d.K, tau_max=0.02)["delay_margin_s"]
+    for tau in (0.001, 0.002, 0.005, 0.01, 0.04, 0.07, 0.9 * margin, 1.1 * margin):
+        result = verify_gain(MODEL.Aa, MODEL.Ba, MODEL.Ea, MODEL.Fa, d.K, tau_max=tau)
+        assert bool(result["dde_max_real_at_tau"] < 0) == bool(tau < margin), tau
+
+
 def test_paper_like_lqr_is_unstable_at_20ms_and_oscillates_near_12hz():
     d = design_lqr(MODEL.Aa, MODEL.Ba, u_max=PARAMS.u_max, R=LQR_R["lqr-paper"])
     result = verify_gain(MODEL.Aa, MODEL.Ba, MODEL.Ea, MODEL.Fa, d.K, tau_max=0.02)
