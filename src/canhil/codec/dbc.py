@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
 import importlib.resources
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from canhil.cache import cached
 from canhil.errors import FileAccessError, ParseError
 from canhil.files import read_text
 
@@ -40,14 +42,20 @@ def load_database(path: str | os.PathLike[str] | None = None, *, strict: bool = 
     fmt = _OTHER_FORMATS.get(path.suffix.lower(), "dbc")
     # cantools' own encodings; any other suffix is read as a DBC (cantools would refuse net.txt as 'txt')
     text = read_text(path, f"{fmt.upper()} file", encoding="cp1252" if fmt == "dbc" else "utf-8")
-    try:
-        if fmt == "dbc":
-            return cantools.database.load_string(text, database_format="dbc", strict=strict)
-        return cantools.database.load_file(path, database_format=fmt, strict=strict)
-    except OSError as exc:
-        raise FileAccessError(f"cannot read {fmt.upper()} file {path}: {exc.strerror or exc}") from None
-    except cantools.database.Error as exc:
-        raise _parse_error(path, exc) from None
+
+    def parse() -> cantools.database.Database:
+        try:
+            if fmt == "dbc":
+                return cantools.database.load_string(text, database_format="dbc", strict=strict)
+            return cantools.database.load_file(path, database_format=fmt, strict=strict)
+        except OSError as exc:
+            raise FileAccessError(f"cannot read {fmt.upper()} file {path}: {exc.strerror or exc}") from None
+        except cantools.database.Error as exc:
+            raise _parse_error(path, exc) from None
+
+    # Parsing is most of a short command's start-up, and depends only on the text and the options.
+    digest = hashlib.sha256(text.encode("utf-8", "surrogatepass")).hexdigest()
+    return cached("database", (digest, fmt, strict, cantools.__version__), parse)
 
 
 def _parse_error(path: Path, exc: Exception) -> ParseError:

@@ -1,0 +1,78 @@
+"""An on-disk cache of derived data (a parsed DBC), keyed by a hash of everything the data is derived from.
+
+A short command (``canhil sim``, ``bus``, ``trace``) spent much of its start-up parsing the DBC with cantools.
+The result depends only on the file's bytes, the options and the versions of cantools and canhil, so it is kept
+in the user's cache directory: ``$CANHIL_CACHE_DIR`` if set (empty: no cache), else ``$XDG_CACHE_HOME/canhil``
+or ``~/.cache/canhil``.
+
+Safe by construction: an entry is written to a temporary file in the cache directory and renamed into place
+(atomic on POSIX), so concurrent writers race harmlessly and a reader never sees half a file; an entry that
+cannot be read back (truncated, corrupt, written by another version) is rebuilt and replaced; a cache directory
+that cannot be created or written only means no cache for that run. Entries are pickles and are only ever read
+from the user's own cache directory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import TypeVar
+
+import canhil
+
+T = TypeVar("T")
+FORMAT = 1  # bump when what is cached changes shape
+
+
+def cache_dir() -> Path | None:
+    """Where entries live; None when the cache is turned off (``CANHIL_CACHE_DIR=``)."""
+    configured = os.environ.get("CANHIL_CACHE_DIR")
+    if configured is not None:
+        return Path(configured) if configured else None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "canhil"
+
+
+def entry_path(kind: str, *key: object) -> Path | None:
+    """The file of the entry for ``key`` (anything with a stable ``repr``: bytes, strings, numbers)."""
+    folder = cache_dir()
+    if folder is None:
+        return None
+    digest = hashlib.sha256(repr((FORMAT, canhil.__version__, kind, key)).encode()).hexdigest()
+    return folder / f"{kind}-{digest[:32]}.pickle"
+
+
+def cached(kind: str, key: tuple[object, ...], build: Callable[[], T]) -> T:
+    """The cached value for ``key``, or ``build()``'s, which is then stored for the next caller."""
+    path = entry_path(kind, *key)
+    if path is not None:
+        try:
+            with open(path, "rb") as f:
+                return pickle.load(f)
+        except Exception:  # noqa: BLE001 - a missing or unreadable entry (truncated, corrupt, stale) is rebuilt
+            pass
+    value = build()
+    if path is not None:
+        _store(path, value)
+    return value
+
+
+def _store(path: Path, value: object) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    except OSError:
+        return  # no cache this time
+    try:
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    except Exception:  # noqa: BLE001 - a value that cannot be stored (disk full, unpicklable) is just not cached
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
