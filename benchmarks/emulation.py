@@ -5,7 +5,8 @@
    (required >= 40x, goal >= 100x).
 2. Real time: both ECUs on the wall clock (two threads, python-can virtual interface) for the same run; the
    error between the emulated end of frame and the moment the frame reached the transport (p99 required
-   <= 1 ms, goal <= 200 us).
+   <= 1 ms, goal <= 200 us), without and with ``--realtime`` (SCHED_FIFO, locked memory, one CPU per ECU
+   thread, where the host permits: what it refuses is printed on stderr).
 3. Memory: peak resident memory of a virtual-time run of 1 minute and of 1 hour (each in its own process);
    flat memory means the two are close.
 
@@ -90,7 +91,7 @@ def host_stalls(seconds: float = 1.5) -> str:
            f"{100 * sum(gaps) / seconds:.1f} % of the time"
 
 
-def realtime_fidelity(busy: bool, duration: float | None) -> None:
+def realtime_fidelity(busy: bool, duration: float | None, realtime: bool = False) -> None:
     vehicle, controller = specs(duration)
     origin = time.perf_counter_ns() + 300_000_000
     stop = threading.Event()
@@ -98,19 +99,20 @@ def realtime_fidelity(busy: bool, duration: float | None) -> None:
 
     def ctl() -> None:
         out["c"] = run_realtime("controller", "virtual", "canhil-bench", controller, stop=stop,
-                                clock=RealTimeClock(1.0, origin_ns=origin))
+                                clock=RealTimeClock(1.0, origin_ns=origin), realtime=realtime)
 
     th = threading.Thread(target=ctl)
     th.start()
     try:
         v = run_realtime("vehicle", "virtual", "canhil-bench", vehicle, stop=threading.Event(),
-                         clock=RealTimeClock(1.0, origin_ns=origin, busy=busy))
+                         clock=RealTimeClock(1.0, origin_ns=origin, busy=busy), realtime=realtime)
     finally:
         stop.set()
         th.join()
     late = v["emit_lateness_s"]
     p99 = late["p99_s"]
-    row(f"real-time emission error (two threads, virtual interface, vehicle {'busy-waiting' if busy else 'sleeping'})",
+    mode = ("--realtime, " if realtime else "") + ("busy-waiting" if busy else "sleeping")
+    row(f"real-time emission error (two threads, virtual interface, vehicle {mode})",
         f"p50 {1e6 * late['median_s']:.0f} us, p99 {1e6 * p99:.0f} us, max {1e6 * late['max_s']:.0f} us "
         f"over {late['count']} frames", "the kernel's timer latency (host stalls above)",
         f"p99 <= {1e6 * RT_REQUIRED_S:.0f} us", f"p99 <= {1e6 * RT_GOAL_S:.0f} us",
@@ -158,8 +160,9 @@ def main() -> None:
         sys.setswitchinterval(0.0002)  # two ECU threads share one interpreter lock: hand it over often
         print(f"host: {host_stalls()}")
         duration = 2.0 if args.quick else None
-        realtime_fidelity(busy=True, duration=duration)
-        realtime_fidelity(busy=False, duration=duration)
+        for realtime in (False, True):
+            realtime_fidelity(busy=False, duration=duration, realtime=realtime)
+            realtime_fidelity(busy=True, duration=duration, realtime=realtime)
     if not args.skip_memory and not args.quick:
         memory(args.minutes)
     print(host_load())

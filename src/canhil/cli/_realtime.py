@@ -21,6 +21,12 @@ def add_transport(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ready-file", type=Path, help=argparse.SUPPRESS)  # written once the ECU is on the bus
 
 
+def add_realtime(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--realtime", action="store_true",
+                   help="SCHED_FIFO priority, locked memory and a CPU of its own where Linux permits (what it "
+                        "refuses is reported and the run goes on without it)")
+
+
 def ready_callback(path: Path | None):
     if path is None:
         return None

@@ -14,6 +14,7 @@ HELP = "run the lateral-controller ECU in real time on a python-can interface"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
+    rt.add_realtime(p)
     ea.add_controller(p, required=True)
     p.add_argument("--duration", type=t.duration, metavar="S",
                    help="stop after S seconds (default: on a signal)")
@@ -27,7 +28,8 @@ def run(args: argparse.Namespace) -> int:
     spec = ea.controller_spec(args)
     summary = run_realtime("controller", args.interface, args.channel, spec, time_scale=args.time_scale,
                            duration_s=args.duration, dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
-                           busy_wait=args.busy_wait, max_lateness_s=args.max_lateness)
+                           busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
+                           realtime=args.realtime)
     summary["law"] = spec.controller.law
     ea.emit_summary(summary, args, controller_text(summary))
     return 0

@@ -28,6 +28,7 @@ READY_TIMEOUT_S = 300.0  # python startup is slow under emulation (QEMU/TCG): be
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
+    rt.add_realtime(p)
     ea.add_vehicle(p)
     ea.add_controller(p)
     ea.add_common(p)
@@ -37,6 +38,8 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     common = ["--interface", args.interface, "--channel", args.channel, "--time-scale", str(args.time_scale)]
     if args.busy_wait:
         common.append("--busy-wait")
+    if args.realtime:
+        common.append("--realtime")
     if args.max_lateness is not None:
         common += ["--max-lateness", str(args.max_lateness)]
     if args.dbc:

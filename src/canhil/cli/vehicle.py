@@ -13,6 +13,7 @@ HELP = "run the vehicle-dynamics ECU (the HIL side) in real time on a python-can
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
+    rt.add_realtime(p)
     ea.add_vehicle(p)
     ea.add_controller_file(p, what=": the vehicle reports and checks its u_max")
     ea.add_common(p)
@@ -25,7 +26,8 @@ def run(args: argparse.Namespace) -> int:
     spec = ea.vehicle_spec(args)
     summary = run_realtime("vehicle", args.interface, args.channel, spec, time_scale=args.time_scale,
                            dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
-                           busy_wait=args.busy_wait, max_lateness_s=args.max_lateness)
+                           busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
+                           realtime=args.realtime)
     summary["scenario"] = spec.scenario.name
     ea.emit_summary(summary, args, ea.summary_text(summary))
     return 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
@@ -21,6 +22,7 @@ from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns
+from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode
 from canhil.codec.messages import Contract
 from canhil.control.law import ControllerFile
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
@@ -200,6 +202,17 @@ def _poll_on_send(clock: VirtualClock, sender: Transport, wanted: set[tuple[int,
 
 
 @contextmanager
+def _realtime(role: str, enabled: bool) -> Iterator[RealtimeSettings | None]:
+    """The real-time mode of ``--realtime`` for one ECU's run (nothing when not enabled), said on stderr."""
+    if not enabled:
+        yield None
+        return
+    with realtime_mode(cpu=default_cpu(role)) as settings:
+        print(f"canhil {role}: {settings.message()}", file=sys.stderr)
+        yield settings
+
+
+@contextmanager
 def _closing(obj: Any) -> Iterator[Any]:
     try:
         yield obj
@@ -238,12 +251,15 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
                  clock: RealTimeClock | None = None, stop: threading.Event | None = None,
                  on_ready: Callable[[], None] | None = None, busy_wait: bool = False,
-                 max_lateness_s: float | None = None) -> dict[str, Any]:
+                 max_lateness_s: float | None = None, realtime: bool = False) -> dict[str, Any]:
     """One ECU on the wall clock: until its scenario ends (vehicle), ``duration_s``, a signal or ``stop``.
 
     The clock stops the run with :class:`canhil.errors.LatenessError` once an event runs more than
     ``max_lateness_s`` (default: three controller periods) of emulated time late; the summary reports the
     lateness of every event (``lateness_s``) and the periodic tasks that overran their period.
+    ``realtime`` asks Linux for a SCHED_FIFO priority, locked memory and a CPU of its own for the calling
+    thread (:mod:`canhil.clock.realtime`); what it refuses is said on stderr and in the summary, and the run
+    goes on without it.
     """
     from canhil.codec.dbc import default_dbc_path, load_database
 
@@ -258,7 +274,7 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
     lateness = ResponseStats()
     clock.on_lateness = lateness.add
     trace = _open_trace(spec.trace) if isinstance(spec, VehicleSpec) else None
-    with _closing(trace):
+    with _closing(trace), _realtime(role, realtime) as settings:
         bus = open_bus(interface, channel)
         try:
             with stop_on_signals(clock) if stop is None else nullcontext():
@@ -286,4 +302,6 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
     summary["duration_s"] = clock.now() / NS_PER_S
     summary["lateness_s"] = {**delay_summary(lateness), "overruns": clock.overruns,
                              "bound_s": clock.max_lateness_ns / NS_PER_S}
+    if settings is not None:
+        summary["realtime"] = settings.to_dict()
     return summary
