@@ -30,6 +30,7 @@ from canhil.bus.presets import get_preset
 from canhil.clock import RealTimeClock
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime, simulate
+from canhil.errors import LatenessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
 SIM_SECONDS = 10.0  # the double lane change
@@ -98,28 +99,36 @@ def realtime_fidelity(busy: bool, duration: float | None, realtime: bool = False
     out: dict[str, dict] = {}
 
     def ctl() -> None:
-        out["c"] = run_realtime("controller", "virtual", "canhil-bench", controller, stop=stop,
-                                clock=RealTimeClock(1.0, origin_ns=origin), realtime=realtime)
+        try:
+            out["c"] = run_realtime("controller", "virtual", "canhil-bench", controller, stop=stop,
+                                    clock=RealTimeClock(1.0, origin_ns=origin), realtime=realtime)
+        except LatenessError as exc:
+            out["c_error"] = str(exc)
 
+    mode = ("--realtime, " if realtime else "") + ("busy-waiting" if busy else "sleeping")
+    figure = f"real-time emission error (two threads, virtual interface, vehicle {mode})"
     th = threading.Thread(target=ctl)
     th.start()
     try:
         v = run_realtime("vehicle", "virtual", "canhil-bench", vehicle, stop=threading.Event(),
                          clock=RealTimeClock(1.0, origin_ns=origin, busy=busy), realtime=realtime)
+    except LatenessError as exc:  # the host could not keep up: that is the figure
+        row(figure, f"stopped: {exc}", "the kernel's timer latency", f"p99 <= {1e6 * RT_REQUIRED_S:.0f} us",
+            f"p99 <= {1e6 * RT_GOAL_S:.0f} us", "MISSES the requirement")
+        return
     finally:
         stop.set()
         th.join()
     late = v["emit_lateness_s"]
     p99 = late["p99_s"]
-    mode = ("--realtime, " if realtime else "") + ("busy-waiting" if busy else "sleeping")
-    row(f"real-time emission error (two threads, virtual interface, vehicle {mode})",
-        f"p50 {1e6 * late['median_s']:.0f} us, p99 {1e6 * p99:.0f} us, max {1e6 * late['max_s']:.0f} us "
+    row(figure, f"p50 {1e6 * late['median_s']:.0f} us, p99 {1e6 * p99:.0f} us, max {1e6 * late['max_s']:.0f} us "
         f"over {late['count']} frames", "the kernel's timer latency (host stalls above)",
         f"p99 <= {1e6 * RT_REQUIRED_S:.0f} us", f"p99 <= {1e6 * RT_GOAL_S:.0f} us",
         verdict(p99, RT_REQUIRED_S, RT_GOAL_S, lower_is_better=True))
     d = v["loop_delay_s"]
     print(f"  loop delay median {1e3 * d['median_s']:.2f} ms, max {1e3 * d['max_s']:.2f} ms; "
-          f"fallback events {v['fallback_events']}, controller {out['c']['fallback_events']}")
+          f"fallback events {v['fallback_events']}, controller "
+          f"{out['c']['fallback_events'] if 'c' in out else out['c_error']}")
 
 
 def memory_child(seconds: float) -> None:
