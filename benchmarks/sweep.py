@@ -102,11 +102,13 @@ def main() -> None:
     one, one_cpu = on_cluster(1, points)
     sim_b, task_b, cpu_b = direct(points[n // 2:])
     sim, task, cpu = (sim_a + sim_b) / 2, (task_a + task_b) / 2, (cpu_a + cpu_b) / 2
-    two, _ = on_cluster(2, study_points(n, 200))
+    two, two_cpu = on_cluster(2, study_points(n, 200))
     print(f"direct, in this process: simulate (canhil sim) {sim:.3f} s per run; the point's task {task:.3f} s "
           f"wall, {cpu:.3f} s CPU")
     print(f"study on 1 worker: {one / n:.3f} s wall and {one_cpu / n:.3f} s CPU per point ({n / one:.2f} runs/s); "
-          f"on 2 workers {n / two:.2f} runs/s")
+          f"on 2 workers {n / two:.2f} runs/s, {two_cpu / n:.3f} s CPU per point")
+    print(f"cores the study obtained from the host (CPU s / wall s): {one_cpu / one:.2f} on 1 worker, "
+          f"{two_cpu / two:.2f} on 2 workers (scaling needs the second core free)")
     ratio = one_cpu / n / cpu
     row("study overhead, CPU per point (1 worker vs the same tasks run directly)", f"{ratio:.3f}x",
         f"{cpu:.3f} s CPU per task", f"<= {OVERHEAD_REQUIRED:.2f}x", f"<= {OVERHEAD_GOAL:.2f}x",
