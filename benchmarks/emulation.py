@@ -100,7 +100,7 @@ def realtime_fidelity(busy: bool, duration: float | None, realtime: bool = False
 
     def ctl() -> None:
         try:
-            out["c"] = run_realtime("controller", "virtual", "canhil-bench", controller, stop=stop,
+            out["c"] = run_realtime(controller, "virtual", "canhil-bench", stop=stop,
                                     clock=RealTimeClock(1.0, origin_ns=origin), realtime=realtime)
         except LatenessError as exc:
             out["c_error"] = str(exc)
@@ -110,7 +110,7 @@ def realtime_fidelity(busy: bool, duration: float | None, realtime: bool = False
     th = threading.Thread(target=ctl)
     th.start()
     try:
-        v = run_realtime("vehicle", "virtual", "canhil-bench", vehicle, stop=threading.Event(),
+        v = run_realtime(vehicle, "virtual", "canhil-bench", stop=threading.Event(),
                          clock=RealTimeClock(1.0, origin_ns=origin, busy=busy), realtime=realtime)
     except LatenessError as exc:  # the host could not keep up: that is the figure
         row(figure, f"stopped: {exc}", "the kernel's timer latency", f"p99 <= {1e6 * RT_REQUIRED_S:.0f} us",

@@ -45,16 +45,14 @@ def run_threads() -> tuple[dict, dict]:
 
     def controller_thread() -> None:
         try:
-            out["controller"] = run_realtime("controller", "virtual", "canhil-rt-test", controller, stop=stop,
-                                             clock=clock())
+            out["controller"] = run_realtime(controller, "virtual", "canhil-rt-test", stop=stop, clock=clock())
         except LatenessError as exc:
             errors.append(exc)
 
     th = threading.Thread(target=controller_thread)
     th.start()
     try:
-        out["vehicle"] = run_realtime("vehicle", "virtual", "canhil-rt-test", vehicle, stop=threading.Event(),
-                                      clock=clock())
+        out["vehicle"] = run_realtime(vehicle, "virtual", "canhil-rt-test", stop=threading.Event(), clock=clock())
     except LatenessError as exc:
         errors.append(exc)
     finally:

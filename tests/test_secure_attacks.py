@@ -167,15 +167,16 @@ def test_the_attacker_as_a_process_of_its_own_forges_each_command_it_sniffs():
 
     import can
 
-    from canhil.ecu.attacker import run_attacker
+    from canhil.ecu.attacker import AttackerSpec
+    from canhil.ecu.runner import run_realtime
 
     contract = Contract.from_database(load_database(default_dbc_path()))
     cmd = contract.command
     channel = f"canhil-attack-{time.monotonic_ns()}"
     ready = threading.Event()
     result: dict = {}
-    spec = AttackSpec.parse("injection:0.1-0.45:steer=0.02")
-    worker = threading.Thread(target=lambda: result.update(run_attacker(spec, "virtual", channel,
+    spec = AttackerSpec(AttackSpec.parse("injection:0.1-0.45:steer=0.02"))
+    worker = threading.Thread(target=lambda: result.update(run_realtime(spec, "virtual", channel,
                                                                         on_ready=ready.set)))
     bus = can.Bus(interface="virtual", channel=channel)
     try:
@@ -193,6 +194,7 @@ def test_the_attacker_as_a_process_of_its_own_forges_each_command_it_sniffs():
     finally:
         bus.shutdown()
     assert not worker.is_alive() and result["frames_sent"] == len(forged) >= 20
+    assert result["role"] == "attacker" and result["lateness_s"]["bound_s"] is None
     for i, msg in forged:
         data = bytes(msg.data)
         assert cmd.verify(data) is None  # a valid E2E CRC
@@ -201,8 +203,9 @@ def test_the_attacker_as_a_process_of_its_own_forges_each_command_it_sniffs():
 
 
 def test_the_bus_off_attack_is_not_built_for_a_transport():
-    from canhil.ecu.attacker import run_attacker
+    from canhil.ecu.attacker import AttackerSpec
+    from canhil.ecu.runner import run_realtime
     from canhil.errors import NotBuiltError
 
     with pytest.raises(NotBuiltError, match="emulated bus"):
-        run_attacker(AttackSpec.parse("busoff:0-0.1"), "virtual", "canhil-attack-busoff")
+        run_realtime(AttackerSpec(AttackSpec.parse("busoff:0-0.1")), "virtual", "canhil-attack-busoff")

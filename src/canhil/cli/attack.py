@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from canhil.cli import _common as t
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
-from canhil.cli._common import positive_int
 from canhil.errors import FileAccessError
 
 COMMAND = "attack"
@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     a = sub.add_parser("run", help="one attack as a process of its own on a python-can bus (e.g. vcan0)")
     a.add_argument("attack", metavar="KIND:T0-T1[:k=v,...]", help="injection, replay or flood (T from its start)")
     rt.add_transport(a)
-    a.add_argument("--bitrate", type=positive_int, default=500_000, metavar="N",
+    a.add_argument("--bitrate", type=t.bitrate, default=500_000, metavar="N",
                    help="bit/s the flood's load refers to (default 500000)")
     ea.add_common(a)
 
@@ -40,13 +40,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from canhil.ecu.attacker import run_attacker
+    from canhil.ecu.attacker import AttackerSpec
+    from canhil.ecu.runner import run_realtime
     from canhil.secure.attacks import AttackSpec
 
-    spec = AttackSpec.parse(args.attack)
-    summary = run_attacker(spec, args.interface, args.channel, bitrate=args.bitrate, time_scale=args.time_scale,
-                           dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
-                           busy_wait=args.busy_wait)
+    spec = AttackerSpec(AttackSpec.parse(args.attack), bitrate=args.bitrate)
+    summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale, dbc=args.dbc,
+                           on_ready=rt.ready_callback(args.ready_file), busy_wait=args.busy_wait,
+                           max_lateness_s=args.max_lateness)
+    summary.update(interface=args.interface, channel=args.channel)
     ea.emit_summary(summary, args, f"attack {summary['attack']} on {args.channel}: {summary['frames_sent']} "
                                    f"frames sent in {summary['duration_s']:.3g} s")
     return 0

@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from canhil.ecu.runner import run_realtime
 
     spec = ea.controller_spec(args)
-    summary = run_realtime("controller", args.interface, args.channel, spec, time_scale=args.time_scale,
+    summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,
                            duration_s=args.duration, dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
                            busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
                            realtime=args.realtime)

@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     from canhil.ecu.runner import run_realtime
 
     spec = ea.vehicle_spec(args)
-    summary = run_realtime("vehicle", args.interface, args.channel, spec, time_scale=args.time_scale,
+    summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,
                            dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
                            busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
                            realtime=args.realtime)

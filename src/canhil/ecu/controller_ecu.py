@@ -177,7 +177,8 @@ class ControllerEcu:
                 secured += bytes(fd_length(len(secured)) - len(secured))  # padding, if a fault shortened it
                 self._send(FdFrame(codec.frame_id, secured, extended=codec.extended))
 
-    def summary(self) -> dict[str, Any]:
+    def finish(self) -> dict[str, Any]:
+        """The summary of the run (the controller keeps nothing that needs bringing up to date)."""
         errors: dict[str, dict[str, int]] = {}
         for (msg, kind), n in sorted(self.e2e_errors.items()):
             errors.setdefault(msg, {})[kind] = n

@@ -15,9 +15,10 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from canhil.bus.canfd import fd_length
+from canhil.bus.frame import Frame
 from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
@@ -29,6 +30,7 @@ from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import delay_summary
+from canhil.ecu.protocol import Ecu, EcuSpec
 from canhil.ecu.transport import Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.secure.attacks import Attacker, AttackSpec
@@ -37,6 +39,9 @@ from canhil.secure.secoc import PROFILE_1
 from canhil.trace.candump import CandumpWriter
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 _sim_ids = itertools.count()
 DEFAULT_OFFSET_S = 0.001  # the controller task runs this long after the ECU's time zero (sensors sample at zero)
@@ -61,9 +66,25 @@ class VehicleSpec:
     attacks: tuple[AttackSpec, ...] = ()  # attacker nodes on the emulated bus
     u_max: float | None = None  # the Fyf limit of the controller it runs with (that file's u_max), if known
 
+    role: ClassVar[str] = "vehicle"
+
     @property
     def duration_ns(self) -> int:
         return ns(self.duration_s if self.duration_s is not None else self.scenario.duration)
+
+    def until_ns(self, duration_s: float | None) -> int:
+        """A real-time run ends with the scenario unless told otherwise."""
+        return self.duration_ns if duration_s is None else ns(duration_s)
+
+    def lateness_bound_ns(self, contract: Contract) -> int:
+        return LATENESS_PERIODS * _cycle_ns(contract.command, None)
+
+    def open_trace(self) -> CandumpWriter | None:
+        return CandumpWriter(self.trace) if self.trace is not None else None
+
+    def build(self, clock: Clock, contract: Contract, db: Database, send: Callable[[Frame], None],
+              trace: CandumpWriter | None) -> VehicleEcu:
+        return make_vehicle(clock, contract, db, self, send, trace, self.u_max)
 
 
 @dataclass
@@ -76,15 +97,27 @@ class ControllerSpec:
     faults: FaultPlan = field(default_factory=FaultPlan)
     secoc: Path | None = None  # key file: send the commands SecOC-secured as CAN FD frames
 
+    role: ClassVar[str] = "controller"
+
+    def until_ns(self, duration_s: float | None) -> int | None:
+        """A real-time controller runs until stopped unless told otherwise."""
+        return None if duration_s is None else ns(duration_s)
+
+    def lateness_bound_ns(self, contract: Contract) -> int:
+        return LATENESS_PERIODS * _cycle_ns(contract.command, self.period_s)
+
+    def open_trace(self) -> None:
+        return None  # the vehicle ECU owns the bus and writes the wire
+
+    def build(self, clock: Clock, contract: Contract, db: Database, send: Callable[[Frame], None],
+              trace: None) -> ControllerEcu:
+        return make_controller(clock, contract, self, send)
+
 
 def _cycle_ns(codec: Any, override_s: float | None) -> int:
     if override_s is not None:
         return ns(override_s)
     return int(codec.cycle_time_ms or 10) * 1_000_000
-
-
-def _open_trace(path: Path | None) -> CandumpWriter | None:
-    return CandumpWriter(path) if path is not None else None
 
 
 def vehicle_bus(contract: Contract, db: Any, preset: BusPreset) -> BusSession:
@@ -151,7 +184,7 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
     contract = Contract.from_database(db, path=dbc_path)
     clock = VirtualClock()
     channel = f"canhil-sim-{os.getpid()}-{next(_sim_ids)}"
-    trace = _open_trace(vehicle.trace)
+    trace = vehicle.open_trace()
     with _closing(trace):
         vbus, cbus = open_bus("virtual", channel), open_bus("virtual", channel)
         try:
@@ -169,7 +202,7 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
             veh.start()
             ctl.start()
             clock.run(until=vehicle.duration_ns)
-            summary = merge_summaries(veh.finish(), ctl.summary())
+            summary = merge_summaries(veh.finish(), ctl.finish())
         finally:
             vbus.shutdown()
             cbus.shutdown()
@@ -247,15 +280,17 @@ def stop_on_signals(clock: Clock) -> Iterator[None]:
             signal.signal(sig, h)
 
 
-def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | ControllerSpec, *,
+def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
                  clock: RealTimeClock | None = None, stop: threading.Event | None = None,
                  on_ready: Callable[[], None] | None = None, busy_wait: bool = False,
                  max_lateness_s: float | None = None, realtime: bool = False) -> dict[str, Any]:
-    """One ECU on the wall clock: until its scenario ends (vehicle), ``duration_s``, a signal or ``stop``.
+    """One ECU on the wall clock: until its spec says its run ends (the vehicle's scenario, an attack's end),
+    ``duration_s``, a signal or ``stop``.
 
     The clock stops the run with :class:`canhil.errors.LatenessError` once an event runs more than
-    ``max_lateness_s`` (default: three controller periods) of emulated time late; the summary reports the
+    ``max_lateness_s`` (default: the spec's, three controller periods for the ECUs of the loop) of emulated time
+    late; the summary reports the
     lateness of every event (``lateness_s``) and the periodic tasks that overran their period.
     ``realtime`` asks Linux for a SCHED_FIFO priority, locked memory and a CPU of its own for the calling
     thread (:mod:`canhil.clock.realtime`); what it refuses is said on stderr and in the summary, and the run
@@ -268,23 +303,16 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
     contract = Contract.from_database(db, path=dbc_path)
     clock = clock or RealTimeClock(time_scale, busy=busy_wait)
     if clock.max_lateness_ns is None:
-        period_s = spec.period_s if isinstance(spec, ControllerSpec) else None
-        clock.max_lateness_ns = (ns(max_lateness_s) if max_lateness_s is not None
-                                 else LATENESS_PERIODS * _cycle_ns(contract.command, period_s))
+        clock.max_lateness_ns = ns(max_lateness_s) if max_lateness_s is not None else spec.lateness_bound_ns(contract)
     lateness = ResponseStats()
     clock.on_lateness = lateness.add
-    trace = _open_trace(spec.trace) if isinstance(spec, VehicleSpec) else None
-    with _closing(trace), _realtime(role, realtime) as settings:
+    trace = spec.open_trace()
+    with _closing(trace), _realtime(spec.role, realtime) as settings:
         bus = open_bus(interface, channel)
         try:
             with stop_on_signals(clock) if stop is None else nullcontext():
                 transport = Transport(bus, lambda f: ecu.on_frame(f), lambda: clock.now() / NS_PER_S)
-                if isinstance(spec, VehicleSpec):
-                    ecu: Any = make_vehicle(clock, contract, db, spec, transport.send, trace, spec.u_max)
-                    until = spec.duration_ns if duration_s is None else ns(duration_s)
-                else:
-                    ecu = make_controller(clock, contract, spec, transport.send)
-                    until = None if duration_s is None else ns(duration_s)
+                ecu: Ecu = spec.build(clock, contract, db, transport.send, trace)
                 transport.accept_only(ecu.receives)
                 clock.add_poller(transport.poll)
                 if stop is not None:
@@ -292,16 +320,17 @@ def run_realtime(role: str, interface: str, channel: str, spec: VehicleSpec | Co
                 ecu.start()
                 if on_ready is not None:
                     on_ready()
-                clock.run(until=until)
-                summary = ecu.finish() if isinstance(ecu, VehicleEcu) else ecu.summary()
+                clock.run(until=spec.until_ns(duration_s))
+                summary = ecu.finish()
         finally:
             bus.shutdown()
     summary["mode"] = "real-time"
-    summary["role"] = role
+    summary["role"] = spec.role
     summary["time_scale"] = clock.time_scale
     summary["duration_s"] = clock.now() / NS_PER_S
+    bound = clock.max_lateness_ns
     summary["lateness_s"] = {**delay_summary(lateness), "overruns": clock.overruns,
-                             "bound_s": clock.max_lateness_ns / NS_PER_S}
+                             "bound_s": None if bound is None else bound / NS_PER_S}
     if settings is not None:
         summary["realtime"] = settings.to_dict()
     return summary
