@@ -138,6 +138,16 @@ def test_each_proposal_is_re_analysed_and_certified_on_the_real_loop(infeasible)
     assert loop_delay(moved).budget.schedulable  # every message of the DBC still meets its deadline
 
 
+def test_the_paper_like_lqr_is_refused_and_no_network_change_is_claimed():
+    net = Network.load(default_dbc_path(), get_preset("loaded"))
+    result = codesign(net, law="lqr-paper", manoeuvres=())
+    assert result.verdict == "infeasible" and not any(p.feasible for p in result.proposals)
+    cf = result.controller
+    fastest = net.replace(preset=net.preset.with_bitrate(1_000_000))  # the best a bit rate can do
+    assert radii(cf, 0.01, [loop_delay(fastest).bound_s + 0.005]).max() >= 1.0
+    assert "may oscillate" in sim_warns(cf, fastest)
+
+
 def test_bad_input_is_one_line(capsys, tmp_path):
     assert main(["codesign", "--dbc", str(default_dbc_path()), "--out", str(tmp_path)]) == 1
     assert "--dbc needs --bitrate" in capsys.readouterr().err
