@@ -38,11 +38,12 @@ class Judgement:
 
 
 class Designer:
-    """Designs ``law`` for a network's worst case and checks it; syntheses are cached by (τ̄, period)."""
+    """Designs ``law`` for a network's worst case and checks it; syntheses are cached by what they depend on
+    (τ̄, the period the file is verified at, and the worst case it records)."""
 
     def __init__(self, law: str, safety: float, params: VehicleParams) -> None:
         self.law, self.safety, self.params = law, safety, params
-        self._designs: dict[tuple[float, float], ControllerFile | str] = {}
+        self._designs: dict[tuple[float, float, float], ControllerFile | str] = {}
 
     def tau(self, delay: LoopDelay) -> float:
         return self.safety * delay.with_hold_s
@@ -54,7 +55,7 @@ class Designer:
             out.error = "the bus is overloaded: the loop delay has no bound"
             return out
         period = loop_period(delay.budget)
-        key = (out.tau_s, period)
+        key = (out.tau_s, period, delay.bound_s)
         if key not in self._designs:
             try:
                 self._designs[key] = design.synthesise(
