@@ -61,7 +61,8 @@ def figures(rows: list[dict[str, Any]], folder: Path) -> list[Path]:
     files.append(_save(plt, fig, folder / "tracking_vs_network.png"))
 
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    finite = [(r, c) for r, c in zip(ok, colours)
+    ringing = ["tab:red" if r["oscillating"] else "tab:green" for r in ok]  # stability alone, not the force limit
+    finite = [(r, c) for r, c in zip(ok, ringing)
               if math.isfinite(r["real_loop_required_s"]) and math.isfinite(r["real_loop_margin_s"])]
     xs = [1e3 * r["real_loop_required_s"] for r, _ in finite]
     ax.scatter(xs, [1e3 * r["real_loop_margin_s"] for r, _ in finite], c=[c for _, c in finite], s=14)
@@ -70,7 +71,7 @@ def figures(rows: list[dict[str, Any]], folder: Path) -> list[Path]:
         ax.plot([0, top], [0, top], "k--", lw=1, label="margin = worst-case loop delay + T/2")
         ax.fill_between([0, top], [0, top], [top, top], color="tab:blue", alpha=0.08, label="certified")
     _label(ax, "worst-case loop delay + half a period (ms)", "real-loop margin (ms)",
-           "certified region against measured stability")
+           "certified region against measured stability (red: oscillated)")
     files.append(_save(plt, fig, folder / "certified_vs_measured.png"))
 
     fig, ax = plt.subplots(figsize=(5.5, 4.2))
