@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import subprocess
@@ -13,6 +14,7 @@ import pytest
 from canhil import cache
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
+from canhil.control.law import default_controller_path
 
 
 @pytest.fixture
@@ -91,3 +93,31 @@ def test_a_cached_database_gives_the_same_contract_and_a_changed_file_is_parsed_
                    encoding="cp1252")
     assert load_database(dbc).get_message_by_name("ABG_Status").cycle_time == 200
     assert len(list(cache_dir.glob("database-*.pickle"))) == 2
+
+
+START = """
+import sys
+from canhil.cli import main
+assert main(["sim", "--bus", "ideal", "--duration", "0.01", "--controller", sys.argv[1]]) == {rc}
+print("numpy" in sys.modules)
+"""
+
+
+def test_a_verified_controller_file_is_not_checked_again_but_an_edited_one_is(cache_dir: Path, tmp_path: Path) -> None:
+    good = tmp_path / "hinf.json"
+    doc = json.loads(default_controller_path("hinf").read_text())
+    good.write_text(json.dumps(doc))
+    env = {**os.environ, "CANHIL_CACHE_DIR": str(cache_dir)}
+
+    def start(path: Path, rc: int) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-c", START.format(rc=rc), str(path)], env=env, capture_output=True,
+                              text=True, check=True)
+
+    assert start(good, 0).stdout.split()[-1] == "True"  # checked: the check needs numpy
+    assert start(good, 0).stdout.split()[-1] == "False"  # remembered: no check, no numpy
+    doc["K"][1] = -40000.0
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(doc))
+    refused = start(edited, 1)
+    assert "field 'K'" in refused.stderr and str(edited) in refused.stderr
+    assert "field 'K'" in start(edited, 1).stderr  # a refusal is never remembered as a pass

@@ -37,6 +37,18 @@ def cache_dir() -> Path | None:
     return Path(base) / "canhil"
 
 
+def source_digest(*subpackages: str) -> str:
+    """A hash of the source of these canhil subpackages (e.g. ``"control"``), for an entry that their code
+    computes: editing that code must not let an old result stand."""
+    root = Path(canhil.__file__).parent
+    h = hashlib.sha256()
+    for sub in subpackages:
+        for source in sorted((root / sub).rglob("*.py")):
+            h.update(source.relative_to(root).as_posix().encode())
+            h.update(source.read_bytes())
+    return h.hexdigest()
+
+
 def entry_path(kind: str, *key: object) -> Path | None:
     """The file of the entry for ``key`` (anything with a stable ``repr``: bytes, strings, numbers)."""
     folder = cache_dir()

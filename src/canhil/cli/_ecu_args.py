@@ -96,16 +96,30 @@ def check_outputs(args: argparse.Namespace) -> None:
 
 
 def _reverify(controller: Any, path: Path) -> None:
-    """Refuse a controller file whose gains do not match its certificate and verification."""
-    from canhil.control.model import DesignPlant
-    from canhil.control.reverify import reverify
-    from canhil.errors import InputError, ParseError
-    from canhil.vehicle.afi import design_model
-    from canhil.vehicle.params import VehicleParams
+    """Refuse a controller file whose gains do not match its certificate and verification.
 
-    try:
+    A content that passed is remembered in the on-disk cache, keyed by the content and by the source of the
+    code that checks it, so the next start needs neither the check nor numpy; any other content is checked.
+    """
+    import hashlib
+    import json
+
+    from canhil.cache import cached, source_digest
+    from canhil.errors import InputError, ParseError
+
+    def check() -> bool:
+        from canhil.control.model import DesignPlant
+        from canhil.control.reverify import reverify
+        from canhil.vehicle.afi import design_model
+        from canhil.vehicle.params import VehicleParams
+
         m = design_model(VehicleParams.from_dict(controller.vehicle))
         reverify(controller, DesignPlant(m.Aa, m.Ba, m.Ea, m.Fa, m.Bwa, m.Ca))
+        return True
+
+    content = hashlib.sha256(json.dumps(controller.to_dict(), sort_keys=True).encode()).hexdigest()
+    try:
+        cached("verified-controller", (content, source_digest("control", "vehicle")), check)
     except InputError as exc:
         raise ParseError(f"{exc} (--unverified runs it anyway)", path=path) from None
 
