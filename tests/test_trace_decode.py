@@ -146,6 +146,9 @@ def odd_lines(codecs, rnd: random.Random) -> list[str]:
         f"(1.5) can0 {ident}#{payload}\n",  # lowercase payload
         f"(1.5) can0 {ident.lower()}#{payload}\n",  # lowercase identifier
         f"(1.5) can0 {ident}#{payload.upper()}  \t\n",  # trailing blanks
+        f"(000.5) can0 {ident}#{payload.upper()}\n",  # zeros before the seconds (JSON numbers have none)
+        f"(0000000000001.5) can0 {ident}#{payload.upper()}\n",  # 13 digits of seconds: too many
+        f"(1.5) can0 {ident}#{payload.upper()}\r\n",  # a CR before the line end
         f"(1.5) can0 {ident}#{payload.upper()} R\n",  # direction
         f"(1.5) can1 {ident}#{payload.upper()}\n",  # other channel
         f"(1.5) ca\x1cn0 {ident}#{payload.upper()}\n",  # a separator str.split knows, the pattern does not
@@ -192,6 +195,20 @@ def test_short_path_and_checked_path_agree_on_every_kind_of_line(tmp_path, chann
         assert fast_text.splitlines() == slow_text.splitlines()
     assert fast.counts == slow.counts and fast.counts.decoded > 1000
     assert fast_reader.report == slow_reader.report and fast_reader.report.truncated
+
+
+def test_texts_are_the_same_when_the_cache_of_texts_is_full(tmp_path, monkeypatch):
+    """Signal texts are cached up to a budget; past it they are made each time, with the same result."""
+    from canhil.trace import decode
+
+    log = tmp_path / "mixed.log"
+    mixed_log(log, n=400)
+    db = load_database(DBC)
+    cached = "".join(decode.Decoder(db).decode_candump(decode.LogReader(log)))
+    monkeypatch.setattr(decode, "MAX_CACHED_TEXTS", 10)
+    small = decode.Decoder(db)
+    assert "".join(small.decode_candump(decode.LogReader(log))) == cached
+    assert sum(len(texts) for texts, _ in small.cached_texts.values()) == 10
 
 
 def test_plot_writes_exactly_the_path_it_names(tmp_path, capsys):

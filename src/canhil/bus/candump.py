@@ -304,11 +304,11 @@ def line_pattern(channel: str | None = None, *, head: bool = False, json: bool =
     characters (``channel`` allows only that one), 3 or 8 uppercase hex digits, then hex digits
     (``bytes.fromhex`` checks there is an even number of them) and spaces or tabs only. The identifier's
     range is still to be checked. With ``json`` the channel has no ``"`` or ``\\``, the payload is
-    uppercase and the timestamp has no leading zeros (``.5`` for 0.5), so they can be copied into JSON text.
+    uppercase and the timestamp has no leading zeros (``0.5`` for ``(000.5)``), so they can be copied into JSON text.
     """
     stamp = rf"\((\d{{1,{MAX_SECONDS_DIGITS}}}+\.\d++)\)"
-    if json:  # the seconds without the zeros candump pads them with (JSON numbers have none; "" for 0)
-        stamp = rf"\(0*+((?:[1-9]\d{{0,{MAX_SECONDS_DIGITS - 1}}}+)?\.\d++)\)"
+    if json:  # the seconds without the zeros candump pads them with (JSON numbers have none but "0.")
+        stamp = rf"\((?=\d{{1,{MAX_SECONDS_DIGITS}}}+\.)(?:0(?=\d))*+(\d++\.\d++)\)"
     elif head:
         stamp = stamp.replace("(", "", 1).replace(")", "", 1)  # the stamp is part of the head group
     chan = re.escape(channel) if channel is not None else ("[!#-\\[\\]-~]++" if json else "[!-~]++")

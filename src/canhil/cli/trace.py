@@ -143,14 +143,27 @@ def _decode(args: argparse.Namespace) -> int:
         if args.channel is not None:
             pairs = ((line, f) for line, f in pairs if f.channel == args.channel)
         out = output_lines(decoder, pairs)
-    sys.stdout.writelines(out)
-    sys.stdout.flush()
+    _write_text(out)
     counts = decoder.counts
     frames = counts.decoded + counts.unknown + sum(counts.errors.values()) + sum(counts.other.values())
     print(f"canhil trace: {reader.path}: {frames} frames: {counts.summary()}; {reader.report.bad} bad lines",
           file=sys.stderr)
     known = frames - counts.unknown - counts.other.get("error", 0)
     return _report_problems(reader, args.strict, known, frames, dbc, args.channel)
+
+
+def _write_text(chunks: Any) -> None:
+    """Write chunks of text to stdout as bytes: a text stream's ``write`` costs a sixth of decoding a log."""
+    stdout = sys.stdout
+    stdout.flush()
+    buffer = getattr(stdout, "buffer", None)
+    if buffer is None:  # a text-only stdout (captured by a test, or replaced)
+        stdout.writelines(chunks)
+    else:
+        encoding, errors = stdout.encoding, stdout.errors
+        for chunk in chunks:
+            buffer.write(chunk.encode(encoding, errors))
+    stdout.flush()
 
 
 # -- review ---------------------------------------------------------------------------------------------------

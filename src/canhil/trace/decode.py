@@ -27,14 +27,13 @@ from canhil.codec.messages import (
     build_codecs,
     compile_function,
     crc_mismatch,
-    payload_prologue,
     raw_expression,
 )
-from canhil.trace.reader import LogReader
+from canhil.trace.reader import LogReader, split_lines
 
 EAGER_BITS = 10  # a field this narrow has all its texts made at start-up (at most 1024 strings)
 GROUP_BITS = 12  # neighbouring signals that fit in this many bits together are formatted by one lookup
-LAZY_BITS = 16  # a scaled signal up to this wide has a table of texts filled as its values are met
+MAX_CACHED_TEXTS = 1 << 19  # texts of signal values kept per decoder (about 60 MB at most)
 
 
 @dataclass
@@ -152,12 +151,25 @@ def _group_text(group: _Field, signals: dict[str, _Signal], var: str, namespace:
     return f" + {_separator(style)!r} + ".join(parts)
 
 
-def _lazy_lookup(k: int, index: str, fill: str) -> list[str]:
-    """Source lines setting ``v{k}`` to ``_t{k}[index]``, computing it with ``fill`` (of ``i{k}``) on a miss."""
+def _cached_lookup(k: int, index: str) -> list[str]:
+    """Source lines setting ``v{k}`` to the text cached in ``_t{k}`` for ``index``, made by ``_f{k}`` on a miss."""
     return [f"    i{k} = {index}",
-            f"    v{k} = _t{k}[i{k}]",
+            f"    v{k} = _t{k}.get(i{k})",
             f"    if v{k} is None:",
-            f"        v{k} = _t{k}[i{k}] = {fill}"]
+            f"        v{k} = _f{k}(i{k})"]
+
+
+def _cache_filler(texts: dict[int, str], make: Callable[[int], str], budget: list[int]) -> Callable[[int], str]:
+    """``make`` that also keeps what it made in ``texts`` while the decoder's ``budget`` of cached texts lasts
+    (so a log of random values cannot grow the memory without bound)."""
+    def fill(raw: int) -> str:
+        text = make(raw)
+        if budget[0] > 0:
+            budget[0] -= 1
+            texts[raw] = text
+        return text
+
+    return fill
 
 
 def generated(codec: MessageCodec) -> bool:
@@ -183,28 +195,47 @@ def _signals(codec: MessageCodec) -> dict[str, _Signal]:
     return {spec.name: _Signal.of(spec, sig) for spec, sig in zip(codec.signals, codec.message.signals)}
 
 
-def _formatter(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str | None]], style: Style):
+def _prologue(codec: MessageCodec) -> list[str]:
+    """Source lines that check the hex payload's length and read it into the integers the signals are cut
+    from: ``le`` (the bytes little-endian), ``be`` (big-endian: the hex digits as they are) and ``data`` (the
+    bytes, for the CRC)."""
+    lines = [f"    if len(hexdata) != {2 * codec.length}:", "        return None"]
+    need_le = any(not s.big_endian for s in codec.signals)
+    if need_le or codec.data_id is not None:
+        lines.append("    data = _fromhex(hexdata)")
+    if need_le:
+        lines.append("    le = _from(data, 'little')")
+    if any(s.big_endian for s in codec.signals):
+        lines.append("    be = int(hexdata, 16)")  # the hex digits are checked: no sign, '_' or '0x' in them
+    return lines
+
+
+Shared = dict[tuple[Any, ...], tuple[dict[int, str], Callable[[int], str]]]
+
+
+def _formatter(codec: MessageCodec, shared: Shared, budget: list[int], style: Style):
     """The output line of one frame of a message, or None if the payload has the wrong length or a bad CRC.
 
-    Text: ``line(data, head)`` gives ``"<head> :: Name(Sig: value unit, ...)\n"``. JSON: ``line(data, number,
-    timestamp, channel, hexdata)`` gives the JSON object of :meth:`Decoder.record` for the frame and a newline.
+    ``line(number, fields)`` with the line's number and the fields :func:`line_pattern` found in it gives, for
+    text, ``"<head> :: Name(Sig: value unit, ...)\n"``, for JSON the object of :meth:`Decoder.record` for the
+    frame and a newline. The payload is the hex digits ``hexdata`` (upper case for JSON, which copies it).
 
     The function is generated per message (see :func:`canhil.codec.messages.compile_function`) so that a
     frame becomes its text in straight-line code: one ``int.from_bytes``, the CRC as a few table lookups, and
-    per signal (or group of neighbouring small signals) a shift, a mask and an index into a list of finished
-    texts. ``repr`` of a float is the most expensive step of decoding a log, so:
+    per signal (or group of neighbouring small signals) a shift, a mask and a lookup of a finished text.
+    ``repr`` of a float is the most expensive step of decoding a log, so:
 
     - fields of up to ``EAGER_BITS`` bits (flags, counters, states, a few neighbours together) get a list of
       all their texts, names included, computed at start-up;
-    - wider groups of neighbours (up to ``GROUP_BITS``), and scaled signals up to ``LAZY_BITS`` bits, get a list
-      of ``None`` that is filled as raw values are met: a miss costs a comparison and a store more than
-      formatting without the list, a hit saves the formatting. Signals encoded alike (the four wheel speeds)
-      share one list of value texts through ``shared``, so each fills it for the others;
-    - wider or unscaled signals are formatted inline.
+    - wider groups of neighbours (up to ``GROUP_BITS``), and scaled or labelled signals of any width, get a
+      dict of the texts of the raw values met so far (a recorded signal comes back to its values; at most
+      ``budget`` texts are kept over all messages). Signals encoded alike (the four wheel speeds) share one
+      dict through ``shared``, so each fills it for the others;
+    - unscaled integers are formatted inline (as fast as a lookup).
     """
     signals = _signals(codec)
-    namespace: dict[str, Any] = {}
-    source = [f"    if len(data) != {codec.length}:", "        return None", *payload_prologue(codec.signals)]
+    namespace: dict[str, Any] = {"_fromhex": bytes.fromhex}
+    source = _prologue(codec)
     if codec.data_id is not None:
         source += [f"    if {crc_mismatch(codec.data_id, codec.length, namespace)}:",
                    "        return None"]
@@ -214,42 +245,48 @@ def _formatter(codec: MessageCodec, shared: dict[tuple[Any, ...], list[str | Non
         sig = signals[spec.name]
         prefix = _escape(_prefix(sig, style))
         if group.width <= EAGER_BITS:
-            fill_text = _group_text(group, signals, "i", namespace, style)
-            fill = compile_function(["def fill(i):", f"    return {fill_text}"], "fill", namespace)
+            fill = _maker(_group_text(group, signals, "i", namespace, style), namespace)
             namespace[f"_t{k}"] = [fill(i) for i in range(1 << group.width)]
             pieces.append(f"{{_t{k}[{group.value}]}}")
-        elif len(group.signals) > 1:
-            namespace[f"_t{k}"] = [None] * (1 << group.width)
-            source += _lazy_lookup(k, group.value, _group_text(group, signals, f"i{k}", namespace, style))
-            pieces.append(f"{{v{k}}}")
+            continue
+        if len(group.signals) > 1:
+            key: tuple[Any, ...] = (id(codec), k)  # a group is its message's own
+            text = _group_text(group, signals, "i", namespace, style)
         elif sig.identity and not (style.choices and sig.labels):  # an integer: as fast as a lookup
             unit = _escape(" " + sig.unit) if sig.unit is not None and not style.json else ""
             pieces.append(f"{prefix}{{{raw_expression(spec)}}}{unit}")
-        elif group.width <= LAZY_BITS:
+            continue
+        else:
             key = (style, spec.length, spec.signed, sig.scale, sig.offset, sig.identity, sig.unit,
                    tuple(sig.labels.items()) if style.choices else ())
-            namespace[f"_t{k}"] = shared.setdefault(key, [None] * (1 << group.width))
-            source += _lazy_lookup(k, group.value, _value_text(sig, raw_expression(spec, f"i{k}", 0), namespace,
-                                                               style))
-            pieces.append(f"{prefix}{{v{k}}}")
-        else:
-            source += [f"    r{k} = {raw_expression(spec)}",
-                       f"    v{k} = {_value_text(sig, f'r{k}', namespace, style)}"]
-            pieces.append(f"{prefix}{{v{k}}}")
+            text = _value_text(sig, raw_expression(spec, "i", 0), namespace, style)
+        if key not in shared:
+            texts: dict[int, str] = {}
+            shared[key] = texts, _cache_filler(texts, _maker(text, namespace), budget)
+        namespace[f"_t{k}"], namespace[f"_f{k}"] = shared[key]
+        source += _cached_lookup(k, group.value)
+        pieces.append(f"{prefix if len(group.signals) == 1 else ''}{{v{k}}}")
     if style.json:
         head = _escape(json.dumps({"id": codec.frame_id, "extended": codec.extended, "kind": "data"},
                                   separators=JSON_SEPARATORS)[1:-1])
         body = ('{{"line":{number},"timestamp":{timestamp},"channel":"{channel}",' + head
                 + ',"data":"{hexdata}","message":' + _escape(json.dumps(codec.name)) + ',"signals":{{'
                 + ",".join(pieces) + '}},"nonfinite":null,"error":null}}\n')
-        return compile_function(["def line(data, number, timestamp, channel, ident, hexdata):", *source,
-                                 *_ZERO_SECONDS,
+        return compile_function(["def line(number, fields):", *_JSON_FIELDS, *source,
                                  f"    return f{body!r}"], "line", namespace)
     body = "{head} :: " + _escape(codec.name) + "(" + ", ".join(pieces) + ")\n"
-    return compile_function(["def line(data, head):", *source, f"    return f{body!r}"], "line", namespace)
+    return compile_function(["def line(number, fields):", *_TEXT_FIELDS, *source, f"    return f{body!r}"], "line",
+                            namespace)
 
 
-_ZERO_SECONDS = ["    if timestamp[0] == '.':", "        timestamp = '0' + timestamp"]  # see line_pattern(json=True)
+# what a formatter takes from the fields line_pattern gives for a line: see Decoder.decode_candump
+_TEXT_FIELDS = ["    head, _, hexdata = fields"]
+_JSON_FIELDS = ["    timestamp, channel, _, hexdata = fields"]
+
+
+def _maker(text: str, namespace: dict[str, Any]) -> Callable[[int], str]:
+    """The function of ``i`` that evaluates the text expression ``text``."""
+    return compile_function(["def make(i):", f"    return {text}"], "make", namespace)
 
 
 def _escape(text: str) -> str:
@@ -308,11 +345,14 @@ class Decoder:
     def __init__(self, db: Any, style: Style = TEXT) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
         self.style = style
-        shared: dict[tuple[Any, ...], list[str | None]] = {}
-        self._fast = {key: _formatter(c, shared, style) for key, c in self.codecs.items() if generated(c)}
+        self.cached_texts: Shared = {}  # the signal texts made so far, by signal encoding
+        budget = [MAX_CACHED_TEXTS]
+        self._fast = {key: _formatter(c, self.cached_texts, budget, style)
+                      for key, c in self.codecs.items() if generated(c)}
         # the formatters keyed by the identifier as candump writes it, for the short path of decode_candump
-        self._by_id = {format_frame(c.frame_id, extended=c.extended).split("#")[0]: self._fast[key]
-                       for key, c in self.codecs.items() if key in self._fast}
+        self._by_id: dict[str, Callable[..., str | None] | None] = {
+            format_frame(c.frame_id, extended=c.extended).split("#")[0]: self._fast[key]
+            for key, c in self.codecs.items() if key in self._fast}
         self.counts = DecodeCounts()
         self._fast_unknown = [0]  # frames of unknown identifiers on decode_candump's short path
 
@@ -323,17 +363,22 @@ class Decoder:
         can_id, extended = int(ident, 16), len(ident) == 8
         if can_id > (CAN_EFF_MASK if extended else CAN_SFF_MASK) or (can_id, extended) in self.codecs:
             return None  # flags or out of range; or a message cantools decodes
-        source = ["    if len(data) > 8:", "        return None", "    _n[0] += 1"]
+        source = ["    if len(hexdata) > 16 or len(hexdata) & 1:", "        return None", "    _n[0] += 1"]
         if self.style.json:
             head = _escape(json.dumps({"id": can_id, "extended": extended, "kind": "data"},
                                       separators=JSON_SEPARATORS)[1:-1])
             body = ('{{"line":{number},"timestamp":{timestamp},"channel":"{channel}",' + head
                     + ',"data":"{hexdata}","message":null,"signals":null,"nonfinite":null,"error":null}}\n')
-            source = ["def line(data, number, timestamp, channel, ident, hexdata):", *source, *_ZERO_SECONDS]
+            source = ["def line(number, fields):", *_JSON_FIELDS, *source]
         else:
             body = "{head} :: " + _escape(f"Unknown frame id {can_id} (0x{can_id:x})") + "\n"
-            source = ["def line(data, head):", *source]
+            source = ["def line(number, fields):", *_TEXT_FIELDS, *source]
         return compile_function([*source, f"    return f{body!r}"], "line", {"_n": self._fast_unknown})
+
+    def _formatter_of(self, ident: str) -> Callable[..., str | None] | None:
+        """The short path's formatter for a candump identifier (``""``: the line is not a plain frame)."""
+        fmt = self._by_id[ident] = self._unknown_formatter(ident) if ident else None
+        return fmt
 
     def text(self, frame: LogFrame) -> str:
         """The part after ``" :: "`` for one frame (text style)."""
@@ -341,7 +386,7 @@ class Decoder:
         key = (can_id, extended)
         fmt = self._fast.get(key)
         if fmt is not None and not (remote or error):
-            out = fmt(data, "")
+            out = fmt(0, ("", "", data.hex()))
             if out is not None:
                 self.counts.decoded += 1
                 return out[4:-1]  # without the " :: " after the empty head and the line end
@@ -400,32 +445,30 @@ class Decoder:
         message's generated formatter. Anything else, and any line that fails on the way, goes through the
         checked parser and :meth:`text` or :meth:`record`, which check everything and give the reasons.
         """
-        by_id, fromhex, checked = self._by_id, bytes.fromhex, self._checked_line
+        by_id, checked, formatter_of = self._by_id, self._checked_line, self._formatter_of
         as_json = self.style.json
         findall = line_pattern(channel, head=not as_json, json=as_json).findall
         fast = 0  # frames decoded on the short path
         try:
-            for first, lines in reader.raw_chunks():
+            for first, text, lines in reader.text_chunks():
                 out: list[str] = []
                 append = out.append
                 slow = 0  # output lines of this chunk that took the checked path
-                found = plain_fields(findall("".join(lines)), len(lines), 4 if as_json else 3)
+                split = None  # the chunk's lines, for the checked path
+                found = plain_fields(findall(text), lines, 4 if as_json else 3)
                 for number, fields in enumerate(found, first):
-                    fmt = by_id.get(fields[-2], by_id)  # by_id itself: not met yet
-                    if fmt is by_id:
-                        fmt = by_id[fields[-2]] = self._unknown_formatter(fields[-2]) if fields[-2] else None
+                    try:
+                        fmt = by_id[fields[-2]]
+                    except KeyError:
+                        fmt = formatter_of(fields[-2])
                     if fmt is not None:
-                        try:
-                            if as_json:
-                                decoded_line = fmt(fromhex(fields[3]), number, *fields)
-                            else:
-                                decoded_line = fmt(fromhex(fields[2]), fields[0])
-                        except ValueError:  # an odd number of hex digits
-                            decoded_line = None
+                        decoded_line = fmt(number, fields)
                         if decoded_line is not None:
                             append(decoded_line)
                             continue
-                    slow += checked(reader, number, lines[number - first], channel, append)
+                    if split is None:
+                        split = split_lines(text)
+                    slow += checked(reader, number, split[number - first], channel, append)
                 fast += len(out) - slow
                 yield "".join(out)
         finally:

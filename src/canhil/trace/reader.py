@@ -154,16 +154,23 @@ class LogReader:
             return None
 
     def raw_lines(self) -> Iterator[tuple[int, str]]:
-        """(line number, text) of a candump log; see :meth:`raw_chunks`."""
+        """(line number, text) of a candump log; see :meth:`text_chunks`."""
         for first, lines in self.raw_chunks():
             yield from enumerate(lines, first)
 
     def raw_chunks(self) -> Iterator[tuple[int, list[str]]]:
-        """(number of the first line, lines) of a candump log, about :data:`CHUNK_CHARS` of text at a time.
+        """(number of the first line, lines with their line ends) of a candump log; see :meth:`text_chunks`."""
+        for first, text, _ in self.text_chunks():
+            yield first, split_lines(text)
+
+    def text_chunks(self) -> Iterator[tuple[int, str, int]]:
+        """(number of the first line, text, number of lines) of a candump log, whole lines of about
+        :data:`CHUNK_CHARS` of text at a time (the last line of the log may lack its line end).
 
         Counts the lines and notices a cut last line. Whoever parses the lines counts frames
-        (``report.frames``); :meth:`parse` counts bad lines. Chunks rather than single lines because the
-        per-line cost of a generator is a good part of decoding a log; a chunk keeps the memory bounded.
+        (``report.frames``); :meth:`parse` counts bad lines. Chunks of text rather than single lines because
+        the per-line cost of a generator (or of a string per line) is a good part of decoding a log; a chunk
+        keeps the memory bounded.
         """
         report = self.report
         text = {"encoding": "ascii", "errors": "replace", "newline": "\n"}  # lines end at "\n" only
@@ -177,20 +184,26 @@ class LogReader:
         except OSError as exc:
             raise FileAccessError(f"cannot read log {self.path}: {exc.strerror or exc}") from None
         number = 0
-        last = ""
+        rest = ""  # the start of a line that the last read cut
         try:
-            while lines := stream.readlines(CHUNK_CHARS):
-                first, number, last = number + 1, number + len(lines), lines[-1]
-                yield first, lines
+            while block := stream.read(CHUNK_CHARS):
+                block = rest + block if rest else block
+                cut = block.rfind("\n") + 1
+                rest = block[cut:]
+                if cut:
+                    lines = block.count("\n", 0, cut)
+                    yield number + 1, block[:cut] if rest else block, lines
+                    number += lines
+            if rest:
+                number += 1
+                report.truncated = True
+                report.truncated_detail = f"line {number} has no end of line (the writer may have been stopped)"
+                yield number, rest, 1
         except (OSError, EOFError) as exc:  # also gzip's bad or cut data
             report.truncated = True
             report.truncated_detail = f"reading stopped after line {number}: {_one_line(exc)}"
-            last = "\n"
         finally:
             report.lines = number
-            if number and not last.endswith("\n"):
-                report.truncated = True
-                report.truncated_detail = f"line {number} has no end of line (the writer may have been stopped)"
             if self.path == "-":
                 stream.detach()
             else:
@@ -233,6 +246,16 @@ class LogReader:
                 if f.read(1) not in (b"\n", b"\r"):
                     self.report.truncated = True
                     self.report.truncated_detail = "the last line has no end of line"
+
+
+def split_lines(text: str) -> list[str]:
+    """The lines of a chunk of text with their line ends (``"\\n"`` only: not ``str.splitlines``' others)."""
+    lines = text.split("\n")
+    last = lines.pop()
+    out = [line + "\n" for line in lines]
+    if last:
+        out.append(last)
+    return out
 
 
 def _one_line(exc: BaseException) -> str:
