@@ -161,3 +161,36 @@ def test_analyze_says_what_each_message_was_analysed_as(capsys, tmp_path: Path) 
     rc, out, err = cli(capsys, "bus", "analyze", str(nothing), "--bitrate", "500000", "--check")
     assert_one_line_error(rc, err, "nothing to analyse")
     assert "schedulable" not in out
+
+
+FD_DBC = """VERSION ""
+BU_: A
+BO_ 256 hi: 12 A
+ SG_ x : 0|8@1+ (1,0) [0|255] "" A
+BO_ 257 lo: 64 A
+ SG_ y : 0|8@1+ (1,0) [0|255] "" A
+BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;
+BA_DEF_ BO_ "VFrameFormat" ENUM "StandardCAN","ExtendedCAN","reserved","reserved","reserved","reserved",\
+"reserved","reserved","reserved","reserved","reserved","reserved","reserved","reserved","StandardCAN_FD",\
+"ExtendedCAN_FD";
+BA_DEF_DEF_ "GenMsgCycleTime" 0;
+BA_DEF_DEF_ "VFrameFormat" "StandardCAN";
+BA_ "GenMsgCycleTime" BO_ 256 10;
+BA_ "GenMsgCycleTime" BO_ 257 10;
+BA_ "VFrameFormat" BO_ 256 14;
+BA_ "VFrameFormat" BO_ 257 14;
+"""
+
+
+def test_analyze_charges_fd_messages_at_the_data_bit_rate(capsys, tmp_path: Path) -> None:
+    # hi: 12 bytes, worst 33 arbitration-phase + 154 data-phase bits; lo: 64 bytes, 33 + 679 (test_bus_canfd).
+    # The lowest priority's WCRT is its own frame plus one of hi's: 66 + (679 + 154) / (data/arbitration rate).
+    dbc = tmp_path / "fd.dbc"
+    dbc.write_text(FD_DBC)
+    for data_bitrate, ratio in ((None, 4), ("2000000", 4), ("5000000", 10)):
+        extra = [] if data_bitrate is None else ["--data-bitrate", data_bitrate]
+        report = cli_json(capsys, "bus", "analyze", str(dbc), "--bitrate", "500000", *extra)
+        lo = next(m for m in report["messages"] if m["name"] == "lo")
+        assert lo["wcrt_s"] == pytest.approx((66 + (679 + 154) / ratio) / 500_000, rel=1e-12)
+    rc, _, err = cli(capsys, "bus", "analyze", str(dbc), "--bitrate", "500000", "--data-bitrate", "100000")
+    assert_one_line_error(rc, err, "--data-bitrate 100000 is below --bitrate 500000")

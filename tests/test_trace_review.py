@@ -302,3 +302,28 @@ def test_lines_that_used_to_crash_the_readers_are_bad_lines(tmp_path, capsys):
         assert code == 0 and "Traceback" not in err and f"{log}:5: bad line" in err
         assert f"{log}:2: bad line (the identifier before '#' is empty)" in err
     assert json.loads(out)["input"]["bad_lines"] == 4 and json.loads(out)["frames"] == 2
+
+
+def test_bus_load_counts_can_fd_frames_in_both_phases(tmp_path, capsys):
+    # The three frames written out bit by bit in test_bus_canfd: (arbitration-phase, data-phase) bits
+    # A 000##100 (32, 41), B 555##160 (30, 40), C 15555555##1 55×20 (49, 197).
+    log = tmp_path / "fd.log"
+    # and a classical frame of a message of the DBC (a log with none would not be read as this bus's)
+    log.write_text("(10.000000) can0 000##100\n(10.001000) can0 555##160\n"
+                   f"(10.002000) can0 15555555##1{'55' * 20}\n(10.003000) can0 3C0#0F590000\n")
+    classical = exact_bits(Frame(0x3C0, bytes.fromhex("0F590000"))) / 500_000
+    for data_bitrate, busy_s in ((2_000_000, (32 + 30 + 49) / 500_000 + (41 + 40 + 197) / 2_000_000),
+                                 (5_000_000, (32 + 30 + 49) / 500_000 + (41 + 40 + 197) / 5_000_000)):
+        code, out, _ = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--json", "--bitrate", "500000",
+                                "--data-bitrate", str(data_bitrate)], capsys)
+        load = json.loads(out)["bus_load"]
+        assert code == 0 and load["fd_frames"] == 3 and load["data_bitrate"] == data_bitrate
+        first_start = 10.0 - (32 / 500_000 + 41 / data_bitrate)
+        busy_s += classical
+        assert sum(w["bits"] for w in load["windows"]) == pytest.approx(busy_s * 500_000, rel=1e-12)
+        assert load["mean"] == pytest.approx(busy_s / (10.003 - first_start), rel=1e-9)
+    code, out, _ = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--bitrate", "500000"], capsys)
+    assert code == 0 and "3 CAN FD frames, data phase at 2000000 bit/s" in out  # the default data bit rate
+    code, _, err = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--bitrate", "500000",
+                            "--data-bitrate", "250000"], capsys)
+    assert code == 1 and "--data-bitrate 250000 is below" in err

@@ -34,6 +34,7 @@ from canhil.bus.units import BitTime, bit_time
 from canhil.errors import InputError
 
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)  # data bytes per DLC 0..15
+DEFAULT_DATA_BITRATE = 2_000_000  # the data phase most CAN FD buses run (with 500 kbit/s arbitration)
 CRC17_POLY = 0x1685B  # x^17 + x^16 + x^14 + x^13 + x^11 + x^6 + x^4 + x^3 + x + 1 without x^17
 CRC21_POLY = 0x102899  # x^21 + x^20 + x^13 + x^11 + x^7 + x^4 + x^3 + 1 without x^21
 GRAY = (0b000, 0b001, 0b011, 0b010, 0b110, 0b111, 0b101, 0b100)

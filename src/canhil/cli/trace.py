@@ -13,6 +13,7 @@ import argparse
 import sys
 from typing import Any
 
+from canhil.bus.canfd import DEFAULT_DATA_BITRATE
 from canhil.bus.stats import MIN_LOAD_WINDOW_S
 from canhil.cli._common import positive_float, positive_int
 from canhil.errors import FileAccessError, InputError, ParseError
@@ -47,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
     p.add_argument("--bitrate", type=_bitrate, metavar="N",
                    help="bus bit rate in bit/s for the bus load (else taken from --summary; no load without)")
+    p.add_argument("--data-bitrate", type=_bitrate, default=DEFAULT_DATA_BITRATE, metavar="N",
+                   help="CAN FD data-phase bit rate in bit/s for the bus load of FD frames that switch bit rate "
+                        f"(BRS), at least --bitrate (default {DEFAULT_DATA_BITRATE})")
     p.add_argument("--summary", metavar="FILE.json",
                    help="the run's summary (canhil sim/run --summary): its bus bit rate is used")
     p.add_argument("--window", type=_window, default=1.0, metavar="S",
@@ -173,13 +177,17 @@ def _review(args: argparse.Namespace) -> int:
 
     limits = _limits(args.controller) if args.controller else Limits()
     bitrate = args.bitrate if args.bitrate is not None or not args.summary else _summary_bitrate(args.summary)
+    if bitrate is not None and args.data_bitrate < bitrate:
+        raise InputError(f"--data-bitrate {args.data_bitrate} is below the arbitration bit rate {bitrate}: "
+                         "the CAN FD data phase is never slower")
     keys = None
     if args.secoc:
         from canhil.secure.keys import load_keys
 
         keys = load_keys(args.secoc)
     reader, db, dbc = _open(args)
-    reviewer = Reviewer(db, bitrate=bitrate, window_s=args.window, channel=args.channel, limits=limits,
+    reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=args.data_bitrate, window_s=args.window,
+                        channel=args.channel, limits=limits,
                         dbc_path=dbc, keys=keys)
     reviewer.add_all(reader)
     result = reviewer.result()
@@ -279,8 +287,9 @@ def format_review(r: dict[str, Any]) -> str:
     if b is not None and b["peak"] is not None:
         where = "no complete window: the whole log" if b["peak_window_start_s"] is None else \
             f"window at {b['peak_window_start_s']:.3f} s"
+        fd = f"; {b['fd_frames']} CAN FD frames, data phase at {b['data_bitrate']} bit/s" if b["fd_frames"] else ""
         out += ["", f"bus load at {b['bitrate']} bit/s in {b['window_s']:g} s windows: mean {b['mean'] * 100:.2f} %,"
-                    f" peak {b['peak'] * 100:.2f} % ({where})"]
+                    f" peak {b['peak'] * 100:.2f} % ({where}){fd}"]
     alerts = r.get("intrusion", {}).get("alerts", [])
     out += ["", f"intrusion checks: {len(alerts)} findings"] + [f"  {a}" for a in alerts]
     v = r.get("verdict")

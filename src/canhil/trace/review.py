@@ -23,13 +23,14 @@ from array import array
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from canhil.bus.candump import LogFrame
+from canhil.bus.canfd import DEFAULT_DATA_BITRATE, FdFrame, phase_bits
 from canhil.bus.faults import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS
 from canhil.bus.frame import INTERMISSION_BITS, Frame, exact_bits
 from canhil.bus.stats import LoadMeter
-from canhil.bus.units import BitTiming
+from canhil.bus.units import BitTiming, exact
 from canhil.codec.e2e import E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
@@ -94,54 +95,86 @@ class MessageStats:
 
 
 class BusLoad:
-    """Bits on the wire per time window (a :class:`~canhil.bus.stats.LoadMeter`), from each frame's exact
-    length ending at its timestamp.
+    """Busy time per time window (a :class:`~canhil.bus.stats.LoadMeter`), from each frame's exact length
+    ending at its timestamp.
 
-    Frames are serialised: one bus carries one frame at a time, so a frame whose timestamp would make it start
-    before the previous one ended (a log's timestamps are coarser than a frame) is moved to start then; no
-    window reads above 100 %. The peak is over windows the log covers completely, the mean is all bits over
-    the whole covered time. Error frames count their flag, delimiter and intermission (the log does not show
-    how much of the destroyed frame was sent before, so error-heavy windows are underestimated); CAN FD frames
-    are not counted.
+    Time is counted in ticks that divide both bit times, the arbitration bit rate's and the CAN FD data bit
+    rate's (``lcm`` of the two rates per second), so a CAN FD frame counts exactly: its arbitration-phase bits
+    at ``bitrate``, its data-phase bits at ``data_bitrate`` when it switches (BRS), as
+    :func:`~canhil.bus.canfd.phase_bits` counts them. Frames are serialised: one bus carries one frame at a
+    time, so a frame whose timestamp would make it start before the previous one ended (a log's timestamps are
+    coarser than a frame) is moved to start then; no window reads above 100 %. The peak is over windows the log
+    covers completely, the mean is all busy time over the whole covered time. Error frames count their flag,
+    delimiter and intermission (the log does not show how much of the destroyed frame was sent before, so
+    error-heavy windows are underestimated).
     """
 
-    def __init__(self, bitrate: int, window_s: float) -> None:
-        if bitrate <= 0:
-            raise InputError(f"--bitrate must be positive, got {bitrate}")
-        self.meter = LoadMeter(BitTiming(bitrate), window_s)
+    def __init__(self, bitrate: int, window_s: float, data_bitrate: int = DEFAULT_DATA_BITRATE) -> None:
+        if bitrate <= 0 or data_bitrate <= 0:
+            raise InputError(f"bit rates must be positive, got {bitrate} and {data_bitrate}")
+        self.ticks_per_s = math.lcm(bitrate, data_bitrate)
+        self.tick_bits = self.ticks_per_s // bitrate  # ticks per arbitration bit
+        self.data_tick_bits = self.ticks_per_s // data_bitrate  # ticks per data-phase bit
+        # the meter counts ticks: a window of window_s seconds holds window_s * ticks_per_s of them, which is
+        # what a meter of the arbitration bit rate makes of a window tick_bits times as long
+        self.meter = LoadMeter(BitTiming(bitrate), exact(window_s, "load window") * self.tick_bits)
         self.bitrate = bitrate
+        self.data_bitrate = data_bitrate
         self.window_s = window_s
         self.fd_frames = 0
-        self.begin: int | None = None  # bit times
+        self.begin: int | None = None  # ticks
         self.end = 0
 
-    def add(self, end_s: float, bits: int) -> None:
-        end = round(end_s * self.bitrate)
-        start = end - bits
+    def add_bits(self, end_s: float, bits: int) -> None:
+        """A classical (or error) frame of ``bits`` arbitration bits ended at ``end_s``."""
+        self.add(end_s, bits * self.tick_bits)
+
+    def add_fd(self, end_s: float, frame: FdFrame) -> None:
+        nominal, data = phase_bits(frame)
+        self.fd_frames += 1
+        self.add(end_s, nominal * self.tick_bits + data * self.data_tick_bits)
+
+    def add(self, end_s: float, ticks: int) -> None:
+        end = round(end_s * self.ticks_per_s)
+        start = end - ticks
         if self.begin is None:
             self.begin = start
         elif start < self.end:
-            start, end = self.end, self.end + bits
+            start, end = self.end, self.end + ticks
         self.end = end
         self.meter.add(start, end)
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"bitrate": self.bitrate, "window_s": self.window_s, "mean": None, "peak": None,
-                               "peak_window_start_s": None, "windows": [], "windows_listed": 0,
-                               "fd_frames_not_counted": self.fd_frames}
+        out: dict[str, Any] = {"bitrate": self.bitrate, "data_bitrate": self.data_bitrate,
+                               "window_s": self.window_s, "mean": None, "peak": None, "peak_window_start_s": None,
+                               "windows": [], "windows_listed": 0, "fd_frames": self.fd_frames}
         if self.begin is None:
             return out
-        w = self.meter.window_bits
+        w, per_s = self.meter.window_bits, self.ticks_per_s
         busy = self.meter.busy_windows()
         windows = []
-        for i, bits in busy[:MAX_LISTED_WINDOWS]:  # a window's load is over the part of it the log covers
+        for i, ticks in busy[:MAX_LISTED_WINDOWS]:  # a window's load is over the part of it the log covers
             covered = min((i + 1) * w, self.end) - max(i * w, self.begin)
-            windows.append({"start_s": float(i * w / self.bitrate), "covered_s": float(covered / self.bitrate),
-                            "bits": float(bits), "load": float(bits / covered)})
+            windows.append({"start_s": float(i * w / per_s), "covered_s": float(covered / per_s),
+                            "bits": float(ticks / self.tick_bits), "load": float(ticks / covered)})
         peak, index = self.meter.peak_window(self.end, self.begin)
         return out | {"mean": float(self.meter.mean(self.end, self.begin)), "peak": float(peak),
-                      "peak_window_start_s": None if index is None else float(index * w / self.bitrate),
+                      "peak_window_start_s": None if index is None else float(index * w / per_s),
                       "windows": windows, "windows_listed": len(windows), "busy_windows": len(busy)}
+
+
+class _Wire(NamedTuple):
+    """What :func:`~canhil.bus.frame.exact_bits` reads of a classical frame, for a frame of a log (already
+    checked by the reader): cheaper to make than a :class:`~canhil.bus.frame.Frame`, which checks again."""
+
+    can_id: int
+    data: bytes
+    extended: bool
+    remote: bool
+    dlc: int
+
+
+_new = tuple.__new__  # a _Wire without its keyword-checking constructor (hot path)
 
 
 @dataclass
@@ -168,9 +201,9 @@ class Limits:
 class Reviewer:
     """Feed frames with :meth:`add`, then :meth:`result`."""
 
-    def __init__(self, db: Any, *, bitrate: int | None = None, window_s: float = 1.0,
-                 channel: str | None = None, limits: Limits | None = None, dbc_path: object = None,
-                 keys: dict[str, Any] | None = None) -> None:
+    def __init__(self, db: Any, *, bitrate: int | None = None, data_bitrate: int = DEFAULT_DATA_BITRATE,
+                 window_s: float = 1.0, channel: str | None = None, limits: Limits | None = None,
+                 dbc_path: object = None, keys: dict[str, Any] | None = None) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
         self.ids = IntrusionDetector(self.codecs, keys)
         self.stats = {key: MessageStats(c.name, c.frame_id, c.extended,
@@ -179,7 +212,7 @@ class Reviewer:
         self.receivers = {key: c.receiver(timeout_ns=TIMEOUT_CYCLES * c.cycle_time_ms * 1_000_000)
                           for key, c in self.codecs.items() if c.data_id is not None and c.cycle_time_ms}
         self._last_usable: dict[tuple[int, bool], float] = {}
-        self.load = BusLoad(bitrate, window_s) if bitrate is not None else None
+        self.load = BusLoad(bitrate, window_s, data_bitrate) if bitrate is not None else None
         self.bitrate = bitrate
         self.channel = channel
         self.limits = limits or Limits()
@@ -253,15 +286,18 @@ class Reviewer:
             self._add_command(codec, frame)
 
     def _add_load(self, frame: LogFrame) -> None:
-        assert self.load is not None
+        load = self.load
+        assert load is not None
         if frame.error:
-            bits = ERROR_FRAME_BITS
-        elif frame.fd_flags is not None or len(frame.data) > 8:
-            self.load.fd_frames += 1
-            return
+            load.add_bits(frame.timestamp, ERROR_FRAME_BITS)
+        elif frame.fd_flags is not None:
+            flags = frame.fd_flags
+            load.add_fd(frame.timestamp, FdFrame(frame.can_id, frame.data, frame.extended, bool(flags & 1),
+                                                 bool(flags & 2)))
         else:
-            bits = exact_bits(Frame(frame.can_id, frame.data, frame.extended, frame.remote, frame.dlc))
-        self.load.add(frame.timestamp, bits)
+            dlc = frame.dlc if frame.dlc is not None else len(frame.data)
+            wire = _new(_Wire, (frame.can_id, frame.data, frame.extended, frame.remote, dlc))
+            load.add_bits(frame.timestamp, exact_bits(wire))
 
     def _add_sensor(self, codec: MessageCodec, frame: LogFrame) -> None:
         c = self.control
