@@ -1,18 +1,19 @@
-"""Trace decoding speed against cantools, and memory on a long log.
+"""Trace decoding and review speed against their anchors, and memory on a long log.
 
-1. A 1 000 000-line candump log with this DBC's traffic mix (every message at its GenMsgCycleTime with a
-   random phase, payloads from the codecs with values that change and valid E2E counters/CRCs).
-2. Full decode with all signals, in one run on the same file:
-   - command line: ``canhil trace decode`` (text and ``--json-lines``) vs ``cantools decode --single-line``
-     (same output text), stdout to /dev/null, CPU time (user + system) of each process; with ``--real-log``
-     and ``--real-dbc`` also on a recorded log of a real car;
-   - library: canhil's LogReader + per-message decoders vs cantools' ``logreader.Parser`` +
-     ``Database.decode_message``, both to dicts of physical values.
-   Printed as lines per second and as the ratio canhil / cantools.
-3. Peak resident memory of ``canhil trace decode`` and ``canhil trace review`` on a 10 000 000-line log
-   (written to a temporary directory and deleted afterwards).
+1. A candump log of 1 000 000 lines with this DBC's traffic mix (every message at its GenMsgCycleTime with a
+   random phase, payloads from the codecs with values that follow random walks, as in a recorded drive, and
+   valid E2E counters and CRCs).
+2. Figures, each against its anchor measured in the same run, in CPU time (user + system) of the process:
+   - ``canhil trace decode`` (text) against ``cantools decode --single-line`` (the same text) on that log,
+     and with ``--real-log``/``--real-dbc`` on a recorded log of a real car;
+   - ``canhil trace decode --json-lines`` against the text path;
+   - the same on uniformly random values (the worst case for the decoder's caches; no threshold);
+   - ``canhil trace review --bitrate`` on a 10 000 000-line log (time-shifted copies of the first one): CPU
+     seconds and peak resident memory, and the peak memory of ``canhil trace decode`` on it.
+   ``--quick`` uses 100 000 lines and a 1 000 000-line long log (the review's figure scaled to 10 M lines).
 
-Run: ``python benchmarks/trace.py [--lines N] [--big-lines N] [--skip-big] [--real-log LOG --real-dbc DBC]``.
+Run: ``python benchmarks/trace.py [--quick] [--lines N] [--big-lines N] [--skip-big] [--real-log LOG --real-dbc
+DBC]``.
 """
 
 from __future__ import annotations
@@ -21,15 +22,15 @@ import argparse
 import heapq
 import os
 import random
-import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from _report import CANHIL, host_load, row, verdict
+
 from canhil.codec import build_codecs, default_dbc_path, load_database
-from canhil.errors import E2EError
 from canhil.trace.candump import format_frame
 
 START_S = 1_700_000_000.0
@@ -90,138 +91,98 @@ def replicate(src: Path, dst: Path, copies: int, period_s: float) -> None:
                                for line in f)
 
 
-def run_process(args: list[str], stdin: Path | None = None) -> float:
-    """CPU seconds (user + system) of one child process, its output discarded.
+def run_process(args: list[str], stdin: Path | None = None) -> tuple[float, float]:
+    """(CPU seconds (user + system), peak resident MB) of one child process, its output discarded.
 
     CPU time rather than wall time: the machine is shared, and wall time mostly measures the neighbours.
     """
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with open(os.devnull, "w") as null, (stdin.open() if stdin else open(os.devnull)) as inp:
-        proc = subprocess.run(args, stdin=inp, stdout=null, stderr=subprocess.PIPE, text=True)
-    if proc.returncode not in (0, 1):
-        raise SystemExit(f"{' '.join(args[:4])} failed: {proc.stderr.strip()[-300:]}")
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        proc = subprocess.Popen(args, stdin=inp, stdout=null, stderr=subprocess.PIPE, text=True)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        err = proc.stderr.read() if proc.stderr else ""
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(args[:4])} failed: {err.strip()[-300:]}")
+    return usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024
 
 
-_MEASURE = """
-import os, resource, sys
-import canhil.cli
-sys.stdout = open(os.devnull, "w")
-rc = canhil.cli.main(sys.argv[1:])
-print("RSS", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
-sys.exit(rc)
-"""
+DECODE_REQUIRED, DECODE_GOAL = 8.0, 10.0  # canhil trace decode / cantools decode, CPU time
+JSON_REQUIRED, JSON_GOAL = 1.0, 2.0  # --json-lines / the text path
+REVIEW_LINES = 10_000_000
+REVIEW_REQUIRED_S, REVIEW_GOAL_S, MAX_RSS_MB = 50.0, 25.0, 300.0
 
 
-def peak_rss_mb(args: list[str]) -> float:
-    """Peak resident memory (MB) of ``canhil ARGS`` in a fresh process, as it reports it itself."""
-    proc = subprocess.run([sys.executable, "-c", _MEASURE, *args], capture_output=True, text=True)
-    lines = [x for x in proc.stderr.splitlines() if x.startswith("RSS ")]
-    if not lines:
-        raise SystemExit(f"canhil {' '.join(args[:2])} failed: {proc.stderr.strip()[-300:]}")
-    return int(lines[-1].split()[1]) / 1024
-
-
-def library_canhil(log: Path) -> int:
-    from canhil.trace.reader import LogReader
-
-    codecs = build_codecs(load_database())
-    n = 0
-    for frame in LogReader(log):
-        codec = codecs.get((frame.can_id, frame.extended))
-        if codec is not None:
-            try:
-                codec.decode(frame.data)  # length and CRC checked
-            except E2EError:
-                pass
-        n += 1
-    return n
-
-
-def library_cantools(log: Path) -> int:
-    import cantools
-
-    db = cantools.database.load_file(str(default_dbc_path()))
-    n = 0
-    with log.open() as f:
-        for frame in cantools.logreader.Parser(f):
-            db.decode_message(frame.frame_id, frame.data, decode_choices=False)
-            n += 1
-    return n
-
-
-def compare_cli(log: Path, lines: int, dbc: str, what: str) -> None:
+def compare_cli(log: Path, lines: int, dbc: str, what: str, thresholds: bool = True) -> None:
     """Text and JSON lines of ``canhil trace decode`` against ``cantools decode --single-line``."""
-    decode = [sys.executable, "-m", "canhil", "trace", "decode", str(log), "--dbc", dbc]
-    ours = run_process(decode)
-    as_json = run_process([*decode, "--json-lines"])
-    theirs = run_process([sys.executable, "-m", "cantools", "decode", "--single-line", dbc], stdin=log)
-    print(f"command line, {lines} lines, {what}:")
-    print(f"  canhil trace decode      {lines / ours:10.0f} lines per CPU second ({ours:.1f} s)")
-    print(f"  ... --json-lines         {lines / as_json:10.0f} lines per CPU second ({as_json:.1f} s)")
-    print(f"  cantools decode -s       {lines / theirs:10.0f} lines per CPU second ({theirs:.1f} s)")
-    print(f"  ratio canhil / cantools  {theirs / ours:10.2f}x  [required >= 5, goal 10]")
-    print(f"  ratio json / text        {ours / as_json:10.2f}x  [required >= 1]")
-
-
-def timed(fn, *args) -> tuple[float, int]:
-    """(CPU seconds of this process, result) of ``fn(*args)``."""
-    start = time.process_time()
-    n = fn(*args)
-    return time.process_time() - start, n
+    decode = [*CANHIL, "trace", "decode", str(log), "--dbc", dbc]
+    theirs, _ = run_process([sys.executable, "-m", "cantools", "decode", "--single-line", dbc], stdin=log)
+    text, _ = run_process(decode)
+    as_json, _ = run_process([*decode, "--json-lines"])
+    print(f"{what}, {lines} lines: cantools decode {theirs:.2f} s, canhil trace decode {text:.2f} s, "
+          f"--json-lines {as_json:.2f} s CPU ({lines / text:.0f} lines per CPU second as text)")
+    ratio, json_ratio = theirs / text, text / as_json
+    if not thresholds:
+        print(f"  (no threshold) decode {ratio:.2f}x cantools decode; --json-lines {json_ratio:.2f}x the text path")
+        return
+    row(f"trace decode text, {what}", f"{ratio:.2f}x", "cantools decode --single-line (CPU)",
+        f">= {DECODE_REQUIRED:g}x", f">= {DECODE_GOAL:g}x", verdict(ratio, DECODE_REQUIRED, DECODE_GOAL))
+    row(f"trace decode --json-lines, {what}", f"{json_ratio:.2f}x", "the text path (CPU)",
+        f">= {JSON_REQUIRED:g}x", f">= {JSON_GOAL:g}x", verdict(json_ratio, JSON_REQUIRED, JSON_GOAL))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--lines", type=int, default=1_000_000)
-    ap.add_argument("--big-lines", type=int, default=10_000_000)
-    ap.add_argument("--skip-big", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="100 000 lines, a 1 000 000-line long log (CI)")
+    ap.add_argument("--lines", type=int, help="lines of the log (default 1 000 000)")
+    ap.add_argument("--big-lines", type=int, help="lines of the long log (default 10 000 000)")
+    ap.add_argument("--skip-big", action="store_true", help="no long log: no review or memory figures")
     ap.add_argument("--real-log", type=Path, metavar="LOG", help="also compare on this candump log (a real car's)")
     ap.add_argument("--real-dbc", type=Path, metavar="DBC", help="the DBC of --real-log")
     args = ap.parse_args()
+    lines = args.lines or (100_000 if args.quick else 1_000_000)
+    big_lines = args.big_lines or (1_000_000 if args.quick else REVIEW_LINES)
     dbc = str(default_dbc_path())
+    print(host_load())
     if args.real_log is not None:
         if args.real_dbc is None:
             ap.error("--real-log needs --real-dbc")
         with args.real_log.open() as f:
-            lines = sum(1 for _ in f)
-        compare_cli(args.real_log, lines, str(args.real_dbc), f"real-car log {args.real_log.name}")
+            real_lines = sum(1 for _ in f)
+        compare_cli(args.real_log, real_lines, str(args.real_dbc), f"real-car log {args.real_log.name}")
     with tempfile.TemporaryDirectory(prefix="canhil-trace-bench-") as tmp:
         log = Path(tmp) / "mix.log"
         start = time.perf_counter()
-        duration = generate(log, args.lines)
-        print(f"generated {args.lines} lines ({duration:.0f} s of bus traffic, "
+        duration = generate(log, lines)
+        print(f"generated {lines} lines ({duration:.0f} s of bus traffic, "
               f"{log.stat().st_size / 1e6:.0f} MB) in {time.perf_counter() - start:.1f} s")
-
-        compare_cli(log, args.lines, dbc, "recorded-like values")
-
-        ours, n1 = timed(library_canhil, log)
-        theirs, n2 = timed(library_cantools, log)
-        print(f"library, {n1} frames, decoded to dicts of physical values:")
-        print(f"  canhil reader+decoders   {n1 / ours:10.0f} frames per CPU second")
-        print(f"  cantools Parser+decode   {n2 / theirs:10.0f} frames per CPU second")
-        print(f"  ratio canhil / cantools  {(n1 / ours) / (n2 / theirs):10.2f}x")
-
+        compare_cli(log, lines, dbc, "recorded-like values")
         rough = Path(tmp) / "random.log"
-        generate(rough, args.lines // 5, seed=3, smooth=False)
-        compare_cli(rough, args.lines // 5, dbc, "uniformly random values (worst case)")
+        generate(rough, lines // 5, seed=3, smooth=False)
+        compare_cli(rough, lines // 5, dbc, "uniformly random values (worst case)", thresholds=False)
         rough.unlink()
         if args.skip_big:
+            print(host_load())
             return
         big = Path(tmp) / "big.log"
-        start = time.perf_counter()
-        copies = max(1, round(args.big_lines / args.lines))
+        copies = max(1, round(big_lines / lines))
         replicate(log, big, copies, duration + 0.01)
-        print(f"wrote {copies} time-shifted copies of it: {copies * args.lines} lines "
-              f"({big.stat().st_size / 1e6:.0f} MB) in {time.perf_counter() - start:.1f} s")
+        big_lines = copies * lines
+        print(f"wrote {copies} time-shifted copies of it: {big_lines} lines ({big.stat().st_size / 1e6:.0f} MB)")
         log.unlink()
-        for action, extra in (("decode", []), ("review", ["--bitrate", "500000"])):
-            start = time.perf_counter()
-            rss = peak_rss_mb(["trace", action, str(big), "--dbc", dbc, *extra])
-            wall = time.perf_counter() - start
-            print(f"peak RSS      canhil trace {action:<7} {rss:8.0f} MB on {args.big_lines} lines "
-                  f"({wall:.0f} s, {args.big_lines / wall:.0f} lines/s) [goal < 300 MB]")
+        cpu, rss = run_process([*CANHIL, "trace", "review", str(big), "--dbc", dbc, "--bitrate", "500000"])
+        scaled = cpu * REVIEW_LINES / big_lines
+        print(f"trace review --bitrate: {cpu:.1f} s CPU on {big_lines} lines, peak RSS {rss:.0f} MB")
+        row(f"trace review --bitrate, {REVIEW_LINES} lines, CPU", f"{scaled:.1f} s"
+            + ("" if big_lines == REVIEW_LINES else f" (scaled from {big_lines} lines)"), "none",
+            f"<= {REVIEW_REQUIRED_S:g} s", f"<= {REVIEW_GOAL_S:g} s",
+            verdict(scaled, REVIEW_REQUIRED_S, REVIEW_GOAL_S, lower_is_better=True))
+        row(f"trace review --bitrate, {big_lines} lines, peak RSS", f"{rss:.0f} MB", "none",
+            f"<= {MAX_RSS_MB:g} MB", f"<= {MAX_RSS_MB:g} MB",
+            verdict(rss, MAX_RSS_MB, MAX_RSS_MB, lower_is_better=True))
+        _, rss = run_process([*CANHIL, "trace", "decode", str(big), "--dbc", dbc])
+        row(f"trace decode, {big_lines} lines, peak RSS", f"{rss:.0f} MB", "none", f"<= {MAX_RSS_MB:g} MB",
+            f"<= {MAX_RSS_MB:g} MB", verdict(rss, MAX_RSS_MB, MAX_RSS_MB, lower_is_better=True))
+    print(host_load())
 
 
 if __name__ == "__main__":
