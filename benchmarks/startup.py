@@ -17,7 +17,7 @@ from pathlib import Path
 
 from _report import CANHIL, best_child, host_load, row, verdict
 
-REQUIRED = GOAL = 0.12  # s; the issue gives one threshold for start-up
+REQUIRED = GOAL = 0.12  # s; start-up has one threshold, no separate goal
 LOG = "(0.000656) can0 050#32E5DFAE\n(0.001560) can0 0B0#C34C2D6B53C49642\n"  # two frames of the packaged DBC
 
 
