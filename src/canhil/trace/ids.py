@@ -86,7 +86,10 @@ class IntrusionDetector:
         if frame.remote:
             return frame
         name = codec.name
-        self._rate(name, t)
+        cycle, last = self.cycles.get(name), self._last_t.get(name)  # the rate check, inline (hot path)
+        if cycle is not None and last is not None and t - last < FAST_FACTOR * cycle:
+            self.too_fast[name] += 1
+        self._last_t[name] = t
         pdu = frame.data
         if frame.fd_flags is not None and len(pdu) == codec.length + PROFILE_1.trailer_bytes:
             self._secured(codec, pdu)
@@ -95,12 +98,6 @@ class IntrusionDetector:
         if codec.data_id is not None and len(pdu) == codec.length:
             self._counter(name, pdu[COUNTER_BYTE] & 0x0F)
         return frame
-
-    def _rate(self, name: str, t: float) -> None:
-        cycle, last = self.cycles.get(name), self._last_t.get(name)
-        if cycle is not None and last is not None and t - last < FAST_FACTOR * cycle:
-            self.too_fast[name] += 1
-        self._last_t[name] = t
 
     def _counter(self, name: str, value: int) -> None:
         last = self._last_counter.get(name)

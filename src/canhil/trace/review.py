@@ -65,19 +65,26 @@ class MessageStats:
     gap_episodes: list[tuple[float, float]] = field(default_factory=list)
     e2e: Counter[str] = field(default_factory=Counter)
 
+    def __post_init__(self) -> None:
+        self._gap_s = GAP_FACTOR * self.cycle_s if self.cycle_s else math.inf  # a longer period is a gap
+
     def add(self, t: float) -> None:
         self.count += 1
-        if self._last is not None:
-            period = t - self._last
-            self._sum += period
-            self._sum_sq += period * period
-            self.min_period = min(self.min_period, period)
-            self.max_period = max(self.max_period, period)
-            if self.cycle_s and period > GAP_FACTOR * self.cycle_s:
-                self.gaps += 1
-                if len(self.gap_episodes) < MAX_EPISODES:
-                    self.gap_episodes.append((self._last, t))
+        last = self._last
         self._last = t
+        if last is None:
+            return
+        period = t - last
+        self._sum += period
+        self._sum_sq += period * period
+        if period < self.min_period:
+            self.min_period = period
+        if period > self.max_period:
+            self.max_period = period
+        if period > self._gap_s:
+            self.gaps += 1
+            if len(self.gap_episodes) < MAX_EPISODES:
+                self.gap_episodes.append((last, t))
 
     def to_dict(self) -> dict[str, Any]:
         n = self.count - 1
@@ -247,8 +254,14 @@ class Reviewer:
         if self.first_t is None:
             self.first_t = t
         self.last_t = t
-        if self.load is not None:
-            self._add_load(frame)
+        load = self.load
+        if load is not None:
+            if frame.error or frame.fd_flags is not None:
+                self._add_load(frame)
+            else:  # a classical frame (the hot path: no calls between here and the meter)
+                dlc = frame.dlc if frame.dlc is not None else len(frame.data)
+                bits = exact_bits(_new(_Wire, (frame.can_id, frame.data, frame.extended, frame.remote, dlc)))
+                load.add(t, bits * load.tick_bits)
         if frame.error:
             self.error_frames += 1
             return
@@ -262,19 +275,20 @@ class Reviewer:
             return
         stats = self.stats[key]
         stats.add(t)
-        problem = codec.verify(frame.data)
+        data = frame.data
+        problem = codec.verify(data)
         receiver = self.receivers.get(key)
         if problem is not None:
             stats.e2e[problem.name] += 1
             if receiver is not None:
-                receiver.check(frame.data, round(t * NS))  # keeps the receiver's view of the stream
+                receiver.check(data, round(t * NS))  # keeps the receiver's view of the stream
             return
         if receiver is not None:
-            status = receiver.check(frame.data, round(t * NS))
-            if status not in (E2EStatus.OK, E2EStatus.INITIAL):
+            status = receiver.check(data, round(t * NS))
+            if status is not E2EStatus.OK and status is not E2EStatus.INITIAL:
                 stats.e2e[status.name] += 1
-            if status is E2EStatus.REPEATED:
-                return  # not new data: a second delay for the same sample would be counted otherwise
+                if status is E2EStatus.REPEATED:
+                    return  # not new data: a second delay for the same sample would be counted otherwise
             last = self._last_usable.get(key)
             if last is not None and t - last > receiver.timeout_ns / NS:
                 stats.e2e[E2EStatus.NO_NEW_DATA.name] += 1
