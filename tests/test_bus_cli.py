@@ -194,3 +194,5 @@ def test_analyze_charges_fd_messages_at_the_data_bit_rate(capsys, tmp_path: Path
         assert lo["wcrt_s"] == pytest.approx((66 + (679 + 154) / ratio) / 500_000, rel=1e-12)
     rc, _, err = cli(capsys, "bus", "analyze", str(dbc), "--bitrate", "500000", "--data-bitrate", "100000")
     assert_one_line_error(rc, err, "--data-bitrate 100000 is below --bitrate 500000")
+    fast = cli_json(capsys, "bus", "analyze", str(dbc), "--bitrate", "4000000")  # the default follows a faster bus
+    assert fast["data_bitrate"] == 4_000_000

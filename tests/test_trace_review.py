@@ -327,3 +327,5 @@ def test_bus_load_counts_can_fd_frames_in_both_phases(tmp_path, capsys):
     code, _, err = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--bitrate", "500000",
                             "--data-bitrate", "250000"], capsys)
     assert code == 1 and "--data-bitrate 250000 is below" in err
+    code, out, _ = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--json", "--bitrate", "4000000"], capsys)
+    assert code == 0 and json.loads(out)["bus_load"]["data_bitrate"] == 4_000_000

@@ -30,9 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--sporadic-ms", type=t.number(0.1, 1e4, unit="ms"), metavar="MS",
                    help="minimum inter-arrival time of messages with neither GenMsgCycleTime nor "
                         "GenMsgMinimumInterval (else they only count as blocking)")
-    p.add_argument("--data-bitrate", type=t.bitrate, default=DEFAULT_DATA_BITRATE, metavar="N",
+    p.add_argument("--data-bitrate", type=t.bitrate, metavar="N",
                    help="CAN FD data-phase bit rate in bit/s for FD messages that switch bit rate (BRS), at least "
-                        f"--bitrate (default {DEFAULT_DATA_BITRATE})")
+                        f"--bitrate (default {DEFAULT_DATA_BITRATE}, or --bitrate if faster)")
     p.add_argument("--check", action="store_true",
                    help="exit with status 1 unless every deadline is proven met")
 
@@ -106,10 +106,11 @@ def _analyze(args: argparse.Namespace) -> int:
     if not any(s.period_s is not None for s in specs):
         raise InputError(f"{args.dbc}: no message has a cycle time (GenMsgCycleTime) or a minimum inter-arrival "
                          "time (GenMsgMinimumInterval): nothing to analyse; give --sporadic-ms")
-    if args.data_bitrate < args.bitrate:
-        raise InputError(f"--data-bitrate {args.data_bitrate} is below --bitrate {args.bitrate}: the CAN FD data "
+    data_bitrate = args.data_bitrate or max(DEFAULT_DATA_BITRATE, args.bitrate)
+    if data_bitrate < args.bitrate:
+        raise InputError(f"--data-bitrate {data_bitrate} is below --bitrate {args.bitrate}: the CAN FD data "
                          "phase is never slower")
-    report = analyze(specs, args.bitrate, args.data_bitrate)
+    report = analyze(specs, args.bitrate, data_bitrate)
     rows = [
         {
             "name": r.name,
@@ -134,7 +135,7 @@ def _analyze(args: argparse.Namespace) -> int:
         print_json(
             {
                 "bitrate": args.bitrate,
-                "data_bitrate": args.data_bitrate,
+                "data_bitrate": data_bitrate,
                 "utilization": float(report.utilization),
                 "bounded": report.bounded,
                 "schedulable": report.schedulable,

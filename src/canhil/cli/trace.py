@@ -48,9 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
     p.add_argument("--bitrate", type=_bitrate, metavar="N",
                    help="bus bit rate in bit/s for the bus load (else taken from --summary; no load without)")
-    p.add_argument("--data-bitrate", type=_bitrate, default=DEFAULT_DATA_BITRATE, metavar="N",
+    p.add_argument("--data-bitrate", type=_bitrate, metavar="N",
                    help="CAN FD data-phase bit rate in bit/s for the bus load of FD frames that switch bit rate "
-                        f"(BRS), at least --bitrate (default {DEFAULT_DATA_BITRATE})")
+                        f"(BRS), at least --bitrate (default {DEFAULT_DATA_BITRATE}, or --bitrate if faster)")
     p.add_argument("--summary", metavar="FILE.json",
                    help="the run's summary (canhil sim/run --summary): its bus bit rate is used")
     p.add_argument("--window", type=_window, default=1.0, metavar="S",
@@ -177,8 +177,9 @@ def _review(args: argparse.Namespace) -> int:
 
     limits = _limits(args.controller) if args.controller else Limits()
     bitrate = args.bitrate if args.bitrate is not None or not args.summary else _summary_bitrate(args.summary)
-    if bitrate is not None and args.data_bitrate < bitrate:
-        raise InputError(f"--data-bitrate {args.data_bitrate} is below the arbitration bit rate {bitrate}: "
+    data_bitrate = args.data_bitrate or max(DEFAULT_DATA_BITRATE, bitrate or 0)
+    if bitrate is not None and data_bitrate < bitrate:
+        raise InputError(f"--data-bitrate {data_bitrate} is below the arbitration bit rate {bitrate}: "
                          "the CAN FD data phase is never slower")
     keys = None
     if args.secoc:
@@ -186,7 +187,7 @@ def _review(args: argparse.Namespace) -> int:
 
         keys = load_keys(args.secoc)
     reader, db, dbc = _open(args)
-    reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=args.data_bitrate, window_s=args.window,
+    reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
                         channel=args.channel, limits=limits,
                         dbc_path=dbc, keys=keys)
     reviewer.add_all(reader)
