@@ -13,6 +13,7 @@ from canhil.bus.frame import Frame, unstuffed_bits, worst_bits
 from canhil.bus.presets import get_preset
 from canhil.bus.session import BusSession
 from canhil.bus.units import BitTiming
+from canhil.clock import VirtualClock
 from canhil.codec.messages import Contract
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.faults import FaultPlan
@@ -175,3 +176,17 @@ def test_run_metrics_count_applied_commands_above_the_controller_limit():
     s = m.summary(bus)
     assert s["commands_over_limit"] == 2 and s["u_max_n"] == 1000.0
     assert RunMetrics(u_max=None, resolution=0.1).summary(bus)["commands_over_limit"] is None
+
+
+def test_the_clock_peeks_at_and_steps_through_its_events():
+    clock, seen = VirtualClock(), []
+    clock.call_at(30, lambda: seen.append(("b", clock.now())))
+    early = clock.call_at(10, lambda: seen.append(("x", clock.now())))
+    clock.every(20, lambda: seen.append(("p", clock.now())), offset=20, priority=1)
+    early.cancel()
+    assert clock.peek() == 20  # the cancelled event is not next
+    assert clock.step() and seen == [("p", 20)] and clock.peek() == 30
+    clock.step()
+    clock.step()
+    assert seen == [("p", 20), ("b", 30), ("p", 40)] and clock.peek() == 60
+    assert not VirtualClock().step()

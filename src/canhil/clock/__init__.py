@@ -6,7 +6,9 @@ that drain its transport. :class:`VirtualClock` jumps from event to event (deter
 inside the pollers, so frames that arrive between events are handled at their arrival. This is SimPy's
 ``Environment`` / ``RealtimeEnvironment`` split, reduced to what the ECUs need.
 
-Times are ``int`` nanoseconds so that schedules are exact and reproducible; ``seconds(t)`` converts for display.
+Times are ``int`` nanoseconds so that schedules are exact and reproducible (divide by :data:`NS_PER_S` for
+seconds). As in SimPy, :meth:`Clock.peek` says when the next event is due and :meth:`Clock.step` runs it;
+:meth:`Clock.run` is the loop over the two.
 """
 
 from __future__ import annotations
@@ -25,10 +27,6 @@ NS_PER_S = 1_000_000_000
 
 Poller = Callable[[float], bool]
 """``poll(timeout_s) -> handled``: wait at most ``timeout_s`` for input, handle all that is there, say if any was."""
-
-
-def seconds(t_ns: int) -> float:
-    return t_ns / NS_PER_S
 
 
 def ns(t_s: float) -> int:
@@ -90,12 +88,31 @@ class Clock(ABC):
         self._stopped = True
 
     # -- the loop -----------------------------------------------------------------------------------------
+    def peek(self) -> int | None:
+        """When the next event is due (ns), or None when nothing is scheduled."""
+        self._drop_cancelled()
+        return self._heap[0][0] if self._heap else None
+
+    def step(self) -> bool:
+        """Run the next event at its time (a periodic one is rescheduled first); False when none is scheduled.
+        The caller has let the time pass (:meth:`run` does)."""
+        self._drop_cancelled()
+        heap = self._heap
+        if not heap:
+            return False
+        t, priority, _, ev = heapq.heappop(heap)
+        self._reach_event(t, ev.period)
+        if ev.period:
+            ev.time = t + ev.period
+            heapq.heappush(heap, (ev.time, priority, next(self._seq), ev))
+        ev.fn()
+        return True
+
     def run(self, until: int | None = None) -> None:
         """Process events in time order until ``until`` (ns), :meth:`stop`, or an empty heap."""
         self._stopped = False
         while not self._stopped:
-            self._drop_cancelled()
-            t_next = self._heap[0][0] if self._heap else None
+            t_next = self.peek()
             if t_next is None and until is None:
                 return
             target = t_next if until is None or (t_next is not None and t_next <= until) else until
@@ -106,12 +123,7 @@ class Clock(ABC):
             if t_next is None or t_next > target:
                 self._set_time(target)
                 return
-            t, priority, _, ev = heapq.heappop(self._heap)
-            self._reach_event(t, ev.period)
-            if ev.period:
-                ev.time = t + ev.period
-                heapq.heappush(self._heap, (ev.time, priority, next(self._seq), ev))
-            ev.fn()
+            self.step()
 
     def _drop_cancelled(self) -> None:
         while self._heap and self._heap[0][3].cancelled:
@@ -181,8 +193,8 @@ class RealTimeClock(Clock):
     While waiting for the next event the clock sits in the pollers (``recv`` with a timeout), so a frame that
     arrives is handled at once, at the time it arrived. The last ``spin_s`` before an event are busy-polled,
     because blocking waits overshoot: on a virtual machine a 1 ms sleep came back 2 to 80 ms late in about
-    1 % of the calls. ``busy=True`` never blocks at all (one core per clock, as HIL rigs do) and is what the
-    vehicle ECU, which owns the bus timing, uses.
+    1 % of the calls. ``busy=True`` (the ECUs' ``--busy-wait``; off by default) never blocks at all: one core
+    per clock, as HIL rigs do, for hosts whose sleeps overshoot.
 
     Every event's lateness (emulated time between when it was due and when it ran) goes to ``on_lateness``;
     a periodic event that ran a whole period late is an overrun. Past ``max_lateness_ns`` the clock raises

@@ -61,7 +61,6 @@ class Transport:
         self.on_send = on_send  # told of every frame sent (the virtual clock uses it to know when to poll)
         self.sent = 0
         self.received = 0
-        self.ignored = 0
 
     def accept_only(self, frames: Iterable[tuple[int, bool]]) -> None:
         """Receive only these (frame id, extended) frames.
@@ -111,7 +110,6 @@ class Transport:
             handled = True
             if msg.is_error_frame or (
                     self._wanted is not None and (msg.arbitration_id, msg.is_extended_id) not in self._wanted):
-                self.ignored += 1
                 continue
             self.received += 1
             self._on_frame(to_frame(msg))
