@@ -1,8 +1,10 @@
 """The ``canhil`` command: one module per subcommand in this package.
 
 Each subcommand module defines ``COMMAND`` (its name), ``HELP`` (one line), ``add_arguments(parser)`` and
-``run(args) -> int``. Modules are discovered here, so adding a subcommand touches no shared file. Heavy imports
-(cvxpy, matplotlib, numpy) live inside ``run`` so that ``canhil --help`` and quick commands start fast.
+``run(args) -> int``; the module is named like its command. Modules are discovered here, so adding a
+subcommand touches no shared file. Only the module of the command given is imported (all of them for the
+top-level help), so a command loads what it uses and no more; the heavy third-party packages (cvxpy, scipy,
+matplotlib, dask) are imported where they are used.
 """
 
 from __future__ import annotations
@@ -25,22 +27,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _subcommand_modules() -> list:
+def _subcommand_modules(command: str | None = None) -> list:
+    """The subcommand modules; only ``command``'s when that names one."""
+    names = sorted(i.name for i in pkgutil.iter_modules(__path__) if not i.name.startswith("_"))
+    if command in names:
+        names = [command]
     mods = []
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda i: i.name):
-        if info.name.startswith("_"):
-            continue
-        mod = importlib.import_module(f"{__name__}.{info.name}")
+    for name in names:
+        mod = importlib.import_module(f"{__name__}.{name}")
         if hasattr(mod, "COMMAND"):
             mods.append(mod)
     return mods
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or of ``command`` alone when it names one."""
     parser = _Parser(prog="canhil", description="CAN-bus hardware-in-the-loop emulator.")
     parser.add_argument("--version", action="version", version=f"canhil {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for mod in _subcommand_modules():
+    for mod in _subcommand_modules(command):
         p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
@@ -48,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     if getattr(args, "_run", None) is None:
         parser.print_help(sys.stderr)

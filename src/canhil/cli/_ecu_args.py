@@ -3,12 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
 
+from canhil.bus.presets import get_preset
+from canhil.cache import cached, source_digest
 from canhil.cli import _common as t
+from canhil.cli._common import print_json
+from canhil.control.law import ControllerFile, default_controller_path, load_controller
+from canhil.ecu.faults import FaultPlan
+from canhil.ecu.runner import ControllerSpec, VehicleSpec
+from canhil.errors import InputError, ParseError
 from canhil.files import check_writable, write_text
+from canhil.vehicle.manoeuvres import get_manoeuvre
+from canhil.vehicle.params import VehicleParams
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -46,12 +56,7 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
                    help="make the controller ECU corrupt its own frames")
 
 
-def vehicle_spec(args: argparse.Namespace) -> Any:
-    from canhil.bus.presets import get_preset
-    from canhil.ecu.faults import FaultPlan
-    from canhil.ecu.runner import VehicleSpec
-    from canhil.vehicle.manoeuvres import get_manoeuvre
-
+def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
     scenario = get_manoeuvre(args.scenario)
     if args.mu is not None:
         import dataclasses
@@ -65,10 +70,8 @@ def vehicle_spec(args: argparse.Namespace) -> Any:
     return spec
 
 
-def controller_file(args: argparse.Namespace) -> Any:
+def controller_file(args: argparse.Namespace) -> ControllerFile:
     """The controller file ``--controller`` or ``--law`` names (default: the packaged hinf)."""
-    from canhil.control.law import default_controller_path, load_controller
-
     path = args.controller if args.controller is not None else default_controller_path(args.law or "hinf")
     controller = load_controller(path)
     if not args.unverified:
@@ -76,10 +79,7 @@ def controller_file(args: argparse.Namespace) -> Any:
     return controller
 
 
-def controller_spec(args: argparse.Namespace) -> Any:
-    from canhil.ecu.faults import FaultPlan
-    from canhil.ecu.runner import ControllerSpec
-
+def controller_spec(args: argparse.Namespace) -> ControllerSpec:
     spec = ControllerSpec(controller=controller_file(args), period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault))
     if args.offset is not None:
@@ -95,23 +95,18 @@ def check_outputs(args: argparse.Namespace) -> None:
             check_writable(path, what)
 
 
-def _reverify(controller: Any, path: Path) -> None:
+def _reverify(controller: ControllerFile, path: Path) -> None:
     """Refuse a controller file whose gains do not match its certificate and verification.
 
     A content that passed is remembered in the on-disk cache, keyed by the content and by the source of the
     code that checks it, so the next start needs neither the check nor numpy; any other content is checked.
     """
-    import hashlib
-    import json
-
-    from canhil.cache import cached, source_digest
-    from canhil.errors import InputError, ParseError
-
     def check() -> bool:
+        # The one function-local import of canhil modules: these load numpy (and the design model), which a
+        # start whose controller file is already known to pass must not pay for.
         from canhil.control.model import DesignPlant
         from canhil.control.reverify import reverify
         from canhil.vehicle.afi import design_model
-        from canhil.vehicle.params import VehicleParams
 
         m = design_model(VehicleParams.from_dict(controller.vehicle))
         reverify(controller, DesignPlant(m.Aa, m.Ba, m.Ea, m.Fa, m.Bwa, m.Ca))
@@ -126,8 +121,6 @@ def _reverify(controller: Any, path: Path) -> None:
 
 def emit_summary(summary: dict[str, Any], args: argparse.Namespace, text: str) -> None:
     """Print the summary (text or JSON) and write it to ``--summary`` if asked."""
-    from canhil.cli._common import print_json
-
     if getattr(args, "unverified", False):
         summary["controller_verified"] = False
         text += "\n  controller file NOT re-verified (--unverified): its gains may not be what was certified"

@@ -5,10 +5,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from canhil.bus.presets import get_preset
 from canhil.cli import _common as t
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.cli._common import print_json, write_text
+from canhil.control.law import default_controller_path, load_controller
+from canhil.ecu.attacker import AttackerSpec
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime
 from canhil.errors import FileAccessError
+from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
+from canhil.secure.attacks import AttackSpec
+from canhil.vehicle.manoeuvres import get_manoeuvre
 
 COMMAND = "attack"
 HELP = "attacks on the control loop (injection, replay, flooding, bus-off) with and without SecOC"
@@ -40,10 +48,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from canhil.ecu.attacker import AttackerSpec
-    from canhil.ecu.runner import run_realtime
-    from canhil.secure.attacks import AttackSpec
-
     spec = AttackerSpec(AttackSpec.parse(args.attack), bitrate=args.bitrate)
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale, dbc=args.dbc,
                            on_ready=rt.ready_callback(args.ready_file), busy_wait=args.busy_wait,
@@ -55,14 +59,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from canhil.bus.presets import get_preset
-    from canhil.cli._common import print_json, write_text
-    from canhil.control.law import default_controller_path, load_controller
-    from canhil.ecu.runner import ControllerSpec, VehicleSpec
-    from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
-    from canhil.secure.attacks import AttackSpec
-    from canhil.vehicle.manoeuvres import get_manoeuvre
-
     presets = [get_preset(name, args.presets) for name in args.bus or ("ideal", "loaded")]
     attacks = [AttackSpec.parse(a) for a in args.attack or DEFAULT_ATTACKS]
     if args.secoc is not None and not args.secoc.is_file():

@@ -5,12 +5,24 @@ from __future__ import annotations
 import argparse
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from canhil.bus import canfd
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE
+from canhil.bus.faults import FaultModel
+from canhil.bus.frame import Frame, exact_bits, unstuffed_bits, worst_bits
+from canhil.bus.restbus import Restbus
+from canhil.bus.rta import analyze, specs_from_database
+from canhil.bus.session import BusSession
+from canhil.bus.tracelog import open_writer
+from canhil.bus.units import BitTiming
 from canhil.cli import _common as t
 from canhil.cli._common import format_table, print_json
+from canhil.codec.dbc import load_database
 from canhil.errors import InputError
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 COMMAND = "bus"
 MAX_LOAD_WINDOWS = 1_000_000
@@ -66,9 +78,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _frame(args: argparse.Namespace) -> int:
-    from canhil.bus import canfd
-    from canhil.bus.frame import Frame, exact_bits, unstuffed_bits, worst_bits
-
     rows = []
     for text in args.frames:
         if "##" in text:  # CAN FD: bits of both phases together, and each phase (arbitration, data)
@@ -90,16 +99,11 @@ def _frame(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load(path: Path) -> Any:
-    from canhil.codec.dbc import load_database
-
+def _load(path: Path) -> Database:
     return load_database(path)
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from canhil.bus.rta import analyze, specs_from_database
-    from canhil.errors import InputError
-
     db = _load(args.dbc)
     sporadic_s = None if args.sporadic_ms is None else args.sporadic_ms / 1000
     specs = specs_from_database(db, jitter_s=args.jitter_us * 1e-6, sporadic_s=sporadic_s)
@@ -169,12 +173,6 @@ def _analyze(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from canhil.bus.faults import FaultModel
-    from canhil.bus.restbus import Restbus
-    from canhil.bus.session import BusSession
-    from canhil.bus.tracelog import open_writer
-    from canhil.bus.units import BitTiming
-
     if args.load_window is None:
         args.load_window = min(1.0, args.duration)
     if args.load_window > args.duration:

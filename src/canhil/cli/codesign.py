@@ -7,9 +7,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from canhil.bus.presets import BusPreset, get_preset
 from canhil.cli import _common as t
-from canhil.cli._common import positive_float
+from canhil.cli._common import positive_float, print_json
+from canhil.codec.dbc import default_dbc_path
+from canhil.codesign import report
+from canhil.codesign.flow import codesign
+from canhil.codesign.network import Network
 from canhil.control.law import LAWS  # light: the runtime module
+from canhil.errors import InputError
 
 COMMAND = "codesign"
 HELP = "design a controller for a bus's worst-case loop delay, verify and run it, or propose network changes"
@@ -59,12 +65,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
-
-    from canhil.bus.presets import BusPreset, get_preset
-    from canhil.codec.dbc import default_dbc_path
-    from canhil.codesign.network import Network
-    from canhil.errors import InputError
-
     if args.dbc is not None:
         if args.bitrate is None:
             raise InputError("--dbc needs --bitrate")
@@ -86,10 +86,6 @@ def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
 
 
 def run(args: argparse.Namespace) -> int:
-    from canhil.cli._common import print_json
-    from canhil.codesign import report
-    from canhil.codesign.flow import codesign
-
     net = network(args)
     result = codesign(net, law=args.law, safety=args.safety, manoeuvres=tuple(args.scenario or ("slc", "dlc")),
                       say=lambda text: print(f"canhil codesign: {text}", file=sys.stderr))

@@ -9,6 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from canhil.cli import _common as t
+from canhil.cli._common import format_table, print_json
+from canhil.paper.experiment import PaperConfig, default_jobs
+from canhil.paper.run import run_paper
 
 COMMAND = "paper"
 HELP = "run the paper's experiment over the emulated bus: figures, metrics.json, results.md and traces"
@@ -40,9 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
 
 
-def config_from(args: argparse.Namespace) -> Any:
-    from canhil.paper.experiment import PaperConfig, default_jobs
-
+def config_from(args: argparse.Namespace) -> PaperConfig:
     base = PaperConfig.quick_run(args.out) if args.quick else PaperConfig(out=args.out)
     changes: dict[str, Any] = {"presets": args.presets, "dbc": args.dbc, "jobs": args.jobs or default_jobs()}
     for field, value in (("manoeuvres", args.scenario), ("laws", args.law), ("networks", args.bus),
@@ -53,14 +54,10 @@ def config_from(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from canhil.paper.run import run_paper
-
     outcome = run_paper(config_from(args))
     for text in outcome.warnings():
         print(f"canhil paper: warning: {text}", file=sys.stderr)
     if args.json:
-        from canhil.cli._common import print_json
-
         print_json(_json_outcome(outcome))
     else:
         print(_text(outcome))
@@ -76,8 +73,6 @@ def _json_outcome(o: Any) -> dict[str, Any]:
 
 
 def _text(o: Any) -> str:
-    from canhil.cli._common import format_table
-
     root = o.config.out
     doc = o.document
     tau = o.tau_max

@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 
 from canhil.cli import _ecu_args as ea
+from canhil.ecu.runner import simulate
+from canhil.secure.attacks import AttackSpec
 
 COMMAND = "sim"
 HELP = "run both ECUs over the emulated bus in virtual time (one process, python-can virtual interface)"
@@ -24,8 +26,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
-    from canhil.ecu.runner import simulate
-    from canhil.secure.attacks import AttackSpec
 
     vehicle = ea.vehicle_spec(args)
     controller = ea.controller_spec(args)

@@ -7,7 +7,11 @@ import json
 import sys
 from pathlib import Path
 
+from canhil.bus.presets import get_preset
 from canhil.cli._common import positive_float, positive_int
+from canhil.codec.dbc import default_dbc_path
+from canhil.study import plots, runner, space, stats
+from canhil.study.cluster import client_for
 
 COMMAND = "sweep"
 HELP = "design study: a grid or random sample of bus, controller and vehicle parameters, run on Dask"
@@ -38,9 +42,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def points_from(args: argparse.Namespace) -> tuple[list, dict]:
-    from canhil.bus.presets import get_preset
-    from canhil.study import space
-
     ranges = [space.parse_range(text) for text in args.param]
     base = get_preset(args.bus, args.presets)
     defaults = {"bitrate": base.bitrate, "phasing": base.phasing, "seed": base.seed, "load_scale": base.load_scale}
@@ -52,10 +53,6 @@ def points_from(args: argparse.Namespace) -> tuple[list, dict]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from canhil.codec.dbc import default_dbc_path
-    from canhil.study import plots, runner, stats
-    from canhil.study.cluster import client_for
-
     points, base = points_from(args)
     dbc = str(args.dbc if args.dbc is not None else default_dbc_path())
     settings = runner.Settings(base_preset=base, dbc=dbc, duration_s=args.duration)

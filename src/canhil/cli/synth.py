@@ -8,9 +8,22 @@ import time
 from pathlib import Path
 from typing import Any
 
-from canhil.cli._common import number
-from canhil.control.law import LAWS  # light: the runtime module, no numpy
+from canhil.bus.presets import get_preset
+from canhil.cli._common import format_table, number, print_json
+from canhil.codec.dbc import default_dbc_path, load_database
+from canhil.codec.messages import Contract
+from canhil.control.design import DEFAULT_TAU_MAX_S, BusRequirement, design_controller
+from canhil.control.inner import default_inner
+from canhil.control.law import (
+    LAWS,  # light: the runtime module, no numpy
+    save_controller,
+)
+from canhil.control.model import DesignPlant, require_stabilisable
+from canhil.ecu.budget import loop_delay_budget
+from canhil.errors import InputError, NotBuiltError
 from canhil.files import check_writable
+from canhil.vehicle.afi import design_model, paper_augmentation
+from canhil.vehicle.params import VehicleParams
 
 COMMAND = "synth"
 HELP = "design a lateral controller (H-infinity LMI or LQR), verify it and write its controller file"
@@ -42,10 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the controller as JSON")
 
 
-def vehicle_params(args: argparse.Namespace) -> Any:
+def vehicle_params(args: argparse.Namespace) -> VehicleParams:
     """The vehicle parameters the options describe (defaults: the paper's Table 1)."""
-    from canhil.vehicle.params import VehicleParams
-
     changes: dict[str, Any] = {}
     if args.reading is not None:
         changes["u_max_reading"] = args.reading
@@ -55,14 +66,8 @@ def vehicle_params(args: argparse.Namespace) -> Any:
     return params
 
 
-def bus_requirement(name: str, presets: Path | None = None) -> Any:
+def bus_requirement(name: str, presets: Path | None = None) -> BusRequirement:
     """The worst-case loop delay of bus preset ``name`` with the DBC's task periods, as a design requirement."""
-    from canhil.bus.presets import get_preset
-    from canhil.codec.dbc import default_dbc_path, load_database
-    from canhil.codec.messages import Contract
-    from canhil.control.design import BusRequirement
-    from canhil.ecu.budget import loop_delay_budget
-    from canhil.errors import InputError
 
     db = load_database(default_dbc_path())
     contract = Contract.from_database(db, path=default_dbc_path())
@@ -76,13 +81,6 @@ def bus_requirement(name: str, presets: Path | None = None) -> Any:
 def run(args: argparse.Namespace) -> int:
     if args.output:
         check_writable(args.output, "controller file")
-    from canhil.cli._common import format_table, print_json
-    from canhil.control.design import DEFAULT_TAU_MAX_S, design_controller
-    from canhil.control.inner import default_inner
-    from canhil.control.law import save_controller
-    from canhil.control.model import DesignPlant, require_stabilisable
-    from canhil.errors import NotBuiltError
-    from canhil.vehicle.afi import design_model, paper_augmentation
 
     params = vehicle_params(args)
     if args.augmentation == "paper":

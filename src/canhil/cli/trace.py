@@ -11,12 +11,22 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE
 from canhil.bus.stats import MIN_LOAD_WINDOW_S
-from canhil.cli._common import positive_float, positive_int
+from canhil.cli._common import format_table, positive_float, positive_int, print_json
+from canhil.codec.dbc import default_dbc_path, load_database
+from canhil.control.law import load_controller
 from canhil.errors import FileAccessError, InputError, ParseError
+from canhil.secure.keys import load_keys
+from canhil.trace.decode import Decoder, Style, output_lines
+from canhil.trace.plot import collect, plot_review, plot_series, resolve_signals
+from canhil.trace.reader import LogReader
+from canhil.trace.review import Limits, Reviewer
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 COMMAND = "trace"
 HELP = "decode, review and plot CAN logs (candump -L, .asc, .blf) with the DBC"
@@ -99,10 +109,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 # -- shared ---------------------------------------------------------------------------------------------------
-def _open(args: argparse.Namespace) -> tuple[Any, Any, str]:
-    from canhil.codec.dbc import default_dbc_path, load_database
-    from canhil.trace.reader import LogReader
-
+def _open(args: argparse.Namespace) -> tuple[LogReader, Database, str]:
     dbc = args.dbc if args.dbc is not None else str(default_dbc_path())
     db = load_database(dbc, strict=not args.no_strict)
     return LogReader(args.log), db, dbc
@@ -112,7 +119,7 @@ def _filtered(frames: Any, channel: str | None) -> Any:
     return frames if channel is None else (f for f in frames if f.channel == channel)
 
 
-def _report_problems(reader: Any, strict: bool, known: int | None = None, frames: int = 0, dbc: str = "",
+def _report_problems(reader: LogReader, strict: bool, known: int | None = None, frames: int = 0, dbc: str = "",
                      channel: str | None = None) -> int:
     """Print the log's problems to stderr, one per line; return the exit status they call for.
 
@@ -136,8 +143,6 @@ def _report_problems(reader: Any, strict: bool, known: int | None = None, frames
 
 # -- decode ---------------------------------------------------------------------------------------------------
 def _decode(args: argparse.Namespace) -> int:
-    from canhil.trace.decode import Decoder, Style, output_lines
-
     reader, db, dbc = _open(args)
     decoder = Decoder(db, Style(json=args.json_lines, choices=args.choices == "labels"))
     if reader.is_candump:
@@ -172,9 +177,6 @@ def _write_text(chunks: Any) -> None:
 
 # -- review ---------------------------------------------------------------------------------------------------
 def _review(args: argparse.Namespace) -> int:
-    from canhil.cli._common import print_json
-    from canhil.trace.review import Limits, Reviewer
-
     limits = _limits(args.controller) if args.controller else Limits()
     bitrate = args.bitrate if args.bitrate is not None or not args.summary else _summary_bitrate(args.summary)
     data_bitrate = args.data_bitrate or max(DEFAULT_DATA_BITRATE, bitrate or 0)
@@ -183,8 +185,6 @@ def _review(args: argparse.Namespace) -> int:
                          "the CAN FD data phase is never slower")
     keys = None
     if args.secoc:
-        from canhil.secure.keys import load_keys
-
         keys = load_keys(args.secoc)
     reader, db, dbc = _open(args)
     reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
@@ -198,8 +198,6 @@ def _review(args: argparse.Namespace) -> int:
     else:
         print(format_review(result))
     if args.plot:
-        from canhil.trace.plot import plot_review
-
         plot_review(result, args.plot, f"canhil trace review: {reader.path}")
     status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel)
     verdict = result.get("verdict")
@@ -208,10 +206,8 @@ def _review(args: argparse.Namespace) -> int:
     return status
 
 
-def _limits(path: str) -> Any:
+def _limits(path: str) -> Limits:
     """tau_max and u_max from a controller file (validated by the control package's loader)."""
-    from canhil.control.law import load_controller
-    from canhil.trace.review import Limits
 
     cf = load_controller(path)
     return Limits(tau_max_s=float(cf.tau_max), u_max=float(cf.u_max))
@@ -242,8 +238,6 @@ def _ms(x: float | None) -> str:
 
 
 def format_review(r: dict[str, Any]) -> str:
-    from canhil.cli._common import format_table
-
     out = [f"log {r['log']}  ({r['frames']} frames, {r['duration_s'] or 0:.3f} s, time base {r['time_base']}; "
            f"{r['unknown_frames']} unknown, {r['error_frames']} error frames, {r['input']['bad_lines']} bad lines)"]
     rows = []
@@ -305,8 +299,6 @@ def format_review(r: dict[str, Any]) -> str:
 
 # -- plot -----------------------------------------------------------------------------------------------------
 def _plot(args: argparse.Namespace) -> int:
-    from canhil.trace.plot import collect, plot_series, resolve_signals
-
     reader, db, _ = _open(args)
     series = resolve_signals(db, args.signals)
     t0 = collect(series, _filtered(reader, args.channel))

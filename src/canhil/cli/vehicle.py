@@ -6,6 +6,7 @@ import argparse
 
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.ecu.runner import run_realtime
 
 COMMAND = "vehicle"
 HELP = "run the vehicle-dynamics ECU (the HIL side) in real time on a python-can interface"
@@ -21,7 +22,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
-    from canhil.ecu.runner import run_realtime
 
     spec = ea.vehicle_spec(args)
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,

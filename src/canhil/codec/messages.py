@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from canhil.codec import e2e
+from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.e2e import E2EReceiver, E2ESender, E2EStatus
 from canhil.errors import E2EError, InputError, ParseError
 
@@ -424,8 +425,6 @@ class Contract:
     @classmethod
     def load(cls, path: object = None) -> Contract:
         """Load a DBC (default: the packaged one) and check the contract."""
-        from canhil.codec.dbc import default_dbc_path, load_database
-
         path = path if path is not None else default_dbc_path()
         return cls.from_database(load_database(path), path=path)
 

@@ -16,7 +16,7 @@ import copy
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.presets import BusPreset
 from canhil.bus.rta import MessageSpec
@@ -25,12 +25,15 @@ from canhil.codec.messages import Contract
 from canhil.ecu.budget import DelayBudget, loop_delay_budget, loop_message_specs
 from canhil.errors import FileAccessError, InputError
 
+if TYPE_CHECKING:
+    from cantools.database import Database
+
 
 @dataclass(frozen=True)
 class Network:
     """A bus (DBC + preset) with the ECUs' task periods (None: the DBC's GenMsgCycleTime)."""
 
-    db: Any = dataclasses.field(repr=False)
+    db: Database = dataclasses.field(repr=False)
     contract: Contract = dataclasses.field(repr=False)
     dbc_path: Path
     preset: BusPreset

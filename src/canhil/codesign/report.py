@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from canhil.codesign.flow import Codesign
+from canhil.control.law import save_controller
 from canhil.errors import FileAccessError
 
 RAD2DEG = 180.0 / math.pi
@@ -27,8 +28,6 @@ def write(result: Codesign, out: Path) -> list[Path]:
         (out / "codesign.json").write_text(json.dumps(doc, indent=2, default=_json) + "\n", encoding="utf-8")
         (out / "codesign.md").write_text(markdown(result, files), encoding="utf-8")
         if result.controller is not None:
-            from canhil.control.law import save_controller
-
             save_controller(result.controller, out / "controller.json")
     except OSError as exc:
         raise FileAccessError(f"cannot write the codesign report into {out}: {exc.strerror or exc}") from None

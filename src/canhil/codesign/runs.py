@@ -15,6 +15,7 @@ import numpy as np
 from canhil.codesign.network import Network
 from canhil.control.law import ControllerFile
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
+from canhil.paper.measures import run_measures
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
@@ -31,8 +32,6 @@ class RunOutcome:
 def run(net: Network, cf: ControllerFile, scenario: Manoeuvre, *, params: VehicleParams | None = None,
         duration_s: float | None = None) -> RunOutcome:
     """One virtual-time run of ``cf`` on ``net`` through ``scenario``."""
-    from canhil.paper.measures import run_measures
-
     vehicle = VehicleSpec(scenario=scenario, preset=net.preset, params=params or VehicleParams(), record=True,
                           duration_s=duration_s, sensor_period_s=net.sensor_period_s)
     controller = ControllerSpec(controller=cf, period_s=net.controller_period_s,

@@ -17,7 +17,7 @@ from canhil.bus.frame import Frame
 from canhil.bus.units import BitTiming
 from canhil.clock import Clock, ns
 from canhil.codec.messages import Contract
-from canhil.secure.attacks import CONTROLLER, Attacker, AttackSpec
+from canhil.secure.attacks import CONTROLLER, Attacker, AttackSpec, Delivered
 
 if TYPE_CHECKING:
     from cantools.database import Database
@@ -43,7 +43,7 @@ class AttackerEcu:
         self.contract = contract
         self.timing = timing
         self._send = send
-        self.observers: list[Callable[[Any], None]] = []
+        self.observers: list[Callable[[Delivered], None]] = []
         self.attacker = Attacker(spec, self)
 
     # -- the port -----------------------------------------------------------------------------------------

@@ -32,13 +32,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from fractions import Fraction
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.presets import BusPreset
 from canhil.bus.rta import MessageSpec, RtaReport, analyze, exact
 from canhil.bus.session import restbus_for_preset
 from canhil.bus.units import BitTiming
 from canhil.codec.messages import Contract, MessageCodec
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 DEFAULT_PERIOD_S = Fraction(1, 100)  # a control message without GenMsgCycleTime runs at 10 ms, as the ECUs do
 
@@ -112,7 +115,7 @@ def _period(codec: MessageCodec, override_s: float | None) -> Fraction:
     return Fraction(codec.cycle_time_ms, 1000) if codec.cycle_time_ms else DEFAULT_PERIOD_S
 
 
-def _restbus_specs(db: Any, contract: Contract, preset: BusPreset) -> list[MessageSpec]:
+def _restbus_specs(db: Database, contract: Contract, preset: BusPreset) -> list[MessageSpec]:
     """The periodic messages the vehicle ECU's restbus plays for this preset (none without a restbus)."""
     timing = BitTiming(preset.bitrate)
     restbus = restbus_for_preset(db, preset, timing, messages_excluded=contract.names)  # the vehicle's selection
@@ -130,7 +133,7 @@ def _control_spec(codec: MessageCodec, period: Fraction, jitter: Fraction = Frac
     return MessageSpec(codec.name, codec.frame_id, codec.extended, codec.length, period, jitter_s=jitter)
 
 
-def loop_message_specs(db: Any, contract: Contract, preset: BusPreset, *, sensor_period_s: float | None,
+def loop_message_specs(db: Database, contract: Contract, preset: BusPreset, *, sensor_period_s: float | None,
                        controller_period_s: float | None, event_triggered: bool, secured_bytes: int | None = None,
                        extra: tuple[MessageSpec, ...] = ()) -> list[MessageSpec]:
     """Every periodic message on the bus of ``preset`` as the analysis sees it; the command frame is last.
@@ -145,7 +148,7 @@ def loop_message_specs(db: Any, contract: Contract, preset: BusPreset, *, sensor
             _control_spec(contract.command, command_period, fd_bytes=secured_bytes)]
 
 
-def loop_delay_budget(db: Any, contract: Contract, preset: BusPreset, *, sensor_period_s: float | None,
+def loop_delay_budget(db: Database, contract: Contract, preset: BusPreset, *, sensor_period_s: float | None,
                       controller_period_s: float | None, event_triggered: bool, secured_bytes: int | None = None,
                       extra: tuple[MessageSpec, ...] = ()) -> DelayBudget:
     """The worst-case loop delay of ``preset`` with these task periods (None: the DBC's GenMsgCycleTime).

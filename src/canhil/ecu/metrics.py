@@ -12,6 +12,7 @@ from collections import Counter
 from typing import Any
 
 from canhil.bus.stats import ResponseStats
+from canhil.vehicle.plant import PlantOutputs
 
 RAD2DEG = 180.0 / math.pi
 
@@ -32,7 +33,7 @@ class RunMetrics:
         self.e2e: Counter[tuple[str, str]] = Counter()
         self.fallbacks = 0  # the vehicle went back to the driver's steering
 
-    def sample(self, out: Any, r_ref: float) -> None:
+    def sample(self, out: PlantOutputs, r_ref: float) -> None:
         err = (out.r - r_ref) * RAD2DEG
         self._n += 1
         self._sq_err += err * err

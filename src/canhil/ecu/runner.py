@@ -24,7 +24,8 @@ from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns
 from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode
-from canhil.codec.messages import Contract
+from canhil.codec.dbc import default_dbc_path, load_database
+from canhil.codec.messages import Contract, MessageCodec
 from canhil.control.law import ControllerFile
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
@@ -114,19 +115,19 @@ class ControllerSpec:
         return make_controller(clock, contract, self, send)
 
 
-def _cycle_ns(codec: Any, override_s: float | None) -> int:
+def _cycle_ns(codec: MessageCodec, override_s: float | None) -> int:
     if override_s is not None:
         return ns(override_s)
     return int(codec.cycle_time_ms or 10) * 1_000_000
 
 
-def vehicle_bus(contract: Contract, db: Any, preset: BusPreset) -> BusSession:
+def vehicle_bus(contract: Contract, db: Database, preset: BusPreset) -> BusSession:
     """The bus the vehicle ECU emulates: itself (VDM), the controller (LCC) and the preset's restbus."""
     return BusSession.from_preset(preset, db, nodes=(VDM, LCC), messages_excluded=contract.names,
                                   load_window_s=LOAD_WINDOW_S)
 
 
-def make_vehicle(clock: Clock, contract: Contract, db: Any, spec: VehicleSpec, send: Callable,
+def make_vehicle(clock: Clock, contract: Contract, db: Database, spec: VehicleSpec, send: Callable,
                  trace: CandumpWriter | None, u_max: float | None) -> VehicleEcu:
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
@@ -177,8 +178,6 @@ def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) 
 
 def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None) -> SimResult:
     """Both ECUs in one process on one virtual clock over python-can's ``virtual`` interface."""
-    from canhil.codec.dbc import default_dbc_path, load_database
-
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_database(dbc_path)
     contract = Contract.from_database(db, path=dbc_path)
@@ -214,7 +213,7 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
     return SimResult(summary, veh.series, budget)
 
 
-def delay_budget(db: Any, contract: Contract, vehicle: VehicleSpec, controller: ControllerSpec) -> DelayBudget:
+def delay_budget(db: Database, contract: Contract, vehicle: VehicleSpec, controller: ControllerSpec) -> DelayBudget:
     """The analytical worst-case loop delay of this bus and these task periods (see :mod:`canhil.ecu.budget`)."""
     return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
                              controller_period_s=controller.period_s, event_triggered=controller.event_triggered,
@@ -296,8 +295,6 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
     thread (:mod:`canhil.clock.realtime`); what it refuses is said on stderr and in the summary, and the run
     goes on without it.
     """
-    from canhil.codec.dbc import default_dbc_path, load_database
-
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_database(dbc_path)
     contract = Contract.from_database(db, path=dbc_path)

@@ -21,7 +21,7 @@ import os
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.canfd import duration, worst_phase_bits
 from canhil.bus.frame import worst_bits_for
@@ -32,6 +32,9 @@ from canhil.ecu.budget import loop_delay_budget
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, secured_length, simulate
 from canhil.secure.attacks import ATTACKER, CONTROLLER, AttackSpec
 from canhil.secure.secoc import PROFILE_1
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 DEFAULT_ATTACKS = ("injection:2-3", "replay:2-3", "flood:2-3", "busoff:2-3")
 DEFENCES = ("E2E", "E2E+SecOC")
@@ -78,7 +81,7 @@ class SecOCCost:
         return dict(self.__dict__)
 
 
-def secoc_cost(preset: BusPreset, db: Any, contract: Contract, *,
+def secoc_cost(preset: BusPreset, db: Database, contract: Contract, *,
                controller_period_s: float | None = None) -> SecOCCost:
     """SecOC's price on one bus: frame length and worst-case loop delay, classical vs secured command."""
     cmd = contract.command

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from canhil.paper.experiment import IMPROVED, ControllerSet, RunKey
+from canhil.vehicle.params import VehicleParams
 
 DELAYED, IDEAL = "loaded", "ideal"
 OSCILLATION_FRACTION = 0.05  # Fyf above 3 Hz after steering, RMS > 5 % of u_max: the loop oscillates
@@ -152,7 +153,7 @@ def _tracks_close(law: str) -> Callable[[Runs], Verdict]:
     return judge
 
 
-def ay_bound(params: Any) -> float:
+def ay_bound(params: VehicleParams) -> float:
     """Steady-state |ay| when |Fyf| ≤ u_max: Fyf·l/lr is the total lateral force, so |ay| ≤ u_max·l/(lr·m)."""
     return params.u_max * params.l / (params.lr * params.m)
 

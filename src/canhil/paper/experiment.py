@@ -19,9 +19,18 @@ from typing import Any
 import numpy as np
 
 from canhil.bus.presets import BusPreset
-from canhil.control.law import ControllerFile
-from canhil.ecu.runner import DEFAULT_OFFSET_S
+from canhil.codec.dbc import default_dbc_path, load_database
+from canhil.codec.messages import Contract
+from canhil.control.design import DEFAULT_TAU_MAX_S, BusRequirement, design_controller
+from canhil.control.inner import default_inner
+from canhil.control.law import LAWS, ControllerFile, default_controller_path, load_controller
+from canhil.control.model import DesignPlant
+from canhil.control.realloop import RealLoop, saturated_ringing
+from canhil.ecu.runner import DEFAULT_OFFSET_S, ControllerSpec, VehicleSpec, simulate
 from canhil.errors import CanhilError, FileAccessError, InputError
+from canhil.paper.floor import tracking_floor
+from canhil.paper.measures import loop_delays_from_trace, run_measures
+from canhil.vehicle.afi import design_model
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
@@ -47,8 +56,6 @@ LAW_INFO: dict[str, LawInfo] = {
 def comparison_laws() -> tuple[str, ...]:
     """Controller 1, Controller 2 as the paper tuned it, the Bryson LQR, and Controller 1 for tracking
     (hinf-tracking) when it ships."""
-    from canhil.control.law import LAWS, default_controller_path
-
     laws = ("hinf", "lqr-paper", "lqr")
     if IMPROVED in LAWS and default_controller_path(IMPROVED).is_file():
         laws += (IMPROVED,)
@@ -124,8 +131,6 @@ class ControllerSet:
 
 def packaged_controllers(laws: Iterable[str]) -> ControllerSet:
     """The shipped controller files (the axle reading); each must be designed for the axle limit."""
-    from canhil.control.law import default_controller_path, load_controller
-
     params = VehicleParams()
     out = ControllerSet("axle", params)
     for law in laws:
@@ -137,14 +142,10 @@ def packaged_controllers(laws: Iterable[str]) -> ControllerSet:
     return out
 
 
-def designed_controllers(laws: Iterable[str], reading: str, bus: Any) -> ControllerSet:
+def designed_controllers(laws: Iterable[str], reading: str, bus: BusRequirement) -> ControllerSet:
     """Every law designed for ``reading``'s limit (the H∞ designs take a few seconds each). ``bus`` is the
     :class:`canhil.control.design.BusRequirement` their real-loop margin is checked against; a law that fails
     it is still run (its file says so and the report shows it), since the experiment is there to show it."""
-    from canhil.control.design import DEFAULT_TAU_MAX_S, design_controller
-    from canhil.control.inner import default_inner
-    from canhil.control.model import DesignPlant
-    from canhil.vehicle.afi import design_model
 
     params = VehicleParams(u_max_reading=reading)
     m = design_model(params)
@@ -161,7 +162,7 @@ def designed_controllers(laws: Iterable[str], reading: str, bus: Any) -> Control
     return out
 
 
-def controllers_for(reading: str, laws: tuple[str, ...], bus: Any) -> ControllerSet:
+def controllers_for(reading: str, laws: tuple[str, ...], bus: BusRequirement) -> ControllerSet:
     return packaged_controllers(laws) if reading == "axle" else designed_controllers(laws, reading, bus)
 
 
@@ -181,10 +182,6 @@ def prepare_output(out: Path) -> dict[str, Path]:
 
 def run_one(task: RunTask) -> RunResult:
     """One run in virtual time with its trace, then its measures (in the worker: they are the costly part)."""
-    from canhil.codec.dbc import default_dbc_path, load_database
-    from canhil.codec.messages import Contract
-    from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
-    from canhil.paper.measures import loop_delays_from_trace, run_measures
 
     started = time.perf_counter()
     vehicle = VehicleSpec(scenario=task.scenario, preset=task.preset, params=task.params, trace=task.trace,
@@ -206,8 +203,6 @@ def run_one(task: RunTask) -> RunResult:
 def _ringing(cf: ControllerFile, median_delay_s: float | None) -> dict[str, Any] | None:
     """The real-loop model's prediction of the saturated ringing at this run's median loop delay (the plant
     runs the nominal rear stiffness, λ = 0); None when that loop is stable."""
-    from canhil.control.realloop import RealLoop, saturated_ringing
-
     if median_delay_s is None:
         return None
     return saturated_ringing(RealLoop.from_file(cf.vehicle, cf.inner, cf.K), 0.0, median_delay_s)
@@ -265,11 +260,9 @@ def build_tasks(cfg: PaperConfig, controllers: ControllerSet, scenarios: dict[st
 
 def task_batches(cfg: PaperConfig, laws: tuple[str, ...], scenarios: dict[str, Manoeuvre],
                  presets: dict[str, BusPreset], traces: Path, sets: dict[str, ControllerSet],
-                 bus: Any, floors: dict[tuple[str, str], Any]) -> Iterator[list[RunTask]]:
+                 bus: BusRequirement, floors: dict[tuple[str, str], Any]) -> Iterator[list[RunTask]]:
     """One batch per reading; the controllers of a reading are prepared only when its batch is asked for,
     and its tracking floors (:mod:`canhil.paper.floor`) right after, while the runs already go."""
-    from canhil.paper.floor import tracking_floor
-
     previous = None
     for reading in cfg.readings:
         sets[reading] = controllers_for(reading, laws, bus)

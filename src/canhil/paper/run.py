@@ -8,7 +8,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from canhil.bus.presets import get_preset
+from canhil.codec.dbc import default_dbc_path, load_database
+from canhil.codec.messages import Contract
+from canhil.control.design import BusRequirement
+from canhil.control.law import default_controller_path
+from canhil.ecu.budget import loop_delay_budget
 from canhil.errors import InputError
+from canhil.paper import claims as cl
+from canhil.paper import figures as fg
+from canhil.paper import report as rp
 from canhil.paper.experiment import (
     READINGS,
     ControllerSet,
@@ -19,6 +28,7 @@ from canhil.paper.experiment import (
     prepare_output,
     task_batches,
 )
+from canhil.vehicle.manoeuvres import get_manoeuvre
 
 
 @dataclass
@@ -54,10 +64,6 @@ class PaperOutcome:
 
 
 def _check(cfg: PaperConfig) -> tuple[dict[str, Any], dict[str, Any], tuple[str, ...]]:
-    from canhil.bus.presets import get_preset
-    from canhil.control.law import default_controller_path
-    from canhil.vehicle.manoeuvres import get_manoeuvre
-
     for reading in cfg.readings:
         if reading not in READINGS:
             raise InputError(f"unknown reading of u1max {reading!r} (known: {', '.join(READINGS)})")
@@ -76,8 +82,6 @@ def _check(cfg: PaperConfig) -> tuple[dict[str, Any], dict[str, Any], tuple[str,
 
 def design_bus(budgets: dict[str, Any]) -> Any:
     """The requirement a design made here must meet: the worst bounded network of the run."""
-    from canhil.control.design import BusRequirement
-
     bounded = [b for b in budgets.values() if b.bounded]
     worst = max(bounded, key=lambda b: b.total_s) if bounded else None
     return BusRequirement(worst.preset, worst.total_s) if worst else BusRequirement("none", 0.0)
@@ -87,12 +91,6 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
     """Run everything, write figures, metrics.json and results.md into ``cfg.out``."""
     from tqdm import tqdm
 
-    from canhil.codec.dbc import default_dbc_path, load_database
-    from canhil.codec.messages import Contract
-    from canhil.ecu.budget import loop_delay_budget
-    from canhil.paper import claims as cl
-    from canhil.paper import figures as fg
-    from canhil.paper import report as rp
 
     started = time.perf_counter()
     scenarios, presets, laws = _check(cfg)

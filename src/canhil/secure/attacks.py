@@ -32,7 +32,7 @@ import random
 from collections import deque
 from dataclasses import dataclass, fields
 from fractions import Fraction
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from canhil.bus.canfd import FdFrame
 from canhil.bus.faults import FaultModel
@@ -41,6 +41,14 @@ from canhil.bus.rta import MessageSpec
 from canhil.codec.e2e import COUNTER_BYTE, COUNTER_MODULO
 from canhil.codec.messages import CtrlStatus
 from canhil.errors import InputError, NotBuiltError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from canhil.bus.session import BusSession
+    from canhil.bus.units import BitTiming
+    from canhil.clock import Clock, Event
+    from canhil.codec.messages import Contract
 
 KINDS = ("injection", "replay", "flood", "busoff")
 ATTACKER = "ATK"
@@ -122,10 +130,31 @@ def flood_period_bits(spec: AttackSpec) -> Fraction:
     return Fraction(worst_bits(flood_frame(spec.seed))) / Fraction(str(spec.load))
 
 
+class Delivered(Protocol):
+    """A frame the port saw delivered, and the node that sent it."""
+
+    node: str
+    frame: Frame | FdFrame
+
+
+class AttackPort(Protocol):
+    """Where an attacker works: the vehicle ECU's emulated bus, or a transport of its own (see the module)."""
+
+    clock: Clock
+    contract: Contract
+    timing: BitTiming
+    bus: BusSession | None
+    observers: list[Callable[[Delivered], None]]
+
+    def add_node(self, name: str) -> None: ...
+
+    def inject(self, node: str, frame: Frame | FdFrame, tag: object, *, length: str = "exact") -> None: ...
+
+
 class Attacker:
     """One attack on a vehicle ECU's emulated bus; :meth:`start` before the clock runs."""
 
-    def __init__(self, spec: AttackSpec, vehicle: Any) -> None:
+    def __init__(self, spec: AttackSpec, vehicle: AttackPort) -> None:
         if spec.kind == "busoff" and vehicle.bus is None:
             raise NotBuiltError("the bus-off attack needs the emulated bus (its error frames are bits inside "
                                 "another node's frame); a transport carries only whole frames")
@@ -136,9 +165,9 @@ class Attacker:
         self._ready = CtrlStatus.ACTIVE.value
         self.rng = random.Random(spec.seed)
         self.sent = 0
-        self._last: Any = None  # the last genuine command frame seen
-        self._recorded: deque[Any] = deque(maxlen=_RECORD_DEPTH)
-        self._task: Any = None
+        self._last: Frame | FdFrame | None = None  # the last genuine command frame seen
+        self._recorded: deque[Frame | FdFrame] = deque(maxlen=_RECORD_DEPTH)
+        self._task: Event | None = None
 
     # -- schedule -----------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -176,7 +205,7 @@ class Attacker:
             self.vehicle.bus.engine.faults.disarm(cmd.frame_id, extended=cmd.extended, node=CONTROLLER)
 
     # -- what it sees -------------------------------------------------------------------------------------
-    def _observe(self, rec: Any) -> None:
+    def _observe(self, rec: Delivered) -> None:
         frame = rec.frame
         if rec.node != CONTROLLER or frame.can_id != self.command.frame_id:
             return
@@ -188,7 +217,7 @@ class Attacker:
             self.clock.call_at(self.clock.now(), self._forge_now, priority=6)
 
     # -- what it sends ------------------------------------------------------------------------------------
-    def _send(self, frame: Any, tag: str, length: str = "exact") -> None:
+    def _send(self, frame: Frame | FdFrame, tag: str, length: str = "exact") -> None:
         self.vehicle.inject(ATTACKER, frame, f"{ATTACKER}:{tag}", length=length)
         self.sent += 1
 
@@ -213,7 +242,7 @@ class Attacker:
     def _next_counter(self) -> int:
         return ((self._last.data[COUNTER_BYTE] & 0x0F) + 1) % COUNTER_MODULO
 
-    def _forged(self) -> Any:
+    def _forged(self) -> Frame | FdFrame:
         codec, last = self.command, self._last
         values = codec.decode(last.data[: codec.length], check=False)
         values.update({"SteerAngleCmd": self.spec.steer, "FyfDemand": self.spec.fyf, "CtrlStatus": self._ready})
@@ -225,7 +254,7 @@ class Attacker:
         fv = bytes([(last.data[codec.length] + 1) & 0xFF])
         return last.with_data(pdu + fv + self.rng.randbytes(trailer - 1))
 
-    def _replayed(self) -> Any:
+    def _replayed(self) -> Frame | FdFrame | None:
         if not self._recorded:
             return None
         want = self._next_counter()

@@ -13,7 +13,7 @@ import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cantools
 from cantools.database.conversion import BaseConversion, IdentityConversion
@@ -30,6 +30,9 @@ from canhil.codec.messages import (
     raw_expression,
 )
 from canhil.trace.reader import LogReader, split_lines
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 EAGER_BITS = 10  # a field this narrow has all its texts made at start-up (at most 1024 strings)
 GROUP_BITS = 12  # neighbouring signals that fit in this many bits together are formatted by one lookup
@@ -342,7 +345,7 @@ class DecodeCounts:
 class Decoder:
     """Decode frames of one DBC in one :class:`Style`; keeps :attr:`counts`."""
 
-    def __init__(self, db: Any, style: Style = TEXT) -> None:
+    def __init__(self, db: Database, style: Style = TEXT) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
         self.style = style
         self.cached_texts: Shared = {}  # the signal texts made so far, by signal encoding

@@ -5,11 +5,14 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.candump import LogFrame
 from canhil.codec.messages import MessageCodec, build_codecs
 from canhil.errors import FileAccessError, InputError
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 
 @dataclass
@@ -28,7 +31,7 @@ class Series:
         return self.codec.by_name[self.signal].unit
 
 
-def resolve_signals(db: Any, names: Sequence[str]) -> list[Series]:
+def resolve_signals(db: Database, names: Sequence[str]) -> list[Series]:
     """``Msg.Signal`` or a ``Signal`` name that only one message has; InputError names what is wrong."""
     codecs = list(build_codecs(db).values())
     out = []

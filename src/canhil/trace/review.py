@@ -23,7 +23,7 @@ from array import array
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.bus.candump import LogFrame
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE, FdFrame, phase_bits
@@ -36,6 +36,9 @@ from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_code
 from canhil.errors import InputError, ParseError
 from canhil.trace.ids import IntrusionDetector
 from canhil.trace.loop_delay import LoopDelay, sample_instant
+
+if TYPE_CHECKING:
+    from cantools.database import Database
 
 EPOCH_THRESHOLD_S = 1e8  # timestamps above this (1973) are wall-clock epoch times, not an ECU's own clock
 GAP_FACTOR = 1.5
@@ -208,7 +211,7 @@ class Limits:
 class Reviewer:
     """Feed frames with :meth:`add`, then :meth:`result`."""
 
-    def __init__(self, db: Any, *, bitrate: int | None = None, data_bitrate: int = DEFAULT_DATA_BITRATE,
+    def __init__(self, db: Database, *, bitrate: int | None = None, data_bitrate: int = DEFAULT_DATA_BITRATE,
                  window_s: float = 1.0, channel: str | None = None, limits: Limits | None = None,
                  dbc_path: object = None, keys: dict[str, Any] | None = None) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
