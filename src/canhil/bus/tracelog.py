@@ -151,7 +151,10 @@ class PythonCanWriter:
         self._writer.stop()
 
 
-def open_writer(path: str | os.PathLike[str], channel: str = "can0") -> CandumpWriter | PythonCanWriter:
+WireWriter = CandumpWriter | PythonCanWriter  # what writes the emulated wire, whatever the format
+
+
+def open_writer(path: str | os.PathLike[str], channel: str = "can0") -> WireWriter:
     """A trace writer for ``path``: python-can's for its formats (by suffix), else candump ``-L``."""
     if Path(path).suffix.lower() in PYTHON_CAN_SUFFIXES:
         return PythonCanWriter(path, channel)

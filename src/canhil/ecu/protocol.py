@@ -6,9 +6,9 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 from canhil.bus.frame import Frame
+from canhil.bus.tracelog import WireWriter
 from canhil.clock import Clock
 from canhil.codec.messages import Contract
-from canhil.trace.candump import CandumpWriter
 
 if TYPE_CHECKING:
     from cantools.database import Database
@@ -48,11 +48,11 @@ class EcuSpec(Protocol):
         """How late an event may run before the run stops (None: no bound), unless told otherwise."""
         ...
 
-    def open_trace(self) -> CandumpWriter | None:
+    def open_trace(self) -> WireWriter | None:
         """The writer of the wire it owns, if it owns one and was asked for a trace."""
         ...
 
     def build(self, clock: Clock, contract: Contract, db: Database, send: Callable[[Frame], None],
-              trace: CandumpWriter | None) -> Ecu:
+              trace: WireWriter | None) -> Ecu:
         """The ECU on this clock, sending with ``send``."""
         ...

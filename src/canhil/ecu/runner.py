@@ -22,6 +22,7 @@ from canhil.bus.frame import Frame
 from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
+from canhil.bus.tracelog import WireWriter, open_writer
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns
 from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode
 from canhil.codec.dbc import default_dbc_path, load_database
@@ -37,7 +38,6 @@ from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import key_for
 from canhil.secure.secoc import PROFILE_1
-from canhil.trace.candump import CandumpWriter
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
@@ -80,11 +80,12 @@ class VehicleSpec:
     def lateness_bound_ns(self, contract: Contract) -> int:
         return LATENESS_PERIODS * _cycle_ns(contract.command, None)
 
-    def open_trace(self) -> CandumpWriter | None:
-        return CandumpWriter(self.trace) if self.trace is not None else None
+    def open_trace(self) -> WireWriter | None:
+        """The writer of the emulated wire (candump -L, or any python-can format by the file's suffix)."""
+        return open_writer(self.trace) if self.trace is not None else None
 
     def build(self, clock: Clock, contract: Contract, db: Database, send: Callable[[Frame], None],
-              trace: CandumpWriter | None) -> VehicleEcu:
+              trace: WireWriter | None) -> VehicleEcu:
         return make_vehicle(clock, contract, db, self, send, trace, self.u_max)
 
 
@@ -128,7 +129,7 @@ def vehicle_bus(contract: Contract, db: Database, preset: BusPreset) -> BusSessi
 
 
 def make_vehicle(clock: Clock, contract: Contract, db: Database, spec: VehicleSpec, send: Callable,
-                 trace: CandumpWriter | None, u_max: float | None) -> VehicleEcu:
+                 trace: WireWriter | None, u_max: float | None) -> VehicleEcu:
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
