@@ -52,6 +52,8 @@ class Key:
 def load_keys(path: str | Path) -> dict[str, Key]:
     """Message name → key, from a TOML key file; one-line errors that name the file, never the key."""
     path = Path(path)
+    # Read by hand, not with canhil.files.read_text: its UTF-8 error quotes the offending byte, which here may
+    # be a byte of a key, and no message about a key file may show any of it.
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
