@@ -61,11 +61,18 @@ def test_the_package_graph_has_no_cycle_and_nothing_imports_the_cli():
         done.update(ready)
 
 
+# The one exception, said where it is: the controller file check loads numpy, which a start whose file is
+# already known to pass (the on-disk cache) must not pay for.
+LAZY = {("src/canhil/cli/_ecu_args.py", "_reverify"), ("src/canhil/cli/_ecu_args.py", "check")}
+
+
 def test_no_canhil_module_is_imported_inside_a_function():
     found = []
     for path in SRC.rglob("*.py"):
         for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            if (str(path.relative_to(REPO)), fn.name) in LAZY:
                 continue
             for node in ast.walk(fn):
                 for name in _imported(node):
