@@ -29,7 +29,7 @@ from canhil.bus.presets import BusPreset
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
 from canhil.ecu.budget import loop_delay_budget
-from canhil.ecu.runner import ControllerSpec, VehicleSpec, secured_length, simulate
+from canhil.ecu.runner import ControllerSpec, SimResult, VehicleSpec, secured_length, simulate
 from canhil.secure.attacks import ATTACKER, CONTROLLER, AttackSpec
 from canhil.secure.secoc import PROFILE_1
 
@@ -120,7 +120,7 @@ def run_attacks(vehicle: VehicleSpec, controller: ControllerSpec, attacks: list[
     return outcomes
 
 
-def _outcome(bus: str, attack: AttackSpec, defence: str, hit: Any, base: Any) -> Outcome:
+def _outcome(bus: str, attack: AttackSpec, defence: str, hit: SimResult, base: SimResult) -> Outcome:
     s, b = hit.summary, base.summary
     lo, hi = attack.start_s, attack.end_s + SETTLE_S
     peak, peak_base = _peak_deviation(hit.series, lo, hi), _peak_deviation(base.series, lo, hi)

@@ -13,6 +13,7 @@ import numpy as np
 
 from canhil.paper.claims import AY_PAPER_M_S2, DELAYED, ay_bound
 from canhil.paper.experiment import LAW_INFO, ControllerSet, RunKey, RunResult
+from canhil.paper.floor import Floor
 
 DEG = 180.0 / math.pi
 PAPER_FIRST_FIGURE = {"slc": 2, "dlc": 9}  # Figures 2–8: single lane change, 9–15: double lane change
@@ -67,7 +68,7 @@ def _hline_pair(ax: Any, value: float, label: str, style: str, color: str = "bla
 
 
 def paper_figures(results: list[RunResult], manoeuvre: str, title: str, cset: ControllerSet,
-                  folder: Path, floor: Any = None) -> list[Path]:
+                  folder: Path, floor: Floor | None = None) -> list[Path]:
     """Figures 2–8 (slc) or 9–15 (dlc) for one reading; other manoeuvres get the same set, unnumbered. The
     yaw-rate figure also draws the tracking floor's trajectory (``floor``: :class:`canhil.paper.floor.Floor`)."""
     runs = [r for r in results if r.key.manoeuvre == manoeuvre and r.key.reading == cset.reading]

@@ -13,7 +13,7 @@ from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
 from canhil.control.design import BusRequirement
 from canhil.control.law import default_controller_path
-from canhil.ecu.budget import loop_delay_budget
+from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.errors import InputError
 from canhil.paper import claims as cl
 from canhil.paper import figures as fg
@@ -28,6 +28,7 @@ from canhil.paper.experiment import (
     prepare_output,
     task_batches,
 )
+from canhil.paper.floor import Floor
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
 
@@ -37,9 +38,9 @@ class PaperOutcome:
     laws: tuple[str, ...]
     results: list[RunResult]
     controllers: dict[str, ControllerSet]
-    budgets: dict[str, Any]  # network → DelayBudget
-    floors: dict[tuple[str, str], Any]  # (reading, manoeuvre) → tracking Floor
-    claims: list[Any]
+    budgets: dict[str, DelayBudget]  # network → its loop-delay budget
+    floors: dict[tuple[str, str], Floor]  # (reading, manoeuvre) → tracking floor
+    claims: list[cl.Claim]
     document: dict[str, Any]  # metrics.json
     figures: list[Path]
     wall_s: float
