@@ -8,14 +8,14 @@ from pathlib import Path
 from canhil.cli import _common as t
 
 
-def add_transport(p: argparse.ArgumentParser) -> None:
+def add_transport(p: argparse.ArgumentParser, *, lateness_default: str = "three controller periods") -> None:
     p.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan (virtual: one process)")
     p.add_argument("--channel", required=True, help="channel, e.g. vcan0")
     p.add_argument("--time-scale", type=t.time_scale, default=1.0, metavar="F",
                    help="run F times slower than real time (for slow hosts; default 1)")
     p.add_argument("--max-lateness", type=t.max_lateness, metavar="S",
                    help="stop with an error once an event runs S seconds of emulated time late "
-                        "(default: three controller periods)")
+                        f"(default: {lateness_default})")
     p.add_argument("--busy-wait", action="store_true",
                    help="never sleep between events (one core; tighter timing on hosts whose sleeps overshoot)")
     p.add_argument("--ready-file", type=Path, help=argparse.SUPPRESS)  # written once the ECU is on the bus

@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     a = sub.add_parser("run", help="one attack as a process of its own on a python-can bus (e.g. vcan0)")
     a.add_argument("attack", metavar="KIND:T0-T1[:k=v,...]", help="injection, replay or flood (T from its start)")
-    rt.add_transport(a)
+    rt.add_transport(a, lateness_default="none: an attacker only reports how late it ran")
     a.add_argument("--bitrate", type=t.bitrate, default=500_000, metavar="N",
                    help="bit/s the flood's load refers to (default 500000)")
     ea.add_common(a)
