@@ -23,10 +23,15 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from canhil.bus.rta import MessageSpec
 from canhil.codesign import priority
-from canhil.codesign.network import Network, loop_delay
+from canhil.codesign.network import LoopDelay, Network, loop_delay
+
+if TYPE_CHECKING:  # flow imports this module to search; the judgement type is only named here
+    from canhil.codesign.design import LoopCheck
+    from canhil.codesign.flow import Judgement
 
 STANDARD_BITRATES = (125_000, 250_000, 500_000, 1_000_000)
 STANDARD_PERIODS_S = (0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
@@ -37,7 +42,7 @@ COMMAND_SHARES = (1 / 2, 1 / 3, 2 / 3, 1 / 4, 1 / 5)  # of the frames' budget R_
 class Search:
     """What the searches share: the judge of a network, and what bounds a good one."""
 
-    judge: Callable[[Network], Any]  # Network -> flow.Judgement
+    judge: Callable[[Network], Judgement]
     safety: float
     tau_limit_s: float | None  # the largest τ̄ the synthesis solves (None: not searched)
     real_margin_s: float | None  # the real-loop margin of the gain designed for the bus now (None: no gain)
@@ -52,7 +57,7 @@ class Proposal:
     kind: str  # "bitrate", "controller_period", "event_triggered", "priorities"
     change: str  # what to change, in words
     network: Network | None  # None: nothing of this kind is certified
-    judgement: Any = None  # flow.Judgement of the changed network
+    judgement: Judgement | None = None  # of the changed network
     details: dict[str, Any] = field(default_factory=dict)
     tried: int = 0  # candidates judged
 
@@ -61,11 +66,11 @@ class Proposal:
         return self.judgement is not None and self.judgement.ok
 
     @property
-    def delay(self) -> Any:
+    def delay(self) -> LoopDelay | None:
         return None if self.judgement is None else self.judgement.delay
 
     @property
-    def check(self) -> Any:
+    def check(self) -> LoopCheck | None:
         return None if self.judgement is None else self.judgement.check
 
     def to_dict(self) -> dict[str, Any]:
@@ -168,7 +173,7 @@ def by_priorities(net: Network, search: Search) -> Proposal:
                     None, tried=tried)
 
 
-def _with_deadlines(specs: list[Any], deadlines: dict[str, Fraction]) -> list[Any]:
+def _with_deadlines(specs: list[MessageSpec], deadlines: dict[str, Fraction]) -> list[MessageSpec]:
     return [dataclasses.replace(s, deadline_s=deadlines[s.name]) if s.name in deadlines else s for s in specs]
 
 
