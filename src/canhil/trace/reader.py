@@ -153,11 +153,6 @@ class LogReader:
                 self.report.add_bad(number, str(exc), line)
             return None
 
-    def raw_lines(self) -> Iterator[tuple[int, str]]:
-        """(line number, text) of a candump log; see :meth:`text_chunks`."""
-        for first, lines in self.raw_chunks():
-            yield from enumerate(lines, first)
-
     def raw_chunks(self) -> Iterator[tuple[int, list[str]]]:
         """(number of the first line, lines with their line ends) of a candump log; see :meth:`text_chunks`."""
         for first, text, _ in self.text_chunks():
