@@ -38,6 +38,17 @@ def add_vehicle(p: argparse.ArgumentParser) -> None:
                    help="make the vehicle ECU corrupt its own frames (kinds: drop crc repeat skip stale length)")
 
 
+def add_secoc(p: argparse.ArgumentParser, *, payload_counts: bool = False) -> None:
+    p.add_argument("--secoc", type=Path, metavar="KEYS.toml",
+                   help="secure the command with SecOC (CAN FD frame), keys from this file")
+    if payload_counts:  # canhil run --attack tells the controller's commands from forged ones with these
+        p.add_argument("--payload-counts", action="store_true", help=argparse.SUPPRESS)
+
+
+def add_attack(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--attack", action="append", default=[], metavar="KIND:T0-T1[:k=v,...]", help=what)
+
+
 def add_controller_file(p: argparse.ArgumentParser, *, required: bool = False, what: str = "") -> None:
     g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)" + what)
@@ -64,7 +75,8 @@ def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
         scenario = dataclasses.replace(scenario, mu=args.mu)
     spec = VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
-                       duration_s=args.duration)
+                       duration_s=args.duration, secoc=getattr(args, "secoc", None),
+                       payload_counts=getattr(args, "payload_counts", False))
     if args.controller is not None or args.law is not None:
         spec.u_max = controller_file(args).u_max  # the limit of the controller the vehicle runs with
     return spec
@@ -81,7 +93,8 @@ def controller_file(args: argparse.Namespace) -> ControllerFile:
 
 def controller_spec(args: argparse.Namespace) -> ControllerSpec:
     spec = ControllerSpec(controller=controller_file(args), period_s=args.period,
-                          event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault))
+                          event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault),
+                          secoc=getattr(args, "secoc", None), payload_counts=getattr(args, "payload_counts", False))
     if args.offset is not None:
         spec.offset_s = args.offset
     return spec
@@ -173,6 +186,20 @@ def summary_text(s: dict[str, Any]) -> str:
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
     return "\n".join(lines)
 
+
+def security_text(s: dict[str, Any]) -> str:
+    """What the attackers sent, what the vehicle used, what SecOC rejected."""
+    lines = []
+    for attack in s.get("attacks", []):
+        lines.append(f"  attack {attack['attack']}: {attack['frames_sent']} frames sent")
+    used = s.get("commands_used_by_sender", {})
+    if s.get("attacks"):
+        lines.append(f"  commands used by the vehicle, by real sender: {used}")
+    if "secoc" in s:
+        lines.append(f"  SecOC accepted {s['secoc']['accepted']}, rejected {s['secoc']['rejected']}")
+    if s.get("bus_off_events"):
+        lines.append(f"  bus-off events {s['bus_off_events']}")
+    return "".join("\n" + line for line in lines)
 
 
 def lateness_lines(s: dict[str, Any]) -> list[str]:

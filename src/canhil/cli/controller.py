@@ -17,6 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
     rt.add_realtime(p)
     ea.add_controller(p, required=True)
+    ea.add_secoc(p, payload_counts=True)
     p.add_argument("--duration", type=t.duration, metavar="S",
                    help="stop after S seconds (default: on a signal)")
     ea.add_common(p)

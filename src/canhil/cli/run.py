@@ -2,7 +2,8 @@
 
 The processes are run by :func:`canhil.ecu.processes.run_two_processes`; this command passes its options to
 each child and prints the merged summary. SIGINT/SIGTERM to ``canhil run`` stop both children cleanly (their
-traces and summaries are written) and it exits 130.
+traces and summaries are written) and it exits 130. ``--attack`` starts an attacker process too
+(``canhil attack run``); the summary then says what it sent and which commands the vehicle used from whom.
 """
 
 from __future__ import annotations
@@ -11,9 +12,12 @@ import argparse
 
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.ecu.attacker import attribute_commands
 from canhil.ecu.processes import run_two_processes
 from canhil.ecu.runner import merge_summaries
-from canhil.errors import InputError
+from canhil.errors import InputError, NotBuiltError
+from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
+from canhil.secure.keys import load_keys
 
 COMMAND = "run"
 HELP = "launch the vehicle and controller ECUs as two processes on a real interface (e.g. socketcan vcan0)"
@@ -24,19 +28,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_realtime(p)
     ea.add_vehicle(p)
     ea.add_controller(p)
+    ea.add_secoc(p)
+    ea.add_attack(p, "start an attacker process too (canhil attack run): injection, replay or flood, START-END "
+                     "from when the loop runs (repeatable)")
     ea.add_common(p)
 
 
-def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
+def _transport(args: argparse.Namespace) -> list[str]:
+    """The options every child gets: the same interface, time scale, lateness bound and DBC."""
     common = ["--interface", args.interface, "--channel", args.channel, "--time-scale", str(args.time_scale)]
     if args.busy_wait:
         common.append("--busy-wait")
-    if args.realtime:
-        common.append("--realtime")
     if args.max_lateness is not None:
         common += ["--max-lateness", str(args.max_lateness)]
     if args.dbc:
         common += ["--dbc", args.dbc]
+    return common
+
+
+def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
+    common = _transport(args) + (["--realtime"] if args.realtime else [])
     veh = ["--bus", args.bus, "--scenario", args.scenario]
     for opt, value in (("--presets", args.presets), ("--mu", args.mu), ("--duration", args.duration),
                        ("--trace", args.trace)):
@@ -55,7 +66,22 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
         ctl.append("--event-triggered")
     for fault in args.controller_fault:
         ctl += ["--controller-fault", fault]
+    if args.secoc is not None:
+        veh += ["--secoc", str(args.secoc)]
+        ctl += ["--secoc", str(args.secoc)]
+    if args.attack:
+        veh.append("--payload-counts")
+        ctl.append("--payload-counts")
     return common + veh, common + ctl
+
+
+def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int) -> list[list[str]]:
+    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate."""
+    common = [*_transport(args), "--bitrate", str(bitrate)]
+    for attack in attacks:
+        if attack.kind == "busoff":
+            raise NotBuiltError(BUS_OFF_NOT_BUILT)
+    return [[*common, text] for text in args.attack]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -63,12 +89,21 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("the virtual interface works within one process only: use 'canhil sim' for the whole "
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
     ea.check_outputs(args)
-    ea.vehicle_spec(args)  # validate scenario, preset and faults before starting anything
+    vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
     ea.controller_spec(args)
+    if args.secoc is not None:
+        load_keys(args.secoc)
+    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate)
     veh_args, ctl_args = _passthrough(args)
-    done = run_two_processes(veh_args, ctl_args)
+    done = run_two_processes(veh_args, ctl_args, attackers)
+    used = attribute_commands(done.vehicle, done.controller)
     summary = merge_summaries(done.vehicle, done.controller)
     summary["processes"] = {"vehicle_exit": done.vehicle_exit, "controller_exit": done.controller_exit}
     summary["law"] = done.controller.get("law") if done.controller else None
-    ea.emit_summary(summary, args, ea.summary_text(summary))
+    if attackers:
+        summary["attacks"] = [a if a is not None else {"attack": text, "frames_sent": None}
+                              for a, text in zip(done.attackers, args.attack)]
+        summary["processes"]["attacker_exits"] = done.attacker_exits
+        summary["commands_used_by_sender"] = used
+    ea.emit_summary(summary, args, ea.summary_text(summary) + ea.security_text(summary))
     return 130 if done.interrupted else 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from canhil.cli import _ecu_args as ea
 from canhil.ecu.runner import simulate
@@ -18,10 +17,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ea.add_vehicle(p)
     ea.add_controller(p)
     ea.add_common(p)
-    p.add_argument("--secoc", type=Path, metavar="KEYS.toml",
-                   help="secure the command with SecOC (CAN FD frame), keys from this file")
-    p.add_argument("--attack", action="append", default=[], metavar="KIND:T0-T1[:k=v,...]",
-                   help="an attacker node on the bus: injection, replay, flood, busoff (repeatable)")
+    ea.add_secoc(p)
+    ea.add_attack(p, "an attacker node on the bus: injection, replay, flood, busoff (repeatable)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,33 +26,17 @@ def run(args: argparse.Namespace) -> int:
 
     vehicle = ea.vehicle_spec(args)
     controller = ea.controller_spec(args)
-    vehicle.secoc = controller.secoc = args.secoc
     vehicle.attacks = tuple(AttackSpec.parse(a) for a in args.attack)
     result = simulate(vehicle, controller, dbc=args.dbc)
     s = result.summary
     warning = _margin_warning(controller.controller, result.budget, s)
     s["scenario"] = vehicle.scenario.name
     s["law"] = controller.controller.law
-    ea.emit_summary(s, args, ea.summary_text(s) + _security_text(s))
+    ea.emit_summary(s, args, ea.summary_text(s) + ea.security_text(s))
     if warning:
         sys.stdout.flush()
         print(f"canhil sim: warning: {warning}", file=sys.stderr)
     return 0
-
-
-def _security_text(s: dict) -> str:
-    """What the attackers sent, what the vehicle used, what SecOC rejected."""
-    lines = []
-    for attack in s.get("attacks", []):
-        lines.append(f"  attack {attack['attack']}: {attack['frames_sent']} frames sent")
-    used = s.get("commands_used_by_sender", {})
-    if s.get("attacks"):
-        lines.append(f"  commands used by the vehicle, by real sender: {used}")
-    if "secoc" in s:
-        lines.append(f"  SecOC accepted {s['secoc']['accepted']}, rejected {s['secoc']['rejected']}")
-    if s.get("bus_off_events"):
-        lines.append(f"  bus-off events {s['bus_off_events']}")
-    return "".join("\n" + line for line in lines)
 
 
 def _margin_warning(cf, budget, summary: dict) -> str | None:

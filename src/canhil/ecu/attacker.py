@@ -2,8 +2,10 @@
 
 The attack logic is :class:`canhil.secure.attacks.Attacker`; here it becomes an ECU (the :class:`~canhil.ecu.
 protocol.Ecu` shape) whose port is its transport, run by :func:`canhil.ecu.runner.run_realtime` like the other
-two. Its START/END count from the process's own start. The bus-off attack needs bits inside another node's
-frame and exists only on the emulated bus.
+two. Its START/END count from the first command it sniffs that steers the car (CtrlStatus ACTIVE or SATURATED):
+the moment the loop runs, so the attack lands at the same point of the scenario whatever each process's start-up
+took. It ends at END (or on a signal). The bus-off attack needs bits inside another node's frame and exists only
+on the emulated bus.
 """
 
 from __future__ import annotations
@@ -15,12 +17,15 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 from canhil.bus.canfd import FdFrame
 from canhil.bus.frame import Frame
 from canhil.bus.units import BitTiming
-from canhil.clock import Clock, ns
-from canhil.codec.messages import Contract
-from canhil.secure.attacks import CONTROLLER, Attacker, AttackSpec, Delivered
+from canhil.clock import NS_PER_S, Clock, ns
+from canhil.codec.messages import Contract, CtrlStatus
+from canhil.secure.attacks import ATTACKER, CONTROLLER, Attacker, AttackSpec, Delivered
 
 if TYPE_CHECKING:
     from cantools.database import Database
+
+
+LISTEN_NS = 100_000_000  # a clock with nothing scheduled would return at once
 
 
 class _Seen(NamedTuple):
@@ -45,6 +50,7 @@ class AttackerEcu:
         self._send = send
         self.observers: list[Callable[[Delivered], None]] = []
         self.attacker = Attacker(spec, self)
+        self.origin_ns: int | None = None  # when the loop was first seen running
 
     # -- the port -----------------------------------------------------------------------------------------
     def add_node(self, name: str) -> None:
@@ -60,14 +66,25 @@ class AttackerEcu:
         return [(c.frame_id, c.extended)]
 
     def start(self) -> None:
-        self.attacker.start()
+        """The attack is scheduled when the loop is first seen running; until then the clock only listens."""
+        self._listening = self.clock.every(LISTEN_NS, lambda: None)
 
     def on_frame(self, frame: Frame) -> None:
+        if self.origin_ns is None:
+            codec = self.contract.command
+            status = CtrlStatus.of(codec.decode(frame.data[: codec.length], check=False)["CtrlStatus"])
+            if status is None or not status.applied:
+                return
+            self.origin_ns = self.clock.now()
+            self._listening.cancel()
+            self.attacker.start(self.origin_ns)
+            self.clock.call_at(self.attacker.end_ns, self.clock.stop, priority=7)
         for observe in self.observers:
             observe(_Seen(CONTROLLER, frame))
 
     def finish(self) -> dict[str, Any]:
-        return self.attacker.summary()
+        origin = None if self.origin_ns is None else self.origin_ns / NS_PER_S
+        return {**self.attacker.summary(), "loop_seen_at_s": origin}
 
 
 @dataclass
@@ -79,9 +96,9 @@ class AttackerSpec:
 
     role: ClassVar[str] = "attacker"
 
-    def until_ns(self, duration_s: float | None) -> int:
-        """The run ends with the attack unless told otherwise."""
-        return self.attack.end_ns if duration_s is None else ns(duration_s)
+    def until_ns(self, duration_s: float | None) -> int | None:
+        """The run ends with the attack (its END after the loop was seen), unless told otherwise."""
+        return None if duration_s is None else ns(duration_s)
 
     def lateness_bound_ns(self, contract: Contract) -> None:
         return None  # an attacker has no deadline of its own: it only reports how late it ran
@@ -92,3 +109,19 @@ class AttackerSpec:
     def build(self, clock: Clock, contract: Contract, db: Database, send: Callable[[Frame], None],
               trace: None) -> AttackerEcu:
         return AttackerEcu(clock, contract, self.attack, send, BitTiming(self.bitrate))
+
+
+def attribute_commands(vehicle: dict[str, Any], controller: dict[str, Any] | None) -> dict[str, int] | None:
+    """Commands the vehicle used, by real sender, from the payload counts of a run over a transport.
+
+    A receiver on a real bus cannot tell who sent a frame, so the vehicle counts the payloads it used and the
+    controller those it sent; a payload used more often than the controller sent it was the attacker's. Exact
+    for forged frames; for replayed ones a lower bound (a replay used in place of a lost original looks
+    genuine). Takes the counts out of both summaries; None without the controller's.
+    """
+    used = vehicle.pop("used_payloads", None)
+    sent = controller.pop("sent_payloads", None) if controller is not None else None
+    if used is None or sent is None:
+        return None
+    forged = sum(max(0, n - sent.get(data, 0)) for data, n in used.items())
+    return {CONTROLLER: sum(used.values()) - forged, ATTACKER: forged}

@@ -35,6 +35,7 @@ class ControllerConfig:
     data_timeout_ns: int = 30_000_000  # sensor data older than this are not used
     faults: FaultPlan = field(default_factory=FaultPlan)
     secoc_key: Key | None = None  # set: commands are SecOC-secured CAN FD frames, authenticated with this key
+    payload_counts: bool = False  # summarise every command payload sent (to tell its commands from forged ones)
 
 
 class _Input:
@@ -81,6 +82,7 @@ class ControllerEcu:
         self.e2e_errors: Counter[tuple[str, str]] = Counter()
         self.fallback_events = 0
         self.commands: Counter[str] = Counter()
+        self.sent_payloads: Counter[bytes] = Counter()
 
     def start(self) -> None:
         if not self.cfg.event_triggered:
@@ -170,6 +172,7 @@ class ControllerEcu:
         self.commands[self.status.name] += 1
         secoc = self._secoc_tx
         for data in self.cfg.faults.outgoing(codec, self._tx, values, self.clock.now()):
+            self.sent_payloads[data] += 1
             if secoc is None:
                 self._send(Frame(codec.frame_id, data, extended=codec.extended))
             else:  # the E2E-protected PDU is the authentic PDU of the secured one
@@ -182,5 +185,8 @@ class ControllerEcu:
         errors: dict[str, dict[str, int]] = {}
         for (msg, kind), n in sorted(self.e2e_errors.items()):
             errors.setdefault(msg, {})[kind] = n
-        return {"commands": dict(self.commands), "e2e_errors": errors, "fallback_events": self.fallback_events,
-                "status": self.status.name}
+        summary = {"commands": dict(self.commands), "e2e_errors": errors, "fallback_events": self.fallback_events,
+                   "status": self.status.name}
+        if self.cfg.payload_counts:
+            summary["sent_payloads"] = {data.hex(): n for data, n in self.sent_payloads.items()}
+        return summary

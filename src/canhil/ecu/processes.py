@@ -1,8 +1,9 @@
-"""Both ECUs as two OS processes (``python -m canhil controller`` and ``... vehicle``) on a real interface.
+"""Both ECUs as two OS processes (``python -m canhil controller`` and ``... vehicle``) on a real interface,
+and any attackers (``... attack run``) as more.
 
-The controller is started first and the vehicle once the controller is on the bus (it writes a ready file);
-when the vehicle's scenario ends the controller gets SIGTERM. SIGINT/SIGTERM to this process are forwarded
-once to each child, which then stops cleanly with its trace and summary written.
+The controller is started first, then the attackers, each once the one before is on the bus (it writes a
+ready file), then the vehicle; when the vehicle's scenario ends the others get SIGTERM. SIGINT/SIGTERM to
+this process are forwarded once to each child, which then stops cleanly with its trace and summary written.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,8 @@ class TwoProcessRun:
     vehicle_exit: int
     controller_exit: int
     interrupted: bool
+    attackers: list[dict[str, Any] | None] = field(default_factory=list)
+    attacker_exits: list[int] = field(default_factory=list)
 
 
 def _wait_ready(proc: subprocess.Popen, ready: Path, what: str) -> None:
@@ -56,8 +59,10 @@ def _stop(proc: subprocess.Popen, signalled: set[int], timeout: float = 30.0) ->
         return proc.wait()
 
 
-def run_two_processes(vehicle_args: list[str], controller_args: list[str]) -> TwoProcessRun:
-    """Run ``canhil controller CONTROLLER_ARGS`` and ``canhil vehicle VEHICLE_ARGS`` as children.
+def run_two_processes(vehicle_args: list[str], controller_args: list[str],
+                      attackers_args: list[list[str]] = ()) -> TwoProcessRun:
+    """Run ``canhil controller CONTROLLER_ARGS``, ``canhil attack run ARGS`` for each of ``attackers_args`` and
+    ``canhil vehicle VEHICLE_ARGS`` as children.
 
     Raises :class:`TransportError` when the vehicle fails, or the controller never gets ready, and
     ``KeyboardInterrupt`` when a signal stopped the run before the vehicle started.
@@ -68,6 +73,7 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str]) -> Tw
         ctl = subprocess.Popen([*cmd, "controller", *controller_args, "--summary", str(t / "controller.json"),
                                 "--ready-file", str(t / "controller.ready")], stdout=subprocess.DEVNULL)
         veh = None
+        attackers: list[subprocess.Popen] = []
         interrupted = False
         signalled: set[int] = set()
         previous = {s: signal.signal(s, lambda *_: None) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -75,7 +81,7 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str]) -> Tw
         def forward(signum: int, frame: object) -> None:
             nonlocal interrupted
             interrupted = True
-            for child in (veh, ctl):
+            for child in (veh, ctl, *attackers):
                 if child is not None and child.poll() is None and child.pid not in signalled:
                     signalled.add(child.pid)
                     child.send_signal(signal.SIGTERM)
@@ -85,6 +91,11 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str]) -> Tw
         try:
             try:
                 _wait_ready(ctl, t / "controller.ready", "controller")
+                for i, args in enumerate(attackers_args):
+                    attackers.append(subprocess.Popen([*cmd, "attack", "run", *args, "--summary",
+                                                       str(t / f"attacker{i}.json"), "--ready-file",
+                                                       str(t / f"attacker{i}.ready")], stdout=subprocess.DEVNULL))
+                    _wait_ready(attackers[-1], t / f"attacker{i}.ready", "attacker")
             except TransportError:
                 if interrupted:
                     raise KeyboardInterrupt from None  # stopped before the run began: nothing to summarise
@@ -94,6 +105,7 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str]) -> Tw
             veh_rc = veh.wait()
         finally:
             ctl_rc = _stop(ctl, signalled)
+            attacker_rcs = [_stop(a, signalled) for a in attackers]
             if veh is not None:
                 veh_rc = _stop(veh, signalled)
             for s, h in previous.items():
@@ -102,4 +114,6 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str]) -> Tw
             raise TransportError(f"the vehicle ECU exited with status {veh_rc}")
         vehicle = json.loads((t / "vehicle.json").read_text())
         controller = json.loads((t / "controller.json").read_text()) if (t / "controller.json").exists() else None
-    return TwoProcessRun(vehicle, controller, veh_rc, ctl_rc, interrupted)
+        found = [t / f"attacker{i}.json" for i in range(len(attackers))]
+        attacker_summaries = [json.loads(f.read_text()) if f.exists() else None for f in found]
+    return TwoProcessRun(vehicle, controller, veh_rc, ctl_rc, interrupted, attacker_summaries, attacker_rcs)

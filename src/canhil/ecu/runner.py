@@ -66,6 +66,7 @@ class VehicleSpec:
     secoc: Path | None = None  # key file: commands must be SecOC-secured (CAN FD) to be used
     attacks: tuple[AttackSpec, ...] = ()  # attacker nodes on the emulated bus
     u_max: float | None = None  # the Fyf limit of the controller it runs with (that file's u_max), if known
+    payload_counts: bool = False  # the summary counts each command payload used (see canhil.ecu.attacker)
 
     role: ClassVar[str] = "vehicle"
 
@@ -98,6 +99,7 @@ class ControllerSpec:
     data_timeout_s: float = 0.03
     faults: FaultPlan = field(default_factory=FaultPlan)
     secoc: Path | None = None  # key file: send the commands SecOC-secured as CAN FD frames
+    payload_counts: bool = False  # the summary counts each command payload sent (see canhil.ecu.attacker)
 
     role: ClassVar[str] = "controller"
 
@@ -134,7 +136,8 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database, spec: VehicleSp
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
         chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
-        command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max)
+        command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max,
+        payload_counts=spec.payload_counts)
     if spec.secoc is not None:
         cfg.secoc_key = key_for(spec.secoc, contract.command.name)
     bus = vehicle_bus(contract, db, spec.preset)
@@ -149,7 +152,7 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database, spec: VehicleSp
 def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send: Callable) -> ControllerEcu:
     cfg = ControllerConfig(period_ns=_cycle_ns(contract.command, spec.period_s), offset_ns=ns(spec.offset_s),
                            event_triggered=spec.event_triggered, data_timeout_ns=ns(spec.data_timeout_s),
-                           faults=spec.faults)
+                           faults=spec.faults, payload_counts=spec.payload_counts)
     if spec.secoc is not None:
         cfg.secoc_key = key_for(spec.secoc, contract.command.name)
     return ControllerEcu(clock, contract, spec.controller, cfg, send)

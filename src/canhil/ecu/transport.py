@@ -29,6 +29,8 @@ def open_bus(interface: str, channel: str, *, receive_own_messages: bool = False
     kwargs: dict = {"receive_own_messages": receive_own_messages}
     if interface == "virtual":
         kwargs["preserve_timestamps"] = True
+    elif interface == "socketcan":
+        kwargs["fd"] = True  # CAN FD frames too (the SecOC-secured command); needs an FD interface to send them
     try:
         return can.Bus(interface=interface, channel=channel, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as exc:

@@ -50,6 +50,7 @@ class VehicleConfig:
     record: bool = False  # keep the 1 ms time series (for figures); off for long runs
     secoc_key: Key | None = None  # set: commands must carry a valid SecOC authenticator of this key (checked first)
     u_max: float | None = None  # the Fyf limit of the controller it runs with (its file's u_max), if known
+    payload_counts: bool = False  # summarise every command payload used (who sent it is told apart later)
 
 
 class VehicleEcu:
@@ -89,6 +90,7 @@ class VehicleEcu:
         self._fyf_demand = 0.0
         self.observers: list[Callable[[FrameRecord], None]] = []  # told of every frame the bus delivered
         self.used_from: Counter[str] = Counter()  # commands used, by the node that really sent them
+        self.used_payloads: Counter[bytes] = Counter()  # on a transport every sender looks like LCC
         self.control_changes: list[tuple[int, bool]] = []  # (ns, controlled) at every change
         self.attackers: list[Attacker] = []  # attacker nodes (canhil.secure.attacks), started with this ECU
 
@@ -210,6 +212,7 @@ class VehicleEcu:
         self._fyf_demand = values["FyfDemand"]
         self.metrics.command(values["FyfDemand"], saturated=ctrl is CtrlStatus.SATURATED)
         self.used_from[rec.node] += 1
+        self.used_payloads[data] += 1
         if rec.node == LCC:  # the real loop, not an attacker's
             delay = self._loop.command(int(values["EchoSampleTime"]), now)
             if delay is not None:
@@ -284,6 +287,8 @@ class VehicleEcu:
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
         summary["commands_used_by_sender"] = dict(self.used_from)
+        if self.cfg.payload_counts:
+            summary["used_payloads"] = {data.hex(): n for data, n in self.used_payloads.items()}
         rx = self._secoc_rx
         if rx is not None:
             summary["secoc"] = {"accepted": rx.accepted, "rejected": dict(rx.failures)}

@@ -58,6 +58,10 @@ BUS_OFF_HITS = 32  # 32 errors × 8 = TEC 256: bus-off
 _RECORD_DEPTH = 2000
 _POLL_NS = 1_000_000
 NS_PER_S = 1_000_000_000
+BUS_OFF_NOT_BUILT = (
+    "the bus-off attack needs the emulated bus: its error frames are bits inside the controller's own frames, "
+    "and a transport (vcan0, virtual) carries only whole frames, so an attacker process cannot destroy another "
+    "process's frame; run it on the emulated bus (canhil sim --attack busoff:..., canhil attack report)")
 
 
 @dataclass(frozen=True)
@@ -156,9 +160,9 @@ class Attacker:
 
     def __init__(self, spec: AttackSpec, vehicle: AttackPort) -> None:
         if spec.kind == "busoff" and vehicle.bus is None:
-            raise NotBuiltError("the bus-off attack needs the emulated bus (its error frames are bits inside "
-                                "another node's frame); a transport carries only whole frames")
+            raise NotBuiltError(BUS_OFF_NOT_BUILT)
         self.spec = spec
+        self.start_ns, self.end_ns = spec.start_ns, spec.end_ns
         self.vehicle = vehicle
         self.clock = vehicle.clock
         self.command = vehicle.contract.command
@@ -170,15 +174,17 @@ class Attacker:
         self._task: Event | None = None
 
     # -- schedule -----------------------------------------------------------------------------------------
-    def start(self) -> None:
+    def start(self, origin_ns: int = 0) -> None:
+        """Schedule the attack; START and END count from the clock time ``origin_ns``."""
+        self.start_ns, self.end_ns = origin_ns + self.spec.start_ns, origin_ns + self.spec.end_ns
         self.vehicle.add_node(ATTACKER)
         self.vehicle.observers.append(self._observe)
-        self.clock.call_at(self.spec.start_ns, self._begin, priority=6)
-        self.clock.call_at(self.spec.end_ns, self._end, priority=6)
+        self.clock.call_at(self.start_ns, self._begin, priority=6)
+        self.clock.call_at(self.end_ns, self._end, priority=6)
 
     def active(self, now: int | None = None) -> bool:
         now = self.clock.now() if now is None else now
-        return self.spec.start_ns <= now < self.spec.end_ns
+        return self.start_ns <= now < self.end_ns
 
     def _begin(self) -> None:
         kind, spec = self.spec.kind, self.spec

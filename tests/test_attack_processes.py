@@ -1,0 +1,100 @@
+"""An attacker ECU on the wall clock beside the vehicle and the controller (three threads, python-can virtual).
+
+The same three runners ``canhil run --attack`` starts as processes. What is asserted is the security outcome,
+which does not depend on how late a busy host ran the events: with E2E only, forged commands are used by the
+vehicle (told apart from the controller's by the payload counts); with SecOC, every frame the attacker sent is
+rejected and none is used.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from canhil.bus.presets import get_preset
+from canhil.clock import RealTimeClock, ns
+from canhil.control.law import default_controller_path, load_controller
+from canhil.ecu.attacker import AttackerSpec, attribute_commands
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime
+from canhil.secure.attacks import ATTACKER, CONTROLLER, AttackSpec
+from canhil.vehicle.manoeuvres import get_manoeuvre
+
+TIME_SCALE = 2.0
+LATENESS_S = 1.0  # the outcome asserted here does not depend on timing: only a stalled host stops the run
+ATTACK = "injection:0.3-1.0:steer=0.03,seed=7"
+
+
+def run_three(secoc=None) -> tuple[dict, dict, dict]:
+    vehicle = VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("ideal"), duration_s=1.5,
+                          secoc=secoc, payload_counts=True)
+    controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")), secoc=secoc,
+                                payload_counts=True)
+    channel = f"canhil-attack-{time.monotonic_ns()}"
+    origin = time.perf_counter_ns() + 300_000_000
+    stop = threading.Event()
+    out: dict[str, dict] = {}
+
+    def clock(origin_ns=None) -> RealTimeClock:
+        return RealTimeClock(TIME_SCALE, origin_ns=origin_ns, max_lateness_ns=ns(LATENESS_S))
+
+    threads = [
+        threading.Thread(target=lambda: out.update(controller=run_realtime(controller, "virtual", channel,
+                                                                           stop=stop, clock=clock(origin)))),
+        threading.Thread(target=lambda: out.update(attacker=run_realtime(AttackerSpec(AttackSpec.parse(ATTACK)),
+                                                                         "virtual", channel, stop=stop,
+                                                                         clock=clock()))),
+    ]
+    for th in threads:
+        th.start()
+    try:
+        out["vehicle"] = run_realtime(vehicle, "virtual", channel, stop=threading.Event(), clock=clock(origin))
+    finally:
+        stop.set()
+        for th in threads:
+            th.join(30)
+    return out["vehicle"], out["controller"], out["attacker"]
+
+
+@pytest.mark.slow
+def test_with_e2e_only_forged_commands_from_another_ecu_steer_the_car():
+    vehicle, controller, attacker = run_three()
+    assert attacker["loop_seen_at_s"] is not None and attacker["frames_sent"] > 20
+    used = attribute_commands(vehicle, controller)
+    assert "used_payloads" not in vehicle and "sent_payloads" not in controller
+    assert used[ATTACKER] > 0.5 * attacker["frames_sent"]  # E2E takes most forged frames for the next command
+    assert used[CONTROLLER] > 0 and used[CONTROLLER] + used[ATTACKER] == vehicle["commands_applied"]
+
+
+@pytest.mark.slow
+def test_with_secoc_every_frame_of_the_attacker_ecu_is_rejected_and_none_used(tmp_path):
+    keys = tmp_path / "keys.toml"
+    keys.write_text('LCC_Command = "2b7e151628aed2a6abf7158809cf4f3c"\n')
+    vehicle, controller, attacker = run_three(keys)
+    assert attacker["frames_sent"] > 20
+    assert attribute_commands(vehicle, controller) == {CONTROLLER: vehicle["commands_applied"], ATTACKER: 0}
+    assert sum(vehicle["secoc"]["rejected"].values()) == attacker["frames_sent"]
+    assert vehicle["commands_applied"] > 50
+
+
+@pytest.mark.parametrize("attack, says", [
+    ("busoff:1-2", "bus-off attack needs the emulated bus"),
+    ("injection:2-1", "needs 0 <= START < END"),
+    ("sniff:1-2", "attack kind 'sniff' unknown"),
+])
+def test_canhil_run_refuses_an_attack_it_cannot_run_before_starting_any_process(capsys, attack, says):
+    from canhil.cli import main
+
+    assert main(["run", "--interface", "socketcan", "--channel", "vcan-none", "--attack", attack]) == 1
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_canhil_run_refuses_a_key_file_that_is_not_there_before_starting_any_process(capsys, tmp_path):
+    from canhil.cli import main
+
+    missing = tmp_path / "keys.toml"
+    assert main(["run", "--interface", "socketcan", "--channel", "vcan-none", "--secoc", str(missing)]) == 1
+    err = capsys.readouterr().err
+    assert str(missing) in err and err.count("\n") == 1
