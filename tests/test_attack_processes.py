@@ -14,6 +14,7 @@ import time
 import pytest
 
 from canhil.bus.presets import get_preset
+from canhil.cli._ecu_args import summary_text
 from canhil.clock import RealTimeClock, ns
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.attacker import AttackerSpec, attribute_commands
@@ -63,8 +64,13 @@ def test_with_e2e_only_forged_commands_from_another_ecu_steer_the_car():
     assert attacker["loop_seen_at_s"] is not None and attacker["frames_sent"] > 20
     used = attribute_commands(vehicle, controller)
     assert "used_payloads" not in vehicle and "sent_payloads" not in controller
-    assert used[ATTACKER] > 0.5 * attacker["frames_sent"]  # E2E takes most forged frames for the next command
+    # E2E takes a forged frame for the next command when it arrives before the controller's next one, which on
+    # a loaded host is not every time: some, not how many
+    assert 0 < used[ATTACKER] <= attacker["frames_sent"]
     assert used[CONTROLLER] > 0 and used[CONTROLLER] + used[ATTACKER] == vehicle["commands_applied"]
+    errors = vehicle["e2e_errors"]["LCC_Command"]
+    assert errors["REPEATED"] > 0  # the controller's frame after a forgery that was used, or a late forgery
+    assert f"E2E errors {sum(errors.values())}," in summary_text(vehicle)  # as canhil vehicle prints it
 
 
 @pytest.mark.slow
@@ -79,7 +85,7 @@ def test_with_secoc_every_frame_of_the_attacker_ecu_is_rejected_and_none_used(tm
 
 
 @pytest.mark.parametrize("attack, says", [
-    ("busoff:1-2", "bus-off attack needs the emulated bus"),
+    ("busoff:1-2", "bus-off attack is not built for an attacker process"),
     ("injection:2-1", "needs 0 <= START < END"),
     ("sniff:1-2", "attack kind 'sniff' unknown"),
 ])

@@ -210,5 +210,5 @@ def test_the_bus_off_attack_is_not_built_for_a_transport():
     from canhil.ecu.runner import run_realtime
     from canhil.errors import NotBuiltError
 
-    with pytest.raises(NotBuiltError, match="emulated bus"):
+    with pytest.raises(NotBuiltError, match="not built for an attacker process.*use the emulated bus"):
         run_realtime(AttackerSpec(AttackSpec.parse("busoff:0-0.1")), "virtual", "canhil-attack-busoff")

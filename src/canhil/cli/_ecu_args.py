@@ -182,9 +182,13 @@ def summary_text(s: dict[str, Any]) -> str:
                      f"designed for tau_max {1e3 * tau:.1f} ms{verified}")
     lines += lateness_lines(s)
     e2e = s.get("e2e_errors", {})
-    n_e2e = sum(n for side in e2e.values() for kinds in side.values() for n in kinds.values())
+    n_e2e = _total(e2e)  # by side, message and kind once merged; by message and kind in one ECU's summary
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
     return "\n".join(lines)
+
+
+def _total(counts: dict[str, Any]) -> int:
+    return sum(_total(v) if isinstance(v, dict) else v for v in counts.values())
 
 
 def security_text(s: dict[str, Any]) -> str:

@@ -59,9 +59,10 @@ _RECORD_DEPTH = 2000
 _POLL_NS = 1_000_000
 NS_PER_S = 1_000_000_000
 BUS_OFF_NOT_BUILT = (
-    "the bus-off attack needs the emulated bus: its error frames are bits inside the controller's own frames, "
-    "and a transport (vcan0, virtual) carries only whole frames, so an attacker process cannot destroy another "
-    "process's frame; run it on the emulated bus (canhil sim --attack busoff:..., canhil attack report)")
+    "the bus-off attack is not built for an attacker process: its hits are bit errors inside the controller's "
+    "frames while they are on the wire, re-aimed by the controller's error counter, and over a transport (vcan0, "
+    "virtual) the attacker sees a frame only after its end and never that counter; use the emulated bus "
+    "(canhil sim --attack busoff:..., canhil attack report)")
 
 
 @dataclass(frozen=True)
