@@ -36,7 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--json", action="store_true", help="print the results as JSON")
 
     a = sub.add_parser("run", help="one attack as a process of its own on a python-can bus (e.g. vcan0)")
-    a.add_argument("attack", metavar="KIND:T0-T1[:k=v,...]", help="injection, replay or flood (T from its start)")
+    a.add_argument("attack", metavar="KIND:T0-T1[:k=v,...]",
+                   help="injection, replay or flood (T from the first command it sniffs that steers the car)")
     rt.add_transport(a, lateness_default="none: an attacker only reports how late it ran")
     a.add_argument("--bitrate", type=t.bitrate, default=500_000, metavar="N",
                    help="bit/s the flood's load refers to (default 500000)")
