@@ -39,6 +39,9 @@ SIM = ["sim", "--bus", "ideal", "--duration", "0.05"]
 VEHICLE = ["vehicle", "--interface", "virtual", "--channel", "canhil-fuzz", "--bus", "ideal", "--duration", "0.05"]
 CONTROLLER_RT = ["controller", "--interface", "virtual", "--channel", "canhil-fuzz", "--law", "lqr",
                  "--duration", "0.05"]
+LOG = "{log}"  # a short candump log of the loop, written once per test run
+RUN = ["run", "--interface", "socketcan", "--channel", "vcan0"]
+ATTACK_RUN = ["attack", "run", "injection:0-1", "--interface", "socketcan", "--channel", "vcan0"]
 SIMULATE = ["bus", "simulate", str(DBC), "--bitrate", "500000", "--duration", "0.05"]
 OPTIONS = [
     (SIM, "--duration"), (SIM, "--period"), (SIM, "--offset"), (SIM, "--mu"),
@@ -50,7 +53,15 @@ OPTIONS = [
     (["bus", "analyze", str(DBC), "--bitrate", "500000"], "--jitter-us"),
     (["synth", "--law", "lqr"], "--u-max"), (["synth", "--law", "lqr"], "--tau-max"),
     (["synth", "--law", "lqr"], "--rho"), (["paper", "--quick"], "--jobs"),
-    (["run", "--interface", "socketcan", "--channel", "vcan0"], "--time-scale"),
+    (VEHICLE, "--mu"), (CONTROLLER_RT, "--time-scale"), (CONTROLLER_RT, "--max-lateness"),
+    (CONTROLLER_RT, "--offset"),
+    *((RUN, name) for name in ("--time-scale", "--max-lateness", "--mu", "--duration", "--period", "--offset")),
+    (["bus", "analyze", str(DBC), "--bitrate", "500000"], "--sporadic-ms"),
+    (["trace", "review", LOG], "--bitrate"), (["trace", "review", LOG], "--window"),
+    *((ATTACK_RUN, name) for name in ("--bitrate", "--time-scale", "--max-lateness")),
+    (["codesign"], "--safety"), (["codesign"], "--bitrate"), (["codesign"], "--sensor-period"),
+    (["codesign"], "--controller-period"), (["codesign"], "--sensor-id"), (["codesign"], "--command-id"),
+    (["sweep"], "--samples"), (["sweep"], "--seed"), (["sweep"], "--duration"), (["sweep"], "--workers"),
 ]
 
 
@@ -81,17 +92,54 @@ def _parse(argv: list[str]) -> argparse.Namespace | None:
 def _cheap(args: argparse.Namespace) -> bool:
     """A command line that is valid and also quick to run (the fuzz must not start a day-long simulation)."""
     cmd = args.command
-    if cmd in ("synth", "paper", "run"):
+    if cmd in ("synth", "paper", "run", "codesign", "sweep", "attack"):
         return False  # minutes of design or runs, or a real interface: their values are checked at parse
     duration = getattr(args, "duration", None) or 0.05
     return duration <= 0.2 and duration * getattr(args, "time_scale", 1.0) <= 0.5
 
 
+@pytest.fixture(scope="module")
+def loop_log(tmp_path_factory: pytest.TempPathFactory) -> str:
+    path = tmp_path_factory.mktemp("log") / "loop.log"
+    assert main([*SIM, "--trace", str(path)]) == 0
+    return str(path)
+
+
+def test_every_numeric_option_of_every_subcommand_is_on_a_range_and_fuzzed():
+    """No option takes a bare int or float; every option that takes a number is one of the fuzzed ones."""
+    fuzzed = {(base[0], name) for base, name in OPTIONS}
+    for command, parser in _subparsers(build_parser()):
+        for action in parser._actions:
+            assert action.type not in (int, float), f"canhil {command} {action.option_strings[0]}: no range"
+            if action.option_strings and _takes_a_number(action):
+                assert (command.split()[0], action.option_strings[-1]) in fuzzed, \
+                    f"canhil {command} {action.option_strings[-1]} is not fuzzed"
+
+
+def _subparsers(parser: argparse.ArgumentParser, prefix: str = "") -> list[tuple[str, argparse.ArgumentParser]]:
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out += [(f"{prefix}{name}", sub), *_subparsers(sub, f"{prefix}{name} ")]
+    return out
+
+
+def _takes_a_number(action: argparse.Action) -> bool:
+    for text in ("1", "500000"):
+        try:
+            if isinstance(action.type(text), (int, float)):  # type: ignore[misc]
+                return True
+        except (argparse.ArgumentTypeError, ValueError, TypeError):
+            pass
+    return False
+
+
 @FUZZ
 @given(option=st.sampled_from(OPTIONS), value=numbers)
-def test_every_numeric_option_is_checked_where_it_is_parsed(capsys, option, value):
+def test_every_numeric_option_is_checked_where_it_is_parsed(capsys, loop_log, option, value):
     base, name = option
-    argv = [*base, f"{name}={value}"]
+    argv = [a.replace(LOG, loop_log) for a in base] + [f"{name}={value}"]
     args = _parse(argv)
     capsys.readouterr()
     if args is not None:  # accepted: a finite value in a range that means something

@@ -289,7 +289,7 @@ def test_bus_load_is_bounded_by_frames_not_by_time(tmp_path, capsys):
     assert code == 0 and load["busy_windows"] < 1000 and 0 < load["peak"] <= 1 and load["mean"] < 1e-6
     with pytest.raises(SystemExit) as info:
         main(["trace", "review", str(log), "--bitrate", "500000", "--window", "1e-300"])
-    assert info.value.code == 2 and "at least 1e-6" in capsys.readouterr().err
+    assert info.value.code == 2 and "--window: must be from 1e-06" in capsys.readouterr().err
 
 
 def test_lines_that_used_to_crash_the_readers_are_bad_lines(tmp_path, capsys):

@@ -79,25 +79,6 @@ probability = number(0.0, 1.0, unit="")
 friction = number(0.0, 2.0, low_open=True, unit="")  # road friction coefficient mu
 seed = number(0, 2**63 - 1, integer=True, unit="")
 jobs = number(1, 64, integer=True, unit="")  # worker processes (and never more than there are runs)
+samples = number(1, 1_000_000, integer=True, unit="")  # Monte-Carlo points: each is a run, kept in one table
+safety = number(1.0, 10.0, unit="")  # design for F x the worst-case delay: F < 1 does not cover it
 
-
-def positive_int(text: str) -> int:
-    """argparse type: a whole number above zero."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number above zero."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be positive and finite: {text!r}")
-    return value

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from canhil.bus.presets import BusPreset, get_preset
 from canhil.cli import _common as t
-from canhil.cli._common import positive_float, print_json
+from canhil.cli._common import print_json
 from canhil.codec.dbc import default_dbc_path
 from canhil.codesign import report
 from canhil.codesign.flow import codesign
@@ -56,8 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="controller task period (default: DBC)")
     p.add_argument("--event-triggered", action="store_true", help="the controller computes on each sensor frame")
     p.add_argument("--law", choices=LAWS, default="hinf", help="control law (default: hinf)")
-    p.add_argument("--safety", type=positive_float, default=1.1, metavar="F",
-                   help="tau = F x worst-case delay, F >= 1 (default 1.1)")
+    p.add_argument("--safety", type=t.safety, default=1.1, metavar="F",
+                   help="tau = F x worst-case delay, 1 <= F <= 10 (default 1.1)")
     p.add_argument("--scenario", action="append", metavar="NAME", help="manoeuvre (repeatable; default: slc, dlc)")
     p.add_argument("--out", type=Path, default=Path("canhil-codesign"), metavar="DIR",
                    help="output folder (default: ./canhil-codesign)")

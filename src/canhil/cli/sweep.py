@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from canhil.bus.presets import get_preset
-from canhil.cli._common import positive_float, positive_int
+from canhil.cli import _common as t
 from canhil.codec.dbc import default_dbc_path
 from canhil.study import plots, runner, space, stats
 from canhil.study.cluster import client_for
@@ -27,13 +27,13 @@ DESCRIPTION = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=SPEC", help="a parameter to vary")
-    p.add_argument("--samples", type=positive_int, metavar="N", help="random sample of N points (Monte Carlo)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the random sample (default 0)")
+    p.add_argument("--samples", type=t.samples, metavar="N", help="random sample of N points (Monte Carlo)")
+    p.add_argument("--seed", type=t.seed, default=0, metavar="S", help="seed of the random sample (default 0)")
     p.add_argument("--bus", default="loaded", metavar="PRESET", help="base bus preset (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
-    p.add_argument("--duration", type=positive_float, metavar="S", help="run length (default: the manoeuvre's)")
-    p.add_argument("--workers", type=positive_int, default=2, metavar="N", help="LocalCluster workers (default 2)")
+    p.add_argument("--duration", type=t.duration, metavar="S", help="run length (default: the manoeuvre's)")
+    p.add_argument("--workers", type=t.jobs, default=2, metavar="N", help="LocalCluster workers (default 2)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use this Dask scheduler (tcp://host:port)")
     p.add_argument("--out", type=Path, default=Path("canhil-sweep"), metavar="DIR",
                    help="output folder (default: ./canhil-sweep)")

@@ -14,8 +14,8 @@ import sys
 from typing import TYPE_CHECKING, Any
 
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE
-from canhil.bus.stats import MIN_LOAD_WINDOW_S
-from canhil.cli._common import format_table, positive_float, positive_int, print_json
+from canhil.cli import _common as t
+from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.control.law import load_controller
 from canhil.errors import FileAccessError, InputError, ParseError
@@ -32,7 +32,6 @@ COMMAND = "trace"
 HELP = "decode, review and plot CAN logs (candump -L, .asc, .blf) with the DBC"
 DESCRIPTION = __doc__
 
-MIN_BITRATE, MAX_BITRATE = 10_000, 8_000_000  # classical CAN to CAN FD data phases
 EXIT_NOT_READ = 1
 EXIT_VERDICT_FAILED = 3
 
@@ -56,14 +55,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", metavar="FILE.json", help="controller file: verdict against its tau_max/u_max")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
-    p.add_argument("--bitrate", type=_bitrate, metavar="N",
+    p.add_argument("--bitrate", type=t.bitrate, metavar="N",
                    help="bus bit rate in bit/s for the bus load (else taken from --summary; no load without)")
-    p.add_argument("--data-bitrate", type=_bitrate, metavar="N",
+    p.add_argument("--data-bitrate", type=t.bitrate, metavar="N",
                    help="CAN FD data-phase bit rate in bit/s for the bus load of FD frames that switch bit rate "
                         f"(BRS), at least --bitrate (default {DEFAULT_DATA_BITRATE}, or --bitrate if faster)")
     p.add_argument("--summary", metavar="FILE.json",
                    help="the run's summary (canhil sim/run --summary): its bus bit rate is used")
-    p.add_argument("--window", type=_window, default=1.0, metavar="S",
+    p.add_argument("--window", type=t.window, default=1.0, metavar="S",
                    help="bus load window in seconds, at least 1e-6 (default 1.0, as canbusload)")
     p.add_argument("--secoc", metavar="KEYS.toml", help="key file: verify the SecOC authenticators of secured frames")
     p.set_defaults(_action=_review)
@@ -73,22 +72,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("signals", nargs="+", metavar="SIGNAL", help="Signal or Msg.Signal")
     p.add_argument("-o", "--output", required=True, metavar="FILE.png")
     p.set_defaults(_action=_plot)
-
-
-def _bitrate(text: str) -> int:
-    """argparse type: a CAN bit rate, 10 kbit/s .. 8 Mbit/s."""
-    value = positive_int(text)
-    if not MIN_BITRATE <= value <= MAX_BITRATE:
-        raise argparse.ArgumentTypeError(f"must be {MIN_BITRATE}..{MAX_BITRATE} bit/s: {text!r}")
-    return value
-
-
-def _window(text: str) -> float:
-    """argparse type: a load window of at least 1 µs (shorter ones only multiply the windows)."""
-    value = positive_float(text)
-    if value < float(MIN_LOAD_WINDOW_S):
-        raise argparse.ArgumentTypeError(f"must be at least 1e-6 s: {text!r}")
-    return value
 
 
 def _common(p: argparse.ArgumentParser) -> None:
