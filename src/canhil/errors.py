@@ -47,6 +47,10 @@ class TransportError(CanhilError, OSError):
     """The python-can transport (interface or channel) cannot be opened or used."""
 
 
+class EcuProcessError(CanhilError, ChildProcessError):
+    """An ECU run as a process of its own failed (the message carries that ECU's own error)."""
+
+
 class LatenessError(CanhilError, TimeoutError):
     """A real-time run fell further behind emulated time than its bound allows (the host cannot keep up)."""
 

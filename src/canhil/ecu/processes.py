@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from canhil.errors import TransportError
+from canhil.errors import EcuProcessError
 
 READY_TIMEOUT_S = 300.0  # python startup is slow under emulation (QEMU/TCG): be patient, but not forever
 
@@ -36,14 +36,15 @@ class TwoProcessRun:
     attacker_exits: list[int] = field(default_factory=list)
 
 
-def _wait_ready(proc: subprocess.Popen, ready: Path, what: str) -> None:
+def _wait_ready(proc: subprocess.Popen, ready: Path, what: str, err: Path) -> None:
     deadline = time.monotonic() + READY_TIMEOUT_S
     while not ready.exists():
         if proc.poll() is not None:
-            raise TransportError(f"the {what} ECU exited with status {proc.returncode} before it was ready")
+            raise EcuProcessError(f"the {what} ECU exited with status {proc.returncode} before it was ready"
+                                  + _reason(err, what))
         if time.monotonic() > deadline:
             proc.kill()
-            raise TransportError(f"the {what} ECU was not ready after {READY_TIMEOUT_S:.0f} s")
+            raise EcuProcessError(f"the {what} ECU was not ready after {READY_TIMEOUT_S:.0f} s")
         time.sleep(0.05)
 
 
@@ -59,19 +60,55 @@ def _stop(proc: subprocess.Popen, signalled: set[int], timeout: float = 30.0) ->
         return proc.wait()
 
 
+def _wait_first(*procs: subprocess.Popen) -> subprocess.Popen:
+    """Wait until one of the children ends (an ECU that fails must end the run, not leave the other alone)."""
+    while True:
+        for proc in procs:
+            if proc.poll() is not None:
+                return proc
+        time.sleep(0.02)
+
+
+def _spawn(argv: list[str], err: Path) -> subprocess.Popen:
+    """A child whose stderr goes to ``err``: its error line becomes this process's, the rest is relayed."""
+    with err.open("wb") as sink:
+        return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=sink)
+
+
+def _reason(err: Path, role: str) -> str:
+    """The child's own one-line error (``canhil ROLE: error: ...``) without its prefix, or nothing."""
+    prefix = f"canhil {role}: error: "
+    lines = [line for line in _lines(err) if line.startswith(prefix)]
+    return f": {lines[-1][len(prefix):]}" if lines else ""
+
+
+def _relay(err: Path, role: str) -> None:
+    """What a child said on stderr besides its error line (warnings, real-time settings), on this stderr."""
+    for line in _lines(err):
+        if not line.startswith((f"canhil {role}: error: ", f"canhil {role}: interrupted")):
+            print(line, file=sys.stderr)
+
+
+def _lines(err: Path) -> list[str]:
+    return err.read_text(encoding="utf-8", errors="replace").splitlines() if err.exists() else []
+
+
 def run_two_processes(vehicle_args: list[str], controller_args: list[str],
                       attackers_args: list[list[str]] = ()) -> TwoProcessRun:
     """Run ``canhil controller CONTROLLER_ARGS``, ``canhil attack run ARGS`` for each of ``attackers_args`` and
     ``canhil vehicle VEHICLE_ARGS`` as children.
 
-    Raises :class:`TransportError` when the vehicle fails, or the controller never gets ready, and
-    ``KeyboardInterrupt`` when a signal stopped the run before the vehicle started.
+    The run ends when the vehicle or the controller ends: the vehicle with its scenario, or either of them with
+    an error (a lateness error, a bus that went away); the others are then stopped. Raises
+    :class:`EcuProcessError` with the failing ECU's one-line error when one of the two fails or a child never
+    gets ready, and ``KeyboardInterrupt`` when a signal stopped the run before the vehicle started.
     """
     cmd = [sys.executable, "-m", "canhil"]
     with tempfile.TemporaryDirectory(prefix="canhil-run-") as tmp:
         t = Path(tmp)
-        ctl = subprocess.Popen([*cmd, "controller", *controller_args, "--summary", str(t / "controller.json"),
-                                "--ready-file", str(t / "controller.ready")], stdout=subprocess.DEVNULL)
+        err = {role: t / f"{role}.err" for role in ("vehicle", "controller")}
+        ctl = _spawn([*cmd, "controller", *controller_args, "--summary", str(t / "controller.json"),
+                      "--ready-file", str(t / "controller.ready")], err["controller"])
         veh = None
         attackers: list[subprocess.Popen] = []
         interrupted = False
@@ -88,30 +125,38 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str],
 
         for s in previous:
             signal.signal(s, forward)
+        first = ctl
         try:
             try:
-                _wait_ready(ctl, t / "controller.ready", "controller")
+                _wait_ready(ctl, t / "controller.ready", "controller", err["controller"])
                 for i, args in enumerate(attackers_args):
-                    attackers.append(subprocess.Popen([*cmd, "attack", "run", *args, "--summary",
-                                                       str(t / f"attacker{i}.json"), "--ready-file",
-                                                       str(t / f"attacker{i}.ready")], stdout=subprocess.DEVNULL))
-                    _wait_ready(attackers[-1], t / f"attacker{i}.ready", "attacker")
-            except TransportError:
+                    err[f"attacker{i}"] = t / f"attacker{i}.err"
+                    attackers.append(_spawn([*cmd, "attack", "run", *args, "--summary", str(t / f"attacker{i}.json"),
+                                             "--ready-file", str(t / f"attacker{i}.ready")], err[f"attacker{i}"]))
+                    _wait_ready(attackers[-1], t / f"attacker{i}.ready", "attacker", err[f"attacker{i}"])
+            except EcuProcessError:
                 if interrupted:
                     raise KeyboardInterrupt from None  # stopped before the run began: nothing to summarise
                 raise
-            veh = subprocess.Popen([*cmd, "vehicle", *vehicle_args, "--summary", str(t / "vehicle.json")],
-                                   stdout=subprocess.DEVNULL)
-            veh_rc = veh.wait()
+            veh = _spawn([*cmd, "vehicle", *vehicle_args, "--summary", str(t / "vehicle.json")], err["vehicle"])
+            first = _wait_first(veh, ctl)  # an attacker that ends (its attack is over) does not end the run
         finally:
             ctl_rc = _stop(ctl, signalled)
             attacker_rcs = [_stop(a, signalled) for a in attackers]
-            if veh is not None:
-                veh_rc = _stop(veh, signalled)
+            veh_rc = _stop(veh, signalled) if veh is not None else 0
             for s, h in previous.items():
                 signal.signal(s, h)
-        if veh_rc != 0:
-            raise TransportError(f"the vehicle ECU exited with status {veh_rc}")
+            for role in err:
+                _relay(err[role], "attack" if role.startswith("attacker") else role)
+        # the one that ended first is the cause; a child stopped by its partner's failure exits 0 anyway
+        order = [("controller", ctl_rc), ("vehicle", veh_rc)]
+        if first is veh:
+            order.reverse()
+        for role, rc in order:
+            if interrupted and (rc == -signal.SIGTERM or not (t / "vehicle.json").exists()):
+                raise KeyboardInterrupt  # the signal came while a child was starting: nothing to summarise
+            if rc != 0:
+                raise EcuProcessError(f"the {role} ECU stopped with status {rc}{_reason(err[role], role)}")
         vehicle = json.loads((t / "vehicle.json").read_text())
         controller = json.loads((t / "controller.json").read_text()) if (t / "controller.json").exists() else None
         found = [t / f"attacker{i}.json" for i in range(len(attackers))]
