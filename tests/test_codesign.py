@@ -153,7 +153,8 @@ def test_bad_input_is_one_line(capsys, tmp_path):
     assert "--dbc needs --bitrate" in capsys.readouterr().err
     assert main(["codesign", "--bus", "nosuch", "--out", str(tmp_path)]) == 1
     assert "unknown bus preset" in capsys.readouterr().err
-    assert main(["codesign", "--safety", "0.5", "--out", str(tmp_path)]) == 1
-    assert "--safety must be at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(["codesign", "--safety", "0.5", "--out", str(tmp_path)])
+    assert info.value.code == 2 and "--safety: must be from 1 to 10" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["codesign", "--sensor-id", "zz"])

@@ -1,5 +1,5 @@
 """`python -m canhil` is the `canhil` command."""
 
-from canhil.cli import main
+from canhil.cli import entry
 
-raise SystemExit(main())
+entry()

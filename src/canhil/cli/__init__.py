@@ -15,6 +15,7 @@ import os
 import pkgutil
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from canhil import __version__
 from canhil.errors import CanhilError
@@ -48,16 +49,44 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     for mod in _subcommand_modules(command):
         p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        p.set_defaults(_run=mod.run, _exit_at_once=getattr(mod, "EXIT_AT_ONCE", False))
     return parser
 
 
+def entry() -> NoReturn:
+    """The ``canhil`` program (console script and ``python -m canhil``).
+
+    A real-time ECU process (its module sets ``EXIT_AT_ONCE``) must end within a second of SIGTERM. Once its
+    summary is written and its output flushed, what is left is the interpreter's teardown of numpy, cantools
+    and python-can: about 0.15 s of CPU, over a second of wall time on a loaded host. It has nothing left to
+    close, so it skips that and exits at once."""
+    try:
+        args = _parse(None)
+    except KeyboardInterrupt:  # a signal while the modules are still being imported
+        sys.exit(130)
+    status = _run(args)
+    if getattr(args, "_exit_at_once", False):
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(status)
+    sys.exit(status)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    return _run(_parse(argv))
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(argv[0] if argv else None)
-    args = parser.parse_args(argv)
+    return build_parser(argv[0] if argv else None).parse_args(argv)
+
+
+def _run(args: argparse.Namespace) -> int:
     if getattr(args, "_run", None) is None:
-        parser.print_help(sys.stderr)
+        build_parser().print_help(sys.stderr)
         return 2
     try:
         status = int(args._run(args) or 0)

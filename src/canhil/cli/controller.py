@@ -10,6 +10,7 @@ from canhil.cli import _realtime as rt
 from canhil.ecu.runner import run_realtime
 
 COMMAND = "controller"
+EXIT_AT_ONCE = True  # a signal ends it within a second: no interpreter teardown after the summary
 HELP = "run the lateral-controller ECU in real time on a python-can interface"
 
 

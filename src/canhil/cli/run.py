@@ -20,6 +20,7 @@ from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
 from canhil.secure.keys import load_keys
 
 COMMAND = "run"
+EXIT_AT_ONCE = True  # a signal ends it within a second: no interpreter teardown after the summary
 HELP = "launch the vehicle and controller ECUs as two processes on a real interface (e.g. socketcan vcan0)"
 
 

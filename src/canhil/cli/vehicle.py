@@ -9,6 +9,7 @@ from canhil.cli import _realtime as rt
 from canhil.ecu.runner import run_realtime
 
 COMMAND = "vehicle"
+EXIT_AT_ONCE = True  # a signal ends it within a second: no interpreter teardown after the summary
 HELP = "run the vehicle-dynamics ECU (the HIL side) in real time on a python-can interface"
 
 

@@ -84,7 +84,8 @@ class Clock(ABC):
         """A transport of this process sent something: a virtual clock polls the others before moving on."""
 
     def stop(self) -> None:
-        """Make :meth:`run` return after the current event."""
+        """Make :meth:`run` return after the current event, or at once if it has not started yet (a signal
+        during the ECU's set-up must not be forgotten when the run begins)."""
         self._stopped = True
 
     # -- the loop -----------------------------------------------------------------------------------------
@@ -110,7 +111,12 @@ class Clock(ABC):
 
     def run(self, until: int | None = None) -> None:
         """Process events in time order until ``until`` (ns), :meth:`stop`, or an empty heap."""
-        self._stopped = False
+        try:
+            self._run(until)
+        finally:
+            self._stopped = False  # the stop is used up: a later run goes on
+
+    def _run(self, until: int | None) -> None:
         while not self._stopped:
             t_next = self.peek()
             if t_next is None and until is None:
