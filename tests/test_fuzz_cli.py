@@ -58,6 +58,7 @@ OPTIONS = [
     *((RUN, name) for name in ("--time-scale", "--max-lateness", "--mu", "--duration", "--period", "--offset")),
     (["bus", "analyze", str(DBC), "--bitrate", "500000"], "--sporadic-ms"),
     (["trace", "review", LOG], "--bitrate"), (["trace", "review", LOG], "--window"),
+    (["trace", "review", LOG], "--data-bitrate"), (SIMULATE, "--data-bitrate"),
     *((ATTACK_RUN, name) for name in ("--bitrate", "--time-scale", "--max-lateness")),
     (["codesign"], "--safety"), (["codesign"], "--bitrate"), (["codesign"], "--sensor-period"),
     (["codesign"], "--controller-period"), (["codesign"], "--sensor-id"), (["codesign"], "--command-id"),
