@@ -22,6 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from canhil.cli import build_parser, main
+from canhil.cli._common import subparsers
 from canhil.codec.dbc import default_dbc_path
 from canhil.control.law import default_controller_path
 
@@ -109,21 +110,12 @@ def loop_log(tmp_path_factory: pytest.TempPathFactory) -> str:
 def test_every_numeric_option_of_every_subcommand_is_on_a_range_and_fuzzed():
     """No option takes a bare int or float; every option that takes a number is one of the fuzzed ones."""
     fuzzed = {(base[0], name) for base, name in OPTIONS}
-    for command, parser in _subparsers(build_parser()):
+    for command, parser in subparsers(build_parser()):
         for action in parser._actions:
             assert action.type not in (int, float), f"canhil {command} {action.option_strings[0]}: no range"
             if action.option_strings and _takes_a_number(action):
                 assert (command.split()[0], action.option_strings[-1]) in fuzzed, \
                     f"canhil {command} {action.option_strings[-1]} is not fuzzed"
-
-
-def _subparsers(parser: argparse.ArgumentParser, prefix: str = "") -> list[tuple[str, argparse.ArgumentParser]]:
-    out = []
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for name, sub in action.choices.items():
-                out += [(f"{prefix}{name}", sub), *_subparsers(sub, f"{prefix}{name} ")]
-    return out
 
 
 def _takes_a_number(action: argparse.Action) -> bool:

@@ -82,3 +82,12 @@ jobs = number(1, 64, integer=True, unit="")  # worker processes (and never more 
 samples = number(1, 1_000_000, integer=True, unit="")  # Monte-Carlo points: each is a run, kept in one table
 safety = number(1.0, 10.0, unit="")  # design for F x the worst-case delay: F < 1 does not cover it
 
+
+def subparsers(parser: argparse.ArgumentParser, prefix: str = "") -> list[tuple[str, argparse.ArgumentParser]]:
+    """Every subcommand and action of ``parser`` with its name ("bus simulate"): what the fuzzers walk."""
+    out = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out += [(f"{prefix}{name}", sub), *subparsers(sub, f"{prefix}{name} ")]
+    return out
