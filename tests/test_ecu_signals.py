@@ -147,7 +147,11 @@ def test_a_signal_during_start_up_ends_the_process_without_a_traceback():
     proc = subprocess.Popen([sys.executable, "-m", "canhil", "controller", "--interface", "virtual", "--channel",
                              "canhil-signal-start-up", "--law", "lqr"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.2)  # importing its modules, or loading the DBC and the controller
+    deadline = time.monotonic() + 60
+    maps = Path(f"/proc/{proc.pid}/maps")
+    while proc.poll() is None and "_core" not in maps.read_text():  # past the interpreter's own start-up:
+        assert time.monotonic() < deadline  # importing canhil's modules (its C core among the first)
+        time.sleep(0.005)
     rc, elapsed, waited = StopTimer(proc).signal(signal.SIGINT)
     err = proc.stderr.read()
     assert rc in (0, 130) and "Traceback" not in err, err
