@@ -165,7 +165,8 @@ def test_a_signal_during_start_up_ends_the_process_without_a_traceback():
         time.sleep(0.005)
     rc, elapsed, waited = StopTimer(proc).signal(signal.SIGINT)
     err = proc.stderr.read()
-    assert rc in (0, 130) and "Traceback" not in err, err
+    # 130: canhil's KeyboardInterrupt; -SIGINT: the interpreter's own exit on a signal it had not yet handed on
+    assert rc in (0, 130, -signal.SIGINT) and "Traceback" not in err, err
     assert_stopped_promptly(f"canhil controller starting up, SIGINT (status {rc})", elapsed, waited)
 
 
