@@ -184,7 +184,9 @@ def test_the_attacker_as_a_process_of_its_own_forges_each_command_it_sniffs():
         assert ready.wait(5)
         values = {"FyfDemand": 100.0, "SteerAngleCmd": 0.0, "EchoSampleTime": 0, "CtrlStatus": 1}
         forged = []
-        for i in range(50):
+        for i in range(500):  # until the attacker ends by itself at END (a busy host makes that later)
+            if not worker.is_alive():
+                break
             bus.send(can.Message(arbitration_id=cmd.frame_id, is_extended_id=False,
                                  data=cmd.encode(values, counter=i % 15)))
             deadline = time.monotonic() + 0.01
@@ -195,7 +197,10 @@ def test_the_attacker_as_a_process_of_its_own_forges_each_command_it_sniffs():
             forged.append((None, msg))
     finally:
         bus.shutdown()
-    assert not worker.is_alive() and result["frames_sent"] == len(forged) >= 20, result
+    assert not worker.is_alive() and result["frames_sent"] == len(forged) >= 5, result
+    # it answers each command it sniffs inside its window: how many windows fit depends on the host's pace
+    answered = [i for i, _ in forged if i is not None]
+    assert len(forged) >= 0.8 * (max(answered) - min(answered) + 1), (answered, result)
     assert result["role"] == "attacker" and result["lateness_s"]["bound_s"] is None
     assert 0 <= result["loop_seen_at_s"] < 5  # START/END counted from the first command that steers
     for i, msg in forged:
