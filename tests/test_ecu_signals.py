@@ -100,10 +100,13 @@ class StopTimer:
     def signal(self, sig: signal.Signals) -> tuple[int, float, float]:
         """Send ``sig``; return the exit status, the wall time to the exit and the part spent waiting for a CPU."""
         sampler = threading.Thread(target=self._sample, daemon=True)
+        guard = threading.Timer(30, self.proc.kill)  # a signal that was lost fails the test (status -9), no hang
         sent = time.monotonic()
         self.proc.send_signal(sig)
         sampler.start()
+        guard.start()
         os.waitid(os.P_PID, self.proc.pid, os.WEXITED | os.WNOWAIT)  # ended, not yet reaped: stats readable
+        guard.cancel()
         elapsed = time.monotonic() - sent
         self.ended.set()
         self.last[self.proc.pid] = runqueue_wait_s(self.proc.pid) or self.last[self.proc.pid]

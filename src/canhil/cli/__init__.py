@@ -18,7 +18,11 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from canhil import __version__
+from canhil.clock import pending
 from canhil.errors import CanhilError
+
+# The commands whose modules set EXIT_AT_ONCE: real-time ECUs (known before their modules are imported)
+ECU_COMMANDS = frozenset({"vehicle", "controller", "run"})
 
 
 class _Parser(argparse.ArgumentParser):
@@ -60,6 +64,8 @@ def entry() -> NoReturn:
     summary is written and its output flushed, what is left is the interpreter's teardown of numpy, cantools
     and python-can: about 0.15 s of CPU, over a second of wall time on a loaded host. It has nothing left to
     close, so it skips that and exits at once."""
+    if sys.argv[1:2] and sys.argv[1] in ECU_COMMANDS:
+        pending.record()  # a signal while the ECU's modules load stops its run as soon as it starts
     try:
         args = _parse(None)
     except KeyboardInterrupt:  # a signal while the modules are still being imported

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from canhil.clock import pending
 from canhil.errors import EcuProcessError
 
 READY_TIMEOUT_S = 300.0  # python startup is slow under emulation (QEMU/TCG): be patient, but not forever
@@ -125,6 +126,8 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str],
 
         for s in previous:
             signal.signal(s, forward)
+        if pending.received() is not None:  # signalled while canhil run was loading
+            forward(pending.received(), None)
         first = ctl
         try:
             try:

@@ -23,7 +23,7 @@ from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
 from canhil.bus.tracelog import WireWriter, open_writer
-from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns
+from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns, pending
 from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract, MessageCodec
@@ -276,6 +276,8 @@ def stop_on_signals(clock: Clock) -> Iterator[None]:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, handler)
+    if pending.received() is not None:  # signalled while the ECU was loading: the run ends as it begins
+        handler(pending.received(), None)
     try:
         yield
     finally:
