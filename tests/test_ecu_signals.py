@@ -199,3 +199,12 @@ def test_a_signal_ends_both_processes_of_canhil_run_within_a_second():
     rc, elapsed, waited = StopTimer(proc).signal(signal.SIGTERM)
     assert rc == 0 and "Traceback" not in proc.stderr.read()
     assert_stopped_promptly("canhil run's two ECU processes, SIGTERM", elapsed, waited)
+
+
+def test_the_commands_that_record_a_signal_while_loading_are_the_real_time_ecus():
+    """``ECU_COMMANDS`` is known before any subcommand is imported; it must name exactly the modules that
+    end at once after their summary (``EXIT_AT_ONCE``), or a new ECU command would lose an early signal."""
+    from canhil import cli
+
+    ecus = {mod.COMMAND for mod in cli._subcommand_modules() if getattr(mod, "EXIT_AT_ONCE", False)}
+    assert ecus == cli.ECU_COMMANDS
