@@ -28,10 +28,11 @@ STOP_WITHIN_S = 1.0
 def start(tmp_path: Path, role: str, *extra: str, lateness: str = "1") -> subprocess.Popen:
     """The ECU on the virtual bus, once it is ready; a second of lateness is allowed, the most there is: the
     host's load may delay the run, but should not stop it before the signal (if it does, the test skips)."""
-    ready = tmp_path / f"{role}.ready"
-    proc = subprocess.Popen([sys.executable, "-m", "canhil", role, "--interface", "virtual", "--channel",
-                             f"canhil-signal-{role}-{tmp_path.name}", "--ready-file", str(ready),
-                             "--summary", str(tmp_path / f"{role}.json"),
+    name = role.replace(" ", "-")
+    ready = tmp_path / f"{name}.ready"
+    proc = subprocess.Popen([sys.executable, "-m", "canhil", *role.split(), "--interface", "virtual", "--channel",
+                             f"canhil-signal-{name}-{tmp_path.name}", "--ready-file", str(ready),
+                             "--summary", str(tmp_path / f"{name}.json"),
                              "--max-lateness", lateness, *extra],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
@@ -142,6 +143,7 @@ STATES = [
     ("vehicle", ["--bus", "ideal", "--duration", "600", "--time-scale", "1000"], 1.0),
     ("controller", ["--law", "lqr"], 1.0),
     ("controller", ["--law", "lqr", "--time-scale", "1000"], 1.0),
+    ("attack run", ["injection:100-200"], 1.0),  # an attacker waiting for a command to sniff
 ]
 
 
@@ -153,7 +155,7 @@ def test_a_signal_ends_a_real_time_ecu_within_a_second_whatever_it_is_doing(tmp_
     time.sleep(after_s)
     rc, elapsed, waited = StopTimer(proc).signal(sig)
     assert_ended_cleanly(proc, rc)
-    assert (tmp_path / f"{role}.json").exists()
+    assert (tmp_path / f"{role.replace(' ', '-')}.json").exists()
     assert_stopped_promptly(f"canhil {role} {' '.join(options)}, {sig.name}", elapsed, waited)
 
 
@@ -206,5 +208,13 @@ def test_the_commands_that_record_a_signal_while_loading_are_the_real_time_ecus(
     end at once after their summary (``EXIT_AT_ONCE``), or a new ECU command would lose an early signal."""
     from canhil import cli
 
-    ecus = {mod.COMMAND for mod in cli._subcommand_modules() if getattr(mod, "EXIT_AT_ONCE", False)}
+    ecus = set()
+    for mod in cli._subcommand_modules():
+        marked = getattr(mod, "EXIT_AT_ONCE", False)
+        ecus |= {(mod.COMMAND,)} if marked is True else {(mod.COMMAND, action) for action in marked or ()}
     assert ecus == cli.ECU_COMMANDS
+    for line in ecus:  # and exactly those command lines end at once
+        extra = {("attack", "run"): ["injection:1-2"], ("controller",): ["--law", "hinf"]}.get(line, [])
+        assert cli._parse([*line, *extra, "--interface", "virtual", "--channel", "c"])._exit_at_once is True, line
+    assert cli._parse(["attack", "report"])._exit_at_once is False
+    assert cli._parse(["sim"])._exit_at_once is False

@@ -21,8 +21,13 @@ from canhil import __version__
 from canhil.clock import pending
 from canhil.errors import CanhilError
 
-# The commands whose modules set EXIT_AT_ONCE: real-time ECUs (known before their modules are imported)
-ECU_COMMANDS = frozenset({"vehicle", "controller", "run"})
+# The command lines of real-time ECU processes, known before their modules are imported: a module sets
+# EXIT_AT_ONCE = True when the whole command is one, or to the set of its actions that are (``attack run``)
+ECU_COMMANDS = frozenset({("vehicle",), ("controller",), ("run",), ("attack", "run")})
+
+
+def _is_ecu(argv: Sequence[str]) -> bool:
+    return tuple(argv[:1]) in ECU_COMMANDS or tuple(argv[:2]) in ECU_COMMANDS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -53,7 +58,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     for mod in _subcommand_modules(command):
         p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run, _exit_at_once=getattr(mod, "EXIT_AT_ONCE", False))
+        p.set_defaults(_run=mod.run, _exit_at_once=getattr(mod, "EXIT_AT_ONCE", False) is True)
     return parser
 
 
@@ -64,7 +69,7 @@ def entry() -> NoReturn:
     summary is written and its output flushed, what is left is the interpreter's teardown of numpy, cantools
     and python-can: about 0.15 s of CPU, over a second of wall time on a loaded host. It has nothing left to
     close, so it skips that and exits at once."""
-    if sys.argv[1:2] and sys.argv[1] in ECU_COMMANDS:
+    if _is_ecu(sys.argv[1:]):
         pending.record()  # a signal while the ECU's modules load stops its run as soon as it starts
     try:
         args = _parse(None)

@@ -19,6 +19,7 @@ from canhil.secure.attacks import AttackSpec
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
 COMMAND = "attack"
+EXIT_AT_ONCE = frozenset({"run"})  # the attacker process: a signal ends it within a second, no teardown
 HELP = "attacks on the control loop (injection, replay, flooding, bus-off) with and without SecOC"
 
 
@@ -42,6 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     a.add_argument("--bitrate", type=t.bitrate, default=500_000, metavar="N",
                    help="bit/s the flood's load refers to (default 500000)")
     ea.add_common(a)
+    a.set_defaults(_exit_at_once=True)
 
 
 def run(args: argparse.Namespace) -> int:
