@@ -124,9 +124,9 @@ def bench_parts(rels: list) -> dict[str, float]:
     recs = [engine.queue("n", f, 0, "m") for f in frames[:1]]
     rec = recs[0]
     rec.start, rec.end = 0, 100
+    finished = [rec] * len(frames)
     start = time.process_time()
-    for _ in frames:
-        monitor.frame(rec)
+    monitor.frames(finished)
     out["statistics per frame"] = time.process_time() - start
     return {k: v / len(frames) * 1e6 for k, v in out.items()}
 

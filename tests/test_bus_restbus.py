@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import heapq
+import random
 from fractions import Fraction
 from pathlib import Path
 
 import cantools
 import pytest
 
+from canhil.bus.frame import exact_bits
 from canhil.bus.restbus import PeriodicMessage, Restbus
 from canhil.bus.rta import MessageSpec, analyze, specs_from_database
 from canhil.bus.session import BusSession
@@ -45,6 +48,36 @@ def test_fractional_periods_do_not_drift() -> None:
     rb = Restbus([msg])
     times = [r.time for r in rb.releases(Fraction(1000 * 3000, 3))]
     assert times[3000] == 1_000_000 and times[1] == Fraction(1000, 3) and len(times) == 3001
+
+
+def test_payloads_and_jitter_are_the_draws_of_pythons_random_generator() -> None:
+    # the reference is random.Random itself, drawn in the documented order: release 0 of every message at
+    # construction (its jitter), then per release the next release's jitter and then the payload
+    msgs = [PeriodicMessage(f"m{n}", "n", 0x10 + n, False, n, Fraction(1000 + 7 * n), jitter=Fraction(37 + n, 2))
+            for n in range(9)]  # every payload length 0..8, jitter bounds ceil((37 + n) / 2)
+    rb = Restbus(msgs, seed=5)
+    got = list(rb.releases(30_000))
+    rng = random.Random("5:payload")
+    heap = [(rng.randrange(-(-(37 + i) // 2)), i, 0) for i in range(len(msgs))]
+    heapq.heapify(heap)
+    want = []
+    while heap[0][0] <= 30_000:
+        t, i, k = heapq.heappop(heap)
+        heapq.heappush(heap, ((k + 1) * (1000 + 7 * i) + rng.randrange(-(-(37 + i) // 2)), i, k + 1))
+        want.append((t, f"m{i}", rng.randbytes(i)))
+    assert [(r.time, r.message, r.frame.data) for r in got] == want and len(want) > 250
+    assert rb._schedule.rng_state() == rng.getstate()[1]  # and the stream goes on where Python's would
+
+
+def test_restbus_frames_queued_by_the_core_are_the_frames_releases_give() -> None:
+    msgs = [PeriodicMessage("a", "n", 0x123, False, 8, Fraction(500)), PeriodicMessage("b", "m", 0x1ABCDE, True, 5,
+                                                                                          Fraction(1000, 3))]
+    bus = BusSession(BitTiming(500_000), restbus=Restbus(msgs, seed=3))
+    recs = sorted(bus.run(20_000), key=lambda r: (r.queued, r.tag))  # release order (the bus delivers by priority)
+    rels = list(Restbus(msgs, seed=3).releases(20_000))
+    assert [(r.tag, r.queued, r.frame, r.bits) for r in recs] == \
+        [(x.message, x.time, x.frame, exact_bits(x.frame)) for x in rels[:len(recs)]]
+    assert any(type(r.queued) is Fraction for r in recs) and len(recs) > 60
 
 
 def test_random_phasing_is_seeded_and_within_one_period(db) -> None:

@@ -2,11 +2,14 @@
  *
  * - CAN frame bits: the arbitration key, CRC-15, bit stuffing and the exact length of a classical frame.
  *   No library counts bits on the wire; the engine needs the exact length of every frame it arbitrates.
+ * - The bus engine's loop (arbitration, error frames, fault confinement), the restbus's release schedule
+ *   with its random stream, and the bus statistics' accumulators: per frame, each cost more in Python than
+ *   the emulated bus itself.
  * - The single-track plant's RK4 step with its steering actuator and tyre models: the vehicle ECU takes
  *   an RK4 step every emulated millisecond and at every bus event in between.
  *
- * Each algorithm exists only here; the Python modules (canhil.bus.frame, canhil.vehicle.tyre,
- * canhil.vehicle.plant) validate input and call in. The floating-point expressions keep the operation order
+ * Each algorithm exists only here; the Python modules (canhil.bus.frame, engine, restbus, stats,
+ * canhil.vehicle.tyre, canhil.vehicle.plant) validate input, name things and call in. The floating-point expressions keep the operation order
  * of the Python they replaced, and the build disables contraction into fused multiply-adds
  * (-ffp-contract=off), so results are the same bits as Python's float arithmetic and libm calls.
  */
@@ -229,6 +232,2354 @@ static PyObject *py_arbitration_key(PyObject *self, PyObject *args, PyObject *kw
 }
 
 /* ---------------------------------------------------------------------------------------------------------
+ * The bus engine (canhil.bus.engine.BusEngine): arbitration among the nodes' queues, exact frame times,
+ * error frames and fault confinement. The engine costs a few heap operations per frame, which Python made
+ * several times slower than the bus itself; here it is the same algorithm, step for step.
+ *
+ * Bit times are Python ints or Fractions. A bit time is held as an int64 where it is a Python int that fits,
+ * else as the Python number itself, and arithmetic on the latter goes through Python's operators, so a run
+ * with Fraction times is exact and gives the same values (and types) as the Python code did.
+ */
+
+typedef struct {
+    int64_t i;
+    PyObject *o; /* owned; NULL: the value is i */
+} bt_t;
+
+#define BT(v) ((bt_t){(v), NULL})
+
+static PyObject *bt_obj(bt_t a) {
+    if (a.o) {
+        Py_INCREF(a.o);
+        return a.o;
+    }
+    return PyLong_FromLongLong(a.i);
+}
+
+/* A new bit time from a Python number (a new reference where it is kept as an object). */
+static int bt_from(PyObject *v, bt_t *out) {
+    if (PyLong_CheckExact(v)) {
+        int overflow;
+        long long x = PyLong_AsLongLongAndOverflow(v, &overflow);
+        if (x == -1 && PyErr_Occurred())
+            return -1;
+        if (!overflow) {
+            *out = BT(x);
+            return 0;
+        }
+    }
+    Py_INCREF(v);
+    *out = (bt_t){0, v};
+    return 0;
+}
+
+/* Steals r (a new reference or NULL). */
+static int bt_steal(PyObject *r, bt_t *out) {
+    if (!r)
+        return -1;
+    int rc = bt_from(r, out);
+    Py_DECREF(r);
+    return rc;
+}
+
+static bt_t bt_copy(bt_t a) {
+    Py_XINCREF(a.o);
+    return a;
+}
+
+static void bt_clear(bt_t *a) {
+    Py_CLEAR(a->o);
+    a->i = 0;
+}
+
+/* dst = src (dst's old value released). */
+static void bt_set(bt_t *dst, bt_t src) {
+    Py_XINCREF(src.o);
+    Py_XDECREF(dst->o);
+    *dst = src;
+}
+
+/* dst = src, taking over src's reference. */
+static void bt_move(bt_t *dst, bt_t src) {
+    Py_XDECREF(dst->o);
+    *dst = src;
+}
+
+static int bt_binop(bt_t a, bt_t b, int subtract, bt_t *out) {
+    if (!a.o && !b.o) {
+        int64_t r;
+        if (!(subtract ? __builtin_sub_overflow(a.i, b.i, &r) : __builtin_add_overflow(a.i, b.i, &r))) {
+            *out = BT(r);
+            return 0;
+        }
+    }
+    PyObject *x = bt_obj(a), *y = x ? bt_obj(b) : NULL, *r = NULL;
+    if (x && y)
+        r = subtract ? PyNumber_Subtract(x, y) : PyNumber_Add(x, y);
+    Py_XDECREF(x);
+    Py_XDECREF(y);
+    return bt_steal(r, out);
+}
+
+static int bt_add(bt_t a, bt_t b, bt_t *out) { return bt_binop(a, b, 0, out); }
+static int bt_sub(bt_t a, bt_t b, bt_t *out) { return bt_binop(a, b, 1, out); }
+
+/* a < b (op Py_LT) or a <= b (Py_LE): 1 or 0, -1 on error. */
+static int bt_compare(bt_t a, bt_t b, int op) {
+    if (!a.o && !b.o)
+        return op == Py_LT ? a.i < b.i : a.i <= b.i;
+    PyObject *x = bt_obj(a), *y = x ? bt_obj(b) : NULL;
+    int r = x && y ? PyObject_RichCompareBool(x, y, op) : -1;
+    Py_XDECREF(x);
+    Py_XDECREF(y);
+    return r;
+}
+
+#define BT_LT(a, b) bt_compare((a), (b), Py_LT)
+#define BT_LE(a, b) bt_compare((a), (b), Py_LE)
+
+/* (a - b) // d for a whole number d > 0, as an int64. */
+static int bt_floordiv_diff(bt_t a, bt_t b, int64_t d, int64_t *out) {
+    bt_t diff;
+    if (bt_sub(a, b, &diff) < 0)
+        return -1;
+    if (!diff.o) {
+        int64_t q = diff.i / d;
+        if ((diff.i % d != 0) && (diff.i < 0))
+            q--;
+        *out = q;
+        return 0;
+    }
+    PyObject *dd = PyLong_FromLongLong(d), *q = dd ? PyNumber_FloorDivide(diff.o, dd) : NULL;
+    Py_XDECREF(dd);
+    bt_clear(&diff);
+    if (!q)
+        return -1;
+    long long v = PyLong_AsLongLong(q);
+    Py_DECREF(q);
+    if (v == -1 && PyErr_Occurred())
+        return -1;
+    *out = v;
+    return 0;
+}
+
+/* -- FrameRecord ------------------------------------------------------------------------------------------ */
+
+typedef struct {
+    PyObject_HEAD
+    PyObject *node; /* the node's name */
+    PyObject *frame; /* NULL until asked for when lazy is set */
+    PyObject *lazy;  /* a restbus frame with zero bytes: frame is lazy.with_data(payload) */
+    PyObject *tag;
+    bt_t queued, start, end, bits;
+    uint8_t payload[8], payload_n;
+    char has_start, has_end, lost, remote;
+    int retries;
+    uint64_t key; /* arbitration key */
+    int64_t seq;  /* queue order */
+    int node_index;
+} Record;
+
+static PyTypeObject RecordType;
+
+static int Record_traverse(Record *self, visitproc visit, void *arg) {
+    Py_VISIT(self->node);
+    Py_VISIT(self->frame);
+    Py_VISIT(self->lazy);
+    Py_VISIT(self->tag);
+    return 0;
+}
+
+static int Record_clear(Record *self) {
+    Py_CLEAR(self->node);
+    Py_CLEAR(self->frame);
+    Py_CLEAR(self->lazy);
+    Py_CLEAR(self->tag);
+    return 0;
+}
+
+static void Record_dealloc(Record *self) {
+    PyObject_GC_UnTrack(self);
+    Record_clear(self);
+    bt_clear(&self->queued);
+    bt_clear(&self->start);
+    bt_clear(&self->end);
+    bt_clear(&self->bits);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyObject *get_bt(bt_t *v, char present) {
+    if (!present)
+        Py_RETURN_NONE;
+    return bt_obj(*v);
+}
+
+static int set_bt(bt_t *v, char *present, PyObject *value) {
+    if (!value) {
+        PyErr_SetString(PyExc_AttributeError, "cannot delete a FrameRecord field");
+        return -1;
+    }
+    if (present && value == Py_None) {
+        bt_clear(v);
+        *present = 0;
+        return 0;
+    }
+    bt_t t;
+    if (bt_from(value, &t) < 0)
+        return -1;
+    bt_move(v, t);
+    if (present)
+        *present = 1;
+    return 0;
+}
+
+static PyObject *STR_WITH_DATA, *STR_REMOTE_ATTR;
+
+/* The record's frame (a borrowed reference; NULL on error), built on first use for a restbus release. */
+static PyObject *record_frame(Record *r) {
+    if (!r->frame) {
+        PyObject *data = PyBytes_FromStringAndSize((const char *)r->payload, r->payload_n);
+        r->frame = data ? PyObject_CallMethodOneArg(r->lazy, STR_WITH_DATA, data) : NULL;
+        Py_XDECREF(data);
+        if (r->frame)
+            Py_CLEAR(r->lazy);
+    }
+    return r->frame;
+}
+
+static PyObject *Record_get_frame(Record *s, void *c) {
+    PyObject *f = record_frame(s);
+    Py_XINCREF(f);
+    return f;
+}
+
+static int Record_set_frame(Record *s, PyObject *v, void *c) {
+    if (!v) {
+        PyErr_SetString(PyExc_AttributeError, "cannot delete a FrameRecord field");
+        return -1;
+    }
+    Py_INCREF(v);
+    Py_XSETREF(s->frame, v);
+    Py_CLEAR(s->lazy);
+    return 0;
+}
+
+static PyObject *Record_get_queued(Record *s, void *c) { return bt_obj(s->queued); }
+static PyObject *Record_get_bits(Record *s, void *c) { return bt_obj(s->bits); }
+static PyObject *Record_get_start(Record *s, void *c) { return get_bt(&s->start, s->has_start); }
+static PyObject *Record_get_end(Record *s, void *c) { return get_bt(&s->end, s->has_end); }
+static int Record_set_queued(Record *s, PyObject *v, void *c) { return set_bt(&s->queued, NULL, v); }
+static int Record_set_bits(Record *s, PyObject *v, void *c) { return set_bt(&s->bits, NULL, v); }
+static int Record_set_start(Record *s, PyObject *v, void *c) { return set_bt(&s->start, &s->has_start, v); }
+static int Record_set_end(Record *s, PyObject *v, void *c) { return set_bt(&s->end, &s->has_end, v); }
+
+static PyObject *Record_get_response(Record *s, void *c) {
+    if (s->lost || !s->has_end)
+        Py_RETURN_NONE;
+    bt_t r;
+    if (bt_sub(s->end, s->queued, &r) < 0)
+        return NULL;
+    PyObject *out = bt_obj(r);
+    bt_clear(&r);
+    return out;
+}
+
+static PyObject *Record_repr(Record *s) {
+    PyObject *q = bt_obj(s->queued), *st = get_bt(&s->start, s->has_start), *e = get_bt(&s->end, s->has_end),
+             *b = bt_obj(s->bits), *r = NULL;
+    if (q && st && e && b && record_frame(s))
+        r = PyUnicode_FromFormat("FrameRecord(node=%R, frame=%R, queued=%R, start=%R, end=%R, retries=%d, "
+                                 "lost=%s, tag=%R, bits=%R)", s->node, s->frame, q, st, e, s->retries,
+                                 s->lost ? "True" : "False", s->tag, b);
+    Py_XDECREF(q);
+    Py_XDECREF(st);
+    Py_XDECREF(e);
+    Py_XDECREF(b);
+    return r;
+}
+
+static PyGetSetDef Record_getset[] = {
+    {"queued", (getter)Record_get_queued, (setter)Record_set_queued, "when it was queued, bit times", NULL},
+    {"start", (getter)Record_get_start, (setter)Record_set_start, "start of its last attempt (None: not yet)", NULL},
+    {"end", (getter)Record_get_end, (setter)Record_set_end, "its end of frame, or when it was given up", NULL},
+    {"bits", (getter)Record_get_bits, (setter)Record_set_bits, "bus time of one successful attempt", NULL},
+    {"response", (getter)Record_get_response, NULL, "queued -> end of frame, bit times (None unless delivered)",
+     NULL},
+    {"frame", (getter)Record_get_frame, (setter)Record_set_frame, "the frame (Frame or FdFrame)", NULL},
+    {NULL},
+};
+
+static PyMemberDef Record_members[] = {
+    {"node", T_OBJECT, offsetof(Record, node), 0, "the transmitting node"},
+    {"key", T_ULONGLONG, offsetof(Record, key), READONLY, "the frame's arbitration key (smaller wins)"},
+    {"remote", T_BOOL, offsetof(Record, remote), READONLY, "a remote frame"},
+    {"tag", T_OBJECT, offsetof(Record, tag), 0, "what the caller queued with it"},
+    {"retries", T_INT, offsetof(Record, retries), 0, "attempts destroyed by an error frame"},
+    {"lost", T_BOOL, offsetof(Record, lost), 0, "given up: its node went bus-off or its retry limit was reached"},
+    {NULL},
+};
+
+static PyTypeObject RecordType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "canhil.bus.engine.FrameRecord",
+    .tp_doc = PyDoc_STR("One frame's life on the bus; start/end are those of its successful (last) attempt. A lost "
+                        "frame (its node went bus-off, or its retry limit was reached) has lost=True and end set to "
+                        "the instant it was given up."),
+    .tp_basicsize = sizeof(Record),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_dealloc = (destructor)Record_dealloc,
+    .tp_traverse = (traverseproc)Record_traverse,
+    .tp_clear = (inquiry)Record_clear,
+    .tp_repr = (reprfunc)Record_repr,
+    .tp_getset = Record_getset,
+    .tp_members = Record_members,
+};
+
+/* -- queues of records -------------------------------------------------------------------------------------- */
+
+typedef struct {
+    Record **a;
+    Py_ssize_t head, len, cap;
+} rqueue_t; /* first in, first out; owns its references */
+
+static int rq_push(rqueue_t *q, Record *r) {
+    if (q->head + q->len == q->cap) {
+        if (q->head > q->len) { /* more than half is free at the front: move down */
+            memmove(q->a, q->a + q->head, q->len * sizeof(Record *));
+            q->head = 0;
+        } else {
+            Py_ssize_t cap = q->cap ? 2 * q->cap : 16;
+            Record **a = PyMem_Realloc(q->a, cap * sizeof(Record *));
+            if (!a) {
+                PyErr_NoMemory();
+                return -1;
+            }
+            q->a = a;
+            q->cap = cap;
+        }
+    }
+    Py_INCREF(r);
+    q->a[q->head + q->len++] = r;
+    return 0;
+}
+
+static Record *rq_front(rqueue_t *q) { return q->len ? q->a[q->head] : NULL; }
+
+static Record *rq_pop(rqueue_t *q) { /* the caller gets the reference */
+    Record *r = q->a[q->head++];
+    if (--q->len == 0)
+        q->head = 0;
+    return r;
+}
+
+static void rq_clear(rqueue_t *q) {
+    while (q->len)
+        Py_DECREF(rq_pop(q));
+}
+
+static void rq_free(rqueue_t *q) {
+    rq_clear(q);
+    PyMem_Free(q->a);
+    q->a = NULL;
+    q->cap = 0;
+}
+
+/* -- the engine --------------------------------------------------------------------------------------------- */
+
+#define PASSIVE_LIMIT 128
+#define BUS_OFF_LIMIT 256
+#define RECOVERY_SEQUENCES 128
+#define RECESSIVE_SEQUENCE_BITS 11
+#define SUSPEND_BITS 8
+
+typedef struct {
+    PyObject *name;
+    int fifo;
+    long retry_limit; /* -1: none */
+    long tec, rec;
+    int bus_off;
+    int64_t seen; /* sequences of 11 recessive bits seen while bus-off */
+    bt_t suspended_until;
+    int head_queued; /* FIFO: its oldest frame is in the ready heap */
+    int plain;       /* priority queue and not bus-off: a released frame goes straight into the heap */
+    rqueue_t waiting; /* FIFO: frames behind the oldest */
+} node_t;
+
+typedef struct {
+    PyObject_HEAD
+    PyObject *timing, *faults, *on_error, *bus_offs;
+    PyObject *fd_type, *fraction_type, *error_frame_type, *input_error, *bus_error;
+    PyObject *names; /* name -> node index */
+    node_t *nodes;
+    int n_nodes;
+    rqueue_t arrivals;
+    Record **heap; /* ready frames, a binary heap by (key, seq) */
+    Py_ssize_t heap_len, heap_cap;
+    rqueue_t lost; /* frames queued at a bus-off node, returned by the next advance() */
+    int *bus_off; /* indices of the bus-off nodes, in the order they went bus-off */
+    int n_bus_off;
+    int64_t seq;
+    long error_frames;
+    bt_t free, run_start, bound, last_at, cur_end;
+    Record *cur;
+    PyObject *cur_error; /* the error bit of the attempt under way (an int, or a Fraction in a CAN FD data phase);
+                            NULL: none */
+    int receivers_counting; /* some node has REC > 0 */
+} Engine;
+
+static PyObject *STR_TAKE, *STR_PEEK, *STR_ERROR_FRAME_BITS, *STR_CHARGE, *STR_NO_NODE, *STR_EXACT, *STR_LENGTH,
+    *STR_TAG;
+
+static inline int rec_before(const Record *a, const Record *b) {
+    return a->key < b->key || (a->key == b->key && a->seq < b->seq);
+}
+
+static int heap_push(Engine *e, Record *r) { /* takes a new reference */
+    if (e->heap_len == e->heap_cap) {
+        Py_ssize_t cap = e->heap_cap ? 2 * e->heap_cap : 64;
+        Record **h = PyMem_Realloc(e->heap, cap * sizeof(Record *));
+        if (!h) {
+            PyErr_NoMemory();
+            return -1;
+        }
+        e->heap = h;
+        e->heap_cap = cap;
+    }
+    Py_INCREF(r);
+    Record **h = e->heap;
+    Py_ssize_t i = e->heap_len++;
+    while (i > 0) {
+        Py_ssize_t parent = (i - 1) / 2;
+        if (!rec_before(r, h[parent]))
+            break;
+        h[i] = h[parent];
+        i = parent;
+    }
+    h[i] = r;
+    return 0;
+}
+
+static Record *heap_pop(Engine *e) { /* the caller gets the reference */
+    Record **h = e->heap;
+    Record *top = h[0];
+    Record *last = h[--e->heap_len];
+    Py_ssize_t n = e->heap_len, i = 0;
+    if (n) {
+        for (;;) {
+            Py_ssize_t child = 2 * i + 1;
+            if (child >= n)
+                break;
+            if (child + 1 < n && rec_before(h[child + 1], h[child]))
+                child++;
+            if (!rec_before(h[child], last))
+                break;
+            h[i] = h[child];
+            i = child;
+        }
+        h[i] = last;
+    }
+    return top;
+}
+
+static int Engine_traverse(Engine *self, visitproc visit, void *arg) {
+    Py_VISIT(self->timing);
+    Py_VISIT(self->faults);
+    Py_VISIT(self->on_error);
+    Py_VISIT(self->bus_offs);
+    Py_VISIT(self->fd_type);
+    Py_VISIT(self->fraction_type);
+    Py_VISIT(self->error_frame_type);
+    Py_VISIT(self->input_error);
+    Py_VISIT(self->bus_error);
+    Py_VISIT(self->names);
+    Py_VISIT(self->cur);
+    Py_VISIT(self->cur_error);
+    for (Py_ssize_t i = 0; i < self->heap_len; i++)
+        Py_VISIT(self->heap[i]);
+    for (Py_ssize_t i = 0; i < self->arrivals.len; i++)
+        Py_VISIT(self->arrivals.a[self->arrivals.head + i]);
+    for (Py_ssize_t i = 0; i < self->lost.len; i++)
+        Py_VISIT(self->lost.a[self->lost.head + i]);
+    for (int k = 0; k < self->n_nodes; k++) {
+        rqueue_t *w = &self->nodes[k].waiting;
+        for (Py_ssize_t i = 0; i < w->len; i++)
+            Py_VISIT(w->a[w->head + i]);
+    }
+    return 0;
+}
+
+static int Engine_clear(Engine *self) {
+    Py_CLEAR(self->timing);
+    Py_CLEAR(self->faults);
+    Py_CLEAR(self->on_error);
+    Py_CLEAR(self->bus_offs);
+    Py_CLEAR(self->fd_type);
+    Py_CLEAR(self->fraction_type);
+    Py_CLEAR(self->error_frame_type);
+    Py_CLEAR(self->input_error);
+    Py_CLEAR(self->bus_error);
+    Py_CLEAR(self->names);
+    Py_CLEAR(self->cur);
+    Py_CLEAR(self->cur_error);
+    while (self->heap_len)
+        Py_DECREF(heap_pop(self));
+    rq_clear(&self->arrivals);
+    rq_clear(&self->lost);
+    for (int k = 0; k < self->n_nodes; k++)
+        rq_clear(&self->nodes[k].waiting);
+    return 0;
+}
+
+static void Engine_dealloc(Engine *self) {
+    PyObject_GC_UnTrack(self);
+    Engine_clear(self);
+    for (int k = 0; k < self->n_nodes; k++) {
+        Py_XDECREF(self->nodes[k].name);
+        bt_clear(&self->nodes[k].suspended_until);
+        rq_free(&self->nodes[k].waiting);
+    }
+    PyMem_Free(self->nodes);
+    PyMem_Free(self->heap);
+    PyMem_Free(self->bus_off);
+    rq_free(&self->arrivals);
+    rq_free(&self->lost);
+    bt_clear(&self->free);
+    bt_clear(&self->run_start);
+    bt_clear(&self->bound);
+    bt_clear(&self->last_at);
+    bt_clear(&self->cur_end);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int Engine_init(Engine *self, PyObject *args, PyObject *kwargs) {
+    static char *names[] = {"timing", "faults", "on_error", "fd_type", "fraction_type", "error_frame_type",
+                            "input_error", "bus_error", NULL};
+    PyObject *timing, *faults, *on_error, *fd, *fraction, *error_frame, *input_error, *bus_error;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOOO:Engine", names, &timing, &faults, &on_error, &fd,
+                                     &fraction, &error_frame, &input_error, &bus_error))
+        return -1;
+    if (self->names) {
+        PyErr_SetString(PyExc_RuntimeError, "an engine is initialised once");
+        return -1;
+    }
+#define KEEP(field, value) do { Py_INCREF(value); Py_XSETREF(self->field, value); } while (0)
+    KEEP(timing, timing);
+    KEEP(faults, faults);
+    KEEP(on_error, on_error);
+    KEEP(fd_type, fd);
+    KEEP(fraction_type, fraction);
+    KEEP(error_frame_type, error_frame);
+    KEEP(input_error, input_error);
+    KEEP(bus_error, bus_error);
+#undef KEEP
+    self->bus_offs = PyDict_New();
+    self->names = PyDict_New();
+    if (!self->bus_offs || !self->names)
+        return -1;
+    self->run_start = BT(-RECESSIVE_SEQUENCE_BITS);
+    return 0;
+}
+
+static PyObject *Engine_add_node(Engine *self, PyObject *args) {
+    PyObject *name;
+    int fifo;
+    long retry_limit;
+    if (!PyArg_ParseTuple(args, "Upl:_add_node", &name, &fifo, &retry_limit))
+        return NULL;
+    node_t *nodes = PyMem_Realloc(self->nodes, (self->n_nodes + 1) * sizeof(node_t));
+    int *bus_off = nodes ? PyMem_Realloc(self->bus_off, (self->n_nodes + 1) * sizeof(int)) : NULL;
+    if (nodes)
+        self->nodes = nodes;
+    if (bus_off)
+        self->bus_off = bus_off;
+    if (!nodes || !bus_off)
+        return PyErr_NoMemory();
+    PyObject *index = PyLong_FromLong(self->n_nodes);
+    if (!index || PyDict_SetItem(self->names, name, index) < 0) {
+        Py_XDECREF(index);
+        return NULL;
+    }
+    Py_DECREF(index);
+    node_t *n = &self->nodes[self->n_nodes++];
+    memset(n, 0, sizeof(*n));
+    Py_INCREF(name);
+    n->name = name;
+    n->fifo = fifo;
+    n->retry_limit = retry_limit;
+    n->plain = !fifo;
+    Py_RETURN_NONE;
+}
+
+/* The node index of a name; else the Python side raises its error. */
+static int engine_node(Engine *self, PyObject *name) {
+    PyObject *index = PyDict_GetItemWithError(self->names, name);
+    if (index)
+        return (int)PyLong_AsLong(index);
+    if (!PyErr_Occurred())
+        Py_XDECREF(PyObject_CallMethodOneArg((PyObject *)self, STR_NO_NODE, name));
+    return -1;
+}
+
+static PyObject *Engine_counters(Engine *self, PyObject *name) {
+    int k = engine_node(self, name);
+    if (k < 0)
+        return NULL;
+    node_t *n = &self->nodes[k];
+    return Py_BuildValue("(llO)", n->tec, n->rec, n->bus_off ? Py_True : Py_False);
+}
+
+static PyObject *Engine_node_names(Engine *self, PyObject *unused) {
+    PyObject *out = PyList_New(self->n_nodes);
+    for (int k = 0; out && k < self->n_nodes; k++) {
+        Py_INCREF(self->nodes[k].name);
+        PyList_SET_ITEM(out, k, self->nodes[k].name);
+    }
+    return out;
+}
+
+static PyObject *Engine_get_backlog(Engine *self, void *c) {
+    Py_ssize_t count = self->arrivals.len + (self->cur != NULL);
+    for (Py_ssize_t i = 0; i < self->heap_len; i++)
+        count += !self->heap[i]->lost;
+    for (int k = 0; k < self->n_nodes; k++)
+        count += self->nodes[k].waiting.len;
+    return PyLong_FromSsize_t(count);
+}
+
+static int is_time(Engine *self, PyObject *v) {
+    return PyLong_CheckExact(v) || PyObject_TypeCheck(v, (PyTypeObject *)self->fraction_type);
+}
+
+/* (bits, key, remote) of a frame as queue() charges it. */
+static int charge(Engine *self, PyObject *frame, PyObject *length, bt_t *bits, uint64_t *key, char *remote) {
+    int exact = length == STR_EXACT;
+    if (!exact) {
+        exact = PyUnicode_Check(length) ? PyUnicode_Compare(length, STR_EXACT) == 0 : 0;
+        if (exact < 0 && PyErr_Occurred())
+            return -1;
+    }
+    if (exact && Py_TYPE(frame) != (PyTypeObject *)self->fd_type) {
+        frame_t f;
+        bits_t b;
+        if (read_frame(frame, &f) < 0)
+            return -1;
+        unstuffed(&f, &b);
+        Py_DECREF(f.data_obj);
+        *bits = BT(stuff(b.bit, b.n, NULL) + TAIL_BITS);
+        *key = arbitration_key(f.can_id, f.extended, f.remote);
+        *remote = (char)f.remote;
+        return 0;
+    }
+    /* CAN FD, worst-case lengths and bad lengths: the Python side */
+    PyObject *r = PyObject_CallMethodObjArgs((PyObject *)self, STR_CHARGE, frame, length, NULL);
+    if (!r)
+        return -1;
+    unsigned long long k = 0;
+    int rc = -1;
+    if (!PyTuple_Check(r) || PyTuple_GET_SIZE(r) != 2)
+        PyErr_SetString(PyExc_TypeError, "_charge() must return (bits, key)");
+    else if (!((k = PyLong_AsUnsignedLongLong(PyTuple_GET_ITEM(r, 1))) == (unsigned long long)-1 && PyErr_Occurred()))
+        rc = bt_from(PyTuple_GET_ITEM(r, 0), bits);
+    Py_DECREF(r);
+    *key = k;
+    if (rc == 0) {
+        PyObject *rem = PyObject_GetAttr(frame, STR_REMOTE_ATTR);
+        int is = rem ? PyObject_IsTrue(rem) : -1;
+        Py_XDECREF(rem);
+        if (is < 0) {
+            bt_clear(bits);
+            return -1;
+        }
+        *remote = (char)is;
+    }
+    return rc;
+}
+
+/* Frames are queued in time order and not before the last advance(). */
+static int check_order(Engine *self, bt_t t) {
+    int early = BT_LT(t, self->last_at);
+    if (early == 0)
+        early = BT_LT(t, self->bound);
+    if (early > 0) {
+        PyObject *at = bt_obj(t), *last = bt_obj(self->last_at), *bound = bt_obj(self->bound);
+        if (at && last && bound)
+            PyErr_Format(self->bus_error, "frames must be queued in time order and not before the last "
+                         "advance(): got %S, last queued %S, advanced to %S", at, last, bound);
+        Py_XDECREF(at);
+        Py_XDECREF(last);
+        Py_XDECREF(bound);
+    }
+    return early ? -1 : 0;
+}
+
+/* A new record of node k (frame NULL: the caller sets lazy); takes over bits. */
+static Record *record_new(Engine *self, int k, PyObject *frame, PyObject *tag, bt_t bits, uint64_t key) {
+    Record *r = PyObject_GC_New(Record, &RecordType);
+    if (!r) {
+        bt_clear(&bits);
+        return NULL;
+    }
+    Py_INCREF(self->nodes[k].name);
+    r->node = self->nodes[k].name;
+    Py_XINCREF(frame);
+    r->frame = frame;
+    r->lazy = NULL;
+    Py_INCREF(tag);
+    r->tag = tag;
+    r->queued = r->start = r->end = BT(0);
+    r->bits = bits;
+    r->payload_n = 0;
+    r->has_start = r->has_end = r->lost = r->remote = 0;
+    r->retries = 0;
+    r->key = key;
+    r->seq = 0;
+    r->node_index = k;
+    PyObject_GC_Track(r);
+    return r;
+}
+
+/* Queue r at bit time t (checked with check_order). */
+static int engine_push(Engine *self, Record *r, bt_t t) {
+    bt_set(&r->queued, t);
+    r->seq = ++self->seq;
+    if (rq_push(&self->arrivals, r) < 0)
+        return -1;
+    bt_set(&self->last_at, t);
+    return 0;
+}
+
+static PyObject *Engine_queue(Engine *self, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames) {
+    PyObject *node_name, *frame, *at, *tag = Py_None, *length = STR_EXACT;
+    Py_ssize_t nkw = kwnames ? PyTuple_GET_SIZE(kwnames) : 0;
+    if (nargs < 3 || nargs > 4) {
+        PyErr_Format(PyExc_TypeError, "queue() takes node, frame, at and an optional tag (%zd given)", nargs);
+        return NULL;
+    }
+    node_name = args[0];
+    frame = args[1];
+    at = args[2];
+    if (nargs == 4)
+        tag = args[3];
+    for (Py_ssize_t i = 0; i < nkw; i++) {
+        PyObject *kw = PyTuple_GET_ITEM(kwnames, i);
+        if (kw == STR_LENGTH || PyUnicode_Compare(kw, STR_LENGTH) == 0)
+            length = args[nargs + i];
+        else if (nargs == 3 && (kw == STR_TAG || PyUnicode_Compare(kw, STR_TAG) == 0))
+            tag = args[nargs + i];
+        else {
+            PyErr_Format(PyExc_TypeError, "queue() got an unexpected keyword argument %R", kw);
+            return NULL;
+        }
+    }
+    int k = engine_node(self, node_name);
+    if (k < 0)
+        return NULL;
+    if (!is_time(self, at)) {
+        PyErr_Format(self->input_error,
+                     "queue time must be an int or Fraction of bit times (see BitTiming.bits_at), got %R", at);
+        return NULL;
+    }
+    bt_t t, bits = BT(0);
+    uint64_t key;
+    char remote;
+    if (bt_from(at, &t) < 0)
+        return NULL;
+    if (check_order(self, t) < 0 || charge(self, frame, length, &bits, &key, &remote) < 0) {
+        bt_clear(&t);
+        return NULL;
+    }
+    Record *r = record_new(self, k, frame, tag, bits, key);
+    if (r) {
+        r->remote = remote;
+        if (engine_push(self, r, t) < 0)
+            Py_CLEAR(r);
+    }
+    bt_clear(&t);
+    return (PyObject *)r;
+}
+
+/* When a bus-off node will have seen 128 x 11 recessive bits if the bus stays idle. */
+static int recovery_time(Engine *self, node_t *n, bt_t *out) {
+    return bt_add(self->run_start, BT(RECESSIVE_SEQUENCE_BITS * (RECOVERY_SEQUENCES - n->seen)), out);
+}
+
+static void recover(Engine *self, int k) {
+    node_t *n = &self->nodes[k];
+    n->bus_off = 0;
+    n->tec = n->rec = 0;
+    n->seen = 0;
+    n->plain = !n->fifo;
+    bt_move(&n->suspended_until, BT(0));
+    for (int i = 0; i < self->n_bus_off; i++)
+        if (self->bus_off[i] == k) {
+            memmove(self->bus_off + i, self->bus_off + i + 1, (self->n_bus_off - i - 1) * sizeof(int));
+            self->n_bus_off--;
+            break;
+        }
+}
+
+static int recover_due(Engine *self, bt_t t) {
+    int due[self->n_bus_off + 1], n_due = 0;
+    for (int i = 0; i < self->n_bus_off; i++) {
+        bt_t r;
+        if (recovery_time(self, &self->nodes[self->bus_off[i]], &r) < 0)
+            return -1;
+        int le = BT_LE(r, t);
+        bt_clear(&r);
+        if (le < 0)
+            return -1;
+        if (le)
+            due[n_due++] = self->bus_off[i];
+    }
+    for (int i = 0; i < n_due; i++)
+        recover(self, due[i]);
+    return 0;
+}
+
+static void mark_lost(Record *r, bt_t end) {
+    r->lost = 1;
+    bt_set(&r->end, end);
+    r->has_end = 1;
+}
+
+/* A queued frame reaches its node's transmit queue (or is lost if the node is bus-off); steals r. */
+static int release(Engine *self, Record *r) {
+    node_t *n = &self->nodes[r->node_index];
+    int rc = 0;
+    if (n->bus_off) {
+        bt_t rt;
+        if (recovery_time(self, n, &rt) < 0)
+            goto fail;
+        int le = BT_LE(rt, r->queued);
+        bt_clear(&rt);
+        if (le < 0)
+            goto fail;
+        if (le)
+            recover(self, r->node_index);
+        else {
+            mark_lost(r, r->queued);
+            rc = rq_push(&self->lost, r);
+            Py_DECREF(r);
+            return rc;
+        }
+    }
+    if (n->fifo && n->head_queued)
+        rc = rq_push(&n->waiting, r);
+    else {
+        n->head_queued = 1;
+        rc = heap_push(self, r);
+    }
+    Py_DECREF(r);
+    return rc;
+fail:
+    Py_DECREF(r);
+    return -1;
+}
+
+/* Pop the winner among frames pending at t into *winner; else *winner = NULL and *later (has_later) the
+ * earliest time one becomes eligible. */
+static int pick(Engine *self, bt_t t, Record **winner, bt_t *later, int *has_later) {
+    *winner = NULL;
+    *has_later = 0;
+    if (self->heap_len) { /* the usual case: the best frame is pending and its node may send */
+        Record *r = self->heap[0];
+        if (!r->lost) {
+            int ok = BT_LE(r->queued, t);
+            if (ok > 0)
+                ok = BT_LE(self->nodes[r->node_index].suspended_until, t);
+            if (ok < 0)
+                return -1;
+            if (ok) {
+                *winner = heap_pop(self);
+                return 0;
+            }
+        }
+    }
+    Py_ssize_t n_aside = 0, cap = self->heap_len;
+    Record **aside = cap ? PyMem_Malloc(cap * sizeof(Record *)) : NULL;
+    if (cap && !aside) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    int rc = 0;
+    while (self->heap_len) {
+        Record *r = heap_pop(self);
+        if (r->lost) {
+            Py_DECREF(r); /* its node went bus-off */
+            continue;
+        }
+        int wait = BT_LT(t, r->queued);
+        if (wait == 0)
+            wait = BT_LT(t, self->nodes[r->node_index].suspended_until);
+        if (wait) {
+            aside[n_aside++] = r;
+            if (wait < 0) {
+                rc = -1;
+                break;
+            }
+            continue;
+        }
+        *winner = r;
+        break;
+    }
+    for (Py_ssize_t i = 0; i < n_aside; i++) {
+        Record *r = aside[i];
+        if (rc == 0 && heap_push(self, r) < 0)
+            rc = -1;
+        Py_DECREF(r);
+        if (rc < 0)
+            continue;
+        bt_t ready_at = r->queued;
+        bt_t susp = self->nodes[r->node_index].suspended_until;
+        int gt = BT_LT(ready_at, susp);
+        if (gt < 0) {
+            rc = -1;
+            continue;
+        }
+        if (gt)
+            ready_at = susp;
+        int earlier = *has_later ? BT_LT(ready_at, *later) : 1;
+        if (earlier < 0) {
+            rc = -1;
+            continue;
+        }
+        if (earlier) {
+            bt_set(later, ready_at);
+            *has_later = 1;
+        }
+    }
+    PyMem_Free(aside);
+    return rc;
+}
+
+/* The next arbitration instant before limit (none: NULL) and its winner, popped from the ready heap; 
+ * *winner = NULL when there is none. */
+static int plan(Engine *self, const bt_t *limit, int peek, bt_t *when, Record **winner) {
+    bt_t t = BT(0);
+    bt_set(&t, self->free);
+    *winner = NULL;
+    for (;;) {
+        if (self->n_bus_off && !peek && recover_due(self, t) < 0)
+            goto fail;
+        Record *front;
+        while ((front = rq_front(&self->arrivals))) { /* at t = limit too: a bus-off node loses it */
+            int due = BT_LE(front->queued, t);
+            if (due < 0)
+                goto fail;
+            if (!due)
+                break;
+            Record *r = rq_pop(&self->arrivals);
+            int rc;
+            if (self->nodes[r->node_index].plain) {
+                rc = heap_push(self, r);
+                Py_DECREF(r);
+            } else
+                rc = release(self, r);
+            if (rc < 0)
+                goto fail;
+        }
+        if (limit) {
+            int stop = BT_LE(*limit, t);
+            if (stop < 0)
+                goto fail;
+            if (stop) {
+                bt_clear(&t);
+                return 0;
+            }
+        }
+        bt_t later = BT(0);
+        int has_later;
+        if (pick(self, t, winner, &later, &has_later) < 0) {
+            bt_clear(&later);
+            goto fail;
+        }
+        if (*winner) {
+            bt_clear(&later);
+            *when = t;
+            return 0;
+        }
+        if ((front = rq_front(&self->arrivals))) {
+            int earlier = has_later ? BT_LT(front->queued, later) : 1;
+            if (earlier < 0) {
+                bt_clear(&later);
+                goto fail;
+            }
+            if (earlier) {
+                bt_set(&later, front->queued);
+                has_later = 1;
+            }
+        }
+        if (!has_later) {
+            bt_clear(&t);
+            return 0;
+        }
+        bt_move(&t, later);
+    }
+fail:
+    bt_clear(&t);
+    return -1;
+}
+
+/* (bus time of the attempt, error bit (a new reference) or NULL) of the next attempt of r. */
+static int attempt_bits(Engine *self, Record *r, int consume, bt_t *bits, PyObject **error) {
+    *error = NULL;
+    if (self->faults == Py_None) {
+        bt_set(bits, r->bits);
+        return 0;
+    }
+    PyObject *b = bt_obj(r->bits);
+    if (!b)
+        return -1;
+    PyObject *frame = record_frame(r);
+    PyObject *err = frame ? PyObject_CallMethodObjArgs(self->faults, consume ? STR_TAKE : STR_PEEK, r->node, frame, b, NULL)
+                          : NULL;
+    Py_DECREF(b);
+    if (!err)
+        return -1;
+    if (err == Py_None) {
+        Py_DECREF(err);
+        bt_set(bits, r->bits);
+        return 0;
+    }
+    PyObject *eb = PyObject_CallMethodOneArg(self->faults, STR_ERROR_FRAME_BITS, err);
+    bt_t v;
+    if (bt_steal(eb, &v) < 0) {
+        Py_DECREF(err);
+        return -1;
+    }
+    bt_move(bits, v);
+    *error = err;
+    return 0;
+}
+
+/* Start the winner's attempt at t (takes the reference of r). */
+static int commit(Engine *self, bt_t t, Record *r) {
+    for (int i = 0; i < self->n_bus_off; i++) { /* the start of frame ends the run of recessive bits */
+        int64_t q;
+        if (bt_floordiv_diff(t, self->run_start, RECESSIVE_SEQUENCE_BITS, &q) < 0)
+            goto fail;
+        self->nodes[self->bus_off[i]].seen += q;
+    }
+    bt_t bits = BT(0), end;
+    PyObject *error;
+    if (attempt_bits(self, r, 1, &bits, &error) < 0) {
+        bt_clear(&bits);
+        goto fail;
+    }
+    bt_set(&r->start, t);
+    r->has_start = 1;
+    int rc = bt_add(t, bits, &end);
+    bt_clear(&bits);
+    if (rc < 0) {
+        Py_XDECREF(error);
+        goto fail;
+    }
+    self->cur = r;
+    bt_move(&self->cur_end, end);
+    Py_XSETREF(self->cur_error, error);
+    return 0;
+fail:
+    heap_push(self, r); /* keep it: the error propagates and the frame stays queued */
+    Py_DECREF(r);
+    return -1;
+}
+
+static int done_append(PyObject *done, Record *r) { return PyList_Append(done, (PyObject *)r); }
+
+/* A FIFO node's oldest frame has left: it offers its next one. */
+static int settle(Engine *self, node_t *n) {
+    n->head_queued = n->waiting.len > 0;
+    if (n->waiting.len) {
+        Record *r = rq_pop(&n->waiting);
+        int rc = heap_push(self, r);
+        Py_DECREF(r);
+        return rc;
+    }
+    return 0;
+}
+
+static int seq_order(const void *a, const void *b) {
+    int64_t x = (*(Record *const *)a)->seq, y = (*(Record *const *)b)->seq;
+    return (x > y) - (x < y);
+}
+
+/* The node stops; every frame it still holds is lost (their heap entries are skipped later). */
+static int go_bus_off(Engine *self, Record *current, bt_t end, PyObject *done) {
+    int k = current->node_index;
+    node_t *n = &self->nodes[k];
+    n->bus_off = 1;
+    n->seen = 0;
+    n->plain = 0;
+    PyObject *count = PyDict_GetItemWithError(self->bus_offs, n->name);
+    if (!count && PyErr_Occurred())
+        return -1;
+    PyObject *next = PyLong_FromLong(count ? PyLong_AsLong(count) + 1 : 1);
+    if (!next || PyDict_SetItem(self->bus_offs, n->name, next) < 0) {
+        Py_XDECREF(next);
+        return -1;
+    }
+    Py_DECREF(next);
+    Py_ssize_t cap = 1 + self->heap_len + n->waiting.len, m = 0;
+    Record **held = PyMem_Malloc(cap * sizeof(Record *));
+    if (!held) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    held[m++] = current;
+    for (Py_ssize_t i = 0; i < self->heap_len; i++)
+        if (self->heap[i]->node_index == k && !self->heap[i]->lost)
+            held[m++] = self->heap[i];
+    for (Py_ssize_t i = 0; i < n->waiting.len; i++)
+        held[m++] = n->waiting.a[n->waiting.head + i];
+    qsort(held, m, sizeof(Record *), seq_order);
+    int rc = 0;
+    for (Py_ssize_t i = 0; i < m && rc == 0; i++) {
+        mark_lost(held[i], end);
+        rc = done_append(done, held[i]);
+    }
+    PyMem_Free(held);
+    rq_clear(&n->waiting);
+    n->head_queued = 0;
+    self->bus_off[self->n_bus_off++] = k;
+    return rc;
+}
+
+static int error_frame(Engine *self, Record *r, bt_t end, PyObject *error, PyObject *done) {
+    int k = r->node_index;
+    node_t *n = &self->nodes[k];
+    r->retries++;
+    self->error_frames++;
+    if (self->on_error != Py_None) {
+        PyObject *start = bt_obj(r->start), *stop = bt_obj(end), *ef = NULL;
+        if (start && stop && record_frame(r))
+            ef = PyObject_CallFunctionObjArgs(self->error_frame_type, n->name, r->frame, start, error, stop, NULL);
+        Py_XDECREF(start);
+        Py_XDECREF(stop);
+        PyObject *res = ef ? PyObject_CallOneArg(self->on_error, ef) : NULL;
+        Py_XDECREF(ef);
+        if (!res)
+            return -1;
+        Py_DECREF(res);
+        n = &self->nodes[k]; /* the callback may have added nodes */
+    }
+    n->tec += 8;
+    for (int i = 0; i < self->n_nodes; i++)
+        if (i != k && !self->nodes[i].bus_off)
+            self->nodes[i].rec++;
+    self->receivers_counting = 1;
+    if (n->tec >= BUS_OFF_LIMIT)
+        return go_bus_off(self, r, end, done);
+    if (n->retry_limit >= 0 && r->retries > n->retry_limit) {
+        mark_lost(r, end);
+        if (done_append(done, r) < 0)
+            return -1;
+        return n->fifo ? settle(self, n) : 0;
+    }
+    return heap_push(self, r); /* retransmission re-arbitrates */
+}
+
+static void receivers_succeeded(Engine *self, int sender) {
+    int counting = 0;
+    for (int i = 0; i < self->n_nodes; i++) {
+        node_t *n = &self->nodes[i];
+        if (i != sender && n->rec && !n->bus_off)
+            n->rec = n->rec >= PASSIVE_LIMIT ? PASSIVE_LIMIT - 1 : n->rec - 1;
+        counting = counting || n->rec > 0;
+    }
+    self->receivers_counting = counting;
+}
+
+/* The attempt under way ends. */
+static int finish(Engine *self, PyObject *done) {
+    Record *r = self->cur;
+    bt_t end = self->cur_end;
+    PyObject *error = self->cur_error; /* its reference moves here */
+    int k = r->node_index, rc = 0;
+    node_t *n = &self->nodes[k];
+    self->cur = NULL;
+    self->cur_error = NULL;
+    self->cur_end = BT(0); /* its reference moves to end */
+    bt_t run_start;
+    if (bt_sub(end, BT(RECESSIVE_SEQUENCE_BITS), &run_start) < 0) {
+        rc = -1;
+        goto out;
+    }
+    bt_set(&self->free, end);
+    bt_move(&self->run_start, run_start);
+    if (!error) {
+        bt_set(&r->end, end);
+        r->has_end = 1;
+        if (done_append(done, r) < 0 || (n->fifo && settle(self, n) < 0)) {
+            rc = -1;
+            goto out;
+        }
+        if (n->tec)
+            n->tec--;
+        if (self->receivers_counting)
+            receivers_succeeded(self, k);
+    } else if (error_frame(self, r, end, error, done) < 0) {
+        rc = -1;
+        goto out;
+    }
+    n = &self->nodes[k]; /* the callbacks of an error frame may have added nodes */
+    if (!n->bus_off && (n->tec >= PASSIVE_LIMIT || n->rec >= PASSIVE_LIMIT)) {
+        bt_t until;
+        if (bt_add(end, BT(SUSPEND_BITS), &until) < 0)
+            rc = -1;
+        else
+            bt_move(&n->suspended_until, until);
+    }
+out:
+    Py_DECREF(r);
+    Py_XDECREF(error);
+    bt_clear(&end);
+    return rc;
+}
+
+static int end_order(Record *a, Record *b, int *before) { /* a.end < b.end */
+    int lt = BT_LT(a->end, b->end);
+    *before = lt > 0;
+    return lt < 0 ? -1 : 0;
+}
+
+static PyObject *Engine_advance(Engine *self, PyObject *until_obj) {
+    if (!is_time(self, until_obj)) {
+        PyErr_Format(self->input_error, "advance() needs an int or Fraction of bit times, got %R", until_obj);
+        return NULL;
+    }
+    bt_t until;
+    if (bt_from(until_obj, &until) < 0)
+        return NULL;
+    int early = BT_LT(until, self->bound);
+    if (early) {
+        if (early > 0) {
+            PyObject *bound = bt_obj(self->bound);
+            if (bound)
+                PyErr_Format(self->bus_error, "cannot advance to %S: already advanced to %S", until_obj, bound);
+            Py_XDECREF(bound);
+        }
+        bt_clear(&until);
+        return NULL;
+    }
+    PyObject *done = PyList_New(0);
+    if (!done)
+        goto fail;
+    for (;;) {
+        if (!self->cur) {
+            bt_t when = BT(0);
+            Record *winner;
+            if (plan(self, &until, 0, &when, &winner) < 0)
+                goto fail;
+            if (!winner)
+                break;
+            int rc = commit(self, when, winner);
+            bt_clear(&when);
+            if (rc < 0)
+                goto fail;
+        }
+        int later = BT_LT(until, self->cur_end);
+        if (later < 0)
+            goto fail;
+        if (later)
+            break;
+        if (finish(self, done) < 0)
+            goto fail;
+    }
+    if (!self->cur && self->n_bus_off && recover_due(self, until) < 0)
+        goto fail;
+    bt_set(&self->bound, until);
+    if (self->lost.len) { /* frames queued at a bus-off node, given up when they were queued */
+        rqueue_t keep = {0};
+        int merged = 1; /* sorted whenever there were any, as before */
+        while (self->lost.len) {
+            Record *r = rq_pop(&self->lost);
+            int due = BT_LE(r->end, until);
+            int rc = due < 0 ? -1 : due ? done_append(done, r) : rq_push(&keep, r);
+            Py_DECREF(r);
+            if (rc < 0) {
+                rq_free(&keep);
+                goto fail;
+            }
+        }
+        rq_free(&self->lost);
+        self->lost = keep;
+        if (merged) { /* a stable insertion sort by end, as list.sort(key=end) */
+            Py_ssize_t n = PyList_GET_SIZE(done);
+            PyObject **items = ((PyListObject *)done)->ob_item;
+            for (Py_ssize_t i = 1; i < n; i++) {
+                PyObject *x = items[i];
+                Py_ssize_t j = i;
+                while (j > 0) {
+                    int before;
+                    if (end_order((Record *)x, (Record *)items[j - 1], &before) < 0)
+                        goto fail;
+                    if (!before)
+                        break;
+                    items[j] = items[j - 1];
+                    j--;
+                }
+                items[j] = x;
+            }
+        }
+    }
+    bt_clear(&until);
+    return done;
+fail:
+    Py_XDECREF(done);
+    bt_clear(&until);
+    return NULL;
+}
+
+/* min(*best, v) into *best (keeps the first of equals). */
+static int keep_min(bt_t *best, int *has, bt_t v) {
+    int lt = *has ? BT_LT(v, *best) : 1;
+    if (lt < 0)
+        return -1;
+    if (lt) {
+        bt_set(best, v);
+        *has = 1;
+    }
+    return 0;
+}
+
+static PyObject *Engine_next_event_time(Engine *self, PyObject *unused) {
+    if (self->cur)
+        return bt_obj(self->cur_end);
+    bt_t best = BT(0), when = BT(0), bits = BT(0), t = BT(0);
+    int has = 0;
+    Record *winner;
+    PyObject *error = NULL;
+    if (plan(self, NULL, 1, &when, &winner) < 0)
+        return NULL;
+    if (winner) {
+        int rc = heap_push(self, winner);
+        Py_DECREF(winner);
+        if (rc < 0 || attempt_bits(self, winner, 0, &bits, &error) < 0 || bt_add(when, bits, &t) < 0 ||
+            keep_min(&best, &has, t) < 0)
+            goto fail;
+        Py_CLEAR(error);
+    }
+    for (int i = 0; i < self->n_bus_off; i++) {
+        bt_t recovery;
+        if (recovery_time(self, &self->nodes[self->bus_off[i]], &recovery) < 0)
+            goto fail;
+        int take = winner ? BT_LE(recovery, when) : 1;
+        if (take < 0 || (take && keep_min(&best, &has, recovery) < 0)) {
+            bt_clear(&recovery);
+            goto fail;
+        }
+        bt_clear(&recovery);
+    }
+    for (Py_ssize_t i = 0; i < self->lost.len; i++)
+        if (keep_min(&best, &has, self->lost.a[self->lost.head + i]->end) < 0)
+            goto fail;
+    PyObject *out = has ? bt_obj(best) : (Py_INCREF(Py_None), Py_None);
+    bt_clear(&best);
+    bt_clear(&when);
+    bt_clear(&bits);
+    bt_clear(&t);
+    return out;
+fail:
+    bt_clear(&best);
+    bt_clear(&when);
+    bt_clear(&bits);
+    bt_clear(&t);
+    Py_XDECREF(error);
+    return NULL;
+}
+
+static PyMethodDef Engine_methods[] = {
+    {"queue", (PyCFunction)(void (*)(void))Engine_queue, METH_FASTCALL | METH_KEYWORDS,
+     "queue(node, frame, at, tag=None, *, length='exact') -> FrameRecord"},
+    {"advance", (PyCFunction)Engine_advance, METH_O, "advance(until) -> the frames finished by then, in end order"},
+    {"next_event_time", (PyCFunction)Engine_next_event_time, METH_NOARGS,
+     "next_event_time() -> when advance() would next finish something (None: nothing will happen)"},
+    {"_add_node", (PyCFunction)Engine_add_node, METH_VARARGS, "_add_node(name, fifo, retry_limit or -1)"},
+    {"_counters", (PyCFunction)Engine_counters, METH_O, "_counters(name) -> (tec, rec, bus_off)"},
+    {"_node_names", (PyCFunction)Engine_node_names, METH_NOARGS, "_node_names() -> the nodes in the order added"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyMemberDef Engine_members[] = {
+    {"timing", T_OBJECT, offsetof(Engine, timing), READONLY, "the bus's BitTiming"},
+    {"faults", T_OBJECT, offsetof(Engine, faults), 0, "the FaultModel, or None"},
+    {"on_error", T_OBJECT, offsetof(Engine, on_error), 0, "called with every ErrorFrame, or None"},
+    {"error_frames", T_LONG, offsetof(Engine, error_frames), READONLY, "error frames so far"},
+    {"bus_offs", T_OBJECT, offsetof(Engine, bus_offs), READONLY, "how often each node went bus-off"},
+    {NULL},
+};
+
+static PyGetSetDef Engine_getset[] = {
+    {"backlog", (getter)Engine_get_backlog, NULL, "frames queued and not yet finished (delivered or lost)", NULL},
+    {NULL},
+};
+
+static PyTypeObject EngineType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "canhil._core.Engine",
+    .tp_doc = PyDoc_STR("The arbitration engine of canhil.bus.engine.BusEngine (which documents it)."),
+    .tp_basicsize = sizeof(Engine),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE | Py_TPFLAGS_HAVE_GC,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Engine_init,
+    .tp_dealloc = (destructor)Engine_dealloc,
+    .tp_traverse = (traverseproc)Engine_traverse,
+    .tp_clear = (inquiry)Engine_clear,
+    .tp_methods = Engine_methods,
+    .tp_members = Engine_members,
+    .tp_getset = Engine_getset,
+};
+
+/* -- the restbus's release schedule -------------------------------------------------------------------------
+ * Releases of periodic messages at offset + k·period (+ a seeded jitter), and their seeded random payloads,
+ * queued into the engine without a Python object per release. The random stream is Python's own: the same
+ * Mersenne Twister (MT19937, as CPython's random module implements it) continues from the state of the
+ * random.Random the restbus seeded, and draws as random.Random.randbytes and randrange do, in the same order,
+ * so a run gives the payloads and jitter it gave in Python.
+ */
+
+#define MT_N 624
+#define MT_M 397
+
+typedef struct {
+    uint32_t mt[MT_N];
+    int index;
+} mt_t;
+
+static uint32_t mt_next(mt_t *s) { /* genrand_uint32 of CPython's _randommodule.c */
+    static const uint32_t mag01[2] = {0x0u, 0x9908b0dfu};
+    uint32_t *mt = s->mt, y;
+    if (s->index >= MT_N) {
+        int kk;
+        for (kk = 0; kk < MT_N - MT_M; kk++) {
+            y = (mt[kk] & 0x80000000u) | (mt[kk + 1] & 0x7fffffffu);
+            mt[kk] = mt[kk + MT_M] ^ (y >> 1) ^ mag01[y & 0x1u];
+        }
+        for (; kk < MT_N - 1; kk++) {
+            y = (mt[kk] & 0x80000000u) | (mt[kk + 1] & 0x7fffffffu);
+            mt[kk] = mt[kk + (MT_M - MT_N)] ^ (y >> 1) ^ mag01[y & 0x1u];
+        }
+        y = (mt[MT_N - 1] & 0x80000000u) | (mt[0] & 0x7fffffffu);
+        mt[MT_N - 1] = mt[MT_M - 1] ^ (y >> 1) ^ mag01[y & 0x1u];
+        s->index = 0;
+    }
+    y = mt[s->index++];
+    y ^= (y >> 11);
+    y ^= (y << 7) & 0x9d2c5680u;
+    y ^= (y << 15) & 0xefc60000u;
+    y ^= (y >> 18);
+    return y;
+}
+
+/* random.Random.randbytes(n) = getrandbits(8n).to_bytes(n, "little"): 32-bit words, least significant first,
+ * the last one shifted down to the bits it needs. */
+static void mt_bytes(mt_t *s, uint8_t *out, int n) {
+    int i = 0;
+    for (; n - i >= 4; i += 4) {
+        uint32_t w = mt_next(s);
+        out[i] = (uint8_t)w;
+        out[i + 1] = (uint8_t)(w >> 8);
+        out[i + 2] = (uint8_t)(w >> 16);
+        out[i + 3] = (uint8_t)(w >> 24);
+    }
+    if (i < n) {
+        uint32_t w = mt_next(s) >> (32 - 8 * (n - i));
+        for (int j = 0; i + j < n; j++)
+            out[i + j] = (uint8_t)(w >> (8 * j));
+    }
+}
+
+/* random.Random.randrange(n) for 1 <= n < 2**64: getrandbits(n.bit_length()) until below n. */
+static uint64_t mt_below(mt_t *s, uint64_t n) {
+    int k = 64 - __builtin_clzll(n);
+    for (;;) {
+        uint64_t r;
+        if (k <= 32)
+            r = mt_next(s) >> (32 - k);
+        else {
+            r = mt_next(s);
+            r |= (uint64_t)(mt_next(s) >> (64 - k)) << 32;
+        }
+        if (r < n)
+            return r;
+    }
+}
+
+typedef struct {
+    bt_t time;
+    int i;
+    int64_t k;
+} release_t;
+
+typedef struct {
+    bt_t offset, period;
+    uint64_t jitter; /* releases are late by randrange(jitter) bits when > 0 */
+    PyObject *frame; /* the message's frame with zero bytes */
+    PyObject *name, *node;
+    uint32_t can_id;
+    int extended, n;
+    bt_t bits; /* charged length when the payload does not change */
+    uint64_t key;
+} periodic_t;
+
+typedef struct {
+    PyObject_HEAD
+    int n;
+    periodic_t *m;
+    int fresh; /* a fresh random payload per release */
+    PyObject *fraction_type;
+    mt_t rng;
+    release_t *heap; /* one pending release per message, by (time, message index) */
+    int heap_len;
+    Engine *engine; /* the engine node_of was resolved for */
+    int *node_of;   /* message index -> node index in that engine */
+} Schedule;
+
+static int rel_before(const release_t *a, const release_t *b, int *before) {
+    if (!a->time.o && !b->time.o) {
+        *before = a->time.i < b->time.i || (a->time.i == b->time.i && a->i < b->i);
+        return 0;
+    }
+    int lt = BT_LT(a->time, b->time);
+    if (lt < 0)
+        return -1;
+    if (lt) {
+        *before = 1;
+        return 0;
+    }
+    int gt = BT_LT(b->time, a->time);
+    if (gt < 0)
+        return -1;
+    *before = !gt && a->i < b->i;
+    return 0;
+}
+
+static int sched_push(Schedule *s, release_t r) {
+    Py_ssize_t i = s->heap_len++;
+    while (i > 0) {
+        Py_ssize_t parent = (i - 1) / 2;
+        int before;
+        if (rel_before(&r, &s->heap[parent], &before) < 0)
+            return -1;
+        if (!before)
+            break;
+        s->heap[i] = s->heap[parent];
+        i = parent;
+    }
+    s->heap[i] = r;
+    return 0;
+}
+
+static int sched_pop(Schedule *s, release_t *out) {
+    release_t *h = s->heap;
+    *out = h[0];
+    release_t last = h[--s->heap_len];
+    Py_ssize_t n = s->heap_len, i = 0;
+    if (!n)
+        return 0;
+    for (;;) {
+        Py_ssize_t child = 2 * i + 1;
+        int before;
+        if (child >= n)
+            break;
+        if (child + 1 < n) {
+            if (rel_before(&h[child + 1], &h[child], &before) < 0)
+                return -1;
+            child += before;
+        }
+        if (rel_before(&h[child], &last, &before) < 0)
+            return -1;
+        if (!before)
+            break;
+        h[i] = h[child];
+        i = child;
+    }
+    h[i] = last;
+    return 0;
+}
+
+/* A Fraction that is whole becomes an int, so the engine stays on its integer path. */
+static int bt_whole(bt_t *v) {
+    if (!v->o || PyLong_CheckExact(v->o))
+        return 0;
+    PyObject *den = PyObject_GetAttrString(v->o, "denominator");
+    if (!den)
+        return -1;
+    int one = PyLong_Check(den) && PyLong_AsLong(den) == 1;
+    Py_DECREF(den);
+    if (!one)
+        return 0;
+    bt_t whole;
+    if (bt_steal(PyObject_GetAttrString(v->o, "numerator"), &whole) < 0)
+        return -1;
+    bt_move(v, whole);
+    return 0;
+}
+
+/* Release k of message i: offset + k·period, then its jitter drawn (computed from k: no drift). */
+static int schedule_release(Schedule *s, int i, int64_t k) {
+    periodic_t *m = &s->m[i];
+    bt_t t;
+    int64_t kp;
+    if (!m->period.o && !__builtin_mul_overflow(k, m->period.i, &kp)) {
+        if (bt_add(m->offset, BT(kp), &t) < 0)
+            return -1;
+    } else {
+        PyObject *kk = PyLong_FromLongLong(k), *p = bt_obj(m->period), *prod = NULL;
+        if (kk && p)
+            prod = PyNumber_Multiply(kk, p);
+        Py_XDECREF(kk);
+        Py_XDECREF(p);
+        bt_t kpb;
+        if (bt_steal(prod, &kpb) < 0)
+            return -1;
+        int rc = bt_add(m->offset, kpb, &t);
+        bt_clear(&kpb);
+        if (rc < 0)
+            return -1;
+    }
+    if (m->jitter) {
+        uint64_t j = mt_below(&s->rng, m->jitter);
+        bt_t late;
+        int rc = bt_add(t, BT((int64_t)j), &late);
+        bt_clear(&t);
+        if (rc < 0)
+            return -1;
+        t = late;
+    }
+    if (bt_whole(&t) < 0 || sched_push(s, (release_t){t, i, k}) < 0) {
+        bt_clear(&t);
+        return -1;
+    }
+    return 0;
+}
+
+static int Schedule_traverse(Schedule *self, visitproc visit, void *arg) {
+    Py_VISIT(self->fraction_type);
+    Py_VISIT(self->engine);
+    for (int i = 0; i < self->n; i++) {
+        Py_VISIT(self->m[i].frame);
+        Py_VISIT(self->m[i].name);
+        Py_VISIT(self->m[i].node);
+    }
+    return 0;
+}
+
+static int Schedule_clear(Schedule *self) {
+    Py_CLEAR(self->fraction_type);
+    Py_CLEAR(self->engine);
+    for (int i = 0; i < self->n; i++) {
+        Py_CLEAR(self->m[i].frame);
+        Py_CLEAR(self->m[i].name);
+        Py_CLEAR(self->m[i].node);
+    }
+    return 0;
+}
+
+static void Schedule_dealloc(Schedule *self) {
+    PyObject_GC_UnTrack(self);
+    Schedule_clear(self);
+    for (int i = 0; i < self->n; i++) {
+        bt_clear(&self->m[i].offset);
+        bt_clear(&self->m[i].period);
+        bt_clear(&self->m[i].bits);
+    }
+    for (int i = 0; i < self->heap_len; i++)
+        bt_clear(&self->heap[i].time);
+    PyMem_Free(self->m);
+    PyMem_Free(self->heap);
+    PyMem_Free(self->node_of);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int Schedule_init(Schedule *self, PyObject *args, PyObject *kwargs) {
+    static char *names[] = {"messages", "fresh", "rng_state", NULL};
+    PyObject *messages, *state;
+    int fresh;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OpO:Schedule", names, &messages, &fresh, &state))
+        return -1;
+    if (self->m) {
+        PyErr_SetString(PyExc_RuntimeError, "a schedule is initialised once");
+        return -1;
+    }
+    PyObject *seq = PySequence_Fast(messages, "messages must be a sequence");
+    if (!seq)
+        return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    self->m = PyMem_Calloc(n ? n : 1, sizeof(periodic_t));
+    self->heap = PyMem_Calloc(n ? n : 1, sizeof(release_t));
+    self->node_of = PyMem_Calloc(n ? n : 1, sizeof(int));
+    if (!self->m || !self->heap || !self->node_of) {
+        Py_DECREF(seq);
+        PyErr_NoMemory();
+        return -1;
+    }
+    self->fresh = fresh;
+    /* each message: (name, node, frame, offset, period, jitter bound, bits or None) */
+    for (Py_ssize_t i = 0; i < n; i++) {
+        periodic_t *m = &self->m[i];
+        PyObject *name, *node, *frame, *offset, *period, *bits;
+        unsigned long long jitter;
+        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "UUOOOKO:Schedule message", &name, &node, &frame,
+                              &offset, &period, &jitter, &bits))
+            goto fail;
+        self->n = (int)i + 1;
+        Py_INCREF(name);
+        m->name = name;
+        Py_INCREF(node);
+        m->node = node;
+        Py_INCREF(frame);
+        m->frame = frame;
+        m->jitter = jitter;
+        frame_t f;
+        if (read_frame(frame, &f) < 0)
+            goto fail;
+        Py_DECREF(f.data_obj);
+        m->can_id = f.can_id;
+        m->extended = f.extended;
+        m->n = (int)f.n;
+        m->key = arbitration_key(f.can_id, f.extended, 0);
+        if (bt_from(offset, &m->offset) < 0 || bt_from(period, &m->period) < 0 ||
+            (bits != Py_None && bt_from(bits, &m->bits) < 0))
+            goto fail;
+    }
+    Py_CLEAR(seq);
+    /* the Mersenne Twister's state as random.Random.getstate()[1] gives it: 624 words and the index */
+    PyObject *words = PySequence_Fast(state, "rng state must be a sequence");
+    if (!words)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(words) != MT_N + 1) {
+        Py_DECREF(words);
+        PyErr_SetString(PyExc_ValueError, "rng state must hold 625 numbers");
+        return -1;
+    }
+    for (int i = 0; i <= MT_N; i++) {
+        unsigned long w = PyLong_AsUnsignedLong(PySequence_Fast_GET_ITEM(words, i));
+        if (w == (unsigned long)-1 && PyErr_Occurred()) {
+            Py_DECREF(words);
+            return -1;
+        }
+        if (i < MT_N)
+            self->rng.mt[i] = (uint32_t)w;
+        else
+            self->rng.index = (int)w;
+    }
+    Py_DECREF(words);
+    for (int i = 0; i < self->n; i++)
+        if (schedule_release(self, i, 0) < 0)
+            return -1;
+    return 0;
+fail:
+    Py_XDECREF(seq);
+    return -1;
+}
+
+/* Pop the next release due by until (*got = 0: none), schedule the message's next one and draw its payload. */
+static int next_due(Schedule *self, bt_t until, release_t *rel, uint8_t *payload, int *got) {
+    *got = 0;
+    if (!self->heap_len)
+        return 0;
+    int due = BT_LE(self->heap[0].time, until);
+    if (due <= 0)
+        return due;
+    if (sched_pop(self, rel) < 0)
+        return -1;
+    if (schedule_release(self, rel->i, rel->k + 1) < 0) { /* the jitter of the next release comes first */
+        bt_clear(&rel->time);
+        return -1;
+    }
+    if (self->fresh)
+        mt_bytes(&self->rng, payload, self->m[rel->i].n);
+    *got = 1;
+    return 0;
+}
+
+static PyObject *payload_frame(Schedule *self, periodic_t *m, const uint8_t *payload);
+
+/* take(until) -> [(time, message index, frame)]: the releases due by until, in time order (ties: message
+ * order). */
+static PyObject *Schedule_take(Schedule *self, PyObject *until_obj) {
+    bt_t until;
+    if (bt_from(until_obj, &until) < 0)
+        return NULL;
+    PyObject *out = PyList_New(0);
+    while (out) {
+        release_t rel;
+        uint8_t payload[8];
+        int got;
+        if (next_due(self, until, &rel, payload, &got) < 0) {
+            Py_CLEAR(out);
+            break;
+        }
+        if (!got)
+            break;
+        periodic_t *m = &self->m[rel.i];
+        PyObject *frame = self->fresh ? payload_frame(self, m, payload) : (Py_INCREF(m->frame), m->frame);
+        PyObject *t = bt_obj(rel.time), *item = frame && t ? Py_BuildValue("(OiO)", t, rel.i, frame) : NULL;
+        Py_XDECREF(frame);
+        Py_XDECREF(t);
+        bt_clear(&rel.time);
+        if (!item || PyList_Append(out, item) < 0)
+            Py_CLEAR(out);
+        Py_XDECREF(item);
+    }
+    bt_clear(&until);
+    return out;
+}
+
+static PyObject *Schedule_next_time(Schedule *self, PyObject *unused) {
+    if (!self->heap_len)
+        Py_RETURN_NONE;
+    return bt_obj(self->heap[0].time);
+}
+
+static PyObject *Schedule_rng_state(Schedule *self, PyObject *unused) {
+    PyObject *out = PyTuple_New(MT_N + 1);
+    for (int i = 0; out && i <= MT_N; i++) {
+        PyObject *w = PyLong_FromUnsignedLong(i < MT_N ? self->rng.mt[i] : (unsigned long)self->rng.index);
+        if (!w)
+            Py_CLEAR(out);
+        else
+            PyTuple_SET_ITEM(out, i, w);
+    }
+    return out;
+}
+
+static PyObject *payload_frame(Schedule *self, periodic_t *m, const uint8_t *payload) {
+    PyObject *data = PyBytes_FromStringAndSize((const char *)payload, m->n);
+    PyObject *frame = data ? PyObject_CallMethodOneArg(m->frame, STR_WITH_DATA, data) : NULL;
+    Py_XDECREF(data);
+    return frame;
+}
+
+/* queue_into(engine, until) -> releases queued: the releases due by until, queued at their nodes (each
+ * record's tag is its message's name). */
+static PyObject *Schedule_queue_into(Schedule *self, PyObject *args) {
+    Engine *e;
+    PyObject *until_obj;
+    if (!PyArg_ParseTuple(args, "O!O:queue_into", &EngineType, &e, &until_obj))
+        return NULL;
+    if (self->engine != e) { /* resolve the nodes once per engine */
+        for (int i = 0; i < self->n; i++)
+            if ((self->node_of[i] = engine_node(e, self->m[i].node)) < 0)
+                return NULL;
+        Py_INCREF(e);
+        Py_XSETREF(self->engine, e);
+    }
+    bt_t until;
+    if (bt_from(until_obj, &until) < 0)
+        return NULL;
+    long queued = 0;
+    for (;;) {
+        release_t rel;
+        uint8_t payload[8];
+        int got;
+        if (next_due(self, until, &rel, payload, &got) < 0)
+            goto fail;
+        if (!got)
+            break;
+        periodic_t *m = &self->m[rel.i];
+        bt_t bits = BT(0);
+        Record *r;
+        if (check_order(e, rel.time) < 0) {
+            bt_clear(&rel.time);
+            goto fail;
+        }
+        if (self->fresh) {
+            frame_t f = {m->can_id, m->extended, 0, m->n, payload, m->n, NULL};
+            bits_t b;
+            unstuffed(&f, &b);
+            bits = BT(stuff(b.bit, b.n, NULL) + TAIL_BITS);
+            r = record_new(e, self->node_of[rel.i], NULL, m->name, bits, m->key);
+            if (r) {
+                Py_INCREF(m->frame);
+                r->lazy = m->frame; /* the frame is built from its zero-byte frame when someone asks */
+                memcpy(r->payload, payload, m->n);
+                r->payload_n = (uint8_t)m->n;
+            }
+        } else
+            r = record_new(e, self->node_of[rel.i], m->frame, m->name, bt_copy(m->bits), m->key);
+        if (!r) {
+            bt_clear(&rel.time);
+            goto fail;
+        }
+        int rc = engine_push(e, r, rel.time);
+        bt_clear(&rel.time);
+        Py_DECREF(r);
+        if (rc < 0)
+            goto fail;
+        queued++;
+    }
+    bt_clear(&until);
+    return PyLong_FromLong(queued);
+fail:
+    bt_clear(&until);
+    return NULL;
+}
+
+static PyMethodDef Schedule_methods[] = {
+    {"take", (PyCFunction)Schedule_take, METH_O,
+     "take(until) -> [(time, message index, frame)] of the releases due by until, in time order"},
+    {"queue_into", (PyCFunction)Schedule_queue_into, METH_VARARGS,
+     "queue_into(engine, until) -> how many releases due by until were queued in the engine"},
+    {"next_time", (PyCFunction)Schedule_next_time, METH_NOARGS, "next_time() -> the next release's time, or None"},
+    {"rng_state", (PyCFunction)Schedule_rng_state, METH_NOARGS,
+     "rng_state() -> the random stream's state, as random.Random.getstate()[1]"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject ScheduleType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "canhil._core.Schedule",
+    .tp_doc = PyDoc_STR("Schedule(messages, fresh, rng_state): the release schedule of canhil.bus.restbus.Restbus "
+                        "(which documents it)."),
+    .tp_basicsize = sizeof(Schedule),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Schedule_init,
+    .tp_dealloc = (destructor)Schedule_dealloc,
+    .tp_traverse = (traverseproc)Schedule_traverse,
+    .tp_clear = (inquiry)Schedule_clear,
+    .tp_methods = Schedule_methods,
+};
+
+/* -- bus statistics ------------------------------------------------------------------------------------------
+ * The accumulators of canhil.bus.stats (which documents them): response times (exact count, total, min, max
+ * and an HDR histogram of fixed-size blocks) and busy bits per load window, and the monitor's loop over the
+ * finished frames, so the statistics of a frame cost no Python call. Values are ints or Fractions, with the
+ * bit-time arithmetic above.
+ */
+
+#define HIST_EXACT 2048
+#define HIST_PER_OCTAVE 1024
+#define HIST_SHIFTS 64
+
+typedef struct {
+    PyObject_HEAD
+    Py_ssize_t count;
+    bt_t total, min, max;
+    uint64_t *blocks[HIST_SHIFTS]; /* shift (0: exact values) -> counts */
+} Response;
+
+static PyObject *CEIL; /* math.ceil */
+
+static int Response_init(Response *self, PyObject *args, PyObject *kwargs) {
+    if (!PyArg_ParseTuple(args, ":Response"))
+        return -1;
+    return 0;
+}
+
+static void Response_dealloc(Response *self) {
+    bt_clear(&self->total);
+    bt_clear(&self->min);
+    bt_clear(&self->max);
+    for (int s = 0; s < HIST_SHIFTS; s++)
+        PyMem_Free(self->blocks[s]);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int hist_add(Response *self, int64_t v) {
+    int shift = 64 - (v ? __builtin_clzll((uint64_t)v) : 64) - 11;
+    int64_t i;
+    if (shift <= 0) {
+        shift = 0;
+        i = v;
+    } else
+        i = (v >> shift) - HIST_PER_OCTAVE;
+    uint64_t *counts = self->blocks[shift];
+    if (!counts) {
+        counts = self->blocks[shift] = PyMem_Calloc(shift ? HIST_PER_OCTAVE : HIST_EXACT, sizeof(uint64_t));
+        if (!counts) {
+            PyErr_NoMemory();
+            return -1;
+        }
+    }
+    counts[i]++;
+    return 0;
+}
+
+/* One value of ticks (>= 0, checked by the caller); Fractions are binned by their ceiling. */
+static int response_add(Response *self, bt_t v) {
+    bt_t total;
+    if (bt_add(self->total, v, &total) < 0)
+        return -1;
+    bt_move(&self->total, total);
+    if (self->count == 0) {
+        bt_set(&self->min, v);
+        bt_set(&self->max, v);
+    } else {
+        int lt = BT_LT(v, self->min), gt = lt < 0 ? -1 : BT_LT(self->max, v);
+        if (gt < 0)
+            return -1;
+        if (lt)
+            bt_set(&self->min, v);
+        if (gt)
+            bt_set(&self->max, v);
+    }
+    self->count++;
+    if (!v.o)
+        return hist_add(self, v.i);
+    PyObject *c = PyLong_CheckExact(v.o) ? (Py_INCREF(v.o), v.o) : PyObject_CallOneArg(CEIL, v.o);
+    if (!c)
+        return -1;
+    long long bin = PyLong_AsLongLong(c);
+    Py_DECREF(c);
+    if (bin == -1 && PyErr_Occurred())
+        return -1;
+    return hist_add(self, bin);
+}
+
+static PyObject *Response_add(Response *self, PyObject *ticks) { /* the Python class refuses negative values */
+    bt_t v;
+    if (bt_from(ticks, &v) < 0)
+        return NULL;
+    int rc = response_add(self, v);
+    bt_clear(&v);
+    if (rc < 0)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Response_get_total(Response *s, void *c) { return bt_obj(s->total); }
+static PyObject *Response_get_min(Response *s, void *c) { return get_bt(&s->min, s->count > 0); }
+static PyObject *Response_get_max(Response *s, void *c) { return get_bt(&s->max, s->count > 0); }
+
+static PyObject *Response_get_bins(Response *s, void *c) {
+    Py_ssize_t n = 0;
+    for (int k = 0; k < HIST_SHIFTS; k++)
+        if (s->blocks[k])
+            n += k ? HIST_PER_OCTAVE : HIST_EXACT;
+    return PyLong_FromSsize_t(n);
+}
+
+/* [(count, largest value of the bin)] of every non-empty bin, in value order. */
+static PyObject *Response_upper_edges(Response *self, PyObject *unused) {
+    PyObject *out = PyList_New(0);
+    for (int shift = 0; out && shift < HIST_SHIFTS; shift++) {
+        uint64_t *counts = self->blocks[shift];
+        int size = shift ? HIST_PER_OCTAVE : HIST_EXACT;
+        for (int i = 0; counts && out && i < size; i++) {
+            if (!counts[i])
+                continue;
+            PyObject *upper;
+            if (shift == 0)
+                upper = PyLong_FromLong(i);
+            else { /* ((i + 1024 + 1) << shift) - 1, in Python ints: it may not fit 64 bits */
+                PyObject *base = PyLong_FromLong(i + HIST_PER_OCTAVE + 1), *sh = PyLong_FromLong(shift);
+                PyObject *big = base && sh ? PyNumber_Lshift(base, sh) : NULL, *one = PyLong_FromLong(1);
+                upper = big && one ? PyNumber_Subtract(big, one) : NULL;
+                Py_XDECREF(base);
+                Py_XDECREF(sh);
+                Py_XDECREF(big);
+                Py_XDECREF(one);
+            }
+            PyObject *item = upper ? Py_BuildValue("(KO)", (unsigned long long)counts[i], upper) : NULL;
+            Py_XDECREF(upper);
+            if (!item || PyList_Append(out, item) < 0)
+                Py_CLEAR(out);
+            Py_XDECREF(item);
+        }
+    }
+    return out;
+}
+
+static PyMethodDef Response_methods[] = {
+    {"_add", (PyCFunction)Response_add, METH_O, "_add(ticks): one value (an int or Fraction >= 0)"},
+    {"_upper_edges", (PyCFunction)Response_upper_edges, METH_NOARGS,
+     "_upper_edges() -> [(count, largest value of the bin)] of every non-empty bin, in value order"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyMemberDef Response_members[] = {
+    {"count", T_PYSSIZET, offsetof(Response, count), READONLY, "values added"},
+    {NULL},
+};
+
+static PyGetSetDef Response_getset[] = {
+    {"total", (getter)Response_get_total, NULL, "sum of the values", NULL},
+    {"min", (getter)Response_get_min, NULL, "smallest value (None when empty)", NULL},
+    {"max", (getter)Response_get_max, NULL, "largest value (None when empty)", NULL},
+    {"_bins", (getter)Response_get_bins, NULL, "histogram bins allocated", NULL},
+    {NULL},
+};
+
+static PyTypeObject ResponseType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "canhil._core.Response",
+    .tp_doc = PyDoc_STR("The accumulator of canhil.bus.stats.ResponseStats (which documents it)."),
+    .tp_basicsize = sizeof(Response),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Response_init,
+    .tp_dealloc = (destructor)Response_dealloc,
+    .tp_methods = Response_methods,
+    .tp_members = Response_members,
+    .tp_getset = Response_getset,
+};
+
+typedef struct {
+    PyObject_HEAD
+    bt_t window, busy;
+    PyObject *windows; /* window index -> busy bits, only the windows that saw traffic */
+} Load;
+
+static int Load_init(Load *self, PyObject *args, PyObject *kwargs) {
+    PyObject *window;
+    if (!PyArg_ParseTuple(args, "O:Load", &window))
+        return -1;
+    bt_t w;
+    if (bt_from(window, &w) < 0)
+        return -1;
+    bt_move(&self->window, w);
+    if (!self->windows && !(self->windows = PyDict_New()))
+        return -1;
+    return 0;
+}
+
+static int Load_traverse(Load *self, visitproc visit, void *arg) {
+    Py_VISIT(self->windows);
+    return 0;
+}
+
+static int Load_clear(Load *self) {
+    Py_CLEAR(self->windows);
+    return 0;
+}
+
+static void Load_dealloc(Load *self) {
+    PyObject_GC_UnTrack(self);
+    Load_clear(self);
+    bt_clear(&self->window);
+    bt_clear(&self->busy);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* windows[i] += v */
+static int window_add(Load *self, int64_t i, bt_t v) {
+    PyObject *key = PyLong_FromLongLong(i);
+    if (!key)
+        return -1;
+    PyObject *old = PyDict_GetItemWithError(self->windows, key);
+    bt_t sum, before = BT(0);
+    int rc = -1;
+    if ((old || !PyErr_Occurred()) && (!old || bt_from(old, &before) == 0)) {
+        if (bt_add(before, v, &sum) == 0) {
+            PyObject *value = bt_obj(sum);
+            rc = value ? PyDict_SetItem(self->windows, key, value) : -1;
+            Py_XDECREF(value);
+            bt_clear(&sum);
+        }
+        bt_clear(&before);
+    }
+    Py_DECREF(key);
+    return rc;
+}
+
+/* The bus was busy from start to end: split at the window boundaries. */
+static int load_add(Load *self, bt_t start, bt_t end) {
+    bt_t d, busy, w = self->window;
+    if (bt_sub(end, start, &d) < 0)
+        return -1;
+    int rc = bt_add(self->busy, d, &busy);
+    bt_clear(&d);
+    if (rc < 0)
+        return -1;
+    bt_move(&self->busy, busy);
+    if (!start.o && !end.o && !w.o && w.i > 0) { /* whole bit times: the usual case */
+        int64_t i = start.i / w.i - (start.i % w.i != 0 && start.i < 0), s = start.i;
+        for (;;) {
+            int64_t boundary = (i + 1) * w.i, part_end = end.i <= boundary ? end.i : boundary;
+            if (window_add(self, i, BT(part_end - s)) < 0)
+                return -1;
+            if (end.i <= boundary)
+                return 0;
+            s = boundary;
+            i++;
+        }
+    }
+    PyObject *so = bt_obj(start), *wo = bt_obj(w), *q = so && wo ? PyNumber_FloorDivide(so, wo) : NULL;
+    PyObject *qi = q ? PyNumber_Long(q) : NULL;
+    Py_XDECREF(so);
+    Py_XDECREF(wo);
+    Py_XDECREF(q);
+    if (!qi)
+        return -1;
+    long long i = PyLong_AsLongLong(qi);
+    Py_DECREF(qi);
+    if (i == -1 && PyErr_Occurred())
+        return -1;
+    bt_t s = bt_copy(start);
+    for (;;) {
+        PyObject *n = PyLong_FromLongLong(i + 1), *wo2 = bt_obj(w), *b = n && wo2 ? PyNumber_Multiply(n, wo2) : NULL;
+        Py_XDECREF(n);
+        Py_XDECREF(wo2);
+        bt_t boundary, part;
+        if (bt_steal(b, &boundary) < 0)
+            goto fail;
+        int inside = BT_LE(end, boundary);
+        if (inside < 0 || bt_sub(inside ? end : boundary, s, &part) < 0) {
+            bt_clear(&boundary);
+            goto fail;
+        }
+        rc = window_add(self, i, part);
+        bt_clear(&part);
+        if (rc < 0 || inside) {
+            bt_clear(&boundary);
+            bt_clear(&s);
+            return rc;
+        }
+        bt_move(&s, boundary);
+        i++;
+    }
+fail:
+    bt_clear(&s);
+    return -1;
+}
+
+static PyObject *Load_add(Load *self, PyObject *args) {
+    PyObject *start_obj, *end_obj;
+    if (!PyArg_ParseTuple(args, "OO:add", &start_obj, &end_obj))
+        return NULL;
+    bt_t start, end = BT(0);
+    if (bt_from(start_obj, &start) < 0)
+        return NULL;
+    int rc = bt_from(end_obj, &end) < 0 ? -1 : load_add(self, start, end);
+    bt_clear(&start);
+    bt_clear(&end);
+    if (rc < 0)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Load_get_window(Load *s, void *c) { return bt_obj(s->window); }
+static PyObject *Load_get_busy(Load *s, void *c) { return bt_obj(s->busy); }
+static PyObject *Load_get_windows(Load *s, void *c) {
+    Py_XINCREF(s->windows);
+    return s->windows;
+}
+
+static PyMethodDef Load_methods[] = {
+    {"add", (PyCFunction)Load_add, METH_VARARGS, "add(start, end): the bus was busy from start to end (ticks)"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyGetSetDef Load_getset[] = {
+    {"window_bits", (getter)Load_get_window, NULL, "the window, in ticks", NULL},
+    {"busy", (getter)Load_get_busy, NULL, "busy ticks in all", NULL},
+    {"_windows", (getter)Load_get_windows, NULL, "window index -> busy ticks, the windows that saw traffic", NULL},
+    {NULL},
+};
+
+static PyTypeObject LoadType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "canhil._core.Load",
+    .tp_doc = PyDoc_STR("The accumulator of canhil.bus.stats.LoadMeter (which documents it)."),
+    .tp_basicsize = sizeof(Load),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE | Py_TPFLAGS_HAVE_GC,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Load_init,
+    .tp_dealloc = (destructor)Load_dealloc,
+    .tp_traverse = (traverseproc)Load_traverse,
+    .tp_clear = (inquiry)Load_clear,
+    .tp_methods = Load_methods,
+    .tp_getset = Load_getset,
+};
+
+static PyObject *STR_MESSAGES, *STR_LOAD, *STR_COUNTER, *STR_COUNTS, *STR_RESPONSE, *STR_LOST, *STR_MESSAGE_FOR,
+    *STR_DATA_KIND, *STR_REMOTE_KIND;
+
+static int count_kind(PyObject *counts, PyObject *kind, long n) {
+    if (!n)
+        return 0;
+    PyObject *old = PyDict_GetItemWithError(counts, kind);
+    if (!old)
+        return PyErr_Occurred() ? -1 : (PyErr_Format(PyExc_KeyError, "%R", kind), -1);
+    long v = PyLong_AsLong(old);
+    if (v == -1 && PyErr_Occurred())
+        return -1;
+    PyObject *nv = PyLong_FromLong(v + n);
+    int rc = nv ? PyDict_SetItem(counts, kind, nv) : -1;
+    Py_XDECREF(nv);
+    return rc;
+}
+
+/* tally(monitor, records) -> the delivered ones: each record's response time, load and kind counted in the
+ * monitor (a canhil.bus.stats.BusMonitor), under the message its tag names (else monitor._message_for(rec)). */
+static PyObject *core_tally(PyObject *module, PyObject *args) {
+    PyObject *monitor, *records;
+    if (!PyArg_ParseTuple(args, "OO!:tally", &monitor, &PyList_Type, &records))
+        return NULL;
+    PyObject *messages = PyObject_GetAttr(monitor, STR_MESSAGES), *load = PyObject_GetAttr(monitor, STR_LOAD);
+    PyObject *counter = PyObject_GetAttr(monitor, STR_COUNTER), *counts = NULL, *delivered = NULL;
+    if (!messages || !load || !counter || !(counts = PyObject_GetAttr(counter, STR_COUNTS)))
+        goto out;
+    if (!PyDict_Check(messages) || !PyDict_Check(counts) || !PyObject_TypeCheck(load, &LoadType)) {
+        PyErr_SetString(PyExc_TypeError, "tally() needs a BusMonitor");
+        goto out;
+    }
+    delivered = PyList_New(0);
+    long n_data = 0, n_remote = 0;
+    for (Py_ssize_t j = 0; delivered && j < PyList_GET_SIZE(records); j++) {
+        PyObject *item = PyList_GET_ITEM(records, j);
+        if (!PyObject_TypeCheck(item, &RecordType)) {
+            PyErr_SetString(PyExc_TypeError, "tally() counts FrameRecords");
+            Py_CLEAR(delivered);
+            break;
+        }
+        Record *r = (Record *)item;
+        PyObject *stats = PyUnicode_Check(r->tag) ? PyDict_GetItemWithError(messages, r->tag) : NULL;
+        if (stats)
+            Py_INCREF(stats);
+        else if (PyErr_Occurred() || !(stats = PyObject_CallMethodOneArg(monitor, STR_MESSAGE_FOR, item))) {
+            Py_CLEAR(delivered);
+            break;
+        }
+        int rc = 0;
+        if (r->lost) {
+            PyObject *lost = PyObject_GetAttr(stats, STR_LOST), *one = PyLong_FromLong(1);
+            PyObject *more = lost && one ? PyNumber_Add(lost, one) : NULL;
+            rc = more ? PyObject_SetAttr(stats, STR_LOST, more) : -1;
+            Py_XDECREF(lost);
+            Py_XDECREF(one);
+            Py_XDECREF(more);
+        } else {
+            PyObject *response = PyObject_GetAttr(stats, STR_RESPONSE);
+            bt_t t;
+            if (!response || !PyObject_TypeCheck(response, &ResponseType)) {
+                if (response)
+                    PyErr_SetString(PyExc_TypeError, "a message's response must be a ResponseStats");
+                rc = -1;
+            } else if (bt_sub(r->end, r->queued, &t) < 0)
+                rc = -1;
+            else {
+                rc = response_add((Response *)response, t);
+                bt_clear(&t);
+            }
+            Py_XDECREF(response);
+            if (rc == 0)
+                rc = load_add((Load *)load, r->start, r->end);
+            if (rc == 0)
+                rc = PyList_Append(delivered, item);
+            if (r->remote)
+                n_remote++;
+            else
+                n_data++;
+        }
+        Py_DECREF(stats);
+        if (rc < 0)
+            Py_CLEAR(delivered);
+    }
+    if (delivered && (count_kind(counts, STR_DATA_KIND, n_data) < 0 || count_kind(counts, STR_REMOTE_KIND, n_remote) < 0))
+        Py_CLEAR(delivered);
+out:
+    Py_XDECREF(messages);
+    Py_XDECREF(load);
+    Py_XDECREF(counter);
+    Py_XDECREF(counts);
+    return delivered;
+}
+
+/* ---------------------------------------------------------------------------------------------------------
  * Tyres and the single-track plant
  */
 
@@ -445,6 +2796,8 @@ static PyMethodDef core_methods[] = {
     {"crc15", py_crc15, METH_O, "crc15(bits) -> CRC-15 (CAN) of a sequence of bits 0/1, register from 0."},
     {"arbitration_key", (PyCFunction)(void (*)(void))py_arbitration_key, METH_VARARGS | METH_KEYWORDS,
      "arbitration_key(can_id, extended=False, remote=False) -> the arbitration bits as an integer (smaller wins)."},
+    {"tally", core_tally, METH_VARARGS,
+     "tally(monitor, records) -> the delivered records; every record counted in the BusMonitor"},
     {"tyre_force", py_tyre_force, METH_VARARGS,
      "tyre_force(model, coef, fmax, alpha) -> lateral force (N) of tyre model 0 (Fiala) or 1 (Pacejka)."},
     {"actuator_step", py_actuator_step, METH_VARARGS,
@@ -455,12 +2808,44 @@ static PyMethodDef core_methods[] = {
 
 static struct PyModuleDef core_module = {
     PyModuleDef_HEAD_INIT, "canhil._core",
-    "The compiled inner loops of canhil: CAN frame bits, the tyre models and the plant's RK4 step.", -1,
+    "The compiled inner loops of canhil: CAN frame bits, the bus engine, restbus schedule and statistics, the tyre "
+    "models and the plant's RK4 step.", -1,
     core_methods,
 };
 
 PyMODINIT_FUNC PyInit__core(void) {
-    if (PyType_Ready(&SingleTrackType) < 0)
+    if (PyType_Ready(&SingleTrackType) < 0 || PyType_Ready(&RecordType) < 0 || PyType_Ready(&EngineType) < 0 ||
+        PyType_Ready(&ScheduleType) < 0 || PyType_Ready(&ResponseType) < 0 || PyType_Ready(&LoadType) < 0)
+        return NULL;
+    PyObject *math = PyImport_ImportModule("math");
+    CEIL = math ? PyObject_GetAttrString(math, "ceil") : NULL;
+    Py_XDECREF(math);
+    STR_MESSAGES = PyUnicode_InternFromString("messages");
+    STR_LOAD = PyUnicode_InternFromString("load");
+    STR_COUNTER = PyUnicode_InternFromString("counter");
+    STR_COUNTS = PyUnicode_InternFromString("counts");
+    STR_RESPONSE = PyUnicode_InternFromString("response");
+    STR_LOST = PyUnicode_InternFromString("lost");
+    STR_MESSAGE_FOR = PyUnicode_InternFromString("_message_for");
+    STR_DATA_KIND = PyUnicode_InternFromString("data");
+    STR_REMOTE_KIND = PyUnicode_InternFromString("remote");
+    if (!CEIL || !STR_MESSAGES || !STR_LOAD || !STR_COUNTER || !STR_COUNTS || !STR_RESPONSE || !STR_LOST ||
+        !STR_MESSAGE_FOR || !STR_DATA_KIND || !STR_REMOTE_KIND)
+        return NULL;
+    STR_WITH_DATA = PyUnicode_InternFromString("with_data");
+    STR_REMOTE_ATTR = PyUnicode_InternFromString("remote");
+    if (!STR_WITH_DATA || !STR_REMOTE_ATTR)
+        return NULL;
+    STR_TAKE = PyUnicode_InternFromString("take");
+    STR_PEEK = PyUnicode_InternFromString("peek");
+    STR_ERROR_FRAME_BITS = PyUnicode_InternFromString("error_frame_bits");
+    STR_CHARGE = PyUnicode_InternFromString("_charge");
+    STR_NO_NODE = PyUnicode_InternFromString("_no_node");
+    STR_EXACT = PyUnicode_InternFromString("exact");
+    STR_LENGTH = PyUnicode_InternFromString("length");
+    STR_TAG = PyUnicode_InternFromString("tag");
+    if (!STR_TAKE || !STR_PEEK || !STR_ERROR_FRAME_BITS || !STR_CHARGE || !STR_NO_NODE || !STR_EXACT || !STR_LENGTH ||
+        !STR_TAG)
         return NULL;
     STR_CAN_ID = PyUnicode_InternFromString("can_id");
     STR_EXTENDED = PyUnicode_InternFromString("extended");
@@ -473,7 +2858,17 @@ PyMODINIT_FUNC PyInit__core(void) {
     if (!m)
         return NULL;
     Py_INCREF(&SingleTrackType);
+    Py_INCREF(&RecordType);
+    Py_INCREF(&EngineType);
+    Py_INCREF(&ScheduleType);
+    Py_INCREF(&ResponseType);
+    Py_INCREF(&LoadType);
     if (PyModule_AddObject(m, "SingleTrack", (PyObject *)&SingleTrackType) < 0 ||
+        PyModule_AddObject(m, "FrameRecord", (PyObject *)&RecordType) < 0 ||
+        PyModule_AddObject(m, "Engine", (PyObject *)&EngineType) < 0 ||
+        PyModule_AddObject(m, "Schedule", (PyObject *)&ScheduleType) < 0 ||
+        PyModule_AddObject(m, "Response", (PyObject *)&ResponseType) < 0 ||
+        PyModule_AddObject(m, "Load", (PyObject *)&LoadType) < 0 ||
         PyModule_AddIntConstant(m, "TYRE_FIALA", TYRE_FIALA) < 0 ||
         PyModule_AddIntConstant(m, "TYRE_PACEJKA", TYRE_PACEJKA) < 0 ||
         PyModule_AddObject(m, "PACEJKA_SHAPE", PyFloat_FromDouble(PACEJKA_SHAPE)) < 0) {

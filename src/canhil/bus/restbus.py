@@ -8,22 +8,32 @@ offset from [0, period) with the seed. Jitter is a seeded whole number of bits i
 Payloads: ``random`` (fresh seeded bytes per release), ``zeros``, or ``worst``: zero bytes charged at the
 worst-case stuffed length (``Release.length == "worst"``), which no real content reaches; it is what the
 analysis assumes, so a synchronous ``worst`` run can meet its bounds exactly.
+
+The schedule, its jitter and its payloads run in the compiled core (``canhil._core.Schedule``), which queues
+the releases straight into the engine (:meth:`Restbus.queue_due`): a Python object per release cost more than
+the engine. Its random stream is Python's Mersenne Twister continued from the ``random.Random`` seeded here,
+drawn as ``randbytes`` and ``randrange`` draw, so the payloads and jitter are those Python would draw.
 """
 
 from __future__ import annotations
 
-import heapq
 import math
 import random
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
-from canhil.bus.frame import Frame
+from canhil._core import Schedule
+from canhil.bus.frame import Frame, exact_bits, worst_bits
 from canhil.bus.units import BitTime, BitTiming, bit_time, exact
 from canhil.errors import InputError
 
+if TYPE_CHECKING:
+    from canhil.bus.engine import BusEngine
+
 PHASINGS = ("synchronous", "random")
+MAX_JITTER_BITS = 2**64  # the core draws jitter below this (about 73 000 years at 8 Mbit/s)
 PAYLOADS = ("random", "zeros", "worst")
 UNKNOWN_SENDER = "restbus"  # node name for messages whose DBC names no sender
 
@@ -63,15 +73,19 @@ class Restbus:
         for m in self.messages:
             if m.period <= 0 or not 0 <= m.jitter < m.period:
                 raise InputError(f"message {m.name!r}: need period > 0 and 0 <= jitter < period")
+            if math.ceil(m.jitter) >= MAX_JITTER_BITS:
+                raise InputError(f"message {m.name!r}: jitter of {float(m.jitter):g} bit times is not below 2**64")
         self.payload = payload
         self.length = "worst" if payload == "worst" else "exact"  # how the engine charges the frames
-        self._rng = random.Random(f"{seed}:payload")
-        self._frames = [Frame(m.can_id, bytes(m.dlc), m.extended) for m in self.messages]
-        # (offset, period, jitter bound) as ints where whole: Fraction arithmetic costs ~10x int arithmetic
-        self._timing = [(bit_time(m.offset), bit_time(m.period), math.ceil(m.jitter)) for m in self.messages]
-        self._heap: list[tuple[BitTime, int, int]] = []  # (time, message index, release number)
-        for i in range(len(self.messages)):
-            self._schedule(i, 0)
+        fresh = payload == "random"
+        rng = random.Random(f"{seed}:payload")
+        frames = [Frame(m.can_id, bytes(m.dlc), m.extended) for m in self.messages]
+        charged = worst_bits if self.length == "worst" else exact_bits  # fixed payloads: one length per message
+        # (offset, period) as ints where whole: Fraction arithmetic costs ~10x int arithmetic
+        self._schedule = Schedule(
+            [(m.name, m.node, f, bit_time(m.offset), bit_time(m.period), math.ceil(m.jitter),
+              None if fresh else charged(f)) for m, f in zip(self.messages, frames)],
+            fresh, rng.getstate()[1])
 
     @classmethod
     def from_database(
@@ -128,27 +142,16 @@ class Restbus:
         return list(dict.fromkeys(m.node for m in self.messages))
 
     def next_time(self) -> BitTime | None:
-        return self._heap[0][0] if self._heap else None
+        return self._schedule.next_time()
 
     def releases(self, until: BitTime) -> Iterator[Release]:
-        """All releases at or before ``until`` not yet returned, in time order (ties: DBC order)."""
-        for t, i, frame in self._due(until):
+        """All releases at or before ``until`` not yet returned, in time order (ties: DBC order); they are all
+        drawn when the first is asked for."""
+        for t, i, frame in self._schedule.take(until):
             m = self.messages[i]
             yield Release(t, m.node, frame, m.name, self.length)
 
-    def _due(self, until: BitTime) -> Iterator[tuple[BitTime, int, Frame]]:
-        """(time, message index, frame) of the releases up to ``until``; no Release objects (the fast path)."""
-        heap, frames, rng, fresh = self._heap, self._frames, self._rng, self.payload == "random"
-        while heap and heap[0][0] <= until:
-            t, i, k = heapq.heappop(heap)
-            self._schedule(i, k + 1)
-            frame = frames[i]
-            yield t, i, frame.with_data(rng.randbytes(len(frame.data))) if fresh else frame
-
-    def _schedule(self, i: int, k: int) -> None:
-        offset, period, jitter = self._timing[i]
-        t = offset + k * period
-        if jitter:
-            t += self._rng.randrange(jitter)
-        heapq.heappush(self._heap, (bit_time(t) if type(t) is Fraction else t, i, k))
-
+    def queue_due(self, engine: BusEngine, until: BitTime) -> int:
+        """Queue the releases at or before ``until`` at their nodes in ``engine`` (tagged with the message
+        name, charged as :attr:`length` says), as :meth:`releases` would give them; how many."""
+        return self._schedule.queue_into(engine, until)

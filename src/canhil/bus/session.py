@@ -110,24 +110,25 @@ class BusSession:
         """Run the bus up to ``until``; the frames delivered by then, in end order (lost ones only counted)."""
         restbus, engine = self.restbus, self.engine
         if restbus is not None:
-            for rel in restbus.releases(until):
-                engine.queue(rel.node, rel.frame, rel.time, rel.message, length=rel.length)
-        delivered = []
-        for rec in engine.advance(until):
+            restbus.queue_due(engine, until)
+        records = engine.advance(until)
+        delivered = self.monitor.frames(records)
+        if self.observers or self._errors:
+            self._show(records, until)
+        return delivered
+
+    def _show(self, records: list[FrameRecord], until: BitTime) -> None:
+        """Error frames to the monitor, and the wire to the observers, in time order: each error frame before
+        the frame that ends at or after it."""
+        for rec in records:
             if self._errors:
                 self._flush_errors(rec.end)
-            tag = rec.tag
-            self.monitor.frame(rec, tag if isinstance(tag, str) else getattr(tag, "name", None))
-            if rec.lost:
-                continue
-            if self.observers:
+            if not rec.lost and self.observers:
                 t = self.timing.seconds(rec.end)
                 for obs in self.observers:
                     obs.write(t, rec.frame)
-            delivered.append(rec)
         if self._errors:
             self._flush_errors(until)
-        return delivered
 
     def run(self, until: BitTime) -> Iterator[FrameRecord]:
         """Advance to ``until`` in steps of :data:`RUN_STEP_BITS` (releases do not depend on the bus, so a

@@ -2,17 +2,20 @@
 
 Values are counted in integer (or Fraction) *ticks* of ``tick_s`` seconds: bit times for the bus
 (``tick_s = Fraction(1, bitrate)``), nanoseconds for clock-based callers. Nothing keeps one entry per frame.
+
+The accumulators (``canhil._core.Response`` and ``Load``, the bases of :class:`ResponseStats` and
+:class:`LoadMeter`) and the monitor's loop over the finished frames (``canhil._core.tally``) are compiled:
+counting a frame in Python cost as much as arbitrating it. Their arithmetic is exact, as here.
 """
 
 from __future__ import annotations
 
 import math
-from array import array
-from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
+from canhil._core import Load, Response, tally
 from canhil.bus.units import BitTiming, bit_time, exact
 from canhil.errors import InputError
 
@@ -22,69 +25,28 @@ if TYPE_CHECKING:
 Ticks = int | Fraction
 
 
-class _Histogram:
-    """Counts in fixed arrays: one bin per tick below 2048, then 1024 bins per power of two (11 significant
-    bits, an HDR histogram), so a bin is at most 1 tick or 1/1024 (< 0.1 %) of its value wide. An array is
-    allocated the first time a value falls in its range and never grows."""
-
-    EXACT = 2048
-    PER_OCTAVE = 1024
-
-    def __init__(self) -> None:
-        self._blocks: dict[int, array] = {}  # shift (0: exact values) -> counts
-
-    def add(self, v: int) -> None:
-        shift = v.bit_length() - 11
-        if shift <= 0:
-            shift, i = 0, v
-        else:
-            i = (v >> shift) - self.PER_OCTAVE
-        counts = self._blocks.get(shift)
-        if counts is None:
-            size = self.EXACT if shift == 0 else self.PER_OCTAVE
-            counts = self._blocks[shift] = array("Q", bytes(8 * size))
-        counts[i] += 1
-
-    @property
-    def bins(self) -> int:
-        return sum(len(c) for c in self._blocks.values())
-
-    def upper_edges(self) -> Iterator[tuple[int, int]]:
-        """(count, largest value of the bin) for every non-empty bin, in value order."""
-        for shift in sorted(self._blocks):
-            for i, count in enumerate(self._blocks[shift]):
-                if count:
-                    yield count, i if shift == 0 else ((i + self.PER_OCTAVE + 1) << shift) - 1
-
-
-class ResponseStats:
+class ResponseStats(Response):
     """Streaming response-time statistics: exact count/min/mean/max, p99 from a fixed-memory histogram.
 
     Histogram: 1-tick bins up to 2048 ticks, then log-linear bins whose width is below 0.1 % of their value
     (an HDR histogram with 11 significant bits) in arrays of fixed size: 16 KiB for the first 2048 ticks and
-    8 KiB per power of two in use, whatever the number of samples. A percentile is reported as the upper
-    edge of its bin, clipped to the maximum: never below the true value, and above it by at most 1 tick (one
-    bit time on the bus) or 0.1 %, whichever is larger. Fractional ticks are binned by their ceiling.
+    8 KiB per power of two in use, whatever the number of samples; an array is allocated the first time a
+    value falls in its range and never grows. A percentile is reported as the upper edge of its bin, clipped
+    to the maximum: never below the true value, and above it by at most 1 tick (one bit time on the bus) or
+    0.1 %, whichever is larger. Fractional ticks are binned by their ceiling. ``count``, ``total``, ``min``
+    and ``max`` (None when empty) come from the compiled accumulator.
     """
 
+    __slots__ = ("tick_s",)
+
     def __init__(self, tick_s: Fraction | int = Fraction(1, 10**9)) -> None:
+        super().__init__()
         self.tick_s = Fraction(tick_s)
-        self.count = 0
-        self.total: Ticks = 0
-        self.min: Ticks | None = None
-        self.max: Ticks | None = None
-        self._histogram = _Histogram()
 
     def add(self, ticks: Ticks) -> None:
         if ticks < 0:
             raise InputError(f"negative response time {ticks}")
-        self.count += 1
-        self.total += ticks
-        if self.min is None or ticks < self.min:
-            self.min = ticks
-        if self.max is None or ticks > self.max:
-            self.max = ticks
-        self._histogram.add(ticks if isinstance(ticks, int) else math.ceil(ticks))
+        self._add(ticks)
 
     def add_seconds(self, seconds: float | Fraction) -> None:
         """Add a value in seconds (rounded up to a whole tick; a float is read as the decimal it prints as)."""
@@ -93,7 +55,7 @@ class ResponseStats:
     @property
     def histogram_bins(self) -> int:
         """Histogram bins allocated (bounded: see the class docstring)."""
-        return self._histogram.bins
+        return self._bins
 
     @property
     def mean(self) -> Fraction | None:
@@ -105,7 +67,7 @@ class ResponseStats:
             return None
         rank = max(1, math.ceil(exact(p, "percentile") / 100 * self.count))
         seen = 0
-        for count, upper in self._histogram.upper_edges():
+        for count, upper in self._upper_edges():
             seen += count
             if seen >= rank:
                 return min(upper, self.max)
@@ -129,7 +91,7 @@ class ResponseStats:
 MIN_LOAD_WINDOW_S = Fraction(1, 1_000_000)  # 1 µs: shorter windows than any frame say nothing more
 
 
-class LoadMeter:
+class LoadMeter(Load):
     """Busy bits per fixed window (exact), so bus load per window and its peak.
 
     An interval that straddles a window boundary is split at it. Frames count with their intermission, as
@@ -137,29 +99,15 @@ class LoadMeter:
     that saw traffic), so memory follows the traffic, not the time span: two frames a billion seconds apart
     cost two entries. The peak is taken over windows the observation covers completely; a partial window
     (a run's last milliseconds, a log's first frame) would otherwise report the load of a fraction of it.
+    ``add(start, end)`` (the bus was busy from bit time ``start`` to ``end``), ``window_bits`` and ``busy``
+    come from the compiled accumulator.
     """
 
     def __init__(self, timing: BitTiming, window_s: float | Fraction = 1.0) -> None:
         window = exact(window_s, "load window")
         if window < MIN_LOAD_WINDOW_S:
             raise InputError(f"load window must be at least 1 µs, got {window_s}")
-        self.window_bits = bit_time(window * timing.bitrate)  # an int when whole: Fraction arithmetic is slow
-        self.busy: Ticks = 0
-        self._windows: dict[int, Ticks] = {}
-
-    def add(self, start: Ticks, end: Ticks) -> None:
-        """The bus was busy from bit time ``start`` to ``end``."""
-        self.busy += end - start
-        w = self.window_bits
-        windows = self._windows
-        i = int(start // w)
-        while True:
-            boundary = (i + 1) * w
-            part_end = end if end <= boundary else boundary
-            windows[i] = windows.get(i, 0) + (part_end - start)
-            if end <= boundary:
-                return
-            start, i = boundary, i + 1
+        super().__init__(bit_time(window * timing.bitrate))  # an int when whole: Fraction arithmetic is slow
 
     def windows(self, until: Ticks) -> list[Fraction]:
         """Load (0..1) of every window up to bit time ``until``; a last partial window counts its own length."""
@@ -227,21 +175,22 @@ class BusMonitor:
         self.counter = FrameCounter()
         self.messages: dict[str, _MessageStats] = {}
 
-    def frame(self, rec: FrameRecord, name: str | None = None) -> None:
-        """A delivered or lost frame; ``name`` defaults to the record's tag (or its candump ID)."""
+    def frames(self, records: list[FrameRecord]) -> list[FrameRecord]:
+        """Count finished records, delivered or lost, each under its message (see :meth:`_message_for`); the
+        delivered ones, in order."""
+        return tally(self, records)
+
+    def _message_for(self, rec: FrameRecord) -> _MessageStats:
+        """The statistics of a record's message (created the first time): named by its tag if a string, else
+        by its tag's ``name``, else by its candump ID. Asked for by the core when the tag is no known name."""
+        tag = rec.tag
+        name = tag if isinstance(tag, str) else getattr(tag, "name", None)
         if name is None:
-            name = rec.tag if isinstance(rec.tag, str) else rec.frame.candump().split("#")[0]
+            name = rec.frame.candump().split("#")[0]
         stats = self.messages.get(name)
         if stats is None:
-            stats = self.messages[name] = _MessageStats(
-                rec.frame.arbitration_key, ResponseStats(self.timing.bit_s)
-            )
-        if rec.lost:
-            stats.lost += 1
-            return
-        stats.response.add(rec.end - rec.queued)
-        self.load.add(rec.start, rec.end)
-        self.counter.add("remote" if rec.frame.remote else "data")
+            stats = self.messages[name] = _MessageStats(rec.key, ResponseStats(self.timing.bit_s))
+        return stats
 
     def error(self, err: ErrorFrame) -> None:
         self.load.add(err.start, err.end)
