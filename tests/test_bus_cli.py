@@ -135,6 +135,16 @@ def test_simulate_stays_within_the_analysis_and_writes_a_candump_trace(capsys, t
         assert sum(1 for _ in reader) == len(lines)
 
 
+def test_simulate_writes_python_can_formats_by_suffix(capsys, tmp_path: Path) -> None:
+    args = ["bus", "simulate", str(DBC), "--bitrate", "500000", "--duration", "0.2", "--trace"]
+    sim = cli_json(capsys, *args, str(tmp_path / "wire.asc"))
+    cli_json(capsys, *args, str(tmp_path / "wire.log"))
+    with can.ASCReader(tmp_path / "wire.asc") as asc, can.CanutilsLogReader(tmp_path / "wire.log") as log:
+        frames = [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in asc]
+        assert frames == [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in log]
+    assert len(frames) == sum(m["count"] for m in sim["messages"]) > 100
+
+
 def test_simulate_with_bit_errors_logs_error_frames_and_responds_later(capsys, tmp_path: Path) -> None:
     trace = tmp_path / "wire.log"
     args = ["--bitrate", "125000", "--duration", "3", "--seed", "1"]

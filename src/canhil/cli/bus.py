@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from contextlib import nullcontext
+from contextlib import closing, nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -188,7 +188,7 @@ def _simulate(args: argparse.Namespace) -> int:
     faults = FaultModel(args.bit_error_rate, seed=args.seed) if args.bit_error_rate else None
     bus = BusSession(timing, restbus=restbus, faults=faults, load_window_s=args.load_window)
     until = timing.bits_at(args.duration)
-    with open_writer(args.trace, channel="can0") if args.trace is not None else nullcontext() as trace:
+    with closing(open_writer(args.trace, channel="can0")) if args.trace is not None else nullcontext() as trace:
         if trace is not None:
             bus.add_observer(trace)
         for _ in bus.run(until):
