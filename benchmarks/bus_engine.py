@@ -7,7 +7,8 @@ second the emulated bus carries (bit rate / mean exact frame length, ~8 700 for 
 
 - engine:     queue + arbitrate + time pre-built frames (exact CRC-15 and stuffing computed per frame)
 - end-to-end: restbus releases (random payloads) + engine + per-message statistics (``canhil bus simulate``)
-- parts:      the cost of each stage alone, to show what limits the total
+- parts:      the cost of each stage alone, to show what limits the total (a restbus frame's Frame object is
+              built only when something asks for it: a trace writer)
 - memory:     peak traced memory of the end-to-end run for 2 and 16 emulated seconds (must not grow)
 
 - bus simulate: ``canhil bus simulate`` as a fresh process (start-up included) on a DBC of 40 messages of
@@ -111,13 +112,15 @@ def bench_parts(rels: list) -> dict[str, float]:
     out["exact bits (CRC + stuffing)"] = time.process_time() - start
     start = time.process_time()
     rb = Restbus(messages(), seed=1)
-    for _ in rb.releases(rels[-1].time):
-        pass
-    out["restbus release + random frame"] = time.process_time() - start
+    sink = BusEngine(BitTiming(BITRATE))
+    for node in rb.nodes:
+        sink.add_node(node)
+    rb.queue_due(sink, rels[-1].time)
+    out["restbus release queued (random payload)"] = time.process_time() - start
     start = time.process_time()
     for f in frames:
         f.with_data(f.data)
-    out["  of which a new Frame()"] = time.process_time() - start
+    out["a Frame object, built only for a trace writer"] = time.process_time() - start
     monitor = BusMonitor(BitTiming(BITRATE))
     engine = BusEngine(BitTiming(BITRATE))
     engine.add_node("n")
