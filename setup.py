@@ -1,4 +1,4 @@
-"""The parts of the build pyproject.toml cannot declare: the C extension and the packaged DBC."""
+"""The parts of the build pyproject.toml cannot declare: the C extensions and the packaged DBC."""
 
 import shutil
 from pathlib import Path
@@ -11,6 +11,12 @@ CORE = Extension(
     sources=["src/canhil/_core.c"],
     # No fused multiply-adds: the compiled arithmetic must give the same bits as the Python it replaced.
     extra_compile_args=["-O2", "-ffp-contract=off"],
+)
+
+TRACECORE = Extension(
+    "canhil._tracecore",
+    sources=["src/canhil/_tracecore.c"],
+    extra_compile_args=["-O2", "-ffp-contract=off"],  # raw * scale + offset rounded twice, as Python does
 )
 
 
@@ -26,4 +32,4 @@ class BuildPy(build_py):
             shutil.copyfile(Path(__file__).parent / "dbc" / "canhil.dbc", target / "canhil.dbc")
 
 
-setup(ext_modules=[CORE], cmdclass={"build_py": BuildPy})
+setup(ext_modules=[CORE, TRACECORE], cmdclass={"build_py": BuildPy})

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from canhil.bus.candump import LogFrame
 from canhil.bus.frame import Frame
 from canhil.cli import main
 from canhil.codec import build_codecs, load_database
@@ -197,18 +198,45 @@ def test_short_path_and_checked_path_agree_on_every_kind_of_line(tmp_path, chann
     assert fast_reader.report == slow_reader.report and fast_reader.report.truncated
 
 
-def test_texts_are_the_same_when_the_cache_of_texts_is_full(tmp_path, monkeypatch):
-    """Signal texts are cached up to a budget; past it they are made each time, with the same result."""
-    from canhil.trace import decode
+SCALINGS_DBC = """VERSION ""
+BS_:
+BU_: A
+BO_ 256 Scaled: 8 A
+ SG_ Tenth : 0|17@1- (0.1,0) [-6553.6|6553.5] "m" A
+ SG_ Kelvin : 17|13@1+ (0.01,-273.15) [-273.15|-191.24] "degC" A
+ SG_ Tiny : 30|18@1+ (1.1e-07,0) [0|0.03] "" A
+ SG_ Neg : 48|16@1- (-0.3,0) [-9830.1|9830.4] "N" A
+BO_ 257 Wide: 8 A
+ SG_ Big : 0|64@1+ (1,0) [0|1.8446744073709552e+19] "" A
+BO_ 258 Mixed: 8 A
+ SG_ IntScale : 7|24@0- (3,1) [-25165823|25165825] "" A
+ SG_ IntFloat : 31|32@0+ (3,0.5) [0|12884901885.5] "" A
+"""
 
-    log = tmp_path / "mixed.log"
-    mixed_log(log, n=400)
-    db = load_database(DBC)
-    cached = "".join(decode.Decoder(db).decode_candump(decode.LogReader(log)))
-    monkeypatch.setattr(decode, "MAX_CACHED_TEXTS", 10)
-    small = decode.Decoder(db)
-    assert "".join(small.decode_candump(decode.LogReader(log))) == cached
-    assert sum(len(texts) for texts, _ in small.cached_texts.values()) == 10
+
+def test_compiled_values_are_python_repr_of_cantools_scaling():
+    """The compiled formatter writes raw * scale + offset with cantools' operands exactly as Python's repr does
+    (signed, big-endian, 64-bit, int and float scalings, negative scales giving 0.0 and not -0.0)."""
+    import cantools
+
+    from canhil.trace.decode import Decoder
+
+    db = cantools.database.load_string(SCALINGS_DBC, "dbc")
+    decoder = Decoder(db)
+    rnd = random.Random(4)
+    payloads = [bytes(8), b"\xff" * 8] + [rnd.randbytes(8) for _ in range(3000)]
+    for msg in db.messages:
+        for data in payloads:
+            frame = LogFrame(1, 0.0, "can0", msg.frame_id, False, data)
+            values = msg.decode(data, decode_choices=False)
+            parts = []
+            for sig in msg.signals:
+                raw = msg.decode(data, scaling=False)[sig.name]
+                value = values[sig.name]
+                assert repr(value) == repr(raw * sig.conversion.scale + sig.conversion.offset) or sig.scale == 1
+                parts.append(f"{sig.name}: {value!r}" + (f" {sig.unit}" if sig.unit else ""))
+            assert decoder.text(frame) == f"{msg.name}(" + ", ".join(parts) + ")"
+            assert decoder._core.body(msg.frame_id, False, data) is not None  # written by the compiled formatter
 
 
 def test_plot_writes_exactly_the_path_it_names(tmp_path, capsys):

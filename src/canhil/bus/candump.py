@@ -12,7 +12,6 @@ cantools' log parser is tolerant but uses a regex per line and drops the reason.
 from __future__ import annotations
 
 import datetime
-import functools
 import re
 from typing import NamedTuple
 
@@ -179,7 +178,9 @@ def parse_line(text: str, number: int = 0) -> LogFrame:
     """One line of a candump log, ``-L`` or screen output; :class:`BadLine` says why not.
 
     The plain ``-L`` data frame (no flags, separators or suffixes) takes a short path; everything else, and
-    every line that fails, goes through the full grammar, which also finds the reason.
+    every line that fails, goes through the full grammar, which also finds the reason. The trace tools read
+    plain lines a chunk at a time in compiled code (``canhil._tracecore``, ``scan_plain``) and hand every other
+    line here: what it accepts, this function reads the same way (the trace tests check both agree).
     """
     try:
         stamp, channel, frame = text.split()
@@ -288,41 +289,3 @@ def candump_line(frame: LogFrame) -> str:
     body = format_frame(can_id, data, extended=extended, remote=remote, dlc=dlc, fd_flags=fd_flags, error=error)
     tail = f" {direction}" if direction else ""
     return f"({timestamp:.6f}) {channel} {body}{tail}"
-
-
-@functools.cache
-def line_pattern(channel: str | None = None, *, head: bool = False, json: bool = False) -> re.Pattern[str]:
-    """A pattern with one match per line of a block of text, for reading many lines with one call.
-
-    The plain data frame line ``(digits.digits) channel ID#HEX`` gives ``(timestamp, channel, identifier,
-    hex payload)``, or with ``head`` ``(line, identifier, hex payload)``: the line without its line end as
-    ``str.rstrip`` leaves it. Any other line gives empty strings: ``[^\\n]*\\n`` matches it, so matches and
-    lines pair up in order; only a last line without a line end is not matched.
-
-    What the plain form accepts, :func:`parse_line` reads the same way: a timestamp of at most
-    :data:`MAX_SECONDS_DIGITS` digits before the point in parentheses, a channel of printable non-space
-    characters (``channel`` allows only that one), 3 or 8 uppercase hex digits, then hex digits
-    (``bytes.fromhex`` checks there is an even number of them) and spaces or tabs only. The identifier's
-    range is still to be checked. With ``json`` the channel has no ``"`` or ``\\``, the payload is
-    uppercase and the timestamp has no leading zeros (``0.5`` for ``(000.5)``), so they can be copied into JSON text.
-    """
-    stamp = rf"\((\d{{1,{MAX_SECONDS_DIGITS}}}+\.\d++)\)"
-    if json:  # the seconds without the zeros candump pads them with (JSON numbers have none but "0.")
-        stamp = rf"\((?=\d{{1,{MAX_SECONDS_DIGITS}}}+\.)(?:0(?=\d))*+(\d++\.\d++)\)"
-    elif head:
-        stamp = stamp.replace("(", "", 1).replace(")", "", 1)  # the stamp is part of the head group
-    chan = re.escape(channel) if channel is not None else ("[!#-\\[\\]-~]++" if json else "[!-~]++")
-    data = "[0-9A-F]*+" if json else "[0-9A-Fa-f]*+"
-    plain = f"{stamp} {chan if head else f'({chan})'} ([0-9A-F]{{3}}|[0-9A-F]{{8}})#({data})"
-    if head:
-        plain = f"({plain})"
-    # No "^" needed: every match ends with a line's "\n" and the second branch matches at any line start, so
-    # findall's matches follow each other from line start to line start. "++"/"*+" never give back.
-    return re.compile(rf"(?:{plain}[ \t]*+\r?+\n|[^\n]*+\n)", re.ASCII)
-
-
-def plain_fields(found: list[tuple[str, ...]], lines: int, groups: int) -> list[tuple[str, ...]]:
-    """``findall`` of :func:`line_pattern` padded to one entry per line (a last line without a line end)."""
-    if len(found) < lines:
-        found += [("",) * groups] * (lines - len(found))
-    return found

@@ -128,14 +128,17 @@ def _report_problems(reader: LogReader, strict: bool, known: int | None = None, 
 def _decode(args: argparse.Namespace) -> int:
     reader, db, dbc = _open(args)
     decoder = Decoder(db, Style(json=args.json_lines, choices=args.choices == "labels"))
+    stdout = sys.stdout
+    buffer = getattr(stdout, "buffer", None)  # None: a text-only stdout (captured by a test, or replaced)
+    encoding = None if buffer is None else stdout.encoding
     if reader.is_candump:
-        out = decoder.decode_candump(reader, args.channel)
+        out = decoder.decode_candump(reader, args.channel, encoding, stdout.errors or "strict")
     else:
         pairs = reader.lines()
         if args.channel is not None:
             pairs = ((line, f) for line, f in pairs if f.channel == args.channel)
         out = output_lines(decoder, pairs)
-    _write_text(out)
+    _write(out)
     counts = decoder.counts
     frames = counts.decoded + counts.unknown + sum(counts.errors.values()) + sum(counts.other.values())
     print(f"canhil trace: {reader.path}: {frames} frames: {counts.summary()}; {reader.report.bad} bad lines",
@@ -144,17 +147,18 @@ def _decode(args: argparse.Namespace) -> int:
     return _report_problems(reader, args.strict, known, frames, dbc, args.channel)
 
 
-def _write_text(chunks: Any) -> None:
-    """Write chunks of text to stdout as bytes: a text stream's ``write`` costs a sixth of decoding a log."""
+def _write(chunks: Any) -> None:
+    """Write chunks of text (str, or bytes already in stdout's encoding) to stdout: a text stream's ``write``
+    costs a sixth of decoding a log, so bytes go to its buffer."""
     stdout = sys.stdout
     stdout.flush()
     buffer = getattr(stdout, "buffer", None)
-    if buffer is None:  # a text-only stdout (captured by a test, or replaced)
+    if buffer is None:
         stdout.writelines(chunks)
     else:
         encoding, errors = stdout.encoding, stdout.errors
         for chunk in chunks:
-            buffer.write(chunk.encode(encoding, errors))
+            buffer.write(chunk if chunk.__class__ is bytes else chunk.encode(encoding, errors))
     stdout.flush()
 
 

@@ -35,6 +35,7 @@ def _table() -> tuple[int, ...]:
 
 
 _TABLE = _table()
+CRC8_TABLE = bytes(_TABLE)  # for compiled code that walks the same table (canhil._tracecore)
 
 
 def _crc8_raw(data: bytes, register: int) -> int:

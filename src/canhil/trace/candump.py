@@ -9,11 +9,9 @@ from canhil.bus.candump import (
     LogFrame,
     candump_line,
     format_frame,
-    line_pattern,
     parse_line,
-    plain_fields,
 )
 from canhil.bus.tracelog import CandumpWriter, frame_text
 
 __all__ = ["CAN_EFF_MASK", "CAN_ERR_FLAG", "CAN_SFF_MASK", "BadLine", "CandumpWriter", "LogFrame", "candump_line",
-           "format_frame", "frame_text", "line_pattern", "parse_line", "plain_fields"]
+           "format_frame", "frame_text", "parse_line"]

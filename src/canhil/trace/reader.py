@@ -18,17 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from canhil.bus.candump import (
-    CAN_EFF_MASK,
-    CAN_ERR_DLC,
-    CAN_SFF_MASK,
-    BadLine,
-    LogFrame,
-    candump_line,
-    line_pattern,
-    parse_line,
-    plain_fields,
-)
+from canhil._tracecore import plain_frames
+from canhil.bus.candump import CAN_EFF_MASK, CAN_ERR_DLC, BadLine, LogFrame, candump_line, parse_line
 from canhil.errors import FileAccessError, InputError
 
 _new = tuple.__new__  # builds a LogFrame 4x faster than its keyword-checking constructor (hot path)
@@ -121,26 +112,22 @@ class LogReader:
         return self._candump(with_text=True) if self.is_candump else self._python_can()
 
     def _candump(self, with_text: bool) -> Iterator[Any]:
-        """Frames of a candump log: plain data frame lines read by :func:`line_pattern` a chunk at a time, any
-        other line (and a plain one with an identifier out of range) by :meth:`parse`."""
+        """Frames of a candump log: plain data frame lines read by compiled code a chunk at a time
+        (:func:`canhil._tracecore.plain_frames`), any other line by :meth:`parse`."""
         frames = 0
-        parse, findall, fromhex = self.parse, line_pattern().findall, bytes.fromhex
+        parse = self.parse
         try:
-            for first, lines in self.raw_chunks():
-                found = plain_fields(findall("".join(lines)), len(lines), 4)
-                for number, ((stamp, channel, ident, body), line) in enumerate(zip(found, lines), first):
-                    if ident and len(body) <= 16 and not len(body) & 1:
-                        can_id = int(ident, 16)
-                        if can_id <= (CAN_SFF_MASK if len(ident) == 3 else CAN_EFF_MASK):
-                            frames += 1
-                            frame = _new(LogFrame, (number, float(stamp), channel, can_id, len(ident) == 8,
-                                                    fromhex(body), False, False, None, None, None))
-                            yield (line, frame) if with_text else frame
+            for first, text, _ in self.text_chunks():
+                lines = split_lines(text) if with_text else None
+                for item in plain_frames(text, first, LogFrame):
+                    if item.__class__ is int:  # not a plain line: its number
+                        if lines is None:
+                            lines = split_lines(text)
+                        item = parse(item, lines[item - first])
+                        if item is None:
                             continue
-                    frame = parse(number, line)
-                    if frame is not None:
-                        frames += 1
-                        yield (line, frame) if with_text else frame
+                    frames += 1
+                    yield (lines[item.line - first], item) if with_text else item
         finally:
             self.report.frames += frames
 
@@ -152,11 +139,6 @@ class LogReader:
             if line.strip():
                 self.report.add_bad(number, str(exc), line)
             return None
-
-    def raw_chunks(self) -> Iterator[tuple[int, list[str]]]:
-        """(number of the first line, lines with their line ends) of a candump log; see :meth:`text_chunks`."""
-        for first, text, _ in self.text_chunks():
-            yield first, split_lines(text)
 
     def text_chunks(self) -> Iterator[tuple[int, str, int]]:
         """(number of the first line, text, number of lines) of a candump log, whole lines of about
