@@ -329,3 +329,30 @@ def test_bus_load_counts_can_fd_frames_in_both_phases(tmp_path, capsys):
     assert code == 1 and "--data-bitrate 250000 is below" in err
     code, out, _ = run_cli(["trace", "review", str(log), "--dbc", str(DBC), "--json", "--bitrate", "4000000"], capsys)
     assert code == 0 and json.loads(out)["bus_load"]["data_bitrate"] == 4_000_000
+
+
+def test_bus_load_windows_are_those_of_a_load_meter_and_cost_entries_per_frame_not_per_window():
+    """Windows of 1 µs (a frame covers about a hundred): the same busy ticks per window and the same peak as
+    the bus statistics' LoadMeter counts, with table entries bounded by the frames."""
+    import random
+    from fractions import Fraction
+
+    from canhil.bus.stats import LoadMeter
+    from canhil.bus.units import BitTiming
+    from canhil.trace.review import BusLoad
+
+    rnd = random.Random(2)
+    load = BusLoad(500_000, 1e-6)
+    meter = LoadMeter(BitTiming(500_000), Fraction(1, 1_000_000) * load.tick_bits)  # the same ticks
+    t, frames = 1.0, 3000
+    for _ in range(frames):
+        bits = rnd.randint(47, 160)
+        t += bits / 500_000 + rnd.choice([3e-6, 5e-5, 1e-3, 10.0])  # apart: no frame is moved
+        load.add_bits(t, bits)
+        end = round(t * load.ticks_per_s)
+        meter.add(end - bits * load.tick_bits, end)
+    assert list(load.busy_windows()) == meter.busy_windows()
+    assert load.busy_window_count() == len(meter.busy_windows()) > 50 * frames
+    assert load.peak_window() == meter.peak_window(load.end, load.begin)
+    assert load.mean() == meter.mean(load.end, load.begin)
+    assert len(load._windows) + len(load._runs) <= 3 * frames

@@ -792,6 +792,39 @@ static PyTypeObject FormatterType = {
  * plain_frames: LogFrame tuples for the review
  */
 
+/* float() of the timestamp "digits.digits" in [s, end): exact powers of ten and a mantissa below 2**53 give
+ * the correctly rounded value in one division (Clinger's fast path, as strtod takes it); other stamps go
+ * through PyOS_string_to_double, which float() uses. -1 for a stamp too long to copy. */
+static int seconds(const char *s, const char *end, double *out) {
+    static const double exact[] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
+                                   1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+    uint64_t mantissa = 0;
+    int digits = 0, fraction = -1;
+    for (const char *p = s; p < end; p++) {
+        if (*p == '.') {
+            fraction = 0;
+            continue;
+        }
+        if (mantissa || *p != '0')
+            digits++;
+        mantissa = mantissa * 10 + (uint64_t)(*p - '0');
+        fraction += fraction >= 0;
+        if (digits > 17)
+            break;
+    }
+    if (digits <= 17 && mantissa <= (1ull << 53) && fraction >= 0 && fraction <= 22) {
+        *out = (double)mantissa / exact[fraction];
+        return 0;
+    }
+    char stamp[64];
+    if (end - s >= (Py_ssize_t)sizeof stamp)
+        return -1;
+    memcpy(stamp, s, (size_t)(end - s));
+    stamp[end - s] = 0;
+    *out = PyOS_string_to_double(stamp, NULL, NULL); /* cannot fail on digits.digits */
+    return 0;
+}
+
 PyDoc_STRVAR(plain_frames_doc,
              "plain_frames(text, first, frame_type) -> list\n\n"
              "The lines of a chunk of candump text whose first line is number `first`: a `frame_type` "
@@ -828,15 +861,9 @@ static PyObject *plain_frames(PyObject *module, PyObject *args) {
                 uint8_t data[8];
                 for (Py_ssize_t i = 0; i < f.hex_n / 2; i++)
                     data[i] = (uint8_t)(hex_value(f.hex[2 * i]) << 4 | hex_value(f.hex[2 * i + 1]));
-                char stamp[64];
-                Py_ssize_t stamp_n = f.chan - 2 - (line + 1);
-                if (stamp_n >= (Py_ssize_t)sizeof stamp)
+                double t;
+                if (seconds(line + 1, f.chan - 2, &t) < 0)
                     goto next; /* many digits of fraction: the checked parser reads them */
-                memcpy(stamp, line + 1, (size_t)stamp_n);
-                stamp[stamp_n] = 0;
-                double t = PyOS_string_to_double(stamp, NULL, NULL); /* what float() makes of it */
-                if (t == -1.0 && PyErr_Occurred())
-                    goto fail;
                 if (channel == NULL || PyUnicode_GET_LENGTH(channel) != f.chan_n ||
                     memcmp(PyUnicode_DATA(channel), f.chan, (size_t)f.chan_n) != 0) {
                     Py_XDECREF(channel);

@@ -177,7 +177,8 @@ def _review(args: argparse.Namespace) -> int:
     reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
                         channel=args.channel, limits=limits,
                         dbc_path=dbc, keys=keys)
-    reviewer.add_all(reader)
+    for frames in reader.frame_chunks():
+        reviewer.add_all(frames)
     result = reviewer.result()
     result = {"log": reader.path, "dbc": dbc, "input": reader.report.to_dict(), **result}
     if args.json:

@@ -114,8 +114,10 @@ class E2EState(enum.Enum):
     INVALID = "INVALID"
 
 
-_USABLE: frozenset[E2EStatus] = frozenset({E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL})
-_ERRORS = frozenset({E2EStatus.WRONG_SEQUENCE, E2EStatus.WRONG_CRC, E2EStatus.WRONG_LENGTH})
+# tuples, not sets: ``in`` finds a member by identity, where a set would call Enum's __hash__ (Python code) on
+# every check of every received frame
+_USABLE: tuple[E2EStatus, ...] = (E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL)
+_ERRORS: tuple[E2EStatus, ...] = (E2EStatus.WRONG_SEQUENCE, E2EStatus.WRONG_CRC, E2EStatus.WRONG_LENGTH)
 
 
 def counter_delta(previous: int, current: int) -> int:
@@ -177,6 +179,8 @@ class E2EReceiver:
         self.state = E2EState.NODATA
         self.status: E2EStatus = E2EStatus.NO_NEW_DATA
         self._window: deque[E2EStatus] = deque(maxlen=window)
+        self._oks = self._errors = 0  # usable and error results in the window, kept as it moves
+        self._crc_ok = crc_checker(data_id)
         self._last_counter: int | None = None
         self._last_ok_ns = int(start_ns)
 
@@ -201,6 +205,7 @@ class E2EReceiver:
         self.status = E2EStatus.NO_NEW_DATA
         self._last_counter = None  # the next frame starts a new sequence (INITIAL)
         self._window.clear()
+        self._oks = self._errors = 0
         if self.state is not E2EState.NODATA:
             self.state = E2EState.INVALID
         return True
@@ -208,7 +213,7 @@ class E2EReceiver:
     def _profile_check(self, payload: bytes) -> E2EStatus:
         if len(payload) != self.length:
             return E2EStatus.WRONG_LENGTH
-        if not crc_ok(self.data_id, payload):
+        if not self._crc_ok(payload):
             return E2EStatus.WRONG_CRC
         counter = payload[COUNTER_BYTE] & 0x0F
         if counter > COUNTER_MAX:
@@ -232,9 +237,19 @@ class E2EReceiver:
             if status in _ERRORS:
                 return
             self.state = E2EState.INIT
-        self._window.append(status)
-        oks = sum(1 for s in self._window if s in _USABLE)
-        errors = sum(1 for s in self._window if s in _ERRORS)
+        window = self._window
+        if len(window) == window.maxlen:  # the oldest result leaves the window
+            oldest = window[0]
+            if oldest in _USABLE:
+                self._oks -= 1
+            elif oldest in _ERRORS:
+                self._errors -= 1
+        window.append(status)
+        if status in _USABLE:
+            self._oks += 1
+        elif status in _ERRORS:
+            self._errors += 1
+        oks, errors = self._oks, self._errors
         if self.state is E2EState.VALID:
             if errors > self.max_errors_valid:
                 self.state = E2EState.INVALID

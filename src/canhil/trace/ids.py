@@ -68,30 +68,34 @@ class IntrusionDetector:
 
     def add(self, frame: LogFrame) -> LogFrame:
         """Check one frame; returns it with a SecOC-secured PDU cut to its authentic part (for the review)."""
-        t = frame.timestamp
+        codec = None if frame.error else self.codecs.get((frame.can_id, frame.extended))
+        return self.check(frame, codec)
+
+    def check(self, frame: LogFrame, codec: MessageCodec | None) -> LogFrame:
+        """:meth:`add` for a caller that has looked up the frame's message (``codec``, None if unknown)."""
+        # one unpacking: reading a NamedTuple's fields by name is a generic attribute lookup each (hot path)
+        _, t, _, can_id, extended, pdu, remote, error, fd_flags, _, _ = frame
         if self._burst is not None and t - self._burst.end > BURST_GAP_S:
             self._close_burst()
-        if frame.error:
+        if error:
             if self._burst is None:
                 self._burst = _Burst(t)
             self._burst.errors += 1
             self._burst.end = t
             return frame
-        codec = self.codecs.get((frame.can_id, frame.extended))
         if codec is None:
-            name = f"{frame.can_id:08X}" if frame.extended else f"{frame.can_id:03X}"
+            name = f"{can_id:08X}" if extended else f"{can_id:03X}"
             if name in self.unknown or len(self.unknown) < MAX_LISTED:
                 self.unknown[name] += 1
             return frame
-        if frame.remote:
+        if remote:
             return frame
         name = codec.name
         cycle, last = self.cycles.get(name), self._last_t.get(name)  # the rate check, inline (hot path)
         if cycle is not None and last is not None and t - last < FAST_FACTOR * cycle:
             self.too_fast[name] += 1
         self._last_t[name] = t
-        pdu = frame.data
-        if frame.fd_flags is not None and len(pdu) == codec.length + PROFILE_1.trailer_bytes:
+        if fd_flags is not None and len(pdu) == codec.length + PROFILE_1.trailer_bytes:
             self._secured(codec, pdu)
             pdu = pdu[: codec.length]
             frame = frame._replace(data=pdu)
@@ -106,7 +110,10 @@ class IntrusionDetector:
             return
         delta = (value - last) % COUNTER_MODULO
         if delta != 1:
-            self.counter.setdefault(name, Counter())["repeated" if delta == 0 else "jump"] += 1
+            counts = self.counter.get(name)
+            if counts is None:
+                counts = self.counter[name] = Counter()
+            counts["repeated" if delta == 0 else "jump"] += 1
 
     def _secured(self, codec: MessageCodec, secured: bytes) -> None:
         name = codec.name

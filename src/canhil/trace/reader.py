@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gzip
 import io
+import itertools
 import os
 import re
 import sys
@@ -26,6 +27,7 @@ _new = tuple.__new__  # builds a LogFrame 4x faster than its keyword-checking co
 
 PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".trc", ".db", ".mf4")  # as canhil.bus.tracelog writes them
 CHUNK_CHARS = 1 << 16  # text read at a time (about 1500 lines)
+CHUNK_FRAMES = 1000  # frames of a python-can log given at a time
 MAX_EXAMPLES = 50  # bad lines kept with their text; all are counted
 _SNIPPET = 60
 _QUOTED = re.compile(r"'[^']*'")  # reasons are counted without the quoted text that varies per line
@@ -90,9 +92,15 @@ class LogReader:
                 raise FileAccessError(f"log {self.path} is a directory")
 
     def __iter__(self) -> Iterator[LogFrame]:
+        return itertools.chain.from_iterable(self.frame_chunks())
+
+    def frame_chunks(self) -> Iterator[list[LogFrame]]:
+        """The frames in lists of many (a chunk of a candump log at a time): a loop over lists costs less per
+        frame than one over a generator."""
         if self.is_candump:
-            return self._candump(with_text=False)
-        return (frame for _, frame in self._python_can())
+            return self._candump_chunks()
+        frames = (frame for _, frame in self._python_can())
+        return iter(lambda: list(itertools.islice(frames, CHUNK_FRAMES)), [])
 
     @property
     def compressed(self) -> bool:
@@ -112,24 +120,31 @@ class LogReader:
         return self._candump(with_text=True) if self.is_candump else self._python_can()
 
     def _candump(self, with_text: bool) -> Iterator[Any]:
-        """Frames of a candump log: plain data frame lines read by compiled code a chunk at a time
-        (:func:`canhil._tracecore.plain_frames`), any other line by :meth:`parse`."""
-        frames = 0
+        """(line, frame) pairs, or frames, of a candump log: plain data frame lines read by compiled code a
+        chunk at a time (:func:`canhil._tracecore.plain_frames`), any other line by :meth:`parse`."""
+        if not with_text:
+            yield from itertools.chain.from_iterable(self._candump_chunks())
+            return
+        for first, text, frames in self._candump_chunks(with_lines=True):
+            lines = split_lines(text)
+            for frame in frames:
+                yield lines[frame.line - first], frame
+
+    def _candump_chunks(self, with_lines: bool = False) -> Iterator[Any]:
+        """The frames of each chunk of a candump log (with ``with_lines``: (first line, text, frames))."""
         parse = self.parse
-        try:
-            for first, text, _ in self.text_chunks():
-                lines = split_lines(text) if with_text else None
-                for item in plain_frames(text, first, LogFrame):
-                    if item.__class__ is int:  # not a plain line: its number
-                        if lines is None:
-                            lines = split_lines(text)
-                        item = parse(item, lines[item - first])
-                        if item is None:
-                            continue
-                    frames += 1
-                    yield (lines[item.line - first], item) if with_text else item
-        finally:
-            self.report.frames += frames
+        for first, text, _ in self.text_chunks():
+            frames = plain_frames(text, first, LogFrame)
+            lines = None
+            for k, item in enumerate(frames):
+                if item.__class__ is int:  # not a plain line: its number
+                    if lines is None:
+                        lines = split_lines(text)
+                    frames[k] = parse(item, lines[item - first])
+            if lines is not None:
+                frames = [f for f in frames if f is not None]
+            self.report.frames += len(frames)
+            yield (first, text, frames) if with_lines else frames
 
     def parse(self, number: int, line: str) -> LogFrame | None:
         """The frame of one candump line, or None after counting it as bad (blank lines are ignored)."""

@@ -17,20 +17,22 @@ the frame's own transmission time when the bit rate is known (exact when any sen
 
 from __future__ import annotations
 
+import heapq
 import itertools
 import math
 from array import array
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.bus.candump import LogFrame
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE, FdFrame, phase_bits
 from canhil.bus.faults import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS
-from canhil.bus.frame import INTERMISSION_BITS, Frame, exact_bits
-from canhil.bus.stats import LoadMeter
-from canhil.bus.units import BitTiming, exact
+from canhil.bus.frame import INTERMISSION_BITS, exact_bits, frame_bits
+from canhil.bus.stats import MIN_LOAD_WINDOW_S
+from canhil.bus.units import BitTiming, bit_time, exact
 from canhil.codec.e2e import E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
@@ -105,8 +107,7 @@ class MessageStats:
 
 
 class BusLoad:
-    """Busy time per time window (a :class:`~canhil.bus.stats.LoadMeter`), from each frame's exact length
-    ending at its timestamp.
+    """Busy time per time window, from each frame's exact length ending at its timestamp.
 
     Time is counted in ticks that divide both bit times, the arbitration bit rate's and the CAN FD data bit
     rate's (``lcm`` of the two rates per second), so a CAN FD frame counts exactly: its arbitration-phase bits
@@ -117,23 +118,35 @@ class BusLoad:
     covers completely, the mean is all busy time over the whole covered time. Error frames count their flag,
     delimiter and intermission (the log does not show how much of the destroyed frame was sent before, so
     error-heavy windows are underestimated).
+
+    The work and memory follow the frames, not the windows: a window a frame only partly fills has an entry
+    (busy ticks by window index), and the windows a frame covers completely (a frame longer than a window) are
+    kept as one run of indices, which the result expands only as far as it lists windows. (The same sums as a
+    :class:`~canhil.bus.stats.LoadMeter` would keep, without its entry per covered window.)
     """
 
     def __init__(self, bitrate: int, window_s: float, data_bitrate: int = DEFAULT_DATA_BITRATE) -> None:
         if bitrate <= 0 or data_bitrate <= 0:
             raise InputError(f"bit rates must be positive, got {bitrate} and {data_bitrate}")
+        BitTiming(bitrate)  # the bit rate's checks
+        window = exact(window_s, "load window")
+        if window < MIN_LOAD_WINDOW_S:
+            raise InputError(f"load window must be at least 1 µs, got {window_s}")
         self.ticks_per_s = math.lcm(bitrate, data_bitrate)
         self.tick_bits = self.ticks_per_s // bitrate  # ticks per arbitration bit
         self.data_tick_bits = self.ticks_per_s // data_bitrate  # ticks per data-phase bit
-        # the meter counts ticks: a window of window_s seconds holds window_s * ticks_per_s of them, which is
-        # what a meter of the arbitration bit rate makes of a window tick_bits times as long
-        self.meter = LoadMeter(BitTiming(bitrate), exact(window_s, "load window") * self.tick_bits)
+        self.window_ticks = bit_time(window * self.ticks_per_s)  # an int when whole: Fraction arithmetic is slow
         self.bitrate = bitrate
         self.data_bitrate = data_bitrate
         self.window_s = window_s
         self.fd_frames = 0
+        self.busy: int = 0  # ticks
         self.begin: int | None = None  # ticks
-        self.end = 0
+        self.end: int | float = -math.inf  # ticks (after the first frame)
+        self._windows: dict[int, Any] = {}  # window index -> busy ticks, for windows frames fill partly
+        self._runs: list[tuple[int, int]] = []  # windows first..stop-1 completely busy
+        # the window the last frame ended in, [low, high), and its busy ticks so far (not yet in _windows)
+        self._low, self._high, self._index, self._current = math.inf, -math.inf, 0, 0
 
     def add_bits(self, end_s: float, bits: int) -> None:
         """A classical (or error) frame of ``bits`` arbitration bits ended at ``end_s``."""
@@ -147,12 +160,63 @@ class BusLoad:
     def add(self, end_s: float, ticks: int) -> None:
         end = round(end_s * self.ticks_per_s)
         start = end - ticks
-        if self.begin is None:
-            self.begin = start
-        elif start < self.end:
+        if start < self.end:
             start, end = self.end, self.end + ticks
         self.end = end
-        self.meter.add(start, end)
+        self.busy += ticks
+        if start >= self._low and end <= self._high:  # in the window of the last frame (the usual case)
+            self._current += ticks
+            return
+        if self.begin is None:
+            self.begin = start
+        self._flush()
+        w, windows = self.window_ticks, self._windows
+        i = int(start // w)
+        boundary = (i + 1) * w
+        if end > boundary:  # the frame goes on into later windows
+            windows[i] = windows.get(i, 0) + (boundary - start)
+            last = int(end // w)  # the window the frame ends in
+            if last > i + 1:
+                self._runs.append((i + 1, last))
+            i, start = last, last * w
+        self._low, self._high, self._index, self._current = i * w, (i + 1) * w, i, end - start
+
+    def _flush(self) -> None:
+        """The busy ticks of the last frame's window into the table of windows."""
+        if self._current:
+            self._windows[self._index] = self._windows.get(self._index, 0) + self._current
+            self._current = 0
+
+    def busy_windows(self) -> Iterator[tuple[int, Any]]:
+        """(window index, busy ticks) of the windows that saw traffic, in time order."""
+        self._flush()
+        w = self.window_ticks
+        full = ((i, w) for first, stop in self._runs for i in range(first, stop))
+        return heapq.merge(sorted(self._windows.items()), full)
+
+    def busy_window_count(self) -> int:
+        self._flush()
+        return len(self._windows) + sum(stop - first for first, stop in self._runs)
+
+    def mean(self) -> Fraction:
+        assert self.begin is not None
+        return Fraction(self.busy) / (self.end - self.begin) if self.end > self.begin else Fraction(0)
+
+    def peak_window(self) -> tuple[Fraction, int | None]:
+        """(load, window index) of the busiest window lying completely in the log's time (the latest of
+        equally busy ones); when no window does (a log shorter than a window), the mean and None."""
+        assert self.begin is not None
+        self._flush()
+        w = self.window_ticks
+        first, stop = math.ceil(self.begin / w), math.floor(self.end / w)  # windows first .. stop-1 are covered
+        if stop <= first:
+            return self.mean(), None
+        busy, index = max(((b, i) for i, b in self._windows.items() if first <= i < stop), default=(0, first))
+        for a, b in self._runs:  # completely busy windows: the latest covered one of each run
+            last = min(b, stop) - 1
+            if last >= max(a, first):
+                busy, index = max((busy, index), (w, last))
+        return Fraction(busy) / w, index
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"bitrate": self.bitrate, "data_bitrate": self.data_bitrate,
@@ -160,17 +224,16 @@ class BusLoad:
                                "windows": [], "windows_listed": 0, "fd_frames": self.fd_frames}
         if self.begin is None:
             return out
-        w, per_s = self.meter.window_bits, self.ticks_per_s
-        busy = self.meter.busy_windows()
+        w, per_s = self.window_ticks, self.ticks_per_s
         windows = []
-        for i, ticks in busy[:MAX_LISTED_WINDOWS]:  # a window's load is over the part of it the log covers
-            covered = min((i + 1) * w, self.end) - max(i * w, self.begin)
+        for i, ticks in itertools.islice(self.busy_windows(), MAX_LISTED_WINDOWS):
+            covered = min((i + 1) * w, self.end) - max(i * w, self.begin)  # the part of it the log covers
             windows.append({"start_s": float(i * w / per_s), "covered_s": float(covered / per_s),
                             "bits": float(ticks / self.tick_bits), "load": float(ticks / covered)})
-        peak, index = self.meter.peak_window(self.end, self.begin)
-        return out | {"mean": float(self.meter.mean(self.end, self.begin)), "peak": float(peak),
+        peak, index = self.peak_window()
+        return out | {"mean": float(self.mean()), "peak": float(peak),
                       "peak_window_start_s": None if index is None else float(index * w / per_s),
-                      "windows": windows, "windows_listed": len(windows), "busy_windows": len(busy)}
+                      "windows": windows, "windows_listed": len(windows), "busy_windows": self.busy_window_count()}
 
 
 class _Wire(NamedTuple):
@@ -185,6 +248,7 @@ class _Wire(NamedTuple):
 
 
 _new = tuple.__new__  # a _Wire without its keyword-checking constructor (hot path)
+_SENSOR, _COMMAND = "sensor", "command"  # the contract's roles of messages in the loop review
 
 
 @dataclass
@@ -239,68 +303,68 @@ class Reviewer:
             self.contract_problem = ""
         except ParseError as exc:
             self.contract, self.contract_problem = None, str(exc)
-        none = (-1, False)  # matches no frame
-        self._sensor_key = _key(self.contract.sensors) if self.contract else none
-        self._command_key = _key(self.contract.command) if self.contract else none
+        roles = {_key(self.contract.sensors): _SENSOR, _key(self.contract.command): _COMMAND} if self.contract else {}
+        # what add needs of a message, found with one lookup per frame
+        self._messages = {key: (c, self.stats[key], self.receivers.get(key), roles.get(key))
+                          for key, c in self.codecs.items()}
 
     def add_all(self, frames: Iterable[LogFrame]) -> None:
         for frame in frames:
             self.add(frame)
 
     def add(self, frame: LogFrame) -> None:
-        if self.channel is not None and frame.channel != self.channel:
+        _, t, channel, can_id, extended, data, remote, error, fd_flags, dlc, _ = frame
+        if self.channel is not None and channel != self.channel:
             return
-        self.channels[frame.channel] += 1
+        self.channels[channel] += 1
         self.frames += 1
-        frame = self.ids.add(frame)  # SecOC-secured frames go on as their authentic PDU
-        t = frame.timestamp
+        message = None if error else self._messages.get((can_id, extended))
+        frame = self.ids.check(frame, message and message[0])  # SecOC-secured frames go on as their authentic PDU
         if self.first_t is None:
             self.first_t = t
         self.last_t = t
         load = self.load
         if load is not None:
-            if frame.error or frame.fd_flags is not None:
+            if error or fd_flags is not None:
                 self._add_load(frame)
             else:  # a classical frame (the hot path: no calls between here and the meter)
-                dlc = frame.dlc if frame.dlc is not None else len(frame.data)
-                bits = exact_bits(_new(_Wire, (frame.can_id, frame.data, frame.extended, frame.remote, dlc)))
-                load.add(t, bits * load.tick_bits)
-        if frame.error:
+                wire = _new(_Wire, (can_id, data, extended, remote, len(data) if dlc is None else dlc))
+                load.add(t, frame_bits(wire)[0] * load.tick_bits)
+        if error:
             self.error_frames += 1
             return
-        key = (frame.can_id, frame.extended)
-        codec = self.codecs.get(key)
-        if codec is None:
+        if message is None:
             self.unknown += 1
             return
         self.known += 1
-        if frame.remote:
+        if remote:
             return
-        stats = self.stats[key]
+        codec, stats, receiver, role = message
         stats.add(t)
         data = frame.data
-        problem = codec.verify(data)
-        receiver = self.receivers.get(key)
-        if problem is not None:
-            stats.e2e[problem.name] += 1
-            if receiver is not None:
-                receiver.check(data, round(t * NS))  # keeps the receiver's view of the stream
-            return
-        if receiver is not None:
+        if receiver is None:
+            problem = codec.verify(data)
+            if problem is not None:
+                stats.e2e[problem.name] += 1
+                return
+        else:  # the receiver's check includes the codec's (length and CRC)
             status = receiver.check(data, round(t * NS))
             if status is not E2EStatus.OK and status is not E2EStatus.INITIAL:
                 stats.e2e[status.name] += 1
+                if status is E2EStatus.WRONG_CRC or status is E2EStatus.WRONG_LENGTH:
+                    return
                 if status is E2EStatus.REPEATED:
                     return  # not new data: a second delay for the same sample would be counted otherwise
+            key = (can_id, extended)
             last = self._last_usable.get(key)
             if last is not None and t - last > receiver.timeout_ns / NS:
                 stats.e2e[E2EStatus.NO_NEW_DATA.name] += 1
             self._last_usable[key] = t
         # intact frames, even out of sequence, are true measurements of timing and of what was commanded
-        if key == self._sensor_key:
-            self._add_sensor(codec, frame)
-        elif key == self._command_key:
-            self._add_command(codec, frame)
+        if role is _SENSOR:
+            self._add_sensor(codec, t, frame)
+        elif role is _COMMAND:
+            self._add_command(codec, t, data)
 
     def _add_load(self, frame: LogFrame) -> None:
         load = self.load
@@ -316,17 +380,20 @@ class Reviewer:
             wire = _new(_Wire, (frame.can_id, frame.data, frame.extended, frame.remote, dlc))
             load.add_bits(frame.timestamp, exact_bits(wire))
 
-    def _add_sensor(self, codec: MessageCodec, frame: LogFrame) -> None:
+    def _add_sensor(self, codec: MessageCodec, t: float, frame: LogFrame) -> None:
         c = self.control
-        c.sensor_t.append(frame.timestamp)
+        c.sensor_t.append(t)
         c.sensor_st.append(int(codec.decode(frame.data, check=False)["SampleTime"]))
-        tx = exact_bits(Frame(frame.can_id, frame.data, frame.extended)) / self.bitrate if self.bitrate else 0.0
+        tx = 0.0
+        if self.bitrate:  # its exact length as a classical frame (a _Wire: the frame was read and checked)
+            tx = frame_bits(_new(_Wire, (frame.can_id, frame.data, frame.extended, False, len(frame.data))))[0] \
+                / self.bitrate
         c.sensor_tx_s.append(tx)
 
-    def _add_command(self, codec: MessageCodec, frame: LogFrame) -> None:
+    def _add_command(self, codec: MessageCodec, t: float, data: bytes) -> None:
         c = self.control
-        values = codec.decode(frame.data, check=False)
-        c.cmd_t.append(frame.timestamp)
+        values = codec.decode(data, check=False)
+        c.cmd_t.append(t)
         c.cmd_echo.append(int(values["EchoSampleTime"]))
         c.cmd_fyf.append(float(values["FyfDemand"]))
         c.cmd_status.append(int(values["CtrlStatus"]))
