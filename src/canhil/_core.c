@@ -38,11 +38,6 @@ typedef struct {
     int n;
 } bits_t;
 
-static void push(bits_t *b, uint32_t value, int width) {
-    for (int i = width - 1; i >= 0; i--)
-        b->bit[b->n++] = (value >> i) & 1u;
-}
-
 /* CRC-15 (CAN), one bit at a time: x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1, register from 0. */
 static uint32_t crc15_step(uint32_t crc, uint32_t bit) {
     uint32_t next = bit ^ (crc >> 14);
@@ -50,34 +45,85 @@ static uint32_t crc15_step(uint32_t crc, uint32_t bit) {
     return next ? crc ^ CRC15_POLY : crc;
 }
 
-static uint32_t crc15(const uint8_t *bits, int n) {
+/* The same, eight bits at a time: CRC15_BYTE[x] is the register after the bits of x from a register of 0, and
+ * the register's top eight bits enter with the next byte (the CRC is linear). Filled from crc15_step. */
+static uint16_t CRC15_BYTE[256];
+
+static void crc15_table(void) {
+    for (uint32_t x = 0; x < 256; x++) {
+        uint32_t crc = 0;
+        for (int i = 7; i >= 0; i--)
+            crc = crc15_step(crc, (x >> i) & 1u);
+        CRC15_BYTE[x] = (uint16_t)crc;
+    }
+}
+
+typedef unsigned __int128 u128;
+
+/* CRC-15 of the n low bits of w, the most significant first. */
+static uint32_t crc15_word(u128 w, int n) {
     uint32_t crc = 0;
-    for (int i = 0; i < n; i++)
-        crc = crc15_step(crc, bits[i]);
+    for (; n >= 8; n -= 8)
+        crc = ((crc << 8) & 0x7FFFu) ^ CRC15_BYTE[((crc >> 7) ^ (uint32_t)(w >> (n - 8))) & 0xFFu];
+    for (; n > 0; n--)
+        crc = crc15_step(crc, (uint32_t)(w >> (n - 1)) & 1u);
     return crc;
 }
 
-/* Stuff bits into `out` (may be NULL) and return the stuffed length: after five equal bits a complementary
- * bit is inserted, and the inserted bit starts the next run. */
+/* The stuffer's state after a bit: the value of the current run and its length (1..4; a run of 5 has just
+ * had its stuff bit, which begins a run of 1 of the other value). Before the first bit: no run. */
+typedef struct {
+    int bit, run;
+} stuffer_t;
+
+static const stuffer_t STUFFER_START = {-1, 0};
+
+/* One bit through the stuffer: 1 if a stuff bit follows it (after five equal bits, a complementary bit, which
+ * starts the next run). The one definition of stuffing; stuff() and STUFF_BYTE apply it. */
+static int stuff_step(stuffer_t *s, int bit) {
+    s->run = bit == s->bit ? s->run + 1 : 1;
+    s->bit = bit;
+    if (s->run == 5) {
+        s->bit = 1 - bit;
+        s->run = 1;
+        return 1;
+    }
+    return 0;
+}
+
+/* Stuff bits into `out` and return the stuffed length. */
 static int stuff(const uint8_t *bits, int n, char *out) {
-    int len = 0, run = 0;
-    int run_bit = -1;
+    stuffer_t s = STUFFER_START;
+    int len = 0;
     for (int i = 0; i < n; i++) {
-        int bit = bits[i];
-        if (out)
-            out[len] = (char)('0' + bit);
-        len++;
-        run = bit == run_bit ? run + 1 : 1;
-        run_bit = bit;
-        if (run == 5) {
-            if (out)
-                out[len] = (char)('0' + (1 - bit));
-            len++;
-            run_bit = 1 - bit;
-            run = 1;
-        }
+        out[len++] = (char)('0' + bits[i]);
+        if (stuff_step(&s, bits[i]))
+            out[len++] = (char)('0' + s.bit);
     }
     return len;
+}
+
+/* Eight bits at a time: STUFF_BYTE[state][x] = the stuff bits among the bits of x (high nibble) and the state
+ * after them (low nibble), for the 8 states (bit, run 1..4) and the start (8). */
+#define STUFFER_STATES 9
+static uint8_t STUFF_BYTE[STUFFER_STATES][256];
+
+static int stuffer_index(stuffer_t s) { return s.run ? s.bit * 4 + s.run - 1 : 8; }
+
+static stuffer_t stuffer_of(int index) {
+    stuffer_t s = {index / 4, index % 4 + 1};
+    return index == 8 ? STUFFER_START : s;
+}
+
+static void stuff_table(void) {
+    for (int k = 0; k < STUFFER_STATES; k++)
+        for (int x = 0; x < 256; x++) {
+            stuffer_t s = stuffer_of(k);
+            int count = 0;
+            for (int i = 7; i >= 0; i--)
+                count += stuff_step(&s, (x >> i) & 1);
+            STUFF_BYTE[k][x] = (uint8_t)(count << 4 | stuffer_index(s));
+        }
 }
 
 /* Arbitration bits as one integer, aligned so 11-bit and 29-bit frames compare correctly (smaller wins):
@@ -148,46 +194,68 @@ static int read_frame(PyObject *frame, frame_t *f) {
     return 0;
 }
 
-/* SOF .. CRC sequence without stuff bits. */
-static void unstuffed(const frame_t *f, bits_t *b) {
-    b->n = 0;
-    push(b, 0, 1); /* SOF */
+/* SOF .. CRC sequence without stuff bits: the n low bits of *word, the first one most significant (at most 118
+ * bits). */
+static int unstuffed(const frame_t *f, u128 *word) {
+    u128 w = 0;
+    int n = 0;
+#define PUT(value, width) (w = (w << (width)) | (u128)(value), n += (width))
+    PUT(0, 1); /* SOF */
     if (f->extended) {
-        push(b, f->can_id >> 18, 11);
-        push(b, 3, 2); /* SRR, IDE: recessive */
-        push(b, f->can_id & 0x3FFFFu, 18);
-        push(b, (uint32_t)f->remote, 1);
-        push(b, 0, 2); /* r1, r0 */
+        PUT(f->can_id >> 18, 11);
+        PUT(3, 2); /* SRR, IDE: recessive */
+        PUT(f->can_id & 0x3FFFFu, 18);
+        PUT(f->remote, 1);
+        PUT(0, 2); /* r1, r0 */
     } else {
-        push(b, f->can_id, 11);
-        push(b, (uint32_t)f->remote, 1);
-        push(b, 0, 2); /* IDE, r0 */
+        PUT(f->can_id, 11);
+        PUT(f->remote, 1);
+        PUT(0, 2); /* IDE, r0 */
     }
-    push(b, (uint32_t)f->dlc, 4);
+    PUT(f->dlc, 4);
     for (Py_ssize_t i = 0; i < f->n; i++)
-        push(b, f->data[i], 8);
-    push(b, crc15(b->bit, b->n), 15);
+        PUT(f->data[i], 8);
+    PUT(crc15_word(w, n), 15);
+#undef PUT
+    *word = w;
+    return n;
+}
+
+/* The exact length of a classical frame: SOF .. CRC with stuff bits, then the tail. */
+static int exact_length(const frame_t *f) {
+    u128 w;
+    int total = unstuffed(f, &w), n = total, stuffed = 0, state = stuffer_index(STUFFER_START);
+    for (; n >= 8; n -= 8) {
+        uint8_t e = STUFF_BYTE[state][(uint32_t)(w >> (n - 8)) & 0xFFu];
+        stuffed += e >> 4;
+        state = e & 0xF;
+    }
+    stuffer_t s = stuffer_of(state);
+    for (; n > 0; n--)
+        stuffed += stuff_step(&s, (int)(w >> (n - 1)) & 1);
+    return total + stuffed + TAIL_BITS;
 }
 
 static PyObject *py_frame_bits(PyObject *self, PyObject *frame) {
     frame_t f;
-    bits_t b;
     if (read_frame(frame, &f) < 0)
         return NULL;
-    unstuffed(&f, &b);
+    long bits = exact_length(&f);
     Py_DECREF(f.data_obj);
-    long bits = stuff(b.bit, b.n, NULL) + TAIL_BITS;
     return Py_BuildValue("(lk)", bits, (unsigned long)arbitration_key(f.can_id, f.extended, f.remote));
 }
 
 static PyObject *py_wire_bits(PyObject *self, PyObject *frame) {
     frame_t f;
     bits_t b;
+    u128 w;
     char out[MAX_STUFFED + TAIL_BITS];
     if (read_frame(frame, &f) < 0)
         return NULL;
-    unstuffed(&f, &b);
+    b.n = unstuffed(&f, &w);
     Py_DECREF(f.data_obj);
+    for (int i = 0; i < b.n; i++)
+        b.bit[i] = (uint8_t)(w >> (b.n - 1 - i)) & 1u;
     int len = stuff(b.bit, b.n, out);
     memcpy(out + len, TAIL, TAIL_BITS);
     return PyUnicode_FromStringAndSize(out, len + TAIL_BITS);
@@ -860,12 +928,10 @@ static int charge(Engine *self, PyObject *frame, PyObject *length, bt_t *bits, u
     }
     if (exact && Py_TYPE(frame) != (PyTypeObject *)self->fd_type) {
         frame_t f;
-        bits_t b;
         if (read_frame(frame, &f) < 0)
             return -1;
-        unstuffed(&f, &b);
+        *bits = BT(exact_length(&f));
         Py_DECREF(f.data_obj);
-        *bits = BT(stuff(b.bit, b.n, NULL) + TAIL_BITS);
         *key = arbitration_key(f.can_id, f.extended, f.remote);
         *remote = (char)f.remote;
         return 0;
@@ -981,7 +1047,7 @@ static PyObject *Engine_queue(Engine *self, PyObject *const *args, Py_ssize_t na
     }
     bt_t t, bits = BT(0);
     uint64_t key;
-    char remote;
+    char remote = 0;
     if (bt_from(at, &t) < 0)
         return NULL;
     if (check_order(self, t) < 0 || charge(self, frame, length, &bits, &key, &remote) < 0) {
@@ -2087,9 +2153,7 @@ static PyObject *Schedule_queue_into(Schedule *self, PyObject *args) {
         }
         if (self->fresh) {
             frame_t f = {m->can_id, m->extended, 0, m->n, payload, m->n, NULL};
-            bits_t b;
-            unstuffed(&f, &b);
-            bits = BT(stuff(b.bit, b.n, NULL) + TAIL_BITS);
+            bits = BT(exact_length(&f));
             r = record_new(e, self->node_of[rel.i], NULL, m->name, bits, m->key);
             if (r) {
                 Py_INCREF(m->frame);
@@ -2814,6 +2878,8 @@ static struct PyModuleDef core_module = {
 };
 
 PyMODINIT_FUNC PyInit__core(void) {
+    crc15_table();
+    stuff_table();
     if (PyType_Ready(&SingleTrackType) < 0 || PyType_Ready(&RecordType) < 0 || PyType_Ready(&EngineType) < 0 ||
         PyType_Ready(&ScheduleType) < 0 || PyType_Ready(&ResponseType) < 0 || PyType_Ready(&LoadType) < 0)
         return NULL;
