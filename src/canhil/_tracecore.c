@@ -592,8 +592,32 @@ static PyObject *to_str(Formatter *self, const buf_t *b) {
     return out;
 }
 
+/* A line number as decimal digits, counted up in place (cheaper than writing the number for each line). */
+typedef struct {
+    char digit[24];
+    int first; /* the digits are digit[first..23] */
+} counter_t;
+
+static void counter_set(counter_t *c, uint64_t v) {
+    c->first = (int)sizeof c->digit;
+    do {
+        c->digit[--c->first] = (char)('0' + v % 10);
+        v /= 10;
+    } while (v);
+}
+
+static void counter_next(counter_t *c) {
+    int i = (int)sizeof c->digit - 1;
+    while (i >= c->first && c->digit[i] == '9')
+        c->digit[i--] = '0';
+    if (i >= c->first)
+        c->digit[i]++;
+    else
+        c->digit[--c->first] = '1';
+}
+
 /* Append the output line of a plain line to `b`: 1 if written, 0 if the line takes the checked path. */
-static int format_line(Formatter *self, buf_t *b, const char *line, const plain_t *f, long long number) {
+static int format_line(Formatter *self, buf_t *b, const char *line, const plain_t *f, const counter_t *number) {
     uint32_t id = ident_value(f);
     int extended = f->ident_n == 8;
     if (id > (extended ? CAN_EFF_MASK : CAN_SFF_MASK))
@@ -609,7 +633,7 @@ static int format_line(Formatter *self, buf_t *b, const char *line, const plain_
         return -1;
     if (self->json) {
         PUT_LITERAL(b, "{\"line\":");
-        put_u64(b, (uint64_t)number);
+        put(b, number->digit + number->first, (Py_ssize_t)sizeof number->digit - number->first);
         PUT_LITERAL(b, ",\"timestamp\":");
         put(b, f->stamp, f->stamp_n);
         PUT_LITERAL(b, ",\"channel\":\"");
@@ -686,6 +710,10 @@ static PyObject *Formatter_chunk(Formatter *self, PyObject *args) {
     long long first;
     if (!PyArg_ParseTuple(args, "UL", &text, &first))
         return NULL;
+    if (first < 0) {
+        PyErr_SetString(PyExc_ValueError, "line numbers start at 0 or 1");
+        return NULL;
+    }
     Py_ssize_t n;
     const char *p = chunk_text(text, &n);
     if (p == NULL)
@@ -696,12 +724,14 @@ static PyObject *Formatter_chunk(Formatter *self, PyObject *args) {
     if (out == NULL)
         return NULL;
     long long number = first;
+    counter_t digits;
+    counter_set(&digits, (uint64_t)first);
     plain_t f;
-    for (const char *line = p; line < end; number++) {
+    for (const char *line = p; line < end; number++, counter_next(&digits)) {
         const char *nl = memchr(line, '\n', (size_t)(end - line));
         int done = 0;
         if (nl != NULL && scan_plain(line, nl, self->json, self->channel, self->channel_n, &f)) {
-            done = format_line(self, &b, line, &f, number);
+            done = format_line(self, &b, line, &f, &digits);
             if (done < 0)
                 goto fail;
         }

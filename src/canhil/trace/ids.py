@@ -49,6 +49,7 @@ class IntrusionDetector:
     def __init__(self, codecs: dict[tuple[int, bool], MessageCodec], keys: dict[str, Key] | None = None) -> None:
         self.codecs = codecs
         self.cycles = {c.name: c.cycle_time_ms / 1000 for c in codecs.values() if c.cycle_time_ms}
+        self._too_fast_s = {name: FAST_FACTOR * cycle for name, cycle in self.cycles.items()}
         self._last_t: dict[str, float] = {}
         self._last_counter: dict[str, int] = {}
         self._last_fv: dict[str, int] = {}
@@ -91,8 +92,8 @@ class IntrusionDetector:
         if remote:
             return frame
         name = codec.name
-        cycle, last = self.cycles.get(name), self._last_t.get(name)  # the rate check, inline (hot path)
-        if cycle is not None and last is not None and t - last < FAST_FACTOR * cycle:
+        limit, last = self._too_fast_s.get(name), self._last_t.get(name)  # the rate check, inline (hot path)
+        if limit is not None and last is not None and t - last < limit:
             self.too_fast[name] += 1
         self._last_t[name] = t
         if fd_flags is not None and len(pdu) == codec.length + PROFILE_1.trailer_bytes:

@@ -140,13 +140,12 @@ class BusLoad:
         self.data_bitrate = data_bitrate
         self.window_s = window_s
         self.fd_frames = 0
-        self.busy: int = 0  # ticks
         self.begin: int | None = None  # ticks
         self.end: int | float = -math.inf  # ticks (after the first frame)
         self._windows: dict[int, Any] = {}  # window index -> busy ticks, for windows frames fill partly
         self._runs: list[tuple[int, int]] = []  # windows first..stop-1 completely busy
-        # the window the last frame ended in, [low, high), and its busy ticks so far (not yet in _windows)
-        self._low, self._high, self._index, self._current = math.inf, -math.inf, 0, 0
+        # the window the last frame ended in (its end, its index) and its busy ticks so far (not yet in _windows)
+        self._high, self._index, self._current = -math.inf, 0, 0
 
     def add_bits(self, end_s: float, bits: int) -> None:
         """A classical (or error) frame of ``bits`` arbitration bits ended at ``end_s``."""
@@ -163,8 +162,7 @@ class BusLoad:
         if start < self.end:
             start, end = self.end, self.end + ticks
         self.end = end
-        self.busy += ticks
-        if start >= self._low and end <= self._high:  # in the window of the last frame (the usual case)
+        if end <= self._high:  # in the window the last frame ended in (the usual case; start is after it)
             self._current += ticks
             return
         if self.begin is None:
@@ -179,7 +177,7 @@ class BusLoad:
             if last > i + 1:
                 self._runs.append((i + 1, last))
             i, start = last, last * w
-        self._low, self._high, self._index, self._current = i * w, (i + 1) * w, i, end - start
+        self._high, self._index, self._current = (i + 1) * w, i, end - start
 
     def _flush(self) -> None:
         """The busy ticks of the last frame's window into the table of windows."""
@@ -197,6 +195,12 @@ class BusLoad:
     def busy_window_count(self) -> int:
         self._flush()
         return len(self._windows) + sum(stop - first for first, stop in self._runs)
+
+    @property
+    def busy(self) -> Any:
+        """All busy ticks."""
+        self._flush()
+        return sum(self._windows.values()) + self.window_ticks * sum(stop - first for first, stop in self._runs)
 
     def mean(self) -> Fraction:
         assert self.begin is not None
@@ -291,7 +295,6 @@ class Reviewer:
         self.channel = channel
         self.limits = limits or Limits()
         self.channels: Counter[str] = Counter()
-        self.frames = 0
         self.known = 0
         self.unknown = 0
         self.error_frames = 0
@@ -308,6 +311,11 @@ class Reviewer:
         self._messages = {key: (c, self.stats[key], self.receivers.get(key), roles.get(key))
                           for key, c in self.codecs.items()}
 
+    @property
+    def frames(self) -> int:
+        """Frames reviewed (on ``channel``, if one is given)."""
+        return sum(self.channels.values())
+
     def add_all(self, frames: Iterable[LogFrame]) -> None:
         for frame in frames:
             self.add(frame)
@@ -317,19 +325,19 @@ class Reviewer:
         if self.channel is not None and channel != self.channel:
             return
         self.channels[channel] += 1
-        self.frames += 1
         message = None if error else self._messages.get((can_id, extended))
         frame = self.ids.check(frame, message and message[0])  # SecOC-secured frames go on as their authentic PDU
         if self.first_t is None:
             self.first_t = t
         self.last_t = t
-        load = self.load
+        load, bits = self.load, None
         if load is not None:
             if error or fd_flags is not None:
                 self._add_load(frame)
             else:  # a classical frame (the hot path: no calls between here and the meter)
                 wire = _new(_Wire, (can_id, data, extended, remote, len(data) if dlc is None else dlc))
-                load.add(t, frame_bits(wire)[0] * load.tick_bits)
+                bits = frame_bits(wire)[0]
+                load.add(t, bits * load.tick_bits)
         if error:
             self.error_frames += 1
             return
@@ -362,7 +370,7 @@ class Reviewer:
             self._last_usable[key] = t
         # intact frames, even out of sequence, are true measurements of timing and of what was commanded
         if role is _SENSOR:
-            self._add_sensor(codec, t, frame)
+            self._add_sensor(codec, t, frame, bits if dlc is None else None)
         elif role is _COMMAND:
             self._add_command(codec, t, data)
 
@@ -380,14 +388,16 @@ class Reviewer:
             wire = _new(_Wire, (frame.can_id, frame.data, frame.extended, frame.remote, dlc))
             load.add_bits(frame.timestamp, exact_bits(wire))
 
-    def _add_sensor(self, codec: MessageCodec, t: float, frame: LogFrame) -> None:
+    def _add_sensor(self, codec: MessageCodec, t: float, frame: LogFrame, bits: int | None) -> None:
+        """``bits``: the frame's exact length if the bus load has counted it as a classical data frame."""
         c = self.control
         c.sensor_t.append(t)
         c.sensor_st.append(int(codec.decode(frame.data, check=False)["SampleTime"]))
         tx = 0.0
         if self.bitrate:  # its exact length as a classical frame (a _Wire: the frame was read and checked)
-            tx = frame_bits(_new(_Wire, (frame.can_id, frame.data, frame.extended, False, len(frame.data))))[0] \
-                / self.bitrate
+            if bits is None:
+                bits = frame_bits(_new(_Wire, (frame.can_id, frame.data, frame.extended, False, len(frame.data))))[0]
+            tx = bits / self.bitrate
         c.sensor_tx_s.append(tx)
 
     def _add_command(self, codec: MessageCodec, t: float, data: bytes) -> None:
