@@ -124,16 +124,19 @@ def test_the_corpus_has_what_real_databases_have():
 @pytest.mark.parametrize("path", LOGS, ids=lambda p: p.name)
 def test_python_can_logs_decode_like_cantools(path):
     """python-can's own sample logs (.asc, .asc.gz, .blf, .trc): every frame is read, each decoded line is
-    cantools' text for the same frame."""
+    cantools' text for the same frame; a message no bus can carry (a standard frame with an identifier beyond
+    11 bits, in python-can's BLF sample) is a bad line, counted, not a frame."""
     import can
 
     db = load(CORPUS / "cantools" / "abs.dbc")
     reader = LogReader(path)
     decoder = Decoder(db)
     messages = [m for m in can.LogReader(path) if not m.is_error_frame]
+    valid = [m for m in messages if m.is_extended_id or m.arbitration_id <= 0x7FF]
     decoded = [(line, f) for line, f in reader.lines() if not f.error]
-    assert len(decoded) == len(messages) and not reader.report.truncated
-    for (_, frame), msg in zip(decoded, messages):
+    assert len(decoded) == len(valid) and not reader.report.truncated
+    assert reader.report.bad == len(messages) - len(valid)
+    for (_, frame), msg in zip(decoded, valid):
         assert frame.can_id == msg.arbitration_id and frame.data == (b"" if msg.is_remote_frame else msg.data)
         text = decoder.text(frame)
         if (frame.can_id, frame.extended) in decoder.codecs and not frame.remote and frame.fd_flags is None:
@@ -163,3 +166,15 @@ def test_candump_screen_output_decodes_like_cantools(tmp_path, form):
         except cantools.database.DecodeError:
             continue
         assert line.split(" :: ", 1)[1] == expected
+
+
+def test_review_of_a_python_can_log_reports_a_message_no_bus_carries_and_goes_on(capsys):
+    """python-can's BLF sample holds standard frames with a 27-bit identifier: each is a bad line naming the
+    file, the message and the reason, and the review ends with its verdict instead of a traceback."""
+    from canhil.cli import main
+
+    blf = CORPUS / "python-can" / "test_CanMessage.blf"
+    assert main(["trace", "review", str(blf), "--bitrate", "500000"]) == 1  # nothing left that could be read
+    err = capsys.readouterr().err
+    assert f"{blf}:1: bad line (identifier 0x4444444 does not fit a standard frame's 11 bits)" in err
+    assert "Traceback" not in err

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from canhil._tracecore import plain_frames
-from canhil.bus.candump import CAN_EFF_MASK, CAN_ERR_DLC, BadLine, LogFrame, candump_line, parse_line
+from canhil.bus.candump import CAN_EFF_MASK, CAN_ERR_DLC, FD_LENGTHS, BadLine, LogFrame, candump_line, parse_line
 from canhil.errors import FileAccessError, InputError
 
 _new = tuple.__new__  # builds a LogFrame 4x faster than its keyword-checking constructor (hot path)
@@ -215,12 +215,16 @@ class LogReader:
                 for msg in reader:
                     number += 1
                     frame = _from_message(number, msg)
+                    problem = _message_problem(frame)
+                    if problem:
+                        report.add_bad(number, problem, candump_line(frame).rstrip("\n"))
+                        continue
                     yield candump_line(frame), frame
         except Exception as exc:  # noqa: BLE001 - a corrupt file stops python-can's reader mid-way
             report.truncated = True
             report.truncated_detail = f"python-can stopped after message {number}: {_one_line(exc)}"
         finally:
-            report.lines = report.frames = number
+            report.lines, report.frames = number, number - report.bad
             if not report.truncated:
                 self._check_complete(reader)
 
@@ -253,6 +257,18 @@ def split_lines(text: str) -> list[str]:
 def _one_line(exc: BaseException) -> str:
     text = str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
     return text[:120]
+
+
+def _message_problem(frame: LogFrame) -> str:
+    """Why a message a python-can reader returned cannot have been on a CAN bus ('' when it can): the readers
+    take whatever a file holds, candump's grammar would not."""
+    if not frame.extended and not frame.error and frame.can_id > 0x7FF:
+        return f"identifier 0x{frame.can_id:X} does not fit a standard frame's 11 bits"
+    if frame.fd_flags is None and len(frame.data) > 8:
+        return f"a classical frame carries at most 8 data bytes, got {len(frame.data)}"
+    if frame.fd_flags is not None and len(frame.data) not in FD_LENGTHS:
+        return f"a CAN FD frame cannot carry {len(frame.data)} data bytes"
+    return ""
 
 
 def _from_message(number: int, msg: Any) -> LogFrame:
