@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -136,11 +137,22 @@ def test_writer_is_a_python_can_listener_and_other_formats_by_suffix(tmp_path):
 
     path = tmp_path / "t.log"
     with CandumpWriter(path) as w:
-        assert isinstance(w, can.Listener)
         w(can.Message(timestamp=1.5, arbitration_id=0x123, is_extended_id=False, data=b"\x01\x02"))
         w.on_message_received(can.Message(timestamp=1.6, arbitration_id=0x1, is_extended_id=False,
                                           is_remote_frame=True, dlc=3))
     assert path.read_text() == "(1.500000) can0 123#0102\n(1.600000) can0 001#R3\n"
+    fed = tmp_path / "notifier.log"  # python-can's Notifier feeds it and stops it like its own writers
+    with can.Bus(interface="virtual", channel="canhil-test-notifier", preserve_timestamps=True) as rx, \
+            can.Bus(interface="virtual", channel="canhil-test-notifier", preserve_timestamps=True) as tx:
+        w = CandumpWriter(fed)
+        notifier = can.Notifier(rx, [w], timeout=0.01)
+        tx.send(can.Message(timestamp=2.5, arbitration_id=0x7FF, is_extended_id=False, data=b"\xAA"))
+        for _ in range(200):
+            if w.lines:
+                break
+            time.sleep(0.01)
+        notifier.stop()
+    assert fed.read_text() == "(2.500000) can0 7FF#AA\n"
     for suffix in (".asc", ".blf"):
         other = tmp_path / f"t{suffix}"
         writer = open_writer(other)

@@ -1,21 +1,25 @@
 """Writing the wire as a log: candump ``-L`` text by default, any other format python-can writes by suffix.
 
-:class:`CandumpWriter` is a python-can ``MessageWriter`` (so a ``can.Notifier`` can feed it like python-can's own
-writers) that also takes canhil's frames directly (:meth:`CandumpWriter.write`); :func:`open_writer` picks it
+:class:`CandumpWriter` has python-can's listener interface (so a ``can.Notifier`` can feed it like python-can's
+own writers) and also takes canhil's frames directly (:meth:`CandumpWriter.write`); :func:`open_writer` picks it
 or python-can's writer for ``.asc``, ``.blf``, ``.csv``, ``.trc``, ``.db``, ``.mf4``. Its lines come from
 :mod:`canhil.bus.candump`, the grammar every reader of canhil reads back.
+
+python-can is imported only to write one of its formats: its import costs about 0.1 s, and the candump
+writer of ``canhil sim --trace`` does not need it.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
-
-import can
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.candump import CAN_ERR_BUSERROR, CAN_ERR_DLC, CAN_ERR_PROT, format_frame
 from canhil.errors import FileAccessError, InputError
+
+if TYPE_CHECKING:
+    import can
 
 PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".csv", ".trc", ".db", ".mf4")
 DEFAULT_ERROR_CLASSES = CAN_ERR_PROT | CAN_ERR_BUSERROR  # what Linux reports for a bus error
@@ -41,8 +45,11 @@ def message_text(msg: can.Message) -> str:
                         remote=msg.is_remote_frame, dlc=dlc, fd_flags=fd_flags)
 
 
-class CandumpWriter(can.io.generic.MessageWriter):
+class CandumpWriter:
     """Writes candump ``-L`` lines, readable unchanged by canplayer, log2asc, python-can and cantools.
+
+    A context manager and a python-can listener (``on_message_received``, called with the message, ``stop``)
+    like python-can's ``MessageWriter``, without deriving from it (see the module's docstring).
 
     Lines are buffered and written out every ``flush_lines`` lines or when the timestamps have advanced
     ``flush_interval_s`` since the last write-out, whichever comes first, so a killed writer loses at most
@@ -84,6 +91,14 @@ class CandumpWriter(can.io.generic.MessageWriter):
         """python-can's ``Listener`` interface: the message at its own timestamp."""
         self._write_line(msg.timestamp, message_text(msg))
 
+    __call__ = on_message_received
+
+    def __enter__(self) -> CandumpWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
     def _write_line(self, timestamp_s: float, text: str) -> None:
         if self._file.closed:
             raise InputError(f"trace {self.path} is already closed")
@@ -123,19 +138,22 @@ class PythonCanWriter:
         self.path = os.fspath(path)
         self.channel = channel
         self.lines = 0
+        import can  # only for python-can's formats (see the module's docstring)
+
+        self._message = can.Message
         try:
             self._writer = can.Logger(self.path)
         except (OSError, ValueError) as exc:
             raise FileAccessError(f"cannot write trace {self.path}: {exc}") from None
 
     def write(self, timestamp_s: float, frame: Any) -> None:
-        self._put(can.Message(timestamp=timestamp_s, arbitration_id=frame.can_id, is_extended_id=frame.extended,
+        self._put(self._message(timestamp=timestamp_s, arbitration_id=frame.can_id, is_extended_id=frame.extended,
                               is_remote_frame=frame.remote, dlc=getattr(frame, "dlc", None),
                               data=None if frame.remote else bytes(frame.data), channel=self.channel))
 
     def write_error(self, timestamp_s: float, data: bytes = bytes(CAN_ERR_DLC),
                     class_bits: int = DEFAULT_ERROR_CLASSES) -> None:
-        self._put(can.Message(timestamp=timestamp_s, arbitration_id=class_bits, is_error_frame=True,
+        self._put(self._message(timestamp=timestamp_s, arbitration_id=class_bits, is_error_frame=True,
                               is_extended_id=False, data=bytes(data), channel=self.channel))
 
     def _put(self, msg: can.Message) -> None:

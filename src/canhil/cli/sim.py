@@ -10,7 +10,7 @@ from canhil.ecu.runner import simulate
 from canhil.secure.attacks import AttackSpec
 
 COMMAND = "sim"
-HELP = "run both ECUs over the emulated bus in virtual time (one process, python-can virtual interface)"
+HELP = "run both ECUs over the emulated bus in virtual time (one process)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -54,7 +54,7 @@ class _Input:
 
 
 class ControllerEcu:
-    """Periodic (or event-triggered) lateral controller; ``send`` puts a frame on the python-can transport."""
+    """Periodic (or event-triggered) lateral controller; ``send`` puts a frame on the transport."""
 
     def __init__(self, clock: Clock, contract: Contract, controller: ControllerFile, config: ControllerConfig,
                  send: Callable[[Frame], None]) -> None:

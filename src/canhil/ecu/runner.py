@@ -1,13 +1,11 @@
 """Put the ECUs on a clock and a transport: the whole loop in virtual time, or one ECU in real time.
 
-This is the only place that chooses the clock (virtual or wall) and the transport (python-can interface); the
-ECU classes are the same in every mode.
+This is the only place that chooses the clock (virtual or wall) and the transport (a python-can interface, or
+the in-process channel of virtual time); the ECU classes are the same in every mode.
 """
 
 from __future__ import annotations
 
-import itertools
-import os
 import signal
 import sys
 import threading
@@ -33,7 +31,7 @@ from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import delay_summary
 from canhil.ecu.protocol import Ecu, EcuSpec
-from canhil.ecu.transport import Transport, open_bus
+from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import key_for
@@ -44,7 +42,6 @@ from canhil.vehicle.params import VehicleParams
 if TYPE_CHECKING:
     from cantools.database import Database
 
-_sim_ids = itertools.count()
 DEFAULT_OFFSET_S = 0.001  # the controller task runs this long after the ECU's time zero (sensors sample at zero)
 LATENESS_PERIODS = 3  # default lateness bound of a real-time ECU, in controller periods
 LOAD_WINDOW_S = 0.1  # bus load is reported per window of this length (and its peak over the windows)
@@ -181,34 +178,29 @@ def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) 
 
 
 def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None) -> SimResult:
-    """Both ECUs in one process on one virtual clock over python-can's ``virtual`` interface."""
+    """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`)."""
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_database(dbc_path)
     contract = Contract.from_database(db, path=dbc_path)
     clock = VirtualClock()
-    channel = f"canhil-sim-{os.getpid()}-{next(_sim_ids)}"
     trace = vehicle.open_trace()
     with _closing(trace):
-        vbus, cbus = open_bus("virtual", channel), open_bus("virtual", channel)
-        try:
-            vt = Transport(vbus, lambda f: veh.on_frame(f), lambda: clock.now() / NS_PER_S)
-            ct = Transport(cbus, lambda f: ctl.on_frame(f), lambda: clock.now() / NS_PER_S)
-            veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace, controller.controller.u_max)
-            ctl = make_controller(clock, contract, controller, ct.send)
-            for sender, receiver in ((vt, veh), (ct, ctl)):
-                sender.accept_only(receiver.receives)
-            # the other side needs polling only when a frame it listens to was sent (not after every restbus frame)
-            _poll_on_send(clock, vt, set(ctl.receives))
-            _poll_on_send(clock, ct, set(veh.receives))
-            clock.add_poller(vt.poll)
-            clock.add_poller(ct.poll)
-            veh.start()
-            ctl.start()
-            clock.run(until=vehicle.duration_ns)
-            summary = merge_summaries(veh.finish(), ctl.finish())
-        finally:
-            vbus.shutdown()
-            cbus.shutdown()
+        channel = LocalChannel()
+        vt = channel.join(lambda f: veh.on_frame(f))
+        ct = channel.join(lambda f: ctl.on_frame(f))
+        veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace, controller.controller.u_max)
+        ctl = make_controller(clock, contract, controller, ct.send)
+        for sender, receiver in ((vt, veh), (ct, ctl)):
+            sender.accept_only(receiver.receives)
+        # the other side needs polling only when a frame it listens to was sent (not after every restbus frame)
+        _poll_on_send(clock, vt, set(ctl.receives))
+        _poll_on_send(clock, ct, set(veh.receives))
+        clock.add_poller(vt.poll)
+        clock.add_poller(ct.poll)
+        veh.start()
+        ctl.start()
+        clock.run(until=vehicle.duration_ns)
+        summary = merge_summaries(veh.finish(), ctl.finish())
     summary["mode"] = "virtual-time"
     summary["duration_s"] = vehicle.duration_ns / NS_PER_S
     budget = delay_budget(db, contract, vehicle, controller)
@@ -229,7 +221,7 @@ def secured_length(contract: Contract) -> int:
     return fd_length(contract.command.length + PROFILE_1.trailer_bytes)
 
 
-def _poll_on_send(clock: VirtualClock, sender: Transport, wanted: set[tuple[int, bool]]) -> None:
+def _poll_on_send(clock: VirtualClock, sender: LocalTransport, wanted: set[tuple[int, bool]]) -> None:
     def on_send(frame: Any) -> None:
         if (frame.can_id, frame.extended) in wanted:
             clock.notify_io(sender.poll)

@@ -1,9 +1,9 @@
 """The vehicle-dynamics ECU: the HIL side. It owns the plant, the sensors, the rest of the bus and the bus timing.
 
 Every frame this ECU transmits (its own and the restbus) is queued in the bus engine at its request time and
-handed to the python-can transport at its emulated end of frame. Every frame it receives from the controller is
+handed to the transport at its emulated end of frame. Every frame it receives from the controller is
 queued in the engine at the moment it arrives and takes effect in the plant at its emulated end of frame. So the
-controller, which only speaks python-can, experiences the delays of the configured bus.
+controller, which only sees its transport, experiences the delays of the configured bus.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ class VehicleConfig:
 
 class VehicleEcu:
     """Plant + sensors + the emulated bus (a :class:`BusSession` with nodes VDM and LCC and the restbus).
-    ``send`` puts a frame on the python-can transport."""
+    ``send`` puts a frame on the transport."""
 
     def __init__(self, clock: Clock, contract: Contract, config: VehicleConfig, send: Callable[[Frame], None],
                  bus: BusSession) -> None:

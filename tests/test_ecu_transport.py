@@ -1,0 +1,60 @@
+"""The in-process channel of virtual time hands a receiver what python-can's virtual interface would."""
+
+from __future__ import annotations
+
+import itertools
+
+from canhil.bus.canfd import FdFrame
+from canhil.bus.frame import Frame
+from canhil.ecu.transport import LocalChannel, Transport, open_bus
+
+FRAMES = [
+    Frame(0x123, b"\x01\x02"),
+    Frame(0x7FF, bytes(range(8)), dlc=12),  # a raw DLC above 8: python-can hands on the length
+    Frame(0x100, b"", remote=True, dlc=3),
+    Frame(0x18FEF121, b"\x07", extended=True),
+    Frame(0x123, b"", extended=True),  # same number, other format: filtered out
+    FdFrame(0x0C0, bytes(range(12)), brs=False, esi=True),
+    Frame(0x042, bytes(8)),  # not accepted
+]
+ACCEPTED = [(0x123, False), (0x7FF, False), (0x100, False), (0x18FEF121, True), (0x0C0, False)]
+
+_channels = itertools.count()
+
+
+def over_python_can() -> list:
+    channel = f"canhil-test-transport-{next(_channels)}"
+    got: list = []
+    a, b = open_bus("virtual", channel), open_bus("virtual", channel)
+    try:
+        tx = Transport(a, lambda f: None, lambda: 0.0)
+        rx = Transport(b, got.append, lambda: 0.0)
+        rx.accept_only(ACCEPTED)
+        for frame in FRAMES:
+            tx.send(frame)
+        assert rx.poll(0.0)
+        assert not rx.poll(0.0)
+    finally:
+        a.shutdown()
+        b.shutdown()
+    return got
+
+
+def test_local_channel_delivers_what_python_can_virtual_delivers():
+    got: list = []
+    sent: list = []
+    channel = LocalChannel()
+    tx = channel.join(lambda f: None, on_send=sent.append)
+    rx = channel.join(got.append)
+    rx.accept_only(ACCEPTED)
+    assert not rx.poll(0.0)
+    for frame in FRAMES:
+        tx.send(frame)
+    assert rx.poll(0.0) and not rx.poll(0.0)
+    assert got == over_python_can()
+    assert len(got) == 5 and got[1].dlc == 8 and got[2].dlc == 3
+    assert sent == FRAMES and tx.sent == len(FRAMES) and rx.received == len(got)
+    assert not tx.poll(0.0)  # a sender does not receive its own frames
+    rx.close()
+    tx.send(FRAMES[0])
+    assert channel.members == [tx] and not got[5:]
