@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import importlib.resources
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -19,14 +18,18 @@ _SNIPPET = 60
 
 
 def default_dbc_path() -> Path:
-    """The packaged ``canhil/data/canhil.dbc`` when installed from a wheel, else the repository's ``dbc/``."""
-    packaged = importlib.resources.files("canhil") / "data" / "canhil.dbc"
+    """The packaged ``canhil/data/canhil.dbc`` when installed from a wheel, else the repository's ``dbc/``.
+
+    Found next to this file rather than through ``importlib.resources`` (whose readers import ``zipfile``,
+    for zipped installs, which a package with a compiled extension never has)."""
+    here = Path(__file__).resolve().parents[1]
+    packaged = here / "data" / "canhil.dbc"
     if packaged.is_file():
-        return Path(str(packaged))
-    return Path(__file__).resolve().parents[3] / "dbc" / "canhil.dbc"
+        return packaged
+    return here.parents[1] / "dbc" / "canhil.dbc"
 
 
-_OTHER_FORMATS = {".arxml": "arxml", ".kcd": "kcd", ".sym": "sym"}
+OTHER_FORMATS = {".arxml": "arxml", ".kcd": "kcd", ".sym": "sym"}
 
 
 def load_database(path: str | os.PathLike[str] | None = None, *, strict: bool = True) -> cantools.database.Database:
@@ -39,7 +42,7 @@ def load_database(path: str | os.PathLike[str] | None = None, *, strict: bool = 
     import cantools  # heavy: imported only when a database is needed
 
     path = Path(path) if path is not None else default_dbc_path()
-    fmt = _OTHER_FORMATS.get(path.suffix.lower(), "dbc")
+    fmt = OTHER_FORMATS.get(path.suffix.lower(), "dbc")
     # cantools' own encodings; any other suffix is read as a DBC (cantools would refuse net.txt as 'txt')
     text = read_text(path, f"{fmt.upper()} file", encoding="cp1252" if fmt == "dbc" else "utf-8")
 

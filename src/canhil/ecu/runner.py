@@ -25,6 +25,7 @@ from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns, pendi
 from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract, MessageCodec
+from canhil.codec.network import Network, load_network
 from canhil.control.law import ControllerFile
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
@@ -121,13 +122,13 @@ def _cycle_ns(codec: MessageCodec, override_s: float | None) -> int:
     return int(codec.cycle_time_ms or 10) * 1_000_000
 
 
-def vehicle_bus(contract: Contract, db: Database, preset: BusPreset) -> BusSession:
+def vehicle_bus(contract: Contract, db: Database | Network, preset: BusPreset) -> BusSession:
     """The bus the vehicle ECU emulates: itself (VDM), the controller (LCC) and the preset's restbus."""
     return BusSession.from_preset(preset, db, nodes=(VDM, LCC), messages_excluded=contract.names,
                                   load_window_s=LOAD_WINDOW_S)
 
 
-def make_vehicle(clock: Clock, contract: Contract, db: Database, spec: VehicleSpec, send: Callable,
+def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec: VehicleSpec, send: Callable,
                  trace: WireWriter | None, u_max: float | None) -> VehicleEcu:
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
@@ -180,7 +181,7 @@ def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) 
 def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None) -> SimResult:
     """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`)."""
     dbc_path = dbc if dbc is not None else default_dbc_path()
-    db = load_database(dbc_path)
+    db = load_network(dbc_path)  # what the run reads of the DBC, without importing cantools
     contract = Contract.from_database(db, path=dbc_path)
     clock = VirtualClock()
     trace = vehicle.open_trace()
@@ -209,7 +210,8 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
     return SimResult(summary, veh.series, budget)
 
 
-def delay_budget(db: Database, contract: Contract, vehicle: VehicleSpec, controller: ControllerSpec) -> DelayBudget:
+def delay_budget(db: Database | Network, contract: Contract, vehicle: VehicleSpec,
+                 controller: ControllerSpec) -> DelayBudget:
     """The analytical worst-case loop delay of this bus and these task periods (see :mod:`canhil.ecu.budget`)."""
     return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
                              controller_period_s=controller.period_s, event_triggered=controller.event_triggered,

@@ -1,0 +1,164 @@
+"""What the emulation reads from a DBC, copied out of cantools' objects into plain ones, and cached on disk.
+
+``canhil sim`` needs a DBC's messages, their signals' layout and a few attributes. Reading them from a cached
+cantools ``Database`` means importing cantools to unpickle it, and cantools imports python-can: about 0.1 s,
+half of a short run's start-up. :func:`load_network` gives the same facts as a :class:`Network`, whose
+classes mirror the attribute names of cantools' ``Database``, ``Message``, ``Signal`` and ``Node`` (so the
+code that reads a database reads a network unchanged), from an on-disk cache that needs no cantools; only a
+cache miss parses the DBC with cantools. A network cannot decode with cantools' generic path, so a DBC with
+a message that needs it (float or multiplexed signals) is returned as the cantools ``Database`` itself.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from canhil.cache import cached
+from canhil.codec.dbc import OTHER_FORMATS, default_dbc_path, load_database
+from canhil.files import read_text
+
+if TYPE_CHECKING:
+    import cantools.database
+
+FORMAT = 1  # bump when the classes below change shape
+
+
+@dataclass(frozen=True, slots=True)
+class Attribute:
+    value: Any
+
+
+@dataclass(frozen=True, slots=True)
+class AttributeDefinition:
+    default_value: Any
+
+
+@dataclass(frozen=True, slots=True)
+class DbcSpecifics:
+    """cantools' ``DbcSpecifics``: the DBC attributes of a message or of the database."""
+
+    attributes: Mapping[str, Attribute]
+    attribute_definitions: Mapping[str, AttributeDefinition]
+
+    @classmethod
+    def of(cls, dbc: Any) -> DbcSpecifics | None:
+        if dbc is None:
+            return None
+        return cls({k: Attribute(a.value) for k, a in dbc.attributes.items()},
+                   {k: AttributeDefinition(d.default_value) for k, d in dbc.attribute_definitions.items()})
+
+
+@dataclass(frozen=True, slots=True)
+class Signal:
+    name: str
+    start: int
+    length: int
+    byte_order: str
+    is_signed: bool
+    is_float: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+    unit: str | None
+    choices: Mapping[int, str] | None  # cantools' labels, as strings
+    multiplexer_ids: tuple[int, ...] | None
+    is_multiplexer: bool
+
+    @classmethod
+    def of(cls, s: Any) -> Signal:
+        choices = {int(k): str(v) for k, v in s.choices.items()} if s.choices is not None else None
+        ids = tuple(s.multiplexer_ids) if s.multiplexer_ids is not None else None
+        return cls(s.name, s.start, s.length, s.byte_order, bool(s.is_signed), bool(s.is_float), s.scale,
+                   s.offset, s.minimum, s.maximum, s.unit, choices, ids, bool(s.is_multiplexer))
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    name: str
+    frame_id: int
+    is_extended_frame: bool
+    is_fd: bool
+    length: int
+    cycle_time: int | None
+    senders: tuple[str, ...]
+    signals: tuple[Signal, ...]
+    dbc: DbcSpecifics | None
+
+    @classmethod
+    def of(cls, m: Any) -> Message:
+        return cls(m.name, m.frame_id, bool(m.is_extended_frame), bool(getattr(m, "is_fd", False)), m.length,
+                   m.cycle_time, tuple(m.senders or ()), tuple(Signal.of(s) for s in m.signals),
+                   DbcSpecifics.of(m.dbc))
+
+    def get_signal_by_name(self, name: str) -> Signal:
+        return _by_name(self.signals, name)
+
+
+@dataclass(frozen=True, slots=True)
+class Node:
+    name: str
+
+
+@dataclass(frozen=True, slots=True)
+class Network:
+    """The messages, nodes and DBC attributes of a database, as :func:`load_network` returns them."""
+
+    messages: tuple[Message, ...]
+    nodes: tuple[Node, ...]
+    dbc: DbcSpecifics | None
+
+    @classmethod
+    def of(cls, db: cantools.database.Database) -> Network:
+        return cls(tuple(Message.of(m) for m in db.messages), tuple(Node(n.name) for n in db.nodes),
+                   DbcSpecifics.of(db.dbc))
+
+    def get_message_by_name(self, name: str) -> Message:
+        return _by_name(self.messages, name)
+
+
+def _by_name(items: tuple[Any, ...], name: str) -> Any:
+    """The item called ``name``; KeyError as cantools raises."""
+    for item in items:
+        if item.name == name:
+            return item
+    raise KeyError(name)
+
+
+def needs_cantools(db: cantools.database.Database) -> bool:
+    """A message that only cantools' generic path decodes (see :class:`canhil.codec.messages.MessageCodec`)."""
+    return any(s.is_float or s.multiplexer_ids or s.is_multiplexer for m in db.messages for s in m.signals)
+
+
+def load_network(path: str | os.PathLike[str] | None = None, *,
+                 strict: bool = True) -> Network | cantools.database.Database:
+    """The network of a DBC (or ARXML, KCD, SYM) file, with :func:`canhil.codec.dbc.load_database`'s checks
+    and errors; the cantools ``Database`` when one of its messages needs cantools to decode."""
+    path = Path(path) if path is not None else default_dbc_path()
+    fmt = OTHER_FORMATS.get(path.suffix.lower(), "dbc")
+    raw = read_text(path, f"{fmt.upper()} file", encoding="cp1252" if fmt == "dbc" else "utf-8")
+    digest = hashlib.sha256(raw.encode("utf-8", "surrogatepass")).hexdigest()
+
+    def build() -> Network | None:
+        db = load_database(path, strict=strict)
+        return None if needs_cantools(db) else Network.of(db)
+
+    network = cached("network", (FORMAT, digest, fmt, strict, _cantools_build()), build)
+    return network if network is not None else load_database(path, strict=strict)
+
+
+def _cantools_build() -> tuple[str, int]:
+    """Which cantools parsed the cached entry, without importing it: its package file and when that was
+    installed (another version of cantools may parse the same file otherwise)."""
+    spec = importlib.util.find_spec("cantools")
+    origin = spec.origin if spec is not None and spec.origin else ""
+    try:
+        return origin, os.stat(origin).st_mtime_ns
+    except OSError:
+        return origin, 0
