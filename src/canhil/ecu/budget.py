@@ -38,6 +38,7 @@ from canhil.bus.presets import BusPreset
 from canhil.bus.rta import MessageSpec, RtaReport, analyze, exact
 from canhil.bus.session import restbus_for_preset
 from canhil.bus.units import BitTiming
+from canhil.cache import cached, source_digest
 from canhil.codec.messages import Contract, MessageCodec
 
 if TYPE_CHECKING:
@@ -163,13 +164,13 @@ def loop_delay_budget(db: Database, contract: Contract, preset: BusPreset, *, se
     specs = loop_message_specs(db, contract, preset, sensor_period_s=sensor_period_s,
                                controller_period_s=controller_period_s, event_triggered=event_triggered,
                                secured_bytes=secured_bytes, extra=extra)
-    report = analyze(specs, preset.bitrate, preset.data_bitrate)
+    report = _analyze(specs, preset.bitrate, preset.data_bitrate)
     sensor = _wcrt(report, contract.sensors.name)
     command = _wcrt(report, contract.command.name)
     if event_triggered and sensor is not None:
         # The command is queued on the sensor frame's arrival: R_s of jitter on its queuing instant.
         specs[-1] = replace(specs[-1], jitter_s=sensor)
-        report = analyze(specs, preset.bitrate, preset.data_bitrate)
+        report = _analyze(specs, preset.bitrate, preset.data_bitrate)
         command = _wcrt(report, contract.command.name)
     bit = Fraction(1, preset.bitrate)
     granularity = 2 * bit
@@ -189,6 +190,13 @@ def loop_delay_budget(db: Database, contract: Contract, preset: BusPreset, *, se
         command_wcrt_s=math.inf if command is None else float(command), granularity_s=float(granularity),
         total_s=total, hold_s=hold, utilization=float(report.utilization), messages=len(specs),
         schedulable=report.schedulable, assumes_no_errors=preset.bit_error_rate == 0)
+
+
+def _analyze(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None) -> RtaReport:
+    """:func:`canhil.bus.rta.analyze`, from the on-disk cache when the same messages were analysed before by the
+    same code: in exact fractions it took a tenth of a short run's start-up, and every run reports it."""
+    key = (repr(specs), bitrate, data_bitrate, source_digest("bus"))
+    return cached("response-times", key, lambda: analyze(specs, bitrate, data_bitrate))
 
 
 def _wcrt(report: RtaReport, name: str) -> Fraction | None:
