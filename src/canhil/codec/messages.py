@@ -147,21 +147,30 @@ def _crc_position_tables(length: int) -> tuple[list[int], ...]:
     ``gi(b)`` is the CRC of a zero payload with byte i set to b and Data ID 0 (the Data ID only changes the
     constant ``crc(0)``). So the CRC of a whole payload is a few table lookups instead of a loop over its
     bytes; the tables are computed with :func:`e2e.p1_crc` itself and shared by all messages of one length.
+    Being affine, ``gi`` is also known from its value at 0 and at the 8 single bits (every start builds
+    these tables, and 8 CRCs per byte instead of 256 are most of that).
     """
     def single(i: int) -> list[int]:
-        zeros = bytearray(length - 1)
-        out = []
-        for b in range(256):
+        def crc_with(b: int) -> int:
+            zeros = bytearray(length - 1)
             zeros[i - 1] = b
-            out.append(e2e.p1_crc(0, bytes(zeros)))
+            return e2e.p1_crc(0, bytes(zeros))
+
+        out = [crc_with(0)]
+        for k in range(8):  # out[j + 2^k] = out[j] ^ (what bit k adds)
+            bit = crc_with(1 << k) ^ out[0]
+            out += [v ^ bit for v in out]
         return out
 
     tables = []
     for i in range(1, length, 2):
         lo = single(i)
         if i + 1 < length:
-            hi = single(i + 1)
-            tables.append([a ^ b for b in hi for a in lo])  # index = byte i + 256 * byte i+1
+            # index = byte i + 256 * byte i+1: the row of byte i+1 = b is lo with every entry XORed with
+            # hi[b], done on lo read as one 256-byte integer (a byte repeated 256 times has no carries)
+            lo_int, ones = int.from_bytes(bytes(lo), "little"), int.from_bytes(bytes([1]) * 256, "little")
+            rows = b"".join((lo_int ^ ones * h).to_bytes(256, "little") for h in single(i + 1))
+            tables.append(list(rows))  # a list: indexing one is the faster lookup in the decoders
         else:
             tables.append(lo)
     return tuple(tables)
