@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -102,7 +101,7 @@ def _parse(text: str, source: str) -> dict[str, BusPreset]:
 
 def load_presets(extra: str | Path | None = None) -> dict[str, BusPreset]:
     """The packaged presets, overridden/extended by ``extra`` (a TOML file) when given."""
-    packaged = resources.files("canhil.bus").joinpath("buses.toml")
+    packaged = Path(__file__).with_name("buses.toml")  # not importlib.resources: its readers import zipfile
     presets = _parse(packaged.read_text(encoding="utf-8"), "buses.toml")
     if extra is not None:
         presets.update(_parse(read_text(extra, "presets file"), str(extra)))

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -172,7 +171,8 @@ def default_controller_path(law: str) -> Path:
     """The packaged controller file of ``law`` (shipped so that a run needs no solver)."""
     if law not in LAWS:
         raise InputError(f"unknown law {law!r} (known: {', '.join(LAWS)})")
-    return Path(str(resources.files("canhil.controllers").joinpath(f"{law}.json")))
+    # next to this package, not through importlib.resources (its readers import zipfile, for zipped installs)
+    return Path(__file__).parents[1] / "controllers" / f"{law}.json"
 
 
 @dataclass(frozen=True, slots=True)

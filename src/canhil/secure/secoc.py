@@ -22,9 +22,6 @@ import hmac
 from collections import Counter
 from dataclasses import dataclass
 
-from cryptography.hazmat.primitives.ciphers.algorithms import AES
-from cryptography.hazmat.primitives.cmac import CMAC
-
 from canhil.errors import InputError, SecOCError
 from canhil.secure.keys import Key
 
@@ -35,6 +32,11 @@ FAILURE_KINDS = ("length", "window", "mac", "stale")
 
 def aes_cmac(key: bytes, message: bytes) -> bytes:
     """AES-CMAC (RFC 4493), all 16 bytes."""
+    # cryptography is imported on first use: its native bindings are a tenth of the start-up of every run
+    # that imports this module, and only runs with --secoc compute a MAC
+    from cryptography.hazmat.primitives.ciphers.algorithms import AES
+    from cryptography.hazmat.primitives.cmac import CMAC
+
     mac = CMAC(AES(key))
     mac.update(message)
     return mac.finalize()
