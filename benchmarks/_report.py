@@ -6,6 +6,7 @@ and every report says how loaded the machine was while it measured.
 
 from __future__ import annotations
 
+import compileall
 import os
 import resource
 import subprocess
@@ -13,6 +14,8 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+import canhil
 
 _SCRIPT = Path(sys.executable).with_name("canhil")
 CANHIL = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "canhil"]  # the installed command
@@ -51,3 +54,9 @@ def best_child(args: Sequence[str], repeat: int, *, cwd: Path | None = None) -> 
     """The fastest wall time and the least CPU time over ``repeat`` runs, and the last output."""
     runs = [run_child(args, cwd=cwd) for _ in range(repeat)]
     return min(r[0] for r in runs), min(r[1] for r in runs), runs[-1][2]
+
+
+def compile_bytecode() -> None:
+    """Write canhil's bytecode first, as installing a wheel does: a start-up figure is canhil's own, not that of
+    compiling its source, which an environment with ``PYTHONDONTWRITEBYTECODE`` would repeat on every start."""
+    compileall.compile_dir(Path(canhil.__file__).parent, quiet=1)

@@ -24,7 +24,7 @@ import threading
 import time
 
 import can
-from _report import CANHIL, best_child, host_load, row, verdict
+from _report import CANHIL, best_child, compile_bytecode, host_load, row, verdict
 
 from canhil.bus.presets import get_preset
 from canhil.clock import RealTimeClock
@@ -164,6 +164,7 @@ def main() -> None:
         memory_child(args.memory_child)
         return
     print(host_load())
+    compile_bytecode()
     virtual_speed(1 if args.quick else 5)
     if not args.skip_realtime:
         sys.setswitchinterval(0.0002)  # two ECU threads share one interpreter lock: hand it over often

@@ -15,7 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _report import CANHIL, best_child, host_load, row, verdict
+from _report import CANHIL, best_child, compile_bytecode, host_load, row, verdict
 
 REQUIRED = GOAL = 0.12  # s; start-up has one threshold, no separate goal
 LOG = "(0.000656) can0 050#32E5DFAE\n(0.001560) can0 0B0#C34C2D6B53C49642\n"  # two frames of the packaged DBC
@@ -36,6 +36,7 @@ def main() -> None:
     args = ap.parse_args()
     repeat = 3 if args.quick else args.repeat
     print(host_load())
+    compile_bytecode()
     bare_wall, bare_cpu, _ = best_child([sys.executable, "-c", "pass"], repeat)
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "two.log"
