@@ -91,3 +91,30 @@ def test_a_signal_ends_a_run_that_is_falling_behind_within_a_second(tmp_path, si
         pytest.skip(f"the bound was reached before the signal was handled: {err.strip()}")
     assert proc.returncode == 0 and summary.exists(), err
     assert latency < 1.0
+
+
+def _poll_timeouts(clock: RealTimeClock) -> list[float]:
+    """The timeouts a clock polls with on its way to one event 30 ms ahead."""
+    timeouts: list[float] = []
+
+    def poll(timeout: float) -> bool:
+        timeouts.append(timeout)
+        time.sleep(timeout)
+        return False
+
+    clock.add_poller(poll)
+    clock.call_at(30_000_000, lambda: None)
+    clock.run()
+    return timeouts
+
+
+def test_a_real_time_thread_blocks_until_just_before_its_event_even_busy_waiting_where_the_kernel_throttles():
+    busy = _poll_timeouts(RealTimeClock(busy=True))
+    assert max(busy) == 0.0  # busy-waiting: never a blocking wait
+    fifo = RealTimeClock(busy=True)
+    fifo.run_as_fifo(throttled=True)  # a SCHED_FIFO thread that never blocked would be stopped by the kernel
+    waits = _poll_timeouts(fifo)
+    assert sum(waits) > 0.025  # blocked for nearly all of the 30 ms
+    unthrottled = RealTimeClock(busy=True)
+    unthrottled.run_as_fifo(throttled=False)
+    assert max(_poll_timeouts(unthrottled)) == 0.0

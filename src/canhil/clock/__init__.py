@@ -199,8 +199,9 @@ class RealTimeClock(Clock):
     While waiting for the next event the clock sits in the pollers (``recv`` with a timeout), so a frame that
     arrives is handled at once, at the time it arrived. The last ``spin_s`` before an event are busy-polled,
     because blocking waits overshoot: on a virtual machine a 1 ms sleep came back 2 to 80 ms late in about
-    1 % of the calls. ``busy=True`` (the ECUs' ``--busy-wait``; off by default) never blocks at all: one core
-    per clock, as HIL rigs do, for hosts whose sleeps overshoot.
+    1 % of the calls (a thread with a real-time priority spins far less, see :meth:`run_as_fifo`).
+    ``busy=True`` (the ECUs' ``--busy-wait``; off by default) never blocks at all: one core per clock, as HIL
+    rigs do, for hosts whose sleeps overshoot.
 
     Every event's lateness (emulated time between when it was due and when it ran) goes to ``on_lateness``;
     a periodic event that ran a whole period late is an overrun. Past ``max_lateness_ns`` the clock raises
@@ -211,6 +212,7 @@ class RealTimeClock(Clock):
 
     POLL_SLICE_S = 0.05
     SPIN_S = 0.0015
+    FIFO_SPIN_S = 0.0003  # a SCHED_FIFO thread's timed wait ended within 0.2 ms (p99) on a loaded 2-core host
 
     def __init__(self, time_scale: float = 1.0, *, origin_ns: int | None = None, busy: bool = False,
                  max_lateness_ns: int | None = None, on_lateness: Callable[[int], None] | None = None) -> None:
@@ -223,6 +225,7 @@ class RealTimeClock(Clock):
             raise InputError(f"the lateness bound must be positive, got {max_lateness_ns} ns")
         self.time_scale = float(time_scale)
         self.busy = busy
+        self.spin_s = self.SPIN_S
         self.max_lateness_ns = max_lateness_ns
         self.on_lateness = on_lateness
         self.overruns = 0
@@ -232,6 +235,17 @@ class RealTimeClock(Clock):
 
     def now(self) -> int:
         return int((time.perf_counter_ns() - self._t0) / self.time_scale)
+
+    def run_as_fifo(self, *, throttled: bool) -> None:
+        """The thread that runs this clock now has a SCHED_FIFO priority: it preempts every ordinary process, so
+        its timed waits end on time and it need spin only the last :attr:`FIFO_SPIN_S` before an event.
+
+        ``throttled``: the kernel limits real-time threads to part of each period (``sched_rt_runtime_us``,
+        by default 0.95 s of every second). A real-time thread that never blocks is then stopped for the rest
+        of every period, 50 ms at a time, so a busy-waiting clock blocks until that last stretch too."""
+        self.spin_s = self.FIFO_SPIN_S
+        if throttled:
+            self.busy = False
 
     def wall_deadline_ns(self, t: int) -> int:
         """The ``time.perf_counter_ns()`` value at which emulated time ``t`` is due."""
@@ -249,15 +263,15 @@ class RealTimeClock(Clock):
             remaining = (deadline - time.perf_counter_ns()) / NS_PER_S
             if remaining <= 0:
                 return True
-            if self.busy or remaining < self.SPIN_S:
+            if self.busy or remaining < self.spin_s:
                 if self._poll_all(0.0):
                     return False
             elif self._pollers:
-                slice_s = min(remaining - self.SPIN_S, self.POLL_SLICE_S) / len(self._pollers)
+                slice_s = min(remaining - self.spin_s, self.POLL_SLICE_S) / len(self._pollers)
                 if self._poll_all(slice_s):
                     return False
             else:
-                time.sleep(min(remaining - self.SPIN_S, self.POLL_SLICE_S))
+                time.sleep(min(remaining - self.spin_s, self.POLL_SLICE_S))
             if self._stopped:
                 return True
 

@@ -42,6 +42,21 @@ class RealtimeSettings:
     def to_dict(self) -> dict[str, list[str]]:
         return {"applied": list(self.applied), "refused": list(self.refused)}
 
+    @property
+    def fifo(self) -> bool:
+        """The thread runs with a SCHED_FIFO priority."""
+        return any(a.startswith("SCHED_FIFO") for a in self.applied)
+
+
+def rt_throttled() -> bool:
+    """Whether the kernel stops real-time threads that used up their share of each period
+    (``/proc/sys/kernel/sched_rt_runtime_us``; -1 means never; unreadable: assume it does, the default)."""
+    try:
+        with open("/proc/sys/kernel/sched_rt_runtime_us", encoding="ascii") as f:
+            return int(f.read().strip()) >= 0
+    except (OSError, ValueError):
+        return True
+
 
 def default_cpu(role: str) -> int:
     """The CPU an ECU pins itself to: the vehicle (which owns the bus timing) the last allowed CPU, the

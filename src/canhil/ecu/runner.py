@@ -22,7 +22,7 @@ from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
 from canhil.bus.tracelog import WireWriter, open_writer
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns, pending
-from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode
+from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode, rt_throttled
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract, MessageCodec
 from canhil.codec.network import Network, load_network
@@ -305,6 +305,13 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
     clock.on_lateness = lateness.add
     trace = spec.open_trace()
     with _closing(trace), _realtime(spec.role, realtime) as settings:
+        if settings is not None and settings.fifo:
+            throttled = rt_throttled()
+            if throttled and clock.busy:
+                print(f"canhil {spec.role}: real-time: busy-waiting only the last {1e3 * clock.FIFO_SPIN_S:g} ms "
+                      "before each event: this kernel stops a real-time thread that never blocks for 50 ms of every "
+                      "second (sched_rt_runtime_us)", file=sys.stderr)
+            clock.run_as_fifo(throttled=throttled)
         bus = open_bus(interface, channel)
         try:
             with stop_on_signals(clock) if stop is None else nullcontext():
