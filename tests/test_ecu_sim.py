@@ -4,6 +4,7 @@ reproducible to the bit, E2E faults are counted, and both sides fall back and re
 from __future__ import annotations
 
 import dataclasses
+import random
 from functools import cache
 
 import numpy as np
@@ -13,7 +14,7 @@ from canhil.bus.frame import Frame, unstuffed_bits, worst_bits
 from canhil.bus.presets import get_preset
 from canhil.bus.session import BusSession
 from canhil.bus.units import BitTiming
-from canhil.clock import VirtualClock
+from canhil.clock import Clock, VirtualClock
 from canhil.codec.messages import Contract
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.faults import FaultPlan
@@ -190,3 +191,50 @@ def test_the_clock_peeks_at_and_steps_through_its_events():
     clock.step()
     assert seen == [("p", 20), ("b", 30), ("p", 40)] and clock.peek() == 60
     assert not VirtualClock().step()
+
+
+class _SteppedClock(VirtualClock):
+    """The virtual clock on the generic loop of ``Clock`` (peek, pass the time, step): the reference its own
+    written-out loop must follow event for event."""
+
+    _run = Clock._run
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_the_virtual_clock_runs_events_and_pollers_as_the_generic_loop_does(seed):
+    def trace(clock_type: type[VirtualClock]) -> list:
+        rng = random.Random(seed)
+        clock, seen = clock_type(), []
+        inbox: list[int] = []
+
+        def poll(timeout: float) -> bool:  # input "arrives" when an event sends it, as a transport's does
+            seen.append(("poll", clock.now(), len(inbox)))
+            had = bool(inbox)
+            while inbox:
+                n = inbox.pop()
+                if n % 2 == 0:  # handling input schedules something, possibly now
+                    clock.call_at(clock.now() + rng.randrange(3), lambda n=n: seen.append(("reply", n)))
+            return had
+
+        clock.add_poller(poll)
+
+        def event(n: int) -> None:
+            seen.append(("ev", n, clock.now()))
+            if rng.random() < 0.6:
+                inbox.append(n)
+                clock.notify_io()
+            if rng.random() < 0.2 and handles:
+                rng.choice(handles).cancel()
+            if n == 37:
+                clock.stop()
+
+        handles = [clock.call_at(rng.choice((rng.randrange(200), 149, 150)), lambda n=n: event(n),
+                                 priority=rng.randrange(3)) for n in range(60)]
+        handles.append(clock.every(7 + rng.randrange(20), lambda: event(-1), offset=rng.randrange(10)))
+        clock.run(until=150)  # stopped early by event 37 if it runs before 150
+        seen.append(("now", clock.now()))
+        clock.run(until=400)
+        seen.append(("now", clock.now()))
+        return seen
+
+    assert trace(VirtualClock) == trace(_SteppedClock)

@@ -192,6 +192,43 @@ class VirtualClock(Clock):
         if t > self._now:  # inlined, not a call of _set_time: this runs once per event
             self._now = t
 
+    def _run(self, until: int | None) -> None:
+        """:meth:`Clock._run` with :meth:`peek`, :meth:`_pass_time_until` and :meth:`step` written out: the same
+        steps in the same order, without their calls, which were a tenth of a virtual-time run."""
+        heap = self._heap
+        pop, push, seq = heapq.heappop, heapq.heappush, self._seq
+        while not self._stopped:
+            while heap and heap[0][3].cancelled:
+                pop(heap)
+            if heap:
+                t_next = heap[0][0]
+                target = t_next if until is None or t_next <= until else until
+            elif until is None:
+                return
+            else:
+                t_next, target = None, until
+            due = self._pollers if self._due is None else self._due
+            if due:
+                self._due = []
+                handled = False
+                for poll in due:
+                    handled = poll(0.0) or handled
+                if handled:
+                    continue  # a poller handled input; it may have scheduled something earlier
+            if self._stopped:
+                return
+            if t_next is None or t_next > target:
+                if target > self._now:
+                    self._now = target
+                return
+            t, priority, _, ev = pop(heap)
+            if t > self._now:
+                self._now = t
+            if ev.period:
+                ev.time = t + ev.period
+                push(heap, (ev.time, priority, next(seq), ev))
+            ev.fn()
+
 
 class RealTimeClock(Clock):
     """Wall-clock time divided by ``time_scale`` (2.0 runs everything half as fast as real time).
