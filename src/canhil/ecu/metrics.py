@@ -38,10 +38,15 @@ class RunMetrics:
         self._n += 1
         self._sq_err += err * err
         pk = self.peak
-        pk["yaw_error_deg_s"] = max(pk["yaw_error_deg_s"], abs(err))
-        pk["vy_m_s"] = max(pk["vy_m_s"], abs(out.vy))
-        pk["ay_m_s2"] = max(pk["ay_m_s2"], abs(out.ay))
-        pk["fyf_n"] = max(pk["fyf_n"], abs(out.fyf))
+        # what max() keeps, without its calls: this runs every 1 ms
+        if abs(err) > pk["yaw_error_deg_s"]:
+            pk["yaw_error_deg_s"] = abs(err)
+        if abs(out.vy) > pk["vy_m_s"]:
+            pk["vy_m_s"] = abs(out.vy)
+        if abs(out.ay) > pk["ay_m_s2"]:
+            pk["ay_m_s2"] = abs(out.ay)
+        if abs(out.fyf) > pk["fyf_n"]:
+            pk["fyf_n"] = abs(out.fyf)
 
     def command(self, fyf_demand: float, saturated: bool) -> None:
         self._commands += 1

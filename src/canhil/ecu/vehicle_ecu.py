@@ -230,20 +230,22 @@ class VehicleEcu:
             self.plant.set_steer_command(self._driver_steer(self.clock.now() / NS_PER_S))
 
     def _tick(self) -> None:
-        """1 ms bookkeeping: command watchdog, driver steering while not controlled, metrics, time series."""
-        self._advance_plant()
+        """1 ms bookkeeping: command watchdog, driver steering while not controlled, metrics, time series.
+        (The steps of :meth:`_advance_plant` and :meth:`_driver_steer` written out: this runs every millisecond.)"""
         now = self.clock.now()
         t = now / NS_PER_S
+        plant, scenario = self.plant, self.cfg.scenario
+        plant.advance_to(t)
         if self.controlled and (self._last_cmd_ns is None or now - self._last_cmd_ns > self.cfg.command_timeout_ns):
             self._set_controlled(False)
-        delta_sw = self._driver_steer(t)
+        delta_sw = scenario.steer(t)
         if not self.controlled:
-            self.plant.set_steer_command(delta_sw)
-        out = self.plant.outputs()
+            plant.set_steer_command(delta_sw)
+        out = plant.outputs()
         r_ref = yaw_rate_reference(delta_sw, out.vx, self.params)
-        vx = self.cfg.scenario.speed(t)
+        vx = scenario.speed(t)
         if vx != out.vx:
-            self.plant.set_vx(vx)
+            plant.set_vx(vx)
         self.metrics.sample(out, r_ref)
         if self.series is not None:
             row = (t, delta_sw, self.plant.delta_cmd, out.delta, out.fyf, self._fyf_demand, out.vx, out.vy,

@@ -91,7 +91,10 @@ class Manoeuvre:
 
     def steer(self, t: float) -> float:
         """δ_sw(t), the driver's front-wheel steering request (rad)."""
-        return sum(segment(t) for segment in self.segments)
+        total = 0.0  # the segments in order, as sum() adds them; a loop, not a generator: this runs every 1 ms
+        for segment in self.segments:
+            total += segment(t)
+        return total
 
     def speed(self, t: float) -> float:
         """vx(t) in m/s."""

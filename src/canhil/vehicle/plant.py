@@ -100,7 +100,9 @@ class Plant:
 
     def set_steer_command(self, delta_cmd: float) -> None:
         """Road-wheel angle demand (rad), held until changed; the actuator clips it to ±steer_max."""
-        self._delta_cmd = _finite("steer command", delta_cmd)
+        if type(delta_cmd) is not float or not math.isfinite(delta_cmd):  # as in advance_to
+            delta_cmd = _finite("steer command", delta_cmd)
+        self._delta_cmd = delta_cmd
         limit = self.params.steer_max
         self._core.target = min(limit, max(-limit, self._delta_cmd))
         self._outputs = None
@@ -118,7 +120,8 @@ class Plant:
 
     def advance_to(self, t: float) -> None:
         """Integrate to ``t`` (s) in RK4 steps of ``params.dt``, the last one shortened to end at ``t``."""
-        t = _finite("time", t)
+        if type(t) is not float or not math.isfinite(t):  # _finite's check, its call saved on the common case
+            t = _finite("time", t)
         core = self._core
         if t < core.t:
             raise InputError(f"cannot advance the plant backwards: now {core.t!r} s, asked for {t!r} s")
