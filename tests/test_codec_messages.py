@@ -150,3 +150,30 @@ def test_table_crc_check_agrees_with_p1_crc(length):
             crc = e2e.p1_crc(data_id, rest)
             assert not mismatch(bytes([crc]) + rest)
             assert mismatch(bytes([crc ^ (1 << rnd.randrange(8))]) + rest)
+
+
+_ODD_VALUE = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),
+                       st.sampled_from(["1.5", "x", None, True]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_the_generated_encoder_gives_the_bytes_and_the_errors_of_the_checked_loop(data):
+    contract = Contract.load()
+    codec = data.draw(st.sampled_from([contract.sensors, contract.chassis, contract.command]))
+    values = {}
+    for spec, _, _ in codec._encoded:
+        in_range = st.floats(min_value=spec.minimum, max_value=spec.maximum)
+        if data.draw(st.integers(0, 9)):  # now and then a signal is missing
+            values[spec.name] = data.draw(in_range if data.draw(st.integers(0, 3)) else _ODD_VALUE)
+    counter = data.draw(st.one_of(st.none(), st.integers(0, 15)))
+    clamp = data.draw(st.booleans())
+
+    def outcome(encode):
+        try:
+            return encode(values, counter, clamp)
+        except InputError as exc:
+            return f"InputError: {exc}"
+
+    generated = outcome(lambda v, c, k: codec.encode(v, counter=c, clamp=k))
+    assert generated == outcome(codec._encode_checked)

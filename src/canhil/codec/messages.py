@@ -245,6 +245,7 @@ class MessageCodec:
             if self.fast else self._generic_decode)
         e2e_names = (CRC_SIGNAL, COUNTER_SIGNAL) if data_id is not None else ()
         self._encoded = tuple((s, *s.raw_bounds()) for s in self.signals if s.name not in e2e_names)
+        self._encoder: Callable[[Mapping[str, float], int | None, bool], bytes] | None = None  # on first use
         self.crc_ok: Callable[[bytes], bool] | None = e2e.crc_checker(data_id) if data_id is not None else None
         if data_id is not None:
             self._check_e2e_layout()
@@ -309,7 +310,18 @@ class MessageCodec:
         """Payload from physical values. E2E messages need ``counter`` (from their :class:`E2ESender`, or any
         0..15 for fault injection) and get ``AliveCounter`` and ``Crc`` filled in here; values given for those
         two signals are ignored.
+
+        Runs a function generated for the message on first use (:func:`_compile_encoder`): the ECUs encode
+        every frame they send, and the loop over the signals was a tenth of a virtual-time run.
         """
+        encoder = self._encoder
+        if encoder is None:
+            encoder = self._encoder = _compile_encoder(self) if self.fast else self._encode_checked
+        return encoder(values, counter, clamp)
+
+    def _encode_checked(self, values: Mapping[str, float], counter: int | None, clamp: bool) -> bytes:
+        """:meth:`encode` as a loop over the signals, with every check and its error: the generated encoder
+        gives its input here when anything is wrong with it, so the errors are written once."""
         if self.data_id is not None and counter is None:
             raise InputError(f"{self.name} is E2E protected: encode needs its alive counter (see sender())")
         le = be = 0
@@ -345,6 +357,39 @@ class MessageCodec:
                 (ctr.big_endian, ctr.shift, ctr.length) != (False, 8, 4):
             raise ParseError(f"E2E message '{self.name}': '{CRC_SIGNAL}' must be byte 0 and "
                              f"'{COUNTER_SIGNAL}' the low nibble of byte 1 (E2E Profile 1 layout)")
+
+
+def _compile_encoder(codec: MessageCodec) -> Callable[[Mapping[str, float], int | None, bool], bytes]:
+    """Straight-line ``encode(values, counter, clamp)`` for one message: the same arithmetic as
+    :meth:`MessageCodec._encode_checked`, signal by signal, and that method for any input it would refuse."""
+    namespace: dict[str, Any] = {"_slow": codec._encode_checked, "_float": float, "_isfinite": math.isfinite,
+                                 "_protect": e2e.protect}
+    slow = "        return _slow(values, counter, clamp)"
+    source = ["def encode(values, counter, clamp):"]
+    if codec.data_id is not None:
+        source += ["    if counter is None:", slow]
+    if codec._encoded:
+        source.append("    try:")
+        source += [f"        n{k} = _float(values[{spec.name!r}])" for k, (spec, _, _) in enumerate(codec._encoded)]
+        source += ["    except (KeyError, TypeError, ValueError):", slow]
+        finite = " and ".join(f"_isfinite(n{k})" for k in range(len(codec._encoded)))
+        source += [f"    if not ({finite}):", slow]
+    parts: dict[bool, list[str]] = {False: [], True: []}
+    for k, (spec, lo, hi) in enumerate(codec._encoded):
+        source += [f"    r{k} = round((n{k} - {spec.offset!r}) / {spec.scale!r})",
+                   f"    if not {lo} <= r{k} <= {hi}:",
+                   "        if not clamp:", "    " + slow,
+                   f"        r{k} = min(max(r{k}, {lo}), {hi})"]
+        parts[spec.big_endian].append(f"(r{k} & {spec.mask}) << {spec.shift}")
+    source.append(f"    le = {' | '.join(parts[False]) or '0'}")
+    if parts[True]:
+        source += [f"    be = {' | '.join(parts[True])}", "    if be:",
+                   f"        le |= _from(be.to_bytes({codec.length}, 'big'), 'little')"]
+    source.append(f"    payload = bytearray(le.to_bytes({codec.length}, 'little'))")
+    if codec.data_id is not None:
+        source.append(f"    _protect({codec.data_id}, payload, counter)")
+    source.append("    return bytes(payload)")
+    return compile_function(source, "encode", namespace)
 
 
 def _e2e_error(message: str, status: E2EStatus) -> E2EError:
