@@ -15,9 +15,8 @@ import hashlib
 import importlib.util
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.cache import cached
 from canhil.codec.dbc import OTHER_FORMATS, default_dbc_path, load_database
@@ -26,21 +25,21 @@ from canhil.files import read_text
 if TYPE_CHECKING:
     import cantools.database
 
-FORMAT = 1  # bump when the classes below change shape
+FORMAT = 2  # bump when the classes below change shape
+
+# Named tuples rather than dataclasses: they are as plain and immutable, and building the seven classes at
+# import is a few milliseconds cheaper, which is what this module is for.
 
 
-@dataclass(frozen=True, slots=True)
-class Attribute:
+class Attribute(NamedTuple):
     value: Any
 
 
-@dataclass(frozen=True, slots=True)
-class AttributeDefinition:
+class AttributeDefinition(NamedTuple):
     default_value: Any
 
 
-@dataclass(frozen=True, slots=True)
-class DbcSpecifics:
+class DbcSpecifics(NamedTuple):
     """cantools' ``DbcSpecifics``: the DBC attributes of a message or of the database."""
 
     attributes: Mapping[str, Attribute]
@@ -54,8 +53,7 @@ class DbcSpecifics:
                    {k: AttributeDefinition(d.default_value) for k, d in dbc.attribute_definitions.items()})
 
 
-@dataclass(frozen=True, slots=True)
-class Signal:
+class Signal(NamedTuple):
     name: str
     start: int
     length: int
@@ -79,8 +77,7 @@ class Signal:
                    s.offset, s.minimum, s.maximum, s.unit, choices, ids, bool(s.is_multiplexer))
 
 
-@dataclass(frozen=True, slots=True)
-class Message:
+class Message(NamedTuple):
     name: str
     frame_id: int
     is_extended_frame: bool
@@ -101,13 +98,11 @@ class Message:
         return _by_name(self.signals, name)
 
 
-@dataclass(frozen=True, slots=True)
-class Node:
+class Node(NamedTuple):
     name: str
 
 
-@dataclass(frozen=True, slots=True)
-class Network:
+class Network(NamedTuple):
     """The messages, nodes and DBC attributes of a database, as :func:`load_network` returns them."""
 
     messages: tuple[Message, ...]
