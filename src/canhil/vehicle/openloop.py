@@ -7,7 +7,6 @@ the plant's own tests use. The request δ_sw is read again at every plant step (
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 
 import numpy as np
@@ -17,7 +16,7 @@ from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant, PlantOutputs
 
-OUTPUT_FIELDS = tuple(f.name for f in dataclasses.fields(PlantOutputs))
+OUTPUT_FIELDS = PlantOutputs._fields
 
 
 Signal = Callable[[float], float]
@@ -47,7 +46,7 @@ def run_steer(params: VehicleParams, steer: Signal, duration: float, *, speed: S
         plant.set_steer_command(request)
         if k % every == 0:
             out = plant.outputs()
-            rows.append((*dataclasses.astuple(out), request, yaw_rate_reference(request, out.vx, params)))
+            rows.append((*out, request, yaw_rate_reference(request, out.vx, params)))
     columns = np.array(rows).T
     return dict(zip((*OUTPUT_FIELDS, "delta_sw", "r_d"), columns, strict=True))
 

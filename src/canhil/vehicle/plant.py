@@ -21,7 +21,7 @@ virtual-time run. This class validates and keeps the Python interface; the state
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from canhil._core import SingleTrack, actuator_step
 from canhil.errors import InputError
@@ -36,9 +36,11 @@ MIN_VX = 1.0  # m/s; the slip angles and the RK4 step become stiff towards stand
 _TIME_EPS = 1e-12
 
 
-@dataclass(frozen=True, slots=True)
-class PlantOutputs:
-    """A snapshot of the plant: sensor values (r, vy, ay) and the internal truth (forces, slips, path)."""
+class PlantOutputs(NamedTuple):
+    """A snapshot of the plant: sensor values (r, vy, ay) and the internal truth (forces, slips, path).
+
+    A named tuple, not a frozen dataclass: the vehicle ECU takes one after every plant step, and a frozen
+    dataclass of 14 fields took ten times as long to build."""
 
     t: float  # s
     vx: float  # m/s
