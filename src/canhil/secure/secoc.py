@@ -30,14 +30,20 @@ from canhil.secure.keys import Key
 FAILURE_KINDS = ("length", "window", "mac", "stale")
 
 
-def aes_cmac(key: bytes, message: bytes) -> bytes:
-    """AES-CMAC (RFC 4493), all 16 bytes."""
-    # cryptography is imported on first use: its native bindings are a tenth of the start-up of every run
-    # that imports this module, and only runs with --secoc compute a MAC
+def _cmac_classes() -> tuple[type, type]:
+    """cryptography's AES and CMAC, imported on first use: its native bindings were a tenth of the start-up of
+    every run that imports this module, and only runs with --secoc compute a MAC. A sender or receiver
+    imports them when it is made, so that a real-time ECU does not stall at its first secured frame."""
     from cryptography.hazmat.primitives.ciphers.algorithms import AES
     from cryptography.hazmat.primitives.cmac import CMAC
 
-    mac = CMAC(AES(key))
+    return AES, CMAC
+
+
+def aes_cmac(key: bytes, message: bytes) -> bytes:
+    """AES-CMAC (RFC 4493), all 16 bytes."""
+    aes, cmac = _cmac_classes()
+    mac = cmac(aes(key))
     mac.update(message)
     return mac.finalize()
 
@@ -87,6 +93,7 @@ class _Authenticator:
         self.profile = profile
         self._key = key
         self._prefix = data_id.to_bytes(2, "big")
+        _cmac_classes()  # now, while the ECU is built (see there)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(data_id=0x{self.data_id:04X}, {self.profile})"
