@@ -56,6 +56,19 @@ def test_fraction_ticks_and_seconds() -> None:
     assert empty["count"] == 0 and empty["p99_s"] is None
     with pytest.raises(InputError):
         stats.add(-1)
+    with pytest.raises(InputError, match="beyond"):
+        stats.add(2**63 + Fraction(1, 2))
+    with pytest.raises(OverflowError):
+        stats._add(2**63)  # the compiled accumulator, as the monitor's loop calls it
+    assert (stats.count, stats.total, stats.max) == (2, Fraction(13, 2), 4)  # a refused value counts nowhere
+
+
+def test_values_at_the_top_of_the_histogram() -> None:
+    stats = ResponseStats()
+    top = 2**63 - 1
+    stats.add(top)
+    stats.add(3)
+    assert stats.percentile(100) == top and stats.percentile(50) == 3 and stats.total == top + 3
 
 
 def test_load_windows_split_intervals() -> None:

@@ -1986,8 +1986,13 @@ static int Schedule_init(Schedule *self, PyObject *args, PyObject *kwargs) {
         periodic_t *m = &self->m[i];
         PyObject *name, *node, *frame, *offset, *period, *bits;
         unsigned long long jitter;
-        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "UUOOOKO:Schedule message", &name, &node, &frame,
-                              &offset, &period, &jitter, &bits))
+        PyObject *item = PySequence_Fast_GET_ITEM(seq, i);
+        if (!PyTuple_Check(item)) {
+            PyErr_SetString(PyExc_TypeError, "a Schedule message is a tuple");
+            goto fail;
+        }
+        if (!PyArg_ParseTuple(item, "UUOOOKO:Schedule message", &name, &node, &frame, &offset, &period, &jitter,
+                              &bits))
             goto fail;
         self->n = (int)i + 1;
         Py_INCREF(name);
@@ -2262,35 +2267,34 @@ static int hist_add(Response *self, int64_t v) {
     return 0;
 }
 
-/* One value of ticks (>= 0, checked by the caller); Fractions are binned by their ceiling. */
+/* One value of ticks (>= 0, checked by the caller); Fractions are binned by their ceiling, which must fit 63
+ * bits (292 years of nanoseconds), else nothing is counted. */
 static int response_add(Response *self, bt_t v) {
+    int64_t bin = v.i;
+    if (v.o) {
+        PyObject *c = PyLong_CheckExact(v.o) ? (Py_INCREF(v.o), v.o) : PyObject_CallOneArg(CEIL, v.o);
+        if (!c)
+            return -1;
+        bin = PyLong_AsLongLong(c);
+        Py_DECREF(c);
+        if (bin == -1 && PyErr_Occurred())
+            return -1;
+    }
     bt_t total;
     if (bt_add(self->total, v, &total) < 0)
         return -1;
-    bt_move(&self->total, total);
-    if (self->count == 0) {
-        bt_set(&self->min, v);
-        bt_set(&self->max, v);
-    } else {
-        int lt = BT_LT(v, self->min), gt = lt < 0 ? -1 : BT_LT(self->max, v);
-        if (gt < 0)
-            return -1;
-        if (lt)
-            bt_set(&self->min, v);
-        if (gt)
-            bt_set(&self->max, v);
+    int lt = self->count ? BT_LT(v, self->min) : 1, gt = lt < 0 ? -1 : self->count ? BT_LT(self->max, v) : 1;
+    if (gt < 0 || hist_add(self, bin) < 0) {
+        bt_clear(&total);
+        return -1;
     }
+    bt_move(&self->total, total);
+    if (lt)
+        bt_set(&self->min, v);
+    if (gt)
+        bt_set(&self->max, v);
     self->count++;
-    if (!v.o)
-        return hist_add(self, v.i);
-    PyObject *c = PyLong_CheckExact(v.o) ? (Py_INCREF(v.o), v.o) : PyObject_CallOneArg(CEIL, v.o);
-    if (!c)
-        return -1;
-    long long bin = PyLong_AsLongLong(c);
-    Py_DECREF(c);
-    if (bin == -1 && PyErr_Occurred())
-        return -1;
-    return hist_add(self, bin);
+    return 0;
 }
 
 static PyObject *Response_add(Response *self, PyObject *ticks) { /* the Python class refuses negative values */

@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from canhil.bus.engine import ErrorFrame, FrameRecord
 
 Ticks = int | Fraction
+MAX_TICKS = 2**63  # 292 years of nanoseconds, a million years of bit times at 250 kbit/s
 
 
 class ResponseStats(Response):
@@ -46,6 +47,8 @@ class ResponseStats(Response):
     def add(self, ticks: Ticks) -> None:
         if ticks < 0:
             raise InputError(f"negative response time {ticks}")
+        if ticks >= MAX_TICKS:
+            raise InputError(f"response time of {ticks} ticks is beyond what the histogram counts (2**63)")
         self._add(ticks)
 
     def add_seconds(self, seconds: float | Fraction) -> None:
