@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 from canhil.bus.canfd import FdFrame
 from canhil.bus.frame import Frame
+from canhil.bus.presets import get_preset
+from canhil.control.law import default_controller_path, load_controller
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.ecu.transport import LocalChannel, Transport, open_bus
+from canhil.vehicle.manoeuvres import get_manoeuvre
 
 FRAMES = [
     Frame(0x123, b"\x01\x02"),
@@ -58,3 +63,15 @@ def test_local_channel_delivers_what_python_can_virtual_delivers():
     rx.close()
     tx.send(FRAMES[0])
     assert channel.members == [tx] and not got[5:]
+
+
+def test_sim_over_python_can_virtual_is_the_same_run_as_over_the_in_process_channel(tmp_path):
+    """``canhil sim --python-can``: the ECUs exchange the frames over python-can's virtual interface, and the
+    run (summary, series and wire trace) is the one the in-process channel gives."""
+    vehicle = VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("loaded"), duration_s=1.0)
+    controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
+    local = simulate(replace(vehicle, trace=tmp_path / "local.log"), controller)
+    over = simulate(replace(vehicle, trace=tmp_path / "python-can.log"), controller, python_can=True)
+    assert over.summary == local.summary and local.summary["loop_delay_s"]["count"] > 50
+    assert over.series == local.series
+    assert (tmp_path / "python-can.log").read_bytes() == (tmp_path / "local.log").read_bytes()

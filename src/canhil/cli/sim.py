@@ -19,6 +19,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ea.add_common(p)
     ea.add_secoc(p)
     ea.add_attack(p, "an attacker node on the bus: injection, replay, flood, busoff (repeatable)")
+    p.add_argument("--python-can", action="store_true",
+                   help="hand the frames between the two ECUs over python-can's virtual interface instead of the "
+                        "in-process channel: the same frames and results, slower (python-can copies every frame)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -27,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     vehicle = ea.vehicle_spec(args)
     controller = ea.controller_spec(args)
     vehicle.attacks = tuple(AttackSpec.parse(a) for a in args.attack)
-    result = simulate(vehicle, controller, dbc=args.dbc)
+    result = simulate(vehicle, controller, dbc=args.dbc, python_can=args.python_can)
     s = result.summary
     warning = _margin_warning(controller.controller, result.budget, s)
     s["scenario"] = vehicle.scenario.name

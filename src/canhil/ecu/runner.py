@@ -6,11 +6,13 @@ the in-process channel of virtual time); the ECU classes are the same in every m
 
 from __future__ import annotations
 
+import itertools
+import os
 import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -43,6 +45,7 @@ from canhil.vehicle.params import VehicleParams
 if TYPE_CHECKING:
     from cantools.database import Database
 
+_sim_ids = itertools.count()  # python-can virtual channels of this process's simulations
 DEFAULT_OFFSET_S = 0.001  # the controller task runs this long after the ECU's time zero (sensors sample at zero)
 LATENESS_PERIODS = 3  # default lateness bound of a real-time ECU, in controller periods
 LOAD_WINDOW_S = 0.1  # bus load is reported per window of this length (and its peak over the windows)
@@ -178,17 +181,27 @@ def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) 
     return out
 
 
-def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None) -> SimResult:
-    """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`)."""
+def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None,
+             python_can: bool = False) -> SimResult:
+    """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`),
+    or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can)."""
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_network(dbc_path)  # what the run reads of the DBC, without importing cantools
     contract = Contract.from_database(db, path=dbc_path)
     clock = VirtualClock()
     trace = vehicle.open_trace()
-    with _closing(trace):
-        channel = LocalChannel()
-        vt = channel.join(lambda f: veh.on_frame(f))
-        ct = channel.join(lambda f: ctl.on_frame(f))
+    with _closing(trace), ExitStack() as transports:
+        if python_can:
+            channel = f"canhil-sim-{os.getpid()}-{next(_sim_ids)}"
+            now_s = lambda: clock.now() / NS_PER_S  # noqa: E731 - the frames' timestamps
+            vt = Transport(open_bus("virtual", channel), lambda f: veh.on_frame(f), now_s)
+            transports.callback(vt.close)
+            ct = Transport(open_bus("virtual", channel), lambda f: ctl.on_frame(f), now_s)
+            transports.callback(ct.close)
+        else:
+            local = LocalChannel()
+            vt = local.join(lambda f: veh.on_frame(f))
+            ct = local.join(lambda f: ctl.on_frame(f))
         veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace, controller.controller.u_max)
         ctl = make_controller(clock, contract, controller, ct.send)
         for sender, receiver in ((vt, veh), (ct, ctl)):
@@ -223,7 +236,7 @@ def secured_length(contract: Contract) -> int:
     return fd_length(contract.command.length + PROFILE_1.trailer_bytes)
 
 
-def _poll_on_send(clock: VirtualClock, sender: LocalTransport, wanted: set[tuple[int, bool]]) -> None:
+def _poll_on_send(clock: VirtualClock, sender: LocalTransport | Transport, wanted: set[tuple[int, bool]]) -> None:
     def on_send(frame: Any) -> None:
         if (frame.can_id, frame.extended) in wanted:
             clock.notify_io(sender.poll)
