@@ -12,7 +12,8 @@ second the emulated bus carries (bit rate / mean exact frame length, ~8 700 for 
 - memory:     peak traced memory of the end-to-end run for 2 and 16 emulated seconds (must not grow)
 
 - bus simulate: ``canhil bus simulate`` as a fresh process (start-up included) on a DBC of 40 messages of
-              the same kind at whole-millisecond cycle times, frames per wall second against the physical maximum
+              the same kind at whole-millisecond cycle times, 10 emulated seconds, frames per wall second against
+              the physical maximum; the best of 5 runs (2 with ``--quick``), canhil's bytecode written first
 
 Required: engine 50x, end to end 25x; goal 100x. Run: python benchmarks/bus_engine.py [--quick] [--seconds S]
 """
@@ -28,7 +29,7 @@ import tracemalloc
 from fractions import Fraction
 from pathlib import Path
 
-from _report import CANHIL, best_child, host_load, row, verdict
+from _report import CANHIL, best_child, compile_bytecode, host_load, row, verdict
 from cantools.database.can import Database, Message, Node
 
 from canhil.bus.engine import BusEngine
@@ -43,6 +44,9 @@ TARGET_LOAD = 0.95
 MEAN_FRAME_BITS = 115  # an 8-byte 11-bit frame with typical stuffing, for sizing the periods
 ENGINE_REQUIRED, E2E_REQUIRED, GOAL = 50.0, 25.0, 100.0  # x the physical maximum
 CLI_PERIODS_MS = [2, 3, 3, 7, 7, 7, 14, 14, 14, 14] * 4  # whole ms for a DBC: about 86 % load at 1 Mbit/s
+# The process figure: start-up is a constant 0.1 s or so, so a shorter run measures mostly the start-up; one run
+# on a shared host is one sample of its noise.
+CLI_SECONDS, CLI_REPEAT, CLI_QUICK_REPEAT = 10.0, 5, 2
 
 
 def messages() -> list[PeriodicMessage]:
@@ -160,11 +164,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="emulated seconds per measurement")
     ap.add_argument("--repeat", type=int, default=3, help="keep the best of this many runs (shared CPUs)")
-    ap.add_argument("--quick", action="store_true", help="1 emulated second, one run each, no parts or memory (CI)")
+    ap.add_argument("--quick", action="store_true",
+                    help="1 emulated second, one run each, no parts or memory; bus simulate best of 2 (CI)")
     args = ap.parse_args()
     if args.quick:
         args.seconds, args.repeat = 1.0, 1
     print(host_load())
+    compile_bytecode()  # as the installed package has it: otherwise every fresh process compiles canhil's source
     until = int(args.seconds * BITRATE)
     rels = releases(args.seconds)
 
@@ -187,14 +193,14 @@ def main() -> None:
     row("end to end in process (restbus + engine + statistics)", f"{e2e_fps:.0f} frames/s = "
         f"{e2e_fps / physical:.1f}x physical", f"physical maximum {physical:.0f} frames/s",
         f">= {E2E_REQUIRED:g}x", f">= {GOAL:g}x", verdict(e2e_fps / physical, E2E_REQUIRED, GOAL))
-    cli_seconds = 2.0 if args.quick else 10.0
-    wall, cpu, frames, cli_bits = bench_cli(cli_seconds, args.repeat)
+    cli_repeat = CLI_QUICK_REPEAT if args.quick else CLI_REPEAT
+    wall, cpu, frames, cli_bits = bench_cli(CLI_SECONDS, cli_repeat)
     cli_physical = BITRATE / cli_bits
-    row(f"canhil bus simulate ({cli_seconds:g} s emulated), incl. start-up",
-        f"{frames / wall:.0f} frames/s by wall ({wall:.3f} s) = {frames / wall / cli_physical:.1f}x physical, "
-        f"{frames / cpu / cli_physical:.1f}x by CPU", f"physical maximum {cli_physical:.0f} frames/s "
-        f"(mean frame {cli_bits:.1f} bits)", f">= {E2E_REQUIRED:g}x", f">= {GOAL:g}x",
-        verdict(frames / wall / cli_physical, E2E_REQUIRED, GOAL))
+    row(f"canhil bus simulate ({CLI_SECONDS:g} s emulated), incl. start-up",
+        f"{frames / wall:.0f} frames/s by wall ({wall:.3f} s, best of {cli_repeat}) = "
+        f"{frames / wall / cli_physical:.1f}x physical, {frames / cpu / cli_physical:.1f}x by CPU",
+        f"physical maximum {cli_physical:.0f} frames/s (mean frame {cli_bits:.1f} bits)", f">= {E2E_REQUIRED:g}x",
+        f">= {GOAL:g}x", verdict(frames / wall / cli_physical, E2E_REQUIRED, GOAL))
     if args.quick:
         print(host_load())
         return

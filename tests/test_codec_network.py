@@ -101,3 +101,31 @@ def test_a_second_start_of_sim_imports_neither_cantools_nor_python_can(cache_dir
 
     assert "cantools" in start()  # the first start parses the DBC and verifies the controller file
     assert start() == "[]"
+
+
+SIMULATE = ["bus", "simulate", str(default_dbc_path()), "--bitrate", "500000", "--duration", "1", "--phasing",
+            "random", "--json"]
+
+
+def test_bus_simulate_over_the_network_is_the_one_over_the_cantools_database(
+        cache_dir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from canhil.cli import bus, main
+
+    assert main(SIMULATE) == 0
+    over_network = capsys.readouterr().out
+    monkeypatch.setattr(bus, "load_network", load_database)
+    assert main(SIMULATE) == 0
+    assert capsys.readouterr().out == over_network
+
+
+def test_a_second_start_of_bus_simulate_imports_neither_cantools_nor_python_can(cache_dir: Path) -> None:
+    env = {**os.environ, "CANHIL_CACHE_DIR": str(cache_dir)}
+    code = (f"import sys\nfrom canhil.cli import main\nassert main({SIMULATE!r}) == 0\n"
+            "print(sorted(m for m in ('cantools', 'can') if m in sys.modules))")
+
+    def start() -> str:
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                              check=True).stdout.splitlines()[-1]
+
+    assert "cantools" in start()  # the first start parses the DBC
+    assert start() == "[]"

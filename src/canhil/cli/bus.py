@@ -19,6 +19,7 @@ from canhil.bus.units import BitTiming
 from canhil.cli import _common as t
 from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import load_database
+from canhil.codec.network import load_network
 from canhil.errors import InputError
 
 if TYPE_CHECKING:
@@ -180,7 +181,7 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.duration / args.load_window > MAX_LOAD_WINDOWS:  # the summary lists the load of every window
         raise InputError(f"--load-window {args.load_window:g} s makes more than {MAX_LOAD_WINDOWS} windows over "
                          f"--duration {args.duration:g} s")
-    db = _load(args.dbc)
+    db = load_network(args.dbc)  # the messages and cycle times, from the on-disk cache: no cantools import
     timing = BitTiming(args.bitrate)
     restbus = Restbus.from_database(
         db, timing, phasing=args.phasing, seed=args.seed, jitter_s=args.jitter_us * 1e-6,
