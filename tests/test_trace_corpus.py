@@ -13,6 +13,7 @@ import cantools
 import pytest
 from cantools.subparsers.__utils__ import format_message
 
+from canhil.codec.network import Network
 from canhil.trace.decode import Decoder, Style
 from canhil.trace.reader import LogReader
 
@@ -107,6 +108,33 @@ def test_json_equals_cantools_frame_by_frame(tmp_path, path, choices):
         assert record["message"] == msg.name and bytes.fromhex(record["data"]) == data
         assert record["signals"] == cantools_values(msg, data, choices), record
         assert (record["error"] is None) == (record["signals"] is not None)
+
+
+@pytest.mark.parametrize("path", DATABASES, ids=lambda p: p.name)
+def test_a_decoder_of_the_network_writes_what_one_of_cantools_database_writes(tmp_path, path):
+    """``canhil trace decode`` describes the messages from the DBC's network (cached, so that a start imports
+    no cantools): every frame comes out as with cantools' own database, in text and JSON, with labels or
+    numbers; cantools' database is loaded only for the frames that need it, once."""
+    db = load(path)
+    log = tmp_path / "random.log"
+    random_log(db, log, seed=6)
+    network = Network.of(db)
+    for style in (Style(), Style(choices=False), Style(json=True), Style(json=True, choices=False)):
+        database = Loader(db)
+        ours = "".join(Decoder(network, style, database).decode_candump(LogReader(log)))
+        assert ours == "".join(Decoder(db, style).decode_candump(LogReader(log)))
+        assert database.calls <= 1
+
+
+class Loader:
+    """A decoder's database loader that counts its calls."""
+
+    def __init__(self, db: cantools.database.Database) -> None:
+        self.db, self.calls = db, 0
+
+    def __call__(self) -> cantools.database.Database:
+        self.calls += 1
+        return self.db
 
 
 def test_the_corpus_has_what_real_databases_have():

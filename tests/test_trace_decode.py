@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import random
 import subprocess
 import sys
@@ -15,6 +16,7 @@ from canhil.bus.frame import Frame
 from canhil.cli import main
 from canhil.codec import build_codecs, load_database
 from canhil.trace.candump import CandumpWriter
+from test_trace_corpus import Loader
 from test_trace_review import run_cli  # the same in-process CLI runner
 
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "canhil.dbc"
@@ -246,3 +248,76 @@ def test_plot_writes_exactly_the_path_it_names(tmp_path, capsys):
     code, out, _ = run_cli(["trace", "plot", str(log), "--dbc", str(DBC), "YawRate", "-o", str(out_path)], capsys)
     assert code == 0 and f"wrote {out_path}" in out and out_path.read_bytes()[:4] == b"\x89PNG"
     assert not out_path.with_suffix(".png").exists()
+
+
+def test_scaling_operands_are_those_of_cantools_conversions():
+    """The network's signals get the operands cantools' conversion factory gives (ints stay ints: they decide
+    whether a value prints as 2 or 2.0)."""
+    from cantools.database.conversion import BaseConversion, IdentityConversion
+
+    from canhil.trace.decode import conversion
+
+    for scale in (1, 1.0, 2, 2.0, 0.5, -1, -1.0, -0.3, 1.1e-07, 3, 1e20):
+        for offset in (0, 0.0, 1, 1.0, -40, -40.0, 0.5, -273.15):
+            for is_float in (False, True):
+                conv = BaseConversion.factory(scale, offset, None, is_float)
+                want = (conv.scale, conv.offset, isinstance(conv, IdentityConversion))
+                got = conversion(scale, offset, is_float)
+                assert got == want and [type(x) for x in got] == [type(x) for x in want], (scale, offset, is_float)
+
+
+def test_a_decoder_of_the_network_loads_cantools_only_for_a_frame_that_needs_it(tmp_path):
+    """Intact frames of the packaged DBC are all written by the compiled formatter: cantools' database is not
+    loaded; a bad CRC is decoded by cantools (values, then the CRC it expected), exactly as from the
+    database, and loads it once."""
+    from canhil.codec.network import Network, load_network
+    from canhil.trace.decode import Decoder, Style
+    from canhil.trace.reader import LogReader
+
+    network, db = load_network(DBC), load_database(DBC)
+    assert isinstance(network, Network)
+    log = tmp_path / "mixed.log"
+    mixed_log(log, n=200)
+    good = log.read_text()
+    line = next(x for x in good.splitlines() if " 1A0#" in x)  # VDM_Sensors: E2E protected
+    bad = line[:-1] + ("0" if line[-1] != "0" else "1")
+    for text, loaded in ((good, 0), (good + bad + "\n" + bad + "\n", 1)):
+        log.write_text(text)
+        for style in (Style(), Style(json=True)):
+            database = Loader(db)
+            decoder = Decoder(network, style, database)
+            ours = "".join(decoder.decode_candump(LogReader(log)))
+            assert ours == "".join(Decoder(db, style).decode_candump(LogReader(log)))
+            assert database.calls == loaded
+            assert sum(decoder.counts.errors.values()) == 2 * loaded
+
+
+def test_a_decoder_of_a_network_needs_the_database_loader():
+    from canhil.codec.network import load_network
+    from canhil.trace.decode import Decoder
+
+    with pytest.raises(TypeError):
+        Decoder(load_network(DBC))
+
+
+IMPORTED = """
+import sys
+from canhil.cli import main
+assert main(sys.argv[1:]) == 0
+print(sorted(m for m in ("cantools", "can") if m in sys.modules))
+"""
+
+
+@pytest.mark.parametrize("action", ["decode", "review"])
+def test_a_second_start_of_trace_imports_neither_cantools_nor_python_can(tmp_path, action):
+    """The DBC's network is cached on disk: only the first start parses the DBC with cantools."""
+    log = tmp_path / "mixed.log"
+    mixed_log(log, n=60)
+    env = {**os.environ, "CANHIL_CACHE_DIR": str(tmp_path / "cache")}
+
+    def start() -> str:
+        return subprocess.run([sys.executable, "-c", IMPORTED, "trace", action, str(log), "--dbc", str(DBC)],
+                              env=env, capture_output=True, text=True, check=True).stdout.splitlines()[-1]
+
+    assert start() == "['can', 'cantools']"
+    assert start() == "[]"

@@ -10,6 +10,7 @@ at all (missing or unreadable file, no frame in it, none on --channel, none of t
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from typing import TYPE_CHECKING, Any
 
@@ -17,6 +18,7 @@ from canhil.bus.canfd import DEFAULT_DATA_BITRATE
 from canhil.cli import _common as t
 from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import default_dbc_path, load_database
+from canhil.codec.network import Network, load_network
 from canhil.control.law import load_controller
 from canhil.errors import FileAccessError, InputError, ParseError
 from canhil.secure.keys import load_keys
@@ -92,9 +94,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 # -- shared ---------------------------------------------------------------------------------------------------
-def _open(args: argparse.Namespace) -> tuple[LogReader, Database, str]:
+def _open(args: argparse.Namespace) -> tuple[LogReader, Network | Database, str]:
+    """The log's reader, the DBC's network (cached: no cantools import) or, when a message needs cantools to
+    decode, its cantools database, and the DBC's path."""
     dbc = args.dbc if args.dbc is not None else str(default_dbc_path())
-    db = load_database(dbc, strict=not args.no_strict)
+    db = load_network(dbc, strict=not args.no_strict)
     return LogReader(args.log), db, dbc
 
 
@@ -127,7 +131,8 @@ def _report_problems(reader: LogReader, strict: bool, known: int | None = None, 
 # -- decode ---------------------------------------------------------------------------------------------------
 def _decode(args: argparse.Namespace) -> int:
     reader, db, dbc = _open(args)
-    decoder = Decoder(db, Style(json=args.json_lines, choices=args.choices == "labels"))
+    decoder = Decoder(db, Style(json=args.json_lines, choices=args.choices == "labels"),
+                      functools.partial(load_database, dbc, strict=not args.no_strict))
     stdout = sys.stdout
     buffer = getattr(stdout, "buffer", None)  # None: a text-only stdout (captured by a test, or replaced)
     encoding = None if buffer is None else stdout.encoding

@@ -238,11 +238,6 @@ class MessageCodec:
         self.signals: tuple[SignalSpec, ...] = tuple(_spec(self.length, s) for s in message.signals)
         self.by_name: dict[str, SignalSpec] = {s.name: s for s in self.signals}
         self.fast = not any(s.is_float or s.multiplexer_ids or s.is_multiplexer for s in message.signals)
-        # ``decoder`` is what :meth:`decode` calls: the generated function where the message allows it, else
-        # cantools' generic path. Hot loops (trace decoding) may bind it directly and save the method call.
-        self.decoder: Callable[..., dict[str, float]] = (
-            _compile_decoder(self.signals, self.length, data_id if self.length > 1 else None, self._refuse)
-            if self.fast else self._generic_decode)
         e2e_names = (CRC_SIGNAL, COUNTER_SIGNAL) if data_id is not None else ()
         self._encoded = tuple((s, *s.raw_bounds()) for s in self.signals if s.name not in e2e_names)
         self._encoder: Callable[[Mapping[str, float], int | None, bool], bytes] | None = None  # on first use
@@ -259,6 +254,16 @@ class MessageCodec:
         return f"MessageCodec({self.name}, 0x{self.frame_id:X}, length={self.length}, data_id={self.data_id})"
 
     # -- receive --------------------------------------------------------------------------------------------
+    @functools.cached_property
+    def decoder(self) -> Callable[..., dict[str, float]]:
+        """What :meth:`decode` calls: the generated function where the message allows it, else cantools'
+        generic path. Hot loops (trace decoding) may bind it directly and save the method call. Generated on
+        first use: compiling it for every message of a DBC was most of building the codecs, which a command
+        that decodes only some of them (``canhil trace decode``) pays at each start."""
+        if not self.fast:
+            return self._generic_decode
+        return _compile_decoder(self.signals, self.length, self.data_id if self.length > 1 else None, self._refuse)
+
     def verify(self, data: bytes) -> E2EStatus | None:
         """``WRONG_LENGTH`` or ``WRONG_CRC`` if the payload fails the codec's checks, else None."""
         if len(data) != self.length:

@@ -19,14 +19,11 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-import cantools
-from cantools.database.conversion import BaseConversion, IdentityConversion
-from cantools.database.namedsignalvalue import NamedSignalValue
-
 from canhil._tracecore import Formatter
 from canhil.bus.candump import CAN_EFF_MASK, CAN_SFF_MASK, LogFrame
 from canhil.codec.e2e import CRC8_TABLE, E2EStatus, p1_crc
 from canhil.codec.messages import MessageCodec, SignalSpec, build_codecs
+from canhil.codec.network import Network
 from canhil.trace.reader import LogReader, split_lines
 
 if TYPE_CHECKING:
@@ -58,15 +55,32 @@ class _Signal:
 
     @classmethod
     def of(cls, spec: SignalSpec, sig: Any) -> _Signal:
-        conv = BaseConversion.factory(sig.scale, sig.offset, None, sig.is_float)
+        scale, offset, identity = conversion(sig.scale, sig.offset, sig.is_float)
         labels = {int(raw): str(label) for raw, label in (sig.choices or {}).items()}
-        return cls(spec, conv.scale, conv.offset, isinstance(conv, IdentityConversion), sig.unit, labels)
+        return cls(spec, scale, offset, identity, sig.unit, labels)
 
     def finite(self) -> bool:
         """True when every raw value scales to a finite number (then JSON needs no special case)."""
         lo, hi = (-(1 << (self.spec.length - 1)), 1 << self.spec.length) if self.spec.signed else \
             (0, 1 << self.spec.length)
         return all(math.isfinite(float(r) * self.scale + self.offset) for r in (lo, hi))
+
+
+def conversion(scale: Any, offset: Any, is_float: bool) -> tuple[Any, Any, bool]:
+    """(scale, offset, identity) of a signal as cantools' ``BaseConversion.factory`` makes its conversion, whose
+    operands decide what cantools' decode returns: the raw value itself for 1 and 0 (``identity``), int
+    operands when both are whole numbers on an integer signal (the values stay ints), else the DBC's numbers.
+    Written out here so that a network (:mod:`canhil.codec.network`) is described without importing cantools;
+    a test checks it against the factory."""
+    if scale == 1 and offset == 0:
+        return 1, 0, True
+    if not is_float and _whole(scale) and _whole(offset):
+        return int(scale), int(offset), False
+    return scale, offset, False
+
+
+def _whole(x: Any) -> bool:
+    return isinstance(x, int) or x.is_integer()
 
 
 JSON_SEPARATORS = (",", ":")  # compact JSON: a third less to write than json.dumps' default
@@ -144,6 +158,8 @@ def _message_spec(codec: MessageCodec, style: Style) -> tuple[Any, ...]:
 
 def format_values(codec: MessageCodec, values: dict[str, Any]) -> str:
     """``Name(Sig: value unit, ...)`` from cantools' decoded values, as ``cantools decode`` prints them."""
+    from cantools.database.namedsignalvalue import NamedSignalValue  # loaded with the values: see Decoder
+
     parts = []
     for sig in codec.message.signals:
         if sig.name not in values:
@@ -159,6 +175,8 @@ def format_values(codec: MessageCodec, values: dict[str, Any]) -> str:
 def json_values(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, str] | None]:
     """(signals, nonfinite) for a JSON record: labels as strings; NaN and infinities, which JSON cannot
     hold, as null in ``signals`` and their value as text (``"nan"``, ``"inf"``, ``"-inf"``) in ``nonfinite``."""
+    from cantools.database.namedsignalvalue import NamedSignalValue  # loaded with the values: see Decoder
+
     out: dict[str, Any] = {}
     nonfinite: dict[str, str] | None = None
     for name, value in values.items():
@@ -189,11 +207,24 @@ class DecodeCounts:
 
 
 class Decoder:
-    """Decode frames of one DBC in one :class:`Style`; keeps :attr:`counts`."""
+    """Decode frames of one DBC in one :class:`Style`; keeps :attr:`counts`.
 
-    def __init__(self, db: Database, style: Style = TEXT) -> None:
+    ``db`` is the DBC's cantools ``Database`` or its :class:`~canhil.codec.network.Network`, which describes
+    every message for the compiled formatter without importing cantools (cantools and the python-can it
+    imports are most of a short decode's start-up). The frames that only cantools decodes (of a message the
+    formatter does not handle, or with a bad CRC or an undefined multiplexer value) need cantools' own
+    messages: with a network, ``database`` loads them when the first such frame comes.
+    """
+
+    def __init__(self, db: Database | Network, style: Style = TEXT,
+                 database: Callable[[], Database] | None = None) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
         self.style = style
+        if isinstance(db, Network) and database is None:
+            raise TypeError("a Decoder of a Network needs its database loader")
+        self._database = database
+        self._messages: dict[tuple[int, bool], Any] | None = None if isinstance(db, Network) else \
+            {key: codec.message for key, codec in self.codecs.items()}
         # every message whose identifier candump can write: the compiled formatter leaves the frames of
         # messages it does not handle to the checked path, and writes those of unknown identifiers itself
         self._specs = [_message_spec(c, style) for (can_id, extended), c in self.codecs.items()
@@ -244,10 +275,13 @@ class Decoder:
         if status is E2EStatus.WRONG_LENGTH:
             self.counts.errors[f"{codec.name} WRONG_LENGTH"] += 1
             return f"length {len(data)}, expected {codec.length}", None
+        message = self._message(codec)
+        from cantools.database import DecodeError  # imported with the message (_message)
+
         try:
-            values = codec.message.decode(data, decode_choices=self.style.choices, scaling=True,
-                                          allow_truncated=False, allow_excess=False)
-        except cantools.database.DecodeError as exc:  # e.g. a multiplexer value the DBC does not define
+            values = message.decode(data, decode_choices=self.style.choices, scaling=True, allow_truncated=False,
+                                    allow_excess=False)
+        except DecodeError as exc:  # e.g. a multiplexer value the DBC does not define
             self.counts.errors[f"{codec.name} DECODE_ERROR"] += 1
             return str(exc), None
         if status is not None:
@@ -255,6 +289,13 @@ class Decoder:
             return status.name, values
         self.counts.decoded += 1
         return None, values
+
+    def _message(self, codec: MessageCodec) -> Any:
+        """cantools' message of ``codec`` (from ``database`` on first need when the decoder has a network)."""
+        if self._messages is None:
+            assert self._database is not None
+            self._messages = {(m.frame_id, bool(m.is_extended_frame)): m for m in self._database().messages}
+        return self._messages[(codec.frame_id, codec.extended)]
 
     def decode_candump(self, reader: LogReader, channel: str | None = None,
                        encoding: str | None = None, errors: str = "strict") -> Iterator[Any]:
