@@ -6,7 +6,7 @@
 2. Real time: both ECUs on the wall clock (two threads, python-can virtual interface) for the same run; the
    error between the emulated end of frame and the moment the frame reached the transport (p99 required
    <= 1 ms, goal <= 200 us), without and with ``--realtime`` (SCHED_FIFO, locked memory, one CPU per ECU
-   thread, where the host permits: what it refuses is printed on stderr).
+   thread, a zero CPU wake-up latency request, where the host permits: what it refuses is printed on stderr).
 3. Memory: peak resident memory of a virtual-time run of 1 minute and of 1 hour (each in its own process);
    flat memory means the two are close.
 

@@ -23,8 +23,8 @@ def add_transport(p: argparse.ArgumentParser, *, lateness_default: str = "three 
 
 def add_realtime(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true",
-                   help="SCHED_FIFO priority, locked memory and a CPU of its own where Linux permits (what it "
-                        "refuses is reported and the run goes on without it)")
+                   help="SCHED_FIFO priority, locked memory, a CPU of its own and a zero CPU wake-up latency "
+                        "(PM QoS) where Linux permits (what it refuses is reported and the run goes on without it)")
 
 
 def ready_callback(path: Path | None):

@@ -305,8 +305,8 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
     late; the summary reports the
     lateness of every event (``lateness_s``) and the periodic tasks that overran their period.
     ``realtime`` asks Linux for a SCHED_FIFO priority, locked memory and a CPU of its own for the calling
-    thread (:mod:`canhil.clock.realtime`); what it refuses is said on stderr and in the summary, and the run
-    goes on without it.
+    thread, and a CPU wake-up latency of zero (:mod:`canhil.clock.realtime`); what it refuses is said on stderr
+    and in the summary, and the run goes on without it.
     """
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_database(dbc_path)
