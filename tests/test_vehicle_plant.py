@@ -11,7 +11,7 @@ from canhil.errors import InputError
 from canhil.vehicle.manoeuvres import MANOEUVRES, yaw_rate_reference
 from canhil.vehicle.openloop import run_steer
 from canhil.vehicle.params import G, VehicleParams
-from canhil.vehicle.plant import Plant, actuator_step
+from canhil.vehicle.plant import Plant, TrackingStats, actuator_step
 from canhil.vehicle.tyre import make_tyre
 
 MODELS = ("fiala", "pacejka")
@@ -189,3 +189,32 @@ def test_going_back_in_time_is_refused_with_both_times() -> None:
     plant.advance_to(1.0)
     with pytest.raises(InputError, match="backwards.*1.0.*0.5"):
         plant.advance_to(0.5)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_the_compiled_step_and_sample_is_advance_outputs_and_the_metrics_arithmetic(model: str) -> None:
+    """advance_and_sample gives the plant advance_to gives, and adds what the 1 ms metrics computed in Python
+    from outputs(), bit for bit (a steer reversal on μ = 0.3, so the tyres saturate and the peaks move)."""
+    params = VehicleParams(mu=0.3, tyre_model=model)
+    a, b = Plant(params), Plant(params)
+    stats = TrackingStats()
+    n, sq, peak = 0, 0.0, {"err": 0.0, "vy": 0.0, "ay": 0.0, "fyf": 0.0}
+    for k in range(1, 3001):
+        t = k * 0.001 + (0.0004 if k % 7 == 0 else 0.0)  # off the RK4 grid now and then, as bus events are
+        request = math.radians(4.0 if t < 1.5 else -4.0)
+        r_ref = yaw_rate_reference(request, params.vx, params)
+        a.advance_and_sample(t, r_ref, stats)
+        b.advance_to(t)
+        out = b.outputs()
+        err = (out.r - r_ref) * (180.0 / math.pi)
+        n, sq = n + 1, sq + err * err
+        for key, value in (("err", err), ("vy", out.vy), ("ay", out.ay), ("fyf", out.fyf)):
+            peak[key] = max(peak[key], abs(value))
+        assert a.outputs() == out
+        a.set_steer_command(request)
+        b.set_steer_command(request)
+    assert (stats.n, stats.sq_err, stats.peak_err, stats.peak_vy, stats.peak_ay, stats.peak_fyf) == \
+           (n, sq, peak["err"], peak["vy"], peak["ay"], peak["fyf"])
+    assert peak["fyf"] == pytest.approx(params.mu * params.fzf, rel=0.05)  # the front axle saturated
+    with pytest.raises(InputError, match="backwards"):
+        a.advance_and_sample(1.0, 0.0, stats)

@@ -2782,10 +2782,8 @@ static int SingleTrack_init(SingleTrack *self, PyObject *args, PyObject *kwargs)
     return 0;
 }
 
-static PyObject *SingleTrack_advance(SingleTrack *self, PyObject *args) {
-    double t, dt, eps;
-    if (!PyArg_ParseTuple(args, "ddd:advance", &t, &dt, &eps))
-        return NULL;
+/* RK4 steps of dt to time t, the last one shortened to end at t; 1 if the state or the time changed. */
+static int advance(SingleTrack *self, double t, double dt, double eps) {
     int changed = 0;
     while (t - self->t > dt + eps) {
         rk4_step(self, dt);
@@ -2801,26 +2799,129 @@ static PyObject *SingleTrack_advance(SingleTrack *self, PyObject *args) {
         self->t = t;
         changed = 1;
     }
-    return PyBool_FromLong(changed);
+    return changed;
+}
+
+static PyObject *SingleTrack_advance(SingleTrack *self, PyObject *args) {
+    double t, dt, eps;
+    if (!PyArg_ParseTuple(args, "ddd:advance", &t, &dt, &eps))
+        return NULL;
+    return PyBool_FromLong(advance(self, t, dt, eps));
+}
+
+typedef struct {
+    double alpha_f, alpha_r, fyf, fyr, ay;
+} forces_t;
+
+/* The slip angles, axle forces and lateral acceleration of the current state. */
+static forces_t forces(const SingleTrack *self) {
+    forces_t f;
+    double vy = self->vy, r = self->r, delta = self->delta, vx = self->vx;
+    f.alpha_f = delta - atan((vy + self->lf * r) / vx);
+    f.alpha_r = atan((self->lr * r - vy) / vx);
+    f.fyf = tyre_force(&self->front, f.alpha_f);
+    f.fyr = tyre_force(&self->rear, f.alpha_r);
+    f.ay = (f.fyf * cos(delta) + f.fyr) / self->m;
+    return f;
 }
 
 static PyObject *SingleTrack_snapshot(SingleTrack *self, PyObject *arg) {
     double delta_cmd = PyFloat_AsDouble(arg);
     if (delta_cmd == -1.0 && PyErr_Occurred())
         return NULL;
-    double vy = self->vy, r = self->r, delta = self->delta, vx = self->vx;
-    double alpha_f = delta - atan((vy + self->lf * r) / vx);
-    double alpha_r = atan((self->lr * r - vy) / vx);
-    double fyf = tyre_force(&self->front, alpha_f), fyr = tyre_force(&self->rear, alpha_r);
-    double ay = (fyf * cos(delta) + fyr) / self->m;
-    return Py_BuildValue("(dddddddddddddd)", self->t, vx, vy, r, ay, fyf, fyr, delta, delta_cmd, alpha_f, alpha_r,
-                         self->psi, self->x, self->y);
+    forces_t f = forces(self);
+    return Py_BuildValue("(dddddddddddddd)", self->t, self->vx, self->vy, self->r, f.ay, f.fyf, f.fyr, self->delta,
+                         delta_cmd, f.alpha_f, f.alpha_r, self->psi, self->x, self->y);
+}
+
+/* The yaw-rate tracking error and the peaks of the plant's outputs over the vehicle ECU's 1 ms grid
+ * (canhil.ecu.metrics.RunMetrics): added to every emulated millisecond, so they are kept here. */
+typedef struct {
+    PyObject_HEAD
+    long long n;
+    double sq_err, peak_err, peak_vy, peak_ay, peak_fyf;
+} TrackingStats;
+
+#define RAD2DEG (180.0 / Py_MATH_PI) /* the value of 180.0 / math.pi */
+
+static void tracking_add(TrackingStats *s, double r, double vy, double ay, double fyf, double r_ref) {
+    double err = (r - r_ref) * RAD2DEG;
+    s->n += 1;
+    s->sq_err += err * err;
+    if (fabs(err) > s->peak_err)
+        s->peak_err = fabs(err);
+    if (fabs(vy) > s->peak_vy)
+        s->peak_vy = fabs(vy);
+    if (fabs(ay) > s->peak_ay)
+        s->peak_ay = fabs(ay);
+    if (fabs(fyf) > s->peak_fyf)
+        s->peak_fyf = fabs(fyf);
+}
+
+static PyObject *TrackingStats_add(TrackingStats *self, PyObject *args) {
+    double r, vy, ay, fyf, r_ref;
+    if (!PyArg_ParseTuple(args, "ddddd:add", &r, &vy, &ay, &fyf, &r_ref))
+        return NULL;
+    tracking_add(self, r, vy, ay, fyf, r_ref);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef TrackingStats_methods[] = {
+    {"add", (PyCFunction)TrackingStats_add, METH_VARARGS,
+     "add(r, vy, ay, fyf, r_ref): one sample; the error is (r - r_ref) in deg/s."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyMemberDef TrackingStats_members[] = {
+    {"n", T_LONGLONG, offsetof(TrackingStats, n), READONLY, "samples added"},
+    {"sq_err", T_DOUBLE, offsetof(TrackingStats, sq_err), READONLY, "sum of the squared yaw-rate errors, (deg/s)^2"},
+    {"peak_err", T_DOUBLE, offsetof(TrackingStats, peak_err), READONLY, "largest |yaw-rate error|, deg/s"},
+    {"peak_vy", T_DOUBLE, offsetof(TrackingStats, peak_vy), READONLY, "largest |vy|, m/s"},
+    {"peak_ay", T_DOUBLE, offsetof(TrackingStats, peak_ay), READONLY, "largest |ay|, m/s^2"},
+    {"peak_fyf", T_DOUBLE, offsetof(TrackingStats, peak_fyf), READONLY, "largest |Fyf|, N"},
+    {NULL, 0, 0, 0, NULL},
+};
+
+static PyTypeObject TrackingStatsType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "canhil._core.TrackingStats",
+    .tp_doc = PyDoc_STR("Yaw-rate tracking error and output peaks over the 1 ms grid (see canhil.ecu.metrics)."),
+    .tp_basicsize = sizeof(TrackingStats),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_new = PyType_GenericNew,
+    .tp_methods = TrackingStats_methods,
+    .tp_members = TrackingStats_members,
+};
+
+/* advance(t, dt, eps), then the outputs at t added to stats against r_ref: the vehicle ECU's 1 ms step. */
+static PyObject *SingleTrack_advance_sample(SingleTrack *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "advance_sample(t, dt, eps, r_ref, stats) takes 5 arguments");
+        return NULL;
+    }
+    if (!PyObject_TypeCheck(args[4], &TrackingStatsType)) {
+        PyErr_SetString(PyExc_TypeError, "advance_sample: stats must be a TrackingStats");
+        return NULL;
+    }
+    double v[4];
+    for (int i = 0; i < 4; i++) {
+        v[i] = PyFloat_AsDouble(args[i]);
+        if (v[i] == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
+    int changed = advance(self, v[0], v[1], v[2]);
+    forces_t f = forces(self);
+    tracking_add((TrackingStats *)args[4], self->r, self->vy, f.ay, f.fyf, v[3]);
+    return PyBool_FromLong(changed);
 }
 
 static PyMethodDef SingleTrack_methods[] = {
     {"advance", (PyCFunction)SingleTrack_advance, METH_VARARGS,
      "advance(t, dt, eps) -> changed: RK4 steps of dt to time t, the last one shortened to end at t; a last "
      "interval not longer than eps is absorbed into the step before it. True if the state or time changed."},
+    {"advance_sample", (PyCFunction)(void (*)(void))SingleTrack_advance_sample, METH_FASTCALL,
+     "advance_sample(t, dt, eps, r_ref, stats) -> changed: advance(t, dt, eps), then the outputs at t added to the "
+     "TrackingStats stats against the yaw-rate reference r_ref."},
     {"snapshot", (PyCFunction)SingleTrack_snapshot, METH_O,
      "snapshot(delta_cmd) -> (t, vx, vy, r, ay, fyf, fyr, delta, delta_cmd, alpha_f, alpha_r, psi, x, y), the "
      "fields of canhil.vehicle.plant.PlantOutputs in order."},
@@ -2884,7 +2985,7 @@ static struct PyModuleDef core_module = {
 PyMODINIT_FUNC PyInit__core(void) {
     crc15_table();
     stuff_table();
-    if (PyType_Ready(&SingleTrackType) < 0 || PyType_Ready(&RecordType) < 0 || PyType_Ready(&EngineType) < 0 ||
+    if (PyType_Ready(&SingleTrackType) < 0 || PyType_Ready(&TrackingStatsType) < 0 || PyType_Ready(&RecordType) < 0 || PyType_Ready(&EngineType) < 0 ||
         PyType_Ready(&ScheduleType) < 0 || PyType_Ready(&ResponseType) < 0 || PyType_Ready(&LoadType) < 0)
         return NULL;
     PyObject *math = PyImport_ImportModule("math");
@@ -2928,12 +3029,14 @@ PyMODINIT_FUNC PyInit__core(void) {
     if (!m)
         return NULL;
     Py_INCREF(&SingleTrackType);
+    Py_INCREF(&TrackingStatsType);
     Py_INCREF(&RecordType);
     Py_INCREF(&EngineType);
     Py_INCREF(&ScheduleType);
     Py_INCREF(&ResponseType);
     Py_INCREF(&LoadType);
     if (PyModule_AddObject(m, "SingleTrack", (PyObject *)&SingleTrackType) < 0 ||
+        PyModule_AddObject(m, "TrackingStats", (PyObject *)&TrackingStatsType) < 0 ||
         PyModule_AddObject(m, "FrameRecord", (PyObject *)&RecordType) < 0 ||
         PyModule_AddObject(m, "Engine", (PyObject *)&EngineType) < 0 ||
         PyModule_AddObject(m, "Schedule", (PyObject *)&ScheduleType) < 0 ||

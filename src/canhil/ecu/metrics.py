@@ -12,9 +12,7 @@ from collections import Counter
 from typing import Any
 
 from canhil.bus.stats import ResponseStats
-from canhil.vehicle.plant import PlantOutputs
-
-RAD2DEG = 180.0 / math.pi
+from canhil.vehicle.plant import PlantOutputs, TrackingStats
 
 
 class RunMetrics:
@@ -24,9 +22,7 @@ class RunMetrics:
         self.u_max = u_max  # the limit of the controller the vehicle runs with (None: not known)
         self._over_limit_at = None if u_max is None else u_max + resolution / 2  # FyfDemand travels quantised
         self._over_limit = 0
-        self._n = 0
-        self._sq_err = 0.0
-        self.peak = {"yaw_error_deg_s": 0.0, "vy_m_s": 0.0, "ay_m_s2": 0.0, "fyf_n": 0.0}
+        self.tracking = TrackingStats()  # the 1 ms grid: yaw-rate error (deg/s) and peaks, compiled
         self._commands = 0
         self._saturated = 0
         self._max_demand = 0.0
@@ -34,19 +30,8 @@ class RunMetrics:
         self.fallbacks = 0  # the vehicle went back to the driver's steering
 
     def sample(self, out: PlantOutputs, r_ref: float) -> None:
-        err = (out.r - r_ref) * RAD2DEG
-        self._n += 1
-        self._sq_err += err * err
-        pk = self.peak
-        # what max() keeps, without its calls: this runs every 1 ms
-        if abs(err) > pk["yaw_error_deg_s"]:
-            pk["yaw_error_deg_s"] = abs(err)
-        if abs(out.vy) > pk["vy_m_s"]:
-            pk["vy_m_s"] = abs(out.vy)
-        if abs(out.ay) > pk["ay_m_s2"]:
-            pk["ay_m_s2"] = abs(out.ay)
-        if abs(out.fyf) > pk["fyf_n"]:
-            pk["fyf_n"] = abs(out.fyf)
+        """One point of the grid (the vehicle ECU adds its own with :meth:`Plant.advance_and_sample`)."""
+        self.tracking.add(out.r, out.vy, out.ay, out.fyf, r_ref)
 
     def command(self, fyf_demand: float, saturated: bool) -> None:
         self._commands += 1
@@ -66,12 +51,13 @@ class RunMetrics:
         errors: dict[str, dict[str, int]] = {}
         for (msg, kind), n in sorted(self.e2e.items()):
             errors.setdefault(msg, {})[kind] = n
+        grid = self.tracking
         return {
-            "rms_yaw_error_deg_s": math.sqrt(self._sq_err / self._n) if self._n else 0.0,
-            "peak_yaw_error_deg_s": self.peak["yaw_error_deg_s"],
-            "max_abs_vy_m_s": self.peak["vy_m_s"],
-            "max_abs_ay_m_s2": self.peak["ay_m_s2"],
-            "max_abs_fyf_n": self.peak["fyf_n"],
+            "rms_yaw_error_deg_s": math.sqrt(grid.sq_err / grid.n) if grid.n else 0.0,
+            "peak_yaw_error_deg_s": grid.peak_err,
+            "max_abs_vy_m_s": grid.peak_vy,
+            "max_abs_ay_m_s2": grid.peak_ay,
+            "max_abs_fyf_n": grid.peak_fyf,
             "max_abs_fyf_demand_n": self._max_demand,
             "u_max_n": self.u_max,
             "commands_applied": self._commands,

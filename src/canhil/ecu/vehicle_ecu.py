@@ -230,28 +230,29 @@ class VehicleEcu:
             self.plant.set_steer_command(self._driver_steer(self.clock.now() / NS_PER_S))
 
     def _tick(self) -> None:
-        """1 ms bookkeeping: command watchdog, driver steering while not controlled, metrics, time series.
-        (The steps of :meth:`_advance_plant` and :meth:`_driver_steer` written out: this runs every millisecond.)"""
+        """1 ms bookkeeping: plant step and metrics, command watchdog, driver steering while not controlled, time
+        series. (The steps of :meth:`_driver_steer` written out: this runs every millisecond.) The outputs the
+        metrics take do not depend on the steering command, so the plant is stepped and sampled in one call
+        before the watchdog and the driver may change that command; the speed changes last."""
         now = self.clock.now()
         t = now / NS_PER_S
         plant, scenario = self.plant, self.cfg.scenario
-        plant.advance_to(t)
+        delta_sw = scenario.steer(t)
+        r_ref = yaw_rate_reference(delta_sw, plant.vx, self.params)
+        plant.advance_and_sample(t, r_ref, self.metrics.tracking)
         if self.controlled and (self._last_cmd_ns is None or now - self._last_cmd_ns > self.cfg.command_timeout_ns):
             self._set_controlled(False)
-        delta_sw = scenario.steer(t)
         if not self.controlled:
             plant.set_steer_command(delta_sw)
-        out = plant.outputs()
-        r_ref = yaw_rate_reference(delta_sw, out.vx, self.params)
-        vx = scenario.speed(t)
-        if vx != out.vx:
-            plant.set_vx(vx)
-        self.metrics.sample(out, r_ref)
         if self.series is not None:
-            row = (t, delta_sw, self.plant.delta_cmd, out.delta, out.fyf, self._fyf_demand, out.vx, out.vy,
-                   out.r, r_ref, out.ay, 1.0 if self.controlled else 0.0)
+            out = plant.outputs()
+            row = (t, delta_sw, plant.delta_cmd, out.delta, out.fyf, self._fyf_demand, out.vx, out.vy, out.r, r_ref,
+                   out.ay, 1.0 if self.controlled else 0.0)
             for key, value in zip(SERIES, row):
                 self.series[key].append(value)
+        vx = scenario.speed(t)
+        if vx != plant.vx:
+            plant.set_vx(vx)
 
     def _sample_sensors(self) -> None:
         self._advance_plant()

@@ -23,12 +23,12 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from canhil._core import SingleTrack, actuator_step
+from canhil._core import SingleTrack, TrackingStats, actuator_step
 from canhil.errors import InputError
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.tyre import make_tyre
 
-__all__ = ["MIN_VX", "Plant", "PlantOutputs", "actuator_step"]
+__all__ = ["MIN_VX", "Plant", "PlantOutputs", "TrackingStats", "actuator_step"]
 
 MIN_VX = 1.0  # m/s; the slip angles and the RK4 step become stiff towards standstill
 
@@ -122,13 +122,23 @@ class Plant:
 
     def advance_to(self, t: float) -> None:
         """Integrate to ``t`` (s) in RK4 steps of ``params.dt``, the last one shortened to end at ``t``."""
+        if self._core.advance(self._forward(t), self.params.dt, _TIME_EPS):
+            self._outputs = None
+
+    def advance_and_sample(self, t: float, r_ref: float, stats: TrackingStats) -> None:
+        """:meth:`advance_to` ``t``, then add the outputs there to ``stats`` against the yaw-rate reference
+        ``r_ref``: the vehicle ECU's 1 ms step, in one compiled call (as separate calls they were a fifth of a
+        virtual-time run)."""
+        if self._core.advance_sample(self._forward(t), self.params.dt, _TIME_EPS, r_ref, stats):
+            self._outputs = None
+
+    def _forward(self, t: float) -> float:
+        """``t`` as a float, refused if it is not finite or before the plant's time."""
         if type(t) is not float or not math.isfinite(t):  # _finite's check, its call saved on the common case
             t = _finite("time", t)
-        core = self._core
-        if t < core.t:
-            raise InputError(f"cannot advance the plant backwards: now {core.t!r} s, asked for {t!r} s")
-        if core.advance(t, self.params.dt, _TIME_EPS):
-            self._outputs = None
+        if t < self._core.t:
+            raise InputError(f"cannot advance the plant backwards: now {self._core.t!r} s, asked for {t!r} s")
+        return t
 
     def outputs(self) -> PlantOutputs:
         """The current snapshot (cached until the state, the command or the speed changes)."""
