@@ -321,3 +321,24 @@ def test_a_second_start_of_trace_imports_neither_cantools_nor_python_can(tmp_pat
 
     assert start() == "['can', 'cantools']"
     assert start() == "[]"
+
+
+def test_the_compiled_output_comes_in_pieces_in_the_order_of_the_lines(tmp_path):
+    """A chunk's output is handed on in pieces of about 64 kB (a larger block costs a page fault per 4 kB
+    written), each piece and each line for the checked path in the order of the log's lines."""
+    from canhil.trace.decode import Decoder, Style
+
+    log = tmp_path / "mixed.log"
+    mixed_log(log, n=3000)
+    lines = log.read_text().splitlines(keepends=True)
+    lines[1000] = "garbage\n"  # the checked path's, by number
+    text = "".join(lines)
+    for style in (Style(), Style(json=True)):
+        decoder = Decoder(load_database(DBC), style)
+        items = list(decoder._core.chunk(text, 1))
+        assert [i for i in items if isinstance(i, int)] == [1001]
+        pieces = [i for i in items if isinstance(i, bytes)]
+        assert len(pieces) > 2 and all(len(p) < 65536 + 2048 for p in pieces)
+        before, after = items[:items.index(1001)], items[items.index(1001) + 1:]
+        assert b"".join(before).count(b"\n") == 1000 and b"".join(after).count(b"\n") == 1999
+        assert decoder._core.decoded == 2999

@@ -134,10 +134,17 @@ static const char *chunk_text(PyObject *text, Py_ssize_t *n) {
 }
 
 /* ---------------------------------------------------------------------------------------------------------
- * An output buffer
+ * An output buffer: the bytes object that is handed on, written in place (no copy of the output)
  */
 
+/* The output is handed on in bytes objects of about this size, each made when the one before has been
+ * written: malloc maps a block of more than 128 kB afresh for each (a page fault per 4 kB written, a tenth of
+ * the time of decoding), and a chunk's output made all at once grows the heap, which is given back to the
+ * system after each chunk and faulted in again. */
+#define PIECE_BYTES (64 * 1024)
+
 typedef struct {
+    PyObject *bytes; /* NULL until the first reserve */
     char *p;
     Py_ssize_t n, cap;
 } buf_t;
@@ -145,17 +152,34 @@ typedef struct {
 static int reserve(buf_t *b, Py_ssize_t more) {
     if (b->n + more <= b->cap)
         return 0;
-    Py_ssize_t cap = b->cap ? b->cap : 1 << 16;
+    Py_ssize_t cap = b->cap ? b->cap : more;
     while (cap < b->n + more)
         cap *= 2;
-    char *p = PyMem_Realloc(b->p, (size_t)cap);
-    if (p == NULL) {
-        PyErr_NoMemory();
+    if (b->bytes == NULL)
+        b->bytes = PyBytes_FromStringAndSize(NULL, cap);
+    else if (_PyBytes_Resize(&b->bytes, cap) < 0)
+        b->bytes = NULL; /* and freed */
+    if (b->bytes == NULL) {
+        b->n = b->cap = 0;
         return -1;
     }
-    b->p = p;
+    b->p = PyBytes_AS_STRING(b->bytes);
     b->cap = cap;
     return 0;
+}
+
+/* The bytes written (a new reference; the buffer is empty after); NULL on error. */
+static PyObject *take(buf_t *b) {
+    PyObject *out = b->bytes != NULL ? b->bytes : PyBytes_FromStringAndSize(NULL, 0);
+    if (b->bytes != NULL && _PyBytes_Resize(&out, b->n) < 0)
+        out = NULL;
+    *b = (buf_t){0};
+    return out;
+}
+
+static void discard(buf_t *b) {
+    Py_XDECREF(b->bytes);
+    *b = (buf_t){0};
 }
 
 /* callers reserve first: put() does not check */
@@ -227,7 +251,8 @@ typedef struct {
     int64_t iscale, ioffset;   /* INTEGER; FLOAT with an int operand (flags below) */
     double fscale, foffset;    /* FLOAT */
     int scale_is_int, offset_is_int;
-    char *prefix, *unit;       /* "Name: " and " unit" (text), "\"Name\":" and "" (JSON) */
+    char *prefix, *unit;       /* ", Name: " and " unit" (text), ",\"Name\":" and "" (JSON); no separator
+                                  in the prefix of a message's first signal */
     Py_ssize_t prefix_n, unit_n;
     label_t *labels;           /* sorted by raw value */
     Py_ssize_t nlabels;
@@ -364,7 +389,7 @@ static int read_message(Formatter *self, PyObject *spec, msg_t *m) {
         for (Py_ssize_t k = 0; k < s->nlabels; k++)
             if (s->labels[k].n > widest)
                 widest = s->labels[k].n;
-        longest += s->prefix_n + s->unit_n + widest + 2;
+        longest += s->prefix_n + s->unit_n + widest;
     }
     if (longest > self->max_line)
         self->max_line = longest;
@@ -543,7 +568,8 @@ static int put_value(Formatter *self, buf_t *b, sig_t *s, uint64_t le, uint64_t 
                 return -1;
         }
     }
-    put(b, s->unit, s->unit_n);
+    if (s->unit_n) /* JSON and unitless signals: none */
+        put(b, s->unit, s->unit_n);
     return 0;
 }
 
@@ -574,8 +600,6 @@ static int read_payload(const Formatter *self, const msg_t *m, const char *hex, 
 static int put_signals(Formatter *self, buf_t *b, const msg_t *m, uint64_t le, uint64_t be) {
     for (int k = 0; k < m->nsigs; k++) {
         sig_t *s = &m->sigs[k];
-        if (k)
-            put(b, ", ", self->json ? 1 : 2); /* JSON: "," */
         put(b, s->prefix, s->prefix_n);
         if (put_value(self, b, s, le, be) < 0)
             return -1;
@@ -677,33 +701,79 @@ static int format_line(Formatter *self, buf_t *b, const char *line, const plain_
     return 1;
 }
 
-/* Appends the buffer's text to `out` (as UTF-8 bytes) and empties it. */
-static int flush(buf_t *b, PyObject *out) {
-    if (b->n == 0)
-        return 0;
-    PyObject *s = PyBytes_FromStringAndSize(b->p, b->n);
-    if (s == NULL)
-        return -1;
-    int rc = PyList_Append(out, s);
-    Py_DECREF(s);
-    b->n = 0;
-    return rc;
+
+/* An iterator over the output of one chunk of log text (see chunk_doc). */
+typedef struct {
+    PyObject_HEAD
+    Formatter *formatter;
+    PyObject *text;            /* the chunk (kept alive: `line` and `end` point into it) */
+    const char *line, *end;    /* the next line to read */
+    long long number;          /* its number */
+    counter_t digits;          /* the same, as text */
+    long long pending;         /* a line for the checked path, given after the output before it; -1: none */
+} Chunk;
+
+static void Chunk_dealloc(Chunk *self) {
+    Py_XDECREF(self->formatter);
+    Py_XDECREF(self->text);
+    Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
-static int append_number(PyObject *out, long long number) {
-    PyObject *n = PyLong_FromLongLong(number);
-    if (n == NULL)
-        return -1;
-    int rc = PyList_Append(out, n);
-    Py_DECREF(n);
-    return rc;
+/* The next item: bytes of formatted lines, or the number of a line for the checked path; NULL at the end. */
+static PyObject *Chunk_next(Chunk *self) {
+    if (self->pending >= 0) {
+        PyObject *n = PyLong_FromLongLong(self->pending);
+        self->pending = -1;
+        return n;
+    }
+    Formatter *fmt = self->formatter;
+    buf_t out = {0}, *b = &out;
+    plain_t f;
+    while (self->line < self->end) {
+        const char *line = self->line, *nl = memchr(line, '\n', (size_t)(self->end - line));
+        int done = 0;
+        if (nl != NULL && scan_plain(line, nl, fmt->json, fmt->channel, fmt->channel_n, &f)) {
+            if ((b->cap == 0 && reserve(b, PIECE_BYTES + PIECE_BYTES / 4) < 0) ||
+                (done = format_line(fmt, b, line, &f, &self->digits)) < 0) {
+                discard(b);
+                return NULL;
+            }
+        }
+        long long number = self->number++;
+        counter_next(&self->digits);
+        self->line = nl != NULL ? nl + 1 : self->end;
+        if (!done) {
+            if (b->n == 0) {
+                discard(b);
+                return PyLong_FromLongLong(number);
+            }
+            self->pending = number;
+            return take(b);
+        }
+        if (b->n >= PIECE_BYTES)
+            return take(b);
+    }
+    if (b->n)
+        return take(b);
+    discard(b);
+    return NULL;
 }
+
+static PyTypeObject ChunkType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "canhil._tracecore.Chunk",
+    .tp_basicsize = sizeof(Chunk),
+    .tp_dealloc = (destructor)Chunk_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The output of one chunk of log text, a piece at a time (Formatter.chunk).",
+    .tp_iter = PyObject_SelfIter,
+    .tp_iternext = (iternextfunc)Chunk_next,
+};
 
 PyDoc_STRVAR(chunk_doc,
-             "chunk(text, first) -> list\n\n"
+             "chunk(text, first) -> iterator\n\n"
              "The output of the lines of a chunk of log text whose first line is number `first`: UTF-8 bytes "
-             "(the output lines of consecutive lines) and, in their place, the numbers of the lines that take "
-             "the checked path. Counts the frames it formats in `decoded` and `unknown`.");
+             "(the output lines of consecutive lines, about 64 kB at a time) and, in their place, the numbers "
+             "of the lines that take the checked path. Counts the frames it formats in `decoded` and `unknown`.");
 
 static PyObject *Formatter_chunk(Formatter *self, PyObject *args) {
     PyObject *text;
@@ -718,35 +788,17 @@ static PyObject *Formatter_chunk(Formatter *self, PyObject *args) {
     const char *p = chunk_text(text, &n);
     if (p == NULL)
         return NULL;
-    const char *end = p + n;
-    PyObject *out = PyList_New(0);
-    buf_t b = {0};
-    if (out == NULL)
+    Chunk *it = PyObject_New(Chunk, &ChunkType);
+    if (it == NULL)
         return NULL;
-    long long number = first;
-    counter_t digits;
-    counter_set(&digits, (uint64_t)first);
-    plain_t f;
-    for (const char *line = p; line < end; number++, counter_next(&digits)) {
-        const char *nl = memchr(line, '\n', (size_t)(end - line));
-        int done = 0;
-        if (nl != NULL && scan_plain(line, nl, self->json, self->channel, self->channel_n, &f)) {
-            done = format_line(self, &b, line, &f, &digits);
-            if (done < 0)
-                goto fail;
-        }
-        if (!done && (flush(&b, out) < 0 || append_number(out, number) < 0))
-            goto fail;
-        line = nl != NULL ? nl + 1 : end;
-    }
-    if (flush(&b, out) < 0)
-        goto fail;
-    PyMem_Free(b.p);
-    return out;
-fail:
-    PyMem_Free(b.p);
-    Py_DECREF(out);
-    return NULL;
+    it->formatter = (Formatter *)Py_NewRef(self);
+    it->text = Py_NewRef(text);
+    it->line = p;
+    it->end = p + n;
+    it->number = first;
+    counter_set(&it->digits, (uint64_t)first);
+    it->pending = -1;
+    return (PyObject *)it;
 }
 
 PyDoc_STRVAR(body_doc,
@@ -781,7 +833,7 @@ static PyObject *Formatter_body(Formatter *self, PyObject *args) {
             out = to_str(self, &b);
         }
     }
-    PyMem_Free(b.p);
+    discard(&b);
     return out;
 }
 
@@ -802,7 +854,8 @@ PyDoc_STRVAR(Formatter_doc,
              "Formatter(messages, crc_table, json, channel=None)\n\n"
              "Decodes the plain lines of candump text into output lines. `messages`: one tuple per message of "
              "the DBC, (id, extended, handled, length, crc_start or -1, open, mid, signals), a signal (big_endian, "
-             "shift, length, signed, kind (0 raw, 1 int scaling, 2 float), scale, offset, prefix, unit, "
+             "shift, length, signed, kind (0 raw, 1 int scaling, 2 float), scale, offset, prefix (with the "
+             "separator after the signal before), unit, "
              "labels by raw value); frames of messages not handled take the checked path. See "
              "canhil.trace.decode.");
 
@@ -948,7 +1001,7 @@ static struct PyModuleDef tracecore_module = {
 };
 
 PyMODINIT_FUNC PyInit__tracecore(void) {
-    if (PyType_Ready(&FormatterType) < 0)
+    if (PyType_Ready(&FormatterType) < 0 || PyType_Ready(&ChunkType) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&tracecore_module);
     if (m == NULL)

@@ -86,8 +86,10 @@ def _whole(x: Any) -> bool:
 JSON_SEPARATORS = (",", ":")  # compact JSON: a third less to write than json.dumps' default
 
 
-def _prefix(sig: _Signal, style: Style) -> str:
-    return json.dumps(sig.spec.name) + ":" if style.json else f"{sig.spec.name}: "
+def _prefix(sig: _Signal, style: Style, first: bool) -> str:
+    """What comes before a signal's value: the separator after the signal before it, and its name."""
+    separator = "" if first else "," if style.json else ", "
+    return separator + (json.dumps(sig.spec.name) + ":" if style.json else f"{sig.spec.name}: ")
 
 
 def generated(codec: MessageCodec) -> bool:
@@ -118,12 +120,13 @@ _INT64 = 1 << 63
 _IDENTITY, _INTEGER, _FLOAT = 0, 1, 2  # what _tracecore computes: the raw value, int or float scaling
 
 
-def _signal_spec(sig: _Signal, style: Style) -> SignalSpecTuple | None:
+def _signal_spec(sig: _Signal, style: Style, first: bool) -> SignalSpecTuple | None:
     """One signal as :class:`canhil._tracecore.Formatter` takes it, or None if its integers do not fit the
     compiled arithmetic (128 bits): then the message is decoded through cantools.
 
-    The texts are made here: ``Name: `` and `` unit`` for text, ``"Name":`` for JSON, the labels by raw value
-    (JSON strings in JSON), exactly as cantools formats a decoded value.
+    The texts are made here: ``, Name: `` and `` unit`` for text, ``,"Name":`` for JSON (no separator before the
+    ``first`` signal), the labels by raw value (JSON strings in JSON), exactly as cantools formats a decoded
+    value.
     """
     spec, scale, offset = sig.spec, sig.scale, sig.offset
     ints = [abs(x) for x in (scale, offset) if isinstance(x, int)]
@@ -135,14 +138,14 @@ def _signal_spec(sig: _Signal, style: Style) -> SignalSpecTuple | None:
     kind = _IDENTITY if sig.identity else _INTEGER if isinstance(scale, int) and isinstance(offset, int) else _FLOAT
     unit = "" if style.json or sig.unit is None else " " + sig.unit
     texts = {raw: json.dumps(label) if style.json else label for raw, label in labels.items()}
-    return (spec.big_endian, spec.shift, spec.length, spec.signed, kind, scale, offset, _prefix(sig, style), unit,
-            texts)
+    return (spec.big_endian, spec.shift, spec.length, spec.signed, kind, scale, offset, _prefix(sig, style, first),
+            unit, texts)
 
 
 def _message_spec(codec: MessageCodec, style: Style) -> tuple[Any, ...]:
     """One message as :class:`canhil._tracecore.Formatter` takes it: ``handled`` says whether the compiled
     formatter writes its frames (else they go through cantools); the texts around its payload and signals."""
-    signals = [_signal_spec(sig, style) for sig in _signals(codec).values()] \
+    signals = [_signal_spec(sig, style, k == 0) for k, sig in enumerate(_signals(codec).values())] \
         if generated(codec) and codec.length <= 8 and (codec.data_id is None or codec.length > 1) else None
     handled = signals is not None and None not in signals
     crc_start = p1_crc(codec.data_id, b"") if codec.data_id is not None else -1
@@ -303,38 +306,36 @@ class Decoder:
         --single-line`` prints it, or JSON lines as :meth:`record` gives them; as ``str``, or as bytes in
         ``encoding`` (with ``errors``) when one is given.
 
-        Yields one string per chunk of the log (many lines: one write each). The compiled formatter
-        (:mod:`canhil._tracecore`) writes the plain data frame lines of the messages it handles and of unknown
-        identifiers; every other line goes through the checked parser and :meth:`text` or :meth:`record`,
-        which check everything and give the reasons. The compiled output is UTF-8 (ASCII unless the DBC's
-        names are not): passed on as it is when that is already the encoding asked for.
+        Yields strings of many lines each (one write each): the compiled formatter's pieces of a chunk of the log
+        (:mod:`canhil._tracecore`: the plain data frame lines of the messages it handles and of unknown
+        identifiers), and between them the lines that went through the checked parser and :meth:`text` or
+        :meth:`record`, which check everything and give the reasons. The compiled output is UTF-8 (ASCII unless
+        the DBC's names are not): passed on as it is when that is already the encoding asked for.
         """
         core = self._core if channel is None else self._formatter(channel)
         checked = self._checked_line
         if encoding is None:
-            compiled, own, empty = operator.methodcaller("decode", "utf-8"), None, ""
+            compiled, own = operator.methodcaller("decode", "utf-8"), None
         else:
             same = codecs.lookup(encoding).name == "utf-8" or (core.ascii and _ascii_compatible(encoding))
             compiled = None if same else lambda b: b.decode("utf-8").encode(encoding, errors)
-            own, empty = operator.methodcaller("encode", encoding, errors), b""
+            own = operator.methodcaller("encode", encoding, errors)
         try:
             for first, text, _ in reader.text_chunks():
-                items = core.chunk(text, first)
-                if len(items) == 1 and items[0].__class__ is bytes:
-                    yield items[0] if compiled is None else compiled(items[0])
-                    continue
-                out: list[str] = []
                 split = None  # the chunk's lines, for the checked path
-                for item in items:
+                lines: list[str] = []  # output of checked lines not yet given
+                for item in core.chunk(text, first):
                     if item.__class__ is bytes:
-                        out.append(item if compiled is None else compiled(item))
+                        if lines:
+                            yield "".join(lines) if own is None else own("".join(lines))
+                            lines.clear()
+                        yield item if compiled is None else compiled(item)
                         continue
                     if split is None:
                         split = split_lines(text)
-                    lines: list[str] = []
                     checked(reader, item, split[item - first], channel, lines.append)
-                    out += lines if own is None else map(own, lines)
-                yield empty.join(out)
+                if lines:
+                    yield "".join(lines) if own is None else own("".join(lines))
         finally:
             reader.report.frames += core.decoded + core.unknown
             self.counts.decoded += core.decoded
