@@ -111,3 +111,27 @@ def test_frame_counter() -> None:
     for kind in ["data", "data", "remote", "error"]:
         counter.add(kind)
     assert counter.per_second(2) == {"data": 1.0, "remote": 0.5, "error": 0.5}
+
+
+def test_the_monitor_counts_each_frame_under_its_tag_or_its_tags_name_else_its_id() -> None:
+    """A restbus frame is tagged with its message's name, an ECU's own frame with its codec (which has a name),
+    anything else falls back to the frame's candump ID; lost frames count as lost, not as responses."""
+    from types import SimpleNamespace
+
+    from canhil.bus.engine import BusEngine
+    from canhil.bus.frame import Frame
+    from canhil.bus.stats import BusMonitor
+
+    timing = BitTiming(500_000)
+    engine = BusEngine(timing)
+    engine.add_node("n")
+    tags = ["Restbus", SimpleNamespace(name="Own"), SimpleNamespace(name="Own"), object(), SimpleNamespace(name=7)]
+    for i, tag in enumerate(tags):
+        engine.queue("n", Frame(0x100 + i, bytes([i])), 0, tag)
+    records = engine.advance(10_000)
+    records[1].lost = True
+    monitor = BusMonitor(timing)
+    assert monitor.frames([]) == []
+    assert monitor.frames(records) == [r for r in records if not r.lost]
+    counts = {name: (m.response.count, m.lost) for name, m in monitor.messages.items()}
+    assert counts == {"Restbus": (1, 0), "Own": (1, 1), "103": (1, 0), 7: (1, 0)}  # a name not a string: as it is

@@ -24,6 +24,19 @@ def test_sim_json_summary_has_the_contract_fields(capsys, tmp_path):
     assert (tmp_path / "t.log").read_text().count("\n") == sum(s["frames"].values())
 
 
+def test_a_sim_process_exits_at_once_with_its_trace_summary_and_warning_complete(tmp_path):
+    """``canhil sim`` skips the interpreter's teardown: what it wrote must all be there first."""
+    trace, summary = tmp_path / "t.log", tmp_path / "s.json"
+    argv = ["sim", "--bus", "loaded", "--law", "lqr-paper", "--duration", "1", "--json", "--trace", str(trace),
+            "--summary", str(summary)]
+    p = subprocess.run([sys.executable, "-m", "canhil", *argv], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert json.loads(summary.read_text()) == s
+    assert trace.read_text().count("\n") == sum(s["frames"].values()) > 500  # the restbus is in the trace too
+    assert "warning" in p.stderr  # its margin does not cover the loaded bus: said after the summary
+
+
 def test_sim_plain_output_is_readable(capsys):
     assert main(["sim", "--bus", "ideal", "--duration", "0.5"]) == 0
     out = capsys.readouterr().out

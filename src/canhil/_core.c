@@ -2554,7 +2554,30 @@ static PyTypeObject LoadType = {
 };
 
 static PyObject *STR_MESSAGES, *STR_LOAD, *STR_COUNTER, *STR_COUNTS, *STR_RESPONSE, *STR_LOST, *STR_MESSAGE_FOR,
-    *STR_DATA_KIND, *STR_REMOTE_KIND;
+    *STR_DATA_KIND, *STR_REMOTE_KIND, *STR_NAME;
+
+/* The statistics of the message a record's tag names: the tag itself or its name, if a string (a new reference;
+ * NULL without an error when the monitor has none under that name yet, or the tag names none). */
+static PyObject *message_stats(PyObject *messages, PyObject *tag) {
+    PyObject *name = tag;
+    if (!PyUnicode_Check(tag)) {
+        name = PyObject_GetAttr(tag, STR_NAME);
+        if (!name) {
+            if (PyErr_ExceptionMatches(PyExc_AttributeError))
+                PyErr_Clear();
+            return NULL;
+        }
+        if (!PyUnicode_Check(name)) {
+            Py_DECREF(name);
+            return NULL;
+        }
+    } else
+        Py_INCREF(name);
+    PyObject *stats = PyDict_GetItemWithError(messages, name);
+    Py_DECREF(name);
+    Py_XINCREF(stats);
+    return stats;
+}
 
 static int count_kind(PyObject *counts, PyObject *kind, long n) {
     if (!n)
@@ -2572,11 +2595,14 @@ static int count_kind(PyObject *counts, PyObject *kind, long n) {
 }
 
 /* tally(monitor, records) -> the delivered ones: each record's response time, load and kind counted in the
- * monitor (a canhil.bus.stats.BusMonitor), under the message its tag names (else monitor._message_for(rec)). */
+ * monitor (a canhil.bus.stats.BusMonitor), under the message its tag (or its tag's name) names, else under
+ * monitor._message_for(rec), which creates it. */
 static PyObject *core_tally(PyObject *module, PyObject *args) {
     PyObject *monitor, *records;
     if (!PyArg_ParseTuple(args, "OO!:tally", &monitor, &PyList_Type, &records))
         return NULL;
+    if (PyList_GET_SIZE(records) == 0) /* most calls: the bus ran to an instant where nothing ended */
+        return PyList_New(0);
     PyObject *messages = PyObject_GetAttr(monitor, STR_MESSAGES), *load = PyObject_GetAttr(monitor, STR_LOAD);
     PyObject *counter = PyObject_GetAttr(monitor, STR_COUNTER), *counts = NULL, *delivered = NULL;
     if (!messages || !load || !counter || !(counts = PyObject_GetAttr(counter, STR_COUNTS)))
@@ -2595,10 +2621,8 @@ static PyObject *core_tally(PyObject *module, PyObject *args) {
             break;
         }
         Record *r = (Record *)item;
-        PyObject *stats = PyUnicode_Check(r->tag) ? PyDict_GetItemWithError(messages, r->tag) : NULL;
-        if (stats)
-            Py_INCREF(stats);
-        else if (PyErr_Occurred() || !(stats = PyObject_CallMethodOneArg(monitor, STR_MESSAGE_FOR, item))) {
+        PyObject *stats = message_stats(messages, r->tag);
+        if (!stats && (PyErr_Occurred() || !(stats = PyObject_CallMethodOneArg(monitor, STR_MESSAGE_FOR, item)))) {
             Py_CLEAR(delivered);
             break;
         }
@@ -3000,8 +3024,9 @@ PyMODINIT_FUNC PyInit__core(void) {
     STR_MESSAGE_FOR = PyUnicode_InternFromString("_message_for");
     STR_DATA_KIND = PyUnicode_InternFromString("data");
     STR_REMOTE_KIND = PyUnicode_InternFromString("remote");
+    STR_NAME = PyUnicode_InternFromString("name");
     if (!CEIL || !STR_MESSAGES || !STR_LOAD || !STR_COUNTER || !STR_COUNTS || !STR_RESPONSE || !STR_LOST ||
-        !STR_MESSAGE_FOR || !STR_DATA_KIND || !STR_REMOTE_KIND)
+        !STR_MESSAGE_FOR || !STR_DATA_KIND || !STR_REMOTE_KIND || !STR_NAME)
         return NULL;
     STR_WITH_DATA = PyUnicode_InternFromString("with_data");
     STR_REMOTE_ATTR = PyUnicode_InternFromString("remote");

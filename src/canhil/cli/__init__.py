@@ -58,7 +58,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     for mod in _subcommand_modules(command):
         p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run, _exit_at_once=getattr(mod, "EXIT_AT_ONCE", False) is True)
+        p.set_defaults(_run=mod.run, _exit_at_once=getattr(mod, "EXIT_AT_ONCE", False) is True,
+                       _no_teardown=getattr(mod, "NO_TEARDOWN", False))
     return parser
 
 
@@ -68,7 +69,9 @@ def entry() -> NoReturn:
     A real-time ECU process (its module sets ``EXIT_AT_ONCE``) must end within a second of SIGTERM. Once its
     summary is written and its output flushed, what is left is the interpreter's teardown of numpy, cantools
     and python-can: about 0.15 s of CPU, over a second of wall time on a loaded host. It has nothing left to
-    close, so it skips that and exits at once."""
+    close, so it skips that and exits at once. A command whose module sets ``NO_TEARDOWN`` (``canhil sim``,
+    whose teardown is a few per cent of a run timed against real time) ends the same way, though it does not
+    record signals while loading as an ECU does."""
     if _is_ecu(sys.argv[1:]):
         pending.record()  # a signal while the ECU's modules load stops its run as soon as it starts
     try:
@@ -76,7 +79,7 @@ def entry() -> NoReturn:
     except KeyboardInterrupt:  # a signal while the modules are still being imported
         sys.exit(130)
     status = _run(args)
-    if getattr(args, "_exit_at_once", False):
+    if getattr(args, "_exit_at_once", False) or getattr(args, "_no_teardown", False):
         for stream in (sys.stdout, sys.stderr):
             try:
                 stream.flush()

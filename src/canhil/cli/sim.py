@@ -11,6 +11,7 @@ from canhil.secure.attacks import AttackSpec
 
 COMMAND = "sim"
 HELP = "run both ECUs over the emulated bus in virtual time (one process)"
+NO_TEARDOWN = True  # nothing is left to close once the summary is out (see canhil.cli.entry)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

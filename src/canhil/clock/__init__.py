@@ -196,7 +196,7 @@ class VirtualClock(Clock):
         """:meth:`Clock._run` with :meth:`peek`, :meth:`_pass_time_until` and :meth:`step` written out: the same
         steps in the same order, without their calls, which were a tenth of a virtual-time run."""
         heap = self._heap
-        pop, push, seq = heapq.heappop, heapq.heappush, self._seq
+        pop, replace, seq = heapq.heappop, heapq.heapreplace, self._seq
         while not self._stopped:
             while heap and heap[0][3].cancelled:
                 pop(heap)
@@ -221,12 +221,14 @@ class VirtualClock(Clock):
                 if target > self._now:
                     self._now = target
                 return
-            t, priority, _, ev = pop(heap)
+            t, priority, _, ev = heap[0]
             if t > self._now:
                 self._now = t
-            if ev.period:
+            if ev.period:  # its next instance replaces it: one pass over the heap instead of a pop and a push
                 ev.time = t + ev.period
-                push(heap, (ev.time, priority, next(seq), ev))
+                replace(heap, (ev.time, priority, next(seq), ev))
+            else:
+                pop(heap)
             ev.fn()
 
 

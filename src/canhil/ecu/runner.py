@@ -206,6 +206,8 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
         ctl = make_controller(clock, contract, controller, ct.send)
         for sender, receiver in ((vt, veh), (ct, ctl)):
             sender.accept_only(receiver.receives)
+        if not python_can:  # the channel would drop the restbus frames the controller does not receive
+            veh.not_handed_over = _unreceived_restbus(veh, set(ctl.receives))
         # the other side needs polling only when a frame it listens to was sent (not after every restbus frame)
         _poll_on_send(clock, vt, set(ctl.receives))
         _poll_on_send(clock, ct, set(veh.receives))
@@ -234,6 +236,12 @@ def delay_budget(db: Database | Network, contract: Contract, vehicle: VehicleSpe
 def secured_length(contract: Contract) -> int:
     """Data bytes of the SecOC-secured command frame (CAN FD): authentic PDU, freshness, MAC, padding."""
     return fd_length(contract.command.length + PROFILE_1.trailer_bytes)
+
+
+def _unreceived_restbus(veh: VehicleEcu, wanted: set[tuple[int, bool]]) -> frozenset[str]:
+    restbus = veh.bus.restbus
+    messages = restbus.messages if restbus is not None else []
+    return frozenset(m.name for m in messages if (m.can_id, m.extended) not in wanted)
 
 
 def _poll_on_send(clock: VirtualClock, sender: LocalTransport | Transport, wanted: set[tuple[int, bool]]) -> None:

@@ -93,6 +93,10 @@ class VehicleEcu:
         self.used_payloads: Counter[bytes] = Counter()  # on a transport every sender looks like LCC
         self.control_changes: list[tuple[int, bool]] = []  # (ns, controlled) at every change
         self.attackers: list[Attacker] = []  # attacker nodes (canhil.secure.attacks), started with this ECU
+        # restbus messages not handed to the transport: an in-process channel on which no ECU receives them
+        # (set by the virtual-time runner; on a real bus every frame goes out)
+        self.not_handed_over: frozenset[str] = frozenset()
+        self._speed_varies = config.scenario.accel != 0.0  # else the plant keeps the speed it was built with
 
     # -- wiring -------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -173,6 +177,8 @@ class VehicleEcu:
         other goes to the transport."""
         for observe in self.observers:
             observe(rec)
+        if type(rec.tag) is str and rec.tag in self.not_handed_over:  # a restbus release (its message's name)
+            return
         command = self.contract.command
         if rec.frame.can_id == command.frame_id and rec.frame.extended == command.extended:
             self._apply_command(rec)  # whoever sent it: a receiver cannot tell
@@ -250,9 +256,10 @@ class VehicleEcu:
                    out.ay, 1.0 if self.controlled else 0.0)
             for key, value in zip(SERIES, row):
                 self.series[key].append(value)
-        vx = scenario.speed(t)
-        if vx != plant.vx:
-            plant.set_vx(vx)
+        if self._speed_varies:
+            vx = scenario.speed(t)
+            if vx != plant.vx:
+                plant.set_vx(vx)
 
     def _sample_sensors(self) -> None:
         self._advance_plant()
