@@ -4,9 +4,11 @@
    random phase, payloads from the codecs with values that follow random walks, as in a recorded drive, and
    valid E2E counters and CRCs).
 2. Figures, each against its anchor measured in the same run, in CPU time (user + system) of the process:
-   - ``canhil trace decode`` (text) against ``cantools decode --single-line`` (the same text) on that log,
-     and with ``--real-log``/``--real-dbc`` on a recorded log of a real car (canhil's figures: the least CPU
-     time of 3 runs);
+   - ``canhil trace decode`` (text) against ``cantools decode --single-line`` (the same text) on that log
+     (canhil's figures: the least CPU time of 3 runs);
+   - the same on a real car's candump recording: the slice shipped in ``tests/data/corpus/testdrive`` (with
+     the DBC its recorder wrote for it), repeated to the log's size in copies that follow each other in time,
+     and with ``--real-log``/``--real-dbc`` on a log of the user's own;
    - ``canhil trace decode --json-lines`` against the text path;
    - the same on uniformly random values (the worst case for the decoder's caches; no threshold);
    - ``canhil trace review --bitrate`` on a 10 000 000-line log (time-shifted copies of the first one): CPU
@@ -14,12 +16,13 @@
    ``--quick`` uses 100 000 lines and a 1 000 000-line long log (the review's figure scaled to 10 M lines).
 
 Run: ``python benchmarks/trace.py [--quick] [--lines N] [--big-lines N] [--skip-big] [--real-log LOG --real-dbc
-DBC]``.
+DBC [--no-strict]]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import heapq
 import os
 import random
@@ -35,6 +38,7 @@ from canhil.codec import build_codecs, default_dbc_path, load_database
 from canhil.trace.candump import format_frame
 
 START_S = 1_700_000_000.0
+REAL_CAR = Path(__file__).resolve().parent.parent / "tests" / "data" / "corpus" / "testdrive"
 
 
 class Walk:
@@ -83,13 +87,33 @@ def generate(path: Path, lines: int, seed: int = 1, t0: float = START_S, smooth:
 
 
 def replicate(src: Path, dst: Path, copies: int, period_s: float) -> None:
-    """``copies`` back-to-back copies of a log, each shifted by ``period_s`` (E2E counters jump once per copy)."""
+    """``copies`` back-to-back copies of a candump log (timestamps with 6 decimals), each shifted by ``period_s``
+    (E2E counters jump once per copy). Shifted in whole microseconds: a float sum moves some stamps by one."""
+    period_us = round(period_s * 1e6)
     with dst.open("w") as out:
         for k in range(copies):
-            shift = k * period_s
             with src.open() as f:
-                out.writelines(f"({float(line[1:line.index(')')]) + shift:.6f}{line[line.index(')'):]}"
-                               for line in f)
+                out.writelines(_shifted(line, k * period_us) for line in f)
+
+
+def _shifted(line: str, us: int) -> str:
+    close = line.index(")")
+    seconds, micros = divmod(int(line[1:close].replace(".", "")) + us, 1_000_000)
+    return f"({seconds}.{micros:06d}{line[close:]}"
+
+
+def real_car(tmp: Path, lines: int) -> tuple[Path, Path, int, int]:
+    """(log, DBC, copies, lines of a copy): the shipped real car's recording in back-to-back copies, each
+    shifted past the end of the one before so that the timestamps keep increasing, to about ``lines`` lines;
+    log and DBC uncompressed, as ``cantools decode`` reads neither gzip."""
+    slice_, dbc = tmp / "real-slice.log", tmp / "real.dbc"
+    slice_.write_bytes(gzip.decompress((REAL_CAR / "TestDrive_CAN.head.log.gz").read_bytes()))
+    dbc.write_bytes(gzip.decompress((REAL_CAR / "ReferenceDBC.dbc.gz").read_bytes()))
+    stamps = [float(line[1:line.index(")")]) for line in slice_.read_text().splitlines()]
+    copies = max(1, round(lines / len(stamps)))
+    log = tmp / "real.log"
+    replicate(slice_, log, copies, stamps[-1] - stamps[0] + 0.01)
+    return log, dbc, copies, len(stamps)
 
 
 def run_process(args: list[str], stdin: Path | None = None) -> tuple[float, float]:
@@ -108,19 +132,23 @@ def run_process(args: list[str], stdin: Path | None = None) -> tuple[float, floa
 
 
 DECODE_REQUIRED, DECODE_GOAL = 8.0, 10.0  # canhil trace decode / cantools decode, CPU time
+REAL_REQUIRED = 5.0  # the same on a real car's log
 JSON_REQUIRED, JSON_GOAL = 1.0, 2.0  # --json-lines / the text path
 REPEAT = 3  # runs of each canhil decode (the least CPU time is kept)
 REVIEW_LINES = 10_000_000
 REVIEW_REQUIRED_S, REVIEW_GOAL_S, MAX_RSS_MB = 50.0, 25.0, 300.0
 
 
-def compare_cli(log: Path, lines: int, dbc: str, what: str, thresholds: bool = True) -> None:
-    """Text and JSON lines of ``canhil trace decode`` against ``cantools decode --single-line``.
+def compare_cli(log: Path, lines: int, dbc: str, what: str, thresholds: bool = True,
+                required: float = DECODE_REQUIRED, strict: bool = True) -> None:
+    """Text and JSON lines of ``canhil trace decode`` against ``cantools decode --single-line``, both loading
+    ``dbc`` strictly or (``strict`` false) with ``--no-strict``.
 
     canhil's two outputs are each the least CPU time of :data:`REPEAT` runs, taken in turn: a single run of
     half a second varies by a tenth on a shared host, as much as the difference measured between them."""
-    decode = [*CANHIL, "trace", "decode", str(log), "--dbc", dbc]
-    theirs, _ = run_process([sys.executable, "-m", "cantools", "decode", "--single-line", dbc], stdin=log)
+    loose = [] if strict else ["--no-strict"]
+    decode = [*CANHIL, "trace", "decode", str(log), "--dbc", dbc, *loose]
+    theirs, _ = run_process([sys.executable, "-m", "cantools", "decode", "--single-line", *loose, dbc], stdin=log)
     runs = [(run_process(decode)[0], run_process([*decode, "--json-lines"])[0]) for _ in range(REPEAT)]
     text, as_json = min(r[0] for r in runs), min(r[1] for r in runs)
     print(f"{what}, {lines} lines: cantools decode {theirs:.2f} s, canhil trace decode {text:.2f} s, "
@@ -130,7 +158,7 @@ def compare_cli(log: Path, lines: int, dbc: str, what: str, thresholds: bool = T
         print(f"  (no threshold) decode {ratio:.2f}x cantools decode; --json-lines {json_ratio:.2f}x the text path")
         return
     row(f"trace decode text, {what}", f"{ratio:.2f}x", "cantools decode --single-line (CPU)",
-        f">= {DECODE_REQUIRED:g}x", f">= {DECODE_GOAL:g}x", verdict(ratio, DECODE_REQUIRED, DECODE_GOAL))
+        f">= {required:g}x", f">= {DECODE_GOAL:g}x", verdict(ratio, required, DECODE_GOAL))
     row(f"trace decode --json-lines, {what}", f"{json_ratio:.2f}x", "the text path (CPU)",
         f">= {JSON_REQUIRED:g}x", f">= {JSON_GOAL:g}x", verdict(json_ratio, JSON_REQUIRED, JSON_GOAL))
 
@@ -143,6 +171,7 @@ def main() -> None:
     ap.add_argument("--skip-big", action="store_true", help="no long log: no review or memory figures")
     ap.add_argument("--real-log", type=Path, metavar="LOG", help="also compare on this candump log (a real car's)")
     ap.add_argument("--real-dbc", type=Path, metavar="DBC", help="the DBC of --real-log")
+    ap.add_argument("--no-strict", action="store_true", help="load --real-dbc as cantools decode --no-strict")
     args = ap.parse_args()
     lines = args.lines or (100_000 if args.quick else 1_000_000)
     big_lines = args.big_lines or (1_000_000 if args.quick else REVIEW_LINES)
@@ -154,8 +183,14 @@ def main() -> None:
             ap.error("--real-log needs --real-dbc")
         with args.real_log.open() as f:
             real_lines = sum(1 for _ in f)
-        compare_cli(args.real_log, real_lines, str(args.real_dbc), f"real-car log {args.real_log.name}")
+        compare_cli(args.real_log, real_lines, str(args.real_dbc), f"real-car log {args.real_log.name}",
+                    required=REAL_REQUIRED, strict=not args.no_strict)
     with tempfile.TemporaryDirectory(prefix="canhil-trace-bench-") as tmp:
+        real, real_dbc, copies, each = real_car(Path(tmp), lines)
+        # its DBC has overlapping signals (the recorder's byte-by-byte view beside the named ones): loose loading
+        compare_cli(real, copies * each, str(real_dbc), f"real-car log TestDrive_CAN ({copies} copies of the "
+                    f"{each} lines shipped)", required=REAL_REQUIRED, strict=False)
+        real.unlink()
         log = Path(tmp) / "mix.log"
         start = time.perf_counter()
         duration = generate(log, lines)

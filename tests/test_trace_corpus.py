@@ -20,6 +20,7 @@ from canhil.trace.reader import LogReader
 CORPUS = Path(__file__).resolve().parent / "data" / "corpus"
 DATABASES = sorted(p for p in CORPUS.glob("*/*") if p.name.endswith((".dbc", ".dbc.gz", ".kcd", ".sym", ".arxml")))
 LOGS = sorted((CORPUS / "python-can").iterdir())
+REAL_CAR = CORPUS / "testdrive"  # a real car's candump recording and the DBC its recorder wrote for it
 FRAMES_PER_MESSAGE = 40
 
 
@@ -107,6 +108,54 @@ def test_json_equals_cantools_frame_by_frame(tmp_path, path, choices):
     for record, (msg, data) in zip(records, frames):
         assert record["message"] == msg.name and bytes.fromhex(record["data"]) == data
         assert record["signals"] == cantools_values(msg, data, choices), record
+        assert (record["error"] is None) == (record["signals"] is not None)
+
+
+def real_car_frames(db: cantools.database.Database) -> list[tuple[str, object, bytes]]:
+    """(line, cantools' message, data) of every frame of the real car's log (all its identifiers are in its DBC)."""
+    frames = []
+    with gzip.open(REAL_CAR / "TestDrive_CAN.head.log.gz", "rt") as f:
+        for line in f:
+            ident, data = line.split()[2].split("#")
+            frames.append((line.rstrip("\n"), db.get_message_by_frame_id(int(ident, 16)), bytes.fromhex(data)))
+    return frames
+
+
+def test_a_real_cars_candump_log_decodes_like_cantools():
+    """Every frame of a real car's recording: canhil's text is cantools' text, and where cantools cannot decode
+    a frame (its DBC has overlapping signals) canhil says cantools' reason, after the message's name."""
+    db = load(REAL_CAR / "ReferenceDBC.dbc.gz")
+    frames = real_car_frames(db)
+    reader = LogReader(REAL_CAR / "TestDrive_CAN.head.log.gz")
+    decoder = Decoder(db)
+    lines = "".join(decoder.decode_candump(reader)).splitlines()
+    assert len(lines) == len(frames) and reader.report.bad == 0
+    errors = 0
+    for line, (original, msg, data) in zip(lines, frames):
+        head, ours = line.split(" :: ", 1)
+        assert head == original
+        try:
+            expected = cantools_text(msg, data)
+        except cantools.database.DecodeError as exc:
+            errors += 1
+            expected = f"{msg.name}: {exc}"
+        assert ours == expected, line
+    assert 0 < errors < len(frames) / 2  # both paths: the compiled formatter and cantools' decode
+    assert sum(decoder.counts.errors.values()) == errors
+    assert decoder.counts.decoded == len(frames) - errors
+
+
+def test_a_real_cars_candump_log_decodes_like_cantools_as_json():
+    """The same frames as JSON lines (its DBC has no value tables: labels and numbers are the same)."""
+    db = load(REAL_CAR / "ReferenceDBC.dbc.gz")
+    frames = real_car_frames(db)
+    reader = LogReader(REAL_CAR / "TestDrive_CAN.head.log.gz")
+    out = "".join(Decoder(db, Style(json=True)).decode_candump(reader))
+    records = [json.loads(line) for line in out.splitlines()]
+    assert len(records) == len(frames)
+    for record, (_, msg, data) in zip(records, frames):
+        assert record["message"] == msg.name and bytes.fromhex(record["data"]) == data
+        assert record["signals"] == cantools_values(msg, data, True), record
         assert (record["error"] is None) == (record["signals"] is not None)
 
 
