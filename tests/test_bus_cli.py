@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import can
@@ -206,3 +208,13 @@ def test_analyze_charges_fd_messages_at_the_data_bit_rate(capsys, tmp_path: Path
     assert_one_line_error(rc, err, "--data-bitrate 100000 is below --bitrate 500000")
     fast = cli_json(capsys, "bus", "analyze", str(dbc), "--bitrate", "4000000")  # the default follows a faster bus
     assert fast["data_bitrate"] == 4_000_000
+
+
+def test_a_bus_simulate_process_exits_at_once_with_its_output_complete(tmp_path: Path) -> None:
+    """``canhil bus`` skips the interpreter's teardown: its JSON and its trace must all be written first."""
+    trace = tmp_path / "t.log"
+    p = subprocess.run([sys.executable, "-m", "canhil", "bus", "simulate", str(DBC), "--bitrate", "500000",
+                        "--duration", "1", "--json", "--trace", str(trace)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    counts = [m["count"] for m in json.loads(p.stdout)["messages"]]
+    assert trace.read_text().count("\n") == sum(counts) > 100

@@ -69,9 +69,9 @@ def entry() -> NoReturn:
     A real-time ECU process (its module sets ``EXIT_AT_ONCE``) must end within a second of SIGTERM. Once its
     summary is written and its output flushed, what is left is the interpreter's teardown of numpy, cantools
     and python-can: about 0.15 s of CPU, over a second of wall time on a loaded host. It has nothing left to
-    close, so it skips that and exits at once. A command whose module sets ``NO_TEARDOWN`` (``canhil sim``,
-    whose teardown is a few per cent of a run timed against real time) ends the same way, though it does not
-    record signals while loading as an ECU does."""
+    close, so it skips that and exits at once. A command whose module sets ``NO_TEARDOWN`` (``canhil sim`` and
+    ``canhil bus``, whose teardown is a few per cent of a run timed against real time) ends the same way, though
+    it does not record signals while loading as an ECU does."""
     if _is_ecu(sys.argv[1:]):
         pending.record()  # a signal while the ECU's modules load stops its run as soon as it starts
     try:

@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 COMMAND = "bus"
 MAX_LOAD_WINDOWS = 1_000_000
 HELP = "CAN bus timing: frame bits, worst-case response times, emulated restbus traffic"
+NO_TEARDOWN = True  # nothing is left to close once the output is out (see canhil.cli.entry)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

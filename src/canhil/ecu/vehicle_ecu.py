@@ -68,6 +68,7 @@ class VehicleEcu:
         # the bus's own conversions, bound once (they run for every frame and every wake-up)
         self._bits_ceil, self._bits_floor, self._ns_ceil = bus.timing.bits_ceil, bus.timing.bits_floor, \
             bus.timing.ns_ceil
+        self._next_event_time = bus.engine.next_event_time  # what BusSession.next_event_time asks, without its call
         p = config.scenario.params_for(config.params)
         self.params = p
         self.plant = Plant(p, vx=config.scenario.speed(0.0))
@@ -158,7 +159,7 @@ class VehicleEcu:
             self._delivered(rec)
 
     def _reschedule(self) -> None:
-        t = self.bus.next_event_time()
+        t = self._next_event_time()
         if t is None:
             return
         t_ns = self._ns_ceil(math.ceil(t))  # the next whole bit: a CAN FD data phase ends between them
@@ -167,9 +168,11 @@ class VehicleEcu:
             self.clock.call_at(t_ns, self._wake, priority=0)
 
     def _wake(self) -> None:
+        """A frame ends now: :meth:`_pump` written out (this runs at every end of frame)."""
         if self._wake_at is not None and self._wake_at <= self.clock.now():
             self._wake_at = None
-        self._pump()
+        for rec in self.bus.advance(self._bits_floor(self.clock.now())):
+            self._delivered(rec)
         self._reschedule()
 
     def _delivered(self, rec: FrameRecord) -> None:
