@@ -13,8 +13,9 @@ import cantools
 import pytest
 from cantools.subparsers.__utils__ import format_message
 
+from canhil.codec import build_codecs
 from canhil.codec.network import Network
-from canhil.trace.decode import Decoder, Style
+from canhil.trace.decode import REFUSED, Decoder, Style, output_lines, refused
 from canhil.trace.reader import LogReader
 
 CORPUS = Path(__file__).resolve().parent / "data" / "corpus"
@@ -255,3 +256,107 @@ def test_review_of_a_python_can_log_reports_a_message_no_bus_carries_and_goes_on
     err = capsys.readouterr().err
     assert f"{blf}:1: bad line (identifier 0x4444444 does not fit a standard frame's 11 bits)" in err
     assert "Traceback" not in err
+
+
+REFUSING_DBC = """VERSION ""
+BS_:
+BU_: A
+BO_ 1 LittleOverlap: 8 A
+ SG_ Whole : 0|16@1+ (1,0) [0|65535] "" A
+ SG_ Low : 0|8@1+ (1,0) [0|255] "" A
+BO_ 2 LittleOutside: 2 A
+ SG_ Wide : 8|12@1+ (0.5,0) [0|2047] "m" A
+BO_ 3 BigOverlap: 4 A
+ SG_ Word : 7|16@0+ (1,0) [0|65535] "" A
+ SG_ Second : 15|8@0- (1,0) [-128|127] "" A
+BO_ 4 BigOutside: 2 A
+ SG_ Late : 15|12@0+ (1,0) [0|4095] "" A
+BO_ 5 AcrossByteOrders: 2 A
+ SG_ Little : 0|8@1+ (1,0) [0|255] "" A
+ SG_ Big : 7|8@0+ (1,0) [0|255] "" A
+BO_ 6 Fine: 2 A
+ SG_ A : 0|8@1+ (1,0) [0|255] "" A
+ SG_ B : 15|8@0+ (1,0) [0|255] "" A
+BO_ 7 Adjacent: 3 A
+ SG_ One : 0|12@1+ (1,0) [0|4095] "" A
+ SG_ Two : 12|12@1+ (1,0) [0|4095] "" A
+"""
+
+
+def refusing_databases() -> list[cantools.database.Database]:
+    """Every corpus database with messages cantools refuses on every frame, and cases made for it."""
+    made = cantools.database.load_string(REFUSING_DBC, "dbc", strict=False)
+    return [made, *(load(p) for p in (*DATABASES, REAL_CAR / "ReferenceDBC.dbc.gz"))]
+
+
+def test_refused_messages_are_exactly_those_cantools_refuses_on_every_frame():
+    """``refused`` (overlapping signals or signals outside the message, in one byte order) finds exactly the
+    messages whose every frame of the right length cantools' decode refuses, with the reason canhil writes for
+    them; a message it does not find decodes (or fails otherwise) as cantools says."""
+    rnd = random.Random(8)
+    found = {}
+    for db in refusing_databases():
+        for codec in build_codecs(db).values():
+            msg = codec.message
+            if msg.is_container or msg.length > 8 or any(s.multiplexer_ids or s.is_multiplexer for s in msg.signals):
+                continue
+            outcomes = set()
+            for _ in range(12):
+                try:
+                    msg.decode(rnd.randbytes(msg.length), allow_truncated=False, allow_excess=False)
+                    outcomes.add(None)
+                except cantools.database.DecodeError as exc:
+                    outcomes.add(str(exc))
+            assert (outcomes == {REFUSED}) == refused(codec), (msg.name, outcomes)
+            found[msg.name] = refused(codec)
+    made = ["LittleOverlap", "LittleOutside", "BigOverlap", "BigOutside"]
+    assert all(found[name] for name in made) and not any(found[n] for n in ("AcrossByteOrders", "Fine", "Adjacent"))
+    assert sum(found.values()) >= len(made) + 10  # the real car's 8, one of hyundai_i30's and of mazda_3's
+
+
+def refused_log(db: cantools.database.Database, path: Path, seed: int = 9) -> list[str]:
+    """Lines of every message ``refused`` finds, written as candump and other tools write them: timestamps with
+    and without trailing and leading zeros, lowercase hex, trailing blanks, CRs, wrong lengths, remote frames;
+    returns the lines of the right length in uppercase hex (those that the compiled formatter writes)."""
+    rnd = random.Random(seed)
+    codecs = [c for c in build_codecs(db).values() if refused(c)]
+    lines, right = [], []
+    for i in range(600):
+        c = rnd.choice(codecs)
+        n = c.length if i % 5 else rnd.randint(0, 8)
+        ident = f"{c.frame_id:08X}" if c.extended else f"{c.frame_id:03X}"
+        data = rnd.randbytes(n).hex()
+        stamp = rnd.choice([f"{1_600_000_000 + i / 10:.6f}", f"{1_600_000_000 + rnd.random():.6f}", f"{i / 8:.3f}",
+                            f"000{i}.{i % 10}0", f"{i}.000000", f"0.0000{i % 10}", f"{i % 3}.{'0' * 60}1"])
+        end = rnd.choice(["", "", " ", "\t", "\r"])
+        lines.append(f"({stamp}) can0 {ident}#{data if i % 7 == 0 else data.upper()}{end}\n")
+        if n == c.length and i % 7:
+            right.append(lines[-1])
+        if i % 50 == 0:
+            lines.append(f"({stamp}) can0 {ident}#R\n")
+    path.write_text("".join(lines))
+    return right
+
+
+@pytest.mark.parametrize("style", [Style(), Style(json=True), Style(json=True, choices=False)],
+                         ids=["text", "json", "json-numbers"])
+def test_frames_of_refused_messages_come_out_byte_for_byte_as_through_cantools(tmp_path, style):
+    """The compiled formatter writes a frame of a message that cantools refuses on every frame as the checked
+    path writes it after cantools' decode (JSON with the timestamp that json.dumps writes), and counts it the
+    same; the frames of the right length need no cantools at all."""
+    for k, db in enumerate(refusing_databases()):
+        if not any(refused(c) for c in build_codecs(db).values()):
+            continue
+        log = tmp_path / f"refused{k}.log"
+        right = refused_log(db, log, seed=k)
+        compiled, reader = Decoder(db, style), LogReader(log)
+        ours = "".join(compiled.decode_candump(reader))
+        checked, checked_reader = Decoder(db, style), LogReader(log)
+        theirs = "".join(output_lines(checked, checked_reader.lines()))
+        assert ours.encode() == theirs.encode()
+        assert compiled.counts == checked.counts and reader.report == checked_reader.report
+        assert sum(compiled.counts.errors.values()) >= len(right) > 100
+        (tmp_path / "right.log").write_text("".join(right))
+        database = Loader(db)
+        out = "".join(Decoder(Network.of(db), style, database).decode_candump(LogReader(tmp_path / "right.log")))
+        assert database.calls == 0 and len(out.splitlines()) == len(right)

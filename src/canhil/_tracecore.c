@@ -258,11 +258,21 @@ typedef struct {
     Py_ssize_t nlabels;
 } sig_t;
 
+/* What the formatter does with a plain line of a message of the right length */
+enum {
+    CHECKED = 0, /* nothing: the line takes the checked path */
+    HANDLED = 1, /* decodes it (if its CRC is right) */
+    REFUSED = 2, /* writes the text cantools' decode gives every frame of the message, its error */
+};
+
 typedef struct {
     uint32_t id;
-    int extended, handled, length, crc;
+    int extended, kind, length, crc;
+    long long refused;         /* REFUSED frames written */
     uint8_t crc_start;
-    char *open, *mid;          /* text: "Name(" ; JSON: ",\"id\":..,\"data\":\"" and "\",\"message\":..{" */
+    char *open, *mid;          /* text: "Name(" ; JSON: ",\"id\":..,\"data\":\"" and "\",\"message\":..{";
+                                  REFUSED: all of the text after " :: " and "" (text); the same opening and
+                                  the rest of the object after the data (JSON) */
     Py_ssize_t open_n, mid_n;
     sig_t *sigs;
     int nsigs;
@@ -357,18 +367,19 @@ static int read_signal(Formatter *self, PyObject *spec, sig_t *s) {
     return 0;
 }
 
-/* (id, extended, handled, length, crc_start or -1, open, mid, signals) */
+/* (id, extended, kind, length, crc_start or -1, open, mid, signals) */
 static int read_message(Formatter *self, PyObject *spec, msg_t *m) {
     PyObject *open, *mid, *sigs;
     unsigned long id;
     int crc;
-    if (!PyArg_ParseTuple(spec, "kppiiUUO!;message spec", &id, &m->extended, &m->handled, &m->length, &crc, &open,
+    if (!PyArg_ParseTuple(spec, "kpiiiUUO!;message spec", &id, &m->extended, &m->kind, &m->length, &crc, &open,
                           &mid, &PyList_Type, &sigs) ||
         !(m->open = copy_text(open, &m->open_n, &self->ascii)) || !(m->mid = copy_text(mid, &m->mid_n, &self->ascii)))
         return -1;
-    if (id > (m->extended ? CAN_EFF_MASK : CAN_SFF_MASK) || (m->handled && (m->length < 0 || m->length > 8)) ||
-        crc > 255) {
-        PyErr_SetString(PyExc_ValueError, "message identifier or length out of range");
+    if (id > (m->extended ? CAN_EFF_MASK : CAN_SFF_MASK) || m->kind < CHECKED || m->kind > REFUSED ||
+        (m->kind != CHECKED && (m->length < 0 || m->length > 8)) || crc > 255 ||
+        (m->kind == REFUSED && PyList_GET_SIZE(sigs) != 0)) {
+        PyErr_SetString(PyExc_ValueError, "message identifier, kind or length out of range");
         return -1;
     }
     m->id = (uint32_t)id;
@@ -640,6 +651,99 @@ static void counter_next(counter_t *c) {
         c->digit[--c->first] = '1';
 }
 
+/* float() of the timestamp "digits.digits" in [s, end): exact powers of ten and a mantissa below 2**53 give
+ * the correctly rounded value in one division (Clinger's fast path, as strtod takes it); other stamps go
+ * through PyOS_string_to_double, which float() uses. -1 for a stamp too long to copy. */
+static int seconds(const char *s, const char *end, double *out) {
+    static const double exact[] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
+                                   1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
+    uint64_t mantissa = 0;
+    int digits = 0, fraction = -1;
+    for (const char *p = s; p < end; p++) {
+        if (*p == '.') {
+            fraction = 0;
+            continue;
+        }
+        if (mantissa || *p != '0')
+            digits++;
+        mantissa = mantissa * 10 + (uint64_t)(*p - '0');
+        fraction += fraction >= 0;
+        if (digits > 17)
+            break;
+    }
+    if (digits <= 17 && mantissa <= (1ull << 53) && fraction >= 0 && fraction <= 22) {
+        *out = (double)mantissa / exact[fraction];
+        return 0;
+    }
+    char stamp[64];
+    if (end - s >= (Py_ssize_t)sizeof stamp)
+        return -1;
+    memcpy(stamp, s, (size_t)(end - s));
+    stamp[end - s] = 0;
+    *out = PyOS_string_to_double(stamp, NULL, NULL); /* cannot fail on digits.digits */
+    return 0;
+}
+
+/* Python's repr of the float of a timestamp "digits.digits" in [s, end) (how json.dumps writes it): with at
+ * most 15 significant digits (DBL_DIG) and whole seconds, the digits themselves without the zeros before and
+ * after (repr is the shortest text that reads back as the same double, and the double of a decimal of at most
+ * 15 digits tells it from every other such decimal); else through float() and repr. */
+static int put_stamp_repr(buf_t *b, const char *s, const char *end) {
+    const char *dot = memchr(s, '.', (size_t)(end - s)), *last = end;
+    while (s < dot && *s == '0')
+        s++;
+    while (last > dot + 1 && last[-1] == '0')
+        last--;
+    if (s < dot && (dot - s) + (last - dot - 1) <= 15) {
+        put(b, s, last - s);
+        if (last == dot + 1)
+            PUT_LITERAL(b, "0");
+        return 0;
+    }
+    double t;
+    if (seconds(s, end, &t) < 0)
+        return 1;
+    char *text = PyOS_double_to_string(t, 'r', 0, Py_DTSF_ADD_DOT_0, NULL);
+    if (text == NULL)
+        return -1;
+    put(b, text, (Py_ssize_t)strlen(text));
+    PyMem_Free(text);
+    return 0;
+}
+
+/* The output line of a plain line of a REFUSED message of the right length: what the checked path writes for
+ * it, byte for byte (JSON: the timestamp as json.dumps writes its float). */
+static int format_refused(Formatter *self, buf_t *b, const char *line, const plain_t *f, const counter_t *number,
+                          msg_t *m) {
+    Py_ssize_t head_n = f->head_end - line;
+    if (reserve(b, head_n + f->chan_n + f->hex_n + self->max_line + 128) < 0)
+        return -1;
+    if (self->json) {
+        Py_ssize_t start = b->n;
+        PUT_LITERAL(b, "{\"line\":");
+        put(b, number->digit + number->first, (Py_ssize_t)sizeof number->digit - number->first);
+        PUT_LITERAL(b, ",\"timestamp\":");
+        int rc = put_stamp_repr(b, line + 1, f->chan - 2);
+        if (rc != 0) {
+            b->n = start; /* rc 1: a stamp too long to read here, for the checked path */
+            return rc < 0 ? -1 : 0;
+        }
+        PUT_LITERAL(b, ",\"channel\":\"");
+        put(b, f->chan, f->chan_n);
+        PUT_LITERAL(b, "\"");
+        put(b, m->open, m->open_n);
+        put(b, f->hex, f->hex_n);
+        put(b, m->mid, m->mid_n);
+    } else {
+        put(b, line, head_n);
+        PUT_LITERAL(b, " :: ");
+        put(b, m->open, m->open_n);
+    }
+    PUT_LITERAL(b, "\n");
+    m->refused++;
+    return 1;
+}
+
 /* Append the output line of a plain line to `b`: 1 if written, 0 if the line takes the checked path. */
 static int format_line(Formatter *self, buf_t *b, const char *line, const plain_t *f, const counter_t *number) {
     uint32_t id = ident_value(f);
@@ -648,7 +752,9 @@ static int format_line(Formatter *self, buf_t *b, const char *line, const plain_
         return 0; /* flag bits: an error frame, or out of range */
     msg_t *m = find(self, id, extended);
     uint64_t le = 0, be = 0;
-    if (m != NULL && (!m->handled || read_payload(self, m, f->hex, f->hex_n, &le, &be) < 0))
+    if (m != NULL && m->kind == REFUSED)
+        return f->hex_n == 2 * m->length ? format_refused(self, b, line, f, number, m) : 0;
+    if (m != NULL && (m->kind != HANDLED || read_payload(self, m, f->hex, f->hex_n, &le, &be) < 0))
         return 0;
     if (m == NULL && (f->hex_n > 16 || f->hex_n & 1))
         return 0;
@@ -815,7 +921,7 @@ static PyObject *Formatter_body(Formatter *self, PyObject *args) {
     msg_t *m = self->json || id > CAN_EFF_MASK ? NULL : find(self, (uint32_t)id, extended);
     char hex[16];
     uint64_t le = 0, be = 0;
-    int ok = m != NULL && m->handled && data.len == m->length;
+    int ok = m != NULL && m->kind == HANDLED && data.len == m->length;
     for (Py_ssize_t i = 0; ok && i < data.len; i++) {
         static const char digits[] = "0123456789ABCDEF";
         hex[2 * i] = digits[((const uint8_t *)data.buf)[i] >> 4];
@@ -837,8 +943,29 @@ static PyObject *Formatter_body(Formatter *self, PyObject *args) {
     return out;
 }
 
+PyDoc_STRVAR(take_refused_doc,
+             "take_refused() -> list[tuple[int, int]]\n\n"
+             "(index in `messages`, frames) for each refused message whose frames were written since the last "
+             "call; their counts start again from 0.");
+
+static PyObject *Formatter_take_refused(Formatter *self, PyObject *Py_UNUSED(ignored)) {
+    PyObject *out = PyList_New(0);
+    for (Py_ssize_t i = 0; out != NULL && i < self->nmsgs; i++) {
+        msg_t *m = &self->msgs[i];
+        if (!m->refused)
+            continue;
+        PyObject *item = Py_BuildValue("(nL)", i, m->refused);
+        if (item == NULL || PyList_Append(out, item) < 0)
+            Py_CLEAR(out);
+        Py_XDECREF(item);
+        m->refused = 0;
+    }
+    return out;
+}
+
 static PyMethodDef Formatter_methods[] = {
     {"chunk", (PyCFunction)Formatter_chunk, METH_VARARGS, chunk_doc},
+    {"take_refused", (PyCFunction)Formatter_take_refused, METH_NOARGS, take_refused_doc},
     {"body", (PyCFunction)Formatter_body, METH_VARARGS, body_doc},
     {NULL, NULL, 0, NULL},
 };
@@ -853,10 +980,11 @@ static PyMemberDef Formatter_members[] = {
 PyDoc_STRVAR(Formatter_doc,
              "Formatter(messages, crc_table, json, channel=None)\n\n"
              "Decodes the plain lines of candump text into output lines. `messages`: one tuple per message of "
-             "the DBC, (id, extended, handled, length, crc_start or -1, open, mid, signals), a signal (big_endian, "
+             "the DBC, (id, extended, kind (0 checked path, 1 decoded here, 2 refused: the text of cantools' "
+             "error), length, crc_start or -1, open, mid, signals), a signal (big_endian, "
              "shift, length, signed, kind (0 raw, 1 int scaling, 2 float), scale, offset, prefix (with the "
              "separator after the signal before), unit, "
-             "labels by raw value); frames of messages not handled take the checked path. See "
+             "labels by raw value); frames of messages of kind 0 take the checked path. See "
              "canhil.trace.decode.");
 
 static PyTypeObject FormatterType = {
@@ -874,39 +1002,6 @@ static PyTypeObject FormatterType = {
 /* ---------------------------------------------------------------------------------------------------------
  * plain_frames: LogFrame tuples for the review
  */
-
-/* float() of the timestamp "digits.digits" in [s, end): exact powers of ten and a mantissa below 2**53 give
- * the correctly rounded value in one division (Clinger's fast path, as strtod takes it); other stamps go
- * through PyOS_string_to_double, which float() uses. -1 for a stamp too long to copy. */
-static int seconds(const char *s, const char *end, double *out) {
-    static const double exact[] = {1e0,  1e1,  1e2,  1e3,  1e4,  1e5,  1e6,  1e7,  1e8,  1e9,  1e10, 1e11,
-                                   1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19, 1e20, 1e21, 1e22};
-    uint64_t mantissa = 0;
-    int digits = 0, fraction = -1;
-    for (const char *p = s; p < end; p++) {
-        if (*p == '.') {
-            fraction = 0;
-            continue;
-        }
-        if (mantissa || *p != '0')
-            digits++;
-        mantissa = mantissa * 10 + (uint64_t)(*p - '0');
-        fraction += fraction >= 0;
-        if (digits > 17)
-            break;
-    }
-    if (digits <= 17 && mantissa <= (1ull << 53) && fraction >= 0 && fraction <= 22) {
-        *out = (double)mantissa / exact[fraction];
-        return 0;
-    }
-    char stamp[64];
-    if (end - s >= (Py_ssize_t)sizeof stamp)
-        return -1;
-    memcpy(stamp, s, (size_t)(end - s));
-    stamp[end - s] = 0;
-    *out = PyOS_string_to_double(stamp, NULL, NULL); /* cannot fail on digits.digits */
-    return 0;
-}
 
 PyDoc_STRVAR(plain_frames_doc,
              "plain_frames(text, first, frame_type) -> list\n\n"

@@ -17,7 +17,7 @@ import operator
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil._tracecore import Formatter
 from canhil.bus.candump import CAN_EFF_MASK, CAN_SFF_MASK, LogFrame
@@ -111,6 +111,43 @@ def generated(codec: MessageCodec) -> bool:
     return True
 
 
+REFUSED = "unpacking failed"  # the reason cantools' decode gives for every frame of a message that refused() finds
+
+
+def refused(codec: MessageCodec) -> bool:
+    """Whether cantools' decode refuses every frame of the message's length with :data:`REFUSED`: its
+    signals overlap, or lie outside the message, among the big-endian or among the little-endian ones.
+
+    cantools unpacks each byte order's signals with one bitstruct format, laid out signal after signal in
+    their order with padding between them (``create_encode_decode_formats``): where a signal begins before the
+    one before it ends there is no padding, the format is longer than the message and bitstruct refuses every
+    payload, whatever its bytes, before anything else is looked at. The two formats' lengths are computed
+    here as cantools lays them out (without cantools: a network has the same signals); a test checks this
+    against cantools' decode on every message of the corpus. Not for multiplexed messages (more formats)."""
+    signals = codec.message.signals
+    if getattr(codec.message, "is_container", False) or not 0 < codec.length <= 8 or \
+            any(s.multiplexer_ids or s.is_multiplexer or s.length < 1 for s in signals):
+        return False
+    bits = 8 * codec.length
+    big = sorted((s for s in signals if s.byte_order == "big_endian"), key=lambda s: _network_bit(s.start))
+    end, big_bits = 0, 0
+    for s in big:  # create_big
+        big_bits += max(0, _network_bit(s.start) - end) + s.length
+        end = _network_bit(s.start) + s.length
+    big_bits += max(0, bits - end)
+    start, little_bits = bits, 0
+    for s in reversed([s for s in signals if s.byte_order != "big_endian"]):  # create_little
+        little_bits += max(0, start - (s.start + s.length)) + s.length
+        start = s.start
+    little_bits += max(0, start)
+    return big_bits > bits or little_bits > bits
+
+
+def _network_bit(start: int) -> int:
+    """cantools' ``sawtooth_to_network_bitnum``: a big-endian start bit counted from the first byte's MSB."""
+    return 8 * (start // 8) + (7 - start % 8)
+
+
 def _signals(codec: MessageCodec) -> dict[str, _Signal]:
     return {spec.name: _Signal.of(spec, sig) for spec, sig in zip(codec.signals, codec.message.signals)}
 
@@ -142,26 +179,49 @@ def _signal_spec(sig: _Signal, style: Style, first: bool) -> SignalSpecTuple | N
             unit, texts)
 
 
+_CHECKED, _HANDLED, _REFUSED = 0, 1, 2  # what _tracecore does with a frame of the message's length
+
+
 def _message_spec(codec: MessageCodec, style: Style) -> tuple[Any, ...]:
-    """One message as :class:`canhil._tracecore.Formatter` takes it: ``handled`` says whether the compiled
-    formatter writes its frames (else they go through cantools); the texts around its payload and signals."""
+    """One message as :class:`canhil._tracecore.Formatter` takes it: its kind (the compiled formatter writes
+    its frames, or the error cantools gives every one of them, or they go through cantools); the texts around
+    its payload and signals."""
     signals = [_signal_spec(sig, style, k == 0) for k, sig in enumerate(_signals(codec).values())] \
         if generated(codec) and codec.length <= 8 and (codec.data_id is None or codec.length > 1) else None
-    handled = signals is not None and None not in signals
+    kind = _HANDLED if signals is not None and None not in signals else _REFUSED if refused(codec) else _CHECKED
     crc_start = p1_crc(codec.data_id, b"") if codec.data_id is not None else -1
     if style.json:
         head = json.dumps({"id": codec.frame_id, "extended": codec.extended, "kind": "data"},
                           separators=JSON_SEPARATORS)[1:-1]
         opening, middle = f',{head},"data":"', '","message":' + json.dumps(codec.name) + ',"signals":{'
+        if kind == _REFUSED:  # the rest of the checked path's record
+            middle = middle[:-1] + 'null,"nonfinite":null,"error":' + json.dumps(REFUSED) + "}"
     else:
-        opening, middle = codec.name + "(", ""
-    return (codec.frame_id, codec.extended, handled, codec.length, crc_start, opening, middle,
-            signals if handled else [])
+        opening, middle = (f"{codec.name}: {REFUSED}" if kind == _REFUSED else codec.name + "("), ""
+    return (codec.frame_id, codec.extended, kind, codec.length, crc_start, opening, middle,
+            signals if kind == _HANDLED else [])
+
+
+class _Cantools(NamedTuple):
+    """What the checked path needs of cantools besides its messages."""
+
+    DecodeError: type[Exception]
+    NamedSignalValue: type
+
+
+@functools.cache
+def _cantools() -> _Cantools:
+    """cantools' names, imported on the first frame that needs them (a decode whose frames the compiled
+    formatter writes imports no cantools: see :class:`Decoder`), once rather than per frame."""
+    from cantools.database import DecodeError
+    from cantools.database.namedsignalvalue import NamedSignalValue
+
+    return _Cantools(DecodeError, NamedSignalValue)
 
 
 def format_values(codec: MessageCodec, values: dict[str, Any]) -> str:
     """``Name(Sig: value unit, ...)`` from cantools' decoded values, as ``cantools decode`` prints them."""
-    from cantools.database.namedsignalvalue import NamedSignalValue  # loaded with the values: see Decoder
+    NamedSignalValue = _cantools().NamedSignalValue  # noqa: N806  (cantools' class)
 
     parts = []
     for sig in codec.message.signals:
@@ -178,7 +238,7 @@ def format_values(codec: MessageCodec, values: dict[str, Any]) -> str:
 def json_values(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, str] | None]:
     """(signals, nonfinite) for a JSON record: labels as strings; NaN and infinities, which JSON cannot
     hold, as null in ``signals`` and their value as text (``"nan"``, ``"inf"``, ``"-inf"``) in ``nonfinite``."""
-    from cantools.database.namedsignalvalue import NamedSignalValue  # loaded with the values: see Decoder
+    NamedSignalValue = _cantools().NamedSignalValue  # noqa: N806  (cantools' class)
 
     out: dict[str, Any] = {}
     nonfinite: dict[str, str] | None = None
@@ -230,8 +290,10 @@ class Decoder:
             {key: codec.message for key, codec in self.codecs.items()}
         # every message whose identifier candump can write: the compiled formatter leaves the frames of
         # messages it does not handle to the checked path, and writes those of unknown identifiers itself
-        self._specs = [_message_spec(c, style) for (can_id, extended), c in self.codecs.items()
-                       if can_id <= (CAN_EFF_MASK if extended else CAN_SFF_MASK)]
+        candump = [c for (can_id, extended), c in self.codecs.items()
+                   if can_id <= (CAN_EFF_MASK if extended else CAN_SFF_MASK)]
+        self._specs = [_message_spec(c, style) for c in candump]
+        self._refused_errors = [f"{c.name} DECODE_ERROR" for c in candump]  # by spec: how refused frames count
         self._core = self._formatter()
         self.counts = DecodeCounts()
 
@@ -279,12 +341,10 @@ class Decoder:
             self.counts.errors[f"{codec.name} WRONG_LENGTH"] += 1
             return f"length {len(data)}, expected {codec.length}", None
         message = self._message(codec)
-        from cantools.database import DecodeError  # imported with the message (_message)
-
         try:
             values = message.decode(data, decode_choices=self.style.choices, scaling=True, allow_truncated=False,
                                     allow_excess=False)
-        except DecodeError as exc:  # e.g. a multiplexer value the DBC does not define
+        except _cantools().DecodeError as exc:  # e.g. a multiplexer value the DBC does not define
             self.counts.errors[f"{codec.name} DECODE_ERROR"] += 1
             return str(exc), None
         if status is not None:
@@ -341,6 +401,9 @@ class Decoder:
             self.counts.decoded += core.decoded
             self.counts.unknown += core.unknown
             core.decoded = core.unknown = 0
+            for index, frames in core.take_refused():
+                reader.report.frames += frames
+                self.counts.errors[self._refused_errors[index]] += frames
 
     def _checked_line(self, reader: LogReader, number: int, line: str, channel: str | None,
                       append: Callable[[str], None]) -> None:
