@@ -10,6 +10,7 @@ matplotlib, dask) are imported where they are used.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import pkgutil
@@ -74,10 +75,13 @@ def entry() -> NoReturn:
     it does not record signals while loading as an ECU does."""
     if _is_ecu(sys.argv[1:]):
         pending.record()  # a signal while the ECU's modules load stops its run as soon as it starts
+    gc.disable()  # the command's modules make next to no garbage while they load: collecting then is wasted
     try:
         args = _parse(None)
     except KeyboardInterrupt:  # a signal while the modules are still being imported
         sys.exit(130)
+    finally:
+        gc.enable()
     status = _run(args)
     if getattr(args, "_exit_at_once", False) or getattr(args, "_no_teardown", False):
         for stream in (sys.stdout, sys.stderr):
