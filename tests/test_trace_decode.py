@@ -342,3 +342,51 @@ def test_the_compiled_output_comes_in_pieces_in_the_order_of_the_lines(tmp_path)
         before, after = items[:items.index(1001)], items[items.index(1001) + 1:]
         assert b"".join(before).count(b"\n") == 1000 and b"".join(after).count(b"\n") == 1999
         assert decoder._core.decoded == 2999
+
+
+def dumped_record(decoder, frame: LogFrame) -> str:
+    """A frame's JSON line as ``json.dumps`` writes the dict of its fields (the reference for ``json_line``)."""
+    import math
+
+    out = {"line": frame.line, "timestamp": frame.timestamp if math.isfinite(frame.timestamp) else None,
+           "channel": frame.channel, "id": frame.can_id, "extended": frame.extended,
+           "kind": "error" if frame.error else "remote" if frame.remote else "fd" if frame.fd_flags is not None
+           else "data", "data": frame.data.hex().upper(), "message": None, "signals": None, "nonfinite": None,
+           "error": None}
+    codec = decoder._codec(frame)
+    if codec is not None:
+        out["message"] = codec.name
+        if not frame.remote:
+            from canhil.trace.decode import json_values
+
+            out["error"], values = decoder._decode(codec, frame.data)
+            if values is not None:
+                out["signals"], out["nonfinite"] = json_values(values)
+    return json.dumps(out, separators=(",", ":")) + "\n"
+
+
+@pytest.mark.parametrize("choices", [True, False])
+def test_a_json_line_is_what_json_dumps_writes_for_the_frame(tmp_path, choices):
+    """The checked path's JSON line, written from a format string, is byte for byte json.dumps of the frame's
+    record: for every kind of line, non-finite values, and fields of other types than a candump log gives."""
+    from canhil.trace.decode import Decoder, Style
+    from canhil.trace.reader import LogReader
+    from test_trace_corpus import CORPUS, random_log
+
+    floats = load_database(CORPUS / "cantools" / "floating_point.dbc")
+    random_log(floats, tmp_path / "floats.log", seed=2)
+    db = load_database(DBC)
+    rnd = random.Random(4)
+    (tmp_path / "odd.log").write_text("".join(rnd.choice(odd_lines(list(build_codecs(db).values()), rnd))
+                                              for _ in range(2000)))
+    c = next(iter(build_codecs(db).values()))
+    made = [LogFrame(7, t, channel, c.frame_id, extended, bytes(c.length))
+            for t in (float("nan"), float("-inf"), 3, 1e-7) for channel in ("can0", 1, None, "kanal-ä\"")
+            for extended in (False, 0)]
+    for database, frames in ((db, [f for _, f in LogReader(tmp_path / "odd.log").lines()] + made),
+                             (floats, [f for _, f in LogReader(tmp_path / "floats.log").lines()])):
+        ours, reference = Decoder(database, Style(json=True, choices=choices)), \
+            Decoder(database, Style(json=True, choices=choices))
+        assert [ours.json_line(f) for f in frames] == [dumped_record(reference, f) for f in frames]
+        assert ours.counts == reference.counts
+    assert '"nonfinite":{' in "".join(ours.json_line(f) for f in frames)

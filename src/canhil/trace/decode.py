@@ -363,13 +363,13 @@ class Decoder:
     def decode_candump(self, reader: LogReader, channel: str | None = None,
                        encoding: str | None = None, errors: str = "strict") -> Iterator[Any]:
         """The output of ``canhil trace decode`` for a candump log, the hot loop: text as ``cantools decode
-        --single-line`` prints it, or JSON lines as :meth:`record` gives them; as ``str``, or as bytes in
+        --single-line`` prints it, or JSON lines as :meth:`json_line` writes them; as ``str``, or as bytes in
         ``encoding`` (with ``errors``) when one is given.
 
         Yields strings of many lines each (one write each): the compiled formatter's pieces of a chunk of the log
         (:mod:`canhil._tracecore`: the plain data frame lines of the messages it handles and of unknown
         identifiers), and between them the lines that went through the checked parser and :meth:`text` or
-        :meth:`record`, which check everything and give the reasons. The compiled output is UTF-8 (ASCII unless
+        :meth:`json_line`, which check everything and give the reasons. The compiled output is UTF-8 (ASCII unless
         the DBC's names are not): passed on as it is when that is already the encoding asked for.
         """
         core = self._core if channel is None else self._formatter(channel)
@@ -422,29 +422,42 @@ class Decoder:
     def output(self, line: str, frame: LogFrame) -> str:
         """The output line of one frame read from ``line``."""
         if self.style.json:
-            return json.dumps(self.record(frame), separators=JSON_SEPARATORS) + "\n"
+            return self.json_line(frame)
         return f"{line.rstrip()} :: {self.text(frame)}\n"
 
-    def record(self, frame: LogFrame) -> dict[str, Any]:
-        """A JSON-ready dict for one frame: ``signals`` as :func:`json_values` gives them, ``error`` the reason
-        a frame of a known message was not decoded (or ``WRONG_CRC``, with its values)."""
-        out: dict[str, Any] = {
-            "line": frame.line, "timestamp": frame.timestamp if math.isfinite(frame.timestamp) else None,
-            "channel": frame.channel, "id": frame.can_id,
-            "extended": frame.extended, "kind": _kind(frame), "data": frame.data.hex().upper(),
-            "message": None, "signals": None, "nonfinite": None, "error": None,
-        }
+    def json_line(self, frame: LogFrame) -> str:
+        """One frame's JSON object and line end: ``signals`` as :func:`json_values` gives them, ``error`` the
+        reason a frame of a known message was not decoded (or ``WRONG_CRC``, with its values).
+
+        Written as ``json.dumps`` with :data:`JSON_SEPARATORS` writes the dict of these keys, but from a format
+        string with each field encoded as that encoder encodes it: no dict and no encoder made per frame."""
+        message = signals = nonfinite = error = None
         codec = self._codec(frame)
-        if codec is None:
-            return out
-        out["message"] = codec.name
-        if frame.remote:
-            return out
-        problem, values = self._decode(codec, frame.data)
-        out["error"] = problem
-        if values is not None:
-            out["signals"], out["nonfinite"] = json_values(values)
-        return out
+        if codec is not None:
+            message = codec.name
+            if not frame.remote:
+                error, values = self._decode(codec, frame.data)
+                if values is not None:
+                    signals, nonfinite = json_values(values)
+        t, channel, extended = frame.timestamp, frame.channel, frame.extended
+        return _JSON_LINE % (
+            frame.line, float.__repr__(t) if t.__class__ is float and math.isfinite(t) else _encode(_finite(t)),
+            _string(channel) if channel.__class__ is str else _encode(channel), frame.can_id,
+            "true" if extended is True else "false" if extended is False else _encode(extended), _kind(frame),
+            frame.data.hex().upper(), "null" if message is None else _string(message),
+            "null" if signals is None else _encode(signals), "null" if nonfinite is None else _encode(nonfinite),
+            "null" if error is None else _string(error))
+
+
+_JSON_LINE = ('{"line":%d,"timestamp":%s,"channel":%s,"id":%d,"extended":%s,"kind":"%s","data":"%s","message":%s,'
+              '"signals":%s,"nonfinite":%s,"error":%s}\n')
+_encode = json.JSONEncoder(separators=JSON_SEPARATORS).encode  # what json.dumps(..., separators=) makes per call
+_string = json.encoder.encode_basestring_ascii  # how that encoder writes a str (ensure_ascii)
+
+
+def _finite(t: Any) -> Any:
+    """A timestamp for JSON: None for NaN and infinities, which JSON cannot hold."""
+    return t if math.isfinite(t) else None
 
 
 @functools.cache
