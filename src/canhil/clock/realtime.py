@@ -5,10 +5,10 @@ A HIL bench runs its ECUs at a real-time priority, so that no ordinary process d
 locked, so that no page fault does; pinned to one CPU, so that the scheduler does not migrate it between
 events; and with a PM QoS request for a CPU wake-up latency of zero (``/dev/cpu_dma_latency``, as cyclictest
 does), so that an idle CPU polls instead of entering an idle state it must first leave when the ECU's timer
-fires (on a virtual machine that halts an idle virtual CPU this more than halved the p99 emission error). Each
-needs a privilege (CAP_SYS_NICE or an RLIMIT_RTPRIO, CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK, write access
-to the PM QoS device, normally root's) that a container or an ordinary user may not have: what cannot be set is
-reported in one line, and the run goes on without it.
+fires (on a virtual machine that halts an idle virtual CPU it lowered the p99 emission error by a third or
+more). Each needs a privilege (CAP_SYS_NICE or an RLIMIT_RTPRIO, CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK,
+write access to the PM QoS device, normally root's) that a container or an ordinary user may not have: what
+cannot be set is reported in one line, and the run goes on without it.
 
 The scheduling policy and the affinity are per thread on Linux, so :func:`realtime_mode` is entered by the
 thread that runs the ECU (the main thread of an ECU process), and left again when the run ends. The memory lock
