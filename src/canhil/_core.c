@@ -3009,8 +3009,8 @@ static struct PyModuleDef core_module = {
 PyMODINIT_FUNC PyInit__core(void) {
     crc15_table();
     stuff_table();
-    if (PyType_Ready(&SingleTrackType) < 0 || PyType_Ready(&TrackingStatsType) < 0 || PyType_Ready(&RecordType) < 0 || PyType_Ready(&EngineType) < 0 ||
-        PyType_Ready(&ScheduleType) < 0 || PyType_Ready(&ResponseType) < 0 || PyType_Ready(&LoadType) < 0)
+    if (PyType_Ready(&SingleTrackType) < 0 || PyType_Ready(&TrackingStatsType) < 0 || PyType_Ready(&RecordType) < 0 ||
+        PyType_Ready(&EngineType) < 0 || PyType_Ready(&ScheduleType) < 0 || PyType_Ready(&ResponseType) < 0 || PyType_Ready(&LoadType) < 0)
         return NULL;
     PyObject *math = PyImport_ImportModule("math");
     CEIL = math ? PyObject_GetAttrString(math, "ceil") : NULL;

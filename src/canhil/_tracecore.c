@@ -758,7 +758,7 @@ static int format_refused(Formatter *self, buf_t *b, const char *line, const pla
         PUT_LITERAL(b, "{\"line\":");
         put(b, number->digit + number->first, (Py_ssize_t)sizeof number->digit - number->first);
         PUT_LITERAL(b, ",\"timestamp\":");
-        int rc = put_stamp_repr(b, line + 1, f->chan - 2);
+        int rc = put_stamp_repr(b, f->stamp, f->stamp + f->stamp_n);
         if (rc != 0) {
             b->n = start; /* rc 1: a stamp too long to read here, for the checked path */
             return rc < 0 ? -1 : 0;
