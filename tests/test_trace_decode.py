@@ -154,6 +154,8 @@ def odd_lines(codecs, rnd: random.Random) -> list[str]:
         f"(1.5) can0 {ident}#{payload.upper()}\r\n",  # a CR before the line end
         f"(1.5) can0 {ident}#{payload.upper()} R\n",  # direction
         f"(1.5) can1 {ident}#{payload.upper()}\n",  # other channel
+        f"(1.5) c\"an\\0 {ident}#{payload.upper()}\n",  # a channel JSON must escape
+        f"(1.5) {'bus-' * 16}{rnd.randrange(3)} {ident}#{payload.upper()}\n",  # a channel longer than any interface's
         f"(1.5) ca\x1cn0 {ident}#{payload.upper()}\n",  # a separator str.split knows, the pattern does not
         f"  (1.5) can0 {ident}#{payload.upper()}\n",  # leading blanks
         f"(1e3) can0 {ident}#{payload.upper()}\n",  # exponent timestamp

@@ -50,8 +50,8 @@ static inline int hex_value(char c) { return c <= '9' ? c - '0' : (c | 0x20) - '
 /* Is the line [p, nl) (nl: its "\n") the plain data frame line? The same as canhil.bus.candump's grammar:
  * "(" 1..12 digits "." digits ")" " " channel " " (3 | 8 uppercase hex digits) "#" hex digits, then only
  * spaces or tabs and an optional "\r". The channel is printable ASCII without spaces, or exactly `channel`
- * when one is given. With `json` (fields copied into JSON text): no '"' or '\' in the channel, uppercase hex
- * data, and the timestamp without leading zeros. */
+ * when one is given. With `json` (fields copied into JSON text): uppercase hex data, and the timestamp
+ * without leading zeros (the channel is checked for '"' and '\' where it is copied, put_json_channel). */
 static int scan_plain(const char *p, const char *nl, int json, const char *channel, Py_ssize_t channel_n,
                       plain_t *f) {
     const char *s = p;
@@ -82,7 +82,7 @@ static int scan_plain(const char *p, const char *nl, int json, const char *chann
             return 0;
         s += channel_n;
     } else {
-        while (s < nl && *s >= '!' && *s <= '~' && !(json && (*s == '"' || *s == '\\')))
+        while (s < nl && *s >= '!' && *s <= '~')
             s++;
         if (s == f->chan)
             return 0;
@@ -185,9 +185,8 @@ static void discard(buf_t *b) {
 /* callers reserve first: put() does not check */
 #define PUT_LITERAL(b, text) put((b), (text), (Py_ssize_t)sizeof(text) - 1)
 static inline void put(buf_t *b, const char *s, Py_ssize_t n) {
-    /* Most texts are short (a name, a number, a stamp, the texts around a JSON line's data): the first and the
-     * last bytes in fixed-size moves that overlap, which the compiler writes as loads and stores, instead of
-     * a call to memcpy (a JSON line makes a dozen): 3 % of the text path's time, 5 % of the JSON path's */
+    /* Most texts are short (a stamp, a channel, a line's data): the first and the last bytes in fixed-size
+     * moves that overlap, which the compiler writes as loads and stores, instead of a call to memcpy */
     char *d = b->p + b->n;
     if (n > 16 && n <= 64) {
         char head[32], tail[32];
@@ -224,14 +223,32 @@ static inline void put(buf_t *b, const char *s, Py_ssize_t n) {
     b->n += n;
 }
 
+/* Texts the formatter keeps (names, units, labels, cached numbers, the pieces of a message's line) have
+ * PADDING readable bytes after their end: such a text is copied in one or two fixed 32-byte moves, past its
+ * end, with one test of its length (put's size cases cost a fifth of writing the signals); the next text
+ * overwrites the excess. SLACK, added to every reserve, covers the at most 32 bytes written past a line's
+ * end and the fixed texts around a JSON line that max_line leaves out. */
+#define PADDING 64
+#define SLACK 128
+static inline void put_padded(buf_t *b, const char *s, Py_ssize_t n) {
+    char *d = b->p + b->n;
+    if (n <= 32)
+        memcpy(d, s, 32);
+    else if (n <= 64)
+        memcpy(d, s, 64);
+    else
+        memcpy(d, s, (size_t)n);
+    b->n += n;
+}
+
 static void put_u64(buf_t *b, uint64_t v) {
-    char tmp[24];
-    int i = sizeof tmp;
+    char tmp[24 + PADDING];
+    int i = 24;
     do {
         tmp[--i] = (char)('0' + v % 10);
         v /= 10;
     } while (v);
-    put(b, tmp + i, (Py_ssize_t)sizeof tmp - i);
+    put_padded(b, tmp + i, 24 - i);
 }
 
 static void put_i128(buf_t *b, __int128 v) {
@@ -313,6 +330,9 @@ typedef struct {
     int nsigs;
 } msg_t;
 
+#define CHANNEL_KEY ",\"channel\":\""
+#define CHAN_PIECE_MAX 64
+
 typedef struct {
     PyObject_HEAD
     int json;
@@ -327,6 +347,8 @@ typedef struct {
     uint8_t crc_table[256];
     Py_ssize_t max_line;       /* the longest output line a frame can give, but for its head */
     int caches;                /* float text caches allocated */
+    char chan_piece[CHAN_PIECE_MAX + PADDING]; /* JSON: `,"channel":"<the last line's channel>"` */
+    Py_ssize_t chan_piece_n;
     long long decoded, unknown;
 } Formatter;
 
@@ -336,12 +358,12 @@ static char *copy_text(PyObject *obj, Py_ssize_t *n, int *ascii) {
         return NULL;
     if (!PyUnicode_IS_ASCII(obj))
         *ascii = 0;
-    char *out = PyMem_Malloc((size_t)*n + 1);
+    char *out = PyMem_Calloc((size_t)*n + PADDING, 1);
     if (out == NULL) {
         PyErr_NoMemory();
         return NULL;
     }
-    memcpy(out, s, (size_t)*n + 1);
+    memcpy(out, s, (size_t)*n);
     return out;
 }
 
@@ -490,6 +512,7 @@ static int Formatter_init(Formatter *self, PyObject *args, PyObject *kwds) {
     self->ascii = 1;
     self->max_line = 0;
     self->caches = 0;
+    self->chan_piece_n = 0;
     self->decoded = self->unknown = 0;
     int ok = table.len == 256;
     if (ok)
@@ -559,12 +582,12 @@ static const label_t *find_label(const sig_t *s, int64_t raw) {
 static int put_float(Formatter *self, buf_t *b, sig_t *s, uint64_t bits, double x) {
     if (s->cache == NULL && !s->cache_tried) {
         s->cache_tried = 1;
-        if (self->caches < MAX_CACHES && (s->cache = PyMem_Calloc(CACHE_SLOTS, sizeof(cached_t))) != NULL)
+        if (self->caches < MAX_CACHES && (s->cache = PyMem_Calloc(CACHE_SLOTS + 1, sizeof(cached_t))) != NULL)
             self->caches++;
     }
     cached_t *c = s->cache != NULL ? &s->cache[bits % CACHE_SLOTS] : NULL;
     if (c != NULL && c->n && c->bits == bits) {
-        put(b, c->text, c->n);
+        put_padded(b, c->text, c->n); /* the slot after the last is allocated as padding */
         return 0;
     }
     char *text = PyOS_double_to_string(x, 'r', 0, Py_DTSF_ADD_DOT_0, NULL);
@@ -593,7 +616,7 @@ static int put_value(Formatter *self, buf_t *b, sig_t *s, uint64_t le, uint64_t 
     if (s->nlabels && (negative || bits <= INT64_MAX)) {
         const label_t *l = find_label(s, raw);
         if (l != NULL) {
-            put(b, l->text, l->n);
+            put_padded(b, l->text, l->n);
             return 0;
         }
     }
@@ -615,7 +638,7 @@ static int put_value(Formatter *self, buf_t *b, sig_t *s, uint64_t le, uint64_t 
         }
     }
     if (s->unit_n) /* JSON and unitless signals: none */
-        put(b, s->unit, s->unit_n);
+        put_padded(b, s->unit, s->unit_n);
     return 0;
 }
 
@@ -646,7 +669,7 @@ static int read_payload(const Formatter *self, const msg_t *m, const char *hex, 
 static int put_signals(Formatter *self, buf_t *b, const msg_t *m, uint64_t le, uint64_t be) {
     for (int k = 0; k < m->nsigs; k++) {
         sig_t *s = &m->sigs[k];
-        put(b, s->prefix, s->prefix_n);
+        put_padded(b, s->prefix, s->prefix_n);
         if (put_value(self, b, s, le, be) < 0)
             return -1;
     }
@@ -662,28 +685,42 @@ static PyObject *to_str(Formatter *self, const buf_t *b) {
     return out;
 }
 
-/* A line number as decimal digits, counted up in place (cheaper than writing the number for each line). */
+/* A line number as decimal digits, counted up in place (cheaper than writing the number for each line), with
+ * the keys a JSON line has around it: `{"line":N,"timestamp":` is then one piece to copy. */
+#define LINE_KEY "{\"line\":"
+#define STAMP_KEY ",\"timestamp\":"
+#define KEY_N(key) ((int)sizeof(key) - 1)
+#define DIGITS_END (KEY_N(LINE_KEY) + 20) /* 20: the digits of any uint64_t */
 typedef struct {
-    char digit[24];
-    int first; /* the digits are digit[first..23] */
+    char text[DIGITS_END + KEY_N(STAMP_KEY) + PADDING];
+    int first; /* the digits are text[first..DIGITS_END), LINE_KEY is just before them */
 } counter_t;
 
 static void counter_set(counter_t *c, uint64_t v) {
-    c->first = (int)sizeof c->digit;
+    c->first = DIGITS_END;
     do {
-        c->digit[--c->first] = (char)('0' + v % 10);
+        c->text[--c->first] = (char)('0' + v % 10);
         v /= 10;
     } while (v);
+    memcpy(c->text + c->first - KEY_N(LINE_KEY), LINE_KEY, KEY_N(LINE_KEY));
+    memcpy(c->text + DIGITS_END, STAMP_KEY, KEY_N(STAMP_KEY));
 }
 
 static void counter_next(counter_t *c) {
-    int i = (int)sizeof c->digit - 1;
-    while (i >= c->first && c->digit[i] == '9')
-        c->digit[i--] = '0';
-    if (i >= c->first)
-        c->digit[i]++;
-    else
-        c->digit[--c->first] = '1';
+    int i = DIGITS_END - 1;
+    while (i >= c->first && c->text[i] == '9')
+        c->text[i--] = '0';
+    if (i >= c->first) {
+        c->text[i]++;
+    } else {
+        c->text[--c->first] = '1';
+        memcpy(c->text + c->first - KEY_N(LINE_KEY), LINE_KEY, KEY_N(LINE_KEY));
+    }
+}
+
+/* `{"line":N,"timestamp":` */
+static inline void put_json_head(buf_t *b, const counter_t *c) {
+    put_padded(b, c->text + c->first - KEY_N(LINE_KEY), DIGITS_END + KEY_N(STAMP_KEY) - c->first + KEY_N(LINE_KEY));
 }
 
 /* float() of the timestamp "digits.digits" in [s, end): exact powers of ten and a mantissa below 2**53 give
@@ -746,33 +783,77 @@ static int put_stamp_repr(buf_t *b, const char *s, const char *end) {
     return 0;
 }
 
+/* Whether the n bytes at a and b are equal: most texts compared are short, and a call to memcmp costs as much
+ * as the copy it saves (see put). */
+static inline int same_bytes(const char *a, const char *b, Py_ssize_t n) {
+    if (n >= 8 && n <= 16) {
+        uint64_t x0, x1, y0, y1;
+        memcpy(&x0, a, 8);
+        memcpy(&y0, b, 8);
+        memcpy(&x1, a + n - 8, 8);
+        memcpy(&y1, b + n - 8, 8);
+        return ((x0 ^ y0) | (x1 ^ y1)) == 0;
+    }
+    if (n >= 4 && n < 8) {
+        uint32_t x0, x1, y0, y1;
+        memcpy(&x0, a, 4);
+        memcpy(&y0, b, 4);
+        memcpy(&x1, a + n - 4, 4);
+        memcpy(&y1, b + n - 4, 4);
+        return ((x0 ^ y0) | (x1 ^ y1)) == 0;
+    }
+    return memcmp(a, b, (size_t)n) == 0;
+}
+
+/* `,"channel":"<channel>"` (JSON): 0, writing nothing, when the channel has a '"' or '\\' (it would need
+ * escapes: the checked path writes it). The same channel as the line before is one copy of the piece kept. */
+static inline Py_ALWAYS_INLINE int put_json_channel(Formatter *self, buf_t *b, const plain_t *f) {
+    const Py_ssize_t key_n = KEY_N(CHANNEL_KEY);
+    if (f->chan_n + 1 != self->chan_piece_n - key_n || !same_bytes(self->chan_piece + key_n, f->chan, f->chan_n)) {
+        for (Py_ssize_t i = 0; i < f->chan_n; i++)
+            if (f->chan[i] == '"' || f->chan[i] == '\\')
+                return 0;
+        if (key_n + f->chan_n + 1 > CHAN_PIECE_MAX) { /* longer than any interface name */
+            PUT_LITERAL(b, CHANNEL_KEY);
+            put(b, f->chan, f->chan_n);
+            PUT_LITERAL(b, "\"");
+            return 1;
+        }
+        memcpy(self->chan_piece, CHANNEL_KEY, (size_t)key_n);
+        memcpy(self->chan_piece + key_n, f->chan, (size_t)f->chan_n);
+        self->chan_piece[key_n + f->chan_n] = '"';
+        self->chan_piece_n = key_n + f->chan_n + 1;
+    }
+    put_padded(b, self->chan_piece, self->chan_piece_n);
+    return 1;
+}
+
 /* The output line of a plain line of a REFUSED message of the right length: what the checked path writes for
  * it, byte for byte (JSON: the timestamp as json.dumps writes its float). */
 static int format_refused(Formatter *self, buf_t *b, const char *line, const plain_t *f, const counter_t *number,
                           msg_t *m) {
     Py_ssize_t head_n = f->head_end - line;
-    if (reserve(b, head_n + f->chan_n + f->hex_n + self->max_line + 128) < 0)
+    if (reserve(b, head_n + f->chan_n + f->hex_n + self->max_line + SLACK) < 0)
         return -1;
     if (self->json) {
         Py_ssize_t start = b->n;
-        PUT_LITERAL(b, "{\"line\":");
-        put(b, number->digit + number->first, (Py_ssize_t)sizeof number->digit - number->first);
-        PUT_LITERAL(b, ",\"timestamp\":");
+        put_json_head(b, number);
         int rc = put_stamp_repr(b, f->stamp, f->stamp + f->stamp_n);
         if (rc != 0) {
             b->n = start; /* rc 1: a stamp too long to read here, for the checked path */
             return rc < 0 ? -1 : 0;
         }
-        PUT_LITERAL(b, ",\"channel\":\"");
-        put(b, f->chan, f->chan_n);
-        PUT_LITERAL(b, "\"");
-        put(b, m->open, m->open_n);
+        if (!put_json_channel(self, b, f)) {
+            b->n = start;
+            return 0;
+        }
+        put_padded(b, m->open, m->open_n);
         put(b, f->hex, f->hex_n);
-        put(b, m->mid, m->mid_n);
+        put_padded(b, m->mid, m->mid_n);
     } else {
         put(b, line, head_n);
         PUT_LITERAL(b, " :: ");
-        put(b, m->open, m->open_n);
+        put_padded(b, m->open, m->open_n);
     }
     PUT_LITERAL(b, "\n");
     m->refused++;
@@ -794,16 +875,16 @@ static int format_line(Formatter *self, buf_t *b, const char *line, const plain_
     if (m == NULL && (f->hex_n > 16 || f->hex_n & 1))
         return 0;
     Py_ssize_t head_n = f->head_end - line;
-    if (reserve(b, head_n + f->stamp_n + f->chan_n + f->hex_n + self->max_line + 128) < 0)
+    if (reserve(b, head_n + f->stamp_n + f->chan_n + f->hex_n + self->max_line + SLACK) < 0)
         return -1;
     if (self->json) {
-        PUT_LITERAL(b, "{\"line\":");
-        put(b, number->digit + number->first, (Py_ssize_t)sizeof number->digit - number->first);
-        PUT_LITERAL(b, ",\"timestamp\":");
+        Py_ssize_t start = b->n;
+        put_json_head(b, number);
         put(b, f->stamp, f->stamp_n);
-        PUT_LITERAL(b, ",\"channel\":\"");
-        put(b, f->chan, f->chan_n);
-        PUT_LITERAL(b, "\"");
+        if (!put_json_channel(self, b, f)) {
+            b->n = start;
+            return 0;
+        }
         if (m == NULL) {
             PUT_LITERAL(b, ",\"id\":");
             put_u64(b, id);
@@ -817,9 +898,9 @@ static int format_line(Formatter *self, buf_t *b, const char *line, const plain_
             self->unknown++;
             return 1;
         }
-        put(b, m->open, m->open_n);
+        put_padded(b, m->open, m->open_n);
         put(b, f->hex, f->hex_n);
-        put(b, m->mid, m->mid_n);
+        put_padded(b, m->mid, m->mid_n);
         if (put_signals(self, b, m, le, be) < 0)
             return -1;
         PUT_LITERAL(b, "},\"nonfinite\":null,\"error\":null}\n");
@@ -833,7 +914,7 @@ static int format_line(Formatter *self, buf_t *b, const char *line, const plain_
             self->unknown++;
             return 1;
         }
-        put(b, m->open, m->open_n);
+        put_padded(b, m->open, m->open_n);
         if (put_signals(self, b, m, le, be) < 0)
             return -1;
         PUT_LITERAL(b, ")\n");
@@ -967,8 +1048,8 @@ static PyObject *Formatter_body(Formatter *self, PyObject *args) {
         Py_RETURN_NONE;
     buf_t b = {0};
     PyObject *out = NULL;
-    if (reserve(&b, self->max_line) == 0) {
-        put(&b, m->open, m->open_n);
+    if (reserve(&b, self->max_line + SLACK) == 0) {
+        put_padded(&b, m->open, m->open_n);
         if (put_signals(self, &b, m, le, be) == 0) {
             PUT_LITERAL(&b, ")");
             out = to_str(self, &b);
