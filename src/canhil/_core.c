@@ -16,6 +16,11 @@
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+
+#ifndef SOURCE_SHA256 /* set by setup.py: the SHA-256 of this file, checked by canhil.compiled */
+#define SOURCE_SHA256 ""
+#endif
+
 #include <structmember.h>
 
 #include <math.h>
@@ -3069,7 +3074,8 @@ PyMODINIT_FUNC PyInit__core(void) {
         PyModule_AddObject(m, "Load", (PyObject *)&LoadType) < 0 ||
         PyModule_AddIntConstant(m, "TYRE_FIALA", TYRE_FIALA) < 0 ||
         PyModule_AddIntConstant(m, "TYRE_PACEJKA", TYRE_PACEJKA) < 0 ||
-        PyModule_AddObject(m, "PACEJKA_SHAPE", PyFloat_FromDouble(PACEJKA_SHAPE)) < 0) {
+        PyModule_AddObject(m, "PACEJKA_SHAPE", PyFloat_FromDouble(PACEJKA_SHAPE)) < 0 ||
+        PyModule_AddStringConstant(m, "SOURCE_SHA256", SOURCE_SHA256) < 0) {
         Py_DECREF(m);
         return NULL;
     }

@@ -17,6 +17,11 @@
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+
+#ifndef SOURCE_SHA256 /* set by setup.py: the SHA-256 of this file, checked by canhil.compiled */
+#define SOURCE_SHA256 ""
+#endif
+
 #include <structmember.h>
 
 #include <stdint.h>
@@ -1217,7 +1222,8 @@ PyMODINIT_FUNC PyInit__tracecore(void) {
     PyObject *m = PyModule_Create(&tracecore_module);
     if (m == NULL)
         return NULL;
-    if (PyModule_AddObjectRef(m, "Formatter", (PyObject *)&FormatterType) < 0) {
+    if (PyModule_AddObjectRef(m, "Formatter", (PyObject *)&FormatterType) < 0 ||
+        PyModule_AddStringConstant(m, "SOURCE_SHA256", SOURCE_SHA256) < 0) {
         Py_DECREF(m);
         return NULL;
     }

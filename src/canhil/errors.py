@@ -35,6 +35,10 @@ class FileAccessError(CanhilError, OSError):
     """A file or folder cannot be opened, read or written."""
 
 
+class BuildError(CanhilError, ImportError):
+    """canhil's compiled code is missing or was built from other C sources than the ones beside it."""
+
+
 class DesignError(CanhilError, RuntimeError):
     """A controller design is infeasible or its certificate does not hold."""
 

@@ -20,6 +20,7 @@ from typing import NoReturn
 
 from canhil import __version__
 from canhil.clock import pending
+from canhil.compiled import check_build
 from canhil.errors import CanhilError
 
 # The command lines of real-time ECU processes, known before their modules are imported: a module sets
@@ -107,6 +108,7 @@ def _run(args: argparse.Namespace) -> int:
         build_parser().print_help(sys.stderr)
         return 2
     try:
+        check_build()
         status = int(args._run(args) or 0)
         sys.stdout.flush()  # a full disk or a closed pipe shows here, not in the interpreter's exit
         return status
