@@ -32,7 +32,8 @@ def test_packaged_controller_files_load_and_are_consistent(law):
     cf = load_controller(default_controller_path(law))
     assert cf.law == law
     assert cf.needs_vy == law.startswith("lqr") and (cf.K[0] == 0.0) == (not cf.needs_vy)
-    assert cf.u_max == cf.vehicle["u1max"] == 1125.0 and cf.tau_max == cf.vehicle["tau_max"] == 0.02
+    assert cf.u_max == cf.vehicle["u1max"] == 1125.0 and cf.tau_max == 0.02
+    assert cf.vehicle.get("tau_max", cf.tau_max) == cf.tau_max  # files written before tau_max left the vehicle
     assert len(cf.verification["per_lambda"]) == 21
     assert cf.verification["ok"] == (law != "lqr-paper")
     assert (cf.delay_margin_s >= cf.tau_max) == cf.verification["ok"]

@@ -13,8 +13,11 @@ Procedure (the design notes' corrections applied):
 
 Every solve is re-checked in numpy (:func:`canhil.control.lmi.check_certificate`); a solver result whose
 certificate fails counts as no result, and the next solver is tried. CVXOPT is tried first (the most
-reliable here), Clarabel second (same γ, often "inaccurate" near the boundary). SCS is not used: it returned
-violated LMIs on this problem.
+reliable here), with its LDL ("robust") KKT solver: with the default Cholesky one it failed on the output-feedback
+step at most κ near the optimum, at other κ on other CPUs and releases, so that the "minimum-γ" gain was where
+it happened not to fail (hinf-tracking: γ 15.85 at κ 0.0078, where γ 10.79, the state-feedback bound, is
+reached at κ 0.032). Clarabel second (same γ, often "inaccurate" near the boundary). SCS is not used: it
+returned violated LMIs on this problem.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from canhil.control.model import DesignPlant, require_stabilisable
 from canhil.errors import DesignError, InputError
 
 SOLVERS = ("CVXOPT", "CLARABEL")
+SOLVER_OPTIONS: dict[str, dict[str, Any]] = {"CVXOPT": {"kktsolver": "robust"}}  # see the module's docstring
 STRICT = 1e-7  # "< 0" is posed as "⪯ −STRICT·I"; the numpy re-check then needs a negative largest eigenvalue
 KAPPA_RANGE = (1e-4, 1.0)
 
@@ -128,7 +132,7 @@ class _Sdp:
             try:
                 with warnings.catch_warnings():  # "may be inaccurate": the certificate check decides
                     warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=solver)
+                    self.problem.solve(solver=solver, **SOLVER_OPTIONS.get(solver, {}))
             except cp.error.SolverError:
                 continue
             if self.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
