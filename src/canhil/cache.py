@@ -14,10 +14,10 @@ from the user's own cache directory.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import pickle
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar
@@ -37,9 +37,11 @@ def cache_dir() -> Path | None:
     return Path(base) / "canhil"
 
 
+@functools.cache
 def source_digest(*subpackages: str) -> str:
     """A hash of the source of these canhil subpackages (e.g. ``"control"``), for an entry that their code
-    computes: editing that code must not let an old result stand."""
+    computes: editing that code must not let an old result stand. Worked out once per process (a start asks
+    for ``"bus"`` twice: its presets and its response times), as the code that runs does not change under it."""
     root = Path(canhil.__file__).parent
     h = hashlib.sha256()
     for sub in subpackages:
@@ -74,6 +76,8 @@ def cached(kind: str, key: tuple[object, ...], build: Callable[[], T]) -> T:
 
 
 def _store(path: Path, value: object) -> None:
+    import tempfile  # here, not at the top: a start whose entries are all cached stores nothing
+
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")

@@ -13,14 +13,8 @@ from __future__ import annotations
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 from canhil.errors import FileAccessError, ParseError
 
@@ -60,6 +54,13 @@ def read_json(path: PathLike, what: str) -> Any:
 
 
 def parse_toml(text: str, source: PathLike) -> dict[str, Any]:
+    # tomllib is imported here, not at the top: it compiles a dozen regular expressions and imports datetime
+    # (about 4 ms of every start), and a start reads TOML only with an option (--presets)
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -88,6 +89,8 @@ def check_writable(path: PathLike, what: str) -> Path:
 
 def write_text(path: PathLike, text: str, what: str) -> None:
     """Write ``text`` to ``path`` all or nothing: into a temporary file beside it, then renamed into place."""
+    import tempfile  # here, not at the top: most starts write no file, and tempfile imports shutil
+
     path = check_writable(path, what)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
     try:

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from canhil.bus.units import check_bitrate
+from canhil.cache import cached, source_digest
 from canhil.errors import InputError, ParseError
 from canhil.files import parse_toml, read_text
 
@@ -101,11 +102,18 @@ def _parse(text: str, source: str) -> dict[str, BusPreset]:
 
 def load_presets(extra: str | Path | None = None) -> dict[str, BusPreset]:
     """The packaged presets, overridden/extended by ``extra`` (a TOML file) when given."""
-    packaged = Path(__file__).with_name("buses.toml")  # not importlib.resources: its readers import zipfile
-    presets = _parse(packaged.read_text(encoding="utf-8"), "buses.toml")
+    presets = _packaged()
     if extra is not None:
         presets.update(_parse(read_text(extra, "presets file"), str(extra)))
     return presets
+
+
+def _packaged() -> dict[str, BusPreset]:
+    """The presets of the packaged ``buses.toml``, from the on-disk cache when this text was parsed before by
+    this code: most starts then need neither tomllib (about 4 ms to import) nor the parse."""
+    packaged = Path(__file__).with_name("buses.toml")  # not importlib.resources: its readers import zipfile
+    text = packaged.read_text(encoding="utf-8")
+    return cached("bus-presets", (text, source_digest("bus")), lambda: _parse(text, "buses.toml"))
 
 
 def get_preset(name: str, extra: str | Path | None = None) -> BusPreset:

@@ -14,8 +14,6 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import tomllib
-
 from canhil.errors import FileAccessError, ParseError, SecOCError
 
 KEY_BYTES = 16  # AES-128
@@ -60,6 +58,8 @@ def load_keys(path: str | Path) -> dict[str, Key]:
         raise FileAccessError(f"{path}: key file not found") from None
     except OSError as exc:
         raise FileAccessError(f"{path}: cannot read key file ({exc.strerror})") from None
+    import tomllib  # here, not at the top: every ECU command imports this module, few read a key file
+
     try:
         table = tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
