@@ -11,7 +11,6 @@ cantools' log parser is tolerant but uses a regex per line and drops the reason.
 
 from __future__ import annotations
 
-import datetime
 import re
 from typing import NamedTuple
 
@@ -242,6 +241,8 @@ def _screen_line(parts: list[str], number: int) -> LogFrame:
     if parts[0].startswith("("):
         if not parts[0].endswith(")") and len(parts) > 1 and parts[1].endswith(")"):
             stamp = parts.pop(0) + " " + parts.pop(0)
+            import datetime  # here, not at the top: only a -tA log needs it, and every command imports this module
+
             try:
                 timestamp = datetime.datetime.strptime(stamp, "(%Y-%m-%d %H:%M:%S.%f)").timestamp()
             except ValueError:
