@@ -29,7 +29,8 @@ from _report import CANHIL, best_child, compile_bytecode, host_load, row, verdic
 from canhil.bus.presets import get_preset
 from canhil.clock import RealTimeClock
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime, simulate
+from canhil.ecu.realtime_runner import run_realtime
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.errors import LatenessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 

@@ -18,7 +18,8 @@ from canhil.cli._ecu_args import summary_text
 from canhil.clock import RealTimeClock, ns
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.attacker import AttackerSpec, attribute_commands
-from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime
+from canhil.ecu.realtime_runner import run_realtime
+from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.secure.attacks import ATTACKER, CONTROLLER, AttackSpec
 from canhil.vehicle.manoeuvres import get_manoeuvre
 

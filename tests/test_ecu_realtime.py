@@ -17,7 +17,8 @@ from canhil.bus.presets import get_preset
 from canhil.clock import RealTimeClock, ns
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.controller_ecu import ControllerConfig
-from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime, simulate
+from canhil.ecu.realtime_runner import run_realtime
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.errors import LatenessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 

@@ -168,7 +168,7 @@ def test_the_attacker_as_a_process_of_its_own_forges_each_command_it_sniffs():
     import can
 
     from canhil.ecu.attacker import AttackerSpec
-    from canhil.ecu.runner import run_realtime
+    from canhil.ecu.realtime_runner import run_realtime
 
     contract = Contract.from_database(load_database(default_dbc_path()))
     cmd = contract.command
@@ -212,7 +212,7 @@ def test_the_attacker_as_a_process_of_its_own_forges_each_command_it_sniffs():
 
 def test_the_bus_off_attack_is_not_built_for_a_transport():
     from canhil.ecu.attacker import AttackerSpec
-    from canhil.ecu.runner import run_realtime
+    from canhil.ecu.realtime_runner import run_realtime
     from canhil.errors import NotBuiltError
 
     with pytest.raises(NotBuiltError, match="not built for an attacker process.*use the emulated bus"):

@@ -12,7 +12,8 @@ from canhil.cli import _realtime as rt
 from canhil.cli._common import print_json, write_text
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.attacker import AttackerSpec
-from canhil.ecu.runner import ControllerSpec, VehicleSpec, run_realtime
+from canhil.ecu.realtime_runner import run_realtime
+from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.errors import FileAccessError
 from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
 from canhil.secure.attacks import AttackSpec

@@ -6,7 +6,7 @@ import argparse
 
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
-from canhil.ecu.runner import run_realtime
+from canhil.ecu.realtime_runner import run_realtime
 
 COMMAND = "vehicle"
 EXIT_AT_ONCE = True  # a signal ends it within a second: no interpreter teardown after the summary

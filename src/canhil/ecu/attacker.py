@@ -1,7 +1,7 @@
 """An attacker as a process of its own on a python-can bus (e.g. vcan0): it sniffs and sends whole frames.
 
 The attack logic is :class:`canhil.secure.attacks.Attacker`; here it becomes an ECU (the :class:`~canhil.ecu.
-protocol.Ecu` shape) whose port is its transport, run by :func:`canhil.ecu.runner.run_realtime` like the other
+protocol.Ecu` shape) whose port is its transport, run by :func:`canhil.ecu.realtime_runner.run_realtime` like the other
 two. Its START/END count from the first command it sniffs that steers the car (CtrlStatus ACTIVE or SATURATED):
 the moment the loop runs, so the attack lands at the same point of the scenario whatever each process's start-up
 took. It ends at END (or on a signal). The bus-off attack needs bits inside another node's frame and exists only

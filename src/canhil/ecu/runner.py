@@ -1,18 +1,16 @@
-"""Put the ECUs on a clock and a transport: the whole loop in virtual time, or one ECU in real time.
+"""Put the ECUs on a clock and a transport: the whole loop in virtual time, or (with
+:mod:`canhil.ecu.realtime_runner`) one ECU in real time.
 
-This is the only place that chooses the clock (virtual or wall) and the transport (a python-can interface, or
-the in-process channel of virtual time); the ECU classes are the same in every mode.
+These two modules are the only places that choose the clock (virtual or wall) and the transport (a python-can
+interface, or the in-process channel of virtual time); the ECU classes are the same in every mode.
 """
 
 from __future__ import annotations
 
 import itertools
 import os
-import signal
-import sys
-import threading
 from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -21,19 +19,15 @@ from canhil.bus.canfd import fd_length
 from canhil.bus.frame import Frame
 from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
-from canhil.bus.stats import ResponseStats
 from canhil.bus.tracelog import WireWriter, open_writer
-from canhil.clock import NS_PER_S, Clock, RealTimeClock, VirtualClock, ns, pending
-from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode, rt_throttled
-from canhil.codec.dbc import default_dbc_path, load_database
+from canhil.clock import NS_PER_S, Clock, VirtualClock, ns
+from canhil.codec.dbc import default_dbc_path
 from canhil.codec.messages import Contract, MessageCodec
 from canhil.codec.network import Network, load_network
 from canhil.control.law import ControllerFile
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
-from canhil.ecu.metrics import delay_summary
-from canhil.ecu.protocol import Ecu, EcuSpec
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.secure.attacks import Attacker, AttackSpec
@@ -190,7 +184,7 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
     contract = Contract.from_database(db, path=dbc_path)
     clock = VirtualClock()
     trace = vehicle.open_trace()
-    with _closing(trace), ExitStack() as transports:
+    with closing_if_any(trace), ExitStack() as transports:
         if python_can:
             channel = f"canhil-sim-{os.getpid()}-{next(_sim_ids)}"
             now_s = lambda: clock.now() / NS_PER_S  # noqa: E731 - the frames' timestamps
@@ -253,109 +247,10 @@ def _poll_on_send(clock: VirtualClock, sender: LocalTransport | Transport, wante
 
 
 @contextmanager
-def _realtime(role: str, enabled: bool) -> Iterator[RealtimeSettings | None]:
-    """The real-time mode of ``--realtime`` for one ECU's run (nothing when not enabled), said on stderr."""
-    if not enabled:
-        yield None
-        return
-    with realtime_mode(cpu=default_cpu(role)) as settings:
-        print(f"canhil {role}: {settings.message()}", file=sys.stderr)
-        yield settings
-
-
-@contextmanager
-def _closing(obj: Any) -> Iterator[Any]:
+def closing_if_any(obj: Any) -> Iterator[Any]:
+    """``obj``, closed on the way out unless it is None (a run without a trace file)."""
     try:
         yield obj
     finally:
         if obj is not None:
             obj.close()
-
-
-@contextmanager
-def stop_on_signals(clock: Clock) -> Iterator[None]:
-    """SIGINT/SIGTERM stop the clock after the current event, so the ECU can finish cleanly; a second signal
-    interrupts at once (KeyboardInterrupt, exit status 130) whatever the ECU is doing."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {}
-    signalled = False
-
-    def handler(signum: int, frame: Any) -> None:
-        nonlocal signalled
-        if signalled:
-            raise KeyboardInterrupt
-        signalled = True
-        clock.stop()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        previous[sig] = signal.signal(sig, handler)
-    if pending.received() is not None:  # signalled while the ECU was loading: the run ends as it begins
-        handler(pending.received(), None)
-    try:
-        yield
-    finally:
-        for sig, h in previous.items():
-            signal.signal(sig, h)
-
-
-def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
-                 time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
-                 clock: RealTimeClock | None = None, stop: threading.Event | None = None,
-                 on_ready: Callable[[], None] | None = None, busy_wait: bool = False,
-                 max_lateness_s: float | None = None, realtime: bool = False) -> dict[str, Any]:
-    """One ECU on the wall clock: until its spec says its run ends (the vehicle's scenario, an attack's end),
-    ``duration_s``, a signal or ``stop``.
-
-    The clock stops the run with :class:`canhil.errors.LatenessError` once an event runs more than
-    ``max_lateness_s`` (default: the spec's, three controller periods for the ECUs of the loop) of emulated time
-    late; the summary reports the
-    lateness of every event (``lateness_s``) and the periodic tasks that overran their period.
-    ``realtime`` asks Linux for a SCHED_FIFO priority, locked memory and a CPU of its own for the calling
-    thread, and a CPU wake-up latency of zero (:mod:`canhil.clock.realtime`); what it refuses is said on stderr
-    and in the summary, and the run goes on without it.
-    """
-    dbc_path = dbc if dbc is not None else default_dbc_path()
-    db = load_database(dbc_path)
-    contract = Contract.from_database(db, path=dbc_path)
-    clock = clock or RealTimeClock(time_scale, busy=busy_wait)
-    if clock.max_lateness_ns is None:
-        clock.max_lateness_ns = ns(max_lateness_s) if max_lateness_s is not None else spec.lateness_bound_ns(contract)
-    lateness = ResponseStats()
-    clock.on_lateness = lateness.add
-    trace = spec.open_trace()
-    with _closing(trace), _realtime(spec.role, realtime) as settings:
-        if settings is not None and settings.fifo:
-            throttled = rt_throttled()
-            if throttled and clock.busy:
-                print(f"canhil {spec.role}: real-time: busy-waiting only the last {1e3 * clock.FIFO_SPIN_S:g} ms "
-                      "before each event: this kernel stops a real-time thread that never blocks for 50 ms of every "
-                      "second (sched_rt_runtime_us)", file=sys.stderr)
-            clock.run_as_fifo(throttled=throttled)
-        bus = open_bus(interface, channel)
-        try:
-            with stop_on_signals(clock) if stop is None else nullcontext():
-                transport = Transport(bus, lambda f: ecu.on_frame(f), lambda: clock.now() / NS_PER_S)
-                ecu: Ecu = spec.build(clock, contract, db, transport.send, trace)
-                transport.accept_only(ecu.receives)
-                clock.add_poller(transport.poll)
-                if stop is not None:
-                    clock.every(10_000_000, lambda: clock.stop() if stop.is_set() else None, priority=9)
-                ecu.start()
-                if on_ready is not None:
-                    on_ready()
-                clock.run(until=spec.until_ns(duration_s))
-                summary = ecu.finish()
-        finally:
-            bus.shutdown()
-    summary["mode"] = "real-time"
-    summary["role"] = spec.role
-    summary["time_scale"] = clock.time_scale
-    summary["duration_s"] = clock.now() / NS_PER_S
-    bound = clock.max_lateness_ns
-    summary["lateness_s"] = {**delay_summary(lateness), "overruns": clock.overruns,
-                             "bound_s": None if bound is None else bound / NS_PER_S}
-    if settings is not None:
-        summary["realtime"] = settings.to_dict()
-    return summary
