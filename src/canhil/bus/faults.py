@@ -14,11 +14,9 @@ import math
 import random
 from dataclasses import dataclass
 
-from canhil.bus.frame import INTERMISSION_BITS, Frame
+from canhil.bus.frame import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS, INTERMISSION_BITS, Frame
 from canhil.errors import InputError
 
-ERROR_FLAG_BITS = 6
-ERROR_DELIMITER_BITS = 8
 SUSPEND_BITS = 8
 PASSIVE_LIMIT = 128
 BUS_OFF_LIMIT = 256

@@ -21,6 +21,10 @@ from canhil.bus.candump import BadLine, format_frame, parse_frame
 from canhil.errors import InputError
 
 INTERMISSION_BITS = 3
+# An error frame's fixed parts (here with the frame's other bit counts, not in canhil.bus.faults, so that a trace
+# review counts them without importing the fault model and its random generator)
+ERROR_FLAG_BITS = 6
+ERROR_DELIMITER_BITS = 8
 TAIL_BITS = 3 + 7 + INTERMISSION_BITS  # CRC delimiter, ACK slot, ACK delimiter; EOF; intermission (not stuffed)
 HEADER_BITS = {False: 19, True: 39}  # SOF .. DLC: 1+11+1+1+1+4 and 1+11+1+1+18+1+1+1+4
 

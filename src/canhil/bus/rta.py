@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import NamedTuple
 
 from canhil.bus import canfd
 from canhil.bus.frame import arbitration_key, worst_bits_for
@@ -149,9 +150,11 @@ def analyze(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None = N
     return RtaReport(results, utilization, schedulable, bitrate, blocking_only)
 
 
-@dataclass(frozen=True, slots=True)
-class _Msg:
-    """A message in bit-time units: C (worst bits), T, D, J, and its arbitration key (priority)."""
+class _Msg(NamedTuple):
+    """A message in bit-time units: C (worst bits), T, D, J, and its arbitration key (priority).
+
+    A NamedTuple, not a dataclass like the public records: it never leaves :func:`analyze`, and a dataclass
+    costs every start that imports this module (every ``canhil sim`` and ``bus``) generating its methods."""
 
     spec: MessageSpec
     key: int

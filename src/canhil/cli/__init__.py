@@ -13,7 +13,6 @@ import argparse
 import gc
 import importlib
 import os
-import pkgutil
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -70,7 +69,10 @@ class _Parser(argparse.ArgumentParser):
 
 def _subcommand_modules(command: str | None = None) -> list:
     """The subcommand modules; only ``command``'s when that names one."""
-    names = sorted(i.name for i in pkgutil.iter_modules(__path__) if not i.name.startswith("_"))
+    # the .py files beside this one (the package holds no subpackage): not pkgutil.iter_modules, whose import
+    # and finder walk are about a millisecond of every start
+    names = sorted(f.name[:-3] for f in os.scandir(os.path.dirname(__file__))
+                   if f.name.endswith(".py") and not f.name.startswith("_"))
     if command in names:
         names = [command]
     mods = []

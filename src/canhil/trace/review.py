@@ -29,8 +29,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.bus.candump import LogFrame
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE, FdFrame, phase_bits
-from canhil.bus.faults import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS
-from canhil.bus.frame import INTERMISSION_BITS, exact_bits, frame_bits
+from canhil.bus.frame import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS, INTERMISSION_BITS, exact_bits, frame_bits
 from canhil.bus.stats import MIN_LOAD_WINDOW_S
 from canhil.bus.units import BitTiming, bit_time, exact
 from canhil.codec.e2e import E2EStatus
