@@ -39,15 +39,21 @@ def cache_dir() -> Path | None:
 
 @functools.cache
 def source_digest(*subpackages: str) -> str:
-    """A hash of the source of these canhil subpackages (e.g. ``"control"``), for an entry that their code
-    computes: editing that code must not let an old result stand. Worked out once per process (a start asks
-    for ``"bus"`` twice: its presets and its response times), as the code that runs does not change under it."""
-    root = Path(canhil.__file__).parent
+    """A hash of the source files of these canhil subpackages (e.g. ``"control"``), for an entry that their
+    code computes: editing that code must not let an old result stand.
+
+    Each file counts by its path, size and modification time (ns), not its bytes: that is what Python itself
+    checks to decide whether a module's bytecode is still its source's, i.e. which code runs, and reading and
+    hashing the sources was about 2 ms of every ``canhil sim`` start. Worked out once per process (a start
+    asks for ``"bus"`` twice: its presets and its response times), as the code that runs does not change."""
+    root = os.path.dirname(canhil.__file__)
     h = hashlib.sha256()
     for sub in subpackages:
-        for source in sorted((root / sub).rglob("*.py")):
-            h.update(source.relative_to(root).as_posix().encode())
-            h.update(source.read_bytes())
+        for folder, _, names in sorted(os.walk(os.path.join(root, sub))):  # os, not pathlib: a third of the cost
+            for name in sorted(n for n in names if n.endswith(".py")):
+                st = os.stat(os.path.join(folder, name))
+                where = os.path.relpath(os.path.join(folder, name), root).replace(os.sep, "/")
+                h.update(f"{where}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
     return h.hexdigest()
 
 
