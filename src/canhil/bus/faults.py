@@ -43,6 +43,8 @@ class NodeState:
 
 @dataclass(slots=True)
 class _Aim:
+    """Aimed errors still to inject: the next ``count`` attempts of a frame (of ``node``, if given) at ``bit``."""
+
     can_id: int
     extended: bool
     node: str | None

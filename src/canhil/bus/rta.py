@@ -83,6 +83,8 @@ class RtaResult:
 
 @dataclass(frozen=True, slots=True)
 class RtaReport:
+    """The analysis of a whole bus: each message's result, the utilisation and the bus's verdict."""
+
     results: list[RtaResult]  # periodic and sporadic messages, highest priority first
     utilization: Fraction
     schedulable: bool | None  # None: no deadline is missed, but some bound rests on blocking-only messages

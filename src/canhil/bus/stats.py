@@ -160,6 +160,8 @@ class FrameCounter:
 
 @dataclass(slots=True)
 class _MessageStats:
+    """One message's response times and lost frames, with its arbitration key to list it by priority."""
+
     key: int  # arbitration key: messages are listed in priority order
     response: ResponseStats
     lost: int = 0

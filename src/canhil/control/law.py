@@ -177,6 +177,8 @@ def default_controller_path(law: str) -> Path:
 
 @dataclass(frozen=True, slots=True)
 class LawStep:
+    """One step of the law: the demand it sends (clamped), the demand before the clamp, and whether it clamped."""
+
     fyf_demand: float  # N, clamped to ±u_max
     fyf_unclamped: float  # N, K·ξ
     saturated: bool

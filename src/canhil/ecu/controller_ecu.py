@@ -29,6 +29,8 @@ from canhil.vehicle.tyre import make_tyre
 
 @dataclass
 class ControllerConfig:
+    """How the controller ECU runs: its task timing, its data timeout, its own faults and its SecOC key."""
+
     period_ns: int = 10_000_000
     offset_ns: int = 0  # phase of the periodic task from the ECU's start
     event_triggered: bool = False  # compute on every valid sensor frame instead of periodically

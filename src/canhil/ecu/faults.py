@@ -30,6 +30,8 @@ _STALE_DEPTH = 8
 
 @dataclass(frozen=True)
 class Fault:
+    """One fault an ECU injects into its own frames of ``message``: ``kind`` from ``start_ns`` to ``end_ns``."""
+
     message: str
     kind: str
     start_ns: int

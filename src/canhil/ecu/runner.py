@@ -87,6 +87,8 @@ class VehicleSpec:
 
 @dataclass
 class ControllerSpec:
+    """Everything the controller ECU process needs, as plain values (the CLI fills it)."""
+
     controller: ControllerFile
     period_s: float | None = None  # default: LCC_Command's GenMsgCycleTime
     offset_s: float = DEFAULT_OFFSET_S
@@ -155,6 +157,8 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
 
 @dataclass
 class SimResult:
+    """A simulation's summary, its recorded series (when asked for) and the analytical loop-delay budget."""
+
     summary: dict[str, Any]
     series: dict[str, list[float]] | None
     budget: DelayBudget | None = None  # of this bus and these task periods

@@ -67,6 +67,8 @@ BUS_OFF_NOT_BUILT = (
 
 @dataclass(frozen=True)
 class AttackSpec:
+    """One attacker node: its kind, when it attacks and the settings of its kind (``--attack KIND:T0-T1:k=v``)."""
+
     kind: str
     start_s: float
     end_s: float

@@ -17,6 +17,8 @@ if TYPE_CHECKING:
 
 @dataclass
 class Series:
+    """The samples of one signal of a log, to plot against time."""
+
     codec: MessageCodec
     signal: str
     t: list[float] = field(default_factory=list)
