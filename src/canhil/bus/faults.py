@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from canhil.bus.frame import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS, INTERMISSION_BITS, Frame
 from canhil.errors import InputError
@@ -25,9 +26,9 @@ RECESSIVE_SEQUENCE_BITS = 11
 ACK_DELIMITER_FROM_END = 1 + 7 + INTERMISSION_BITS  # ACK delimiter, EOF, intermission
 
 
-@dataclass(frozen=True, slots=True)
-class NodeState:
-    """Fault-confinement view of one node: transmit/receive error counters and the resulting state."""
+class NodeState(NamedTuple):
+    """Fault-confinement view of one node: transmit/receive error counters and the resulting state. A NamedTuple,
+    not a dataclass: as immutable, and next to nothing to create at import."""
 
     tec: int
     rec: int

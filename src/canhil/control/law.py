@@ -23,7 +23,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from canhil.control.inner import validate_inner
 from canhil.errors import InputError, ParseError
@@ -175,9 +175,9 @@ def default_controller_path(law: str) -> Path:
     return Path(__file__).parents[1] / "controllers" / f"{law}.json"
 
 
-@dataclass(frozen=True, slots=True)
-class LawStep:
-    """One step of the law: the demand it sends (clamped), the demand before the clamp, and whether it clamped."""
+class LawStep(NamedTuple):
+    """One step of the law: the demand it sends (clamped), the demand before the clamp, and whether it clamped.
+    A NamedTuple, not a dataclass: as immutable, and next to nothing to create at import."""
 
     fyf_demand: float  # N, clamped to ±u_max
     fyf_unclamped: float  # N, K·ξ

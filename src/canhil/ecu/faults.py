@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from canhil.codec.e2e import E2ESender
 from canhil.codec.messages import MessageCodec
@@ -28,9 +29,9 @@ KINDS = ("drop", "crc", "repeat", "skip", "stale", "length")
 _STALE_DEPTH = 8
 
 
-@dataclass(frozen=True)
-class Fault:
-    """One fault an ECU injects into its own frames of ``message``: ``kind`` from ``start_ns`` to ``end_ns``."""
+class Fault(NamedTuple):
+    """One fault an ECU injects into its own frames of ``message``: ``kind`` from ``start_ns`` to ``end_ns``. A
+    NamedTuple, not a dataclass: as immutable, and next to nothing to create at import."""
 
     message: str
     kind: str

@@ -15,13 +15,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from canhil.errors import InputError
 from canhil.vehicle.params import VehicleParams
 
 
-@dataclass(frozen=True)
-class Sine:
+# The steering segments are NamedTuples, not dataclasses like Manoeuvre: immutable records as well, and creating
+# one costs next to nothing at import, where each dataclass costs every start that loads this module ~0.7 ms.
+class Sine(NamedTuple):
     """``periods`` periods of amplitude·sin(2π(t − start)/period) from ``start`` on; zero elsewhere."""
 
     start: float
@@ -36,8 +38,7 @@ class Sine:
         return self.amplitude * math.sin(2.0 * math.pi * tau / self.period)
 
 
-@dataclass(frozen=True)
-class Step:
+class Step(NamedTuple):
     """``amplitude`` from ``start`` on (the actuator's rate limit and lag shape the real edge)."""
 
     start: float
@@ -47,8 +48,7 @@ class Step:
         return self.amplitude if t >= self.start else 0.0
 
 
-@dataclass(frozen=True)
-class Chirp:
+class Chirp(NamedTuple):
     """amplitude·sin(φ(t)) on [start, end] with the frequency rising linearly from f0 to f1 (Hz)."""
 
     start: float
