@@ -61,9 +61,9 @@ class MessageSpec:
     kind: str = PERIODIC
 
 
-@dataclass(frozen=True, slots=True)
-class RtaResult:
-    """One message's analysis; times are exact Fractions of a second (None where unbounded)."""
+class RtaResult(NamedTuple):
+    """One message's analysis; times are exact Fractions of a second (None where unbounded). The results are
+    NamedTuples, not dataclasses like MessageSpec: as immutable, and next to nothing to create at import."""
 
     name: str
     frame_id: int
@@ -81,8 +81,7 @@ class RtaResult:
     assumes_no_interference_from: tuple[str, ...] = ()  # higher-priority messages analysed as blocking only
 
 
-@dataclass(frozen=True, slots=True)
-class RtaReport:
+class RtaReport(NamedTuple):
     """The analysis of a whole bus: each message's result, the utilisation and the bus's verdict."""
 
     results: list[RtaResult]  # periodic and sporadic messages, highest priority first
@@ -155,8 +154,8 @@ def analyze(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None = N
 class _Msg(NamedTuple):
     """A message in bit-time units: C (worst bits), T, D, J, and its arbitration key (priority).
 
-    A NamedTuple, not a dataclass like the public records: it never leaves :func:`analyze`, and a dataclass
-    costs every start that imports this module (every ``canhil sim`` and ``bus``) generating its methods."""
+    A NamedTuple, like the results: a dataclass costs every start that imports this module (every ``canhil
+    sim`` and ``bus``) generating its methods."""
 
     spec: MessageSpec
     key: int

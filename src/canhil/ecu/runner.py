@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 from canhil.bus.canfd import fd_length
 from canhil.bus.frame import Frame
@@ -155,9 +155,9 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
     return ControllerEcu(clock, contract, spec.controller, cfg, send)
 
 
-@dataclass
-class SimResult:
-    """A simulation's summary, its recorded series (when asked for) and the analytical loop-delay budget."""
+class SimResult(NamedTuple):
+    """A simulation's summary, its recorded series (when asked for) and the analytical loop-delay budget. A
+    NamedTuple, not a dataclass like the specs: next to nothing to create at import."""
 
     summary: dict[str, Any]
     series: dict[str, list[float]] | None
