@@ -20,9 +20,8 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
 from fractions import Fraction
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from canhil._core import Schedule
 from canhil.bus.frame import Frame, exact_bits, worst_bits
@@ -38,9 +37,9 @@ PAYLOADS = ("random", "zeros", "worst")
 UNKNOWN_SENDER = "restbus"  # node name for messages whose DBC names no sender
 
 
-@dataclass(frozen=True, slots=True)
-class Release:
-    """A frame handed to its node's transmit queue at ``time`` (bit times)."""
+class Release(NamedTuple):
+    """A frame handed to its node's transmit queue at ``time`` (bit times). Like :class:`PeriodicMessage` a
+    NamedTuple, not a dataclass: as immutable, and next to nothing to create at import."""
 
     time: BitTime
     node: str
@@ -49,8 +48,7 @@ class Release:
     length: str = "exact"  # how the engine charges it: "exact" or "worst"
 
 
-@dataclass(frozen=True, slots=True)
-class PeriodicMessage:
+class PeriodicMessage(NamedTuple):
     """One periodic message in bit-time units."""
 
     name: str

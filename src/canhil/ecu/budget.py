@@ -30,9 +30,9 @@ grows along that hold (on average by about half of it).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from fractions import Fraction
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.bus.presets import BusPreset
 from canhil.bus.rta import MessageSpec, RtaReport, analyze, exact
@@ -47,9 +47,9 @@ if TYPE_CHECKING:
 DEFAULT_PERIOD_S = Fraction(1, 100)  # a control message without GenMsgCycleTime runs at 10 ms, as the ECUs do
 
 
-@dataclass(frozen=True)
-class DelayBudget:
-    """The worst-case loop delay and its parts, in seconds (``math.inf`` when the bus is overloaded)."""
+class DelayBudget(NamedTuple):
+    """The worst-case loop delay and its parts, in seconds (``math.inf`` when the bus is overloaded). A NamedTuple,
+    not a dataclass: as immutable, and next to nothing to create at import."""
 
     preset: str
     bitrate: int
@@ -102,7 +102,7 @@ class DelayBudget:
                f"tau_max = {_ms(tau_s)}"
 
     def to_dict(self) -> dict[str, Any]:
-        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out = self._asdict()
         return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in out.items()}
 
 
