@@ -30,10 +30,11 @@ if TYPE_CHECKING:
     from cantools.database import Database
 
 
-@dataclass(frozen=True)
-class Style:
+class Style(NamedTuple):
     """How a decoded frame is written: ``cantools decode`` text or a JSON object; with ``choices`` a value
-    that has a label in the DBC is written as the label (cantools' ``decode_choices``), else as its number."""
+    that has a label in the DBC is written as the label (cantools' ``decode_choices``), else as its number.
+    Like :class:`_Signal` a NamedTuple, not a dataclass: as immutable, and next to nothing to create at import
+    (every ``canhil trace`` start imports this module)."""
 
     json: bool = False
     choices: bool = True
@@ -42,8 +43,7 @@ class Style:
 TEXT = Style()
 
 
-@dataclass(frozen=True)
-class _Signal:
+class _Signal(NamedTuple):
     """One signal as formatting needs it: its bits, cantools' scaling, unit and labels (by raw value)."""
 
     spec: SignalSpec
