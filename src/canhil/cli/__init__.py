@@ -18,9 +18,9 @@ from collections.abc import Sequence
 from typing import Any, NoReturn
 
 from canhil import __version__
-from canhil.clock import pending
 from canhil.compiled import check_build
 from canhil.errors import CanhilError
+from canhil.pending import record_signals
 
 # The command lines of real-time ECU processes, known before their modules are imported: a module sets
 # EXIT_AT_ONCE = True when the whole command is one, or to the set of its actions that are (``attack run``)
@@ -106,7 +106,7 @@ def entry() -> NoReturn:
     ``canhil bus``, whose teardown is a few per cent of a run timed against real time) ends the same way, though
     it does not record signals while loading as an ECU does."""
     if _is_ecu(sys.argv[1:]):
-        pending.record()  # a signal while the ECU's modules load stops its run as soon as it starts
+        record_signals()  # a signal while the ECU's modules load stops its run as soon as it starts
     gc.disable()  # the command's modules make next to no garbage while they load: collecting then is wasted
     try:
         args = _parse(None)

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from canhil.clock import pending
 from canhil.errors import EcuProcessError
+from canhil.pending import signal_received
 
 READY_TIMEOUT_S = 300.0  # python startup is slow under emulation (QEMU/TCG): be patient, but not forever
 
@@ -126,8 +126,8 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str],
 
         for s in previous:
             signal.signal(s, forward)
-        if pending.received() is not None:  # signalled while canhil run was loading
-            forward(pending.received(), None)
+        if signal_received() is not None:  # signalled while canhil run was loading
+            forward(signal_received(), None)
         first = ctl
         try:
             try:

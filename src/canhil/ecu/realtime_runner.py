@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from canhil.bus.stats import ResponseStats
-from canhil.clock import NS_PER_S, Clock, RealTimeClock, ns, pending
+from canhil.clock import NS_PER_S, Clock, RealTimeClock, ns
 from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode, rt_throttled
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
@@ -23,6 +23,7 @@ from canhil.ecu.metrics import delay_summary
 from canhil.ecu.protocol import Ecu, EcuSpec
 from canhil.ecu.runner import closing_if_any
 from canhil.ecu.transport import Transport, open_bus
+from canhil.pending import signal_received
 
 
 @contextmanager
@@ -55,8 +56,8 @@ def stop_on_signals(clock: Clock) -> Iterator[None]:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, handler)
-    if pending.received() is not None:  # signalled while the ECU was loading: the run ends as it begins
-        handler(pending.received(), None)
+    if signal_received() is not None:  # signalled while the ECU was loading: the run ends as it begins
+        handler(signal_received(), None)
     try:
         yield
     finally:

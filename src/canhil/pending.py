@@ -2,8 +2,8 @@
 
 Python's default SIGINT raises KeyboardInterrupt wherever the interpreter happens to be; during the imports
 that can land in a finaliser or a library's cleanup, which reports and drops it, and an ECU without a duration
-then runs on for ever. So the ECU commands record the signal instead (:func:`record`), and their run stops as
-soon as its own handler is in place (:func:`received`). A second signal interrupts at once.
+then runs on for ever. So the ECU commands record the signal instead (:func:`record_signals`), and their run stops as
+soon as its own handler is in place (:func:`signal_received`). A second signal interrupts at once.
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ from types import FrameType
 _received: int | None = None
 
 
-def record() -> None:
+def record_signals() -> None:
     """From now on SIGINT/SIGTERM are recorded, not raised (until the ECU installs its own handler)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _record)
 
 
-def received() -> int | None:
+def signal_received() -> int | None:
     """The signal recorded before the ECU's handler was in place, if any."""
     return _received
 
