@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass
 from typing import NamedTuple
 
 from canhil.bus.frame import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS, INTERMISSION_BITS, Frame
@@ -42,15 +41,19 @@ class NodeState(NamedTuple):
         return NodeState(tec, rec, "error-passive" if passive else "error-active")
 
 
-@dataclass(slots=True)
 class _Aim:
-    """Aimed errors still to inject: the next ``count`` attempts of a frame (of ``node``, if given) at ``bit``."""
+    """Aimed errors still to inject: the next ``count`` attempts of a frame (of ``node``, if given) at ``bit``.
+    A plain class with slots, not a dataclass: this mutable record is never compared or printed, and generating
+    a dataclass's methods costs every start that imports this module."""
 
-    can_id: int
-    extended: bool
-    node: str | None
-    count: int
-    bit: int | None
+    __slots__ = ("can_id", "extended", "node", "count", "bit")
+
+    def __init__(self, can_id: int, extended: bool, node: str | None, count: int, bit: int | None) -> None:
+        self.can_id = can_id
+        self.extended = extended
+        self.node = node
+        self.count = count
+        self.bit = bit
 
     def hits(self, node: str, frame: Frame) -> bool:
         return (

@@ -11,7 +11,6 @@ counting a frame in Python cost as much as arbitrating it. Their arithmetic is e
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
@@ -158,13 +157,17 @@ class FrameCounter:
         return {k: (v / d if d > 0 else 0.0) for k, v in self.counts.items()}
 
 
-@dataclass(slots=True)
 class _MessageStats:
-    """One message's response times and lost frames, with its arbitration key to list it by priority."""
+    """One message's response times and lost frames, with its arbitration key to list it by priority. A plain
+    class with slots, not a dataclass: this mutable record is never compared or printed, and generating a
+    dataclass's methods costs every start that imports this module."""
 
-    key: int  # arbitration key: messages are listed in priority order
-    response: ResponseStats
-    lost: int = 0
+    __slots__ = ("key", "response", "lost")
+
+    def __init__(self, key: int, response: ResponseStats, lost: int = 0) -> None:
+        self.key = key  # arbitration key: messages are listed in priority order
+        self.response = response
+        self.lost = lost
 
 
 class BusMonitor:

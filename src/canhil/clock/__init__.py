@@ -19,7 +19,6 @@ import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from canhil.errors import InputError, LatenessError
 
@@ -34,15 +33,21 @@ def ns(t_s: float) -> int:
     return round(t_s * NS_PER_S)
 
 
-@dataclass(eq=False, slots=True)
 class Event:
-    """A scheduled callback (``period`` > 0: it repeats without drift); ``cancel()`` makes the clock skip it."""
+    """A scheduled callback (``period`` > 0: it repeats without drift); ``cancel()`` makes the clock skip it.
 
-    time: int
-    priority: int
-    fn: Callable[[], None]
-    period: int = 0
-    cancelled: bool = False
+    A plain class with slots, not a dataclass: a mutable record compared by identity needs none of the methods
+    a dataclass generates, and generating them costs every start that imports this module."""
+
+    __slots__ = ("time", "priority", "fn", "period", "cancelled")
+
+    def __init__(self, time: int, priority: int, fn: Callable[[], None], period: int = 0,
+                 cancelled: bool = False) -> None:
+        self.time = time
+        self.priority = priority
+        self.fn = fn
+        self.period = period
+        self.cancelled = cancelled
 
     def cancel(self) -> None:
         self.cancelled = True
