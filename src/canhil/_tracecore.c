@@ -173,11 +173,19 @@ static int reserve(buf_t *b, Py_ssize_t more) {
     return 0;
 }
 
-/* The bytes written (a new reference; the buffer is empty after); NULL on error. */
+/* The bytes written (a new reference; the buffer is empty after); NULL on error. The object keeps its whole
+ * allocation, only its size is set to what was written: every piece then has the same allocation, which the
+ * allocator reuses for the next one. Shrinking each piece (realloc) left a hole the next one did not fit in,
+ * so the heap grew at its top and was given back to the system over and over (a page fault per 4 kB: the
+ * text output made 4 200 faults per 1 M lines, 0.04 s of system time, the JSON output 1 900). */
 static PyObject *take(buf_t *b) {
-    PyObject *out = b->bytes != NULL ? b->bytes : PyBytes_FromStringAndSize(NULL, 0);
-    if (b->bytes != NULL && _PyBytes_Resize(&out, b->n) < 0)
-        out = NULL;
+    PyObject *out = b->bytes;
+    if (out == NULL) {
+        out = PyBytes_FromStringAndSize(NULL, 0);
+    } else {
+        Py_SET_SIZE(out, b->n); /* a new object nobody else has seen: its hash is not computed yet */
+        PyBytes_AS_STRING(out)[b->n] = '\0';
+    }
     *b = (buf_t){0};
     return out;
 }
