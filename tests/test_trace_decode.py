@@ -138,6 +138,15 @@ def test_channel_filter(tmp_path, capsys):
     assert code == 1 and out == "" and "no frames on channel 'vcan0'" in err
 
 
+def test_json_lines_escape_a_channel_given_on_the_command_line(tmp_path, capsys):
+    """A channel chosen with --channel is copied into JSON text only where it needs no escapes."""
+    log = tmp_path / "odd-channel.log"
+    log.write_text('(1.000000) c"an\\0 0B0#0000000000000000\n(1.001000) can1 0B0#0100000000000000\n')
+    code, out, _ = run_cli(["trace", "decode", str(log), "--dbc", str(DBC), "--json-lines", "--channel",
+                            'c"an\\0'], capsys)
+    assert code == 0 and [json.loads(line)["channel"] for line in out.splitlines()] == ['c"an\\0']
+
+
 def odd_lines(codecs, rnd: random.Random) -> list[str]:
     """Lines of every shape the checked parser knows, good and bad, around frames of the DBC's messages."""
     c = rnd.choice(codecs)

@@ -55,8 +55,8 @@ static inline int hex_value(char c) { return c <= '9' ? c - '0' : (c | 0x20) - '
 /* Is the line [p, nl) (nl: its "\n") the plain data frame line? The same as canhil.bus.candump's grammar:
  * "(" 1..12 digits "." digits ")" " " channel " " (3 | 8 uppercase hex digits) "#" hex digits, then only
  * spaces or tabs and an optional "\r". The channel is printable ASCII without spaces, or exactly `channel`
- * when one is given. With `json` (fields copied into JSON text): uppercase hex data, and the timestamp
- * without leading zeros (the channel is checked for '"' and '\' where it is copied, put_json_channel). */
+ * when one is given. With `json` (fields copied into JSON text): no '"' or '\' in the channel, uppercase hex
+ * data, and the timestamp without leading zeros. */
 static int scan_plain(const char *p, const char *nl, int json, const char *channel, Py_ssize_t channel_n,
                       plain_t *f) {
     const char *s = p;
@@ -87,7 +87,7 @@ static int scan_plain(const char *p, const char *nl, int json, const char *chann
             return 0;
         s += channel_n;
     } else {
-        while (s < nl && *s >= '!' && *s <= '~')
+        while (s < nl && *s >= '!' && *s <= '~' && !(json && (*s == '"' || *s == '\\')))
             s++;
         if (s == f->chan)
             return 0;
@@ -343,13 +343,12 @@ typedef struct {
     int nsigs;
 } msg_t;
 
-#define CHANNEL_KEY ",\"channel\":\""
-#define CHAN_PIECE_MAX 64
-
 typedef struct {
     PyObject_HEAD
     int json;
     int ascii;                 /* every text from the DBC is ASCII: so is every output */
+    int checked_only;          /* JSON, and the channel given has a '"' or '\': every line takes the checked
+                                  path, which writes the escapes (scan_plain's test, made once) */
     char *channel;
     Py_ssize_t channel_n;
     msg_t *msgs;
@@ -360,8 +359,6 @@ typedef struct {
     uint8_t crc_table[256];
     Py_ssize_t max_line;       /* the longest output line a frame can give, but for its head */
     int caches;                /* float text caches allocated */
-    char chan_piece[CHAN_PIECE_MAX + PADDING]; /* JSON: `,"channel":"<the last line's channel>"` */
-    Py_ssize_t chan_piece_n;
     long long decoded, unknown;
 } Formatter;
 
@@ -523,9 +520,9 @@ static int Formatter_init(Formatter *self, PyObject *args, PyObject *kwds) {
     memset(self->standard, 0, sizeof self->standard);
     self->json = json;
     self->ascii = 1;
+    self->checked_only = 0;
     self->max_line = 0;
     self->caches = 0;
-    self->chan_piece_n = 0;
     self->decoded = self->unknown = 0;
     int ok = table.len == 256;
     if (ok)
@@ -539,6 +536,7 @@ static int Formatter_init(Formatter *self, PyObject *args, PyObject *kwds) {
         int ascii = 1;
         if (!PyUnicode_Check(channel) || !(self->channel = copy_text(channel, &self->channel_n, &ascii)))
             return -1;
+        self->checked_only = json && strpbrk(self->channel, "\"\\") != NULL;
     }
     self->nmsgs = PyList_GET_SIZE(messages);
     self->msgs = PyMem_Calloc((size_t)self->nmsgs + 1, sizeof(msg_t));
@@ -796,49 +794,11 @@ static int put_stamp_repr(buf_t *b, const char *s, const char *end) {
     return 0;
 }
 
-/* Whether the n bytes at a and b are equal: most texts compared are short, and a call to memcmp costs as much
- * as the copy it saves (see put). */
-static inline int same_bytes(const char *a, const char *b, Py_ssize_t n) {
-    if (n >= 8 && n <= 16) {
-        uint64_t x0, x1, y0, y1;
-        memcpy(&x0, a, 8);
-        memcpy(&y0, b, 8);
-        memcpy(&x1, a + n - 8, 8);
-        memcpy(&y1, b + n - 8, 8);
-        return ((x0 ^ y0) | (x1 ^ y1)) == 0;
-    }
-    if (n >= 4 && n < 8) {
-        uint32_t x0, x1, y0, y1;
-        memcpy(&x0, a, 4);
-        memcpy(&y0, b, 4);
-        memcpy(&x1, a + n - 4, 4);
-        memcpy(&y1, b + n - 4, 4);
-        return ((x0 ^ y0) | (x1 ^ y1)) == 0;
-    }
-    return memcmp(a, b, (size_t)n) == 0;
-}
-
-/* `,"channel":"<channel>"` (JSON): 0, writing nothing, when the channel has a '"' or '\\' (it would need
- * escapes: the checked path writes it). The same channel as the line before is one copy of the piece kept. */
-static inline Py_ALWAYS_INLINE int put_json_channel(Formatter *self, buf_t *b, const plain_t *f) {
-    const Py_ssize_t key_n = KEY_N(CHANNEL_KEY);
-    if (f->chan_n + 1 != self->chan_piece_n - key_n || !same_bytes(self->chan_piece + key_n, f->chan, f->chan_n)) {
-        for (Py_ssize_t i = 0; i < f->chan_n; i++)
-            if (f->chan[i] == '"' || f->chan[i] == '\\')
-                return 0;
-        if (key_n + f->chan_n + 1 > CHAN_PIECE_MAX) { /* longer than any interface name */
-            PUT_LITERAL(b, CHANNEL_KEY);
-            put(b, f->chan, f->chan_n);
-            PUT_LITERAL(b, "\"");
-            return 1;
-        }
-        memcpy(self->chan_piece, CHANNEL_KEY, (size_t)key_n);
-        memcpy(self->chan_piece + key_n, f->chan, (size_t)f->chan_n);
-        self->chan_piece[key_n + f->chan_n] = '"';
-        self->chan_piece_n = key_n + f->chan_n + 1;
-    }
-    put_padded(b, self->chan_piece, self->chan_piece_n);
-    return 1;
+/* `,"channel":"<channel>"` (JSON: a channel with a '"' or '\' never gets here, see scan_plain and checked_only) */
+static inline void put_json_channel(buf_t *b, const plain_t *f) {
+    PUT_LITERAL(b, ",\"channel\":\"");
+    put(b, f->chan, f->chan_n);
+    PUT_LITERAL(b, "\"");
 }
 
 /* The output line of a plain line of a REFUSED message of the right length: what the checked path writes for
@@ -856,10 +816,7 @@ static int format_refused(Formatter *self, buf_t *b, const char *line, const pla
             b->n = start; /* rc 1: a stamp too long to read here, for the checked path */
             return rc < 0 ? -1 : 0;
         }
-        if (!put_json_channel(self, b, f)) {
-            b->n = start;
-            return 0;
-        }
+        put_json_channel(b, f);
         put_padded(b, m->open, m->open_n);
         put(b, f->hex, f->hex_n);
         put_padded(b, m->mid, m->mid_n);
@@ -875,6 +832,8 @@ static int format_refused(Formatter *self, buf_t *b, const char *line, const pla
 
 /* Append the output line of a plain line to `b`: 1 if written, 0 if the line takes the checked path. */
 static int format_line(Formatter *self, buf_t *b, const char *line, const plain_t *f, const counter_t *number) {
+    if (self->checked_only)
+        return 0;
     uint32_t id = ident_value(f);
     int extended = f->ident_n == 8;
     if (id > (extended ? CAN_EFF_MASK : CAN_SFF_MASK))
@@ -891,13 +850,9 @@ static int format_line(Formatter *self, buf_t *b, const char *line, const plain_
     if (reserve(b, head_n + f->stamp_n + f->chan_n + f->hex_n + self->max_line + SLACK) < 0)
         return -1;
     if (self->json) {
-        Py_ssize_t start = b->n;
         put_json_head(b, number);
         put(b, f->stamp, f->stamp_n);
-        if (!put_json_channel(self, b, f)) {
-            b->n = start;
-            return 0;
-        }
+        put_json_channel(b, f);
         if (m == NULL) {
             PUT_LITERAL(b, ",\"id\":");
             put_u64(b, id);
