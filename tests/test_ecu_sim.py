@@ -20,6 +20,8 @@ from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import RunMetrics
 from canhil.ecu.runner import ControllerSpec, SimResult, VehicleSpec, simulate
+from canhil.ecu.vehicle_ecu import VehicleEcu
+from canhil.secure.attacks import AttackSpec
 from canhil.trace.reader import LogReader
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
@@ -238,3 +240,29 @@ def test_the_virtual_clock_runs_events_and_pollers_as_the_generic_loop_does(seed
         return seen
 
     assert trace(VirtualClock) == trace(_SteppedClock)
+
+
+@pytest.mark.parametrize("preset", [
+    get_preset("loaded"),
+    dataclasses.replace(get_preset("loaded"), phasing="random", seed=5, jitter_us=80.0, bit_error_rate=2e-5),
+    dataclasses.replace(get_preset("loaded"), load_scale=1.6, payload="worst"),  # overloaded: frames wait long
+], ids=["loaded", "jitter-and-bit-errors", "overloaded"])
+def test_a_bus_that_lags_behind_the_clock_between_own_frames_gives_the_same_run(preset, tmp_path, monkeypatch):
+    lagged = run(preset=preset, scenario="dlc", trace=tmp_path / "lagged.log", duration=3.0)
+    monkeypatch.setattr(VehicleEcu, "_lagging_bus_allowed", lambda self: False)
+    stepped = run(preset=preset, scenario="dlc", trace=tmp_path / "stepped.log", duration=3.0)
+    assert lagged.summary == stepped.summary and lagged.series == stepped.series
+    assert (tmp_path / "lagged.log").read_bytes() == (tmp_path / "stepped.log").read_bytes()
+    assert (tmp_path / "lagged.log").read_bytes().count(b"\n") > 2000  # 3 s of the loaded bus
+
+
+def test_the_bus_lags_only_in_virtual_time_without_observers_or_restbus_frames_to_hand_over(monkeypatch):
+    seen = []
+    start = VehicleEcu.start
+    monkeypatch.setattr(VehicleEcu, "start", lambda self: (start(self), seen.append(self._bus_may_lag))[0])
+    vehicle = VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("loaded"), duration_s=0.1)
+    controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
+    simulate(vehicle, controller)
+    simulate(vehicle, controller, python_can=True)  # python-can's channel carries every restbus frame
+    simulate(dataclasses.replace(vehicle, attacks=(AttackSpec.parse("replay:0.02-0.05"),)), controller)
+    assert seen == [True, False, False]

@@ -98,6 +98,8 @@ class VehicleEcu:
         # (set by the virtual-time runner; on a real bus every frame goes out)
         self.not_handed_over: frozenset[str] = frozenset()
         self._speed_varies = config.scenario.accel != 0.0  # else the plant keeps the speed it was built with
+        self._pending = 0  # frames this ECU queued (its own, commands, injected) not yet delivered
+        self._bus_may_lag = False  # set by start(): see _lagging_bus_allowed
 
     # -- wiring -------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -105,7 +107,9 @@ class VehicleEcu:
         self.clock.every(c.tick_ns, self._tick, priority=2)
         self.clock.every(c.sensor_period_ns, self._sample_sensors, priority=3)
         self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
-        self._schedule_restbus()
+        self._bus_may_lag = self._lagging_bus_allowed()
+        if not self._bus_may_lag:
+            self._schedule_restbus()
         for attacker in self.attackers:
             attacker.start()
 
@@ -133,6 +137,19 @@ class VehicleEcu:
         self._queue(node, frame, tag, length)
 
     # -- the bus emulation --------------------------------------------------------------------------------
+    def _lagging_bus_allowed(self) -> bool:
+        """May the bus lag behind the clock while none of this ECU's frames is pending?
+
+        In virtual time, when no restbus frame goes to the transport and nobody observes the wire's frames as
+        they end (an attacker does), a restbus frame's end changes nothing until this ECU next queues a frame or
+        one of its frames ends. The bus is then only run when this ECU queues (:meth:`_queue` pumps it first)
+        and at the end of its own frames, not at every restbus release and end of frame: the engine's results
+        are the same whether it is advanced in one step or many, and the trace and the monitor take every
+        frame's time from its record. This halves the events of a run on a loaded bus."""
+        restbus = self.bus.restbus
+        quiet = restbus is None or all(m.name in self.not_handed_over for m in restbus.messages)
+        return not self._real_time and quiet and not self.observers and not self.attackers
+
     def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
         self._queue(VDM, Frame(codec.frame_id, data, extended=codec.extended), codec)
 
@@ -141,6 +158,7 @@ class VehicleEcu:
         now = self.clock.now()
         self._pump(now)
         self.bus.queue(node, frame, self._bits_ceil(now), tag, length=length)
+        self._pending += 1
         self._reschedule()
 
     def _schedule_restbus(self) -> None:
@@ -159,6 +177,8 @@ class VehicleEcu:
             self._delivered(rec)
 
     def _reschedule(self) -> None:
+        if self._bus_may_lag and not self._pending:
+            return  # the bus catches up when this ECU next queues (see _lagging_bus_allowed)
         t = self._next_event_time()
         if t is None:
             return
@@ -182,6 +202,8 @@ class VehicleEcu:
             observe(rec)
         if type(rec.tag) is str and rec.tag in self.not_handed_over:  # a restbus release (its message's name)
             return
+        self._pending -= 1  # only read while the bus may lag: then every frame here came from _queue (a lost
+        # one never does: the count stays above zero, and the bus no longer lags)
         command = self.contract.command
         if rec.frame.can_id == command.frame_id and rec.frame.extended == command.extended:
             self._apply_command(rec)  # whoever sent it: a receiver cannot tell
