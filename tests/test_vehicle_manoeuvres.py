@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from canhil.errors import InputError
-from canhil.vehicle.manoeuvres import MANOEUVRES, Manoeuvre, Sine, get_manoeuvre, yaw_rate_reference
+from canhil.vehicle.manoeuvres import MANOEUVRES, Chirp, Manoeuvre, Sine, Step, get_manoeuvre, yaw_rate_reference
 from canhil.vehicle.openloop import run_manoeuvre
 from canhil.vehicle.params import VehicleParams
 
@@ -83,3 +83,36 @@ def test_open_loop_lane_change_uses_the_scenario_road() -> None:
     assert 30.0 * trace["r_d"].max() > 0.3 * 9.81
     assert np.abs(trace["ay"]).max() < 0.3 * 9.81
     assert trace["delta_sw"][175] == pytest.approx(1.5 * DEG)
+
+
+def _python_steer(segments, t: float) -> float:
+    """The segments' formulas as the module's docstrings state them, in plain Python (the reference)."""
+    total = 0.0
+    for s in segments:
+        if isinstance(s, Sine):
+            tau = t - s.start
+            total += 0.0 if tau < 0.0 or tau > s.periods * s.period else \
+                s.amplitude * math.sin(2.0 * math.pi * tau / s.period)
+        elif isinstance(s, Step):
+            total += s.amplitude if t >= s.start else 0.0
+        else:
+            tau, span = t - s.start, s.end - s.start
+            total += 0.0 if tau < 0.0 or tau > span else \
+                s.amplitude * math.sin(2.0 * math.pi * (s.f0 * tau + 0.5 * (s.f1 - s.f0) * tau * tau / span))
+    return total
+
+
+def test_the_compiled_steering_request_is_the_segments_formulas_bit_for_bit() -> None:
+    mixed = Manoeuvre("mixed", "all kinds", 12.0, 30.0, 0.3,
+                      (Sine(1, 3, 2 * DEG, 1.5), Step(2.5, -0.3 * DEG), Chirp(1.0, 11.0, 0.5 * DEG, 0.2, 2.0)))
+    times = [k * 0.001 for k in range(12_001)] + [1.0, 2.5, 5.5, 11.0, 11.0000001, -1.0]
+    for m in (*MANOEUVRES.values(), mixed):
+        got = [m.steer(t) for t in times]
+        assert got == [_python_steer(m.segments, t) for t in times], m.name
+        assert any(got)
+
+
+def test_a_segment_that_is_not_numbers_is_refused() -> None:
+    bad = Manoeuvre("bad", "bad", 5.0, 30.0, 0.3, (Sine(1.0, "3", 1.0),))
+    with pytest.raises(TypeError):
+        bad.steer(2.0)

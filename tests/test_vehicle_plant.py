@@ -218,3 +218,25 @@ def test_the_compiled_step_and_sample_is_advance_outputs_and_the_metrics_arithme
     assert peak["fyf"] == pytest.approx(params.mu * params.fzf, rel=0.05)  # the front axle saturated
     with pytest.raises(InputError, match="backwards"):
         a.advance_and_sample(1.0, 0.0, stats)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_compiled_ticks_are_the_step_and_sample_of_each_tick(model: str) -> None:
+    """run_ticks gives the plant and statistics that advance_and_sample at each tick gives against
+    yaw_rate_reference of the manoeuvre's request, bit for bit, from a plant off the tick grid."""
+    params = VehicleParams(mu=0.3, tyre_model=model)
+    dlc = MANOEUVRES["dlc"]
+    a, b = Plant(params), Plant(params)
+    sa, sb = TrackingStats(), TrackingStats()
+    for p in (a, b):
+        p.set_steer_command(math.radians(1.0))
+        p.advance_to(0.0004)
+    den = params.l * (1.0 + params.kus * params.vx * params.vx)
+    assert a.run_ticks(1_000_000, 6_000_000, 1_000_000, dlc.segment_rows, den, sa) == 7_000_000
+    for k in range(1, 7):
+        b.advance_and_sample(k / 1000, yaw_rate_reference(dlc.steer(k / 1000), params.vx, params), sb)
+    assert a.outputs() == b.outputs()
+    assert (sa.n, sa.sq_err, sa.peak_err, sa.peak_fyf) == (sb.n, sb.sq_err, sb.peak_err, sb.peak_fyf) and sa.n == 6
+    assert a.run_ticks(7_000_000, 6_999_999, 1_000_000, dlc.segment_rows, den, sa) == 7_000_000  # none due
+    with pytest.raises(ValueError, match="backwards"):
+        a.run_ticks(1_000_000, 2_000_000, 1_000_000, dlc.segment_rows, den, sa)

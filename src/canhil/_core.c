@@ -2944,6 +2944,126 @@ static PyObject *SingleTrack_advance_sample(SingleTrack *self, PyObject *const *
     return PyBool_FromLong(changed);
 }
 
+/* The driver's steering request of canhil.vehicle.manoeuvres: rows (kind, a, b, c, d, e) of segments that are
+ * summed. Written with the operations of the Python it replaced in the same order, so it gives the same doubles
+ * (Py_MATH_PI is math.pi, sin() is what math.sin calls). In C because the vehicle ECU asks for it every 1 ms. */
+enum { SEGMENT_SINE = 0, SEGMENT_STEP = 1, SEGMENT_CHIRP = 2 };
+
+typedef struct {
+    int kind;
+    double p[5];
+} segment_t;
+
+/* The rows as segments (PyMem_Free the result); NULL with an exception if they are not rows of 6 numbers. */
+static segment_t *read_segments(PyObject *rows, Py_ssize_t *n) {
+    PyObject *seq = PySequence_Fast(rows, "steering: the segments must be a sequence of rows");
+    if (!seq)
+        return NULL;
+    *n = PySequence_Fast_GET_SIZE(seq);
+    segment_t *out = PyMem_Malloc(sizeof(segment_t) * (*n ? *n : 1));
+    if (!out) {
+        Py_DECREF(seq);
+        PyErr_NoMemory();
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < *n; i++) {
+        PyObject *row = PySequence_Fast_GET_ITEM(seq, i);
+        if (!PyTuple_Check(row) || PyTuple_GET_SIZE(row) != 6) {
+            PyErr_SetString(PyExc_TypeError, "steering: each segment is a tuple (kind, a, b, c, d, e)");
+            goto fail;
+        }
+        long kind = PyLong_AsLong(PyTuple_GET_ITEM(row, 0));
+        if (kind == -1 && PyErr_Occurred())
+            goto fail;
+        if (kind != SEGMENT_SINE && kind != SEGMENT_STEP && kind != SEGMENT_CHIRP) {
+            PyErr_Format(PyExc_ValueError, "steering: unknown segment kind %ld", kind);
+            goto fail;
+        }
+        out[i].kind = (int)kind;
+        for (int k = 0; k < 5; k++) {
+            out[i].p[k] = PyFloat_AsDouble(PyTuple_GET_ITEM(row, k + 1));
+            if (out[i].p[k] == -1.0 && PyErr_Occurred())
+                goto fail;
+        }
+    }
+    Py_DECREF(seq);
+    return out;
+fail:
+    Py_DECREF(seq);
+    PyMem_Free(out);
+    return NULL;
+}
+
+static double steer_at(const segment_t *seg, Py_ssize_t n, double t) {
+    double total = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double *p = seg[i].p;
+        double v = 0.0;
+        if (seg[i].kind == SEGMENT_SINE) { /* start, period, amplitude, periods */
+            double tau = t - p[0];
+            if (!(tau < 0.0 || tau > p[3] * p[1]))
+                v = p[2] * sin(2.0 * Py_MATH_PI * tau / p[1]);
+        } else if (seg[i].kind == SEGMENT_STEP) { /* start, amplitude */
+            v = t >= p[0] ? p[1] : 0.0;
+        } else { /* chirp: start, end, amplitude, f0, f1 */
+            double tau = t - p[0];
+            double span = p[1] - p[0];
+            if (!(tau < 0.0 || tau > span))
+                v = p[2] * sin(2.0 * Py_MATH_PI * (p[3] * tau + 0.5 * (p[4] - p[3]) * tau * tau / span));
+        }
+        total += v;
+    }
+    return total;
+}
+
+static PyObject *py_steering(PyObject *self, PyObject *args) {
+    PyObject *rows;
+    double t;
+    if (!PyArg_ParseTuple(args, "Od:steering", &rows, &t))
+        return NULL;
+    Py_ssize_t n;
+    segment_t *seg = read_segments(rows, &n);
+    if (!seg)
+        return NULL;
+    double v = steer_at(seg, n, t);
+    PyMem_Free(seg);
+    return PyFloat_FromDouble(v);
+}
+
+/* The vehicle ECU's 1 ms ticks while a controller steers, each as canhil.ecu.vehicle_ecu's tick does it: the
+ * plant stepped to the tick's time and its outputs added to the tracking statistics against the yaw-rate
+ * reference vx·δ_sw/den of the driver's request δ_sw. In C because there is one every emulated millisecond. */
+static PyObject *SingleTrack_run_ticks(SingleTrack *self, PyObject *args) {
+    long long t_ns, last_ns, tick_ns;
+    double dt, eps, den;
+    PyObject *rows, *stats;
+    if (!PyArg_ParseTuple(args, "LLLddOdO!:run_ticks", &t_ns, &last_ns, &tick_ns, &dt, &eps, &rows, &den,
+                          &TrackingStatsType, &stats))
+        return NULL;
+    if (tick_ns <= 0) {
+        PyErr_SetString(PyExc_ValueError, "run_ticks: the tick must be positive");
+        return NULL;
+    }
+    Py_ssize_t n;
+    segment_t *seg = read_segments(rows, &n);
+    if (!seg)
+        return NULL;
+    for (; t_ns <= last_ns; t_ns += tick_ns) {
+        double t = (double)t_ns / 1e9; /* what Python's t_ns / 1_000_000_000 gives below 2**53 */
+        if (t < self->t) {
+            PyMem_Free(seg);
+            PyErr_SetString(PyExc_ValueError, "run_ticks: a tick before the plant's time (it cannot go backwards)");
+            return NULL;
+        }
+        double r_ref = self->vx * steer_at(seg, n, t) / den;
+        advance(self, t, dt, eps);
+        forces_t f = forces(self);
+        tracking_add((TrackingStats *)stats, self->r, self->vy, f.ay, f.fyf, r_ref);
+    }
+    PyMem_Free(seg);
+    return PyLong_FromLongLong(t_ns);
+}
+
 static PyMethodDef SingleTrack_methods[] = {
     {"advance", (PyCFunction)SingleTrack_advance, METH_VARARGS,
      "advance(t, dt, eps) -> changed: RK4 steps of dt to time t, the last one shortened to end at t; a last "
@@ -2951,6 +3071,10 @@ static PyMethodDef SingleTrack_methods[] = {
     {"advance_sample", (PyCFunction)(void (*)(void))SingleTrack_advance_sample, METH_FASTCALL,
      "advance_sample(t, dt, eps, r_ref, stats) -> changed: advance(t, dt, eps), then the outputs at t added to the "
      "TrackingStats stats against the yaw-rate reference r_ref."},
+    {"run_ticks", (PyCFunction)SingleTrack_run_ticks, METH_VARARGS,
+     "run_ticks(t_ns, last_ns, tick_ns, dt, eps, steering, den, stats) -> the next tick's time: at t_ns, "
+     "t_ns + tick_ns, ... up to last_ns, advance(t, dt, eps) and add the outputs at t to stats against the "
+     "reference vx * steering(t) / den (see steering())."},
     {"snapshot", (PyCFunction)SingleTrack_snapshot, METH_O,
      "snapshot(delta_cmd) -> (t, vx, vy, r, ay, fyf, fyr, delta, delta_cmd, alpha_f, alpha_r, psi, x, y), the "
      "fields of canhil.vehicle.plant.PlantOutputs in order."},
@@ -2998,6 +3122,9 @@ static PyMethodDef core_methods[] = {
      "tally(monitor, records) -> the delivered records; every record counted in the BusMonitor"},
     {"tyre_force", py_tyre_force, METH_VARARGS,
      "tyre_force(model, coef, fmax, alpha) -> lateral force (N) of tyre model 0 (Fiala) or 1 (Pacejka)."},
+    {"steering", py_steering, METH_VARARGS,
+     "steering(segments, t) -> the sum of the segments (kind, a, b, c, d, e) at t: kind 0 a sine (start, period, "
+     "amplitude, periods), 1 a step (start, amplitude), 2 a chirp (start, end, amplitude, f0, f1)."},
     {"actuator_step", py_actuator_step, METH_VARARGS,
      "actuator_step(delta, target, h, lag, rate) -> road-wheel angle after h s of "
      "dδ/dt = clip((target − δ)/lag, ±rate), solved exactly."},

@@ -28,7 +28,7 @@ from canhil.secure.attacks import Attacker
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCReceiver
 from canhil.trace.loop_delay import LoopDelay
-from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
+from canhil.vehicle.manoeuvres import Manoeuvre, reference_denominator, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant
 
@@ -98,13 +98,15 @@ class VehicleEcu:
         # (set by the virtual-time runner; on a real bus every frame goes out)
         self.not_handed_over: frozenset[str] = frozenset()
         self._speed_varies = config.scenario.accel != 0.0  # else the plant keeps the speed it was built with
+        self._next_tick_ns = 0  # when the next 1 ms tick is due (see _run_ticks)
         self._pending = 0  # frames this ECU queued (its own, commands, injected) not yet delivered
         self._bus_may_lag = False  # set by start(): see _lagging_bus_allowed
 
     # -- wiring -------------------------------------------------------------------------------------------
     def start(self) -> None:
         c = self.cfg
-        self.clock.every(c.tick_ns, self._tick, priority=2)
+        if self._real_time:  # the plant keeps up with the wall clock instead of catching up in bursts
+            self.clock.every(c.tick_ns, self._ticks_due, priority=2)
         self.clock.every(c.sensor_period_ns, self._sample_sensors, priority=3)
         self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
         self._bus_may_lag = self._lagging_bus_allowed()
@@ -213,16 +215,39 @@ class VehicleEcu:
                 self.emit_lateness.add(max(0, self.clock.now() - self._ns_ceil(rec.end)))
 
     # -- the plant side -----------------------------------------------------------------------------------
-    def _advance_plant(self) -> None:
-        self.plant.advance_to(self.clock.now() / NS_PER_S)
+    def _advance_plant(self, now: int) -> None:
+        """The ticks due by ``now`` (see :meth:`_run_ticks`), then the plant to ``now``: a handler reads its time
+        once, since on the wall clock it moves between two reads and the next tick must not be before it."""
+        self._run_ticks(now)
+        self.plant.advance_to(now / NS_PER_S)
+
+    def _run_ticks(self, through_ns: int) -> None:
+        """Run the 1 ms ticks due by ``through_ns`` (inclusive), each at its own time.
+
+        The ticks are not clock events: nothing but this ECU's own handlers sees the plant, so each handler
+        that reads or steers it first runs the ticks due before it, in the order the clock would have run them
+        (a tick at the same instant as a sensor sample runs before it, one at the instant of a command after
+        it). In virtual time a tick is no clock event (ticks were half of a run's events); in real time a
+        clock event runs the due ticks every tick period, so that a sensor sample does not wait for a burst
+        of them."""
+        t, tick = self._next_tick_ns, self.cfg.tick_ns
+        if self.controlled and self.series is None and not self._speed_varies:  # all of it in one compiled call
+            last = min(through_ns, self._last_cmd_ns + self.cfg.command_timeout_ns)  # then the watchdog's tick
+            t = self.plant.run_ticks(t, last, tick, self.cfg.scenario.segment_rows,
+                                     reference_denominator(self.plant.vx, self.params), self.metrics.tracking)
+        while t <= through_ns:
+            self._tick(t)
+            t += tick
+        self._next_tick_ns = t
 
     def _driver_steer(self, t_s: float) -> float:
         return self.cfg.scenario.steer(t_s)
 
     def _apply_command(self, rec: FrameRecord) -> None:
         """A command frame reached its end of frame: check it and, if valid, it steers the car from now on."""
-        self._advance_plant()
         now = self.clock.now()
+        self._run_ticks(now - 1)  # a tick at this instant comes after the command (as its clock event did)
+        self.plant.advance_to(now / NS_PER_S)
         codec = self.contract.command
         data = rec.frame.data
         if self._secoc_rx is not None:
@@ -237,7 +262,7 @@ class VehicleEcu:
         values = codec.decode(data, check=False)
         ctrl = CtrlStatus.of(values["CtrlStatus"])
         if ctrl is None or not ctrl.applied:
-            self._set_controlled(False)
+            self._set_controlled(False, now)
             return
         self._last_cmd_ns = now
         self._fyf_demand = values["FyfDemand"]
@@ -249,30 +274,32 @@ class VehicleEcu:
             if delay is not None:
                 self.loop_delay.add(delay)
         self.plant.set_steer_command(values["SteerAngleCmd"])
-        self._set_controlled(True)
+        self._set_controlled(True, now)
 
-    def _set_controlled(self, on: bool) -> None:
+    def _set_controlled(self, on: bool, now: int) -> None:
         if on == self.controlled:
             return
         self.controlled = on
-        self.control_changes.append((self.clock.now(), on))
+        self.control_changes.append((now, on))
         if not on:
             self.metrics.fallback_event()
-            self.plant.set_steer_command(self._driver_steer(self.clock.now() / NS_PER_S))
+            self.plant.set_steer_command(self._driver_steer(now / NS_PER_S))
 
-    def _tick(self) -> None:
+    def _ticks_due(self) -> None:
+        self._run_ticks(self.clock.now())
+
+    def _tick(self, now: int) -> None:
         """1 ms bookkeeping: plant step and metrics, command watchdog, driver steering while not controlled, time
         series. (The steps of :meth:`_driver_steer` written out: this runs every millisecond.) The outputs the
         metrics take do not depend on the steering command, so the plant is stepped and sampled in one call
         before the watchdog and the driver may change that command; the speed changes last."""
-        now = self.clock.now()
         t = now / NS_PER_S
         plant, scenario = self.plant, self.cfg.scenario
         delta_sw = scenario.steer(t)
         r_ref = yaw_rate_reference(delta_sw, plant.vx, self.params)
         plant.advance_and_sample(t, r_ref, self.metrics.tracking)
         if self.controlled and (self._last_cmd_ns is None or now - self._last_cmd_ns > self.cfg.command_timeout_ns):
-            self._set_controlled(False)
+            self._set_controlled(False, now)
         if not self.controlled:
             plant.set_steer_command(delta_sw)
         if self.series is not None:
@@ -287,8 +314,8 @@ class VehicleEcu:
                 plant.set_vx(vx)
 
     def _sample_sensors(self) -> None:
-        self._advance_plant()
         now = self.clock.now()
+        self._advance_plant(now)
         t = now / NS_PER_S
         out = self.plant.outputs()
         sample_ms = sample_time_ms(now, self.contract.sample_time_wrap_ms)
@@ -303,10 +330,11 @@ class VehicleEcu:
         self._emit(self.contract.sensors, values, now)
 
     def _sample_chassis(self) -> None:
-        self._advance_plant()
+        now = self.clock.now()
+        self._advance_plant(now)
         out = self.plant.outputs()
         values = {"FyfActual": out.fyf, "LatVelocity": out.vy, "SteerAngleActual": out.delta}
-        self._emit(self.contract.chassis, values, self.clock.now())
+        self._emit(self.contract.chassis, values, now)
 
     def _emit(self, codec: MessageCodec, values: dict[str, float], now: int) -> None:
         for data in self.cfg.faults.outgoing(codec, self._tx[codec.name], values, now):
@@ -316,7 +344,7 @@ class VehicleEcu:
     def finish(self) -> dict[str, Any]:
         """Bring the bus and plant up to now, return the summary."""
         self._pump()
-        self._advance_plant()
+        self._advance_plant(self.clock.now())
         summary = self.metrics.summary(self.bus.summary(self._bits_floor(self.clock.now())))
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)

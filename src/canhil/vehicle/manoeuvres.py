@@ -17,12 +17,15 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from canhil._core import steering
 from canhil.errors import InputError
 from canhil.vehicle.params import VehicleParams
 
 
 # The steering segments are NamedTuples, not dataclasses like Manoeuvre: immutable records as well, and creating
 # one costs next to nothing at import, where each dataclass costs every start that loads this module ~0.7 ms.
+# Their values are computed in the compiled core (canhil._core.steering, from each segment's row): the vehicle
+# ECU asks for the steering request every emulated millisecond.
 class Sine(NamedTuple):
     """``periods`` periods of amplitude·sin(2π(t − start)/period) from ``start`` on; zero elsewhere."""
 
@@ -31,11 +34,8 @@ class Sine(NamedTuple):
     amplitude: float  # rad
     periods: float = 1.0
 
-    def __call__(self, t: float) -> float:
-        tau = t - self.start
-        if tau < 0.0 or tau > self.periods * self.period:
-            return 0.0
-        return self.amplitude * math.sin(2.0 * math.pi * tau / self.period)
+    def row(self) -> tuple[float, ...]:
+        return (0, self.start, self.period, self.amplitude, self.periods, 0.0)
 
 
 class Step(NamedTuple):
@@ -44,12 +44,13 @@ class Step(NamedTuple):
     start: float
     amplitude: float  # rad
 
-    def __call__(self, t: float) -> float:
-        return self.amplitude if t >= self.start else 0.0
+    def row(self) -> tuple[float, ...]:
+        return (1, self.start, self.amplitude, 0.0, 0.0, 0.0)
 
 
 class Chirp(NamedTuple):
-    """amplitude·sin(φ(t)) on [start, end] with the frequency rising linearly from f0 to f1 (Hz)."""
+    """amplitude·sin(2π(f0·τ + (f1 − f0)·τ²/(2·(end − start)))), τ = t − start, on [start, end]: the frequency
+    rises linearly from f0 to f1 (Hz)."""
 
     start: float
     end: float
@@ -57,13 +58,8 @@ class Chirp(NamedTuple):
     f0: float
     f1: float
 
-    def __call__(self, t: float) -> float:
-        tau = t - self.start
-        span = self.end - self.start
-        if tau < 0.0 or tau > span:
-            return 0.0
-        phase = 2.0 * math.pi * (self.f0 * tau + 0.5 * (self.f1 - self.f0) * tau * tau / span)
-        return self.amplitude * math.sin(phase)
+    def row(self) -> tuple[float, ...]:
+        return (2, self.start, self.end, self.amplitude, self.f0, self.f1)
 
 
 Segment = Sine | Step | Chirp
@@ -88,13 +84,11 @@ class Manoeuvre:
                 raise InputError(f"manoeuvre {self.name!r}: {field_name!r} must be positive, got {value!r}")
         if not self.vx + self.accel * self.duration > 0:
             raise InputError(f"manoeuvre {self.name!r}: the speed must stay positive over the run")
+        object.__setattr__(self, "segment_rows", tuple(s.row() for s in self.segments))  # for the core; no field
 
     def steer(self, t: float) -> float:
-        """δ_sw(t), the driver's front-wheel steering request (rad)."""
-        total = 0.0  # the segments in order, as sum() adds them; a loop, not a generator: this runs every 1 ms
-        for segment in self.segments:
-            total += segment(t)
-        return total
+        """δ_sw(t), the driver's front-wheel steering request (rad): the segments' values summed in order."""
+        return steering(self.segment_rows, t)
 
     def speed(self, t: float) -> float:
         """vx(t) in m/s."""
@@ -132,4 +126,9 @@ def yaw_rate_reference(delta_sw: float, vx: float, params: VehicleParams) -> flo
 
     The lateral-velocity reference of the paper is zero, so it needs no function.
     """
-    return vx * delta_sw / (params.l * (1.0 + params.kus * vx * vx))
+    return vx * delta_sw / reference_denominator(vx, params)
+
+
+def reference_denominator(vx: float, params: VehicleParams) -> float:
+    """l·(1 + kus·vx²), the denominator of :func:`yaw_rate_reference` at the speed vx."""
+    return params.l * (1.0 + params.kus * vx * vx)

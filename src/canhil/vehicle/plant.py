@@ -132,6 +132,18 @@ class Plant:
         if self._core.advance_sample(self._forward(t), self.params.dt, _TIME_EPS, r_ref, stats):
             self._outputs = None
 
+    def run_ticks(self, t_ns: int, last_ns: int, tick_ns: int, segment_rows: tuple[tuple[float, ...], ...],
+                  ref_denominator: float, stats: TrackingStats) -> int:
+        """:meth:`advance_and_sample` at every tick t_ns, t_ns + tick_ns, … up to ``last_ns`` (integer ns) against
+        the yaw-rate reference vx·δ_sw/``ref_denominator`` of the steering request δ_sw of ``segment_rows`` (a
+        :class:`~canhil.vehicle.manoeuvres.Manoeuvre`'s), the command held: the vehicle ECU's ticks while a
+        controller steers, in one compiled call. Returns the time of the next tick."""
+        next_ns = self._core.run_ticks(t_ns, last_ns, tick_ns, self.params.dt, _TIME_EPS, segment_rows,
+                                       ref_denominator, stats)
+        if next_ns != t_ns:
+            self._outputs = None
+        return next_ns
+
     def _forward(self, t: float) -> float:
         """``t`` as a float, refused if it is not finite or before the plant's time."""
         if type(t) is not float or not math.isfinite(t):  # _finite's check, its call saved on the common case
