@@ -47,6 +47,23 @@ def test_a_corrupt_entry_is_rebuilt_and_replaced(cache_dir: Path, content: bytes
     assert pickle.loads(path.read_bytes()) == "fresh"
 
 
+def test_compiled_code_is_kept_by_its_source_and_a_corrupt_entry_is_compiled_again(cache_dir: Path) -> None:
+    def run(code) -> int:
+        space: dict = {}
+        exec(code, space)  # noqa: S102 - the test's own source
+        return space["f"](2)
+
+    source = "def f(x):\n    return x * 21\n"
+    first = cache.compiled_code(source, "<t>")
+    [entry] = cache_dir.iterdir()
+    again = cache.compiled_code(source, "<t>")
+    assert run(first) == run(again) == 42 and again is not first and again.co_filename == "<t>"
+    assert run(cache.compiled_code(source.replace("21", "2"), "<t>")) == 4  # another source, another entry
+    entry.write_bytes(b"\xe3garbage")
+    assert run(cache.compiled_code(source, "<t>")) == 42
+    assert entry.read_bytes() != b"\xe3garbage"  # replaced
+
+
 def test_an_unwritable_or_disabled_cache_only_means_building(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")

@@ -8,18 +8,21 @@ or ``~/.cache/canhil``.
 Safe by construction: an entry is written to a temporary file in the cache directory and renamed into place
 (atomic on POSIX), so concurrent writers race harmlessly and a reader never sees half a file; an entry that
 cannot be read back (truncated, corrupt, written by another version) is rebuilt and replaced; a cache directory
-that cannot be created or written only means no cache for that run. Entries are pickles and are only ever read
-from the user's own cache directory.
+that cannot be created or written only means no cache for that run. Entries are pickles (compiled generated code:
+marshal data of this Python's bytecode version) and are only ever read from the user's own cache directory.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import marshal
 import os
 import pickle
+import sys
 from collections.abc import Callable
 from pathlib import Path
+from types import CodeType
 from typing import TypeVar
 
 import canhil
@@ -57,13 +60,13 @@ def source_digest(*subpackages: str) -> str:
     return h.hexdigest()
 
 
-def entry_path(kind: str, *key: object) -> Path | None:
+def entry_path(kind: str, *key: object, suffix: str = ".pickle") -> Path | None:
     """The file of the entry for ``key`` (anything with a stable ``repr``: bytes, strings, numbers)."""
     folder = cache_dir()
     if folder is None:
         return None
     digest = hashlib.sha256(repr((FORMAT, canhil.__version__, kind, key)).encode()).hexdigest()
-    return folder / f"{kind}-{digest[:32]}.pickle"
+    return folder / f"{kind}-{digest[:32]}{suffix}"
 
 
 def cached(kind: str, key: tuple[object, ...], build: Callable[[], T]) -> T:
@@ -81,7 +84,27 @@ def cached(kind: str, key: tuple[object, ...], build: Callable[[], T]) -> T:
     return value
 
 
-def _store(path: Path, value: object) -> None:
+def compiled_code(source: str, filename: str) -> CodeType:
+    """``compile(source, filename, "exec")``, kept by its source: the codecs generated for a DBC are the same
+    source on every start, and compiling them was a few per cent of a ``canhil sim``. Keyed by this Python's
+    bytecode version as well, since that is what marshal data hold."""
+    path = entry_path("code", sys.implementation.cache_tag, filename, source, suffix=".marshal")
+    if path is not None:
+        try:
+            with open(path, "rb") as f:
+                code = marshal.load(f)
+            if type(code) is CodeType:
+                return code
+        except Exception:  # noqa: BLE001 - missing, truncated or corrupt: compiled again and replaced
+            pass
+    code = compile(source, filename, "exec")
+    if path is not None:
+        _store(path, code, marshal.dumps)
+    return code
+
+
+def _store(path: Path, value: object, dumps: Callable[[object], bytes] | None = None) -> None:
+    """Write ``value`` (a pickle, or what ``dumps`` makes of it) atomically to ``path``."""
     import tempfile  # here, not at the top: a start whose entries are all cached stores nothing
 
     try:
@@ -91,7 +114,10 @@ def _store(path: Path, value: object) -> None:
         return  # no cache this time
     try:
         with os.fdopen(fd, "wb") as f:
-            pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+            if dumps is None:
+                pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+            else:
+                f.write(dumps(value))
         os.replace(tmp, path)
     except Exception:  # noqa: BLE001 - a value that cannot be stored (disk full, unpicklable) is just not cached
         try:

@@ -19,6 +19,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from canhil.cache import compiled_code
 from canhil.codec import e2e
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.e2e import E2EReceiver, E2ESender, E2EStatus
@@ -195,7 +196,7 @@ def crc_mismatch(data_id: int, length: int, namespace: dict[str, Any]) -> str:
 def compile_function(source: list[str], name: str, namespace: dict[str, Any]) -> Any:
     """Compile generated source (our own, from a DBC's numbers and names only) and return function ``name``."""
     namespace = {"_from": int.from_bytes, **namespace}
-    exec(compile("\n".join(source), f"<canhil {name}>", "exec"), namespace)  # noqa: S102 - own source
+    exec(compiled_code("\n".join(source), f"<canhil {name}>"), namespace)  # noqa: S102 - own source
     return namespace[name]
 
 
