@@ -23,8 +23,8 @@ computed when it was Python. This class validates and names things; the core doe
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from fractions import Fraction
+from typing import NamedTuple
 
 from canhil._core import Engine, FrameRecord
 from canhil.bus import canfd
@@ -36,9 +36,9 @@ from canhil.errors import BusError, InputError
 __all__ = ["BusEngine", "ErrorFrame", "FrameRecord"]
 
 
-@dataclass(frozen=True, slots=True)
-class ErrorFrame:
-    """A destroyed attempt: the frame's bits up to ``bit``, then error flag, delimiter and intermission."""
+class ErrorFrame(NamedTuple):
+    """A destroyed attempt: the frame's bits up to ``bit``, then error flag, delimiter and intermission. (A
+    NamedTuple: immutable, and next to nothing to create at import, where a dataclass costs every start.)"""
 
     node: str  # the transmitter
     frame: Frame

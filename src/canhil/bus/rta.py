@@ -20,7 +20,6 @@ iterating for ever.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from fractions import Fraction
 from typing import NamedTuple
 
@@ -38,15 +37,15 @@ PERIODIC, SPORADIC, BLOCKING = "periodic", "sporadic", "blocking"  # how a messa
 MIN_INTERVAL_ATTRIBUTE = "GenMsgMinimumInterval"  # ms between two frames of an event-driven message
 
 
-@dataclass(frozen=True, slots=True)
-class MessageSpec:
+class MessageSpec(NamedTuple):
     """A message as the analysis sees it; ``deadline_s=None`` means deadline = period.
 
     ``period_s`` is the cycle time of a periodic message or the minimum inter-arrival time of a sporadic one
     (the analysis treats both alike); ``None`` for a message with neither: it is analysed as ``blocking``
     only, i.e. it can delay higher-priority frames by one frame but its own rate is unknown, so neither its
     response time nor its interference on lower-priority messages can be bounded. ``dlc`` is the number of
-    data bytes (0..8; for CAN FD one of 0..8, 12, 16, 20, 24, 32, 48, 64).
+    data bytes (0..8; for CAN FD one of 0..8, 12, 16, 20, 24, 32, 48, 64). A NamedTuple like the results (not
+    a dataclass): as immutable, and next to nothing to create when ``canhil sim`` starts.
     """
 
     name: str
@@ -62,8 +61,7 @@ class MessageSpec:
 
 
 class RtaResult(NamedTuple):
-    """One message's analysis; times are exact Fractions of a second (None where unbounded). The results are
-    NamedTuples, not dataclasses like MessageSpec: as immutable, and next to nothing to create at import."""
+    """One message's analysis; times are exact Fractions of a second (None where unbounded)."""
 
     name: str
     frame_id: int

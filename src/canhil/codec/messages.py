@@ -16,8 +16,8 @@ import functools
 import math
 import struct
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.cache import compiled_code
 from canhil.codec import e2e
@@ -59,12 +59,12 @@ class CtrlStatus(enum.IntEnum):
 NS_PER_MS = 1_000_000
 
 
-@dataclass(frozen=True, slots=True)
-class SignalSpec:
+class SignalSpec(NamedTuple):
     """One signal reduced to what encode/decode need.
 
     ``shift`` is the position of the signal's least significant bit in the payload read as one integer:
-    little-endian for Intel signals, big-endian for Motorola signals.
+    little-endian for Intel signals, big-endian for Motorola signals. A NamedTuple, not a dataclass: as
+    immutable, and next to nothing to create when a command that loads this module starts.
     """
 
     name: str
@@ -77,7 +77,7 @@ class SignalSpec:
     minimum: float
     maximum: float
     unit: str
-    choices: Mapping[int, str] = field(default_factory=dict)
+    choices: Mapping[int, str]  # raw value -> label
 
     @property
     def mask(self) -> int:

@@ -16,7 +16,6 @@ survived, and giving each other message a free identifier of its own format in t
 from __future__ import annotations
 
 import bisect
-import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -44,7 +43,7 @@ def key(spec: MessageSpec) -> int:
 def ranked(specs: Sequence[MessageSpec], order: Sequence[str]) -> list[MessageSpec]:
     """``specs`` with stand-in identifiers whose arbitration follows ``order`` (each keeps its format)."""
     by_name = {s.name: s for s in specs}
-    return [dataclasses.replace(by_name[n], frame_id=i << 18 if by_name[n].extended else i)
+    return [by_name[n]._replace(frame_id=i << 18 if by_name[n].extended else i)
             for i, n in enumerate(order)]
 
 
@@ -138,6 +137,6 @@ def assign(specs: Sequence[MessageSpec], bitrate: int) -> Assignment | None:
     ids = identifiers(specs, order)
     if ids is None:
         return None
-    moved = [dataclasses.replace(s, frame_id=ids[s.name][0]) for s in specs]
+    moved = [s._replace(frame_id=ids[s.name][0]) for s in specs]
     changed = {s.name: (s.frame_id, ids[s.name][0]) for s in specs if ids[s.name][0] != s.frame_id}
     return Assignment(order, ids, changed, analyze(moved, bitrate))

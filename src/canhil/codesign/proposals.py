@@ -18,7 +18,6 @@ A candidate whose τ̄ is above the largest τ̄ the synthesis solves (when that
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -174,7 +173,7 @@ def by_priorities(net: Network, search: Search) -> Proposal:
 
 
 def _with_deadlines(specs: list[MessageSpec], deadlines: dict[str, Fraction]) -> list[MessageSpec]:
-    return [dataclasses.replace(s, deadline_s=deadlines[s.name]) if s.name in deadlines else s for s in specs]
+    return [s._replace(deadline_s=deadlines[s.name]) if s.name in deadlines else s for s in specs]
 
 
 SEARCHES: tuple[Callable[[Network, Search], Proposal], ...] = (

@@ -30,7 +30,6 @@ grows along that hold (on average by about half of it).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -169,7 +168,7 @@ def loop_delay_budget(db: Database, contract: Contract, preset: BusPreset, *, se
     command = _wcrt(report, contract.command.name)
     if event_triggered and sensor is not None:
         # The command is queued on the sensor frame's arrival: R_s of jitter on its queuing instant.
-        specs[-1] = replace(specs[-1], jitter_s=sensor)
+        specs[-1] = specs[-1]._replace(jitter_s=sensor)
         report = _analyze(specs, preset.bitrate, preset.data_bitrate)
         command = _wcrt(report, contract.command.name)
     bit = Fraction(1, preset.bitrate)
