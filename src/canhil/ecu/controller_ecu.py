@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 from canhil.bus.canfd import FdFrame, fd_length
@@ -27,17 +26,25 @@ from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.tyre import make_tyre
 
 
-@dataclass
 class ControllerConfig:
-    """How the controller ECU runs: its task timing, its data timeout, its own faults and its SecOC key."""
+    """How the controller ECU runs: its task timing, its data timeout, its own faults and its SecOC key.
 
-    period_ns: int = 10_000_000
-    offset_ns: int = 0  # phase of the periodic task from the ECU's start
-    event_triggered: bool = False  # compute on every valid sensor frame instead of periodically
-    data_timeout_ns: int = 30_000_000  # sensor data older than this are not used
-    faults: FaultPlan = field(default_factory=FaultPlan)
-    secoc_key: Key | None = None  # set: commands are SecOC-secured CAN FD frames, authenticated with this key
-    payload_counts: bool = False  # summarise every command payload sent (to tell its commands from forged ones)
+    A plain class, not a dataclass: one per run, never compared or copied, and generating a dataclass's
+    methods costs every start that imports this module."""
+
+    __slots__ = ("period_ns", "offset_ns", "event_triggered", "data_timeout_ns", "faults", "secoc_key",
+                 "payload_counts")
+
+    def __init__(self, *, period_ns: int = 10_000_000, offset_ns: int = 0, event_triggered: bool = False,
+                 data_timeout_ns: int = 30_000_000, faults: FaultPlan | None = None, secoc_key: Key | None = None,
+                 payload_counts: bool = False) -> None:
+        self.period_ns = period_ns
+        self.offset_ns = offset_ns  # phase of the periodic task from the ECU's start
+        self.event_triggered = event_triggered  # compute on every valid sensor frame instead of periodically
+        self.data_timeout_ns = data_timeout_ns  # sensor data older than this are not used
+        self.faults = faults if faults is not None else FaultPlan()
+        self.secoc_key = secoc_key  # set: commands are SecOC-secured CAN FD frames, authenticated with this key
+        self.payload_counts = payload_counts  # summarise every command payload sent (to tell forged ones apart)
 
 
 class _Input:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from canhil.codec.e2e import E2ESender
@@ -56,12 +55,20 @@ class Fault(NamedTuple):
         return cls(message, kind, round(start * 1e9), round(end * 1e9))
 
 
-@dataclass
 class FaultPlan:
-    """The faults of one ECU; :meth:`outgoing` turns a message's values into the payloads actually sent."""
+    """The faults of one ECU; :meth:`outgoing` turns a message's values into the payloads actually sent.
 
-    faults: tuple[Fault, ...] = ()
-    _history: dict[str, deque[bytes]] = field(default_factory=dict, repr=False)
+    A plain class, not a dataclass: it holds the ECU's recent payloads too, is never compared, and generating
+    a dataclass's methods costs every start that imports this module."""
+
+    __slots__ = ("faults", "_history")
+
+    def __init__(self, faults: tuple[Fault, ...] = ()) -> None:
+        self.faults = faults
+        self._history: dict[str, deque[bytes]] = {}
+
+    def __repr__(self) -> str:
+        return f"FaultPlan({self.faults!r})"
 
     @classmethod
     def parse(cls, texts: Iterable[str]) -> FaultPlan:

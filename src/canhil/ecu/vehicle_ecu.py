@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 from canhil.bus.canfd import FdFrame
@@ -35,22 +34,30 @@ from canhil.vehicle.plant import Plant
 VDM, LCC = "VDM", "LCC"
 
 
-@dataclass
 class VehicleConfig:
-    """What the HIL side runs: the scenario, the vehicle, the bus and the task timing."""
+    """What the HIL side runs: the scenario, the vehicle, the bus and the task timing.
 
-    scenario: Manoeuvre
-    params: VehicleParams
-    preset: BusPreset
-    sensor_period_ns: int = 10_000_000
-    chassis_period_ns: int = 10_000_000
-    command_timeout_ns: int = 50_000_000  # no valid command for this long → driver steering
-    tick_ns: int = 1_000_000  # plant bookkeeping, driver steering and metrics grid
-    faults: FaultPlan = field(default_factory=FaultPlan)
-    record: bool = False  # keep the 1 ms time series (for figures); off for long runs
-    secoc_key: Key | None = None  # set: commands must carry a valid SecOC authenticator of this key (checked first)
-    u_max: float | None = None  # the Fyf limit of the controller it runs with (its file's u_max), if known
-    payload_counts: bool = False  # summarise every command payload used (who sent it is told apart later)
+    A plain class, not a dataclass: one per run, never compared or copied, and generating a dataclass's
+    methods costs every start that imports this module."""
+
+    __slots__ = ("scenario", "params", "preset", "sensor_period_ns", "chassis_period_ns", "command_timeout_ns",
+                 "tick_ns", "faults", "record", "secoc_key", "u_max", "payload_counts")
+
+    def __init__(self, scenario: Manoeuvre, params: VehicleParams, preset: BusPreset, *,
+                 sensor_period_ns: int = 10_000_000, chassis_period_ns: int = 10_000_000,
+                 command_timeout_ns: int = 50_000_000, tick_ns: int = 1_000_000, faults: FaultPlan | None = None,
+                 record: bool = False, secoc_key: Key | None = None, u_max: float | None = None,
+                 payload_counts: bool = False) -> None:
+        self.scenario, self.params, self.preset = scenario, params, preset
+        self.sensor_period_ns = sensor_period_ns
+        self.chassis_period_ns = chassis_period_ns
+        self.command_timeout_ns = command_timeout_ns  # no valid command for this long → driver steering
+        self.tick_ns = tick_ns  # plant bookkeeping, driver steering and metrics grid
+        self.faults = faults if faults is not None else FaultPlan()
+        self.record = record  # keep the 1 ms time series (for figures); off for long runs
+        self.secoc_key = secoc_key  # set: commands must carry a valid SecOC authenticator of this key (first)
+        self.u_max = u_max  # the Fyf limit of the controller it runs with (its file's u_max), if known
+        self.payload_counts = payload_counts  # summarise every command payload used (who sent it: told later)
 
 
 class VehicleEcu:
