@@ -84,6 +84,7 @@ class Restbus:
             [(m.name, m.node, f, bit_time(m.offset), bit_time(m.period), math.ceil(m.jitter),
               None if fresh else charged(f)) for m, f in zip(self.messages, frames)],
             fresh, rng.getstate()[1])
+        self.queue_into = self._schedule.queue_into  # queue_due without its call, for BusSession.advance
 
     @classmethod
     def from_database(

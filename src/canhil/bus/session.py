@@ -13,6 +13,7 @@ from collections.abc import Iterable, Iterator
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any, Protocol
 
+from canhil._core import tally
 from canhil.bus.canfd import FdFrame
 from canhil.bus.engine import BusEngine, ErrorFrame, FrameRecord
 from canhil.bus.faults import FaultModel
@@ -107,12 +108,14 @@ class BusSession:
         return self.engine.next_event_time()
 
     def advance(self, until: BitTime) -> list[FrameRecord]:
-        """Run the bus up to ``until``; the frames delivered by then, in end order (lost ones only counted)."""
+        """Run the bus up to ``until``; the frames delivered by then, in end order (lost ones only counted).
+
+        (Restbus.queue_due and BusMonitor.frames written out: this runs at every end of frame.)"""
         restbus, engine = self.restbus, self.engine
         if restbus is not None:
-            restbus.queue_due(engine, until)
+            restbus.queue_into(engine, until)
         records = engine.advance(until)
-        delivered = self.monitor.frames(records)
+        delivered = tally(self.monitor, records)
         if self.observers or self._errors:
             self._show(records, until)
         return delivered
