@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import pickle
 from fractions import Fraction
 
 import pytest
@@ -151,6 +153,18 @@ def test_protocol_errors() -> None:
 def test_bitrate_must_be_a_positive_integer(bitrate: object) -> None:
     with pytest.raises(InputError, match="bit rate"):
         BitTiming(bitrate)  # type: ignore[arg-type]
+
+
+def test_a_bit_timing_is_a_value_compared_by_its_rates_and_cannot_change() -> None:
+    fd = BitTiming(500_000, data_bitrate=2_000_000)
+    assert fd == BitTiming(500_000, 2_000_000) and hash(fd) == hash(BitTiming(500_000, 2_000_000))
+    assert fd != BitTiming(500_000) and BitTiming(500_000) != BitTiming(250_000) and fd != (500_000, 2_000_000)
+    assert pickle.loads(pickle.dumps(fd)) == fd and copy.deepcopy(fd) == fd
+    assert repr(fd) == "BitTiming(bitrate=500000, data_bitrate=2000000)"
+    with pytest.raises(AttributeError, match="immutable"):
+        fd.bitrate = 1_000_000  # type: ignore[misc]
+    with pytest.raises(InputError, match="bit rate"):
+        BitTiming(500_000, data_bitrate=9_000_000)
 
 
 def test_time_conversions() -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from fractions import Fraction
 
 from canhil.errors import InputError
@@ -38,7 +37,6 @@ def check_bitrate(bitrate: object) -> int:
 NS_PER_S = 1_000_000_000
 
 
-@dataclass(frozen=True, slots=True)
 class BitTiming:
     """The bit rate of one bus and every conversion between its bit times and seconds or nanoseconds.
 
@@ -47,15 +45,38 @@ class BitTiming:
     monitor, the restbus, the ECU that maps its clock onto the bus, the trace) asks this object. Conversions
     are exact integer arithmetic; a clock instant maps to the bit time at or after it (``bits_ceil``) when a
     frame is queued, and to the last bit time at or before it (``bits_floor``) when the bus is run up to it.
+
+    Immutable and compared by its two rates. A plain class with slots, not a frozen dataclass: generating a
+    dataclass's methods costs every start that imports this module.
     """
 
+    __slots__ = ("bitrate", "data_bitrate")
     bitrate: int
-    data_bitrate: int | None = None
+    data_bitrate: int | None
 
-    def __post_init__(self) -> None:
-        check_bitrate(self.bitrate)
-        if self.data_bitrate is not None:
-            check_bitrate(self.data_bitrate)  # below the bit rate is refused only when a frame needs it (engine)
+    def __init__(self, bitrate: int, data_bitrate: int | None = None) -> None:
+        check_bitrate(bitrate)
+        if data_bitrate is not None:
+            check_bitrate(data_bitrate)  # below the bit rate is refused only when a frame needs it (engine)
+        object.__setattr__(self, "bitrate", bitrate)
+        object.__setattr__(self, "data_bitrate", data_bitrate)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"BitTiming is immutable: cannot set {name!r}")
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not BitTiming:
+            return NotImplemented
+        return (self.bitrate, self.data_bitrate) == (other.bitrate, other.data_bitrate)
+
+    def __hash__(self) -> int:
+        return hash((self.bitrate, self.data_bitrate))
+
+    def __repr__(self) -> str:
+        return f"BitTiming(bitrate={self.bitrate!r}, data_bitrate={self.data_bitrate!r})"
+
+    def __reduce__(self) -> tuple[type[BitTiming], tuple[int, int | None]]:
+        return BitTiming, (self.bitrate, self.data_bitrate)  # pickled and copied through __init__, not setattr
 
     @property
     def bit_s(self) -> Fraction:
