@@ -91,8 +91,12 @@ class FaultPlan:
                  now_ns: int) -> list[bytes]:
         """The payloads to send for one release of ``codec``'s message (none, one normal, or one faulty);
         ``sender`` is the ECU's alive counter of that message."""
-        kind = self.active(codec.name, now_ns) if self.faults else None
-        history = self._history.setdefault(codec.name, deque(maxlen=_STALE_DEPTH))
+        if not self.faults:  # nothing to corrupt, and no fault will ever ask for the history
+            return [codec.encode(values, counter=sender.next_counter(), clamp=True)]
+        kind = self.active(codec.name, now_ns)
+        history = self._history.get(codec.name)
+        if history is None:
+            history = self._history[codec.name] = deque(maxlen=_STALE_DEPTH)
         if kind == "drop":
             return []
         if kind == "repeat" and history:
