@@ -106,6 +106,10 @@ class VehicleEcu:
         self.not_handed_over: frozenset[str] = frozenset()
         self._speed_varies = config.scenario.accel != 0.0  # else the plant keeps the speed it was built with
         self._next_tick_ns = 0  # when the next 1 ms tick is due (see _run_ticks)
+        # what the compiled ticks need, when they can run: no time series to record, and a constant speed (so
+        # the reference's denominator stays what it is now)
+        self._compiled_ticks = None if self.series is not None or self._speed_varies else (
+            config.scenario.segment_rows, reference_denominator(self.plant.vx, p), self.metrics.tracking)
         self._pending = 0  # frames this ECU queued (its own, commands, injected) not yet delivered
         self._bus_may_lag = False  # set by start(): see _lagging_bus_allowed
 
@@ -238,10 +242,9 @@ class VehicleEcu:
         clock event runs the due ticks every tick period, so that a sensor sample does not wait for a burst
         of them."""
         t, tick = self._next_tick_ns, self.cfg.tick_ns
-        if self.controlled and self.series is None and not self._speed_varies:  # all of it in one compiled call
+        if self.controlled and self._compiled_ticks is not None:  # all of it in one compiled call
             last = min(through_ns, self._last_cmd_ns + self.cfg.command_timeout_ns)  # then the watchdog's tick
-            t = self.plant.run_ticks(t, last, tick, self.cfg.scenario.segment_rows,
-                                     reference_denominator(self.plant.vx, self.params), self.metrics.tracking)
+            t = self.plant.run_ticks(t, last, tick, *self._compiled_ticks)
         while t <= through_ns:
             self._tick(t)
             t += tick
