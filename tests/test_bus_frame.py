@@ -13,6 +13,7 @@ from canhil.bus.frame import (
     arbitration_key,
     crc15,
     exact_bits,
+    frame_length,
     unstuffed_bits,
     wire_bits,
     worst_bits,
@@ -105,6 +106,7 @@ def test_compiled_bits_match_a_plain_reference(frame: Frame) -> None:
     reference = reference_wire_bits(frame)
     assert wire_bits(frame) == reference
     assert exact_bits(frame) == len(reference)
+    assert frame_length(frame.can_id, frame.extended, frame.remote, frame.dlc, frame.data) == len(reference)
 
 
 @given(frames)

@@ -149,8 +149,27 @@ typedef struct {
 
 static PyObject *STR_CAN_ID, *STR_EXTENDED, *STR_REMOTE, *STR_DLC, *STR_DATA;
 
-/* Read a Frame's fields (already validated by Frame itself; checked again here only so that no input can
- * make this code read out of bounds). */
+/* The fields of a classical frame into *f (data: borrowed, must outlive *f), checked so that no input can make
+ * this code read out of bounds. */
+static int fill_frame(frame_t *f, unsigned long can_id, int extended, int remote, long dlc, PyObject *data) {
+    if (!PyBytes_Check(data)) {
+        PyErr_SetString(PyExc_TypeError, "frame data must be bytes");
+        return -1;
+    }
+    f->n = remote ? 0 : PyBytes_GET_SIZE(data);
+    if (can_id > (extended ? 0x1FFFFFFFul : 0x7FFul) || dlc < 0 || dlc > 15 || f->n > 8) {
+        PyErr_SetString(PyExc_ValueError, "not a classical CAN frame (identifier, DLC or length out of range)");
+        return -1;
+    }
+    f->can_id = (uint32_t)can_id;
+    f->extended = extended;
+    f->remote = remote;
+    f->dlc = (int)dlc;
+    f->data = (const uint8_t *)PyBytes_AS_STRING(data);
+    return 0;
+}
+
+/* Read a Frame's fields (already validated by Frame itself, and checked again by fill_frame). */
 static int read_frame(PyObject *frame, frame_t *f) {
     PyObject *v;
     unsigned long can_id;
@@ -179,22 +198,10 @@ static int read_frame(PyObject *frame, frame_t *f) {
         return -1;
     if (!(v = PyObject_GetAttr(frame, STR_DATA)))
         return -1;
-    if (!PyBytes_Check(v)) {
+    if (fill_frame(f, can_id, extended, remote, dlc, v) < 0) {
         Py_DECREF(v);
-        PyErr_SetString(PyExc_TypeError, "frame data must be bytes");
         return -1;
     }
-    f->n = remote ? 0 : PyBytes_GET_SIZE(v);
-    if (can_id > (extended ? 0x1FFFFFFFul : 0x7FFul) || dlc < 0 || dlc > 15 || f->n > 8) {
-        Py_DECREF(v);
-        PyErr_SetString(PyExc_ValueError, "not a classical CAN frame (identifier, DLC or length out of range)");
-        return -1;
-    }
-    f->can_id = (uint32_t)can_id;
-    f->extended = extended;
-    f->remote = remote;
-    f->dlc = (int)dlc;
-    f->data = (const uint8_t *)PyBytes_AS_STRING(v);
     f->data_obj = v;
     return 0;
 }
@@ -248,6 +255,25 @@ static PyObject *py_frame_bits(PyObject *self, PyObject *frame) {
     long bits = exact_length(&f);
     Py_DECREF(f.data_obj);
     return Py_BuildValue("(lk)", bits, (unsigned long)arbitration_key(f.can_id, f.extended, f.remote));
+}
+
+/* frame_length(can_id, extended, remote, dlc, data): frame_bits' exact length from the fields themselves, for a
+ * caller that holds them apart (a log's review, once per frame): no frame object to make and read attributes
+ * of, no arbitration key. */
+static PyObject *py_frame_length(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_Format(PyExc_TypeError, "frame_length() takes can_id, extended, remote, dlc, data (%zd given)", nargs);
+        return NULL;
+    }
+    frame_t f;
+    unsigned long can_id = PyLong_AsUnsignedLong(args[0]);
+    long dlc = PyLong_AsLong(args[3]);
+    int extended = PyObject_IsTrue(args[1]), remote = PyObject_IsTrue(args[2]);
+    if ((can_id == (unsigned long)-1 || dlc == -1 || extended < 0 || remote < 0) && PyErr_Occurred())
+        return NULL;
+    if (fill_frame(&f, can_id, extended, remote, dlc, args[4]) < 0)
+        return NULL;
+    return PyLong_FromLong(exact_length(&f));
 }
 
 static PyObject *py_wire_bits(PyObject *self, PyObject *frame) {
@@ -3113,6 +3139,8 @@ static PyMethodDef core_methods[] = {
     {"frame_bits", py_frame_bits, METH_O,
      "frame_bits(frame) -> (exact bits, arbitration key) of a classical Frame: stuffing SOF..CRC, the fixed "
      "tail and the 3-bit intermission."},
+    {"frame_length", (PyCFunction)(void (*)(void))py_frame_length, METH_FASTCALL,
+     "frame_length(can_id, extended, remote, dlc, data) -> frame_bits' exact bits, from the fields."},
     {"wire_bits", py_wire_bits, METH_O,
      "wire_bits(frame) -> the frame on the bus, SOF through intermission (acknowledged), as '0'/'1'."},
     {"crc15", py_crc15, METH_O, "crc15(bits) -> CRC-15 (CAN) of a sequence of bits 0/1, register from 0."},

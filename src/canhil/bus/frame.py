@@ -4,7 +4,7 @@ The exact length needs the CRC-15 of the frame and the stuff bits over SOF..CRC,
 python-can and cantools know nothing of bits on the wire, so this is written here, in C (``canhil._core``):
 the bus engine needs the exact length of every frame it arbitrates, and a bit-at-a-time loop in Python was the
 largest part of its cost. One routine builds the frame a bit at a time and either counts it
-(:func:`exact_bits`, :func:`frame_bits`) or spells it out (:func:`wire_bits`).
+(:func:`exact_bits`, :func:`frame_bits`, :func:`frame_length`) or spells it out (:func:`wire_bits`).
 
 All lengths include the 3-bit intermission, so a frame that starts at bit time ``t`` leaves the bus free
 for the next start of frame at ``t + exact_bits(frame)``.
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from canhil._core import arbitration_key, crc15, frame_bits, wire_bits
+from canhil._core import arbitration_key, crc15, frame_bits, frame_length, wire_bits
 from canhil.bus.candump import CAN_EFF_MASK as EFF_MASK  # the masks live with the candump grammar
 from canhil.bus.candump import CAN_SFF_MASK as SFF_MASK
 from canhil.bus.candump import BadLine, format_frame, parse_frame
@@ -28,8 +28,8 @@ ERROR_DELIMITER_BITS = 8
 TAIL_BITS = 3 + 7 + INTERMISSION_BITS  # CRC delimiter, ACK slot, ACK delimiter; EOF; intermission (not stuffed)
 HEADER_BITS = {False: 19, True: 39}  # SOF .. DLC: 1+11+1+1+1+4 and 1+11+1+1+18+1+1+1+4
 
-__all__ = ["Frame", "arbitration_key", "check_identifier", "crc15", "exact_bits", "frame_bits", "unstuffed_bits",
-           "wire_bits", "worst_bits", "worst_bits_for"]
+__all__ = ["Frame", "arbitration_key", "check_identifier", "crc15", "exact_bits", "frame_bits", "frame_length",
+           "unstuffed_bits", "wire_bits", "worst_bits", "worst_bits_for"]
 
 
 def check_identifier(can_id: object, extended: bool) -> None:

@@ -25,11 +25,11 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.candump import LogFrame
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE, FdFrame, phase_bits
-from canhil.bus.frame import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS, INTERMISSION_BITS, exact_bits, frame_bits
+from canhil.bus.frame import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS, INTERMISSION_BITS, frame_length
 from canhil.bus.stats import MIN_LOAD_WINDOW_S
 from canhil.bus.units import BitTiming, bit_time, exact
 from canhil.codec.e2e import E2EStatus
@@ -239,18 +239,6 @@ class BusLoad:
                       "windows": windows, "windows_listed": len(windows), "busy_windows": self.busy_window_count()}
 
 
-class _Wire(NamedTuple):
-    """What :func:`~canhil.bus.frame.exact_bits` reads of a classical frame, for a frame of a log (already
-    checked by the reader): cheaper to make than a :class:`~canhil.bus.frame.Frame`, which checks again."""
-
-    can_id: int
-    data: bytes
-    extended: bool
-    remote: bool
-    dlc: int
-
-
-_new = tuple.__new__  # a _Wire without its keyword-checking constructor (hot path)
 _SENSOR, _COMMAND = "sensor", "command"  # the contract's roles of messages in the loop review
 
 
@@ -333,9 +321,8 @@ class Reviewer:
         if load is not None:
             if error or fd_flags is not None:
                 self._add_load(frame)
-            else:  # a classical frame (the hot path: no calls between here and the meter)
-                wire = _new(_Wire, (can_id, data, extended, remote, len(data) if dlc is None else dlc))
-                bits = frame_bits(wire)[0]
+            else:  # a classical frame (the hot path: its fields as they are, no frame object to make)
+                bits = frame_length(can_id, extended, remote, len(data) if dlc is None else dlc, data)
                 load.add(t, bits * load.tick_bits)
         if error:
             self.error_frames += 1
@@ -384,8 +371,7 @@ class Reviewer:
                                                  bool(flags & 2)))
         else:
             dlc = frame.dlc if frame.dlc is not None else len(frame.data)
-            wire = _new(_Wire, (frame.can_id, frame.data, frame.extended, frame.remote, dlc))
-            load.add_bits(frame.timestamp, exact_bits(wire))
+            load.add_bits(frame.timestamp, frame_length(frame.can_id, frame.extended, frame.remote, dlc, frame.data))
 
     def _add_sensor(self, codec: MessageCodec, t: float, frame: LogFrame, bits: int | None) -> None:
         """``bits``: the frame's exact length if the bus load has counted it as a classical data frame."""
@@ -393,9 +379,9 @@ class Reviewer:
         c.sensor_t.append(t)
         c.sensor_st.append(int(codec.decode(frame.data, check=False)["SampleTime"]))
         tx = 0.0
-        if self.bitrate:  # its exact length as a classical frame (a _Wire: the frame was read and checked)
+        if self.bitrate:  # its exact length as a classical frame (the frame was read and checked)
             if bits is None:
-                bits = frame_bits(_new(_Wire, (frame.can_id, frame.data, frame.extended, False, len(frame.data))))[0]
+                bits = frame_length(frame.can_id, frame.extended, False, len(frame.data), frame.data)
             tx = bits / self.bitrate
         c.sensor_tx_s.append(tx)
 
