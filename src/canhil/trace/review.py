@@ -455,7 +455,8 @@ class Reviewer:
 
     def _ctrl_status(self) -> dict[str, Any]:
         assert self.contract is not None
-        labels = (_status_label(s) for s in self.control.cmd_status)
+        label = {raw: _status_label(raw) for raw in set(self.control.cmd_status)}  # a lookup per value, not per command
+        labels = (label[s] for s in self.control.cmd_status)
         episodes, count, counts = _episodes(self.control.cmd_t, labels,
                                             keep=lambda label: label != CtrlStatus.ACTIVE.name)
         return {"counts": dict(counts), "episode_count": count,
@@ -471,6 +472,12 @@ def _range_limit(signal: Any) -> float | None:
 def _status_label(raw: int) -> str:
     status = CtrlStatus.of(raw)
     return status.name if status is not None else str(raw)
+
+
+def _applied(raw: int) -> bool:
+    """Was a command with this ``CtrlStatus`` computed from the sample it echoes (ACTIVE, SATURATED)?"""
+    status = CtrlStatus.of(raw)
+    return status is not None and status.applied
 
 
 def _key(codec: MessageCodec) -> tuple[int, bool]:
@@ -513,12 +520,12 @@ def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, An
     matcher: LoopDelay[float] = LoopDelay(wrap_s)
     delays = array("d")
     i, n = 0, len(c.sensor_t)
+    applied = {raw: _applied(raw) for raw in set(c.cmd_status)}  # CtrlStatus looked up per value, not per command
     for t_cmd, echo, status in zip(c.cmd_t, c.cmd_echo, c.cmd_status):
         while i < n and c.sensor_t[i] <= t_cmd:
             matcher.sensor(c.sensor_st[i], sample_instant(c.sensor_t[i], c.sensor_st[i], wrap_ms, offset))
             i += 1
-        ctrl = CtrlStatus.of(status)
-        if ctrl is not None and ctrl.applied:
+        if applied[status]:
             delay = matcher.command(echo, t_cmd)
             if delay is not None:
                 delays.append(delay)
