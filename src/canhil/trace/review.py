@@ -32,7 +32,7 @@ from canhil.bus.canfd import DEFAULT_DATA_BITRATE, FdFrame, phase_bits
 from canhil.bus.frame import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS, INTERMISSION_BITS, frame_length
 from canhil.bus.stats import MIN_LOAD_WINDOW_S
 from canhil.bus.units import BitTiming, bit_time, exact
-from canhil.codec.e2e import E2EStatus
+from canhil.codec.e2e import E2EReceiver, E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
 from canhil.trace.ids import IntrusionDetector
@@ -276,12 +276,12 @@ class Reviewer:
                       for key, c in self.codecs.items()}
         self.receivers = {key: c.receiver(timeout_ns=TIMEOUT_CYCLES * c.cycle_time_ms * 1_000_000)
                           for key, c in self.codecs.items() if c.data_id is not None and c.cycle_time_ms}
-        self._last_usable: dict[tuple[int, bool], float] = {}
+        self._last_usable: dict[E2EReceiver, float] = {}  # by receiver: no key tuple to make per frame
         self.load = BusLoad(bitrate, window_s, data_bitrate) if bitrate is not None else None
         self.bitrate = bitrate
         self.channel = channel
         self.limits = limits or Limits()
-        self.channels: Counter[str] = Counter()
+        self.channels: dict[str, int] = {}  # frames per channel (a Counter's += costs twice a dict's get)
         self.known = 0
         self.unknown = 0
         self.error_frames = 0
@@ -311,7 +311,8 @@ class Reviewer:
         _, t, channel, can_id, extended, data, remote, error, fd_flags, dlc, _ = frame
         if self.channel is not None and channel != self.channel:
             return
-        self.channels[channel] += 1
+        channels = self.channels
+        channels[channel] = channels.get(channel, 0) + 1
         message = None if error else self._messages.get((can_id, extended))
         frame = self.ids.check(frame, message and message[0])  # SecOC-secured frames go on as their authentic PDU
         if self.first_t is None:
@@ -349,11 +350,10 @@ class Reviewer:
                     return
                 if status is E2EStatus.REPEATED:
                     return  # not new data: a second delay for the same sample would be counted otherwise
-            key = (can_id, extended)
-            last = self._last_usable.get(key)
+            last = self._last_usable.get(receiver)
             if last is not None and t - last > receiver.timeout_ns / NS:
                 stats.e2e[E2EStatus.NO_NEW_DATA.name] += 1
-            self._last_usable[key] = t
+            self._last_usable[receiver] = t
         # intact frames, even out of sequence, are true measurements of timing and of what was commanded
         if role is _SENSOR:
             self._add_sensor(codec, t, frame, bits if dlc is None else None)
