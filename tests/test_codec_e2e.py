@@ -109,6 +109,13 @@ def test_lost_frames_within_max_delta_are_usable_beyond_are_not():
     assert strict.check(frame(3), 30 * MS) is E2EStatus.WRONG_SEQUENCE and not strict.valid
 
 
+def test_profile_check_gives_the_statuses_of_check_without_the_state_machine():
+    payloads = [frame(c) for c in (3, 4, 4, 6, 11, 12, 15, 0)] + [b"\x00" * 8, frame(1)[:7], frame(1)]
+    full, bare = receiver(), receiver()
+    assert [full.check(p, i * 10 * MS) for i, p in enumerate(payloads)] == [bare.profile_check(p) for p in payloads]
+    assert bare.state is E2EState.NODATA  # untouched
+
+
 def test_counter_15_is_never_valid():
     rx = receiver()
     feed(rx, [0, 1])

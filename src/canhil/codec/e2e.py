@@ -191,7 +191,7 @@ class E2EReceiver:
 
     def check(self, payload: bytes, now_ns: int) -> E2EStatus:
         """Check one received payload at time ``now_ns`` and advance the state machine."""
-        status = self._profile_check(payload)
+        status = self.profile_check(payload)
         self.status = status
         if status in _USABLE:
             self._last_ok_ns = int(now_ns)
@@ -210,7 +210,10 @@ class E2EReceiver:
             self.state = E2EState.INVALID
         return True
 
-    def _profile_check(self, payload: bytes) -> E2EStatus:
+    def profile_check(self, payload: bytes) -> E2EStatus:
+        """The Profile 1 check of one payload (length, CRC, counter against the last one) without the state
+        machine: :meth:`check` minus what only a receiver that uses the data needs (a log's review counts
+        the statuses, and the state machine's work was as much again)."""
         if len(payload) != self.length:
             return E2EStatus.WRONG_LENGTH
         if not self._crc_ok(payload):

@@ -342,8 +342,8 @@ class Reviewer:
             if problem is not None:
                 stats.e2e[problem.name] += 1
                 return
-        else:  # the receiver's check includes the codec's (length and CRC)
-            status = receiver.check(data, round(t * NS))
+        else:  # the receiver's check includes the codec's (length and CRC); the review keeps its own timeouts
+            status = receiver.profile_check(data)
             if status is not E2EStatus.OK and status is not E2EStatus.INITIAL:
                 stats.e2e[status.name] += 1
                 if status is E2EStatus.WRONG_CRC or status is E2EStatus.WRONG_LENGTH:
