@@ -55,7 +55,7 @@ class IntrusionDetector:
         self._last_fv: dict[str, int] = {}
         self.too_fast: Counter[str] = Counter()
         self.unknown: Counter[str] = Counter()
-        self.counter: dict[str, Counter[str]] = {}
+        self.counter: dict[str, dict[str, int]] = {}  # plain dicts: a Counter's += costs twice, on every bad frame
         self.freshness: dict[str, Counter[str]] = {}
         self.secured: Counter[str] = Counter()
         keys = keys or {}
@@ -113,8 +113,9 @@ class IntrusionDetector:
         if delta != 1:
             counts = self.counter.get(name)
             if counts is None:
-                counts = self.counter[name] = Counter()
-            counts["repeated" if delta == 0 else "jump"] += 1
+                counts = self.counter[name] = {}
+            kind = "repeated" if delta == 0 else "jump"
+            counts[kind] = counts.get(kind, 0) + 1
 
     def _secured(self, codec: MessageCodec, secured: bytes) -> None:
         name = codec.name

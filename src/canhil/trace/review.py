@@ -67,7 +67,7 @@ class MessageStats:
     max_period: float = 0.0
     gaps: int = 0
     gap_episodes: list[tuple[float, float]] = field(default_factory=list)
-    e2e: Counter[str] = field(default_factory=Counter)
+    e2e: dict[E2EStatus, int] = field(default_factory=dict)  # first failure of a kind first, as listed
 
     def __post_init__(self) -> None:
         self._gap_s = GAP_FACTOR * self.cycle_s if self.cycle_s else math.inf  # a longer period is a gap
@@ -90,6 +90,10 @@ class MessageStats:
             if len(self.gap_episodes) < MAX_EPISODES:
                 self.gap_episodes.append((last, t))
 
+    def failed(self, status: E2EStatus) -> None:
+        """A frame failed a check (a plain dict: a Counter's += costs twice as much, on every bad frame)."""
+        self.e2e[status] = self.e2e.get(status, 0) + 1
+
     def to_dict(self) -> dict[str, Any]:
         n = self.count - 1
         mean = self._sum / n if n > 0 else None
@@ -101,7 +105,7 @@ class MessageStats:
             "period_min_s": self.min_period if n > 0 else None, "period_max_s": self.max_period if n > 0 else None,
             "gaps": self.gaps if self.cycle_s else None,
             "gap_episodes": [{"start": a, "end": b} for a, b in self.gap_episodes],
-            "e2e": dict(self.e2e),
+            "e2e": {status.name: n for status, n in self.e2e.items()},
         }
 
 
@@ -340,19 +344,19 @@ class Reviewer:
         if receiver is None:
             problem = codec.verify(data)
             if problem is not None:
-                stats.e2e[problem.name] += 1
+                stats.failed(problem)
                 return
         else:  # the receiver's check includes the codec's (length and CRC); the review keeps its own timeouts
             status = receiver.profile_check(data)
             if status is not E2EStatus.OK and status is not E2EStatus.INITIAL:
-                stats.e2e[status.name] += 1
+                stats.failed(status)
                 if status is E2EStatus.WRONG_CRC or status is E2EStatus.WRONG_LENGTH:
                     return
                 if status is E2EStatus.REPEATED:
                     return  # not new data: a second delay for the same sample would be counted otherwise
             last = self._last_usable.get(receiver)
             if last is not None and t - last > receiver.timeout_ns / NS:
-                stats.e2e[E2EStatus.NO_NEW_DATA.name] += 1
+                stats.failed(E2EStatus.NO_NEW_DATA)
             self._last_usable[receiver] = t
         # intact frames, even out of sequence, are true measurements of timing and of what was commanded
         if role is _SENSOR:
