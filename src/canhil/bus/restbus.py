@@ -10,7 +10,7 @@ worst-case stuffed length (``Release.length == "worst"``), which no real content
 analysis assumes, so a synchronous ``worst`` run can meet its bounds exactly.
 
 The schedule, its jitter and its payloads run in the compiled core (``canhil._core.Schedule``), which queues
-the releases straight into the engine (:meth:`Restbus.queue_due`): a Python object per release cost more than
+the releases straight into the engine (``Restbus.queue_due``): a Python object per release cost more than
 the engine. Its random stream is Python's Mersenne Twister continued from the ``random.Random`` seeded here,
 drawn as ``randbytes`` and ``randrange`` draw, so the payloads and jitter are those Python would draw.
 """
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from fractions import Fraction
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -84,7 +84,10 @@ class Restbus:
             [(m.name, m.node, f, bit_time(m.offset), bit_time(m.period), math.ceil(m.jitter),
               None if fresh else charged(f)) for m, f in zip(self.messages, frames)],
             fresh, rng.getstate()[1])
-        self.queue_into = self._schedule.queue_into  # queue_due without its call, for BusSession.advance
+        # queue_due(engine, until) -> how many: queue the releases at or before ``until`` at their nodes in
+        # ``engine`` (tagged with the message name, charged as ``length`` says), as :meth:`releases` would give
+        # them. The compiled schedule's own method, not a method calling it: it runs at every end of frame.
+        self.queue_due: Callable[[BusEngine, BitTime], int] = self._schedule.queue_into
 
     @classmethod
     def from_database(
@@ -150,7 +153,3 @@ class Restbus:
             m = self.messages[i]
             yield Release(t, m.node, frame, m.name, self.length)
 
-    def queue_due(self, engine: BusEngine, until: BitTime) -> int:
-        """Queue the releases at or before ``until`` at their nodes in ``engine`` (tagged with the message
-        name, charged as :attr:`length` says), as :meth:`releases` would give them; how many."""
-        return self._schedule.queue_into(engine, until)

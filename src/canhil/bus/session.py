@@ -110,10 +110,10 @@ class BusSession:
     def advance(self, until: BitTime) -> list[FrameRecord]:
         """Run the bus up to ``until``; the frames delivered by then, in end order (lost ones only counted).
 
-        (Restbus.queue_due and BusMonitor.frames written out: this runs at every end of frame.)"""
+        (BusMonitor.frames written out: this runs at every end of frame.)"""
         restbus, engine = self.restbus, self.engine
         if restbus is not None:
-            restbus.queue_into(engine, until)
+            restbus.queue_due(engine, until)
         records = engine.advance(until)
         delivered = tally(self.monitor, records)
         if self.observers or self._errors:

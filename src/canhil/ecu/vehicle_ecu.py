@@ -235,12 +235,11 @@ class VehicleEcu:
     def _run_ticks(self, through_ns: int) -> None:
         """Run the 1 ms ticks due by ``through_ns`` (inclusive), each at its own time.
 
-        The ticks are not clock events: nothing but this ECU's own handlers sees the plant, so each handler
-        that reads or steers it first runs the ticks due before it, in the order the clock would have run them
-        (a tick at the same instant as a sensor sample runs before it, one at the instant of a command after
-        it). In virtual time a tick is no clock event (ticks were half of a run's events); in real time a
-        clock event runs the due ticks every tick period, so that a sensor sample does not wait for a burst
-        of them."""
+        Nothing but this ECU's own handlers sees the plant, so each handler that reads or steers it first runs
+        the ticks due before it, in the order the clock would have run them (a tick at the same instant as a
+        sensor sample runs before it, one at the instant of a command after it). So in virtual time a tick is
+        no clock event (ticks were half of a run's events); in real time a clock event runs the due ticks every
+        tick period, so that a sensor sample does not wait for a burst of them."""
         t, tick = self._next_tick_ns, self.cfg.tick_ns
         if self.controlled and self._compiled_ticks is not None:  # all of it in one compiled call
             last = min(through_ns, self._last_cmd_ns + self.cfg.command_timeout_ns)  # then the watchdog's tick
