@@ -18,7 +18,6 @@ Usage: python benchmarks/sweep.py [--quick] [--points N]
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -56,7 +55,7 @@ def direct(points: list[dict]) -> tuple[float, float, float]:
     base = get_preset("loaded")
     sim = task = cpu = 0.0
     for p in points:
-        preset = dataclasses.replace(base, phasing="random", seed=p["seed"])
+        preset = base.replace(phasing="random", seed=p["seed"])
         t0 = time.perf_counter()
         simulate(VehicleSpec(scenario=get_manoeuvre("slc"), preset=preset, record=True),
                  ControllerSpec(controller=cf, period_s=PERIOD_S))

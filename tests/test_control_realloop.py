@@ -144,8 +144,7 @@ def test_a_large_integral_gain_can_pass_the_afi_check_and_be_unstable_in_the_rea
 
 def test_tyre_inversion_inner_loop_model_matches_the_running_code(files):
     cf = files["lqr"]  # the inversion needs vy, which the full-state law has
-    inv = ControllerFile(**{**{f: getattr(cf, f) for f in cf.__dataclass_fields__ if f != "raw"},
-                            "inner": {"kind": "inversion", "period_s": 0.01}})
+    inv = cf.replace(inner={"kind": "inversion", "period_s": 0.01}, raw=None)
     loop = RealLoop.from_file(inv.vehicle, inv.inner, inv.K)
     for tau in (0.0, 0.0137):
         model = max(abs(np.linalg.eigvals(loop.transition(-1.0, tau))))

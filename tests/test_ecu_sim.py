@@ -3,7 +3,6 @@ reproducible to the bit, E2E faults are counted, and both sides fall back and re
 
 from __future__ import annotations
 
-import dataclasses
 import random
 from functools import cache
 
@@ -90,7 +89,7 @@ def test_on_the_ideal_bus_the_delay_is_the_task_phase_plus_the_command_frame():
 
 def test_on_a_slow_bus_without_restbus_the_command_also_waits_for_the_frame_on_the_wire():
     """At 125 kbit/s VDM_Chassis (lower priority, but on the wire when the command is queued) blocks it."""
-    slow = dataclasses.replace(get_preset("ideal"), name="slow", bitrate=125_000)
+    slow = get_preset("ideal").replace(name="slow", bitrate=125_000)
     d = run(preset=slow, duration=1.0).summary["loop_delay_s"]
     assert d["min_s"] >= OFFSET_S + UNSTUFFED / 125_000
     assert d["max_s"] <= OFFSET_S + 2 * WORST / 125_000 + 1e-9  # blocking by one frame, then its own
@@ -98,8 +97,8 @@ def test_on_a_slow_bus_without_restbus_the_command_also_waits_for_the_frame_on_t
 
 
 def test_same_seed_same_trace_bit_for_bit_other_seed_differs(tmp_path):
-    preset = dataclasses.replace(get_preset("loaded"), phasing="random", seed=7)
-    other = dataclasses.replace(preset, seed=8)
+    preset = get_preset("loaded").replace(phasing="random", seed=7)
+    other = preset.replace(seed=8)
     run(preset=preset, trace=tmp_path / "a.log", duration=1.0)
     run(preset=preset, trace=tmp_path / "b.log", duration=1.0)
     run(preset=other, trace=tmp_path / "c.log", duration=1.0)
@@ -150,8 +149,8 @@ def test_vehicle_falls_back_when_commands_stop_and_recovers():
 
 
 def test_bit_errors_on_the_bus_cost_error_frames_and_retransmissions_that_lengthen_the_delay(tmp_path):
-    clean = dataclasses.replace(get_preset("loaded"), name="clean")
-    noisy = dataclasses.replace(clean, name="noisy", bit_error_rate=2e-4)
+    clean = get_preset("loaded").replace(name="clean")
+    noisy = clean.replace(name="noisy", bit_error_rate=2e-4)
     quiet, hit = run(preset=clean, duration=2.0), run(preset=noisy, duration=2.0, trace=tmp_path / "noisy.log")
     assert quiet.summary["error_frames"] == 0 and hit.summary["error_frames"] > 20
     assert hit.summary["response_s"]["VDM_Sensors"]["max_s"] > quiet.summary["response_s"]["VDM_Sensors"]["max_s"]
@@ -162,7 +161,7 @@ def test_bit_errors_on_the_bus_cost_error_frames_and_retransmissions_that_length
 def test_event_triggered_controller_skips_the_task_wait_and_stays_within_its_budget():
     vehicle = VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("loaded"), duration_s=2.0)
     periodic = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
-    triggered = dataclasses.replace(periodic, event_triggered=True)
+    triggered = periodic.replace(event_triggered=True)
     p, e = simulate(vehicle, periodic), simulate(vehicle, triggered)
     dp, de = p.summary["loop_delay_s"], e.summary["loop_delay_s"]
     assert de["median_s"] < dp["median_s"] - 0.005  # no waiting for the next 10 ms task
@@ -244,8 +243,8 @@ def test_the_virtual_clock_runs_events_and_pollers_as_the_generic_loop_does(seed
 
 @pytest.mark.parametrize("preset", [
     get_preset("loaded"),
-    dataclasses.replace(get_preset("loaded"), phasing="random", seed=5, jitter_us=80.0, bit_error_rate=2e-5),
-    dataclasses.replace(get_preset("loaded"), load_scale=1.6, payload="worst"),  # overloaded: frames wait long
+    get_preset("loaded").replace(phasing="random", seed=5, jitter_us=80.0, bit_error_rate=2e-5),
+    get_preset("loaded").replace(load_scale=1.6, payload="worst"),  # overloaded: frames wait long
 ], ids=["loaded", "jitter-and-bit-errors", "overloaded"])
 def test_a_bus_that_lags_behind_the_clock_between_own_frames_gives_the_same_run(preset, tmp_path, monkeypatch):
     lagged = run(preset=preset, scenario="dlc", trace=tmp_path / "lagged.log", duration=3.0)
@@ -264,5 +263,5 @@ def test_the_bus_lags_only_in_virtual_time_without_observers_or_restbus_frames_t
     controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
     simulate(vehicle, controller)
     simulate(vehicle, controller, python_can=True)  # python-can's channel carries every restbus frame
-    simulate(dataclasses.replace(vehicle, attacks=(AttackSpec.parse("replay:0.02-0.05"),)), controller)
+    simulate(vehicle.replace(attacks=(AttackSpec.parse("replay:0.02-0.05"),)), controller)
     assert seen == [True, False, False]

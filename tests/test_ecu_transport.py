@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-from dataclasses import replace
 
 from canhil.bus.canfd import FdFrame
 from canhil.bus.frame import Frame
@@ -70,8 +69,8 @@ def test_sim_over_python_can_virtual_is_the_same_run_as_over_the_in_process_chan
     run (summary, series and wire trace) is the one the in-process channel gives."""
     vehicle = VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("loaded"), duration_s=1.0)
     controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
-    local = simulate(replace(vehicle, trace=tmp_path / "local.log"), controller)
-    over = simulate(replace(vehicle, trace=tmp_path / "python-can.log"), controller, python_can=True)
+    local = simulate(vehicle.replace(trace=tmp_path / "local.log"), controller)
+    over = simulate(vehicle.replace(trace=tmp_path / "python-can.log"), controller, python_can=True)
     assert over.summary == local.summary and local.summary["loop_delay_s"]["count"] > 50
     assert over.series == local.series
     assert (tmp_path / "python-can.log").read_bytes() == (tmp_path / "local.log").read_bytes()

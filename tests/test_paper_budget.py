@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import pytest
@@ -60,18 +59,18 @@ def test_task_term_is_the_sensor_period_whatever_the_controller_period(dbc) -> N
 
 def test_restbus_counted_only_when_the_preset_plays_it(dbc) -> None:
     loaded = get_preset("loaded")
-    quiet = dataclasses.replace(loaded, restbus=False)
+    quiet = loaded.replace(restbus=False)
     db, _ = dbc
     periodic = [m for m in db.messages if m.cycle_time]
     esc = [m for m in periodic if "ESC" in m.senders]
     assert budget(dbc, loaded).messages == len(periodic)
     assert budget(dbc, quiet).messages == 3
-    assert budget(dbc, dataclasses.replace(loaded, restbus_nodes=("ESC",))).messages == 3 + len(esc)
+    assert budget(dbc, loaded.replace(restbus_nodes=("ESC",))).messages == 3 + len(esc)
     assert budget(dbc, quiet).total_s < budget(dbc, loaded).total_s
 
 
 def test_overloaded_bus_is_unbounded_and_warned_about(dbc) -> None:
-    b = budget(dbc, dataclasses.replace(get_preset("loaded"), bitrate=20_000))
+    b = budget(dbc, get_preset("loaded").replace(bitrate=20_000))
     assert not b.bounded and math.isinf(b.total_s) and b.utilization > 1
     assert "unbounded" in b.describe()
     assert "unbounded" in b.warning(0.02)
@@ -79,7 +78,7 @@ def test_overloaded_bus_is_unbounded_and_warned_about(dbc) -> None:
 
 
 def test_bit_errors_void_the_bound(dbc) -> None:
-    b = budget(dbc, dataclasses.replace(get_preset("ideal"), bit_error_rate=1e-4))
+    b = budget(dbc, get_preset("ideal").replace(bit_error_rate=1e-4))
     assert not b.assumes_no_errors
     assert "not a bound" in b.describe() and b.warning(1.0) is not None
 
@@ -102,7 +101,7 @@ LOADED_CASES = {
 @pytest.mark.parametrize("case", list(LOADED_CASES))
 def test_observed_loop_delay_never_exceeds_the_budget(dbc, case: str) -> None:
     changes, ts, tc, event, offset = LOADED_CASES[case]
-    preset = dataclasses.replace(get_preset("loaded"), **changes)
+    preset = get_preset("loaded").replace(**changes)
     b = budget(dbc, preset, ts=ts, tc=tc, event=event)
     result = simulate(VehicleSpec(scenario=get_manoeuvre("slc"), preset=preset, duration_s=2.0, sensor_period_s=ts),
                       ControllerSpec(controller=load_controller(default_controller_path("hinf")), period_s=tc,

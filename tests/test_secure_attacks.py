@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from fractions import Fraction
 
 import pytest
@@ -81,7 +80,7 @@ def test_a_partial_flood_raises_the_command_response_as_the_analysis_predicts():
     vehicle, controller = specs(duration=2.0)
     flood = AttackSpec.parse("flood:0.5-1.5:load=0.6")
     base = simulate(vehicle, controller).summary["response_s"]["LCC_Command"]["max_s"]
-    hit = simulate(replace(vehicle, attacks=(flood,)), controller).summary
+    hit = simulate(vehicle.replace(attacks=(flood,)), controller).summary
     measured = hit["response_s"]["LCC_Command"]["max_s"]
     db = load_database(default_dbc_path())
     contract = Contract.from_database(db)

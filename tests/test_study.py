@@ -1,7 +1,6 @@
 """canhil sweep: rows reproducible on 1 and 4 workers, no point lost with a worker, --resume recomputes
 nothing, failing points recorded, bad input one line."""
 
-import dataclasses
 import json
 import os
 import signal
@@ -170,6 +169,6 @@ def test_wilson_interval_known_values():
 def test_load_scale_multiplies_the_restbus_rates():
     preset = get_preset("loaded")
     base = loop_delay(Network.load(default_dbc_path(), preset)).budget
-    doubled = loop_delay(Network.load(default_dbc_path(), dataclasses.replace(preset, load_scale=0.5))).budget
+    doubled = loop_delay(Network.load(default_dbc_path(), preset.replace(load_scale=0.5))).budget
     own = 3 * 135 * 100 / 125_000  # the three control frames: 135 worst-case bits every 10 ms
     assert doubled.utilization - own == pytest.approx((base.utilization - own) / 2, rel=1e-9)

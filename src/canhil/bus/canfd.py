@@ -24,7 +24,6 @@ this is written here: :func:`wire_bits` builds the frame a bit at a time and is 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
 from typing import ClassVar
@@ -32,6 +31,7 @@ from typing import ClassVar
 from canhil.bus.frame import EFF_MASK, INTERMISSION_BITS, SFF_MASK, arbitration_key, check_identifier
 from canhil.bus.units import BitTime, bit_time
 from canhil.errors import InputError
+from canhil.record import Frozen
 
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)  # data bytes per DLC 0..15
 DEFAULT_DATA_BITRATE = 2_000_000  # the data phase most CAN FD buses run (with 500 kbit/s arbitration)
@@ -43,26 +43,26 @@ CONTROL_DATA_BITS = 5  # ESI and DLC, before the data bytes
 TAIL_BITS = 1 + 1 + 1 + 7 + INTERMISSION_BITS  # CRC delimiter, ACK slot, ACK delimiter, EOF, intermission
 
 
-@dataclass(frozen=True, slots=True)
-class FdFrame:
+class FdFrame(Frozen):
     """A CAN FD data frame (FD frames have no remote form). ``esi`` set: the sender is error-passive."""
 
+    __slots__ = _fields = ("can_id", "data", "extended", "brs", "esi")
     can_id: int
-    data: bytes = b""
-    extended: bool = False
-    brs: bool = True
-    esi: bool = False
+    data: bytes
+    extended: bool
+    brs: bool
+    esi: bool
     remote: ClassVar[bool] = False
     fd: ClassVar[bool] = True
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.data, bytes):
-            object.__setattr__(self, "data", bytes(self.data))
-        check_identifier(self.can_id, self.extended)
-        if len(self.data) not in FD_LENGTHS:
-            raise InputError(
-                f"a CAN FD frame carries {', '.join(map(str, FD_LENGTHS))} data bytes, got {len(self.data)}"
-            )
+    def __init__(self, can_id: int, data: bytes = b"", extended: bool = False, brs: bool = True,
+                 esi: bool = False) -> None:
+        if not isinstance(data, bytes):
+            data = bytes(data)
+        check_identifier(can_id, extended)
+        if len(data) not in FD_LENGTHS:
+            raise InputError(f"a CAN FD frame carries {', '.join(map(str, FD_LENGTHS))} data bytes, got {len(data)}")
+        self._assign(locals())
 
     @property
     def dlc(self) -> int:

@@ -12,13 +12,12 @@ for the next start of frame at ``t + exact_bits(frame)``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from canhil._core import arbitration_key, crc15, frame_bits, frame_length, wire_bits
 from canhil.bus.candump import CAN_EFF_MASK as EFF_MASK  # the masks live with the candump grammar
 from canhil.bus.candump import CAN_SFF_MASK as SFF_MASK
 from canhil.bus.candump import BadLine, format_frame, parse_frame
 from canhil.errors import InputError
+from canhil.record import Frozen
 
 INTERMISSION_BITS = 3
 # An error frame's fixed parts (here with the frame's other bit counts, not in canhil.bus.faults, so that a trace
@@ -39,8 +38,7 @@ def check_identifier(can_id: object, extended: bool) -> None:
         kind = "29-bit" if extended else "11-bit"
         raise InputError(f"can_id {can_id!r} is not a valid {kind} identifier (0..0x{mask:X})")
 
-@dataclass(frozen=True, slots=True)
-class Frame:
+class Frame(Frozen):
     """A classical CAN data or remote frame (no CAN FD).
 
     ``dlc`` is normalised at construction: ``None`` becomes ``len(data)``. A data frame's DLC equals its
@@ -48,27 +46,35 @@ class Frame:
     no data and any DLC 0..15 (it sends no data field whatever its DLC).
     """
 
+    __slots__ = _fields = ("can_id", "data", "extended", "remote", "dlc")
     can_id: int
-    data: bytes = b""
-    extended: bool = False
-    remote: bool = False
-    dlc: int | None = None
+    data: bytes
+    extended: bool
+    remote: bool
+    dlc: int
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.data, bytes):
-            object.__setattr__(self, "data", bytes(self.data))
-        check_identifier(self.can_id, self.extended)
-        n = len(self.data)
+    def __init__(self, can_id: int, data: bytes = b"", extended: bool = False, remote: bool = False,
+                 dlc: int | None = None) -> None:
+        if not isinstance(data, bytes):
+            data = bytes(data)
+        check_identifier(can_id, extended)
+        n = len(data)
         if n > 8:
             raise InputError(f"a classical CAN frame carries at most 8 data bytes, got {n}")
-        if self.remote and n:
+        if remote and n:
             raise InputError("a remote frame carries no data")
-        dlc = (0 if self.remote else n) if self.dlc is None else self.dlc
-        if not isinstance(dlc, int) or not 0 <= dlc <= 15:
+        if dlc is None:
+            dlc = 0 if remote else n
+        elif not isinstance(dlc, int) or not 0 <= dlc <= 15:
             raise InputError(f"dlc {dlc!r} is not 0..15")
-        if not self.remote and dlc != n and not (n == 8 and dlc > 8):
+        if not remote and dlc != n and not (n == 8 and dlc > 8):
             raise InputError(f"dlc {dlc} does not match {n} data bytes")
-        object.__setattr__(self, "dlc", dlc)
+        setter = object.__setattr__
+        setter(self, "can_id", can_id)
+        setter(self, "data", data)
+        setter(self, "extended", extended)
+        setter(self, "remote", remote)
+        setter(self, "dlc", dlc)
 
     @classmethod
     def parse(cls, text: str) -> Frame:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -11,27 +10,37 @@ from canhil.bus.units import check_bitrate
 from canhil.cache import cached, source_digest
 from canhil.errors import InputError, ParseError
 from canhil.files import parse_toml, read_text
+from canhil.record import Frozen
 
 
-@dataclass(frozen=True)
-class BusPreset:
+class BusPreset(Frozen):
     """What the vehicle ECU needs to emulate one bus."""
 
+    __slots__ = _fields = ("name", "bitrate", "restbus", "restbus_nodes", "phasing", "seed", "payload", "jitter_us",
+                           "bit_error_rate", "load_scale", "data_bitrate", "description", "source")
+    _not_compared = ("source",)
     name: str
     bitrate: int
-    restbus: bool = False
-    restbus_nodes: tuple[str, ...] = ()
-    phasing: str = "random"
-    seed: int = 0
-    payload: str = "random"
-    jitter_us: float = 0.0
-    bit_error_rate: float = 0.0
-    load_scale: float = 1.0  # restbus message rates × this (cycle times ÷ this)
-    data_bitrate: int | None = None  # CAN FD data phase (BRS); None: the bus carries classical frames only
-    description: str = ""
-    source: str = field(default="", compare=False)
+    restbus: bool
+    restbus_nodes: tuple[str, ...]
+    phasing: str
+    seed: int
+    payload: str
+    jitter_us: float
+    bit_error_rate: float
+    load_scale: float  # restbus message rates × this (cycle times ÷ this)
+    data_bitrate: int | None  # CAN FD data phase (BRS); None: the bus carries classical frames only
+    description: str
+    source: str  # where it was read (for messages); not compared
 
-    def __post_init__(self) -> None:
+    def __init__(self, name: str, bitrate: int, restbus: bool = False, restbus_nodes: tuple[str, ...] = (),
+                 phasing: str = "random", seed: int = 0, payload: str = "random", jitter_us: float = 0.0,
+                 bit_error_rate: float = 0.0, load_scale: float = 1.0, data_bitrate: int | None = None,
+                 description: str = "", source: str = "") -> None:
+        self._assign(locals())
+        self._check()
+
+    def _check(self) -> None:
         where = f"bus preset {self.name!r}" + (f" ({self.source})" if self.source else "")
         try:
             check_bitrate(self.bitrate)
@@ -64,15 +73,15 @@ class BusPreset:
             raise InputError(f"{where}: 'jitter_us' must be from 0 to 1e7 µs, got {self.jitter_us!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "source"}
+        return {name: getattr(self, name) for name in self._fields if name != "source"}
 
     def with_bitrate(self, bitrate: int) -> BusPreset:
         """This bus at another bit rate; a CAN FD data phase keeps its ratio to it."""
         data = None if self.data_bitrate is None else self.data_bitrate * bitrate // self.bitrate
-        return replace(self, bitrate=bitrate, data_bitrate=data)
+        return self.replace(bitrate=bitrate, data_bitrate=data)
 
 
-_FIELDS = {f.name for f in fields(BusPreset)} - {"name", "source"}
+_FIELDS = set(BusPreset._fields) - {"name", "source"}
 
 
 def _parse(text: str, source: str) -> dict[str, BusPreset]:

@@ -6,6 +6,7 @@ import math
 from fractions import Fraction
 
 from canhil.errors import InputError
+from canhil.record import Frozen
 
 BitTime = int | Fraction
 
@@ -37,7 +38,7 @@ def check_bitrate(bitrate: object) -> int:
 NS_PER_S = 1_000_000_000
 
 
-class BitTiming:
+class BitTiming(Frozen):
     """The bit rate of one bus and every conversion between its bit times and seconds or nanoseconds.
 
     The one holder of the bit rate (and of the CAN FD data-phase rate, when the bus switches to one): the
@@ -46,11 +47,10 @@ class BitTiming:
     are exact integer arithmetic; a clock instant maps to the bit time at or after it (``bits_ceil``) when a
     frame is queued, and to the last bit time at or before it (``bits_floor``) when the bus is run up to it.
 
-    Immutable and compared by its two rates. A plain class with slots, not a frozen dataclass: generating a
-    dataclass's methods costs every start that imports this module.
+    Immutable and compared by its two rates.
     """
 
-    __slots__ = ("bitrate", "data_bitrate")
+    __slots__ = _fields = ("bitrate", "data_bitrate")
     bitrate: int
     data_bitrate: int | None
 
@@ -58,25 +58,7 @@ class BitTiming:
         check_bitrate(bitrate)
         if data_bitrate is not None:
             check_bitrate(data_bitrate)  # below the bit rate is refused only when a frame needs it (engine)
-        object.__setattr__(self, "bitrate", bitrate)
-        object.__setattr__(self, "data_bitrate", data_bitrate)
-
-    def __setattr__(self, name: str, value: object) -> None:
-        raise AttributeError(f"BitTiming is immutable: cannot set {name!r}")
-
-    def __eq__(self, other: object) -> bool:
-        if type(other) is not BitTiming:
-            return NotImplemented
-        return (self.bitrate, self.data_bitrate) == (other.bitrate, other.data_bitrate)
-
-    def __hash__(self) -> int:
-        return hash((self.bitrate, self.data_bitrate))
-
-    def __repr__(self) -> str:
-        return f"BitTiming(bitrate={self.bitrate!r}, data_bitrate={self.data_bitrate!r})"
-
-    def __reduce__(self) -> tuple[type[BitTiming], tuple[int, int | None]]:
-        return BitTiming, (self.bitrate, self.data_bitrate)  # pickled and copied through __init__, not setattr
+        self._assign(locals())
 
     @property
     def bit_s(self) -> Fraction:

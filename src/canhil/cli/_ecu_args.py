@@ -70,9 +70,7 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
 def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
     scenario = get_manoeuvre(args.scenario)
     if args.mu is not None:
-        import dataclasses
-
-        scenario = dataclasses.replace(scenario, mu=args.mu)
+        scenario = scenario.replace(mu=args.mu)
     spec = VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
                        duration_s=args.duration, secoc=getattr(args, "secoc", None),

@@ -16,7 +16,6 @@ import functools
 import math
 import struct
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.cache import compiled_code
@@ -24,6 +23,7 @@ from canhil.codec import e2e
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.e2e import E2EReceiver, E2ESender, E2EStatus
 from canhil.errors import E2EError, InputError, ParseError
+from canhil.record import Record
 
 if TYPE_CHECKING:
     import cantools.database
@@ -432,17 +432,24 @@ _CONTRACT: dict[str, tuple[str, ...]] = {
 }
 
 
-@dataclass
-class Contract:
+class Contract(Record):
     """The three control messages, checked against the DBC when loaded.
 
     ``sample_time_wrap_ms`` is where ``SampleTime`` wraps (256 ms for 8 bits at 1 ms), taken from the DBC.
     """
 
+    __slots__ = _fields = ("sensors", "chassis", "command", "sample_time_wrap_ms")
     sensors: MessageCodec
     chassis: MessageCodec
     command: MessageCodec
     sample_time_wrap_ms: int
+
+    def __init__(self, sensors: MessageCodec, chassis: MessageCodec, command: MessageCodec,
+                 sample_time_wrap_ms: int) -> None:
+        self.sensors = sensors
+        self.chassis = chassis
+        self.command = command
+        self.sample_time_wrap_ms = sample_time_wrap_ms
 
     @classmethod
     def from_database(cls, db: cantools.database.Database, path: object = None) -> Contract:

@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
 from canhil.control.inner import validate_inner
 from canhil.errors import InputError, ParseError
 from canhil.files import read_json, write_text
+from canhil.record import Frozen
 
 LAWS: tuple[str, ...] = ("hinf", "lqr", "lqr-paper", "hinf-tracking")
 STATE: tuple[str, ...] = ("vy", "r_err", "int_r_err")
@@ -35,10 +35,12 @@ ANTI_WINDUP = ("clamp", "none")
 FORMAT = "canhil-controller/1"
 
 
-@dataclass(frozen=True)
-class ControllerFile:
+class ControllerFile(Frozen):
     """A controller file's content, validated. ``raw`` keeps the whole JSON object (design details too)."""
 
+    __slots__ = _fields = ("law", "K", "u_max", "tau_max", "gamma", "rho", "kappa", "solver", "needs_vy", "inner",
+                           "vehicle", "certificate", "verification", "anti_windup", "raw")
+    _not_compared = ("raw",)
     law: str
     K: tuple[float, float, float]
     u_max: float
@@ -52,8 +54,16 @@ class ControllerFile:
     vehicle: dict[str, Any]
     certificate: dict[str, Any] | None
     verification: dict[str, Any]
-    anti_windup: str = "clamp"
-    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    anti_windup: str
+    raw: dict[str, Any]
+
+    def __init__(self, law: str, K: tuple[float, float, float], u_max: float, tau_max: float, gamma: float | None,
+                 rho: float | None, kappa: float | None, solver: str | None, needs_vy: bool, inner: dict[str, Any],
+                 vehicle: dict[str, Any], certificate: dict[str, Any] | None, verification: dict[str, Any],
+                 anti_windup: str = "clamp", raw: dict[str, Any] | None = None) -> None:
+        if raw is None:
+            raw = {}
+        self._assign(locals())
 
     @property
     def delay_margin_s(self) -> float:

@@ -11,7 +11,6 @@ import itertools
 import os
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
@@ -30,6 +29,7 @@ from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
+from canhil.record import Record
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import key_for
 from canhil.secure.secoc import PROFILE_1
@@ -45,23 +45,35 @@ LATENESS_PERIODS = 3  # default lateness bound of a real-time ECU, in controller
 LOAD_WINDOW_S = 0.1  # bus load is reported per window of this length (and its peak over the windows)
 
 
-@dataclass
-class VehicleSpec:
+class VehicleSpec(Record):
     """Everything the vehicle ECU process needs, as plain values (the CLI fills it)."""
 
+    __slots__ = _fields = ("scenario", "preset", "params", "faults", "trace", "record", "duration_s",
+                           "sensor_period_s", "command_timeout_s", "secoc", "attacks", "u_max", "payload_counts")
     scenario: Manoeuvre
     preset: BusPreset
-    params: VehicleParams = field(default_factory=VehicleParams)
-    faults: FaultPlan = field(default_factory=FaultPlan)
-    trace: Path | None = None
-    record: bool = False
-    duration_s: float | None = None  # default: the scenario's duration
-    sensor_period_s: float | None = None  # default: the DBC's GenMsgCycleTime
-    command_timeout_s: float = 0.05
-    secoc: Path | None = None  # key file: commands must be SecOC-secured (CAN FD) to be used
-    attacks: tuple[AttackSpec, ...] = ()  # attacker nodes on the emulated bus
-    u_max: float | None = None  # the Fyf limit of the controller it runs with (that file's u_max), if known
-    payload_counts: bool = False  # the summary counts each command payload used (see canhil.ecu.attacker)
+    params: VehicleParams
+    faults: FaultPlan
+    trace: Path | None
+    record: bool
+    duration_s: float | None  # default: the scenario's duration
+    sensor_period_s: float | None  # default: the DBC's GenMsgCycleTime
+    command_timeout_s: float
+    secoc: Path | None  # key file: commands must be SecOC-secured (CAN FD) to be used
+    attacks: tuple[AttackSpec, ...]  # attacker nodes on the emulated bus
+    u_max: float | None  # the Fyf limit of the controller it runs with (that file's u_max), if known
+    payload_counts: bool  # the summary counts each command payload used (see canhil.ecu.attacker)
+
+    def __init__(self, scenario: Manoeuvre, preset: BusPreset, params: VehicleParams | None = None,
+                 faults: FaultPlan | None = None, trace: Path | None = None, record: bool = False,
+                 duration_s: float | None = None, sensor_period_s: float | None = None,
+                 command_timeout_s: float = 0.05, secoc: Path | None = None, attacks: tuple[AttackSpec, ...] = (),
+                 u_max: float | None = None, payload_counts: bool = False) -> None:
+        self._assign(locals())
+        if params is None:
+            self.params = VehicleParams()
+        if faults is None:
+            self.faults = FaultPlan()
 
     role: ClassVar[str] = "vehicle"
 
@@ -85,18 +97,26 @@ class VehicleSpec:
         return make_vehicle(clock, contract, db, self, send, trace, self.u_max)
 
 
-@dataclass
-class ControllerSpec:
+class ControllerSpec(Record):
     """Everything the controller ECU process needs, as plain values (the CLI fills it)."""
 
+    __slots__ = _fields = ("controller", "period_s", "offset_s", "event_triggered", "data_timeout_s", "faults",
+                           "secoc", "payload_counts")
     controller: ControllerFile
-    period_s: float | None = None  # default: LCC_Command's GenMsgCycleTime
-    offset_s: float = DEFAULT_OFFSET_S
-    event_triggered: bool = False
-    data_timeout_s: float = 0.03
-    faults: FaultPlan = field(default_factory=FaultPlan)
-    secoc: Path | None = None  # key file: send the commands SecOC-secured as CAN FD frames
-    payload_counts: bool = False  # the summary counts each command payload sent (see canhil.ecu.attacker)
+    period_s: float | None  # default: LCC_Command's GenMsgCycleTime
+    offset_s: float
+    event_triggered: bool
+    data_timeout_s: float
+    faults: FaultPlan
+    secoc: Path | None  # key file: send the commands SecOC-secured as CAN FD frames
+    payload_counts: bool  # the summary counts each command payload sent (see canhil.ecu.attacker)
+
+    def __init__(self, controller: ControllerFile, period_s: float | None = None, offset_s: float = DEFAULT_OFFSET_S,
+                 event_triggered: bool = False, data_timeout_s: float = 0.03, faults: FaultPlan | None = None,
+                 secoc: Path | None = None, payload_counts: bool = False) -> None:
+        self._assign(locals())
+        if faults is None:
+            self.faults = FaultPlan()
 
     role: ClassVar[str] = "controller"
 

@@ -144,7 +144,7 @@ class LocalChannel:
     Written here rather than using python-can's ``virtual`` interface, which does the same job across
     threads: it deep-copies every message for every receiver and passes it through a locked
     ``queue.Queue``, and that hand-off was a fifth of a virtual-time run. In one thread, with frames that
-    are frozen dataclasses nobody can change after sending, each receiver can be handed the sender's own
+    are immutable records nobody can change after sending, each receiver can be handed the sender's own
     object through a plain deque. What a receiver gets, and in what order, is what the python-can round
     trip gives (:func:`received_as`)."""
 

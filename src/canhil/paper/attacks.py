@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -111,11 +111,11 @@ def run_attacks(vehicle: VehicleSpec, controller: ControllerSpec, attacks: list[
         outcomes = []
         for defence in DEFENCES:
             key = key_file if defence == "E2E+SecOC" else None
-            veh = replace(vehicle, record=True, secoc=key, attacks=())
-            ctl = replace(controller, secoc=key)
+            veh = vehicle.replace(record=True, secoc=key, attacks=())
+            ctl = controller.replace(secoc=key)
             base = simulate(veh, ctl, dbc=dbc)
             for attack in attacks:
-                hit = simulate(replace(veh, attacks=(attack,)), ctl, dbc=dbc)
+                hit = simulate(veh.replace(attacks=(attack,)), ctl, dbc=dbc)
                 outcomes.append(_outcome(vehicle.preset.name, attack, defence, hit, base))
     return outcomes
 
@@ -169,7 +169,7 @@ def attack_report(vehicle: VehicleSpec, controller: ControllerSpec, presets: lis
     contract = Contract.from_database(db, path=path)
     outcomes, costs = [], []
     for preset in presets:
-        veh = replace(vehicle, preset=preset)
+        veh = vehicle.replace(preset=preset)
         outcomes += run_attacks(veh, controller, attacks, key_file=key_file, dbc=dbc)
         costs.append(secoc_cost(preset, db, contract, controller_period_s=controller.period_s))
     return {"scenario": vehicle.scenario.name, "outcomes": [o.to_dict() for o in outcomes],

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import random
 from collections import deque
-from dataclasses import dataclass, fields
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -41,6 +40,7 @@ from canhil.bus.rta import MessageSpec
 from canhil.codec.e2e import COUNTER_BYTE, COUNTER_MODULO
 from canhil.codec.messages import CtrlStatus
 from canhil.errors import InputError, NotBuiltError
+from canhil.record import Frozen
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -51,6 +51,7 @@ if TYPE_CHECKING:
     from canhil.codec.messages import Contract
 
 KINDS = ("injection", "replay", "flood", "busoff")
+_OPTIONS = {"steer": float, "fyf": float, "rate": float, "load": float, "seed": int}  # KIND:T0-T1:key=value
 ATTACKER = "ATK"
 CONTROLLER = "LCC"
 FLOOD_ID = 0x000
@@ -65,26 +66,28 @@ BUS_OFF_NOT_BUILT = (
     "(canhil sim --attack busoff:..., canhil attack report)")
 
 
-@dataclass(frozen=True)
-class AttackSpec:
+class AttackSpec(Frozen):
     """One attacker node: its kind, when it attacks and the settings of its kind (``--attack KIND:T0-T1:k=v``)."""
 
+    __slots__ = _fields = ("kind", "start_s", "end_s", "steer", "fyf", "rate", "load", "seed")
     kind: str
     start_s: float
     end_s: float
-    steer: float = 0.02  # injection: forged front road-wheel angle command (rad)
-    fyf: float = 3000.0  # injection: forged FyfDemand (N)
-    rate: float = 0.0  # injection/replay: frames/s; 0: one right after each sniffed command
-    load: float = 1.0  # flood: share of the bus
-    seed: int = 0
+    steer: float  # injection: forged front road-wheel angle command (rad)
+    fyf: float  # injection: forged FyfDemand (N)
+    rate: float  # injection/replay: frames/s; 0: one right after each sniffed command
+    load: float  # flood: share of the bus
+    seed: int
 
-    def __post_init__(self) -> None:
-        where = f"attack {self.kind}:{self.start_s:g}-{self.end_s:g}"
-        if self.kind not in KINDS:
-            raise InputError(f"attack kind {self.kind!r} unknown (known: {', '.join(KINDS)})")
-        if not 0 <= self.start_s < self.end_s:
+    def __init__(self, kind: str, start_s: float, end_s: float, steer: float = 0.02, fyf: float = 3000.0,
+                 rate: float = 0.0, load: float = 1.0, seed: int = 0) -> None:
+        self._assign(locals())
+        where = f"attack {kind}:{start_s:g}-{end_s:g}"
+        if kind not in KINDS:
+            raise InputError(f"attack kind {kind!r} unknown (known: {', '.join(KINDS)})")
+        if not 0 <= start_s < end_s:
             raise InputError(f"{where}: needs 0 <= START < END")
-        if self.rate < 0 or not 0 < self.load <= 1:
+        if rate < 0 or not 0 < load <= 1:
             raise InputError(f"{where}: rate must be >= 0 and load within (0, 1]")
 
     @classmethod
@@ -94,14 +97,13 @@ class AttackSpec:
             raise InputError(f"attack {text!r}: expected KIND:START-END[:key=value,...], e.g. injection:2-3:steer=0.02")
         start, _, end = parts[1].partition("-")
         values: dict[str, Any] = {}
-        numeric = {f.name: f.type for f in fields(cls) if f.name not in ("kind", "start_s", "end_s")}
         for item in parts[2].split(",") if len(parts) == 3 and parts[2] else []:
             key, eq, value = item.partition("=")
-            if not eq or key not in numeric:
-                raise InputError(f"attack {text!r}: unknown option {key!r} (known: {', '.join(numeric)})")
+            if not eq or key not in _OPTIONS:
+                raise InputError(f"attack {text!r}: unknown option {key!r} (known: {', '.join(_OPTIONS)})")
             values[key] = value
         try:
-            return cls(parts[0], float(start), float(end), **{k: _number(v, numeric[k]) for k, v in values.items()})
+            return cls(parts[0], float(start), float(end), **{k: _OPTIONS[k](v) for k, v in values.items()})
         except ValueError as exc:
             if isinstance(exc, InputError):
                 raise
@@ -117,10 +119,6 @@ class AttackSpec:
 
     def label(self) -> str:
         return f"{self.kind}:{self.start_s:g}-{self.end_s:g}"
-
-
-def _number(text: str, kind: Any) -> float | int:
-    return int(text) if kind in (int, "int") else float(text)
 
 
 def flood_frame(seed: int = 0) -> Frame:

@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import hmac
 from collections import Counter
-from dataclasses import dataclass
 
 from canhil.errors import InputError, SecOCError
+from canhil.record import Frozen
 from canhil.secure.keys import Key
 
 # Why a frame was discarded: too short to hold FV and MAC; candidate freshness beyond the acceptance window;
@@ -48,27 +48,28 @@ def aes_cmac(key: bytes, message: bytes) -> bytes:
     return mac.finalize()
 
 
-@dataclass(frozen=True, slots=True)
-class SecOCProfile:
+class SecOCProfile(Frozen):
     """Sizes of the secured PDU's trailer and the receiver's acceptance window.
 
     The default is AUTOSAR's "24Bit-CMAC-8Bit-FV" profile (SecOC profile 1) with a 32-bit freshness counter.
     """
 
-    mac_bits: int = 24
-    fv_bits: int = 8
-    counter_bits: int = 32
-    window: int = 1024  # accept a value at most this far above the last accepted one (frames lost in between)
+    __slots__ = _fields = ("mac_bits", "fv_bits", "counter_bits", "window")
+    mac_bits: int
+    fv_bits: int
+    counter_bits: int
+    window: int  # accept a value at most this far above the last accepted one (frames lost in between)
 
-    def __post_init__(self) -> None:
-        if self.mac_bits % 8 or not 8 <= self.mac_bits <= 128:
-            raise InputError(f"SecOC MAC length must be 8..128 bits in whole bytes, got {self.mac_bits}")
-        if self.fv_bits % 8 or not 0 < self.fv_bits <= self.counter_bits:
-            raise InputError(f"SecOC truncated freshness must be whole bytes within the counter, got {self.fv_bits}")
-        if self.counter_bits % 8 or not 8 <= self.counter_bits <= 64:
-            raise InputError(f"SecOC freshness counter must be 8..64 bits in whole bytes, got {self.counter_bits}")
-        if not 1 <= self.window <= 16 << self.fv_bits:
-            raise InputError(f"SecOC acceptance window must be 1..{16 << self.fv_bits}, got {self.window}")
+    def __init__(self, mac_bits: int = 24, fv_bits: int = 8, counter_bits: int = 32, window: int = 1024) -> None:
+        if mac_bits % 8 or not 8 <= mac_bits <= 128:
+            raise InputError(f"SecOC MAC length must be 8..128 bits in whole bytes, got {mac_bits}")
+        if fv_bits % 8 or not 0 < fv_bits <= counter_bits:
+            raise InputError(f"SecOC truncated freshness must be whole bytes within the counter, got {fv_bits}")
+        if counter_bits % 8 or not 8 <= counter_bits <= 64:
+            raise InputError(f"SecOC freshness counter must be 8..64 bits in whole bytes, got {counter_bits}")
+        if not 1 <= window <= 16 << fv_bits:
+            raise InputError(f"SecOC acceptance window must be 1..{16 << fv_bits}, got {window}")
+        self._assign(locals())
 
     @property
     def trailer_bytes(self) -> int:

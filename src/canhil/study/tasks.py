@@ -6,7 +6,6 @@ A task never raises for a bad point: the row records the error, and the study go
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import os
@@ -92,7 +91,7 @@ def run_task(inputs: dict[str, Any], design: dict[str, Any] | None, base: dict[s
         cf = _controller(inputs, design)
         net = _network(inputs, base, dbc)
         delay = loop_delay(net)
-        scenario = dataclasses.replace(get_manoeuvre(inputs["manoeuvre"]), mu=inputs["mu"], vx=inputs["vx"])
+        scenario = get_manoeuvre(inputs["manoeuvre"]).replace(mu=inputs["mu"], vx=inputs["vx"])
         outcome = run(net, cf, scenario, params=_params(inputs["lam"]), duration_s=duration_s)
         worst = delay.with_hold_s
         row.update({"worst_loop_delay_s": delay.bound_s, "worst_with_hold_s": worst,

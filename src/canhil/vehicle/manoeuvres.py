@@ -14,18 +14,17 @@ choices: small enough that on μ = 0.3 the tyres stay mostly linear, so they sho
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 from canhil._core import steering
 from canhil.errors import InputError
+from canhil.record import Frozen
 from canhil.vehicle.params import VehicleParams
 
 
-# The steering segments are NamedTuples, not dataclasses like Manoeuvre: immutable records as well, and creating
-# one costs next to nothing at import, where each dataclass costs every start that loads this module ~0.7 ms.
-# Their values are computed in the compiled core (canhil._core.steering, from each segment's row): the vehicle
-# ECU asks for the steering request every emulated millisecond.
+# The steering segments are NamedTuples (immutable, unchecked: they are only built here). Their values are
+# computed in the compiled core (canhil._core.steering, from each segment's row): the vehicle ECU asks for the
+# steering request every emulated millisecond.
 class Sine(NamedTuple):
     """``periods`` periods of amplitude·sin(2π(t − start)/period) from ``start`` on; zero elsewhere."""
 
@@ -65,26 +64,30 @@ class Chirp(NamedTuple):
 Segment = Sine | Step | Chirp
 
 
-@dataclass(frozen=True)
-class Manoeuvre:
+class Manoeuvre(Frozen):
     """A named open-loop driver input: steering request δ_sw(t) and speed vx(t) = vx + accel·t."""
 
+    _fields = ("name", "title", "duration", "vx", "mu", "segments", "accel")
+    __slots__ = (*_fields, "segment_rows")
     name: str
     title: str
     duration: float  # s
     vx: float  # m/s at t = 0
     mu: float  # road friction of the scenario
     segments: tuple[Segment, ...]
-    accel: float = 0.0  # m/s², for slowly varying speed
+    accel: float  # m/s², for slowly varying speed
+    segment_rows: tuple[tuple[float, ...], ...]  # the segments as the core reads them; no field
 
-    def __post_init__(self) -> None:
+    def __init__(self, name: str, title: str, duration: float, vx: float, mu: float, segments: tuple[Segment, ...],
+                 accel: float = 0.0) -> None:
+        self._assign(locals())
         for field_name in ("duration", "vx", "mu"):
             value = getattr(self, field_name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(f"manoeuvre {self.name!r}: {field_name!r} must be positive, got {value!r}")
         if not self.vx + self.accel * self.duration > 0:
             raise InputError(f"manoeuvre {self.name!r}: the speed must stay positive over the run")
-        object.__setattr__(self, "segment_rows", tuple(s.row() for s in self.segments))  # for the core; no field
+        object.__setattr__(self, "segment_rows", tuple(s.row() for s in self.segments))
 
     def steer(self, t: float) -> float:
         """δ_sw(t), the driver's front-wheel steering request (rad): the segments' values summed in order."""

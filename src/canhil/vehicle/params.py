@@ -1,4 +1,4 @@
-"""Every vehicle parameter in one dataclass.
+"""Every vehicle parameter in one record.
 
 Defaults are the paper's Table 1 (Wang et al. 2016) plus the choices the paper leaves open, each documented:
 
@@ -11,12 +11,11 @@ Defaults are the paper's Table 1 (Wang et al. 2016) plus the choices the paper l
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 from canhil.errors import InputError
+from canhil.record import Frozen
 
 G = 9.81
 
@@ -35,30 +34,39 @@ def _front_stiffness_for_kus(m: float, lf: float, lr: float, cr: float, kus: flo
     return lr / (kus * l * l / m + lf / cr)
 
 
-@dataclass(frozen=True)
-class VehicleParams:
+class VehicleParams(Frozen):
     """Single-track vehicle, tyres, actuator and the design limits (SI units: kg, m, s, rad, N)."""
 
-    m: float = 1500.0  # mass
-    iz: float = 2500.0  # yaw inertia, kg·m²
-    lf: float = 1.3  # CG to front axle
-    lr: float = 1.4  # CG to rear axle
-    half_track: float = 0.8
-    vx: float = 30.0  # longitudinal speed (constant unless a manoeuvre varies it)
-    mu: float = 0.3  # tyre-road friction
-    cr0: float = 45000.0  # nominal rear local cornering stiffness, N/rad
-    cr_uncertainty: float = 0.4  # C̃r = C̃r0·(1 + λ·0.4), |λ| ≤ 1
-    kus: float = 0.002  # stability factor used by the reference r_d, s²/m²
-    cf: float = field(default=0.0)  # front cornering stiffness; 0 → derived from kus (see module docstring)
-    u1max: float = 1125.0  # the paper's front lateral force limit, N
-    u_max_reading: str = "axle"  # "axle": u1max bounds Fyf; "wheel": u1max per wheel, Fyf bound 2·u1max
-    tyre_model: str = "fiala"  # "fiala" (brush) or "pacejka"
-    steer_rate_max: float = 1.0  # steering actuator rate limit at the road wheel, rad/s
-    steer_lag: float = 0.005  # steering actuator first-order lag, s (a fast steer-by-wire actuator)
-    steer_max: float = 0.35  # road-wheel angle limit, rad
-    dt: float = 0.001  # plant integration step (RK4), s
+    __slots__ = _fields = ("m", "iz", "lf", "lr", "half_track", "vx", "mu", "cr0", "cr_uncertainty", "kus", "cf",
+                           "u1max", "u_max_reading", "tyre_model", "steer_rate_max", "steer_lag", "steer_max", "dt")
+    m: float  # mass
+    iz: float  # yaw inertia, kg·m²
+    lf: float  # CG to front axle
+    lr: float  # CG to rear axle
+    half_track: float
+    vx: float  # longitudinal speed (constant unless a manoeuvre varies it)
+    mu: float  # tyre-road friction
+    cr0: float  # nominal rear local cornering stiffness, N/rad
+    cr_uncertainty: float  # C̃r = C̃r0·(1 + λ·0.4), |λ| ≤ 1
+    kus: float  # stability factor used by the reference r_d, s²/m²
+    cf: float  # front cornering stiffness; 0 → derived from kus (see module docstring)
+    u1max: float  # the paper's front lateral force limit, N
+    u_max_reading: str  # "axle": u1max bounds Fyf; "wheel": u1max per wheel, Fyf bound 2·u1max
+    tyre_model: str  # "fiala" (brush) or "pacejka"
+    steer_rate_max: float  # steering actuator rate limit at the road wheel, rad/s
+    steer_lag: float  # steering actuator first-order lag, s (a fast steer-by-wire actuator)
+    steer_max: float  # road-wheel angle limit, rad
+    dt: float  # plant integration step (RK4), s
 
-    def __post_init__(self) -> None:
+    def __init__(self, m: float = 1500.0, iz: float = 2500.0, lf: float = 1.3, lr: float = 1.4,
+                 half_track: float = 0.8, vx: float = 30.0, mu: float = 0.3, cr0: float = 45000.0,
+                 cr_uncertainty: float = 0.4, kus: float = 0.002, cf: float = 0.0, u1max: float = 1125.0,
+                 u_max_reading: str = "axle", tyre_model: str = "fiala", steer_rate_max: float = 1.0,
+                 steer_lag: float = 0.005, steer_max: float = 0.35, dt: float = 0.001) -> None:
+        self._assign(locals())
+        self._check()
+
+    def _check(self) -> None:
         for name in ("m", "iz", "lf", "lr", "half_track", "vx", "cr0", "kus", "u1max",
                      "steer_rate_max", "steer_max", "dt"):
             value = getattr(self, name)
@@ -107,17 +115,17 @@ class VehicleParams:
         """A copy with some fields changed (re-validated; ``cf`` is re-derived unless given)."""
         if "cf" not in changes and any(k in changes for k in ("m", "lf", "lr", "cr0", "kus")):
             changes["cf"] = 0.0
-        return dataclasses.replace(self, **changes)
+        return super().replace(**changes)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return self._field_values()
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> VehicleParams:
         # Controller files written before the delay bound τ̄ moved out of the vehicle carry it here as well;
         # the file's own top-level tau_max is the one that counts.
         data = {k: v for k, v in data.items() if k not in _FORMER_FIELDS}
-        known = {f.name for f in dataclasses.fields(cls)}
+        known = set(cls._fields)
         unknown = sorted(set(data) - known)
         if unknown:
             raise InputError(f"unknown vehicle parameter(s): {', '.join(unknown)}")
