@@ -33,7 +33,7 @@ def _realtime(role: str, enabled: bool) -> Iterator[RealtimeSettings | None]:
         yield None
         return
     with realtime_mode(cpu=default_cpu(role)) as settings:
-        print(f"canhil {role}: {settings.message()}", file=sys.stderr)
+        sys.stderr.write(f"canhil {role}: {settings.message()}\n")  # one write: two ECU threads keep whole lines
         yield settings
 
 
@@ -94,9 +94,9 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
         if settings is not None and settings.fifo:
             throttled = rt_throttled()
             if throttled and clock.busy:
-                print(f"canhil {spec.role}: real-time: busy-waiting only the last {1e3 * clock.FIFO_SPIN_S:g} ms "
-                      "before each event: this kernel stops a real-time thread that never blocks for 50 ms of every "
-                      "second (sched_rt_runtime_us)", file=sys.stderr)
+                sys.stderr.write(f"canhil {spec.role}: real-time: busy-waiting only the last "
+                                 f"{1e3 * clock.FIFO_SPIN_S:g} ms before each event: this kernel stops a real-time "
+                                 "thread that never blocks for 50 ms of every second (sched_rt_runtime_us)\n")
             clock.run_as_fifo(throttled=throttled)
         bus = open_bus(interface, channel)
         try:
