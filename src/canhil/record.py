@@ -5,13 +5,17 @@ module is imported, and ``dataclasses`` imports ``inspect``; on the path of ``ca
 a 10 s run. These methods are generic and cost nothing to define. Each record writes its own ``__init__``, so
 its signature, defaults and checks sit in one place; it takes the fields in ``_fields`` order, by position or by
 name, since :meth:`Record.replace`, pickling and copying all go through it (every copy is checked again).
+
+The other small records of the start-up path are NamedTuples when they are immutable and need no checks (the
+cheapest to create, by the million in the hot paths), and plain classes with slots when they are mutable and
+never compared (configurations, counters, the clock's events); none of them is a dataclass, for the reason above.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, ClassVar
 
-if TYPE_CHECKING:  # at run time TypeVar's bound, a string, is compiled: 10 M instructions at every start
+if TYPE_CHECKING:  # only type checkers need it: at run time the bound, a string, would be compiled into a ForwardRef
     from typing import TypeVar
 
     R = TypeVar("R", bound="Record")

@@ -26,8 +26,7 @@ ACK_DELIMITER_FROM_END = 1 + 7 + INTERMISSION_BITS  # ACK delimiter, EOF, interm
 
 
 class NodeState(NamedTuple):
-    """Fault-confinement view of one node: transmit/receive error counters and the resulting state. A NamedTuple,
-    not a dataclass: as immutable, and next to nothing to create at import."""
+    """Fault-confinement view of one node: transmit/receive error counters and the resulting state."""
 
     tec: int
     rec: int
@@ -43,8 +42,7 @@ class NodeState(NamedTuple):
 
 class _Aim:
     """Aimed errors still to inject: the next ``count`` attempts of a frame (of ``node``, if given) at ``bit``.
-    A plain class with slots, not a dataclass: this mutable record is never compared or printed, and generating
-    a dataclass's methods costs every start that imports this module."""
+    Never compared or printed."""
 
     __slots__ = ("can_id", "extended", "node", "count", "bit")
 

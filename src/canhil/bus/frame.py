@@ -69,7 +69,7 @@ class Frame(Frozen):
             raise InputError(f"dlc {dlc!r} is not 0..15")
         if not remote and dlc != n and not (n == 8 and dlc > 8):
             raise InputError(f"dlc {dlc} does not match {n} data bytes")
-        setter = object.__setattr__
+        setter = object.__setattr__  # written out, not _assign(locals()): a frame is built for every one sent
         setter(self, "can_id", can_id)
         setter(self, "data", data)
         setter(self, "extended", extended)

@@ -38,8 +38,7 @@ UNKNOWN_SENDER = "restbus"  # node name for messages whose DBC names no sender
 
 
 class Release(NamedTuple):
-    """A frame handed to its node's transmit queue at ``time`` (bit times). Like :class:`PeriodicMessage` a
-    NamedTuple, not a dataclass: as immutable, and next to nothing to create at import."""
+    """A frame handed to its node's transmit queue at ``time`` (bit times)."""
 
     time: BitTime
     node: str

@@ -158,9 +158,8 @@ class FrameCounter:
 
 
 class _MessageStats:
-    """One message's response times and lost frames, with its arbitration key to list it by priority. A plain
-    class with slots, not a dataclass: this mutable record is never compared or printed, and generating a
-    dataclass's methods costs every start that imports this module."""
+    """One message's response times and lost frames, with its arbitration key to list it by priority. Never
+    compared or printed."""
 
     __slots__ = ("key", "response", "lost")
 

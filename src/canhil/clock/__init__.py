@@ -35,9 +35,7 @@ def ns(t_s: float) -> int:
 
 class Event:
     """A scheduled callback (``period`` > 0: it repeats without drift); ``cancel()`` makes the clock skip it.
-
-    A plain class with slots, not a dataclass: a mutable record compared by identity needs none of the methods
-    a dataclass generates, and generating them costs every start that imports this module."""
+    Compared by identity."""
 
     __slots__ = ("time", "priority", "fn", "period", "cancelled")
 

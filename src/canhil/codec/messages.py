@@ -63,8 +63,7 @@ class SignalSpec(NamedTuple):
     """One signal reduced to what encode/decode need.
 
     ``shift`` is the position of the signal's least significant bit in the payload read as one integer:
-    little-endian for Intel signals, big-endian for Motorola signals. A NamedTuple, not a dataclass: as
-    immutable, and next to nothing to create when a command that loads this module starts.
+    little-endian for Intel signals, big-endian for Motorola signals.
     """
 
     name: str
@@ -446,10 +445,7 @@ class Contract(Record):
 
     def __init__(self, sensors: MessageCodec, chassis: MessageCodec, command: MessageCodec,
                  sample_time_wrap_ms: int) -> None:
-        self.sensors = sensors
-        self.chassis = chassis
-        self.command = command
-        self.sample_time_wrap_ms = sample_time_wrap_ms
+        self._assign(locals())
 
     @classmethod
     def from_database(cls, db: cantools.database.Database, path: object = None) -> Contract:

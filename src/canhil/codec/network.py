@@ -27,8 +27,7 @@ if TYPE_CHECKING:
 
 FORMAT = 2  # bump when the classes below change shape
 
-# Named tuples rather than dataclasses: they are as plain and immutable, and building the seven classes at
-# import is a few milliseconds cheaper, which is what this module is for.
+# Named tuples (see canhil.record for the choice): a cheap start is what this module is for.
 
 
 class Attribute(NamedTuple):

@@ -186,8 +186,7 @@ def default_controller_path(law: str) -> Path:
 
 
 class LawStep(NamedTuple):
-    """One step of the law: the demand it sends (clamped), the demand before the clamp, and whether it clamped.
-    A NamedTuple, not a dataclass: as immutable, and next to nothing to create at import."""
+    """One step of the law: the demand it sends (clamped), the demand before the clamp, and whether it clamped."""
 
     fyf_demand: float  # N, clamped to ±u_max
     fyf_unclamped: float  # N, K·ξ

@@ -47,8 +47,7 @@ DEFAULT_PERIOD_S = Fraction(1, 100)  # a control message without GenMsgCycleTime
 
 
 class DelayBudget(NamedTuple):
-    """The worst-case loop delay and its parts, in seconds (``math.inf`` when the bus is overloaded). A NamedTuple,
-    not a dataclass: as immutable, and next to nothing to create at import."""
+    """The worst-case loop delay and its parts, in seconds (``math.inf`` when the bus is overloaded)."""
 
     preset: str
     bitrate: int

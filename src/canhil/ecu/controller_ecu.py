@@ -28,9 +28,7 @@ from canhil.vehicle.tyre import make_tyre
 
 class ControllerConfig:
     """How the controller ECU runs: its task timing, its data timeout, its own faults and its SecOC key.
-
-    A plain class, not a dataclass: one per run, never compared or copied, and generating a dataclass's
-    methods costs every start that imports this module."""
+    One per run, never compared or copied."""
 
     __slots__ = ("period_ns", "offset_ns", "event_triggered", "data_timeout_ns", "faults", "secoc_key",
                  "payload_counts")

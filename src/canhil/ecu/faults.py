@@ -29,8 +29,7 @@ _STALE_DEPTH = 8
 
 
 class Fault(NamedTuple):
-    """One fault an ECU injects into its own frames of ``message``: ``kind`` from ``start_ns`` to ``end_ns``. A
-    NamedTuple, not a dataclass: as immutable, and next to nothing to create at import."""
+    """One fault an ECU injects into its own frames of ``message``: ``kind`` from ``start_ns`` to ``end_ns``."""
 
     message: str
     kind: str
@@ -56,10 +55,8 @@ class Fault(NamedTuple):
 
 
 class FaultPlan:
-    """The faults of one ECU; :meth:`outgoing` turns a message's values into the payloads actually sent.
-
-    A plain class, not a dataclass: it holds the ECU's recent payloads too, is never compared, and generating
-    a dataclass's methods costs every start that imports this module."""
+    """The faults of one ECU; :meth:`outgoing` turns a message's values into the payloads actually sent. It
+    holds the ECU's recent payloads too and is never compared."""
 
     __slots__ = ("faults", "_history")
 

@@ -176,8 +176,7 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
 
 
 class SimResult(NamedTuple):
-    """A simulation's summary, its recorded series (when asked for) and the analytical loop-delay budget. A
-    NamedTuple, not a dataclass like the specs: next to nothing to create at import."""
+    """A simulation's summary, its recorded series (when asked for) and the analytical loop-delay budget."""
 
     summary: dict[str, Any]
     series: dict[str, list[float]] | None

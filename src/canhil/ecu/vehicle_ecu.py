@@ -35,10 +35,8 @@ VDM, LCC = "VDM", "LCC"
 
 
 class VehicleConfig:
-    """What the HIL side runs: the scenario, the vehicle, the bus and the task timing.
-
-    A plain class, not a dataclass: one per run, never compared or copied, and generating a dataclass's
-    methods costs every start that imports this module."""
+    """What the HIL side runs: the scenario, the vehicle, the bus and the task timing. One per run,
+    never compared or copied."""
 
     __slots__ = ("scenario", "params", "preset", "sensor_period_ns", "chassis_period_ns", "command_timeout_ns",
                  "tick_ns", "faults", "record", "secoc_key", "u_max", "payload_counts")

@@ -32,9 +32,7 @@ if TYPE_CHECKING:
 
 class Style(NamedTuple):
     """How a decoded frame is written: ``cantools decode`` text or a JSON object; with ``choices`` a value
-    that has a label in the DBC is written as the label (cantools' ``decode_choices``), else as its number.
-    Like :class:`_Signal` a NamedTuple, not a dataclass: as immutable, and next to nothing to create at import
-    (every ``canhil trace`` start imports this module)."""
+    that has a label in the DBC is written as the label (cantools' ``decode_choices``), else as its number."""
 
     json: bool = False
     choices: bool = True
