@@ -381,7 +381,9 @@ def _compile_encoder(codec: MessageCodec) -> Callable[[Mapping[str, float], int 
         source += [f"    if not ({finite}):", slow]
     parts: dict[bool, list[str]] = {False: [], True: []}
     for k, (spec, lo, hi) in enumerate(codec._encoded):
-        source += [f"    r{k} = round((n{k} - {spec.offset!r}) / {spec.scale!r})",
+        source += [f"    r{k} = (n{k} - {spec.offset!r}) / {spec.scale!r}",
+                   f"    if not _isfinite(r{k}):", slow,
+                   f"    r{k} = round(r{k})",
                    f"    if not {lo} <= r{k} <= {hi}:",
                    "        if not clamp:", "    " + slow,
                    f"        r{k} = min(max(r{k}, {lo}), {hi})"]
@@ -410,7 +412,13 @@ def _raw(message: str, spec: SignalSpec, value: float) -> int:
         raise InputError(f"{message}.{spec.name}: value {value!r} is not a number") from None
     if not math.isfinite(number):
         raise InputError(f"{message}.{spec.name}: value {value!r} is not finite")
-    return round((number - spec.offset) / spec.scale)
+    scaled = (number - spec.offset) / spec.scale
+    if not math.isfinite(scaled):  # a finite value beyond float range once scaled: outside any signal's range
+        return _BEYOND if scaled > 0 else -_BEYOND
+    return round(scaled)
+
+
+_BEYOND = 1 << 128  # a raw value outside every signal's range (raw values have at most 64 bits)
 
 
 def build_codecs(db: cantools.database.Database) -> dict[tuple[int, bool], MessageCodec]:
