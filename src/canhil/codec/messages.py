@@ -338,7 +338,7 @@ class MessageCodec:
             raw = _raw(self.name, spec, value)
             if not lo <= raw <= hi:
                 if not clamp:
-                    raise InputError(f"{self.name}.{spec.name} = {value!r} {spec.unit}".rstrip()
+                    raise InputError(f"{self.name}.{spec.name} = {float(value)!r} {spec.unit}".rstrip()
                                      + f" is outside [{spec.minimum:g}, {spec.maximum:g}]")
                 raw = min(max(raw, lo), hi)
             bits = (raw & spec.mask) << spec.shift
@@ -411,7 +411,7 @@ def _raw(message: str, spec: SignalSpec, value: float) -> int:
     except (TypeError, ValueError):
         raise InputError(f"{message}.{spec.name}: value {value!r} is not a number") from None
     if not math.isfinite(number):
-        raise InputError(f"{message}.{spec.name}: value {value!r} is not finite")
+        raise InputError(f"{message}.{spec.name}: value {number!r} is not finite")
     scaled = (number - spec.offset) / spec.scale
     if not math.isfinite(scaled):  # a finite value beyond float range once scaled: outside any signal's range
         return _BEYOND if scaled > 0 else -_BEYOND

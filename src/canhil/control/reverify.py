@@ -36,8 +36,13 @@ def _gains_equal(K: Any, expected: Any, what: str) -> None:
     K, expected = np.ravel(np.asarray(K, dtype=float)), np.ravel(np.asarray(expected, dtype=float))
     scale = max(float(np.max(np.abs(expected))), 1e-9)
     if np.max(np.abs(K - expected)) > REL_TOL * scale:
-        raise InputError(f"field 'K' = {[round(k, 3) for k in K]} does not match {what} "
-                         f"({[round(k, 3) for k in expected]}): the gains were edited")
+        raise InputError(f"field 'K' = {_gains(K)} does not match {what} ({_gains(expected)}): the gains were "
+                         "edited")
+
+
+def _gains(K: Any) -> str:
+    """Gains as a user reads them: "[0.0, -25944.958, -4356.451]", not numpy's "np.float64(...)" reprs."""
+    return str([round(float(k), 3) for k in K])
 
 
 def _point(d: dict[str, Any]) -> LmiPoint:
