@@ -15,7 +15,9 @@ from canhil.vehicle.params import VehicleParams
 @pytest.mark.parametrize("law", LAWS)
 def test_synth_regenerates_the_packaged_file(tmp_path, capsys, law):
     out = tmp_path / f"{law}.json"
-    assert main(["synth", "--law", law, "-o", str(out)]) == 0
+    # lqr-paper is kept to show the paper's oscillation: it fails the verification (exit 3, as codesign's "not
+    # certified") and is written all the same
+    assert main(["synth", "--law", law, "-o", str(out)]) == (3 if law == "lqr-paper" else 0)
     made, shipped = load_controller(out), load_controller(default_controller_path(law))
     assert made.law == shipped.law and made.needs_vy == shipped.needs_vy
     assert made.K == pytest.approx(shipped.K, rel=5e-3, abs=1e-6)
@@ -53,11 +55,16 @@ def test_wheel_reading_doubles_the_axle_limit(capsys):
     assert data["u_max"] == 2250.0 and data["vehicle"]["u_max_reading"] == "wheel"
 
 
-def test_a_design_whose_real_loop_does_not_cover_the_bus_is_refused(capsys):
+def test_a_design_whose_real_loop_does_not_cover_the_bus_is_refused(tmp_path, capsys):
     # The Bryson weights on twice the force limit give a faster gain: real-loop margin ≈ 28 ms < 30.7 ms.
-    assert main(["synth", "--law", "lqr", "--reading", "wheel", "--bus", "loaded"]) == 1
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "real-loop margin" in err and "bus loaded needs 30.7 ms" in err
+    # Not verified: exit 3 (codesign's "not certified"), the file is not written, one line on stderr says why.
+    out = tmp_path / "c.json"
+    assert main(["synth", "--law", "lqr", "--reading", "wheel", "--bus", "loaded", "-o", str(out)]) == 3
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and "real-loop margin" in captured.err
+    assert "bus loaded needs 30.7 ms" in captured.err
+    assert "FAILS" in captured.out and "not written: lqr failed its verification" in captured.out
+    assert not out.exists()
 
 
 def test_paper_augmentation_is_refused(capsys):

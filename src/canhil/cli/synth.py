@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,7 @@ from canhil.bus.presets import get_preset
 from canhil.cli._common import format_table, number, print_json
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
-from canhil.control.design import DEFAULT_TAU_MAX_S, BusRequirement, design_controller
+from canhil.control.design import DEFAULT_TAU_MAX_S, LAW_TABLE, BusRequirement, design_controller
 from canhil.control.inner import default_inner
 from canhil.control.law import (
     LAWS,  # light: the runtime module, no numpy
@@ -32,14 +33,17 @@ DESCRIPTION = (
     "gain independently for every rear-stiffness lambda in [-1, 1]: on the AFI model (poles, delay margin, DDE "
     "roots) and on the loop the ECUs run (inner force loop, actuator, controller period, loop delay), whose "
     "margin must cover the bus's worst-case loop delay plus half a period. Prints a summary; with -o writes "
-    "the controller file a controller ECU runs."
+    "the controller file a controller ECU runs. Exit status 0 when the design is verified, 3 when it fails the "
+    "verification (as canhil codesign; a failed design is written only for lqr-paper, the law kept to show the "
+    "paper's oscillation), 1 on an error, 2 on a usage error."
 )
+EXIT_NOT_VERIFIED = 3  # the same status as canhil codesign's "not certified"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--law", choices=LAWS, default="hinf", help="control law (default: hinf)")
     parser.add_argument("--tau-max", type=number(1e-4, 1.0), metavar="S",
-                        help="delay bound tau_max in s (default 0.02)")
+                        help=f"delay bound tau_max in s the design is made for (default {DEFAULT_TAU_MAX_S:g})")
     parser.add_argument("--u-max", type=number(1.0, 1e6, unit="N"), metavar="N",
                         help="front axle force limit |Fyf| in N (default: the vehicle's, 1125 N)")
     parser.add_argument("--reading", choices=("axle", "wheel"),
@@ -51,7 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bus", default="loaded", metavar="PRESET",
                         help="bus whose worst-case loop delay the real-loop margin must cover (default: loaded)")
     parser.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
-    parser.add_argument("-o", "--output", metavar="FILE.json", help="write the controller file here")
+    parser.add_argument("-o", "--output", metavar="FILE.json",
+                        help="write the controller file here (not written when a law that must verify fails)")
     parser.add_argument("--json", action="store_true", help="print the controller as JSON")
 
 
@@ -93,19 +98,25 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     bus = bus_requirement(args.bus, args.presets)
     tau_max = args.tau_max if args.tau_max is not None else DEFAULT_TAU_MAX_S
+    # not enforced: a failed verification is reported like a passed one, and decides the exit status
     cf = design_controller(args.law, plant, u_max=params.u_max, tau_max=tau_max, rho=args.rho,
-                           vehicle=params.to_dict(), inner=default_inner(params.cf), bus=bus)
+                           vehicle=params.to_dict(), inner=default_inner(params.cf), bus=bus, enforce=False)
     seconds = time.perf_counter() - start
-    if args.output:
-        save_controller(cf, args.output)
+    verified = bool(cf.verification["ok"])
+    output = args.output if verified or not LAW_TABLE[args.law].must_verify else None
+    if output:
+        save_controller(cf, output)
+    status = 0 if verified else EXIT_NOT_VERIFIED
+    if not verified:
+        print(f"canhil synth: {cf.law} {_failure(cf.verification)}", file=sys.stderr)
     if args.json:
-        print_json({"output": args.output, "seconds": seconds, **cf.to_dict()})
-        return 0
-    print(format_table(_summary_rows(cf, seconds, args.output), ("quantity", "value", "unit")))
-    return 0
+        print_json({"output": output, "seconds": seconds, **cf.to_dict()})
+        return status
+    print(format_table(_summary_rows(cf, seconds, output, args.output), ("quantity", "value", "unit")))
+    return status
 
 
-def _summary_rows(cf: Any, seconds: float, output: str | None) -> list[dict[str, Any]]:
+def _summary_rows(cf: Any, seconds: float, output: str | None, asked: str | None) -> list[dict[str, Any]]:
     ver = cf.verification
     rows = [
         {"quantity": "law", "value": cf.law},
@@ -137,7 +148,8 @@ def _summary_rows(cf: Any, seconds: float, output: str | None) -> list[dict[str,
         {"quantity": f"needed on bus {real['bus']}", "value": real["required_s"], "unit": "s"},
         {"quantity": "verification", "value": "ok" if ver["ok"] else _failure(ver)},
         {"quantity": "design time", "value": seconds, "unit": "s"},
-        {"quantity": "written to", "value": output or "(not written: use -o FILE.json)"},
+        {"quantity": "written to", "value": output or (f"(not written: {cf.law} failed its verification)" if asked
+                                                       else "(not written: use -o FILE.json)")},
     ]
     return rows
 
@@ -145,4 +157,6 @@ def _summary_rows(cf: Any, seconds: float, output: str | None) -> list[dict[str,
 def _failure(ver: dict[str, Any]) -> str:
     if not ver["afi_ok"]:
         return "FAILS (AFI delay margin below tau_max)"
-    return f"FAILS (real-loop margin below the {ver['real_loop']['bus']} bus's worst case + half a period)"
+    real = ver["real_loop"]
+    return (f"FAILS (real-loop margin {1e3 * real['loop_delay_margin_s']:.1f} ms, bus {real['bus']} needs "
+            f"{1e3 * real['required_s']:.1f} ms: its worst case + half a period)")
