@@ -12,30 +12,33 @@ from canhil.bus.presets import get_preset
 from canhil.cache import cached, source_digest
 from canhil.cli import _common as t
 from canhil.cli._common import print_json
-from canhil.control.law import ControllerFile, default_controller_path, load_controller
+from canhil.control.law import LAWS, ControllerFile, default_controller_path, load_controller
+from canhil.ecu.faults import KINDS as FAULT_KINDS
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.errors import InputError, ParseError
 from canhil.files import check_writable, write_text
-from canhil.vehicle.manoeuvres import get_manoeuvre
+from canhil.vehicle.manoeuvres import MANOEUVRES, get_manoeuvre
 from canhil.vehicle.params import VehicleParams
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dbc", help="DBC of the network (default: the packaged canhil.dbc)")
+    p.add_argument("--dbc", metavar="DBC", help="DBC of the network (default: the packaged canhil.dbc)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--summary", type=Path, metavar="FILE.json", help="also write the summary to this file")
 
 
 def add_vehicle(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--bus", default="loaded", metavar="PRESET", help="bus preset (default: loaded)")
+    p.add_argument("--bus", default="loaded", metavar="PRESET", help="bus preset: ideal, loaded or one of "
+                   "--presets (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
-    p.add_argument("--scenario", default="slc", help="manoeuvre: slc, dlc, step, sweep (default: slc)")
+    p.add_argument("--scenario", default="slc", help=f"manoeuvre: {', '.join(MANOEUVRES)} (default: slc)")
     p.add_argument("--mu", type=t.friction, help="road friction (default: the scenario's)")
     p.add_argument("--duration", type=t.duration, metavar="S", help="run length (default: the scenario's)")
     p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
     p.add_argument("--vehicle-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
-                   help="make the vehicle ECU corrupt its own frames (kinds: drop crc repeat skip stale length)")
+                   help="make the vehicle ECU corrupt its own frames of MSG from T0 to T1 s (kinds: "
+                        f"{' '.join(FAULT_KINDS)}; repeatable)")
 
 
 def add_secoc(p: argparse.ArgumentParser, *, payload_counts: bool = False) -> None:
@@ -49,10 +52,14 @@ def add_attack(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--attack", action="append", default=[], metavar="KIND:T0-T1[:k=v,...]", help=what)
 
 
-def add_controller_file(p: argparse.ArgumentParser, *, required: bool = False, what: str = "") -> None:
+def add_controller_file(p: argparse.ArgumentParser, *, required: bool = False, what: str = "",
+                        default: str = "(default: hinf)") -> None:
+    """``--controller``/``--law``; ``default`` says what happens without either (required: one must be given)."""
     g = p.add_mutually_exclusive_group(required=required)
+    if required:
+        default = "(one of --controller and --law is required)"
     g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)" + what)
-    g.add_argument("--law", help="packaged controller: hinf, hinf-tracking, lqr, lqr-paper (default: hinf)")
+    g.add_argument("--law", help=f"packaged controller: {', '.join(LAWS)} {default}")
     p.add_argument("--unverified", action="store_true",
                    help="run a controller file without re-verifying its gains (every summary says so)")
 
@@ -64,7 +71,8 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
                    help="controller task phase after its start (default: 0.001)")
     p.add_argument("--event-triggered", action="store_true", help="compute on every valid sensor frame")
     p.add_argument("--controller-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
-                   help="make the controller ECU corrupt its own frames")
+                   help="make the controller ECU corrupt its own frames of MSG from T0 to T1 s (kinds: "
+                        f"{' '.join(FAULT_KINDS)}; repeatable)")
 
 
 def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:

@@ -7,9 +7,13 @@ from pathlib import Path
 
 from canhil.cli import _common as t
 
+# python-can's virtual interface reaches only buses of the same process: a process on it talks to nobody
+ONE_PROCESS = "socketcan; not virtual, which reaches only its own process: canhil sim runs the loop in one"
 
-def add_transport(p: argparse.ArgumentParser, *, lateness_default: str = "three controller periods") -> None:
-    p.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan (virtual: one process)")
+
+def add_transport(p: argparse.ArgumentParser, *, lateness_default: str = "three controller periods",
+                  interface_help: str = f"python-can interface, e.g. {ONE_PROCESS}") -> None:
+    p.add_argument("--interface", required=True, help=interface_help)
     p.add_argument("--channel", required=True, help="channel, e.g. vcan0")
     p.add_argument("--time-scale", type=t.time_scale, default=1.0, metavar="F",
                    help="run F times slower than real time (for slow hosts; default 1)")

@@ -10,14 +10,14 @@ from canhil.cli import _common as t
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
 from canhil.cli._common import print_json, write_text
-from canhil.control.law import default_controller_path, load_controller
+from canhil.control.law import LAWS, default_controller_path, load_controller
 from canhil.ecu.attacker import AttackerSpec
 from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.errors import FileAccessError
 from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
 from canhil.secure.attacks import AttackSpec
-from canhil.vehicle.manoeuvres import get_manoeuvre
+from canhil.vehicle.manoeuvres import MANOEUVRES, get_manoeuvre
 
 COMMAND = "attack"
 EXIT_AT_ONCE = frozenset({"run"})  # the attacker process: a signal ends it within a second, no teardown
@@ -26,18 +26,26 @@ HELP = "attacks on the control loop (injection, replay, flooding, bus-off) with 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
-    r = sub.add_parser("report", help="run every attack with E2E only and with E2E + SecOC; print the tables")
+    r = sub.add_parser("report", help="run every attack with E2E only and with E2E + SecOC; print the tables",
+                       description="Run every attack on the single lane change in virtual time, with E2E only and "
+                                   "with E2E + SecOC, each beside the same run without attack: which forged "
+                                   "commands the vehicle used, what SecOC rejected, the yaw-rate error caused, "
+                                   "the fallback and the loop delay added; and SecOC's cost in bus time.")
     r.add_argument("--bus", action="append", metavar="PRESET", help="bus preset (repeatable; default: ideal, loaded)")
     r.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     r.add_argument("--attack", action="append", metavar="KIND:T0-T1[:k=v,...]",
                    help="attack (repeatable; default: injection, replay, flood, busoff, each 2-3 s)")
-    r.add_argument("--scenario", default="slc", help="manoeuvre (default: slc)")
-    r.add_argument("--law", default="hinf", help="packaged controller (default: hinf)")
+    r.add_argument("--scenario", default="slc", help=f"manoeuvre: {', '.join(MANOEUVRES)} (default: slc)")
+    r.add_argument("--law", default="hinf", help=f"packaged controller: {', '.join(LAWS)} (default: hinf)")
     r.add_argument("--secoc", type=Path, metavar="KEYS.toml", help="key file (default: a fresh random key)")
     r.add_argument("--out", type=Path, metavar="FILE.md", help="also write the tables to this file")
     r.add_argument("--json", action="store_true", help="print the results as JSON")
 
-    a = sub.add_parser("run", help="one attack as a process of its own on a python-can bus (e.g. vcan0)")
+    a = sub.add_parser("run", help="one attack as a process of its own on a python-can bus (e.g. vcan0)",
+                       description="An injection, replay or flooding attacker as a process of its own on a python-"
+                                   "can bus, beside canhil vehicle and canhil controller (canhil run --attack "
+                                   "starts it for you). The bus-off attack needs the emulated bus: run it with "
+                                   "canhil sim --attack.")
     a.add_argument("attack", metavar="KIND:T0-T1[:k=v,...]",
                    help="injection, replay or flood (T from the first command it sniffs that steers the car)")
     rt.add_transport(a, lateness_default="none: an attacker only reports how late it ran")

@@ -34,12 +34,20 @@ NO_TEARDOWN = True  # nothing is left to close once the output is out (see canhi
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="bus_command", metavar="ACTION", required=True, parser_class=type(parser))
 
-    p = sub.add_parser("frame", help="exact, worst-case and unstuffed bits of frames (candump syntax)")
+    p = sub.add_parser("frame", help="exact, worst-case and unstuffed bits of frames (candump syntax)",
+                       description="Bits on the wire of each frame given in candump syntax: exact (with the stuff "
+                                   "bits of its content), worst case (every stuff bit possible) and unstuffed. A "
+                                   "CAN FD frame (ID##FLAGS DATA) is given per phase as well: arbitration and data.")
     p.add_argument("frames", nargs="+", metavar="ID#DATA",
                    help="e.g. 044#2A366C2BBA, 1F334455#11, 123#R4; CAN FD 1A1##1DEADBEEF")
     p.add_argument("--json", action="store_true", help="print JSON")
 
-    p = sub.add_parser("analyze", help="worst-case response times of a DBC's periodic and sporadic messages")
+    p = sub.add_parser("analyze", help="worst-case response times of a DBC's periodic and sporadic messages",
+                       description="Response-time analysis (Davis, Burns, Bril and Lukkien 2007) of every message of "
+                                   "a DBC at a bit rate: worst-case transmission, blocking, busy period and response "
+                                   "time against each message's deadline, and the bus utilisation. "
+                                   "Periods come from GenMsgCycleTime, or GenMsgMinimumInterval for sporadic "
+                                   "messages.")
     _add_bus_arguments(p)
     p.add_argument("--sporadic-ms", type=t.number(0.1, 1e4, unit="ms"), metavar="MS",
                    help="minimum inter-arrival time of messages with neither GenMsgCycleTime nor "
@@ -50,18 +58,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--check", action="store_true",
                    help="exit with status 1 unless every deadline is proven met")
 
-    p = sub.add_parser("simulate", help="emulate a DBC's periodic traffic and measure response times")
+    p = sub.add_parser("simulate", help="emulate a DBC's periodic traffic and measure response times",
+                       description="Play every periodic message of a DBC as restbus traffic on the emulated bus "
+                                   "(bit-exact arbitration, stuffing and error frames) and report the observed "
+                                   "response times, losses, bus load and node error states; --trace writes the "
+                                   "wire as a log whose timestamps are the emulated end-of-frame times.")
     _add_bus_arguments(p)
-    p.add_argument("--duration", type=t.duration, required=True, metavar="S")
-    p.add_argument("--phasing", choices=("synchronous", "random"), default="synchronous")
-    p.add_argument("--seed", type=t.seed, default=0, help="for random phasing, payloads and bit errors")
+    p.add_argument("--duration", type=t.duration, required=True, metavar="S", help="emulated seconds to run")
+    p.add_argument("--phasing", choices=("synchronous", "random"), default="synchronous",
+                   help="release every message at time 0 (synchronous, the default) or each at a random offset "
+                        "within its period")
+    p.add_argument("--seed", type=t.seed, default=0, metavar="S",
+                   help="seed of the random phasing, payloads and bit errors (default 0)")
     p.add_argument(
         "--payload",
         choices=("random", "zeros", "worst"),
         default="random",
         help="frame content; 'worst' charges the worst-case stuffed length (default: random)",
     )
-    p.add_argument("--bit-error-rate", type=t.probability, default=0.0, metavar="P")
+    p.add_argument("--bit-error-rate", type=t.probability, default=0.0, metavar="P",
+                   help="probability that a bit on the wire is corrupted; each hit is an error frame and a "
+                        "retransmission (default 0)")
     p.add_argument("--load-window", type=t.window, metavar="S",
                    help="load window (default 1 s, or the duration if shorter)")
     p.add_argument("--trace", type=Path, metavar="FILE.log",
@@ -69,9 +86,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dbc", type=Path, metavar="DBC")
-    p.add_argument("--bitrate", type=t.bitrate, required=True, metavar="N", help="bit/s")
-    p.add_argument("--jitter-us", type=t.jitter_us, default=0.0, metavar="J", help="queuing jitter (µs)")
+    p.add_argument("dbc", type=Path, metavar="DBC", help="DBC, ARXML, KCD or SYM file of the network")
+    p.add_argument("--bitrate", type=t.bitrate, required=True, metavar="N", help="bit rate in bit/s")
+    p.add_argument("--jitter-us", type=t.jitter_us, default=0.0, metavar="J",
+                   help="queuing jitter of every message in µs (default 0)")
     p.add_argument("--json", action="store_true", help="print JSON")
 
 

@@ -25,7 +25,8 @@ HELP = "launch the vehicle and controller ECUs as two processes on a real interf
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    rt.add_transport(p)
+    rt.add_transport(p, interface_help="python-can interface both processes share, e.g. socketcan (not virtual, "
+                                       "which reaches only its own process: canhil sim runs the loop in one)")
     rt.add_realtime(p)
     ea.add_vehicle(p)
     ea.add_controller(p)

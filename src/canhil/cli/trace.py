@@ -32,7 +32,8 @@ if TYPE_CHECKING:
 
 COMMAND = "trace"
 HELP = "decode, review and plot CAN logs (candump -L, .asc, .blf) with the DBC"
-DESCRIPTION = __doc__
+DESCRIPTION = ("Read a CAN log back with the DBC: decode every frame, review the timing, E2E, loop delay, "
+               "saturation, bus load and intrusion checks of a run, or plot signals against time.")
 
 EXIT_NOT_READ = 1
 EXIT_VERDICT_FAILED = 3
@@ -41,18 +42,23 @@ EXIT_VERDICT_FAILED = 3
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="trace_command", metavar="ACTION", parser_class=type(parser), required=True)
 
-    p = sub.add_parser("decode", help="one line per frame with decoded signals (like cantools decode -s)")
+    p = sub.add_parser("decode", help="one line per frame with decoded signals (like cantools decode -s)",
+                       description="Decode a log: one line per frame with its decoded signals, the same values "
+                                   "and labels as cantools decode, or one JSON object per frame.")
     _common(p)
     p.add_argument("--json-lines", action="store_true",
                    help="one JSON object per frame instead of text (NaN/infinite values as null, their text in "
                         "'nonfinite')")
     p.add_argument("--choices", choices=("labels", "numbers"), default="labels",
-                   help="values with a label in the DBC as the label (default) or as the number, like "
-                        "cantools' decode_choices")
+                   help="values with a label in the DBC as the label (labels, the default) or as the number "
+                        "(numbers), like cantools' decode_choices")
     p.set_defaults(_action=_decode)
 
     p = sub.add_parser("review", help="timing, E2E, loop delay, saturation and bus load of a log",
-                       description="Review a log. Exit 3 if --controller is given and the verdict fails.")
+                       description="Review a log: periods and gaps of every message, E2E failures, the loop "
+                                   "delay (sampling to command end of frame), saturation, bus load, intrusion "
+                                   "checks and, with --controller, a verdict against its tau_max and u_max "
+                                   "(exit 3 when it fails).")
     _common(p)
     p.add_argument("--controller", metavar="FILE.json", help="controller file: verdict against its tau_max/u_max")
     p.add_argument("--json", action="store_true", help="machine-readable output")
@@ -69,10 +75,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--secoc", metavar="KEYS.toml", help="key file: verify the SecOC authenticators of secured frames")
     p.set_defaults(_action=_review)
 
-    p = sub.add_parser("plot", help="plot signals against time to a PNG")
+    p = sub.add_parser("plot", help="plot signals against time to a PNG",
+                       description="Plot the decoded values of one or more signals against the log's time to a "
+                                   "PNG file.")
     _common(p)
     p.add_argument("signals", nargs="+", metavar="SIGNAL", help="Signal or Msg.Signal")
-    p.add_argument("-o", "--output", required=True, metavar="FILE.png")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.png", help="the PNG file to write")
     p.set_defaults(_action=_plot)
 
 
@@ -226,6 +234,19 @@ def _summary_bitrate(path: str) -> int:
     return bitrate
 
 
+LISTED_EPISODES = 20  # the text lists this many; --json has them all
+
+
+def _episodes(section: dict[str, Any], what: str = "") -> str:
+    """"N episodes", and which of them the text lists when it cannot list them all."""
+    n, kept = section["episode_count"], len(section["episodes"])
+    text = f"{n} episodes {what}".rstrip()
+    if min(kept, LISTED_EPISODES) < n:
+        text += f" (the first {min(kept, LISTED_EPISODES)} listed; --json lists " + \
+            ("all)" if kept == n else f"the first {kept})")
+    return text
+
+
 def _ms(x: float | None) -> str:
     return "" if x is None else f"{x * 1000:.3f}"
 
@@ -262,15 +283,15 @@ def format_review(r: dict[str, Any]) -> str:
                     f"{s['commands']} commands"]
     elif s is not None and s["commands"]:
         out += ["", f"saturation: {s['fraction'] * 100:.2f} % of {s['commands']} commands at |FyfDemand| = u_max "
-                    f"{s['u_max']:g} N ({s['u_max_source']}); {s['episode_count']} episodes; "
+                    f"{s['u_max']:g} N ({s['u_max_source']}); {_episodes(s)}; "
                     f"max |FyfDemand| {s['max_abs_fyf_demand']:g} N"]
-        out += [f"  {e['start']:.6f} .. {e['end']:.6f} s" for e in s["episodes"][:20]]
+        out += [f"  {e['start']:.6f} .. {e['end']:.6f} s" for e in s["episodes"][:LISTED_EPISODES]]
     c = r.get("ctrl_status")
     if c is not None and c["counts"]:
         counts = ", ".join(f"{k} {v}" for k, v in c["counts"].items())
-        out += ["", f"CtrlStatus: {counts}; {c['episode_count']} episodes other than ACTIVE"]
+        out += ["", f"CtrlStatus: {counts}; {_episodes(c, 'other than ACTIVE')}"]
         out += [f"  {e['status']:<10} {e['start']:.6f} .. {e['end']:.6f} s ({e['commands']} commands)"
-                for e in c["episodes"][:20]]
+                for e in c["episodes"][:LISTED_EPISODES]]
     b = r.get("bus_load")
     if b is not None and b["peak"] is not None:
         where = "no complete window: the whole log" if b["peak_window_start_s"] is None else \

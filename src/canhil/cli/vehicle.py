@@ -18,7 +18,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_realtime(p)
     ea.add_vehicle(p)
     ea.add_secoc(p, payload_counts=True)
-    ea.add_controller_file(p, what=": the vehicle reports and checks its u_max")
+    ea.add_controller_file(p, what=": the vehicle reports and checks its u_max",
+                           default="(default: none, the vehicle then reports the limit as unknown)")
     ea.add_common(p)
 
 
