@@ -29,6 +29,8 @@ def test_quick_run_succeeds_and_says_where_things_are(quick) -> None:
     rc, stdout, _, out = quick
     assert rc == 0
     assert f"figures: {out / 'figures'}" in stdout
+    # where they really are and which of the paper's figures they are (the quick run draws Figures 2-8)
+    assert "axle/ (the paper's Figures 2-8), loop_delay_histogram.png" in stdout
     assert str(out / "results.md") in stdout
     assert re.search(r"^loaded\s+\d+\.\d+\s+\d+\.\d+\s+20\.0\s+(yes|no)$", stdout, re.M)  # budget vs observed
 

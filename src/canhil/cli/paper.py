@@ -18,10 +18,10 @@ HELP = "run the paper's experiment over the emulated bus: figures, metrics.json,
 DESCRIPTION = (
     "Run both manoeuvres x {Controller 1 (H-infinity SOF), Controller 2 as the paper tuned it, the Bryson LQR, "
     "Controller 1 for tracking (hinf-tracking)} x {ideal, loaded} x {axle, wheel reading of u1max}, each in virtual "
-    "time over the DBC-encoded emulated bus, and write the paper's Figures 2-15, the loop-delay histograms, "
-    "metrics.json, results.md (the paper's claims checked against this run, every error beside the tracking floor) "
-    "and every run's candump trace. "
-    "--quick: the single lane change with Controllers 1 and 2 on both networks, in seconds."
+    "time over the DBC-encoded emulated bus, and write the paper's Figures 2-15 (a folder per reading of u1max), "
+    "the loop-delay histograms, metrics.json, results.md (the paper's claims checked against this run, every "
+    "error beside the tracking floor) and every run's candump trace. --quick: the single lane change with "
+    "Controllers 1 and 2 on both networks and the axle reading (Figures 2-8), in seconds."
 )
 
 
@@ -91,7 +91,20 @@ def _text(o: Any) -> str:
     lines += [f"  {net}: {b.describe()}" for net, b in o.budgets.items()]
     claim_rows = [{"claim": c.id, "reading": c.reading, "verdict": c.verdict} for c in o.claims]
     lines += ["", format_table(claim_rows, ["claim", "reading", "verdict"]), ""]
-    lines += [f"figures: {root / 'figures'} ({len(o.figures)} PNG: the paper's Figures 2-15 per reading of u1max, "
-              "loop_delay_histogram.png)",
+    lines += [f"figures: {root / 'figures'} ({len(o.figures)} PNG: {_figure_list(o.figures, root / 'figures')})",
               f"results: {root / 'results.md'}, {root / 'metrics.json'}; traces: {root / 'traces'}"]
     return "\n".join(lines)
+
+
+def _figure_list(figures: list[Path], root: Path) -> str:
+    """What the figures folder holds: "axle/ (the paper's Figures 2-8), loop_delay_histogram.png"."""
+    numbers: dict[str, list[int]] = {}
+    loose = []
+    for path in figures:
+        folder = path.parent.relative_to(root).as_posix()
+        if folder != "." and path.name.startswith("fig") and path.name[3:5].isdigit():
+            numbers.setdefault(folder, []).append(int(path.name[3:5]))
+        else:
+            loose.append(path.relative_to(root).as_posix())
+    parts = [f"{folder}/ (the paper's Figures {min(n)}-{max(n)})" for folder, n in numbers.items()]
+    return ", ".join(parts + loose)
