@@ -74,13 +74,20 @@ def _command_section(name: str, parser: argparse.ArgumentParser, level: int) -> 
         out += [_escape(parser.epilog), ""]
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
-            helps = {c.dest: c.help for c in action._choices_actions}
-            out += ["| action | what it does |", "|---|---|"]
-            out += [f"| [`{sub}`](#{_anchor(f'{name} {sub}')}) | {_escape(helps.get(sub) or '')} |"
-                    for sub in action.choices]
-            out.append("")
-            for sub, sub_parser in action.choices.items():
-                out += _command_section(f"{name} {sub}", sub_parser, level + 1)
+            out += _subcommands(name, action, level + 1, "action")
+    return out
+
+
+def _subcommands(name: str, action: argparse._SubParsersAction, level: int, what: str) -> list[str]:
+    """A table of the subcommands of ``name`` with a link to each, then each one's section."""
+    helps = {c.dest: c.help for c in action._choices_actions}
+    out = [f"| {what} | what it does |", "|---|---|"]
+    link = (lambda sub: f"canhil {sub}") if what == "command" else (lambda sub: sub)
+    out += [f"| [`{link(sub)}`](#{_anchor(f'{name} {sub}')}) | {_escape(helps.get(sub) or '')} |"
+            for sub in action.choices]
+    out.append("")
+    for sub, sub_parser in action.choices.items():
+        out += _command_section(f"{name} {sub}", sub_parser, level)
     return out
 
 
@@ -99,14 +106,7 @@ def cli_reference() -> str:
              "2 a usage error, 3 a verdict that fails (`synth`, `codesign`, `trace review --controller`), "
              "130 interrupted.", ""]
     top = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    helps = {c.dest: c.help for c in top._choices_actions}
-    lines += ["| command | what it does |", "|---|---|"]
-    lines += [f"| [`canhil {name}`](#{_anchor(f'canhil {name}')}) | {_escape(helps.get(name) or '')} |"
-              for name in top.choices]
-    lines.append("")
-    for name, sub in top.choices.items():
-        lines += _command_section(f"canhil {name}", sub, 2)
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + _subcommands("canhil", top, 2, "command")) + "\n"
 
 
 # -- the Python API ---------------------------------------------------------------------------------------------
