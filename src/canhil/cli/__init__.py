@@ -1,7 +1,8 @@
 """The ``canhil`` command: one module per subcommand in this package.
 
 Each subcommand module defines ``COMMAND`` (its name), ``HELP`` (one line), ``add_arguments(parser)`` and
-``run(args) -> int``; the module is named like its command. Modules are discovered here, so adding a
+``run(args) -> int``, and may define ``DESCRIPTION`` and ``EPILOG`` (plain text: ``--help`` prints them as they
+are); the module is named like its command. Modules are discovered here, so adding a
 subcommand touches no shared file. Only the module of the command given is imported (all of them for the
 top-level help), so a command loads what it uses and no more; the heavy third-party packages (cvxpy, scipy,
 matplotlib, dask) are imported where they are used.
@@ -89,7 +90,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"canhil {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for mod in _subcommand_modules(command):
-        p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
+        p = sub.add_parser(mod.COMMAND, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP),
+                           epilog=getattr(mod, "EPILOG", None))
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run, _exit_at_once=getattr(mod, "EXIT_AT_ONCE", False) is True,
                        _no_teardown=getattr(mod, "NO_TEARDOWN", False))

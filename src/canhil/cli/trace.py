@@ -34,6 +34,8 @@ COMMAND = "trace"
 HELP = "decode, review and plot CAN logs (candump -L, .asc, .blf) with the DBC"
 DESCRIPTION = ("Read a CAN log back with the DBC: decode every frame, review the timing, E2E, loop delay, "
                "saturation, bus load and intrusion checks of a run, or plot signals against time.")
+EPILOG = ("exit status: 0 the log was read (bad lines reported and counted), 1 it could not be read at all (or "
+          "--strict and a bad line), 3 a verdict failed, 2 usage")
 
 EXIT_NOT_READ = 1
 EXIT_VERDICT_FAILED = 3
@@ -85,8 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.epilog = ("exit status: 0 the log was read (bad lines reported and counted), 1 it could not be read at all "
-                "(or --strict and a bad line), 3 a verdict failed, 2 usage")
+    p.epilog = EPILOG
     p.add_argument("log", metavar="LOG",
                    help="candump log: -L, or candump's screen output (default, -ta/-td/-tz/-tA); '-' for stdin; "
                         ".asc/.blf/.trc/.csv/.db/.mf4 via python-can; any of them compressed as .gz")
