@@ -28,6 +28,7 @@ plugins:
         python:
           paths: [src]
           options:
+            extensions: [docs/_tools/roles.py]  # Sphinx roles in the docstrings shown as code
             docstring_style: sphinx
             show_source: false
             show_root_heading: true

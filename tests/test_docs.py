@@ -111,6 +111,7 @@ def test_the_site_builds_strictly_with_every_command_and_package_in_its_referenc
         assert f"<code>canhil {name}</code>" in cli, f"canhil {name} has no section in the command-line reference"
     bus = (site / "reference" / "api" / "canhil.bus" / "index.html").read_text(encoding="utf-8")
     assert "exact_bits" in bus and "canhil.bus.rta" in bus  # rendered from the docstrings
+    assert ":class:" not in bus and ":func:" not in bus  # the docstrings' Sphinx roles shown as code
 
 
 def test_the_site_loads_nothing_from_elsewhere(site):
