@@ -1,4 +1,4 @@
-"""The parts of the build pyproject.toml cannot declare: the C extensions and the packaged DBC."""
+"""The parts of the build pyproject.toml cannot declare: the C extensions, the packaged DBC and its map."""
 
 import hashlib
 import shutil
@@ -32,15 +32,16 @@ TRACECORE = Extension(
 
 
 class BuildPy(build_py):
-    """Also put the network definition into the wheel as canhil/data/canhil.dbc (an editable install reads
-    dbc/canhil.dbc of the checkout instead)."""
+    """Also put the network definition and its map into the wheel as canhil/data/canhil.dbc and canhil.toml (an
+    editable install reads dbc/ of the checkout instead)."""
 
     def run(self) -> None:
         super().run()
         if not self.editable_mode:
             target = Path(self.build_lib) / "canhil" / "data"
             target.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(Path(__file__).parent / "dbc" / "canhil.dbc", target / "canhil.dbc")
+            for name in ("canhil.dbc", "canhil.toml"):
+                shutil.copyfile(Path(__file__).parent / "dbc" / name, target / name)
 
 
 setup(ext_modules=[CORE, TRACECORE], cmdclass={"build_py": BuildPy})

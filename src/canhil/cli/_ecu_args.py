@@ -22,8 +22,17 @@ from canhil.vehicle.manoeuvres import MANOEUVRES, get_manoeuvre
 from canhil.vehicle.params import VehicleParams
 
 
+def add_network(p: argparse.ArgumentParser) -> None:
+    """``--network`` and ``--dbc``: every command that runs or analyses the loop takes both."""
+    p.add_argument("--network", type=Path, metavar="FILE.toml",
+                   help="network map: which message and signal of your DBC plays each role of the loop (default: "
+                        "the packaged canhil.toml on canhil.dbc)")
+    p.add_argument("--dbc", metavar="DBC", help="DBC of the network instead of the map's (default: the map's, "
+                                                "the packaged canhil.dbc)")
+
+
 def add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dbc", metavar="DBC", help="DBC of the network (default: the packaged canhil.dbc)")
+    add_network(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--summary", type=Path, metavar="FILE.json", help="also write the summary to this file")
 
@@ -164,15 +173,17 @@ def summary_text(s: dict[str, Any]) -> str:
         f"scenario {s.get('scenario', '?')}{law}, bus {s.get('bus', {}).get('name', '?')} "
         f"({s.get('mode', '?')}, {s.get('duration_s', 0):.3g} s)",
         f"  yaw-rate error RMS {s['rms_yaw_error_deg_s']:.3f} deg/s, peak {s['peak_yaw_error_deg_s']:.3f} deg/s",
-        f"  |Fyf| max {s['max_abs_fyf_n']:.1f} N (demand max {s['max_abs_fyf_demand_n']:.1f} N, "
-        f"limit {_limit(s)}), saturated {100 * s['saturated_fraction']:.1f} % of commands",
+        f"  |Fyf| max {s['max_abs_fyf_n']:.1f} N (demand max {_newtons(s['max_abs_fyf_demand_n'])}, "
+        f"limit {_limit(s)}), saturated {_percent(s['saturated_fraction'])} of commands",
     ]
     if s.get("commands_over_limit"):
         lines.append(f"  {s['commands_over_limit']} applied commands exceeded the controller's limit")
+    measured = "" if s.get("loop_delay_measure", "echo") == "echo" else \
+        " (from the newest sample delivered before the command: the command has no echo)"
     if d.get("count"):
         lines.append(f"  loop delay (sampling -> command in effect) min {1e3 * d['min_s']:.2f} ms, median "
                      f"{1e3 * d['median_s']:.2f} ms, p99 {1e3 * d['p99_s']:.2f} ms, max {1e3 * d['max_s']:.2f} ms "
-                     f"over {d['count']} commands")
+                     f"over {d['count']} commands{measured}")
     else:
         lines.append("  loop delay: no command took effect")
     load = s.get("bus_load", {})
@@ -191,6 +202,14 @@ def summary_text(s: dict[str, Any]) -> str:
     n_e2e = _total(e2e)  # by side, message and kind once merged; by message and kind in one ECU's summary
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
     return "\n".join(lines)
+
+
+def _newtons(value: float | None) -> str:
+    return "not on this network" if value is None else f"{value:.1f} N"
+
+
+def _percent(fraction: float | None) -> str:
+    return "(no status on this network)" if fraction is None else f"{100 * fraction:.1f} %"
 
 
 def _total(counts: dict[str, Any]) -> int:

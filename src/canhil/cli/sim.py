@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     vehicle = ea.vehicle_spec(args)
     controller = ea.controller_spec(args)
     vehicle.attacks = tuple(AttackSpec.parse(a) for a in args.attack)
-    result = simulate(vehicle, controller, dbc=args.dbc, python_can=args.python_can)
+    result = simulate(vehicle, controller, dbc=args.dbc, network=args.network, python_can=args.python_can)
     s = result.summary
     warning = _margin_warning(controller.controller, result.budget, s)
     s["scenario"] = vehicle.scenario.name

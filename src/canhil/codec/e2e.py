@@ -132,8 +132,8 @@ class E2ESender:
     ECU that sends it, so one contract can serve every ECU.
     """
 
-    def __init__(self, data_id: int) -> None:
-        self.data_id = data_id
+    def __init__(self, data_id: int | None) -> None:
+        self.data_id = data_id  # None: an unprotected message's stream, whose counter goes nowhere
         self.counter = 0  # the counter of the next frame
 
     def next_counter(self) -> int:
@@ -260,3 +260,47 @@ class E2EReceiver:
             self.state = E2EState.VALID
         elif self.state is E2EState.INIT and errors > 0:
             self.state = E2EState.INVALID
+
+
+class PlainReceiver:
+    """The receiver of a message without E2E protection (a network map's ``e2e = "none"``): timeouts only.
+
+    It has :class:`E2EReceiver`'s interface, so an ECU treats both alike, but nothing in such a frame tells a
+    repeated or corrupted one from new data: every frame of the right length is new and usable (``OK``), and the
+    data are VALID from the first such frame until ``timeout_ns`` passes without one (then INVALID until the
+    next frame).
+    """
+
+    data_id = None
+
+    def __init__(self, *, length: int = 8, timeout_ns: int, start_ns: int = 0) -> None:
+        if timeout_ns <= 0:
+            raise InputError(f"receive timeout must be positive, got {timeout_ns} ns")
+        self.length = length
+        self.timeout_ns = int(timeout_ns)
+        self.state = E2EState.NODATA
+        self.status: E2EStatus = E2EStatus.NO_NEW_DATA
+        self._last_ok_ns = int(start_ns)
+
+    @property
+    def valid(self) -> bool:
+        return self.state is E2EState.VALID and self.status is E2EStatus.OK
+
+    def check(self, payload: bytes, now_ns: int) -> E2EStatus:
+        status = self.status = self.profile_check(payload)
+        if status is E2EStatus.OK:
+            self._last_ok_ns = int(now_ns)
+            self.state = E2EState.VALID
+        return status
+
+    def poll_timeout(self, now_ns: int) -> bool:
+        if now_ns - self._last_ok_ns <= self.timeout_ns:
+            return False
+        self.status = E2EStatus.NO_NEW_DATA
+        if self.state is not E2EState.NODATA:
+            self.state = E2EState.INVALID
+        return True
+
+    def profile_check(self, payload: bytes) -> E2EStatus:
+        """Only the length can be checked."""
+        return E2EStatus.OK if len(payload) == self.length else E2EStatus.WRONG_LENGTH

@@ -16,17 +16,22 @@ import functools
 import math
 import struct
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.cache import compiled_code
 from canhil.codec import e2e
 from canhil.codec.dbc import default_dbc_path, load_database
-from canhil.codec.e2e import E2EReceiver, E2ESender, E2EStatus
+from canhil.codec.e2e import E2EReceiver, E2ESender, E2EStatus, PlainReceiver
+from canhil.codec.roles import REQUIRED_STATUS_VALUES, ROLES, UNITS, MapSection, MapSignal, RoleMap, load_map, \
+    unit_factor, unit_names
 from canhil.errors import E2EError, InputError, ParseError
 from canhil.record import Record
 
 if TYPE_CHECKING:
     import cantools.database
+
+    from canhil.codec.network import Network
 
 DATA_ID_ATTRIBUTE = "E2E_DataID"
 CRC_SIGNAL = "Crc"
@@ -200,14 +205,25 @@ def compile_function(source: list[str], name: str, namespace: dict[str, Any]) ->
 
 
 def _compile_decoder(specs: tuple[SignalSpec, ...], length: int, data_id: int | None,
-                     refuse: Callable[[bytes, bool], Any]):
+                     refuse: Callable[[bytes, bool], Any], constants: Mapping[str, Any] | None = None,
+                     tables: Mapping[str, Mapping[int, int]] | None = None):
     """Straight-line ``decode(data, *, check=True) -> dict[str, int | float]`` for one message.
 
     A payload of the wrong length, or (with ``check``) with a bad E2E CRC, goes to ``refuse(data, check)``,
-    which raises the error that says why.
+    which raises the error that says why. ``constants`` and ``tables``: see :class:`MessageCodec`.
     """
     namespace: dict[str, Any] = {"_refuse": refuse}
-    items = [f"{s.name!r}: {physical_expression(s, raw_expression(s))}" for s in specs]
+    tables = tables or {}
+    items = []
+    for k, s in enumerate(specs):
+        if s.name in tables:
+            namespace[f"_table{k}"] = tables[s.name]
+            items.append(f"{s.name!r}: _table{k}.get({raw_expression(s)}, -1)")
+        else:
+            items.append(f"{s.name!r}: {physical_expression(s, raw_expression(s))}")
+    for k, (name, value) in enumerate((constants or {}).items()):
+        namespace[f"_const{k}"] = value
+        items.append(f"{name!r}: _const{k}")
     source = ["def decode(data, *, check=True):", f"    if len(data) != {length}:", "        _refuse(data, check)",
               *payload_prologue(specs)]
     if data_id is not None:
@@ -227,15 +243,48 @@ class MessageCodec:
     range, never to hide a bug.
     """
 
-    def __init__(self, message: Any, data_id: int | None = None) -> None:
+    def __init__(self, message: Any, data_id: int | None = None, *,
+                 roles: Mapping[str, tuple[str, float, str, str]] | None = None,
+                 constants: Mapping[str, Any] | None = None,
+                 tables: Mapping[str, tuple[Mapping[int, int], Mapping[int, int]]] | None = None,
+                 unprotected: bool = False) -> None:
+        """``unprotected``: the network says the message carries no E2E protection (a map's ``e2e = "none"``):
+        its :meth:`receiver` checks lengths and timeouts only, its :meth:`sender` keeps no counter that matters.
+        ``roles`` (from a network map, :meth:`Contract.from_map`): the signals that play a part in the loop, by
+        DBC name: (canhil's name for it, the factor from its unit to SI, the SI unit, its own unit); :attr:`origin`
+        keeps (DBC name, factor, own unit) by canhil's name. The codec then decodes and
+        encodes only those, under canhil's names in SI units; the message's other signals are sent at the raw
+        value nearest 0 in their range. ``constants``: more decoded values, for the roles the message lacks.
+        ``tables``: (value of each raw value, raw value of each value), by canhil's signal name: a status the DBC
+        numbers its own way; a raw value the table lacks decodes as -1."""
         self.message = message
         self.name: str = message.name
         self.frame_id: int = message.frame_id
         self.extended: bool = bool(message.is_extended_frame)
         self.length: int = message.length
         self.data_id = data_id
+        self.unprotected = unprotected and data_id is None
         self.cycle_time_ms: int | None = message.cycle_time
-        self.signals: tuple[SignalSpec, ...] = tuple(_spec(self.length, s) for s in message.signals)
+        specs = tuple(_spec(self.length, s) for s in message.signals)
+        self.origin: dict[str, tuple[str, float, str]] = {}  # canhil's name -> the DBC's name, factor, unit
+        fixed: tuple[SignalSpec, ...] = ()
+        if roles is not None:
+            fixed = tuple(spec for spec in specs if spec.name not in roles)
+            specs = tuple(_in_unit(spec, *roles[spec.name][:3]) for spec in specs if spec.name in roles)
+            self.origin = {canonical: (name, factor, unit) for name, (canonical, factor, _, unit) in roles.items()}
+        self.signals: tuple[SignalSpec, ...] = specs
+        self.fixed = fixed  # signals that play no part: sent at their raw value nearest 0
+        self._fixed_le = self._fixed_be = 0
+        for spec in fixed:
+            lo, hi = spec.raw_bounds()
+            bits = (min(max(round(-spec.offset / spec.scale), lo), hi) & spec.mask) << spec.shift
+            if spec.big_endian:
+                self._fixed_be |= bits
+            else:
+                self._fixed_le |= bits
+        self.constants: dict[str, Any] = dict(constants or {})
+        self.decode_tables = {name: dict(decode) for name, (decode, _) in (tables or {}).items()}
+        self.encode_tables = {name: dict(encode) for name, (_, encode) in (tables or {}).items()}
         self.by_name: dict[str, SignalSpec] = {s.name: s for s in self.signals}
         self.fast = not any(s.is_float or s.multiplexer_ids or s.is_multiplexer for s in message.signals)
         e2e_names = (CRC_SIGNAL, COUNTER_SIGNAL) if data_id is not None else ()
@@ -262,7 +311,8 @@ class MessageCodec:
         that decodes only some of them (``canhil trace decode``) pays at each start."""
         if not self.fast:
             return self._generic_decode
-        return _compile_decoder(self.signals, self.length, self.data_id if self.length > 1 else None, self._refuse)
+        return _compile_decoder(self.signals, self.length, self.data_id if self.length > 1 else None, self._refuse,
+                                self.constants, self.decode_tables)
 
     def verify(self, data: bytes) -> E2EStatus | None:
         """``WRONG_LENGTH`` or ``WRONG_CRC`` if the payload fails the codec's checks, else None."""
@@ -296,17 +346,21 @@ class MessageCodec:
         raise _e2e_error(message, E2EStatus.WRONG_CRC)
 
     def sender(self) -> E2ESender:
-        """An :class:`E2ESender` (the alive counter) for one stream of this message."""
-        if self.data_id is None:
+        """An :class:`E2ESender` (the alive counter) for one stream of this message (of an unprotected one: a
+        counter that goes nowhere)."""
+        if self.data_id is None and not self.unprotected:
             raise InputError(f"{self.name} is not E2E protected (no {DATA_ID_ATTRIBUTE} in the DBC)")
         return E2ESender(self.data_id)
 
-    def receiver(self, *, timeout_ns: int | None = None, **options: Any) -> E2EReceiver:
-        """An :class:`E2EReceiver` for this message; timeout defaults to 3 cycle times."""
-        if self.data_id is None:
+    def receiver(self, *, timeout_ns: int | None = None, **options: Any) -> E2EReceiver | PlainReceiver:
+        """An :class:`E2EReceiver` for this message (a :class:`PlainReceiver` for an unprotected one); the
+        timeout defaults to 3 cycle times."""
+        if self.data_id is None and not self.unprotected:
             raise InputError(f"{self.name} is not E2E protected (no {DATA_ID_ATTRIBUTE} in the DBC)")
         if timeout_ns is None:
             timeout_ns = 3 * (self.cycle_time_ms or 100) * NS_PER_MS
+        if self.data_id is None:
+            return PlainReceiver(length=self.length, timeout_ns=timeout_ns)
         return E2EReceiver(self.data_id, length=self.length, timeout_ns=timeout_ns, **options)
 
     # -- send -----------------------------------------------------------------------------------------------
@@ -329,13 +383,14 @@ class MessageCodec:
         gives its input here when anything is wrong with it, so the errors are written once."""
         if self.data_id is not None and counter is None:
             raise InputError(f"{self.name} is E2E protected: encode needs its alive counter (see sender())")
-        le = be = 0
+        le, be = self._fixed_le, self._fixed_be
         for spec, lo, hi in self._encoded:
             try:
                 value = values[spec.name]
             except KeyError:
                 raise InputError(f"{self.name}: no value for signal '{spec.name}'") from None
-            raw = _raw(self.name, spec, value)
+            table = self.encode_tables.get(spec.name)
+            raw = _raw(self.name, spec, value) if table is None else _raw_of(self.name, spec, value, table)
             if not lo <= raw <= hi:
                 if not clamp:
                     raise InputError(f"{self.name}.{spec.name} = {float(value)!r} {spec.unit}".rstrip()
@@ -381,13 +436,21 @@ def _compile_encoder(codec: MessageCodec) -> Callable[[Mapping[str, float], int 
         source += [f"    if not ({finite}):", slow]
     parts: dict[bool, list[str]] = {False: [], True: []}
     for k, (spec, lo, hi) in enumerate(codec._encoded):
-        source += [f"    r{k} = (n{k} - {spec.offset!r}) / {spec.scale!r}",
-                   f"    if not _isfinite(r{k}):", slow,
-                   f"    r{k} = round(r{k})",
-                   f"    if not {lo} <= r{k} <= {hi}:",
+        table = codec.encode_tables.get(spec.name)
+        if table is not None:  # a value the network numbers its own way: its raw value, or the checked path
+            namespace[f"_table{k}"] = table
+            source += [f"    r{k} = _table{k}.get(n{k})", f"    if r{k} is None:", slow]
+        else:
+            source += [f"    r{k} = (n{k} - {spec.offset!r}) / {spec.scale!r}",
+                       f"    if not _isfinite(r{k}):", slow,
+                       f"    r{k} = round(r{k})"]
+        source += [f"    if not {lo} <= r{k} <= {hi}:",
                    "        if not clamp:", "    " + slow,
                    f"        r{k} = min(max(r{k}, {lo}), {hi})"]
         parts[spec.big_endian].append(f"(r{k} & {spec.mask}) << {spec.shift}")
+    for big, bits in ((False, codec._fixed_le), (True, codec._fixed_be)):
+        if bits:
+            parts[big].append(str(bits))
     source.append(f"    le = {' | '.join(parts[False]) or '0'}")
     if parts[True]:
         source += [f"    be = {' | '.join(parts[True])}", "    if be:",
@@ -421,6 +484,24 @@ def _raw(message: str, spec: SignalSpec, value: float) -> int:
 _BEYOND = 1 << 128  # a raw value outside every signal's range (raw values have at most 64 bits)
 
 
+def _raw_of(message: str, spec: SignalSpec, value: float, table: Mapping[float, int]) -> int:
+    """The raw value a table gives ``value`` (a status the network numbers its own way)."""
+    raw = table.get(value)
+    if raw is None:
+        raise InputError(f"{message}.{spec.name}: value {value!r} has no raw value on this network "
+                         f"(it has {', '.join(str(v) for v in sorted(table))})")
+    return raw
+
+
+def _in_unit(spec: SignalSpec, name: str, factor: float, unit: str) -> SignalSpec:
+    """``spec`` under canhil's ``name``, its physical values multiplied by ``factor`` (to SI ``unit``)."""
+    if factor == 1.0:
+        return spec._replace(name=name, unit=unit)
+    low, high = sorted((spec.minimum * factor, spec.maximum * factor))
+    return spec._replace(name=name, scale=spec.scale * factor, offset=spec.offset * factor, minimum=low,
+                         maximum=high, unit=unit)
+
+
 def build_codecs(db: cantools.database.Database) -> dict[tuple[int, bool], MessageCodec]:
     """Every message of ``db`` keyed by ``(frame_id, extended)``."""
     return {(m.frame_id, bool(m.is_extended_frame)): MessageCodec.from_message(m) for m in db.messages}
@@ -431,81 +512,198 @@ def sample_time_ms(t_ns: int, wrap_ms: int = 256) -> int:
     return (t_ns // NS_PER_MS) % wrap_ms
 
 
-_CONTRACT: dict[str, tuple[str, ...]] = {
-    "VDM_Sensors": ("YawRate", "LatAccel", "VehSpeed", "SteerWheelReq", "SampleTime",
-                    COUNTER_SIGNAL, CRC_SIGNAL),
-    "VDM_Chassis": ("FyfActual", "LatVelocity", COUNTER_SIGNAL, CRC_SIGNAL),
-    "LCC_Command": ("FyfDemand", "SteerAngleCmd", "CtrlStatus", "EchoSampleTime", COUNTER_SIGNAL, CRC_SIGNAL),
-}
-
-
 class Contract(Record):
-    """The three control messages, checked against the DBC when loaded.
+    """The control messages of a network, checked against its DBC when loaded: their codecs present the loop's
+    roles under canhil's signal names (``YawRate``, ``FyfDemand`` ...) in SI units, whatever the DBC calls them
+    (:mod:`canhil.codec.roles`).
 
-    ``sample_time_wrap_ms`` is where ``SampleTime`` wraps (256 ms for 8 bits at 1 ms), taken from the DBC.
+    ``chassis`` is None when the network has no chassis message. ``sample_time_wrap_ms`` is where
+    ``SampleTime`` wraps (256 ms for 8 bits at 1 ms), taken from the DBC (256 when the network sends no sample
+    time). ``roles`` is the map the contract was built from.
     """
 
-    __slots__ = _fields = ("sensors", "chassis", "command", "sample_time_wrap_ms")
+    __slots__ = _fields = ("sensors", "chassis", "command", "sample_time_wrap_ms", "roles")
+    _not_compared = ("roles",)  # (where it came from: not part of what it is, nor of its repr)
     sensors: MessageCodec
-    chassis: MessageCodec
+    chassis: MessageCodec | None
     command: MessageCodec
     sample_time_wrap_ms: int
+    roles: RoleMap
 
-    def __init__(self, sensors: MessageCodec, chassis: MessageCodec, command: MessageCodec,
-                 sample_time_wrap_ms: int) -> None:
+    def __init__(self, sensors: MessageCodec, chassis: MessageCodec | None, command: MessageCodec,
+                 sample_time_wrap_ms: int, roles: RoleMap) -> None:
         self._assign(locals())
 
     @classmethod
-    def from_database(cls, db: cantools.database.Database, path: object = None) -> Contract:
-        where = path if path is not None else "DBC"
-        codecs = {}
-        for name, signals in _CONTRACT.items():
-            try:
-                message = db.get_message_by_name(name)
-            except KeyError:
-                raise ParseError(f"lacks message '{name}'", path=where) from None
-            have = {s.name for s in message.signals}
-            for sig in signals:
-                if sig not in have:
-                    raise ParseError(f"message '{name}' lacks signal '{sig}'", path=where)
-            try:
-                codec = MessageCodec.from_message(message)
-            except ParseError as exc:
-                raise ParseError(str(exc), path=where) from None
-            if codec.data_id is None:
-                raise ParseError(f"message '{name}' has no {DATA_ID_ATTRIBUTE} attribute", path=where)
-            codecs[name] = codec
-        ids = [c.data_id for c in codecs.values()]
+    def from_database(cls, db: cantools.database.Database | Network, path: object = None) -> Contract:
+        """The packaged network's roles (its map, ``canhil.toml``) on ``db``, loaded from ``path``."""
+        return cls.from_map(db, load_map(dbc=Path(str(path)) if path is not None else None))
+
+    @classmethod
+    def from_map(cls, db: cantools.database.Database | Network, roles: RoleMap) -> Contract:
+        """The contract of a network map on ``db`` (the map's DBC, loaded). Every problem is an error naming the
+        map's key (see :meth:`RoleMap.error`), before anything runs."""
+        codecs = {section.name: _role_codec(db, roles, section) for section in roles.sections}
+        seen: dict[tuple[int, bool], str] = {}
+        for section, codec in codecs.items():
+            other = seen.setdefault((codec.frame_id, codec.extended), section)
+            if other != section:
+                raise roles.error(f"{section}.message", f"message '{codec.name}' is the {other} message already")
+        ids = [c.data_id for c in codecs.values() if c.data_id is not None]
         if len(set(ids)) != len(ids):
-            raise ParseError(f"the control messages need distinct {DATA_ID_ATTRIBUTE} values, got {ids}",
-                             path=where)
-        sample = codecs["VDM_Sensors"].by_name["SampleTime"]
-        echo = codecs["LCC_Command"].by_name["EchoSampleTime"]
-        if (sample.length, sample.scale, sample.offset, sample.signed) != \
-                (echo.length, echo.scale, echo.offset, echo.signed) or sample.signed:
-            raise ParseError("'EchoSampleTime' must be encoded like 'SampleTime' "
-                             "(unsigned, same width and scale)", path=where)
-        status = codecs["LCC_Command"].by_name["CtrlStatus"].choices
-        named = {str(v): int(k) for k, v in status.items()}
-        for member in CtrlStatus:
-            if named.get(member.name) != member.value:
-                raise ParseError(f"'LCC_Command.CtrlStatus' must map {member.name} to {member.value}", path=where)
-        wrap = round((1 << sample.length) * sample.scale)
-        return cls(codecs["VDM_Sensors"], codecs["VDM_Chassis"], codecs["LCC_Command"], wrap)
+            raise roles.error("sensors.data_id", f"the control messages need distinct {DATA_ID_ATTRIBUTE} values, "
+                                                 f"got {ids}")
+        sample = codecs["sensors"].by_name.get(SAMPLE_TIME)
+        echo = codecs["command"].by_name.get(ECHO)
+        if sample is not None and sample.signed:
+            raise roles.error("sensors.sample_time", f"'{_dbc_name(codecs['sensors'], SAMPLE_TIME)}' must be "
+                                                     "unsigned (it counts milliseconds modulo its wrap)")
+        if echo is not None and (sample.length, sample.scale, sample.offset, sample.signed) != \
+                (echo.length, echo.scale, echo.offset, echo.signed):
+            raise roles.error("command.echo", f"'{_dbc_name(codecs['command'], ECHO)}' must be encoded like "
+                                              f"'{_dbc_name(codecs['sensors'], SAMPLE_TIME)}' "
+                                              "(unsigned, same width and scale)")
+        wrap = round((1 << sample.length) * sample.scale) if sample is not None else DEFAULT_WRAP_MS
+        return cls(codecs["sensors"], codecs.get("chassis"), codecs["command"], wrap, roles)
 
     @classmethod
     def load(cls, path: object = None) -> Contract:
-        """Load a DBC (default: the packaged one) and check the contract."""
+        """Load a DBC (default: the packaged one) and check the packaged map's contract on it."""
         path = path if path is not None else default_dbc_path()
         return cls.from_database(load_database(path), path=path)
 
     @property
-    def names(self) -> tuple[str, str, str]:
+    def codecs(self) -> tuple[MessageCodec, ...]:
+        """The control messages the network has: sensors, chassis (if any), command."""
+        return tuple(c for c in (self.sensors, self.chassis, self.command) if c is not None)
+
+    @property
+    def names(self) -> tuple[str, ...]:
         """The control messages' names (the ECUs send them; a restbus leaves them out)."""
-        return self.sensors.name, self.chassis.name, self.command.name
+        return tuple(c.name for c in self.codecs)
+
+    @property
+    def echo(self) -> bool:
+        """Does the command echo the sample time of the sensor frame it was computed from?"""
+        return ECHO in self.command.by_name
+
+    @property
+    def status(self) -> bool:
+        """Does the command say the controller's state? (Without, every valid command is applied.)"""
+        return STATUS in self.command.by_name
 
     def by_id(self, frame_id: int, extended: bool) -> MessageCodec | None:
         for codec in (self.sensors, self.chassis, self.command):
-            if codec.frame_id == frame_id and codec.extended == extended:
+            if codec is not None and codec.frame_id == frame_id and codec.extended == extended:
                 return codec
         return None
+
+
+SAMPLE_TIME, ECHO, STATUS = "SampleTime", "EchoSampleTime", "CtrlStatus"
+DEFAULT_WRAP_MS = 256  # the sample-time wrap of a network that sends no sample time (nothing depends on it)
+# What a decoded message gives for a role the network lacks: no value (None), but a sample time of 0 (a
+# controller echoes it, into a command that has no echo) and, without a status, ACTIVE (every valid command is
+# applied: a controller without valid data sends none).
+_MISSING = {SAMPLE_TIME: 0, STATUS: 1}
+
+
+def _dbc_name(codec: MessageCodec, name: str) -> str:
+    """The DBC's name of the signal canhil calls ``name`` in ``codec``."""
+    return codec.origin.get(name, (name,))[0]
+
+
+def _role_codec(db: Any, roles: RoleMap, section: MapSection) -> MessageCodec:
+    """The codec of one control message of a map: see :meth:`Contract.from_map`."""
+    name = section.message
+    try:
+        message = db.get_message_by_name(name)
+    except KeyError:
+        raise roles.error(f"{section.name}.message", f"lacks message '{name}'", dbc=True) from None
+    have = {s.name: s for s in message.signals}
+    attribute = message.dbc.attributes.get(DATA_ID_ATTRIBUTE) if message.dbc is not None else None
+    e2e_profile = section.e2e or ("P01" if attribute is not None or section.data_id is not None else "none")
+    data_id = None
+    if e2e_profile == "P01":
+        data_id = section.data_id if section.data_id is not None else \
+            (int(attribute.value) if attribute is not None else None)
+        if data_id is None:
+            hint = "" if roles.packaged else ": give its data_id, or e2e = \"none\""
+            raise roles.error(f"{section.name}.e2e", f"message '{name}' has no {DATA_ID_ATTRIBUTE} attribute{hint}")
+    mapping: dict[str, tuple[str, float, str, str]] = {}  # DBC signal -> canhil's name, factor, SI and own unit
+    played: dict[str, str] = {}  # DBC signal -> the map's key of its role
+
+    def take(key: str, signal: str, canonical: str, factor: float, si_unit: str, unit: str) -> None:
+        if signal in played:
+            raise roles.error(key, f"signal '{signal}' plays {played[signal]} already")
+        played[signal] = key
+        mapping[signal] = (canonical, factor, si_unit, unit)
+
+    def signal_of(key: str, signal: str) -> Any:
+        if signal not in have:
+            raise roles.error(key, f"message '{name}' lacks signal '{signal}'", dbc=True)
+        return have[signal]
+
+    if data_id is not None:
+        for key, signal, canonical in (("crc", section.crc, CRC_SIGNAL), ("counter", section.counter, COUNTER_SIGNAL)):
+            signal_of(f"{section.name}.{key}", signal)
+            take(f"{section.name}.{key}", signal, canonical, 1.0, "", "")
+    tables: dict[str, tuple[dict[int, int], dict[int, int]]] = {}
+    for ms in section.signals:
+        sig = signal_of(ms.key, ms.signal)
+        quantity = ms.role.quantity
+        si_unit = UNITS[quantity][0]
+        unit = ms.unit if ms.unit is not None else (sig.unit or "")
+        if quantity == "status":
+            factor = 1.0
+            table = _status_table(roles, ms, sig, _spec(message.length, sig), section.status_values)
+            if table is not None:
+                tables[ms.role.signal] = table
+        else:
+            if not unit.strip():
+                raise roles.error(ms.key, f"signal '{ms.signal}' has no unit in the DBC: give it in the map, "
+                                          f"{ms.role.key} = {{ signal = \"{ms.signal}\", unit = \"{si_unit}\" }}")
+            factor = unit_factor(quantity, unit)
+            if factor is None:
+                raise roles.error(ms.key, f"signal '{ms.signal}' has unit '{unit}', not one of the "
+                                          f"{ms.role.what}'s ({unit_names(quantity)}); give its unit in the map")
+        take(ms.key, ms.signal, ms.role.signal, factor, si_unit, unit)
+    present = {ms.role.key for ms in section.signals}
+    constants = {r.signal: _MISSING.get(r.signal) for r in ROLES if r.section == section.name and r.key not in present}
+    if all(canonical == dbc and factor == 1.0 for dbc, (canonical, factor, _, _) in mapping.items()) \
+            and set(mapping) == set(have) and not constants and not tables:
+        codec = MessageCodec(message, data_id, unprotected=data_id is None)  # the DBC as it is, by its own names
+    else:
+        if any(s.is_float or s.multiplexer_ids or s.is_multiplexer for s in message.signals):
+            raise roles.error(f"{section.name}.message", f"message '{name}' has float or multiplexed signals: "
+                                                         "a mapped control message cannot (give it integer signals)")
+        codec = MessageCodec(message, data_id, roles=mapping, constants=constants, tables=tables,
+                             unprotected=data_id is None)
+    if section.period_ms is not None:
+        codec.cycle_time_ms = section.period_ms
+    return codec
+
+
+def _status_table(roles: RoleMap, ms: MapSignal, signal: Any, spec: SignalSpec,
+                  values: tuple[tuple[str, int], ...] | None) -> tuple[dict[int, int], dict[int, int]] | None:
+    """(raw -> CtrlStatus value, CtrlStatus value -> raw) of a status signal, None when its raw values are
+    canhil's own. The raw values come from the map, else from the DBC's value table (labels ACTIVE, SATURATED,
+    FALLBACK and, if it has them, INIT and FAULT); a state the network does not name (INIT, FAULT) is sent as
+    FALLBACK: the vehicle applies none of the three."""
+    if values is None:
+        labels = {str(label).upper(): int(raw) for raw, label in (signal.choices or {}).items()}
+        values = tuple((member.name, labels[member.name]) for member in CtrlStatus if member.name in labels)
+        missing = [n.upper() for n in REQUIRED_STATUS_VALUES if n.upper() not in labels]
+        if missing:
+            raise roles.error(ms.key, f"signal '{ms.signal}' has no value table naming {', '.join(missing)}: give "
+                                      f"the raw values in the map, status = {{ signal = \"{ms.signal}\", active = "
+                                      "1, saturated = 2, fallback = 3 }")
+    lo, hi = spec.raw_bounds()
+    for state, raw in values:
+        if not lo <= raw <= hi:
+            raise roles.error(ms.key, f"{state} = {raw} is outside the raw range {lo}..{hi} of '{ms.signal}'")
+    decode = {raw: CtrlStatus[state].value for state, raw in values}
+    if all(raw == value for raw, value in decode.items()) and len(decode) == len(CtrlStatus):
+        return None
+    named = dict(values)
+    encode = {member.value: named.get(member.name, named["FALLBACK"]) for member in CtrlStatus}
+    return decode, encode

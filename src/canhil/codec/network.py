@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.cache import cached
 from canhil.codec.dbc import OTHER_FORMATS, default_dbc_path, load_database
+from canhil.codec.messages import Contract
+from canhil.codec.roles import RoleMap, load_map
 from canhil.files import read_text
 
 if TYPE_CHECKING:
@@ -156,3 +158,59 @@ def _cantools_build() -> tuple[str, int]:
         return origin, os.stat(origin).st_mtime_ns
     except OSError:
         return origin, 0
+
+
+class Loop(NamedTuple):
+    """What a run reads of its network: the DBC (with the map's periods) and the contract of the map on it."""
+
+    db: Any  # a Network, or the cantools Database when a message needs cantools to decode
+    contract: Contract
+
+    @property
+    def roles(self) -> RoleMap:
+        return self.contract.roles
+
+
+def open_network(network: RoleMap | str | os.PathLike[str] | None = None, dbc: str | os.PathLike[str] | None = None,
+                 *, cantools: bool = False, strict: bool = True) -> Loop:
+    """The network of a run: a map (a file, a loaded one, or None: the packaged ``canhil.toml``) on its DBC, or on
+    ``dbc`` when given (``--dbc``). ``cantools``: the DBC as a cantools ``Database`` (see :func:`load_network`).
+
+    The map's periods become the messages' cycle times (``GenMsgCycleTime``): the control messages' ``period_ms``,
+    and the restbus's ``period_ms`` and ``default_period_ms`` for messages without one; so the restbus, the
+    response-time analysis and the review see the periods the run uses."""
+    roles = network if isinstance(network, RoleMap) else load_map(network)
+    roles = roles.with_dbc(dbc)
+    db = load_database(roles.dbc, strict=strict) if cantools else load_network(roles.dbc, strict=strict)
+    return Loop(db, Contract.from_map(with_periods(db, roles), roles))
+
+
+def with_periods(db: Any, roles: RoleMap) -> Any:
+    """``db`` with the map's periods as cycle times (a copy; ``db`` itself when the map sets none)."""
+    periods = {s.message: s.period_ms for s in roles.sections if s.period_ms is not None}
+    control = {s.message: s.name for s in roles.sections}
+    names = {m.name for m in db.messages}
+    for name, period in roles.restbus_periods:
+        key = f"restbus.period_ms.{name}"
+        if name not in names:
+            raise roles.error(key, f"lacks message '{name}'", dbc=True)
+        if name in control:
+            raise roles.error(key, f"'{name}' is the {control[name]} message: give its period as "
+                                   f"{control[name]}.period_ms")
+        periods[name] = period
+    if roles.default_period_ms is not None:
+        for m in db.messages:
+            if not m.cycle_time and m.name not in periods and m.name not in control:
+                periods[m.name] = roles.default_period_ms
+    if not periods:
+        return db
+    if isinstance(db, Network):
+        return db._replace(messages=tuple(m._replace(cycle_time=periods[m.name]) if m.name in periods else m
+                                          for m in db.messages))
+    import copy  # a cantools Database (float or multiplexed signals): only such a run pays for the copy
+
+    db = copy.deepcopy(db)
+    for m in db.messages:
+        if m.name in periods:
+            m.cycle_time = periods[m.name]
+    return db

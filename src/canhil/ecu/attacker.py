@@ -103,6 +103,9 @@ class AttackerSpec:
     def lateness_bound_ns(self, contract: Contract) -> None:
         return None  # an attacker has no deadline of its own: it only reports how late it ran
 
+    def check(self, db: Database, contract: Contract) -> None:
+        """An attacker sends whatever it likes: nothing to check."""
+
     def open_trace(self) -> None:
         return None  # the vehicle ECU owns the emulated bus and writes the wire
 

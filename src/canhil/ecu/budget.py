@@ -1,7 +1,9 @@
 """The analytical worst-case loop delay of a bus preset and the ECUs' task periods.
 
-The loop delay is what the vehicle ECU measures: from the sampling instant of a ``VDM_Sensors`` frame to the
-end of the ``LCC_Command`` frame that echoes its ``SampleTime`` (the moment the command takes effect). Its parts:
+The loop delay is what the vehicle ECU measures: from the sampling instant of a sensor frame (``VDM_Sensors``)
+to the end of the command frame (``LCC_Command``) that echoes its ``SampleTime`` (the moment the command takes
+effect), or on a network without echo that of the newest sensor frame delivered before the command was sent
+(the sample the controller used, if it uses the newest: the same bound holds). Its parts:
 
 * **sensor** — the sensor frame is queued at the sampling instant and reaches the controller within its
   worst-case response time R_s (revised Davis et al. 2007 analysis, :mod:`canhil.bus.rta`).
@@ -142,8 +144,9 @@ def loop_message_specs(db: Database, contract: Contract, preset: BusPreset, *, s
     """
     ts = _period(contract.sensors, sensor_period_s)
     command_period = ts if event_triggered else _period(contract.command, controller_period_s)
-    return [*_restbus_specs(db, contract, preset), *extra, _control_spec(contract.sensors, ts),
-            _control_spec(contract.chassis, ts),
+    chassis = [] if contract.chassis is None else [_control_spec(contract.chassis,
+                                                                 _period(contract.chassis, sensor_period_s))]
+    return [*_restbus_specs(db, contract, preset), *extra, _control_spec(contract.sensors, ts), *chassis,
             _control_spec(contract.command, command_period, fd_bytes=secured_bytes)]
 
 
@@ -152,8 +155,8 @@ def loop_delay_budget(db: Database, contract: Contract, preset: BusPreset, *, se
                       extra: tuple[MessageSpec, ...] = ()) -> DelayBudget:
     """The worst-case loop delay of ``preset`` with these task periods (None: the DBC's GenMsgCycleTime).
 
-    ``db`` is the cantools database the contract came from; the sensor period applies to both vehicle
-    messages (as in the vehicle ECU). ``secured_bytes``: the command is a CAN FD frame of that many bytes
+    ``db`` is the cantools database the contract came from; a sensor period given applies to both vehicle
+    messages (as in the vehicle ECU; else each has its own cycle time). ``secured_bytes``: the command is a CAN FD frame of that many bytes
     (SecOC), with the preset's data bit rate. ``extra``: more periodic messages on the bus (an attacker's).
     """
     ts = _period(contract.sensors, sensor_period_s)
@@ -162,13 +165,13 @@ def loop_delay_budget(db: Database, contract: Contract, preset: BusPreset, *, se
     specs = loop_message_specs(db, contract, preset, sensor_period_s=sensor_period_s,
                                controller_period_s=controller_period_s, event_triggered=event_triggered,
                                secured_bytes=secured_bytes, extra=extra)
-    report = _analyze(specs, preset.bitrate, preset.data_bitrate)
+    report = response_times(specs, preset.bitrate, preset.data_bitrate)
     sensor = _wcrt(report, contract.sensors.name)
     command = _wcrt(report, contract.command.name)
     if event_triggered and sensor is not None:
         # The command is queued on the sensor frame's arrival: R_s of jitter on its queuing instant.
         specs[-1] = specs[-1]._replace(jitter_s=sensor)
-        report = _analyze(specs, preset.bitrate, preset.data_bitrate)
+        report = response_times(specs, preset.bitrate, preset.data_bitrate)
         command = _wcrt(report, contract.command.name)
     bit = Fraction(1, preset.bitrate)
     granularity = 2 * bit
@@ -190,7 +193,7 @@ def loop_delay_budget(db: Database, contract: Contract, preset: BusPreset, *, se
         schedulable=report.schedulable, assumes_no_errors=preset.bit_error_rate == 0)
 
 
-def _analyze(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None) -> RtaReport:
+def response_times(specs: list[MessageSpec], bitrate: int, data_bitrate: int | None) -> RtaReport:
     """:func:`canhil.bus.rta.analyze`, from the on-disk cache when the same messages were analysed before by the
     same code: in exact fractions it took a tenth of a short run's start-up, and every run reports it."""
     key = (repr(specs), bitrate, data_bitrate, source_digest("bus"))

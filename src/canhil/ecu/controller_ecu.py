@@ -2,7 +2,8 @@
 
 It only speaks python-can: the delays it suffers are whatever the bus emulation in the vehicle ECU makes them.
 Data are used only while their E2E receiver says VALID and they are younger than the timeout; otherwise the ECU
-is in FALLBACK (or INIT before the first valid data) and says so in ``CtrlStatus``.
+is in FALLBACK (or INIT before the first valid data) and says so in ``CtrlStatus``. On a network whose command
+has no status it cannot say so: it then sends nothing until it has valid data again (the vehicle times out).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 from canhil.bus.canfd import FdFrame, fd_length
 from canhil.bus.frame import Frame
 from canhil.clock import NS_PER_S, Clock
-from canhil.codec.e2e import E2EReceiver, E2EState
+from canhil.codec.e2e import E2EReceiver, E2EState, PlainReceiver
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec
 from canhil.control.inner import make_inner_loop
 from canhil.control.law import ControllerFile, PiLaw
@@ -50,7 +51,7 @@ class _Input:
 
     def __init__(self, codec: MessageCodec, timeout_ns: int) -> None:
         self.codec = codec
-        self.rx: E2EReceiver = codec.receiver(timeout_ns=timeout_ns)
+        self.rx: E2EReceiver | PlainReceiver = codec.receiver(timeout_ns=timeout_ns)
         self.values: dict[str, float] | None = None
         self.at_ns = 0
         self.timed_out = False
@@ -58,6 +59,15 @@ class _Input:
     def fresh(self, now: int) -> bool:
         return (self.values is not None and self.rx.state is E2EState.VALID
                 and now - self.at_ns <= self.rx.timeout_ns)
+
+
+class _NoInput:
+    """The chassis input of a network that has no chassis message: never fresh."""
+
+    values = None
+
+    def fresh(self, now: int) -> bool:
+        return False
 
 
 class ControllerEcu:
@@ -78,8 +88,11 @@ class ControllerEcu:
                                      slip_for_force=front.slip)
         self._needs_chassis_vy = controller.needs_vy or controller.inner.get("kind") == "inversion"
         self.sensors = _Input(contract.sensors, config.data_timeout_ns)
-        self.chassis = _Input(contract.chassis, config.data_timeout_ns)
-        self._inputs = {contract.sensors.name: self.sensors, contract.chassis.name: self.chassis}
+        self.chassis = _Input(contract.chassis, config.data_timeout_ns) if contract.chassis is not None \
+            else _NoInput()
+        self._inputs = {i.codec.name: i for i in (self.sensors, self.chassis) if isinstance(i, _Input)}
+        self._silent_unless_applied = not contract.status  # the command cannot say INIT or FALLBACK
+        self.withheld = 0  # commands not sent for that reason
         config.faults.check_messages([contract.command.name])
         self._tx = contract.command.sender()  # the command stream's alive counter
         cmd = contract.command  # and its SecOC freshness counter, when secured
@@ -101,7 +114,7 @@ class ControllerEcu:
     @property
     def receives(self) -> list[tuple[int, bool]]:
         """The (frame id, extended) pairs this ECU listens to on its transport."""
-        return [(c.frame_id, c.extended) for c in (self.contract.sensors, self.contract.chassis)]
+        return [(i.codec.frame_id, i.codec.extended) for i in self._inputs.values()]
 
     def on_frame(self, frame: Frame) -> None:
         codec = self.contract.by_id(frame.can_id, frame.extended)
@@ -123,7 +136,7 @@ class ControllerEcu:
     # -- tasks --------------------------------------------------------------------------------------------
     def _check_timeouts(self) -> None:
         now = self.clock.now()
-        for inp in (self.sensors, self.chassis):
+        for inp in self._inputs.values():
             if inp.rx.poll_timeout(now) and not inp.timed_out and inp.values is not None:
                 inp.timed_out = True
                 self.e2e_errors[(inp.codec.name, "NO_NEW_DATA")] += 1
@@ -173,6 +186,9 @@ class ControllerEcu:
         self.status = status
 
     def _transmit(self, fyf: float, delta: float, echo: int) -> None:
+        if self._silent_unless_applied and not self.status.applied:
+            self.withheld += 1
+            return
         codec = self.contract.command
         values = {"FyfDemand": fyf, "SteerAngleCmd": delta, "EchoSampleTime": echo,
                   "CtrlStatus": self.status.value}
@@ -194,6 +210,8 @@ class ControllerEcu:
             errors.setdefault(msg, {})[kind] = n
         summary = {"commands": dict(self.commands), "e2e_errors": errors, "fallback_events": self.fallback_events,
                    "status": self.status.name}
+        if self._silent_unless_applied:
+            summary["commands_withheld"] = self.withheld  # INIT, FALLBACK: the network's command cannot say so
         if self.cfg.payload_counts:
             summary["sent_payloads"] = {data.hex(): n for data, n in self.sent_payloads.items()}
         return summary

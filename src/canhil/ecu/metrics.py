@@ -18,8 +18,11 @@ from canhil.vehicle.plant import PlantOutputs, TrackingStats
 class RunMetrics:
     """Streaming accumulators over the 1 ms plant grid, the frames on the bus and the received commands."""
 
-    def __init__(self, u_max: float | None, resolution: float) -> None:
+    def __init__(self, u_max: float | None, resolution: float, *, demand: bool = True, status: bool = True) -> None:
+        """``demand``/``status``: the commands carry the front-force demand / the controller's state (a network
+        map may have neither: the summary then says null for what it cannot know)."""
         self.u_max = u_max  # the limit of the controller the vehicle runs with (None: not known)
+        self._demand, self._status = demand, status
         self._over_limit_at = None if u_max is None else u_max + resolution / 2  # FyfDemand travels quantised
         self._over_limit = 0
         self.tracking = TrackingStats()  # the 1 ms grid: yaw-rate error (deg/s) and peaks, compiled
@@ -33,9 +36,11 @@ class RunMetrics:
         """One point of the grid (the vehicle ECU adds its own with :meth:`Plant.advance_and_sample`)."""
         self.tracking.add(out.r, out.vy, out.ay, out.fyf, r_ref)
 
-    def command(self, fyf_demand: float, saturated: bool) -> None:
+    def command(self, fyf_demand: float | None, saturated: bool) -> None:
         self._commands += 1
         self._saturated += bool(saturated)
+        if fyf_demand is None:  # a network whose command carries no force demand
+            return
         self._max_demand = max(self._max_demand, abs(fyf_demand))
         if self._over_limit_at is not None and abs(fyf_demand) > self._over_limit_at:
             self._over_limit += 1
@@ -58,11 +63,12 @@ class RunMetrics:
             "max_abs_vy_m_s": grid.peak_vy,
             "max_abs_ay_m_s2": grid.peak_ay,
             "max_abs_fyf_n": grid.peak_fyf,
-            "max_abs_fyf_demand_n": self._max_demand,
+            "max_abs_fyf_demand_n": self._max_demand if self._demand else None,
             "u_max_n": self.u_max,
             "commands_applied": self._commands,
             "commands_over_limit": None if self.u_max is None else self._over_limit,
-            "saturated_fraction": self._saturated / self._commands if self._commands else 0.0,
+            "saturated_fraction": (self._saturated / self._commands if self._commands else 0.0)
+            if self._status else None,
             **_bus_summary(bus),
             "e2e_errors": errors,
             "fallback_events": {"vehicle": self.fallbacks},

@@ -48,6 +48,10 @@ class EcuSpec(Protocol):
         """How late an event may run before the run stops (None: no bound), unless told otherwise."""
         ...
 
+    def check(self, db: Database, contract: Contract) -> None:
+        """Refuse, before anything starts, a network that cannot carry what this ECU sends or needs."""
+        ...
+
     def open_trace(self) -> WireWriter | None:
         """The writer of the wire it owns, if it owns one and was asked for a trace."""
         ...

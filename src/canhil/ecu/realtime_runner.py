@@ -17,8 +17,8 @@ from typing import Any
 from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, ns
 from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode, rt_throttled
-from canhil.codec.dbc import default_dbc_path, load_database
-from canhil.codec.messages import Contract
+from canhil.codec.network import open_network
+from canhil.codec.roles import RoleMap
 from canhil.ecu.metrics import delay_summary
 from canhil.ecu.protocol import Ecu, EcuSpec
 from canhil.ecu.runner import closing_if_any
@@ -67,6 +67,7 @@ def stop_on_signals(clock: Clock) -> Iterator[None]:
 
 def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
+                 network: RoleMap | str | Path | None = None,
                  clock: RealTimeClock | None = None, stop: threading.Event | None = None,
                  on_ready: Callable[[], None] | None = None, busy_wait: bool = False,
                  max_lateness_s: float | None = None, realtime: bool = False) -> dict[str, Any]:
@@ -79,11 +80,11 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
     lateness of every event (``lateness_s``) and the periodic tasks that overran their period.
     ``realtime`` asks Linux for a SCHED_FIFO priority, locked memory and a CPU of its own for the calling
     thread, and a CPU wake-up latency of zero (:mod:`canhil.clock.realtime`); what it refuses is said on stderr
-    and in the summary, and the run goes on without it.
+    and in the summary, and the run goes on without it. ``network``/``dbc``: see
+    :func:`canhil.codec.network.open_network`.
     """
-    dbc_path = dbc if dbc is not None else default_dbc_path()
-    db = load_database(dbc_path)
-    contract = Contract.from_database(db, path=dbc_path)
+    db, contract = open_network(network, dbc, cantools=True)
+    spec.check(db, contract)  # what it needs of the network, before anything starts
     clock = clock or RealTimeClock(time_scale, busy=busy_wait)
     if clock.max_lateness_ns is None:
         clock.max_lateness_ns = ns(max_lateness_s) if max_lateness_s is not None else spec.lateness_bound_ns(contract)

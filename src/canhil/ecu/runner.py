@@ -20,13 +20,14 @@ from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.tracelog import WireWriter, open_writer
 from canhil.clock import NS_PER_S, Clock, VirtualClock, ns
-from canhil.codec.dbc import default_dbc_path
 from canhil.codec.messages import Contract, MessageCodec
-from canhil.codec.network import Network, load_network
+from canhil.codec.network import Network, open_network
+from canhil.codec.roles import RoleMap
 from canhil.control.law import ControllerFile
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
+from canhil.ecu.network_check import check_law, check_periods, check_ranges, check_wrap, needed_ranges
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.record import Record
@@ -88,6 +89,14 @@ class VehicleSpec(Record):
     def lateness_bound_ns(self, contract: Contract) -> int:
         return LATENESS_PERIODS * _cycle_ns(contract.command, None)
 
+    def check(self, db: Database | Network, contract: Contract, controller_period_s: float | None = None,
+              event_triggered: bool = False) -> None:
+        """What this run needs of the network (:mod:`canhil.ecu.network_check`): the ranges of what the vehicle
+        sends, and every control message sent within its period on this bus."""
+        check_ranges(contract, needed_ranges(self.params, self.scenario, self.u_max))
+        check_periods(db, contract, self.preset, sensor_period_s=self.sensor_period_s,
+                      controller_period_s=controller_period_s, event_triggered=event_triggered)
+
     def open_trace(self) -> WireWriter | None:
         """The writer of the emulated wire (candump -L, or any python-can format by the file's suffix)."""
         return open_writer(self.trace) if self.trace is not None else None
@@ -127,6 +136,13 @@ class ControllerSpec(Record):
     def lateness_bound_ns(self, contract: Contract) -> int:
         return LATENESS_PERIODS * _cycle_ns(contract.command, self.period_s)
 
+    def check(self, db: Database | Network, contract: Contract) -> None:
+        """What this controller needs of the network (:mod:`canhil.ecu.network_check`): its law's inputs, and
+        the ranges of what it sends."""
+        cf = self.controller
+        check_law(contract, cf.law, needs_vy=cf.needs_vy, inner_kind=cf.inner.get("kind"))
+        check_ranges(contract, needed_ranges(VehicleParams.from_dict(cf.vehicle), None, cf.u_max))
+
     def open_trace(self) -> None:
         return None  # the vehicle ECU owns the bus and writes the wire
 
@@ -149,10 +165,11 @@ def vehicle_bus(contract: Contract, db: Database | Network, preset: BusPreset) -
 
 def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec: VehicleSpec, send: Callable,
                  trace: WireWriter | None, u_max: float | None) -> VehicleEcu:
+    chassis = contract.chassis if contract.chassis is not None else contract.sensors  # (no chassis: not sent)
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
-        chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
+        chassis_period_ns=_cycle_ns(chassis, spec.sensor_period_s),
         command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max,
         payload_counts=spec.payload_counts)
     if spec.secoc is not None:
@@ -199,12 +216,17 @@ def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) 
 
 
 def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None,
-             python_can: bool = False) -> SimResult:
+             network: RoleMap | str | Path | None = None, python_can: bool = False) -> SimResult:
     """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`),
-    or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can)."""
-    dbc_path = dbc if dbc is not None else default_dbc_path()
-    db = load_network(dbc_path)  # what the run reads of the DBC, without importing cantools
-    contract = Contract.from_database(db, path=dbc_path)
+    or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can).
+
+    ``network``: the network map (a file or a loaded one; None: the packaged network), on ``dbc`` if given. What
+    the run needs of it is checked before it starts (:meth:`VehicleSpec.check`, :meth:`ControllerSpec.check`)."""
+    db, contract = open_network(network, dbc)  # what the run reads of the DBC, without importing cantools
+    vehicle.check(db, contract, controller.period_s, controller.event_triggered)
+    controller.check(db, contract)
+    budget = delay_budget(db, contract, vehicle, controller)
+    check_wrap(contract, budget)
     clock = VirtualClock()
     trace = vehicle.open_trace()
     with closing_if_any(trace), ExitStack() as transports:
@@ -236,7 +258,6 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
         summary = merge_summaries(veh.finish(), ctl.finish())
     summary["mode"] = "virtual-time"
     summary["duration_s"] = vehicle.duration_ns / NS_PER_S
-    budget = delay_budget(db, contract, vehicle, controller)
     summary["loop_delay_budget"] = budget.to_dict()
     summary["tau_max_s"] = controller.controller.tau_max
     return SimResult(summary, veh.series, budget)

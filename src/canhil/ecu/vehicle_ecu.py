@@ -4,6 +4,13 @@ Every frame this ECU transmits (its own and the restbus) is queued in the bus en
 handed to the transport at its emulated end of frame. Every frame it receives from the controller is
 queued in the engine at the moment it arrives and takes effect in the plant at its emulated end of frame. So the
 controller, which only sees its transport, experiences the delays of the configured bus.
+
+The loop delay of a command is the instant it takes effect minus the sampling instant of the sensor frame it was
+computed from: the one it echoes (``EchoSampleTime``), or, on a network whose command has no echo, the newest
+sensor frame delivered to the controller before the command was sent (this ECU knows both on the emulated bus:
+the frames it hands over and when a command arrives). A network without a status has every valid command
+applied; without a steering angle in the command, this ECU closes the force loop of eq. (49) itself, as a
+force-controlled steering actuator does.
 """
 
 from __future__ import annotations
@@ -11,7 +18,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 from canhil.bus.canfd import FdFrame
 from canhil.bus.engine import FrameRecord
@@ -21,6 +28,7 @@ from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
 from canhil.clock import NS_PER_S, Clock, VirtualClock
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, sample_time_ms
+from canhil.control.inner import default_inner, make_inner_loop
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.metrics import RunMetrics, delay_summary
 from canhil.secure.attacks import Attacker
@@ -32,6 +40,23 @@ from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant
 
 VDM, LCC = "VDM", "LCC"
+ECHO_MEASURE = "echo"  # the summary's loop_delay_measure: from the sample the command echoes
+DELIVERED_MEASURE = "newest-delivered-sample"  # ... from the newest sample delivered before the command was sent
+
+
+class SensorFrame(NamedTuple):
+    """The tag of a sensor frame on a network without echo: its message and sampling instant (ns)."""
+
+    name: str
+    sampled_ns: int
+
+
+class CommandRequest(NamedTuple):
+    """The tag of a command on a network without echo: its message and the sampling instant of the newest
+    sensor frame delivered before it was sent (None: none yet)."""
+
+    name: str
+    sample_ns: int | None
 
 
 class VehicleConfig:
@@ -81,17 +106,25 @@ class VehicleEcu:
         self._loop: LoopDelay[int] = LoopDelay(contract.sample_time_wrap_ms * 1_000_000)  # instants in ns
         self._last_cmd_ns: int | None = None
         self.controlled = False  # True while valid controller commands steer the car
-        resolution = contract.command.by_name["FyfDemand"].scale
-        self.metrics = RunMetrics(config.u_max, resolution)
+        cmd = contract.command
+        demand = cmd.by_name.get("FyfDemand")
+        self.metrics = RunMetrics(config.u_max if demand is not None else None,
+                                  demand.scale if demand is not None else 0.0, demand=demand is not None,
+                                  status=contract.status)
+        self._echo = contract.echo
+        self._newest_sample_ns: int | None = None  # without echo: the newest sample handed to the transport
+        # without a steering angle in the command, the actuator closes the force loop itself (eq. (49))
+        self._force_loop = None if "SteerAngleCmd" in cmd.by_name else make_inner_loop(
+            default_inner(p.cf), cf_front=p.cf, lf=p.lf, delta_max=p.steer_max)
         self.loop_delay = ResponseStats()  # nanosecond ticks
         self.emit_lateness = ResponseStats()  # handed to the transport this late after the emulated end of frame
         self._real_time = not isinstance(clock, VirtualClock)  # in virtual time the lateness is zero by design
-        cmd = contract.command
         self._cmd_rx = cmd.receiver(timeout_ns=config.command_timeout_ns)
         self._secoc_rx = (SecOCReceiver(cmd.frame_id, config.secoc_key, pdu_length=cmd.length)
                           if config.secoc_key is not None else None)
-        self._tx = {c.name: c.sender() for c in (contract.sensors, contract.chassis)}  # alive counters
-        config.faults.check_messages([contract.sensors.name, contract.chassis.name])
+        own = [c for c in (contract.sensors, contract.chassis) if c is not None]
+        self._tx = {c.name: c.sender() for c in own}  # alive counters
+        config.faults.check_messages([c.name for c in own])
         self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
         self._fyf_demand = 0.0
         self.observers: list[Callable[[FrameRecord], None]] = []  # told of every frame the bus delivered
@@ -117,7 +150,8 @@ class VehicleEcu:
         if self._real_time:  # the plant keeps up with the wall clock instead of catching up in bursts
             self.clock.every(c.tick_ns, self._ticks_due, priority=2)
         self.clock.every(c.sensor_period_ns, self._sample_sensors, priority=3)
-        self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
+        if self.contract.chassis is not None:
+            self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
         self._bus_may_lag = self._lagging_bus_allowed()
         if not self._bus_may_lag:
             self._schedule_restbus()
@@ -134,6 +168,10 @@ class VehicleEcu:
         """A frame from the transport: only the controller's command frames enter the emulated bus."""
         codec = self.contract.by_id(frame.can_id, frame.extended)
         if codec is not self.contract.command:
+            return
+        if not self._echo:  # the newest sample the controller had when it sent this
+            self._pump()
+            self._queue(LCC, frame, CommandRequest(codec.name, self._newest_sample_ns))
             return
         self._queue(LCC, frame, codec)
 
@@ -161,8 +199,8 @@ class VehicleEcu:
         quiet = restbus is None or all(m.name in self.not_handed_over for m in restbus.messages)
         return not self._real_time and quiet and not self.observers and not self.attackers
 
-    def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
-        self._queue(VDM, Frame(codec.frame_id, data, extended=codec.extended), codec)
+    def _queue_own(self, codec: MessageCodec, data: bytes, tag: object) -> None:
+        self._queue(VDM, Frame(codec.frame_id, data, extended=codec.extended), tag)
 
     def _queue(self, node: str, frame: Frame | FdFrame, tag: object, length: str = "exact") -> None:
         """Queue a frame now. ``now`` is read once: on the wall clock it moves between two reads."""
@@ -222,6 +260,8 @@ class VehicleEcu:
             self._send(rec.frame)
             if self._real_time:
                 self.emit_lateness.add(max(0, self.clock.now() - self._ns_ceil(rec.end)))
+            if type(rec.tag) is SensorFrame:  # a network without echo: the controller has this sample now
+                self._newest_sample_ns = rec.tag.sampled_ns
 
     # -- the plant side -----------------------------------------------------------------------------------
     def _advance_plant(self, now: int) -> None:
@@ -271,16 +311,27 @@ class VehicleEcu:
         if ctrl is None or not ctrl.applied:
             self._set_controlled(False, now)
             return
-        self._last_cmd_ns = now
-        self._fyf_demand = values["FyfDemand"]
-        self.metrics.command(values["FyfDemand"], saturated=ctrl is CtrlStatus.SATURATED)
+        last, self._last_cmd_ns = self._last_cmd_ns, now
+        demand = values["FyfDemand"]
+        self._fyf_demand = demand if demand is not None else math.nan
+        self.metrics.command(demand, saturated=ctrl is CtrlStatus.SATURATED)
         self.used_from[rec.node] += 1
         self.used_payloads[data] += 1
         if rec.node == LCC:  # the real loop, not an attacker's
-            delay = self._loop.command(int(values["EchoSampleTime"]), now)
+            if self._echo:
+                delay = self._loop.command(int(values["EchoSampleTime"]), now)
+            else:
+                sampled = rec.tag.sample_ns if type(rec.tag) is CommandRequest else None
+                delay = None if sampled is None else now - sampled
             if delay is not None:
                 self.loop_delay.add(delay)
-        self.plant.set_steer_command(values["SteerAngleCmd"])
+        steer = values["SteerAngleCmd"]
+        if steer is None:  # a force command: the actuator's own force loop, on the forces it measures
+            out = self.plant.outputs()
+            dt = (now - last) / NS_PER_S if last is not None else self.cfg.sensor_period_ns / NS_PER_S
+            steer = self._force_loop.update(demand, out.fyf, out.r, out.vy, max(out.vx, 1.0),
+                                            min(dt, self.cfg.command_timeout_ns / NS_PER_S))
+        self.plant.set_steer_command(steer)
         self._set_controlled(True, now)
 
     def _set_controlled(self, on: bool, now: int) -> None:
@@ -290,6 +341,8 @@ class VehicleEcu:
         self.control_changes.append((now, on))
         if not on:
             self.metrics.fallback_event()
+            if self._force_loop is not None:
+                self._force_loop.reset()
             self.plant.set_steer_command(self._driver_steer(now / NS_PER_S))
 
     def _ticks_due(self) -> None:
@@ -344,8 +397,9 @@ class VehicleEcu:
         self._emit(self.contract.chassis, values, now)
 
     def _emit(self, codec: MessageCodec, values: dict[str, float], now: int) -> None:
+        tag = codec if self._echo or codec is not self.contract.sensors else SensorFrame(codec.name, now)
         for data in self.cfg.faults.outgoing(codec, self._tx[codec.name], values, now):
-            self._queue_own(codec, data)
+            self._queue_own(codec, data, tag)
 
     # -- end of run ---------------------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:
@@ -354,6 +408,7 @@ class VehicleEcu:
         self._advance_plant(self.clock.now())
         summary = self.metrics.summary(self.bus.summary(self._bits_floor(self.clock.now())))
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
+        summary["loop_delay_measure"] = ECHO_MEASURE if self._echo else DELIVERED_MEASURE
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
         summary["commands_used_by_sender"] = dict(self.used_from)
