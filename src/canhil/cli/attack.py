@@ -62,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     spec = AttackerSpec(AttackSpec.parse(args.attack), bitrate=args.bitrate)
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale, dbc=args.dbc,
+                           network=args.network,
                            on_ready=rt.ready_callback(args.ready_file), busy_wait=args.busy_wait,
                            max_lateness_s=args.max_lateness)
     summary.update(interface=args.interface, channel=args.channel)

@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 from contextlib import closing, nullcontext
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from canhil.bus import canfd
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE
 from canhil.bus.faults import FaultModel
 from canhil.bus.frame import Frame, exact_bits, unstuffed_bits, worst_bits
+from canhil.bus.presets import BusPreset
 from canhil.bus.restbus import Restbus
 from canhil.bus.rta import analyze, specs_from_database
 from canhil.bus.session import BusSession
@@ -19,11 +20,10 @@ from canhil.bus.units import BitTiming
 from canhil.cli import _common as t
 from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import load_database
-from canhil.codec.network import load_network
+from canhil.codec.messages import Contract
+from canhil.codec.network import load_network, open_network
+from canhil.ecu.budget import loop_delay_budget
 from canhil.errors import InputError
-
-if TYPE_CHECKING:
-    from cantools.database import Database
 
 COMMAND = "bus"
 MAX_LOAD_WINDOWS = 1_000_000
@@ -86,7 +86,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("dbc", type=Path, metavar="DBC", help="DBC, ARXML, KCD or SYM file of the network")
+    p.add_argument("dbc", type=Path, nargs="?", metavar="DBC",
+                   help="DBC, ARXML, KCD or SYM file of the network (default with --network: the map's)")
+    p.add_argument("--network", type=Path, metavar="FILE.toml",
+                   help="network map: its DBC (unless DBC is given) with the map's periods, and the loop's "
+                        "worst-case delay over its control messages")
     p.add_argument("--bitrate", type=t.bitrate, required=True, metavar="N", help="bit rate in bit/s")
     p.add_argument("--jitter-us", type=t.jitter_us, default=0.0, metavar="J",
                    help="queuing jitter of every message in µs (default 0)")
@@ -119,12 +123,19 @@ def _frame(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load(path: Path) -> Database:
-    return load_database(path)
+def _network(args: argparse.Namespace, *, cantools: bool) -> tuple[Any, Contract | None]:
+    """The DBC to analyse or play (with a map: the map's, its periods applied, and the map's contract)."""
+    if args.network is None:
+        if args.dbc is None:
+            raise InputError("give the DBC of the network, or --network FILE.toml")
+        return (load_database(args.dbc) if cantools else load_network(args.dbc)), None
+    db, contract = open_network(args.network, args.dbc, cantools=cantools)
+    args.dbc = contract.roles.dbc
+    return db, contract
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    db = _load(args.dbc)
+    db, contract = _network(args, cantools=True)
     sporadic_s = None if args.sporadic_ms is None else args.sporadic_ms / 1000
     specs = specs_from_database(db, jitter_s=args.jitter_us * 1e-6, sporadic_s=sporadic_s)
     if not any(s.period_s is not None for s in specs):
@@ -155,18 +166,26 @@ def _analyze(args: argparse.Namespace) -> int:
         for r in report.results
     ]
     verdict = {True: "yes", False: "NO", None: "unknown"}[report.schedulable]
+    loop = None
+    if contract is not None:  # the loop's worst case over this bus, as canhil sim bounds it
+        preset = BusPreset(name=Path(args.dbc).stem, bitrate=args.bitrate, data_bitrate=data_bitrate, restbus=True,
+                           phasing="synchronous", jitter_us=args.jitter_us)
+        loop = loop_delay_budget(db, contract, preset, sensor_period_s=None, controller_period_s=None,
+                                 event_triggered=False)
     if args.json:
-        print_json(
-            {
-                "bitrate": args.bitrate,
-                "data_bitrate": data_bitrate,
-                "utilization": float(report.utilization),
-                "bounded": report.bounded,
-                "schedulable": report.schedulable,
-                "messages": rows,
-                "blocking_only": list(report.blocking_only),
-            }
-        )
+        out = {
+            "bitrate": args.bitrate,
+            "data_bitrate": data_bitrate,
+            "utilization": float(report.utilization),
+            "bounded": report.bounded,
+            "schedulable": report.schedulable,
+            "messages": rows,
+            "blocking_only": list(report.blocking_only),
+        }
+        if loop is not None:
+            out["network"] = contract.roles.describe()
+            out["loop_delay_budget"] = loop.to_dict()
+        print_json(out)
     else:
         table = [
             dict(
@@ -189,6 +208,8 @@ def _analyze(args: argparse.Namespace) -> int:
         if report.schedulable is None:
             print("unknown: messages below a blocking-only message have lower bounds only (cycle_ms is the period "
                   "or minimum inter-arrival time)")
+        if loop is not None:
+            print(f"loop ({', '.join(contract.names)}): {loop.describe()}")
     return 1 if args.check and report.schedulable is not True else 0
 
 
@@ -200,7 +221,7 @@ def _simulate(args: argparse.Namespace) -> int:
     if args.duration / args.load_window > MAX_LOAD_WINDOWS:  # the summary lists the load of every window
         raise InputError(f"--load-window {args.load_window:g} s makes more than {MAX_LOAD_WINDOWS} windows over "
                          f"--duration {args.duration:g} s")
-    db = load_network(args.dbc)  # the messages and cycle times, from the on-disk cache: no cantools import
+    db, _ = _network(args, cantools=False)  # the messages and cycle times, from the on-disk cache: no cantools
     timing = BitTiming(args.bitrate)
     restbus = Restbus.from_database(
         db, timing, phasing=args.phasing, seed=args.seed, jitter_s=args.jitter_us * 1e-6,

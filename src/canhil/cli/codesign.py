@@ -11,6 +11,7 @@ from canhil.bus.presets import BusPreset, get_preset
 from canhil.cli import _common as t
 from canhil.cli._common import print_json
 from canhil.codec.dbc import default_dbc_path
+from canhil.codec.roles import load_map
 from canhil.codesign import report
 from canhil.codesign.flow import codesign
 from canhil.codesign.network import Network
@@ -47,10 +48,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bus", metavar="PRESET", help="bus preset (default: loaded)")
     g.add_argument("--dbc", type=Path, metavar="FILE",
                    help="a DBC holding the control messages; every other periodic message is the restbus")
+    p.add_argument("--network", type=Path, metavar="FILE.toml",
+                   help="network map: its DBC (unless --dbc) holds the control messages and the restbus; with "
+                        "--bitrate, or the bit rate and traffic of --bus")
     p.add_argument("--bitrate", type=t.bitrate, metavar="N", help="bit rate (required with --dbc)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
-    p.add_argument("--sensor-id", type=_frame_id, metavar="ID", help="identifier of VDM_Sensors")
-    p.add_argument("--command-id", type=_frame_id, metavar="ID", help="identifier of LCC_Command")
+    p.add_argument("--sensor-id", type=_frame_id, metavar="ID", help="identifier of the sensor message (VDM_Sensors)")
+    p.add_argument("--command-id", type=_frame_id, metavar="ID",
+                   help="identifier of the command message (LCC_Command)")
     p.add_argument("--sensor-period", type=t.period, metavar="S", help="sensor period (default: DBC)")
     p.add_argument("--controller-period", type=t.period, metavar="S",
                    help="controller task period (default: DBC)")
@@ -65,17 +70,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
-    if args.dbc is not None:
+    roles = load_map(args.network, dbc=args.dbc) if args.network is not None else None
+    if args.dbc is not None or (roles is not None and args.bus is None):
         if args.bitrate is None:
-            raise InputError("--dbc needs --bitrate")
-        preset = BusPreset(name=args.dbc.stem, bitrate=args.bitrate, restbus=True, phasing="synchronous", seed=1)
-        dbc = args.dbc
+            raise InputError(f"{'--dbc' if args.dbc is not None else '--network'} needs --bitrate (or --bus PRESET)")
+        dbc = args.dbc if args.dbc is not None else roles.dbc
+        preset = BusPreset(name=Path(dbc).stem, bitrate=args.bitrate, restbus=True, phasing="synchronous", seed=1)
     else:
         preset = get_preset(args.bus or "loaded", args.presets)
         if args.bitrate is not None:
             preset = preset.with_bitrate(args.bitrate)
-        dbc = default_dbc_path()
-    net = Network.load(dbc, preset, sensor_period_s=args.sensor_period,
+        dbc = roles.dbc if roles is not None else default_dbc_path()
+    net = Network.load(dbc, preset, roles=roles, sensor_period_s=args.sensor_period,
                        controller_period_s=args.controller_period, event_triggered=args.event_triggered)
     ids = {name: value for name, value in ((net.contract.sensors.name, args.sensor_id),
                                            (net.contract.command.name, args.command_id)) if value is not None}

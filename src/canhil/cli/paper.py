@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from canhil.cli import _common as t
+from canhil.cli import _ecu_args as ea
 from canhil.cli._common import format_table, print_json
 from canhil.paper.experiment import PaperConfig, default_jobs
 from canhil.paper.run import run_paper
@@ -38,14 +39,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reading", action="append", choices=("axle", "wheel"),
                    help="reading of u1max (repeatable; default: both)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
-    p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
+    ea.add_network(p)
     p.add_argument("--jobs", type=t.jobs, metavar="N", help="worker processes (default: up to 2)")
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
 
 
 def config_from(args: argparse.Namespace) -> PaperConfig:
     base = PaperConfig.quick_run(args.out) if args.quick else PaperConfig(out=args.out)
-    changes: dict[str, Any] = {"presets": args.presets, "dbc": args.dbc, "jobs": args.jobs or default_jobs()}
+    changes: dict[str, Any] = {"presets": args.presets, "dbc": args.dbc, "network": args.network,
+                               "jobs": args.jobs or default_jobs()}
     for field, value in (("manoeuvres", args.scenario), ("laws", args.law), ("networks", args.bus),
                          ("readings", args.reading)):
         if value:

@@ -12,6 +12,7 @@ import argparse
 
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.codec.network import open_network
 from canhil.ecu.attacker import attribute_commands
 from canhil.ecu.processes import run_two_processes
 from canhil.ecu.runner import merge_summaries
@@ -45,6 +46,8 @@ def _transport(args: argparse.Namespace) -> list[str]:
         common += ["--max-lateness", str(args.max_lateness)]
     if args.dbc:
         common += ["--dbc", args.dbc]
+    if args.network is not None:
+        common += ["--network", str(args.network)]
     return common
 
 
@@ -91,8 +94,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("the virtual interface works within one process only: use 'canhil sim' for the whole "
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
     ea.check_outputs(args)
-    vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
-    ea.controller_spec(args)
+    vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults, keys and network before starting anything
+    controller = ea.controller_spec(args)
+    db, contract = open_network(args.network, args.dbc)
+    vehicle.check(db, contract, controller.period_s, controller.event_triggered)
+    controller.check(db, contract)
     if args.secoc is not None:
         load_keys(args.secoc)
     attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate)

@@ -9,7 +9,8 @@ from pathlib import Path
 
 from canhil.bus.presets import get_preset
 from canhil.cli import _common as t
-from canhil.codec.dbc import default_dbc_path
+from canhil.cli import _ecu_args as ea
+from canhil.codec.network import open_network
 from canhil.study import plots, runner, space, stats
 from canhil.study.cluster import client_for
 
@@ -31,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=t.seed, default=0, metavar="S", help="seed of the random sample (default 0)")
     p.add_argument("--bus", default="loaded", metavar="PRESET", help="base bus preset (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
-    p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
+    ea.add_network(p)
     p.add_argument("--duration", type=t.duration, metavar="S", help="run length (default: the manoeuvre's)")
     p.add_argument("--workers", type=t.jobs, default=2, metavar="N", help="LocalCluster workers (default 2)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use this Dask scheduler (tcp://host:port)")
@@ -54,8 +55,10 @@ def points_from(args: argparse.Namespace) -> tuple[list, dict]:
 
 def run(args: argparse.Namespace) -> int:
     points, base = points_from(args)
-    dbc = str(args.dbc if args.dbc is not None else default_dbc_path())
-    settings = runner.Settings(base_preset=base, dbc=dbc, duration_s=args.duration)
+    _, contract = open_network(args.network, args.dbc)  # the map checked before any point is sent out
+    network = None if args.network is None else str(args.network.resolve())
+    settings = runner.Settings(base_preset=base, dbc=str(contract.roles.dbc.resolve()), duration_s=args.duration,
+                               network=network)
     with client_for(args.scheduler, args.workers) as client:
         where = args.scheduler or f"a LocalCluster of {args.workers} workers"
         print(f"canhil sweep: {len(points)} points on {where}", file=sys.stderr)

@@ -12,13 +12,15 @@ from __future__ import annotations
 import argparse
 import functools
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE
 from canhil.cli import _common as t
 from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import default_dbc_path, load_database
-from canhil.codec.network import Network, load_network
+from canhil.codec.network import Network, load_network, with_periods
+from canhil.codec.roles import load_map
 from canhil.control.law import load_controller
 from canhil.errors import FileAccessError, InputError, ParseError
 from canhil.secure.keys import load_keys
@@ -62,6 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                    "checks and, with --controller, a verdict against its tau_max and u_max "
                                    "(exit 3 when it fails).")
     _common(p)
+    p.add_argument("--network", type=Path, metavar="FILE.toml",
+                   help="network map the loop ran on: its DBC (unless --dbc) and its roles (default: the packaged "
+                        "canhil.toml)")
     p.add_argument("--controller", metavar="FILE.json", help="controller file: verdict against its tau_max/u_max")
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
@@ -105,7 +110,12 @@ def run(args: argparse.Namespace) -> int:
 # -- shared ---------------------------------------------------------------------------------------------------
 def _open(args: argparse.Namespace) -> tuple[LogReader, Network | Database, str]:
     """The log's reader, the DBC's network (cached: no cantools import) or, when a message needs cantools to
-    decode, its cantools database, and the DBC's path."""
+    decode, its cantools database, and the DBC's path (the map's, with ``--network``: its periods applied)."""
+    network = getattr(args, "network", None)
+    if network is not None:
+        roles = load_map(network, dbc=args.dbc)
+        db = with_periods(load_network(roles.dbc, strict=not args.no_strict), roles)
+        return LogReader(args.log), db, str(roles.dbc)
     dbc = args.dbc if args.dbc is not None else str(default_dbc_path())
     db = load_network(dbc, strict=not args.no_strict)
     return LogReader(args.log), db, dbc
@@ -188,9 +198,10 @@ def _review(args: argparse.Namespace) -> int:
     if args.secoc:
         keys = load_keys(args.secoc)
     reader, db, dbc = _open(args)
+    roles = load_map(args.network, dbc=args.dbc) if args.network is not None else None
     reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
                         channel=args.channel, limits=limits,
-                        dbc_path=dbc, keys=keys)
+                        dbc_path=dbc, keys=keys, roles=roles)
     for frames in reader.frame_chunks():
         reviewer.add_all(frames)
     result = reviewer.result()
@@ -279,7 +290,9 @@ def format_review(r: dict[str, Any]) -> str:
             for lo, hi, n in zip(h["edges"], h["edges"][1:], h["counts"]):
                 out.append(f"  {lo * 1000:8.3f} .. {hi * 1000:8.3f} ms {n:7d} {'#' * round(40 * n / top)}")
     s = r.get("saturation")
-    if s is not None and s["commands"] and s["u_max"] is None:
+    if s is not None and s["commands"] and s.get("note"):
+        out += ["", f"saturation: {s['note']}"]
+    elif s is not None and s["commands"] and s["u_max"] is None:
         out += ["", f"saturation: u_max {s['u_max_source']}; max |FyfDemand| {s['max_abs_fyf_demand']:g} N over "
                     f"{s['commands']} commands"]
     elif s is not None and s["commands"]:
@@ -288,6 +301,8 @@ def format_review(r: dict[str, Any]) -> str:
                     f"max |FyfDemand| {s['max_abs_fyf_demand']:g} N"]
         out += [f"  {e['start']:.6f} .. {e['end']:.6f} s" for e in s["episodes"][:LISTED_EPISODES]]
     c = r.get("ctrl_status")
+    if c is not None and c.get("note"):
+        out += ["", f"CtrlStatus: {c['note']}"]
     if c is not None and c["counts"]:
         counts = ", ".join(f"{k} {v}" for k, v in c["counts"].items())
         out += ["", f"CtrlStatus: {counts}; {_episodes(c, 'other than ACTIVE')}"]

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
 
     spec = ea.vehicle_spec(args)
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,
-                           dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
+                           dbc=args.dbc, network=args.network, on_ready=rt.ready_callback(args.ready_file),
                            busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
                            realtime=args.realtime)
     summary["scenario"] = spec.scenario.name

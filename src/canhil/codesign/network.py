@@ -20,8 +20,9 @@ from typing import TYPE_CHECKING, Any
 
 from canhil.bus.presets import BusPreset
 from canhil.bus.rta import MessageSpec
-from canhil.codec.dbc import load_database
 from canhil.codec.messages import Contract
+from canhil.codec.network import open_network
+from canhil.codec.roles import RoleMap
 from canhil.ecu.budget import DelayBudget, loop_delay_budget, loop_message_specs
 from canhil.errors import FileAccessError, InputError
 
@@ -31,7 +32,8 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class Network:
-    """A bus (DBC + preset) with the ECUs' task periods (None: the DBC's GenMsgCycleTime)."""
+    """A bus (DBC + preset) with the ECUs' task periods (None: the DBC's GenMsgCycleTime); the contract's
+    ``roles`` are the network map it was loaded with."""
 
     db: Database = dataclasses.field(repr=False)
     contract: Contract = dataclasses.field(repr=False)
@@ -42,9 +44,11 @@ class Network:
     event_triggered: bool = False
 
     @staticmethod
-    def load(dbc_path: str | Path, preset: BusPreset, **periods: Any) -> Network:
-        db = load_database(dbc_path)
-        return Network(db, Contract.from_database(db, path=dbc_path), Path(dbc_path), preset, **periods)
+    def load(dbc_path: str | Path | None, preset: BusPreset, *, roles: RoleMap | Path | None = None,
+             **periods: Any) -> Network:
+        """The network map ``roles`` (None: the packaged one) on ``dbc_path`` (None: the map's DBC)."""
+        db, contract = open_network(roles, dbc_path, cantools=True)
+        return Network(db, contract, contract.roles.dbc, preset, **periods)
 
     def replace(self, **changes: Any) -> Network:
         return dataclasses.replace(self, **changes)
@@ -69,7 +73,7 @@ class Network:
             other = taken.setdefault((m.frame_id, bool(m.is_extended_frame)), m.name)
             if other != m.name:
                 raise InputError(f"identifier 0x{m.frame_id:X} is used by both {other!r} and {m.name!r}")
-        return dataclasses.replace(self, db=db, contract=Contract.from_database(db, path=self.dbc_path))
+        return dataclasses.replace(self, db=db, contract=Contract.from_map(db, self.contract.roles))
 
     def write_dbc(self, path: Path) -> Network:
         """Write this network's database (e.g. with changed identifiers) so that runs can load it."""

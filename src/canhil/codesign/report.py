@@ -14,6 +14,10 @@ from canhil.errors import FileAccessError
 RAD2DEG = 180.0 / math.pi
 
 
+def _percent(fraction: float | None) -> str:
+    return "n/a (no status)" if fraction is None else f"{100 * fraction:.1f} %"
+
+
 def _ms(seconds: float | None) -> str:
     return "unbounded" if seconds is None or not math.isfinite(seconds) else f"{1e3 * seconds:.2f} ms"
 
@@ -84,7 +88,7 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
             held = m["loop_delay_max_s"] <= r.delay.bound_s + 1e-6
             lines.append(f"| {run.scenario} | {m['rms_yaw_error_deg_s']:.3f} deg/s | "
                          f"{m['peak_yaw_error_deg_s']:.3f} deg/s | {m['max_abs_fyf_n']:.0f} N of "
-                         f"{m['u_max_n']:.0f} N | {100 * m['saturated_fraction']:.1f} % | {hf} | "
+                         f"{m['u_max_n']:.0f} N | {_percent(m['saturated_fraction'])} | {hf} | "
                          f"{_ms(m['loop_delay_max_s'])} over {m['loop_delay_count']} commands | "
                          f"{'yes' if held else 'NO'} |")
     if not r.certified:

@@ -15,7 +15,7 @@ import numpy as np
 from canhil.codesign.network import Network
 from canhil.control.law import ControllerFile
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
-from canhil.paper.measures import run_measures
+from canhil.paper.measures import demand_resolution, run_measures
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 
@@ -36,11 +36,10 @@ def run(net: Network, cf: ControllerFile, scenario: Manoeuvre, *, params: Vehicl
                           duration_s=duration_s, sensor_period_s=net.sensor_period_s)
     controller = ControllerSpec(controller=cf, period_s=net.controller_period_s,
                                 event_triggered=net.event_triggered)
-    result = simulate(vehicle, controller, dbc=net.dbc_path)
+    result = simulate(vehicle, controller, dbc=net.dbc_path, network=net.contract.roles)
     s = result.summary
     series = {k: np.asarray(v, dtype=float) for k, v in (result.series or {}).items()}
-    resolution = net.contract.command.by_name["FyfDemand"].scale
-    m = run_measures(series, s, resolution_n=resolution)
+    m = run_measures(series, s, resolution_n=demand_resolution(net.contract))
     delay = m.pop("loop_delay_s")
     m.pop("hf_window_s")
     hf = m["fyf_hf_rms_n"]

@@ -34,7 +34,7 @@ from canhil.ecu.metrics import RunMetrics, delay_summary
 from canhil.secure.attacks import Attacker
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCReceiver
-from canhil.trace.loop_delay import LoopDelay
+from canhil.trace.loop_delay import LoopDelay, NewestSample
 from canhil.vehicle.manoeuvres import Manoeuvre, reference_denominator, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant
@@ -52,11 +52,10 @@ class SensorFrame(NamedTuple):
 
 
 class CommandRequest(NamedTuple):
-    """The tag of a command on a network without echo: its message and the sampling instant of the newest
-    sensor frame delivered before it was sent (None: none yet)."""
+    """The tag of a command on a network without echo: its message and when it arrived, i.e. was sent (ns)."""
 
     name: str
-    sample_ns: int | None
+    sent_ns: int
 
 
 class VehicleConfig:
@@ -112,7 +111,7 @@ class VehicleEcu:
                                   demand.scale if demand is not None else 0.0, demand=demand is not None,
                                   status=contract.status)
         self._echo = contract.echo
-        self._newest_sample_ns: int | None = None  # without echo: the newest sample handed to the transport
+        self._newest: NewestSample[int] = NewestSample()  # without echo: the samples handed to the transport
         # without a steering angle in the command, the actuator closes the force loop itself (eq. (49))
         self._force_loop = None if "SteerAngleCmd" in cmd.by_name else make_inner_loop(
             default_inner(p.cf), cf_front=p.cf, lf=p.lf, delta_max=p.steer_max)
@@ -169,11 +168,7 @@ class VehicleEcu:
         codec = self.contract.by_id(frame.can_id, frame.extended)
         if codec is not self.contract.command:
             return
-        if not self._echo:  # the newest sample the controller had when it sent this
-            self._pump()
-            self._queue(LCC, frame, CommandRequest(codec.name, self._newest_sample_ns))
-            return
-        self._queue(LCC, frame, codec)
+        self._queue(LCC, frame, codec if self._echo else CommandRequest(codec.name, self.clock.now()))
 
     def add_node(self, name: str) -> None:
         """Another node on the emulated bus (an attacker): it sends with :meth:`inject`."""
@@ -261,7 +256,7 @@ class VehicleEcu:
             if self._real_time:
                 self.emit_lateness.add(max(0, self.clock.now() - self._ns_ceil(rec.end)))
             if type(rec.tag) is SensorFrame:  # a network without echo: the controller has this sample now
-                self._newest_sample_ns = rec.tag.sampled_ns
+                self._newest.sensor(rec.tag.sampled_ns, self.clock.now())
 
     # -- the plant side -----------------------------------------------------------------------------------
     def _advance_plant(self, now: int) -> None:
@@ -320,9 +315,8 @@ class VehicleEcu:
         if rec.node == LCC:  # the real loop, not an attacker's
             if self._echo:
                 delay = self._loop.command(int(values["EchoSampleTime"]), now)
-            else:
-                sampled = rec.tag.sample_ns if type(rec.tag) is CommandRequest else None
-                delay = None if sampled is None else now - sampled
+            else:  # from the newest sample delivered before the command was sent
+                delay = self._newest.command(rec.tag.sent_ns, now)
             if delay is not None:
                 self.loop_delay.add(delay)
         steer = values["SteerAngleCmd"]

@@ -19,8 +19,7 @@ from typing import Any
 import numpy as np
 
 from canhil.bus.presets import BusPreset
-from canhil.codec.dbc import default_dbc_path, load_database
-from canhil.codec.messages import Contract
+from canhil.codec.network import open_network
 from canhil.control.design import DEFAULT_TAU_MAX_S, BusRequirement, design_controller
 from canhil.control.inner import default_inner
 from canhil.control.law import LAWS, ControllerFile, default_controller_path, load_controller
@@ -29,7 +28,7 @@ from canhil.control.realloop import RealLoop, saturated_ringing
 from canhil.ecu.runner import DEFAULT_OFFSET_S, ControllerSpec, VehicleSpec, simulate
 from canhil.errors import CanhilError, FileAccessError, InputError
 from canhil.paper.floor import tracking_floor
-from canhil.paper.measures import loop_delays_from_trace, run_measures
+from canhil.paper.measures import demand_resolution, loop_delays_from_trace, run_measures
 from canhil.vehicle.afi import design_model
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
@@ -73,6 +72,7 @@ class PaperConfig:
     readings: tuple[str, ...] = READINGS
     presets: Path | None = None
     dbc: Path | None = None
+    network: Path | None = None  # the network map (None: the packaged one), on ``dbc`` if given
     jobs: int = 2
     controller_offset_s: float = CONTROLLER_OFFSET_S
     quick: bool = False
@@ -105,6 +105,7 @@ class RunTask:
     trace: Path
     dbc: Path | None
     offset_s: float
+    network: Path | None = None
 
 
 @dataclass
@@ -187,14 +188,12 @@ def run_one(task: RunTask) -> RunResult:
     vehicle = VehicleSpec(scenario=task.scenario, preset=task.preset, params=task.params, trace=task.trace,
                           record=True)
     controller = ControllerSpec(controller=task.controller, offset_s=task.offset_s)
-    result = simulate(vehicle, controller, dbc=task.dbc)
+    result = simulate(vehicle, controller, dbc=task.dbc, network=task.network)
     series = {k: np.asarray(v, dtype=float) for k, v in (result.series or {}).items()}
-    dbc = task.dbc if task.dbc is not None else default_dbc_path()
-    contract = Contract.from_database(load_database(dbc), path=dbc)
-    resolution = contract.command.by_name["FyfDemand"].scale
-    measures = run_measures(series, result.summary, resolution_n=resolution)
+    contract = open_network(task.network, task.dbc).contract
+    measures = run_measures(series, result.summary, resolution_n=demand_resolution(contract))
     delays = loop_delays_from_trace(task.trace, contract, command_timeout_s=vehicle.command_timeout_s)
-    measures["loop_delay_trace"] = _trace_check(delays, result.summary.get("loop_delay_s", {}))
+    measures["loop_delay_trace"] = _trace_check(delays, result.summary.get("loop_delay_s", {}), contract.echo)
     measures["ringing_prediction"] = _ringing(task.controller, measures["loop_delay_s"].get("median_s"))
     return RunResult(task.key, measures, result.summary, series, delays, task.trace,
                      time.perf_counter() - started)
@@ -208,9 +207,12 @@ def _ringing(cf: ControllerFile, median_delay_s: float | None) -> dict[str, Any]
     return saturated_ringing(RealLoop.from_file(cf.vehicle, cf.inner, cf.K), 0.0, median_delay_s)
 
 
-def _trace_check(delays: np.ndarray, ecu: dict[str, Any]) -> dict[str, Any]:
-    """The trace's loop delays against the vehicle ECU's own statistics (µs timestamps, so ≤ ~1 µs apart)."""
+def _trace_check(delays: np.ndarray, ecu: dict[str, Any], echo: bool = True) -> dict[str, Any]:
+    """The trace's loop delays against the vehicle ECU's own statistics (µs timestamps, so ≤ ~1 µs apart). Without
+    an echo a trace cannot tell which sample a command used (:mod:`canhil.trace.review`): not compared."""
     out: dict[str, Any] = {"count": int(delays.size), "ecu_count": ecu.get("count")}
+    if not echo:
+        return out | {"agrees": None, "note": "the command has no echo: a trace cannot tell the sample it used"}
     if delays.size and ecu.get("max_s") is not None:
         out["max_s"] = float(delays.max())
         out["max_diff_s"] = abs(float(delays.max()) - ecu["max_s"])
@@ -253,7 +255,7 @@ def build_tasks(cfg: PaperConfig, controllers: ControllerSet, scenarios: dict[st
     return [
         RunTask(RunKey(man, law, net, controllers.reading), scenarios[man], controllers.params, presets[net],
                 cf, traces / f"{RunKey(man, law, net, controllers.reading).id}.log", cfg.dbc,
-                cfg.controller_offset_s)
+                cfg.controller_offset_s, cfg.network)
         for man in cfg.manoeuvres for law, cf in controllers.files.items() for net in cfg.networks
     ]
 

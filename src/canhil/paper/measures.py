@@ -24,7 +24,7 @@ import numpy as np
 
 from canhil.codec.messages import Contract, CtrlStatus
 from canhil.errors import FileAccessError, ParseError
-from canhil.trace.loop_delay import LoopDelay, sample_instant
+from canhil.trace.loop_delay import LoopDelay, NewestSample, sample_instant
 from canhil.trace.reader import LogReader
 
 HIGH_PASS_HZ = 3.0
@@ -87,11 +87,18 @@ def loop_delays_from_trace(path: Path, contract: Contract, *, command_timeout_s:
     instants are recovered from the sensor frames' timestamps (exact when sampling happens on whole
     milliseconds, as the DBC's periods do); timestamps have microsecond resolution. The trace is the run's own:
     a line that cannot be read is an error, not something to skip.
+
+    On a network whose command has no echo, a command is matched to the newest sensor frame that ended before
+    it did (:class:`~canhil.trace.loop_delay.NewestSample`; the trace does not show when it was sent), sampled
+    at its sample time or, without one, at the start of its sensor period.
     """
     sensors, command = contract.sensors, contract.command
     rx = command.receiver(timeout_ns=round(command_timeout_s * 1e9))
     wrap_ms = contract.sample_time_wrap_ms
     matcher: LoopDelay[float] = LoopDelay(wrap_ms / 1000)
+    newest: NewestSample[float] = NewestSample()
+    echo, sampled = contract.echo, "SampleTime" in sensors.by_name
+    grid_s = (sensors.cycle_time_ms or 10) / 1000
     delays = []
     reader = LogReader(path)
     try:
@@ -101,7 +108,12 @@ def loop_delays_from_trace(path: Path, contract: Contract, *, command_timeout_s:
             if frame.can_id == sensors.frame_id and frame.extended == sensors.extended:
                 if sensors.verify(frame.data) is None:
                     st = int(sensors.decode(frame.data, check=False)["SampleTime"])
-                    matcher.sensor(st, sample_instant(frame.timestamp, st, wrap_ms))
+                    if echo:
+                        matcher.sensor(st, sample_instant(frame.timestamp, st, wrap_ms))
+                    else:
+                        t = frame.timestamp
+                        newest.sensor(sample_instant(t, st, wrap_ms) if sampled else
+                                      math.floor(t / grid_s + 1e-9) * grid_s, t)
                 continue
             if frame.can_id != command.frame_id or frame.extended != command.extended:
                 continue
@@ -111,7 +123,8 @@ def loop_delays_from_trace(path: Path, contract: Contract, *, command_timeout_s:
             values = command.decode(frame.data, check=False)
             status = CtrlStatus.of(values["CtrlStatus"])
             if status is not None and status.applied:
-                delay = matcher.command(int(values["EchoSampleTime"]), frame.timestamp)
+                delay = matcher.command(int(values["EchoSampleTime"]), frame.timestamp) if echo else \
+                    newest.command(frame.timestamp, frame.timestamp)
                 if delay is not None:
                     delays.append(delay)
     except OSError as exc:
@@ -121,8 +134,16 @@ def loop_delays_from_trace(path: Path, contract: Contract, *, command_timeout_s:
     return np.asarray(delays, dtype=float)
 
 
-def run_measures(series: dict[str, np.ndarray], summary: dict[str, Any], *, resolution_n: float) -> dict[str, Any]:
-    """The numbers of one run that results.md and metrics.json report (names as in the run summary)."""
+def demand_resolution(contract: Contract) -> float | None:
+    """The step of the command's force demand (N), None on a network whose command carries none."""
+    demand = contract.command.by_name.get("FyfDemand")
+    return None if demand is None else demand.scale
+
+
+def run_measures(series: dict[str, np.ndarray], summary: dict[str, Any], *,
+                 resolution_n: float | None) -> dict[str, Any]:
+    """The numbers of one run that results.md and metrics.json report (names as in the run summary);
+    ``resolution_n``: :func:`demand_resolution` (None: no time at saturation can be told)."""
     t, u_max = series["t"], float(summary["u_max_n"])
     osc = fyf_oscillation(t, series["fyf"], series["steer_request"])
     delay = summary.get("loop_delay_s", {})
@@ -135,7 +156,8 @@ def run_measures(series: dict[str, np.ndarray], summary: dict[str, Any], *, reso
         "max_abs_fyf_n": summary["max_abs_fyf_n"],
         "max_abs_fyf_demand_n": summary["max_abs_fyf_demand_n"],
         "u_max_n": u_max,
-        "time_at_saturation_s": time_at_saturation(t, series["fyf_demand"], u_max, resolution_n),
+        "time_at_saturation_s": None if resolution_n is None else
+        time_at_saturation(t, series["fyf_demand"], u_max, resolution_n),
         "fyf_hf_rms_n": osc.rms_n,
         "fyf_hf_peak_hz": osc.peak_hz,
         "hf_window_s": list(osc.window_s) if osc.window_s else None,

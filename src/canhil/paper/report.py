@@ -247,10 +247,15 @@ def _networks_md(doc: dict[str, Any]) -> str:
                      _ms(total), _delays(obs), within, _ms(tau), exceeds_tau])
         if not b["assumes_no_errors"]:
             notes.append(f"- `{net}` injects bit errors: the analysis assumes none, so it does not bound it.")
-    bad = [r["id"] for r in doc["runs"] if not r["metrics"]["loop_delay_trace"]["agrees"]]
+    bad = [r["id"] for r in doc["runs"] if r["metrics"]["loop_delay_trace"]["agrees"] is False]
+    unjudged = any(r["metrics"]["loop_delay_trace"]["agrees"] is None for r in doc["runs"])
+    agree = "agree with the vehicle ECU's own statistics in every run." if not bad else \
+        f"disagree with the vehicle ECU in runs {', '.join(bad)}."
+    if unjudged:  # a network without echo: a trace cannot tell which sample a command used
+        agree = "are matched to the newest sensor frame before each command: the network's command has no echo, " \
+                "so they cannot be checked against the vehicle ECU's own statistics."
     notes.append("- The histogram of these delays is `figures/loop_delay_histogram.png`; it is read back from the "
-                 "traces, which " + ("agree with the vehicle ECU's own statistics in every run."
-                                     if not bad else f"disagree with the vehicle ECU in runs {', '.join(bad)}."))
+                 "traces, which " + agree)
     notes.append("- Worst case = sensor frame response + one sampling period (the newest sample may just have "
                  "been missed) + command frame response (revised Davis et al. 2007 analysis of the frames the "
                  "preset puts on the bus) + bit rounding. A command then stays in effect for up to a further "

@@ -9,8 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from canhil.bus.presets import get_preset
-from canhil.codec.dbc import default_dbc_path, load_database
-from canhil.codec.messages import Contract
+from canhil.codec.network import open_network
 from canhil.control.design import BusRequirement
 from canhil.control.law import default_controller_path
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
@@ -95,9 +94,7 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
 
     started = time.perf_counter()
     scenarios, presets, laws = _check(cfg)
-    dbc = cfg.dbc if cfg.dbc is not None else default_dbc_path()
-    db = load_database(dbc)
-    contract = Contract.from_database(db, path=dbc)
+    db, contract = open_network(cfg.network, cfg.dbc, cantools=True)
     budgets = {net: loop_delay_budget(db, contract, p, sensor_period_s=None, controller_period_s=None,
                                       event_triggered=False) for net, p in presets.items()}
     dirs = prepare_output(cfg.out)  # only once every input has been checked

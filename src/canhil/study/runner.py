@@ -33,6 +33,7 @@ class Settings:
     base_preset: dict[str, Any]  # the bus preset the points vary (BusPreset fields)
     dbc: str
     duration_s: float | None = None
+    network: str | None = None  # the network map's file (None: the packaged map)
 
 
 @dataclass
@@ -99,7 +100,7 @@ def run_study(points: list[dict[str, Any]], client: Any, settings: Settings, out
                     design_task, p["law"], p["tau_s"], key=f"design-{dkey}", pure=False)
             design = designs[dkey]
         futures[client.submit(run_task, p, design, settings.base_preset, settings.dbc, settings.duration_s,
-                              key=f"point-{key}", pure=False)] = key
+                              settings.network, key=f"point-{key}", pure=False)] = key
     fresh_designs = {f.key: f for f in designs.values() if hasattr(f, "key")}
     with tqdm(total=len(points), initial=reused, desc="canhil sweep", unit="run", file=sys.stderr,
               disable=None if progress else True, monitor_interval=0) as bar:

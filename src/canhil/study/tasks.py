@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from canhil.bus.presets import BusPreset
-from canhil.codec.dbc import load_database
 from canhil.codec.messages import Contract
+from canhil.codec.network import open_network
 from canhil.codesign.design import check_loop, synthesise
 from canhil.codesign.network import Network, loop_delay, loop_period
 from canhil.codesign.runs import run
@@ -44,9 +44,8 @@ def design_task(law: str, tau_s: float) -> dict[str, Any]:
 # Worker-side caches, keyed by everything the value depends on: a worker runs many points on the same DBC and
 # laws, and parsing the DBC or a controller file again for each would cost more than the study machinery.
 @functools.lru_cache(maxsize=8)
-def _database(dbc: str, mtime_ns: int) -> tuple[Any, Contract]:
-    db = load_database(dbc)
-    return db, Contract.from_database(db, path=dbc)
+def _database(dbc: str, network: str | None, mtimes_ns: tuple[int, ...]) -> tuple[Any, Contract]:
+    return open_network(network, dbc, cantools=True)
 
 
 @functools.lru_cache(maxsize=16)
@@ -66,13 +65,14 @@ class _PointError(Exception):
     pass
 
 
-def _network(inputs: dict[str, Any], base: dict[str, Any], dbc: str) -> Network:
+def _network(inputs: dict[str, Any], base: dict[str, Any], dbc: str, network: str | None) -> Network:
     preset = BusPreset(**{**base, "bitrate": inputs["bitrate"], "phasing": inputs["phasing"], "seed": inputs["seed"],
                           "load_scale": inputs["load_scale"]})
     try:
-        db, contract = _database(dbc, os.stat(dbc).st_mtime_ns)
+        mtimes = tuple(os.stat(path).st_mtime_ns for path in (dbc, network) if path is not None)
     except OSError as exc:
-        raise FileAccessError(f"cannot read {dbc}: {exc.strerror or exc}") from None
+        raise FileAccessError(f"cannot read {exc.filename}: {exc.strerror or exc}") from None
+    db, contract = _database(dbc, network, mtimes)
     return Network(db, contract, Path(dbc), preset, sensor_period_s=inputs["sensor_period_s"],
                    controller_period_s=inputs["controller_period_s"])
 
@@ -84,12 +84,13 @@ def _params(lam: float) -> VehicleParams:
 
 
 def run_task(inputs: dict[str, Any], design: dict[str, Any] | None, base: dict[str, Any], dbc: str,
-             duration_s: float | None) -> dict[str, Any]:
-    """One point: analysis of its bus, one virtual-time run, the metrics (or the error) as a flat row."""
+             duration_s: float | None, network: str | None = None) -> dict[str, Any]:
+    """One point: analysis of its bus, one virtual-time run, the metrics (or the error) as a flat row.
+    ``network``: the network map's file (None: the packaged map), on ``dbc``."""
     row: dict[str, Any] = {name: math.nan for name in METRICS}
     try:
         cf = _controller(inputs, design)
-        net = _network(inputs, base, dbc)
+        net = _network(inputs, base, dbc, network)
         delay = loop_delay(net)
         scenario = get_manoeuvre(inputs["manoeuvre"]).replace(mu=inputs["mu"], vx=inputs["vx"])
         outcome = run(net, cf, scenario, params=_params(inputs["lam"]), duration_s=duration_s)

@@ -5,12 +5,14 @@ VDM_Sensors; the controller echoes it in ``LCC_Command.EchoSampleTime``. A comma
 took effect minus the sampling instant of the latest sensor frame, at or before the command, with the
 ``SampleTime`` it echoes. The vehicle ECU knows that instant exactly; a reader of a trace recovers it from the
 sensor frame's timestamp with :func:`sample_instant`. This one routine serves the ECU's run metrics, the
-paper's trace check and the trace review, so all three count the same delays.
+paper's trace check and the trace review, so all three count the same delays; :class:`NewestSample` is its
+counterpart for a network whose command has no echo.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Generic, TypeVar
 
 T = TypeVar("T", int, float)
@@ -47,3 +49,36 @@ def sample_instant(t: float, sample_time: int, wrap_ms: int, offset: float = 0.0
     ``offset``) modulo ``wrap_ms`` is ``sample_time``: the sampling instant of a sensor frame logged at ``t``."""
     m = math.floor((t - offset) * 1000 + 1e-6)
     return offset + (m - (m - sample_time) % wrap_ms) / 1000
+
+
+class NewestSample(Generic[T]):
+    """The loop delay on a network whose command echoes no sample: from the sampling instant of the newest
+    sensor frame delivered to the controller before the command was sent, to the command taking effect.
+
+    That is the sample a controller that uses its newest data computed the command from. Feed, in time order,
+    :meth:`sensor` for every sensor frame delivered and :meth:`command` for every applied command. The vehicle
+    ECU knows when it sent each command (it arrived then) exactly; a reader of a trace knows only when the frame
+    started (its end minus its length), which is the same or later. Memory: the last :data:`KEPT` sensor
+    frames at most (a command still on its way after that many sensor periods finds none and is unmatched).
+    """
+
+    KEPT = 256
+
+    def __init__(self) -> None:
+        self._delivered: deque[tuple[T, T]] = deque(maxlen=self.KEPT)  # (delivered, sampled), not yet superseded
+        self.unmatched = 0
+
+    def sensor(self, sampled: T, delivered: T) -> None:
+        """A sensor frame sampled at ``sampled`` reached the controller at ``delivered``."""
+        self._delivered.append((delivered, sampled))
+
+    def command(self, sent: T, instant: T) -> T | None:
+        """A command sent at ``sent`` took effect at ``instant``: its delay, or None if no sensor frame had been
+        delivered before it was sent."""
+        frames = self._delivered
+        while len(frames) > 1 and frames[1][0] <= sent:  # a newer frame was there too: the older is done with
+            frames.popleft()
+        if not frames or frames[0][0] > sent:
+            self.unmatched += 1
+            return None
+        return instant - frames[0][1]

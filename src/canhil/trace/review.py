@@ -13,6 +13,16 @@ millisecond at or before the sensor frame's timestamp whose value modulo the wra
 When the log's timestamps are absolute (epoch) times, the log clock and the ECU clock differ by an unknown
 offset; it is estimated as the smallest observed (sensor frame time − its sample time) modulo the wrap, minus
 the frame's own transmission time when the bit rate is known (exact when any sensor frame found the bus idle).
+
+On a network whose command echoes no sample (a network map without ``echo``), a command's delay is counted from
+the newest sensor frame delivered before the command was sent (:class:`~canhil.trace.loop_delay.NewestSample`, as
+the vehicle ECU counts it). A log shows when a command frame began (its end minus its length, when the bit rate is
+known), not when the controller sent it: a periodic controller sends at instants of its period's grid, whose phase
+is estimated as the earliest start of a command frame modulo the period (exact when one found the bus idle, as
+the clock offset above), and each command is taken as sent at the last grid instant before it began. Without a
+sample time on the wire the sampling instant is taken on the sensor period's grid of the log's clock (where
+canhil's vehicle ECU samples), or, for epoch timestamps, is the sensor frame's end (the delay then lacks the sensor
+frame's own response time); the result's notes say which.
 """
 
 from __future__ import annotations
@@ -34,9 +44,10 @@ from canhil.bus.stats import MIN_LOAD_WINDOW_S
 from canhil.bus.units import BitTiming, bit_time, exact
 from canhil.codec.e2e import E2EReceiver, E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs
+from canhil.codec.roles import RoleMap, load_map
 from canhil.errors import InputError, ParseError
 from canhil.trace.ids import IntrusionDetector
-from canhil.trace.loop_delay import LoopDelay, sample_instant
+from canhil.trace.loop_delay import LoopDelay, NewestSample, sample_instant
 
 if TYPE_CHECKING:
     from cantools.database import Database
@@ -254,6 +265,7 @@ class ControlFrames:
     sensor_st: array = field(default_factory=lambda: array("l"))
     sensor_tx_s: array = field(default_factory=lambda: array("d"))  # own transmission time, 0 if unknown
     cmd_t: array = field(default_factory=lambda: array("d"))
+    cmd_tx_s: array = field(default_factory=lambda: array("d"))  # own transmission time, 0 if unknown
     cmd_echo: array = field(default_factory=lambda: array("l"))
     cmd_fyf: array = field(default_factory=lambda: array("d"))
     cmd_status: array = field(default_factory=lambda: array("l"))
@@ -272,8 +284,19 @@ class Reviewer:
 
     def __init__(self, db: Database, *, bitrate: int | None = None, data_bitrate: int = DEFAULT_DATA_BITRATE,
                  window_s: float = 1.0, channel: str | None = None, limits: Limits | None = None,
-                 dbc_path: object = None, keys: dict[str, Any] | None = None) -> None:
+                 dbc_path: object = None, keys: dict[str, Any] | None = None, roles: RoleMap | None = None) -> None:
+        """``roles``: the network map the log's loop ran on (None: the packaged one, on ``dbc_path``); its
+        control messages are reviewed by their roles."""
+        try:
+            roles = roles if roles is not None else load_map(dbc=dbc_path)
+            self.contract: Contract | None = Contract.from_map(db, roles)
+            self.contract_problem = ""
+        except ParseError as exc:
+            self.contract, self.contract_problem = None, str(exc)
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
+        if self.contract is not None:  # the control messages by their roles, protected as the map says
+            self.codecs.update({_key(c): c for c in self.contract.codecs})
+        self._echo = self.contract is None or self.contract.echo
         self.ids = IntrusionDetector(self.codecs, keys)
         self.stats = {key: MessageStats(c.name, c.frame_id, c.extended,
                                         c.cycle_time_ms / 1000 if c.cycle_time_ms else None)
@@ -292,11 +315,6 @@ class Reviewer:
         self.first_t: float | None = None
         self.last_t: float | None = None
         self.control = ControlFrames()
-        try:
-            self.contract: Contract | None = Contract.from_database(db, path=dbc_path)
-            self.contract_problem = ""
-        except ParseError as exc:
-            self.contract, self.contract_problem = None, str(exc)
         roles = {_key(self.contract.sensors): _SENSOR, _key(self.contract.command): _COMMAND} if self.contract else {}
         # what add needs of a message, found with one lookup per frame
         self._messages = {key: (c, self.stats[key], self.receivers.get(key), roles.get(key))
@@ -362,7 +380,7 @@ class Reviewer:
         if role is _SENSOR:
             self._add_sensor(codec, t, frame, bits if dlc is None else None)
         elif role is _COMMAND:
-            self._add_command(codec, t, data)
+            self._add_command(codec, t, frame, bits if dlc is None else None)
 
     def _add_load(self, frame: LogFrame) -> None:
         load = self.load
@@ -382,20 +400,25 @@ class Reviewer:
         c = self.control
         c.sensor_t.append(t)
         c.sensor_st.append(int(codec.decode(frame.data, check=False)["SampleTime"]))
-        tx = 0.0
-        if self.bitrate:  # its exact length as a classical frame (the frame was read and checked)
-            if bits is None:
-                bits = frame_length(frame.can_id, frame.extended, False, len(frame.data), frame.data)
-            tx = bits / self.bitrate
-        c.sensor_tx_s.append(tx)
+        c.sensor_tx_s.append(self._tx_s(frame, bits))  # its exact length as a classical frame (read and checked)
 
-    def _add_command(self, codec: MessageCodec, t: float, data: bytes) -> None:
+    def _add_command(self, codec: MessageCodec, t: float, frame: LogFrame, bits: int | None) -> None:
         c = self.control
-        values = codec.decode(data, check=False)
+        values = codec.decode(frame.data, check=False)
+        echo, fyf = values["EchoSampleTime"], values["FyfDemand"]  # None on a network without them
         c.cmd_t.append(t)
-        c.cmd_echo.append(int(values["EchoSampleTime"]))
-        c.cmd_fyf.append(float(values["FyfDemand"]))
+        c.cmd_echo.append(-1 if echo is None else int(echo))
+        c.cmd_fyf.append(math.nan if fyf is None else float(fyf))
         c.cmd_status.append(int(values["CtrlStatus"]))
+        c.cmd_tx_s.append(0.0 if self._echo else self._tx_s(frame, bits))
+
+    def _tx_s(self, frame: LogFrame, bits: int | None) -> float:
+        """A classical frame's exact transmission time, 0 when the bit rate is unknown."""
+        if not self.bitrate:
+            return 0.0
+        if bits is None:
+            bits = frame_length(frame.can_id, frame.extended, False, len(frame.data), frame.data)
+        return bits / self.bitrate
 
     # -- results ----------------------------------------------------------------------------------------------
     def result(self) -> dict[str, Any]:
@@ -420,13 +443,22 @@ class Reviewer:
             out["loop_delay_s"] = out["saturation"] = out["ctrl_status"] = None
             out["verdict"] = None
             return out
-        wrap_s = self.contract.sample_time_wrap_ms / 1000
-        offset = _clock_offset(self.control, wrap_s) if epoch else 0.0
-        if epoch and self.bitrate is None:
+        contract = self.contract
+        wrap_s = contract.sample_time_wrap_ms / 1000
+        sampled = "SampleTime" in contract.sensors.by_name
+        offset = _clock_offset(self.control, wrap_s) if epoch and sampled else 0.0
+        if epoch and sampled and self.bitrate is None:
             out["notes"].append("epoch timestamps without --bitrate: the clock offset estimate ignores the sensor "
                                 "frame's transmission time, so delays may read that much short")
         out["clock_offset_s"] = offset
-        out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset)
+        out["network"] = contract.roles.describe()
+        if contract.echo:
+            out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset)
+        else:
+            grid = None if epoch else (contract.sensors.cycle_time_ms or 10) / 1000
+            period = (contract.command.cycle_time_ms or 10) / 1000
+            out["loop_delay_s"] = _loop_delays_without_echo(self.control, wrap_s, offset, sampled, grid, period)
+            out["notes"] += _no_echo_notes(sampled, grid, self.bitrate, period)
         out["saturation"] = self._saturation()
         out["ctrl_status"] = self._ctrl_status()
         out["verdict"] = _verdict(out, self.limits) if self.limits.tau_max_s is not None else None
@@ -434,17 +466,24 @@ class Reviewer:
 
     def _saturation(self) -> dict[str, Any]:
         c = self.control
+        assert self.contract is not None
+        if "FyfDemand" not in self.contract.command.by_name:
+            return {"commands": len(c.cmd_fyf), "u_max": self.limits.u_max, "u_max_source": None, "resolution": None,
+                    "fraction": None, "max_abs_fyf_demand": None, "episodes": [], "episode_count": 0,
+                    "note": "the network's command carries no force demand"}
         if not c.cmd_fyf:
             return {"commands": 0, "u_max": self.limits.u_max, "u_max_source": None, "resolution": None,
                     "fraction": None, "max_abs_fyf_demand": None, "episodes": [], "episode_count": 0}
         max_abs = max(abs(x) for x in c.cmd_fyf)
         assert self.contract is not None
-        resolution = self.contract.command.by_name["FyfDemand"].scale
+        command = self.contract.command
+        resolution = command.by_name["FyfDemand"].scale
         if self.limits.u_max is not None:
             u_max, source = self.limits.u_max, "controller file"
         else:  # never from the commands being judged: a log would always reach its own largest value
-            u_max, source = _range_limit(self.contract.command.message.get_signal_by_name("FyfDemand")), \
-                "DBC range of FyfDemand"
+            name, factor, _ = command.origin.get("FyfDemand", ("FyfDemand", 1.0, "N"))
+            u_max, source = _range_limit(command.message.get_signal_by_name(name)), f"DBC range of {name}"
+            u_max = None if u_max is None else u_max * factor
         if u_max is None:
             return {"commands": len(c.cmd_fyf), "u_max": None, "u_max_source": "unknown (give --controller)",
                     "resolution": resolution, "fraction": None, "max_abs_fyf_demand": max_abs, "episodes": [],
@@ -459,6 +498,9 @@ class Reviewer:
 
     def _ctrl_status(self) -> dict[str, Any]:
         assert self.contract is not None
+        if not self.contract.status:
+            return {"counts": {}, "episode_count": 0, "episodes": [],
+                    "note": "the network's command has no status: every valid command is applied"}
         label = {raw: _status_label(raw) for raw in set(self.control.cmd_status)}  # a lookup per value, not per command
         labels = (label[s] for s in self.control.cmd_status)
         episodes, count, counts = _episodes(self.control.cmd_t, labels,
@@ -533,7 +575,11 @@ def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, An
             delay = matcher.command(echo, t_cmd)
             if delay is not None:
                 delays.append(delay)
-    out: dict[str, Any] = {"count": len(delays), "unmatched": matcher.unmatched}
+    return _delay_statistics(delays, matcher.unmatched)
+
+
+def _delay_statistics(delays: array, unmatched: int) -> dict[str, Any]:
+    out: dict[str, Any] = {"count": len(delays), "unmatched": unmatched}
     if not delays:
         return out | {"min": None, "median": None, "p99": None, "max": None, "histogram": None}
     import numpy as np
@@ -542,6 +588,61 @@ def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, An
     counts, edges = np.histogram(d, bins=HISTOGRAM_BINS)
     return out | {"min": float(d.min()), "median": float(np.median(d)), "p99": float(np.percentile(d, 99)),
                   "max": float(d.max()), "histogram": {"edges": edges.tolist(), "counts": counts.tolist()}}
+
+
+def _loop_delays_without_echo(c: ControlFrames, wrap_s: float, offset: float, sampled: bool,
+                              grid_s: float | None, period_s: float) -> dict[str, Any]:
+    """Delays of the applied commands from the newest sensor frame delivered before each was sent (see the module
+    docstring): sampling instants from the sample time, else on the sensor period's grid, else the frame's end;
+    the sending instants on the command period's grid."""
+    wrap_ms = round(wrap_s * 1000)
+    matcher: NewestSample[float] = NewestSample()
+    delays = array("d")
+    i, n = 0, len(c.sensor_t)
+    applied = {raw: _applied(raw) for raw in set(c.cmd_status)}
+    starts = [t - tx for t, tx in zip(c.cmd_t, c.cmd_tx_s)]
+    phase = _phase(starts, period_s)
+    for t_cmd, start, status in zip(c.cmd_t, starts, c.cmd_status):
+        while i < n and c.sensor_t[i] <= t_cmd:
+            t = c.sensor_t[i]
+            if sampled:
+                instant = sample_instant(t, c.sensor_st[i], wrap_ms, offset)
+            elif grid_s is not None:
+                instant = math.floor(t / grid_s + 1e-9) * grid_s
+            else:
+                instant = t
+            matcher.sensor(instant, t)
+            i += 1
+        if applied[status]:
+            sent = phase + math.floor((start - phase) / period_s + 1e-9) * period_s
+            delay = matcher.command(sent, t_cmd)
+            if delay is not None:
+                delays.append(delay)
+    return _delay_statistics(delays, matcher.unmatched)
+
+
+def _phase(starts: list[float], period_s: float) -> float:
+    """The earliest of the instants modulo the period, read circularly (after the largest gap between the
+    residues, as :func:`_clock_offset` does): the phase of a periodic sender's grid."""
+    if not starts:
+        return 0.0
+    residues = sorted(t % period_s for t in starts)
+    gaps = [b - a for a, b in zip(residues, residues[1:])] + [residues[0] + period_s - residues[-1]]
+    return residues[(gaps.index(max(gaps)) + 1) % len(residues)]
+
+
+def _no_echo_notes(sampled: bool, grid_s: float | None, bitrate: int | None, period_s: float) -> list[str]:
+    notes = ["the command echoes no sample: delays from the newest sensor frame delivered before the command was "
+             f"sent, the sending instants estimated on the {1e3 * period_s:g} ms grid of a periodic controller"]
+    if bitrate is None:
+        notes.append("no --bitrate: a command's start is taken as its end")
+    if not sampled and grid_s is not None:
+        notes.append(f"the network sends no sample time: sampling instants taken on the {1e3 * grid_s:g} ms grid "
+                     "of the sensor period (where canhil's vehicle ECU samples)")
+    elif not sampled:
+        notes.append("the network sends no sample time and the log's clock is not the ECU's: delays from the "
+                     "sensor frame's end, without its own response time")
+    return notes
 
 
 def _verdict(out: dict[str, Any], limits: Limits) -> dict[str, Any]:
