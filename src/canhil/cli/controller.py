@@ -29,7 +29,8 @@ def run(args: argparse.Namespace) -> int:
 
     spec = ea.controller_spec(args)
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,
-                           duration_s=args.duration, dbc=args.dbc, network=args.network, on_ready=rt.ready_callback(args.ready_file),
+                           duration_s=args.duration, dbc=args.dbc, network=args.network,
+                           on_ready=rt.ready_callback(args.ready_file),
                            busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
                            realtime=args.realtime)
     summary["law"] = spec.controller.law

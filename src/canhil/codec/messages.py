@@ -23,8 +23,17 @@ from canhil.cache import compiled_code
 from canhil.codec import e2e
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.e2e import E2EReceiver, E2ESender, E2EStatus, PlainReceiver
-from canhil.codec.roles import REQUIRED_STATUS_VALUES, ROLES, UNITS, MapSection, MapSignal, RoleMap, load_map, \
-    unit_factor, unit_names
+from canhil.codec.roles import (
+    REQUIRED_STATUS_VALUES,
+    ROLES,
+    UNITS,
+    MapSection,
+    MapSignal,
+    RoleMap,
+    load_map,
+    unit_factor,
+    unit_names,
+)
 from canhil.errors import E2EError, InputError, ParseError
 from canhil.record import Record
 
@@ -543,12 +552,19 @@ class Contract(Record):
     def from_map(cls, db: cantools.database.Database | Network, roles: RoleMap) -> Contract:
         """The contract of a network map on ``db`` (the map's DBC, loaded). Every problem is an error naming the
         map's key (see :meth:`RoleMap.error`), before anything runs."""
+        named: dict[str, str] = {}
+        for section in roles.sections:
+            other = named.setdefault(section.message, section.name)
+            if other != section.name:
+                raise roles.error(f"{section.name}.message", f"message '{section.message}' is the {other} message "
+                                                             "already")
         codecs = {section.name: _role_codec(db, roles, section) for section in roles.sections}
         seen: dict[tuple[int, bool], str] = {}
         for section, codec in codecs.items():
             other = seen.setdefault((codec.frame_id, codec.extended), section)
             if other != section:
-                raise roles.error(f"{section}.message", f"message '{codec.name}' is the {other} message already")
+                raise roles.error(f"{section}.message", f"message '{codec.name}' has the identifier of the {other} "
+                                                        f"message (0x{codec.frame_id:X})")
         ids = [c.data_id for c in codecs.values() if c.data_id is not None]
         if len(set(ids)) != len(ids):
             raise roles.error("sensors.data_id", f"the control messages need distinct {DATA_ID_ATTRIBUTE} values, "
@@ -632,21 +648,19 @@ def _role_codec(db: Any, roles: RoleMap, section: MapSection) -> MessageCodec:
     mapping: dict[str, tuple[str, float, str, str]] = {}  # DBC signal -> canhil's name, factor, SI and own unit
     played: dict[str, str] = {}  # DBC signal -> the map's key of its role
 
-    def take(key: str, signal: str, canonical: str, factor: float, si_unit: str, unit: str) -> None:
+    def signal_of(key: str, signal: str) -> Any:
+        """The DBC's signal of a role: there, and playing no other role."""
+        if signal not in have:
+            raise roles.error(key, f"message '{name}' lacks signal '{signal}'", dbc=True)
         if signal in played:
             raise roles.error(key, f"signal '{signal}' plays {played[signal]} already")
         played[signal] = key
-        mapping[signal] = (canonical, factor, si_unit, unit)
-
-    def signal_of(key: str, signal: str) -> Any:
-        if signal not in have:
-            raise roles.error(key, f"message '{name}' lacks signal '{signal}'", dbc=True)
         return have[signal]
 
     if data_id is not None:
         for key, signal, canonical in (("crc", section.crc, CRC_SIGNAL), ("counter", section.counter, COUNTER_SIGNAL)):
             signal_of(f"{section.name}.{key}", signal)
-            take(f"{section.name}.{key}", signal, canonical, 1.0, "", "")
+            mapping[signal] = (canonical, 1.0, "", "")
     tables: dict[str, tuple[dict[int, int], dict[int, int]]] = {}
     for ms in section.signals:
         sig = signal_of(ms.key, ms.signal)
@@ -666,7 +680,7 @@ def _role_codec(db: Any, roles: RoleMap, section: MapSection) -> MessageCodec:
             if factor is None:
                 raise roles.error(ms.key, f"signal '{ms.signal}' has unit '{unit}', not one of the "
                                           f"{ms.role.what}'s ({unit_names(quantity)}); give its unit in the map")
-        take(ms.key, ms.signal, ms.role.signal, factor, si_unit, unit)
+        mapping[ms.signal] = (ms.role.signal, factor, si_unit, unit)
     present = {ms.role.key for ms in section.signals}
     constants = {r.signal: _MISSING.get(r.signal) for r in ROLES if r.section == section.name and r.key not in present}
     if all(canonical == dbc and factor == 1.0 for dbc, (canonical, factor, _, _) in mapping.items()) \

@@ -182,7 +182,8 @@ def open_network(network: RoleMap | str | os.PathLike[str] | None = None, dbc: s
     roles = network if isinstance(network, RoleMap) else load_map(network)
     roles = roles.with_dbc(dbc)
     db = load_database(roles.dbc, strict=strict) if cantools else load_network(roles.dbc, strict=strict)
-    return Loop(db, Contract.from_map(with_periods(db, roles), roles))
+    db = with_periods(db, roles)
+    return Loop(db, Contract.from_map(db, roles))
 
 
 def with_periods(db: Any, roles: RoleMap) -> Any:

@@ -40,6 +40,7 @@ N_LAMBDA = 21  # the same λ grid as the AFI verification
 SCAN_STEP_S = 0.5e-3  # the first unstable delay is bracketed on this grid, then bisected
 SCAN_LIMIT_S = 0.5  # a loop still stable at this loop delay is reported as margin ≥ this
 _BISECT_TOL_S = 1e-6
+ERROR_INPUTS = ("vy", "r", "fyf", "steer")  # what :meth:`RealLoop.error_gains` bounds the effect of
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,12 @@ class RealLoop:
     def transition(self, lam: float, tau: float) -> np.ndarray:
         """The closed loop's matrix from t_k to t_{k+1} at loop delay ``tau`` (state: plant, controller,
         the d + 1 commands still in flight)."""
+        return self.closed_loop(lam, tau)[0]
+
+    def closed_loop(self, lam: float, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        """(M, E): :meth:`transition`'s M and how errors enter it, z_{k+1} = M·z_k + E·w_k, with w_k the
+        :data:`ERROR_INPUTS`: errors on the vy, r and Fyf the controller reads at t_k (an error on the reference
+        r_d counts as one on r, negated) and on the command it sends (δ_cmd as the wire carries it)."""
         if not tau >= 0:
             raise InputError(f"loop delay must be non-negative, got {tau!r}")
         A, B, Cy = self.plant(lam)
@@ -150,7 +157,13 @@ class RealLoop:
         M[n + nc] = V[0]
         for i in range(1, q):
             M[n + nc + i, n + nc + i - 1] = 1.0
-        return M
+        sent = np.hstack([Dc, np.ones((1, 1))])  # what the errors do to the command v_k on the wire
+        E = np.zeros((N, len(ERROR_INPUTS)))
+        E[n:n + nc, :3] = Bc
+        E[n + nc] = sent[0]
+        if d == 0:  # the command computed now takes effect within this period
+            E[:n] = G_new @ sent
+        return M, E
 
     def spectral_radius(self, lam: float, tau: float) -> tuple[float, complex]:
         eig = np.linalg.eigvals(self.transition(lam, tau))
@@ -183,6 +196,55 @@ class RealLoop:
         return {"lambda": lam, "loop_delay_margin_s": hi,
                 "crossover_hz": abs(math.atan2(z.imag, z.real)) / (2 * math.pi * self.period_s),
                 "spectral_radius_at_0": rho0}
+
+    def error_gains(self, lam: float, tau: float, *, late_s: float = 0.0, horizon_s: float = 30.0,
+                    substeps: int = 10) -> dict[str, float]:
+        """The peak-to-peak gain from each error to the yaw rate: for errors bounded by |w_i,k| ≤ ε_i,
+        |Δr(t)| ≤ Σ_i gain_i·ε_i at every instant t (the ℓ1 norm of each impulse response, taken at ``substeps``
+        instants of every period, the largest of them, over ``horizon_s`` of a stable loop).
+
+        The errors are the :data:`ERROR_INPUTS` (see :meth:`closed_loop`) and ``"late"``: a command taking effect
+        up to ``late_s`` later than ``tau`` (a frame a few stuff bits longer), per unit of its change from the
+        command before. Linear: it bounds the loop where it is linear (tyres below saturation, the demand below
+        u_max)."""
+        M, E = self.closed_loop(lam, tau)
+        A, B, _ = self.plant(lam)
+        T = self.period_s
+        d = int(math.floor(tau / T + 1e-12))
+        f = tau - d * T
+        if not 0 <= late_s < T - f:
+            raise InputError(f"late_s must be from 0 to the rest of the period ({T - f:g} s), got {late_s!r}")
+        n, nc = A.shape[0], self.controller()[0].shape[0]
+        N = M.shape[0]
+        hold = _exact_hold(A, B)
+        old = np.eye(N)[N - 1]  # the command in effect until t_k + f
+        new = M[n + nc] if d == 0 else np.eye(N)[n + nc + d - 1]  # the one from then on (v_k when d = 0)
+        x_of = np.eye(n, N)
+
+        def r_at(h: float) -> tuple[np.ndarray, np.ndarray, float]:
+            """r(t_k + h) = row·z_k + direct·w_k + late·(change of the command), within the period."""
+            if h <= f:
+                Phi_h, G_h = hold(h)
+                return Phi_h[1] @ x_of + G_h[1, 0] * old, np.zeros(E.shape[1]), 0.0
+            Phi_f, G_f = hold(f)
+            Phi_g, G_g = hold(h - f)
+            row = (Phi_g @ Phi_f)[1] @ x_of + (Phi_g @ G_f)[1, 0] * old + G_g[1, 0] * new
+            direct = G_g[1, 0] * E[n + nc] if d == 0 else np.zeros(E.shape[1])
+            late_part = hold(min(h - f, late_s))[1]
+            return row, direct, -float((hold(h - f - min(h - f, late_s))[0] @ late_part)[1, 0])
+
+        rows, direct, late_direct = zip(*(r_at(h) for h in np.arange(substeps) * T / substeps))
+        R, D = np.array(rows), np.array(direct)
+        Phi_rest, _ = hold(T - f - late_s)
+        late_col = np.zeros(N)  # the late command's effect on z_{k+1}: v_old instead of v_new for late_s
+        late_col[:n] = -(Phi_rest @ hold(late_s)[1])[:, 0]
+        inputs = np.column_stack([E, late_col])
+        total = np.abs(np.column_stack([D, np.array(late_direct)]))  # k = 0
+        z = inputs.copy()
+        for _ in range(int(round(horizon_s / T))):
+            total += np.abs(R @ z)
+            z = M @ z
+        return {name: float(total[:, i].max()) for i, name in enumerate((*ERROR_INPUTS, "late"))}
 
 
 def saturated_ringing(loop: RealLoop, lam: float, tau: float) -> dict[str, Any] | None:

@@ -156,8 +156,9 @@ def loop_delay_budget(db: Database, contract: Contract, preset: BusPreset, *, se
     """The worst-case loop delay of ``preset`` with these task periods (None: the DBC's GenMsgCycleTime).
 
     ``db`` is the cantools database the contract came from; a sensor period given applies to both vehicle
-    messages (as in the vehicle ECU; else each has its own cycle time). ``secured_bytes``: the command is a CAN FD frame of that many bytes
-    (SecOC), with the preset's data bit rate. ``extra``: more periodic messages on the bus (an attacker's).
+    messages (as in the vehicle ECU; else each has its own cycle time). ``secured_bytes``: the command is a CAN
+    FD frame of that many bytes (SecOC), with the preset's data bit rate. ``extra``: more periodic messages on the
+    bus (an attacker's).
     """
     ts = _period(contract.sensors, sensor_period_s)
     tc = _period(contract.command, controller_period_s)

@@ -114,17 +114,20 @@ def check_periods(db: Any, contract: Contract, preset: BusPreset, *, sensor_peri
     specs = loop_message_specs(db, contract, preset.replace(restbus=False), sensor_period_s=sensor_period_s,
                                controller_period_s=controller_period_s, event_triggered=event_triggered)
     periods = {spec.name: spec.period_s for spec in specs}
-    sections = {c.name: s for s, c in (("sensors", contract.sensors), ("chassis", contract.chassis),
-                                       ("command", contract.command)) if c is not None}
-    for result in response_times(specs, preset.bitrate, preset.data_bitrate).results:
-        if result.schedulable:
+    report = response_times(specs, preset.bitrate, preset.data_bitrate)
+    results = {r.name: r for r in report.results}
+    load = f" (they alone load it to {100 * float(report.utilization):.0f} %)" if report.utilization >= 1 else ""
+    for section, codec in (("command", contract.command), ("sensors", contract.sensors),
+                           ("chassis", contract.chassis)):  # the controller's own message first
+        result = results.get(codec.name) if codec is not None else None
+        if result is None or result.schedulable:
             continue
         response = "unbounded" if result.wcrt_s is None else f"{1e3 * float(result.wcrt_s):.3f} ms"
         raise contract.roles.error(
-            f"{sections[result.name]}.period_ms",
+            f"{section}.period_ms",
             f"message '{result.name}' ({result.dlc} bytes, {result.worst_bits} bits at worst) cannot be sent every "
             f"{1e3 * float(periods[result.name]):g} ms on bus {preset.name} ({preset.bitrate} bit/s): its "
-            f"worst-case response time is {response} with only the control messages on the bus")
+            f"worst-case response time is {response} with only the control messages on the bus{load}")
 
 
 def check_wrap(contract: Contract, budget: DelayBudget) -> None:
