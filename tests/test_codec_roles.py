@@ -222,7 +222,8 @@ BAD_MAPS = {
                                    "command.echo: an echo needs the sample time it echoes"),
     "no outputs": ('', None, "[command]", "command: the command needs steer_angle or front_force"),
     "no yaw rate": ('steer_angle = "Angle"\n', "no-yaw", "[sensors]", "sensors: no yaw_rate"),
-    "no command table": ("", 'dbc = "x.dbc"\n[sensors]\nmessage = "Sens"\n', None,
+    "no command table": ("", 'dbc = "x.dbc"\n[sensors]\nmessage = "Sens"\nyaw_rate = "Yaw"\nspeed = "Spd"\n'
+                             'steer_request = "Req"\n', None,
                          "command: the map needs a [command]"),
     "restbus period of an unknown message": ('steer_angle = "Angle"\n', "restbus", "Nope",
                                              "restbus.period_ms.Nope: lacks message 'Nope' (x.dbc)"),

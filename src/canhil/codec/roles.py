@@ -235,10 +235,10 @@ def parse_map(text: str, path: Path) -> RoleMap:
     if not isinstance(dbc, str) or not dbc:
         raise error("dbc", "the map needs dbc = \"FILE.dbc\" (relative to the map)" if dbc is None
                     else f"must be a file name, got {dbc!r}")
+    sections = tuple(_section(name, doc[name], error) for name in SECTIONS if name in doc)
     for name in REQUIRED_SECTIONS:
         if name not in doc:
             raise error(name, f"the map needs a [{name}] table")
-    sections = tuple(_section(name, doc[name], error) for name in SECTIONS if name in doc)
     by_name = {s.name: s for s in sections}
     if by_name["command"].get("echo") is not None and by_name["sensors"].get("sample_time") is None:
         raise error("command.echo", "an echo needs the sample time it echoes (sensors.sample_time)")
