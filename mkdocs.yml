@@ -90,7 +90,7 @@ nav:
       - Co-design network and controller: codesign.md
       - Design studies: studies.md
       - Attacks and SecOC: attacks.md
-  - The network contract: network.md
+  - Your network: network.md
   - Architecture: architecture.md
   - Results:
       - Paper reproduction: paper-results.md

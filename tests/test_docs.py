@@ -128,7 +128,7 @@ def test_a_page_left_out_of_the_nav_and_a_broken_link_fail_the_build(tmp_path):
     _need_docs_tools()
     shutil.copy(REPO / "mkdocs.yml", tmp_path / "mkdocs.yml")
     shutil.copytree(DOCS, tmp_path / "docs")
-    for name in ("src", "ARCHITECTURE.md"):
+    for name in ("src", "dbc", "ARCHITECTURE.md"):
         (tmp_path / name).symlink_to(REPO / name)
     (tmp_path / "docs" / "orphan.md").write_text("# Not in the nav\n\nSee [nowhere](nowhere.md).\n")
     done = _build(tmp_path, tmp_path / "site")
