@@ -160,15 +160,10 @@ def _cantools_build() -> tuple[str, int]:
         return origin, 0
 
 
-class Loop(NamedTuple):
-    """What a run reads of its network: the DBC (with the map's periods) and the contract of the map on it."""
-
-    db: Any  # a Network, or the cantools Database when a message needs cantools to decode
-    contract: Contract
-
-    @property
-    def roles(self) -> RoleMap:
-        return self.contract.roles
+# What a run reads of its network: the DBC (with the map's periods; a Network, or the cantools Database when a
+# message needs cantools to decode) and the contract of the map on it. (The functional form: see SensorFrame in
+# canhil.ecu.vehicle_ecu.)
+Loop = NamedTuple("Loop", [("db", Any), ("contract", Contract)])
 
 
 def open_network(network: RoleMap | str | os.PathLike[str] | None = None, dbc: str | os.PathLike[str] | None = None,

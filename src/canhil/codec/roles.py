@@ -24,8 +24,8 @@ Errors name the map file, the key and its line (tomllib reports no positions of 
 finds them in the text).
 """
 
-from __future__ import annotations
-
+# No ``from __future__ import annotations`` here: a NamedTuple's string annotations are each compiled into a
+# ForwardRef when its class is made, a few milliseconds of every start for these four; real ones cost nothing.
 import math
 import os
 import re
@@ -139,7 +139,7 @@ class RoleMap(NamedTuple):
     def section(self, name: str) -> MapSection | None:
         return next((s for s in self.sections if s.name == name), None)
 
-    def with_dbc(self, dbc: str | os.PathLike[str] | None) -> RoleMap:
+    def with_dbc(self, dbc: str | os.PathLike[str] | None) -> "RoleMap":
         """The same roles on another DBC with the same control messages (``--dbc``; None: unchanged)."""
         return self if dbc is None else self._replace(dbc=Path(dbc))
 
@@ -184,9 +184,11 @@ def load_map(path: str | os.PathLike[str] | None = None, *, dbc: str | os.PathLi
     return parse_map(read_text(path, "network map"), path).with_dbc(dbc)
 
 
-_HEADER = re.compile(r"\s*\[\s*([A-Za-z0-9_\-. ]+?)\s*\]")
-_KEY = re.compile(r"\s*([A-Za-z0-9_\-]+(?:\s*\.\s*[A-Za-z0-9_\-]+)*)\s*=")
-_INLINE_KEY = re.compile(r"[{,]\s*([A-Za-z0-9_\-]+)\s*=")
+# patterns of key_lines, compiled when a map is first parsed (re keeps them): a start whose packaged map comes
+# from the cache parses none
+_HEADER = r"\s*\[\s*([A-Za-z0-9_\-. ]+?)\s*\]"
+_KEY = r"\s*([A-Za-z0-9_\-]+(?:\s*\.\s*[A-Za-z0-9_\-]+)*)\s*="
+_INLINE_KEY = r"[{,]\s*([A-Za-z0-9_\-]+)\s*="
 
 
 def _line(lines: Mapping[str, int], key: str) -> int | None:
@@ -202,19 +204,20 @@ def key_lines(text: str) -> dict[str, int]:
     an inline table on its line: ``sensors.speed.unit``). Bare keys only: the map's are."""
     lines: dict[str, int] = {}
     table = ""
+    header_re, key_re, inline_re = re.compile(_HEADER), re.compile(_KEY), re.compile(_INLINE_KEY)
     for number, line in enumerate(text.splitlines(), 1):
-        header = _HEADER.match(line)
+        header = header_re.match(line)
         if header:
             table = re.sub(r"\s+", "", header.group(1))
             lines.setdefault(table, number)
             continue
-        key = _KEY.match(line)
+        key = key_re.match(line)
         if not key:
             continue
         name = re.sub(r"\s+", "", key.group(1))
         full = f"{table}.{name}" if table else name
         lines.setdefault(full, number)
-        for inner in _INLINE_KEY.finditer(line, key.end()):
+        for inner in inline_re.finditer(line, key.end()):
             lines.setdefault(f"{full}.{inner.group(1)}", number)
     return lines
 

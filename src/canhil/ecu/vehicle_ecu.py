@@ -44,18 +44,11 @@ ECHO_MEASURE = "echo"  # the summary's loop_delay_measure: from the sample the c
 DELIVERED_MEASURE = "newest-delivered-sample"  # ... from the newest sample delivered before the command was sent
 
 
-class SensorFrame(NamedTuple):
-    """The tag of a sensor frame on a network without echo: its message and sampling instant (ns)."""
-
-    name: str
-    sampled_ns: int
-
-
-class CommandRequest(NamedTuple):
-    """The tag of a command on a network without echo: its message and when it arrived, i.e. was sent (ns)."""
-
-    name: str
-    sent_ns: int
+# The tags of the frames of a network without echo (by the functional form: a class body's string annotations
+# would each be compiled at every start): a sensor frame's message and sampling instant (ns), a command's message
+# and when it arrived, i.e. was sent (ns).
+SensorFrame = NamedTuple("SensorFrame", [("name", str), ("sampled_ns", int)])
+CommandRequest = NamedTuple("CommandRequest", [("name", str), ("sent_ns", int)])
 
 
 class VehicleConfig:
