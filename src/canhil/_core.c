@@ -7,6 +7,8 @@
  *   the emulated bus itself.
  * - The single-track plant's RK4 step with its steering actuator and tyre models: the vehicle ECU takes
  *   an RK4 step every emulated millisecond and at every bus event in between.
+ * - The CommonRoad multi-body model's derivatives (the library's Python, operation by operation) and its RK4
+ *   step, for the same reason: in Python one evaluation costs about 20 µs, and a step takes four.
  *
  * Each algorithm exists only here; the Python modules (canhil.bus.frame, engine, restbus, stats,
  * canhil.vehicle.tyre, canhil.vehicle.plant) validate input, name things and call in. The floating-point expressions keep the operation order
@@ -3133,6 +3135,747 @@ static PyTypeObject SingleTrackType = {
     .tp_members = SingleTrack_members,
 };
 
+/* ---------------------------------------------------------------------------------------------------------
+ * The CommonRoad multi-body model (MB) of commonroad-vehicle-models (import vehiclemodels; Althoff and
+ * Würsching, "CommonRoad: Vehicle Models", 2020): vehicle_dynamics_mb and its PAC2002 tyre, written out with
+ * the operations of the library's Python in the same order (a call repeated with the same argument is made
+ * once: the same bits), so that its derivatives are the library's to the bit; the RK4 step around it. In C
+ * because one evaluation in Python costs about 20 µs and the vehicle ECU takes four per emulated millisecond.
+ * Differences from the library: the front and rear axles may have tyre sets of their own (the paper's car in
+ * MB form needs two cornering stiffnesses), and the low-speed kinematic branch (|vx| < 0.1 m/s) is not here:
+ * the plant stops at MB_MIN_VX first.
+ */
+
+#define MB_N 29     /* the library's states */
+#define MB_NX 30    /* and the speed controller's integral */
+#define MB_G 9.81   /* the library's g */
+
+#define PAC_FIELDS(X)                                                                                          \
+    X(p_cx1) X(p_dx1) X(p_dx3) X(p_ex1) X(p_kx1) X(p_hx1) X(p_vx1) X(r_bx1) X(r_bx2) X(r_cx1) X(r_ex1) X(r_hx1) \
+    X(p_cy1) X(p_dy1) X(p_dy3) X(p_ey1) X(p_ky1) X(p_hy1) X(p_hy3) X(p_vy1) X(p_vy3) X(r_by1) X(r_by2)        \
+    X(r_by3) X(r_cy1) X(r_ey1) X(r_hy1) X(r_vy1) X(r_vy3) X(r_vy4) X(r_vy5) X(r_vy6)
+#define BODY_FIELDS(X)                                                                                         \
+    X(m) X(m_s) X(m_uf) X(m_ur) X(a) X(b) X(I_Phi_s) X(I_y_s) X(I_z) X(I_xz_s) X(K_sf) X(K_sdf) X(K_sr) X(K_sdr) \
+    X(T_f) X(T_r) X(K_ras) X(K_tsf) X(K_tsr) X(K_rad) X(K_zt) X(h_raf) X(h_rar) X(h_s) X(I_uf) X(I_ur) X(I_y_w) \
+    X(K_lt) X(R_w) X(T_sb) X(T_se) X(D_f) X(D_r) X(E_f) X(E_r)
+#define STEERING_FIELDS(X) X(min) X(max) X(v_min) X(v_max)
+#define LONGITUDINAL_FIELDS(X) X(a_max) X(v_switch) X(v_min) X(v_max)
+
+#define MB_DECLARE(name) double name;
+typedef struct { PAC_FIELDS(MB_DECLARE) } pac_t;
+typedef struct { STEERING_FIELDS(MB_DECLARE) } mb_steering_t;
+typedef struct { LONGITUDINAL_FIELDS(MB_DECLARE) } mb_longitudinal_t;
+typedef struct {
+    BODY_FIELDS(MB_DECLARE)
+    mb_steering_t steering;
+    mb_longitudinal_t longitudinal;
+    pac_t front, rear;
+} mb_params;
+
+typedef struct {
+    const char *name;
+    size_t offset;
+} mb_field_t;
+
+#define MB_BODY_ENTRY(f) {"body." #f, offsetof(mb_params, f)},
+#define MB_STEERING_ENTRY(f) {"steering." #f, offsetof(mb_params, steering) + offsetof(mb_steering_t, f)},
+#define MB_LONGITUDINAL_ENTRY(f) {"longitudinal." #f, offsetof(mb_params, longitudinal) + offsetof(mb_longitudinal_t, f)},
+#define MB_FRONT_ENTRY(f) {"front." #f, offsetof(mb_params, front) + offsetof(pac_t, f)},
+#define MB_REAR_ENTRY(f) {"rear." #f, offsetof(mb_params, rear) + offsetof(pac_t, f)},
+static const mb_field_t MB_FIELDS[] = {
+    BODY_FIELDS(MB_BODY_ENTRY) STEERING_FIELDS(MB_STEERING_ENTRY) LONGITUDINAL_FIELDS(MB_LONGITUDINAL_ENTRY)
+    PAC_FIELDS(MB_FRONT_ENTRY) PAC_FIELDS(MB_REAR_ENTRY)
+};
+#define MB_N_FIELDS ((Py_ssize_t)(sizeof(MB_FIELDS) / sizeof(MB_FIELDS[0])))
+
+/* The parameters from a sequence of MB_N_FIELDS numbers in MB_FIELDS order (MB_PARAMETERS in Python). */
+static int read_mb_params(PyObject *row, mb_params *p) {
+    PyObject *seq = PySequence_Fast(row, "MB parameters must be a sequence of numbers");
+    if (!seq)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != MB_N_FIELDS) {
+        PyErr_Format(PyExc_ValueError, "MB parameters: %zd numbers expected, got %zd", MB_N_FIELDS,
+                     PySequence_Fast_GET_SIZE(seq));
+        Py_DECREF(seq);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < MB_N_FIELDS; i++) {
+        double v = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        if (v == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return -1;
+        }
+        *(double *)((char *)p + MB_FIELDS[i].offset) = v;
+    }
+    Py_DECREF(seq);
+    return 0;
+}
+
+/* x ** 2 in Python is libm's pow(x, 2.0), which is not always x * x correctly rounded; GCC would fold a call
+ * with the constant 2.0 into that product, so the exponent is read where the compiler cannot see it. */
+static double py_square(double x) {
+    static volatile double two = 2.0;
+    return pow(x, two);
+}
+
+/* vehiclemodels.utils.tire_model */
+static double pac_sign(double x) { return x > 0 ? 1.0 : (x < 0 ? -1.0 : 0.0); }
+
+static double pac_longitudinal(double kappa, double gamma, double F_z, const pac_t *p) {
+    kappa = -kappa;
+    double S_hx = p->p_hx1;
+    double S_vx = F_z * p->p_vx1;
+    double kappa_x = kappa + S_hx;
+    double mu_x = p->p_dx1 * (1.0 - p->p_dx3 * py_square(gamma));
+    double C_x = p->p_cx1;
+    double D_x = mu_x * F_z;
+    double E_x = p->p_ex1;
+    double K_x = F_z * p->p_kx1;
+    double B_x = K_x / (C_x * D_x);
+    double Bk = B_x * kappa_x;
+    return D_x * sin(C_x * atan(Bk - E_x * (Bk - atan(Bk))) + S_vx);
+}
+
+static double pac_lateral(double alpha, double gamma, double F_z, const pac_t *p, double *mu_y_out) {
+    double s = pac_sign(gamma);
+    double S_hy = s * (p->p_hy1 + p->p_hy3 * fabs(gamma));
+    double S_vy = s * F_z * (p->p_vy1 + p->p_vy3 * fabs(gamma));
+    double alpha_y = alpha + S_hy;
+    double mu_y = p->p_dy1 * (1.0 - p->p_dy3 * py_square(gamma));
+    double C_y = p->p_cy1;
+    double D_y = mu_y * F_z;
+    double E_y = p->p_ey1;
+    double K_y = F_z * p->p_ky1;
+    double B_y = K_y / (C_y * D_y);
+    double Ba = B_y * alpha_y;
+    *mu_y_out = mu_y;
+    return D_y * sin(C_y * atan(Ba - E_y * (Ba - atan(Ba)))) + S_vy;
+}
+
+static double pac_longitudinal_comb(double kappa, double alpha, double F0_x, const pac_t *p) {
+    double S_hxalpha = p->r_hx1;
+    double alpha_s = alpha + S_hxalpha;
+    double B_xalpha = p->r_bx1 * cos(atan(p->r_bx2 * kappa));
+    double C_xalpha = p->r_cx1;
+    double E_xalpha = p->r_ex1;
+    double Bs = B_xalpha * S_hxalpha;
+    double D_xalpha = F0_x / (cos(C_xalpha * atan(Bs - E_xalpha * (Bs - atan(Bs)))));
+    double Ba = B_xalpha * alpha_s;
+    return D_xalpha * cos(C_xalpha * atan(Ba - E_xalpha * (Ba - atan(Ba))));
+}
+
+static double pac_lateral_comb(double kappa, double alpha, double gamma, double mu_y, double F_z, double F0_y,
+                               const pac_t *p) {
+    double S_hykappa = p->r_hy1;
+    double kappa_s = kappa + S_hykappa;
+    double B_ykappa = p->r_by1 * cos(atan(p->r_by2 * (alpha - p->r_by3)));
+    double C_ykappa = p->r_cy1;
+    double E_ykappa = p->r_ey1;
+    double Bs = B_ykappa * S_hykappa;
+    double D_ykappa = F0_y / (cos(C_ykappa * atan(Bs - E_ykappa * (Bs - atan(Bs)))));
+    double D_vykappa = mu_y * F_z * (p->r_vy1 + p->r_vy3 * gamma) * cos(atan(p->r_vy4 * alpha));
+    double S_vykappa = D_vykappa * sin(p->r_vy5 * atan(p->r_vy6 * kappa));
+    double Bk = B_ykappa * kappa_s;
+    return D_ykappa * cos(C_ykappa * atan(Bk - E_ykappa * (Bk - atan(Bk)))) + S_vykappa;
+}
+
+/* vehiclemodels.utils.steering_constraints and acceleration_constraints */
+static double mb_steering_constraints(double angle, double rate, const mb_steering_t *p) {
+    if ((angle <= p->min && rate <= 0) || (angle >= p->max && rate >= 0))
+        return 0.0;
+    if (rate <= p->v_min)
+        return p->v_min;
+    if (rate >= p->v_max)
+        return p->v_max;
+    return rate;
+}
+
+static double mb_acceleration_constraints(double velocity, double acceleration, const mb_longitudinal_t *p) {
+    double pos_limit = velocity > p->v_switch ? p->a_max * p->v_switch / velocity : p->a_max;
+    if ((velocity <= p->v_min && acceleration <= 0) || (velocity >= p->v_max && acceleration >= 0))
+        return 0.0;
+    if (acceleration <= -p->a_max)
+        return -p->a_max;
+    if (acceleration >= pos_limit)
+        return pos_limit;
+    return acceleration;
+}
+
+/* What the outputs need of an evaluation, per wheel in the order LF, RF, LR, RR. */
+typedef struct {
+    double F_z[4], F_x[4], F_y[4], alpha[4];
+} mb_wheels;
+
+#define MB_KINEMATIC_VX 0.1 /* below this |vx| the library switches to its kinematic model (not built here) */
+
+/* vehicle_dynamics_mb(x, u, p) into f (MB_N values) for |x[3]| >= MB_KINEMATIC_VX; w (if not NULL) gets the
+ * wheels' forces. The variable names are the library's. */
+static void mb_rhs(const mb_params *p, const double *x, double u_steer, double u_accel, double *f, mb_wheels *w) {
+    const double g = MB_G;
+    double u0 = mb_steering_constraints(x[2], u_steer, &p->steering);
+    double u1 = mb_acceleration_constraints(x[3], u_accel, &p->longitudinal);
+
+    double beta = atan(x[10] / x[3]);
+    double vel = sqrt(py_square(x[3]) + py_square(x[10]));
+
+    double cos13 = cos(x[13]), sin13 = sin(x[13]), cos18 = cos(x[18]), sin18 = sin(x[18]);
+    double hTf = 0.5 * p->T_f, hTr = 0.5 * p->T_r;
+    double F_z_LF = (x[16] + p->R_w * (cos13 - 1) - hTf * sin13) * p->K_zt;
+    double F_z_RF = (x[16] + p->R_w * (cos13 - 1) + hTf * sin13) * p->K_zt;
+    double F_z_LR = (x[21] + p->R_w * (cos18 - 1) - hTr * sin18) * p->K_zt;
+    double F_z_RR = (x[21] + p->R_w * (cos18 - 1) + hTr * sin18) * p->K_zt;
+
+    double cos2 = cos(x[2]), sin2 = sin(x[2]);
+    double u_w_lf = (x[3] + hTf * x[5]) * cos2 + (x[10] + p->a * x[5]) * sin2;
+    double u_w_rf = (x[3] - hTf * x[5]) * cos2 + (x[10] + p->a * x[5]) * sin2;
+    double u_w_lr = x[3] + hTr * x[5];
+    double u_w_rr = x[3] - hTr * x[5];
+    if (u_w_lf < 0.0)
+        u_w_lf *= 0;
+    if (u_w_rf < 0.0)
+        u_w_rf *= 0;
+    if (u_w_lr < 0.0)
+        u_w_lr *= 0;
+    if (u_w_rr < 0.0)
+        u_w_rr *= 0;
+    double s_lf = 1 - p->R_w * x[23] / u_w_lf;
+    double s_rf = 1 - p->R_w * x[24] / u_w_rf;
+    double s_lr = 1 - p->R_w * x[25] / u_w_lr;
+    double s_rr = 1 - p->R_w * x[26] / u_w_rr;
+
+    double alpha_LF = atan((x[10] + p->a * x[5] - x[14] * (p->R_w - x[16])) / (x[3] + hTf * x[5])) - x[2];
+    double alpha_RF = atan((x[10] + p->a * x[5] - x[14] * (p->R_w - x[16])) / (x[3] - hTf * x[5])) - x[2];
+    double alpha_LR = atan((x[10] - p->b * x[5] - x[19] * (p->R_w - x[21])) / (x[3] + hTr * x[5]));
+    double alpha_RR = atan((x[10] - p->b * x[5] - x[19] * (p->R_w - x[21])) / (x[3] - hTr * x[5]));
+
+    double cos6 = cos(x[6]), sin6 = sin(x[6]);
+    double z_SLF = (p->h_s - p->R_w + x[16] - x[11]) / cos6 - p->h_s + p->R_w + p->a * x[8] + 0.5 * (x[6] - x[13]) * p->T_f;
+    double z_SRF = (p->h_s - p->R_w + x[16] - x[11]) / cos6 - p->h_s + p->R_w + p->a * x[8] - 0.5 * (x[6] - x[13]) * p->T_f;
+    double z_SLR = (p->h_s - p->R_w + x[21] - x[11]) / cos6 - p->h_s + p->R_w - p->b * x[8] + 0.5 * (x[6] - x[18]) * p->T_r;
+    double z_SRR = (p->h_s - p->R_w + x[21] - x[11]) / cos6 - p->h_s + p->R_w - p->b * x[8] - 0.5 * (x[6] - x[18]) * p->T_r;
+
+    double dz_SLF = x[17] - x[12] + p->a * x[9] + 0.5 * (x[7] - x[14]) * p->T_f;
+    double dz_SRF = x[17] - x[12] + p->a * x[9] - 0.5 * (x[7] - x[14]) * p->T_f;
+    double dz_SLR = x[22] - x[12] - p->b * x[9] + 0.5 * (x[7] - x[19]) * p->T_r;
+    double dz_SRR = x[22] - x[12] - p->b * x[9] - 0.5 * (x[7] - x[19]) * p->T_r;
+
+    double gamma_LF = x[6] + p->D_f * z_SLF + p->E_f * py_square(z_SLF);
+    double gamma_RF = x[6] - p->D_f * z_SRF - p->E_f * py_square(z_SRF);
+    double gamma_LR = x[6] + p->D_r * z_SLR + p->E_r * py_square(z_SLR);
+    double gamma_RR = x[6] - p->D_r * z_SRR - p->E_r * py_square(z_SRR);
+
+    const pac_t *tf = &p->front, *tr = &p->rear;
+    double F0_x_LF = pac_longitudinal(s_lf, gamma_LF, F_z_LF, tf);
+    double F0_x_RF = pac_longitudinal(s_rf, gamma_RF, F_z_RF, tf);
+    double F0_x_LR = pac_longitudinal(s_lr, gamma_LR, F_z_LR, tr);
+    double F0_x_RR = pac_longitudinal(s_rr, gamma_RR, F_z_RR, tr);
+
+    double mu_y_LF, mu_y_RF, mu_y_LR, mu_y_RR;
+    double F0_y_LF = pac_lateral(alpha_LF, gamma_LF, F_z_LF, tf, &mu_y_LF);
+    double F0_y_RF = pac_lateral(alpha_RF, gamma_RF, F_z_RF, tf, &mu_y_RF);
+    double F0_y_LR = pac_lateral(alpha_LR, gamma_LR, F_z_LR, tr, &mu_y_LR);
+    double F0_y_RR = pac_lateral(alpha_RR, gamma_RR, F_z_RR, tr, &mu_y_RR);
+
+    double F_x_LF = pac_longitudinal_comb(s_lf, alpha_LF, F0_x_LF, tf);
+    double F_x_RF = pac_longitudinal_comb(s_rf, alpha_RF, F0_x_RF, tf);
+    double F_x_LR = pac_longitudinal_comb(s_lr, alpha_LR, F0_x_LR, tr);
+    double F_x_RR = pac_longitudinal_comb(s_rr, alpha_RR, F0_x_RR, tr);
+
+    double F_y_LF = pac_lateral_comb(s_lf, alpha_LF, gamma_LF, mu_y_LF, F_z_LF, F0_y_LF, tf);
+    double F_y_RF = pac_lateral_comb(s_rf, alpha_RF, gamma_RF, mu_y_RF, F_z_RF, F0_y_RF, tf);
+    double F_y_LR = pac_lateral_comb(s_lr, alpha_LR, gamma_LR, mu_y_LR, F_z_LR, F0_y_LR, tr);
+    double F_y_RR = pac_lateral_comb(s_rr, alpha_RR, gamma_RR, mu_y_RR, F_z_RR, F0_y_RR, tr);
+
+    double delta_z_f = p->h_s - p->R_w + x[16] - x[11];
+    double delta_z_r = p->h_s - p->R_w + x[21] - x[11];
+    double delta_phi_f = x[6] - x[13];
+    double delta_phi_r = x[6] - x[18];
+    double dot_delta_phi_f = x[7] - x[14];
+    double dot_delta_phi_r = x[7] - x[19];
+    double dot_delta_z_f = x[17] - x[12];
+    double dot_delta_z_r = x[22] - x[12];
+    double dot_delta_y_f = x[10] + p->a * x[5] - x[15];
+    double dot_delta_y_r = x[10] - p->b * x[5] - x[20];
+
+    double delta_f = delta_z_f * sin6 - x[27] * cos6 - (p->h_raf - p->R_w) * sin(delta_phi_f);
+    double delta_r = delta_z_r * sin6 - x[28] * cos6 - (p->h_rar - p->R_w) * sin(delta_phi_r);
+    double dot_delta_f = (delta_z_f * cos6 + x[27] * sin6) * x[7] + dot_delta_z_f * sin6 - dot_delta_y_f * cos6 -
+                         (p->h_raf - p->R_w) * cos(delta_phi_f) * dot_delta_phi_f;
+    double dot_delta_r = (delta_z_r * cos6 + x[28] * sin6) * x[7] + dot_delta_z_r * sin6 - dot_delta_y_r * cos6 -
+                         (p->h_rar - p->R_w) * cos(delta_phi_r) * dot_delta_phi_r;
+
+    double F_RAF = delta_f * p->K_ras + dot_delta_f * p->K_rad;
+    double F_RAR = delta_r * p->K_ras + dot_delta_r * p->K_rad;
+
+    double F_SLF = p->m_s * g * p->b / (2 * (p->a + p->b)) - z_SLF * p->K_sf - dz_SLF * p->K_sdf + (x[6] - x[13]) * p->K_tsf / p->T_f;
+    double F_SRF = p->m_s * g * p->b / (2 * (p->a + p->b)) - z_SRF * p->K_sf - dz_SRF * p->K_sdf - (x[6] - x[13]) * p->K_tsf / p->T_f;
+    double F_SLR = p->m_s * g * p->a / (2 * (p->a + p->b)) - z_SLR * p->K_sr - dz_SLR * p->K_sdr + (x[6] - x[18]) * p->K_tsr / p->T_r;
+    double F_SRR = p->m_s * g * p->a / (2 * (p->a + p->b)) - z_SRR * p->K_sr - dz_SRR * p->K_sdr - (x[6] - x[18]) * p->K_tsr / p->T_r;
+
+    double sumX = F_x_LR + F_x_RR + (F_x_LF + F_x_RF) * cos2 - (F_y_LF + F_y_RF) * sin2;
+    double sumN = (F_y_LF + F_y_RF) * p->a * cos2 + (F_x_LF + F_x_RF) * p->a * sin2 +
+                  (F_y_RF - F_y_LF) * 0.5 * p->T_f * sin2 + (F_x_LF - F_x_RF) * 0.5 * p->T_f * cos2 +
+                  (F_x_LR - F_x_RR) * 0.5 * p->T_r - (F_y_LR + F_y_RR) * p->b;
+    double sumY_s = (F_RAF + F_RAR) * cos6 + (F_SLF + F_SLR + F_SRF + F_SRR) * sin6;
+    double sumL = 0.5 * F_SLF * p->T_f + 0.5 * F_SLR * p->T_r - 0.5 * F_SRF * p->T_f - 0.5 * F_SRR * p->T_r -
+                  F_RAF / cos6 * (p->h_s - x[11] - p->R_w + x[16] - (p->h_raf - p->R_w) * cos13) -
+                  F_RAR / cos6 * (p->h_s - x[11] - p->R_w + x[21] - (p->h_rar - p->R_w) * cos18);
+    double sumZ_s = (F_SLF + F_SLR + F_SRF + F_SRR) * cos6 - (F_RAF + F_RAR) * sin6;
+    double sumM_s = p->a * (F_SLF + F_SRF) - p->b * (F_SLR + F_SRR) +
+                    ((F_x_LF + F_x_RF) * cos2 - (F_y_LF + F_y_RF) * sin2 + F_x_LR + F_x_RR) * (p->h_s - x[11]);
+
+    double sumL_uf = 0.5 * F_SRF * p->T_f - 0.5 * F_SLF * p->T_f - F_RAF * (p->h_raf - p->R_w) +
+                     F_z_LF * (p->R_w * sin13 + 0.5 * p->T_f * cos13 - p->K_lt * F_y_LF) -
+                     F_z_RF * (-p->R_w * sin13 + 0.5 * p->T_f * cos13 + p->K_lt * F_y_RF) -
+                     ((F_y_LF + F_y_RF) * cos2 + (F_x_LF + F_x_RF) * sin2) * (p->R_w - x[16]);
+    double sumL_ur = 0.5 * F_SRR * p->T_r - 0.5 * F_SLR * p->T_r - F_RAR * (p->h_rar - p->R_w) +
+                     F_z_LR * (p->R_w * sin18 + 0.5 * p->T_r * cos18 - p->K_lt * F_y_LR) -
+                     F_z_RR * (-p->R_w * sin18 + 0.5 * p->T_r * cos18 + p->K_lt * F_y_RR) -
+                     (F_y_LR + F_y_RR) * (p->R_w - x[21]);
+    double sumZ_uf = F_z_LF + F_z_RF + F_RAF * sin6 - (F_SLF + F_SRF) * cos6;
+    double sumZ_ur = F_z_LR + F_z_RR + F_RAR * sin6 - (F_SLR + F_SRR) * cos6;
+    double sumY_uf = (F_y_LF + F_y_RF) * cos2 + (F_x_LF + F_x_RF) * sin2 - F_RAF * cos6 - (F_SLF + F_SRF) * sin6;
+    double sumY_ur = (F_y_LR + F_y_RR) - F_RAR * cos6 - (F_SLR + F_SRR) * sin6;
+
+    f[0] = cos(beta + x[4]) * vel;
+    f[1] = sin(beta + x[4]) * vel;
+    f[2] = u0;
+    f[3] = 1 / p->m * sumX + x[5] * x[10];
+    f[4] = x[5];
+    f[5] = 1 / (p->I_z - py_square(p->I_xz_s) / p->I_Phi_s) * (sumN + p->I_xz_s / p->I_Phi_s * sumL);
+    f[6] = x[7];
+    f[7] = 1 / (p->I_Phi_s - py_square(p->I_xz_s) / p->I_z) * (p->I_xz_s / p->I_z * sumN + sumL);
+    f[8] = x[9];
+    f[9] = 1 / p->I_y_s * sumM_s;
+    f[10] = 1 / p->m_s * sumY_s - x[5] * x[3];
+    f[11] = x[12];
+    f[12] = g - 1 / p->m_s * sumZ_s;
+    f[13] = x[14];
+    f[14] = 1 / p->I_uf * sumL_uf;
+    f[15] = 1 / p->m_uf * sumY_uf - x[5] * x[3];
+    f[16] = x[17];
+    f[17] = g - 1 / p->m_uf * sumZ_uf;
+    f[18] = x[19];
+    f[19] = 1 / p->I_ur * sumL_ur;
+    f[20] = 1 / p->m_ur * sumY_ur - x[5] * x[3];
+    f[21] = x[22];
+    f[22] = g - 1 / p->m_ur * sumZ_ur;
+
+    double T_B, T_E;
+    if (u1 > 0) {
+        T_B = 0.0;
+        T_E = p->m * p->R_w * u1;
+    } else {
+        T_B = p->m * p->R_w * u1;
+        T_E = 0.;
+    }
+    f[23] = 1 / p->I_y_w * (-p->R_w * F_x_LF + 0.5 * p->T_sb * T_B + 0.5 * p->T_se * T_E);
+    f[24] = 1 / p->I_y_w * (-p->R_w * F_x_RF + 0.5 * p->T_sb * T_B + 0.5 * p->T_se * T_E);
+    f[25] = 1 / p->I_y_w * (-p->R_w * F_x_LR + 0.5 * (1 - p->T_sb) * T_B + 0.5 * (1 - p->T_se) * T_E);
+    f[26] = 1 / p->I_y_w * (-p->R_w * F_x_RR + 0.5 * (1 - p->T_sb) * T_B + 0.5 * (1 - p->T_se) * T_E);
+    for (int i = 23; i < 27; i++)
+        if (x[i] < 0.0)
+            f[i] = 0.0;
+    f[27] = dot_delta_y_f;
+    f[28] = dot_delta_y_r;
+
+    if (w) {
+        double fz[4] = {F_z_LF, F_z_RF, F_z_LR, F_z_RR}, fx[4] = {F_x_LF, F_x_RF, F_x_LR, F_x_RR};
+        double fy[4] = {F_y_LF, F_y_RF, F_y_LR, F_y_RR}, al[4] = {alpha_LF, alpha_RF, alpha_LR, alpha_RR};
+        memcpy(w->F_z, fz, sizeof fz);
+        memcpy(w->F_x, fx, sizeof fx);
+        memcpy(w->F_y, fy, sizeof fy);
+        memcpy(w->alpha, al, sizeof al);
+    }
+}
+
+static PyObject *py_mb_derivatives(PyObject *self, PyObject *args) {
+    PyObject *row, *state;
+    double u_steer, u_accel;
+    if (!PyArg_ParseTuple(args, "OOdd:mb_derivatives", &row, &state, &u_steer, &u_accel))
+        return NULL;
+    mb_params p;
+    if (read_mb_params(row, &p))
+        return NULL;
+    double x[MB_N], f[MB_N];
+    PyObject *seq = PySequence_Fast(state, "mb_derivatives: the state must be a sequence of 29 numbers");
+    if (!seq)
+        return NULL;
+    if (PySequence_Fast_GET_SIZE(seq) != MB_N) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "mb_derivatives: the state has %d numbers", MB_N);
+        return NULL;
+    }
+    for (int i = 0; i < MB_N; i++) {
+        x[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        if (x[i] == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return NULL;
+        }
+    }
+    Py_DECREF(seq);
+    if (!(fabs(x[3]) >= MB_KINEMATIC_VX)) {
+        PyErr_SetString(PyExc_ValueError, "mb_derivatives: |vx| below 0.1 m/s (the library's kinematic branch)");
+        return NULL;
+    }
+    mb_rhs(&p, x, u_steer, u_accel, f, NULL);
+    PyObject *out = PyTuple_New(MB_N);
+    if (!out)
+        return NULL;
+    for (int i = 0; i < MB_N; i++)
+        PyTuple_SET_ITEM(out, i, PyFloat_FromDouble(f[i]));
+    return out;
+}
+
+/* The plant: MB's states, the road-wheel angle from canhil's actuator (solved exactly, as the single-track
+ * plant's: the state x[2] is set from it and its derivative is the steering-rate input u1), and a speed
+ * controller that holds the scenario's speed profile v0 + accel·t with the acceleration input u2:
+ * u2 = accel + kp·(v_ref − vx) + ki·∫(v_ref − vx), in continuous time (its integral is state 29). */
+enum { MB_OK = 0, MB_NOT_FINITE = 1, MB_TOO_SLOW = 2, MB_LIFT_OFF = 3, MB_WHEEL_BACKWARDS = 4 };
+
+typedef struct {
+    PyObject_HEAD
+    mb_params p;
+    double steer_lag, steer_rate, v0, accel, kp, ki, min_vx;
+    double x[MB_NX];
+    double target, t;
+    int event, event_wheel; /* MB_* and the wheel (0..3: LF, RF, LR, RR) it concerns, if any */
+    double event_t;
+    /* the evaluation at the current (t, x): RK4's first stage, and what the outputs are read from */
+    int have_k1;
+    double k1[MB_NX];
+    mb_wheels w1;
+} MultiBody;
+
+/* dδ/dt of the actuator at δ (the exact solution's derivative). */
+static double actuator_rate(double delta, double target, double lag, double rate) {
+    double error = target - delta;
+    if (lag == 0.0)
+        return error > 0 ? rate : (error < 0 ? -rate : 0.0);
+    double v = error / lag;
+    return v > rate ? rate : (v < -rate ? -rate : v);
+}
+
+/* The 30 derivatives at time t and state x (whose x[2] is the actuator's exact angle). */
+static void mb_stage(const MultiBody *s, double t, const double *x, double *k, mb_wheels *w) {
+    double v_error = s->v0 + s->accel * t - x[3];
+    double u_accel = s->accel + s->kp * v_error + s->ki * x[29];
+    mb_rhs(&s->p, x, actuator_rate(x[2], s->target, s->steer_lag, s->steer_rate), u_accel, k, w);
+    k[29] = v_error;
+}
+
+static void mb_first_stage(MultiBody *s) {
+    if (!s->have_k1) {
+        mb_stage(s, s->t, s->x, s->k1, &s->w1);
+        s->have_k1 = 1;
+    }
+}
+
+/* The tyre load of wheel i at state x (the library's F_z formula). */
+static double mb_wheel_load(const mb_params *p, const double *x, int i) {
+    int front = i < 2, left = i % 2 == 0;
+    double roll = front ? x[13] : x[18], z = front ? x[16] : x[21], half = 0.5 * (front ? p->T_f : p->T_r);
+    double lateral = half * sin(roll);
+    return (z + p->R_w * (cos(roll) - 1) + (left ? -lateral : lateral)) * p->K_zt;
+}
+
+/* Why x is outside the model's valid range (MB_OK: it is not); *wheel gets the wheel concerned. */
+static int mb_check(const MultiBody *s, const double *x, int *wheel) {
+    for (int i = 0; i < MB_NX; i++)
+        if (!isfinite(x[i]))
+            return MB_NOT_FINITE;
+    if (x[3] < s->min_vx)
+        return MB_TOO_SLOW;
+    for (int i = 0; i < 4; i++) {
+        *wheel = i;
+        if (x[23 + i] < 0.0)
+            return MB_WHEEL_BACKWARDS;
+        if (!(mb_wheel_load(&s->p, x, i) > 0.0))
+            return MB_LIFT_OFF;
+    }
+    *wheel = -1;
+    return MB_OK;
+}
+
+/* One RK4 step of h seconds (the same combination as the single-track plant's); a state outside the valid
+ * range is not taken: the plant stays where it was and records the event (it integrates no further). */
+static void mb_rk4_step(MultiBody *s, double h) {
+    double *x = s->x;
+    double d0 = x[2];
+    double dh = actuator_step(d0, s->target, 0.5 * h, s->steer_lag, s->steer_rate);
+    double d1 = actuator_step(d0, s->target, h, s->steer_lag, s->steer_rate);
+    double g = 0.5 * h, w = h / 6.0;
+    double x2[MB_NX], x3[MB_NX], x4[MB_NX], k2[MB_NX], k3[MB_NX], k4[MB_NX], out[MB_NX];
+    mb_first_stage(s);
+    const double *k1 = s->k1;
+    for (int i = 0; i < MB_NX; i++)
+        x2[i] = x[i] + g * k1[i];
+    x2[2] = dh;
+    mb_stage(s, s->t + g, x2, k2, NULL);
+    for (int i = 0; i < MB_NX; i++)
+        x3[i] = x[i] + g * k2[i];
+    x3[2] = dh;
+    mb_stage(s, s->t + g, x3, k3, NULL);
+    for (int i = 0; i < MB_NX; i++)
+        x4[i] = x[i] + h * k3[i];
+    x4[2] = d1;
+    mb_stage(s, s->t + h, x4, k4, NULL);
+    for (int i = 0; i < MB_NX; i++)
+        out[i] = x[i] + w * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+    out[2] = d1;
+    int wheel = -1;
+    int why = mb_check(s, out, &wheel);
+    if (why != MB_OK) {
+        s->event = why;
+        s->event_wheel = wheel;
+        s->event_t = s->t + h;
+        return;
+    }
+    memcpy(x, out, sizeof out);
+    s->have_k1 = 0;
+}
+
+/* RK4 steps of dt to time t, the last one shortened to end at t (as the single-track plant's advance); after
+ * an event the time moves on and the state stays. 1 if the state or the time changed. */
+static int mb_advance(MultiBody *self, double t, double dt, double eps) {
+    int changed = 0;
+    while (!self->event && t - self->t > dt + eps) {
+        mb_rk4_step(self, dt);
+        if (self->event)
+            break;
+        self->t += dt;
+        changed = 1;
+    }
+    double h = t - self->t;
+    if (!self->event && h > eps) {
+        mb_rk4_step(self, h);
+        changed = 1;
+    }
+    if (t != self->t) {
+        self->t = t;
+        self->have_k1 = 0; /* the speed controller's reference moved */
+        changed = 1;
+    }
+    return changed;
+}
+
+static int MultiBody_init(MultiBody *self, PyObject *args, PyObject *kwargs) {
+    static char *names[] = {"params", "steer_lag", "steer_rate", "v0", "accel", "kp", "ki", "min_vx", NULL};
+    PyObject *row;
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "Oddddddd:MultiBody", names, &row, &self->steer_lag,
+                                     &self->steer_rate, &self->v0, &self->accel, &self->kp, &self->ki, &self->min_vx))
+        return -1;
+    if (read_mb_params(row, &self->p))
+        return -1;
+    memset(self->x, 0, sizeof self->x);
+    self->target = self->t = self->event_t = 0.0;
+    self->event = MB_OK;
+    self->event_wheel = -1;
+    self->have_k1 = 0;
+    return 0;
+}
+
+static PyObject *MultiBody_get_state(MultiBody *self, void *c) {
+    PyObject *out = PyTuple_New(MB_NX);
+    if (!out)
+        return NULL;
+    for (int i = 0; i < MB_NX; i++)
+        PyTuple_SET_ITEM(out, i, PyFloat_FromDouble(self->x[i]));
+    return out;
+}
+
+static int MultiBody_set_state(MultiBody *self, PyObject *value, void *c) {
+    if (!value) {
+        PyErr_SetString(PyExc_AttributeError, "cannot delete the state");
+        return -1;
+    }
+    PyObject *seq = PySequence_Fast(value, "the MB state is a sequence of 30 numbers");
+    if (!seq)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != MB_NX) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "the MB state is %d numbers (29 of the model, the speed controller's "
+                     "integral)", MB_NX);
+        return -1;
+    }
+    double x[MB_NX];
+    for (int i = 0; i < MB_NX; i++) {
+        x[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        if (x[i] == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return -1;
+        }
+    }
+    Py_DECREF(seq);
+    memcpy(self->x, x, sizeof x);
+    self->have_k1 = 0;
+    return 0;
+}
+
+static PyObject *MultiBody_advance(MultiBody *self, PyObject *args) {
+    double t, dt, eps;
+    if (!PyArg_ParseTuple(args, "ddd:advance", &t, &dt, &eps))
+        return NULL;
+    return PyBool_FromLong(mb_advance(self, t, dt, eps));
+}
+
+typedef struct {
+    double ay, fyf, fyr, alpha_f, alpha_r;
+} mb_outputs;
+
+static mb_outputs mb_read(MultiBody *s) {
+    mb_first_stage(s);
+    const mb_wheels *w = &s->w1;
+    mb_outputs o;
+    o.ay = s->k1[10] + s->x[5] * s->x[3];
+    o.fyf = w->F_y[0] + w->F_y[1];
+    o.fyr = w->F_y[2] + w->F_y[3];
+    o.alpha_f = -0.5 * (w->alpha[0] + w->alpha[1]); /* canhil's sign: the library's slip angle is the negative */
+    o.alpha_r = -0.5 * (w->alpha[2] + w->alpha[3]);
+    return o;
+}
+
+static PyObject *MultiBody_snapshot(MultiBody *self, PyObject *arg) {
+    double delta_cmd = PyFloat_AsDouble(arg);
+    if (delta_cmd == -1.0 && PyErr_Occurred())
+        return NULL;
+    mb_outputs o = mb_read(self);
+    const double *x = self->x;
+    return Py_BuildValue("(dddddddddddddd)", self->t, x[3], x[10], x[5], o.ay, o.fyf, o.fyr, x[2], delta_cmd,
+                         o.alpha_f, o.alpha_r, x[4], x[0], x[1]);
+}
+
+static PyObject *MultiBody_body(MultiBody *self, PyObject *unused) {
+    mb_read(self);
+    const double *x = self->x, *fz = self->w1.F_z;
+    return Py_BuildValue("(dddddd)", x[6], x[8], fz[0], fz[1], fz[2], fz[3]);
+}
+
+static PyObject *MultiBody_advance_sample(MultiBody *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "advance_sample(t, dt, eps, r_ref, stats) takes 5 arguments");
+        return NULL;
+    }
+    if (!PyObject_TypeCheck(args[4], &TrackingStatsType)) {
+        PyErr_SetString(PyExc_TypeError, "advance_sample: stats must be a TrackingStats");
+        return NULL;
+    }
+    double v[4];
+    for (int i = 0; i < 4; i++) {
+        v[i] = PyFloat_AsDouble(args[i]);
+        if (v[i] == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
+    int changed = mb_advance(self, v[0], v[1], v[2]);
+    mb_outputs o = mb_read(self);
+    tracking_add((TrackingStats *)args[4], self->x[5], self->x[10], o.ay, o.fyf, v[3]);
+    return PyBool_FromLong(changed);
+}
+
+/* As SingleTrack.run_ticks, with the reference's denominator l·(1 + kus·vx²) at each tick's speed (vx is MB's,
+ * read before the tick's step as canhil.ecu.vehicle_ecu's tick reads it); stops after a tick that ends in an
+ * event. */
+static PyObject *MultiBody_run_ticks(MultiBody *self, PyObject *args) {
+    long long t_ns, last_ns, tick_ns;
+    double dt, eps, l, kus;
+    PyObject *rows, *stats;
+    if (!PyArg_ParseTuple(args, "LLLddOddO!:run_ticks", &t_ns, &last_ns, &tick_ns, &dt, &eps, &rows, &l, &kus,
+                          &TrackingStatsType, &stats))
+        return NULL;
+    if (tick_ns <= 0) {
+        PyErr_SetString(PyExc_ValueError, "run_ticks: the tick must be positive");
+        return NULL;
+    }
+    Py_ssize_t n;
+    segment_t *seg = read_segments(rows, &n);
+    if (!seg)
+        return NULL;
+    for (; t_ns <= last_ns && !self->event; t_ns += tick_ns) {
+        double t = (double)t_ns / 1e9;
+        if (t < self->t) {
+            PyMem_Free(seg);
+            PyErr_SetString(PyExc_ValueError, "run_ticks: a tick before the plant's time (it cannot go backwards)");
+            return NULL;
+        }
+        double vx = self->x[3];
+        double r_ref = vx * steer_at(seg, n, t) / (l * (1.0 + kus * vx * vx));
+        mb_advance(self, t, dt, eps);
+        mb_outputs o = mb_read(self);
+        tracking_add((TrackingStats *)stats, self->x[5], self->x[10], o.ay, o.fyf, r_ref);
+    }
+    PyMem_Free(seg);
+    return PyLong_FromLongLong(t_ns);
+}
+
+static PyMethodDef MultiBody_methods[] = {
+    {"advance", (PyCFunction)MultiBody_advance, METH_VARARGS,
+     "advance(t, dt, eps) -> changed: as SingleTrack.advance; after an event only the time moves."},
+    {"advance_sample", (PyCFunction)(void (*)(void))MultiBody_advance_sample, METH_FASTCALL,
+     "advance_sample(t, dt, eps, r_ref, stats) -> changed: as SingleTrack.advance_sample."},
+    {"run_ticks", (PyCFunction)MultiBody_run_ticks, METH_VARARGS,
+     "run_ticks(t_ns, last_ns, tick_ns, dt, eps, steering, l, kus, stats) -> the next tick's time: as "
+     "SingleTrack.run_ticks with the reference vx * steering(t) / (l * (1 + kus * vx * vx)) at each tick's vx; "
+     "it stops after the tick in which an event happened."},
+    {"snapshot", (PyCFunction)MultiBody_snapshot, METH_O,
+     "snapshot(delta_cmd) -> the fields of canhil.vehicle.plant.PlantOutputs in order."},
+    {"body", (PyCFunction)MultiBody_body, METH_NOARGS,
+     "body() -> (roll, pitch, Fz left front, right front, left rear, right rear): rad, N."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyGetSetDef MultiBody_getset[] = {
+    {"state", (getter)MultiBody_get_state, (setter)MultiBody_set_state,
+     "the 29 states of vehicle_dynamics_mb and the speed controller's integral", NULL},
+    {NULL, NULL, NULL, NULL, NULL},
+};
+
+#define MB_MEMBER(name, flags, doc) {#name, T_DOUBLE, offsetof(MultiBody, name), flags, doc}
+static PyMemberDef MultiBody_members[] = {
+    MB_MEMBER(target, 0, "road-wheel angle the actuator follows (already clipped), rad"),
+    MB_MEMBER(t, 0, "time, s"),
+    {"vx", T_DOUBLE, offsetof(MultiBody, x) + 3 * sizeof(double), READONLY, "longitudinal speed (state x4), m/s"},
+    MB_MEMBER(event_t, READONLY, "when the state left the valid range, s"),
+    MB_MEMBER(steer_lag, READONLY, "actuator lag, s"),
+    MB_MEMBER(steer_rate, READONLY, "actuator rate limit (the combined one), rad/s"),
+    MB_MEMBER(v0, READONLY, "the speed profile's speed at t = 0, m/s"),
+    MB_MEMBER(accel, READONLY, "the speed profile's acceleration, m/s^2"),
+    MB_MEMBER(kp, READONLY, "the speed controller's proportional gain, 1/s"),
+    MB_MEMBER(ki, READONLY, "the speed controller's integral gain, 1/s^2"),
+    MB_MEMBER(min_vx, READONLY, "the lowest speed of the valid range, m/s"),
+    {"event", T_INT, offsetof(MultiBody, event), READONLY,
+     "0, or why the state left the valid range: 1 not finite, 2 too slow, 3 wheel lift-off, 4 wheel backwards"},
+    {"event_wheel", T_INT, offsetof(MultiBody, event_wheel), READONLY, "the wheel of the event (0..3: LF RF LR RR)"},
+    {NULL, 0, 0, 0, NULL},
+};
+
+static PyTypeObject MultiBodyType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "canhil._core.MultiBody",
+    .tp_doc = PyDoc_STR("State and RK4 integration of the CommonRoad multi-body plant (see canhil.vehicle.multibody)."),
+    .tp_basicsize = sizeof(MultiBody),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)MultiBody_init,
+    .tp_methods = MultiBody_methods,
+    .tp_members = MultiBody_members,
+    .tp_getset = MultiBody_getset,
+};
+
+static PyObject *mb_parameter_names(void) {
+    PyObject *out = PyTuple_New(MB_N_FIELDS);
+    if (!out)
+        return NULL;
+    for (Py_ssize_t i = 0; i < MB_N_FIELDS; i++) {
+        PyObject *s = PyUnicode_FromString(MB_FIELDS[i].name);
+        if (!s) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(out, i, s);
+    }
+    return out;
+}
+
 /* --------------------------------------------------------------------------------------------------------- */
 
 static PyMethodDef core_methods[] = {
@@ -3153,6 +3896,9 @@ static PyMethodDef core_methods[] = {
     {"steering", py_steering, METH_VARARGS,
      "steering(segments, t) -> the sum of the segments (kind, a, b, c, d, e) at t: kind 0 a sine (start, period, "
      "amplitude, periods), 1 a step (start, amplitude), 2 a chirp (start, end, amplitude, f0, f1)."},
+    {"mb_derivatives", py_mb_derivatives, METH_VARARGS,
+     "mb_derivatives(params, x, u_steer, u_accel) -> the 29 derivatives of vehiclemodels' vehicle_dynamics_mb at "
+     "state x (|vx| >= 0.1 m/s), inputs as the library takes them, parameters in MB_PARAMETERS order."},
     {"actuator_step", py_actuator_step, METH_VARARGS,
      "actuator_step(delta, target, h, lag, rate) -> road-wheel angle after h s of "
      "dδ/dt = clip((target − δ)/lag, ±rate), solved exactly."},
@@ -3169,7 +3915,7 @@ static struct PyModuleDef core_module = {
 PyMODINIT_FUNC PyInit__core(void) {
     crc15_table();
     stuff_table();
-    if (PyType_Ready(&SingleTrackType) < 0 || PyType_Ready(&TrackingStatsType) < 0 || PyType_Ready(&RecordType) < 0 ||
+    if (PyType_Ready(&SingleTrackType) < 0 || PyType_Ready(&MultiBodyType) < 0 || PyType_Ready(&TrackingStatsType) < 0 || PyType_Ready(&RecordType) < 0 ||
         PyType_Ready(&EngineType) < 0 || PyType_Ready(&ScheduleType) < 0 || PyType_Ready(&ResponseType) < 0 || PyType_Ready(&LoadType) < 0)
         return NULL;
     PyObject *math = PyImport_ImportModule("math");
@@ -3214,6 +3960,7 @@ PyMODINIT_FUNC PyInit__core(void) {
     if (!m)
         return NULL;
     Py_INCREF(&SingleTrackType);
+    Py_INCREF(&MultiBodyType);
     Py_INCREF(&TrackingStatsType);
     Py_INCREF(&RecordType);
     Py_INCREF(&EngineType);
@@ -3222,6 +3969,8 @@ PyMODINIT_FUNC PyInit__core(void) {
     Py_INCREF(&LoadType);
     if (PyModule_AddObject(m, "SingleTrack", (PyObject *)&SingleTrackType) < 0 ||
         PyModule_AddObject(m, "TrackingStats", (PyObject *)&TrackingStatsType) < 0 ||
+        PyModule_AddObject(m, "MultiBody", (PyObject *)&MultiBodyType) < 0 ||
+        PyModule_AddObject(m, "MB_PARAMETERS", mb_parameter_names()) < 0 ||
         PyModule_AddObject(m, "FrameRecord", (PyObject *)&RecordType) < 0 ||
         PyModule_AddObject(m, "Engine", (PyObject *)&EngineType) < 0 ||
         PyModule_AddObject(m, "Schedule", (PyObject *)&ScheduleType) < 0 ||

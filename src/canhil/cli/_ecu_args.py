@@ -19,6 +19,7 @@ from canhil.errors import InputError, ParseError
 from canhil.files import check_writable, write_text
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plants import parse_plant
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -31,11 +32,18 @@ def add_vehicle(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bus", default="loaded", metavar="PRESET", help="bus preset (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--scenario", default="slc", help="manoeuvre: slc, dlc, step, sweep (default: slc)")
+    add_plant(p)
     p.add_argument("--mu", type=t.friction, help="road friction (default: the scenario's)")
     p.add_argument("--duration", type=t.duration, metavar="S", help="run length (default: the scenario's)")
     p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
     p.add_argument("--vehicle-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
                    help="make the vehicle ECU corrupt its own frames (kinds: drop crc repeat skip stale length)")
+
+
+def add_plant(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant", default="st", metavar="KIND",
+                   help="the vehicle model: st (single track, the design's, default), mb (the CommonRoad multi-body "
+                        "model of the paper's car) or mb:SET (a CommonRoad car: ford-escort, bmw-320i, vw-vanagon)")
 
 
 def add_secoc(p: argparse.ArgumentParser, *, payload_counts: bool = False) -> None:
@@ -74,7 +82,7 @@ def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
     spec = VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
                        duration_s=args.duration, secoc=getattr(args, "secoc", None),
-                       payload_counts=getattr(args, "payload_counts", False))
+                       payload_counts=getattr(args, "payload_counts", False), plant=parse_plant(args.plant))
     if args.controller is not None or args.law is not None:
         spec.u_max = controller_file(args).u_max  # the limit of the controller the vehicle runs with
     return spec
@@ -152,8 +160,9 @@ def summary_text(s: dict[str, Any]) -> str:
     """A short readable account of a run."""
     d = s.get("loop_delay_s", {})
     law = f", law {s['law']}" if s.get("law") else ""  # the vehicle ECU alone does not know the controller
+    plant = f", plant {s['plant']}" if s.get("plant", "st") != "st" else ""
     lines = [
-        f"scenario {s.get('scenario', '?')}{law}, bus {s.get('bus', {}).get('name', '?')} "
+        f"scenario {s.get('scenario', '?')}{law}{plant}, bus {s.get('bus', {}).get('name', '?')} "
         f"({s.get('mode', '?')}, {s.get('duration_s', 0):.3g} s)",
         f"  yaw-rate error RMS {s['rms_yaw_error_deg_s']:.3f} deg/s, peak {s['peak_yaw_error_deg_s']:.3f} deg/s",
         f"  |Fyf| max {s['max_abs_fyf_n']:.1f} N (demand max {s['max_abs_fyf_demand_n']:.1f} N, "
@@ -179,6 +188,10 @@ def summary_text(s: dict[str, Any]) -> str:
         lines.append(f"  analytical worst case {worst} (sensor + sampling + command), observed max {observed}, "
                      f"designed for tau_max {1e3 * tau:.1f} ms{verified}")
     lines += lateness_lines(s)
+    event = s.get("plant_event")
+    if event:
+        lines.append(f"  the plant left its valid range at t = {event['t_s']:.4f} s: {event['what']}; the run "
+                     "ended there")
     e2e = s.get("e2e_errors", {})
     n_e2e = _total(e2e)  # by side, message and kind once merged; by message and kind in one ECU's summary
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")

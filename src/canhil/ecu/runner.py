@@ -35,6 +35,7 @@ from canhil.secure.keys import key_for
 from canhil.secure.secoc import PROFILE_1
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plants import ST, PlantSpec
 
 if TYPE_CHECKING:
     from cantools.database import Database
@@ -49,7 +50,8 @@ class VehicleSpec(Record):
     """Everything the vehicle ECU process needs, as plain values (the CLI fills it)."""
 
     __slots__ = _fields = ("scenario", "preset", "params", "faults", "trace", "record", "duration_s",
-                           "sensor_period_s", "command_timeout_s", "secoc", "attacks", "u_max", "payload_counts")
+                           "sensor_period_s", "command_timeout_s", "secoc", "attacks", "u_max", "payload_counts",
+                           "plant")
     scenario: Manoeuvre
     preset: BusPreset
     params: VehicleParams
@@ -63,12 +65,13 @@ class VehicleSpec(Record):
     attacks: tuple[AttackSpec, ...]  # attacker nodes on the emulated bus
     u_max: float | None  # the Fyf limit of the controller it runs with (that file's u_max), if known
     payload_counts: bool  # the summary counts each command payload used (see canhil.ecu.attacker)
+    plant: PlantSpec  # which plant runs (canhil.vehicle.plants; default: the single-track plant)
 
     def __init__(self, scenario: Manoeuvre, preset: BusPreset, params: VehicleParams | None = None,
                  faults: FaultPlan | None = None, trace: Path | None = None, record: bool = False,
                  duration_s: float | None = None, sensor_period_s: float | None = None,
                  command_timeout_s: float = 0.05, secoc: Path | None = None, attacks: tuple[AttackSpec, ...] = (),
-                 u_max: float | None = None, payload_counts: bool = False) -> None:
+                 u_max: float | None = None, payload_counts: bool = False, plant: PlantSpec = ST) -> None:
         self._assign(locals())
         if params is None:
             self.params = VehicleParams()
@@ -154,7 +157,7 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec:
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
         chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
         command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max,
-        payload_counts=spec.payload_counts)
+        payload_counts=spec.payload_counts, plant=spec.plant)
     if spec.secoc is not None:
         cfg.secoc_key = key_for(spec.secoc, contract.command.name)
     bus = vehicle_bus(contract, db, spec.preset)
@@ -235,7 +238,7 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
         clock.run(until=vehicle.duration_ns)
         summary = merge_summaries(veh.finish(), ctl.finish())
     summary["mode"] = "virtual-time"
-    summary["duration_s"] = vehicle.duration_ns / NS_PER_S
+    summary["duration_s"] = vehicle.duration_ns / NS_PER_S if veh.plant_event is None else clock.now() / NS_PER_S
     budget = delay_budget(db, contract, vehicle, controller)
     summary["loop_delay_budget"] = budget.to_dict()
     summary["tau_max_s"] = controller.controller.tau_max

@@ -27,9 +27,9 @@ from canhil.secure.attacks import Attacker
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCReceiver
 from canhil.trace.loop_delay import LoopDelay
-from canhil.vehicle.manoeuvres import Manoeuvre, reference_denominator, yaw_rate_reference
+from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
-from canhil.vehicle.plant import Plant
+from canhil.vehicle.plants import ST, PlantSpec, make_plant
 
 VDM, LCC = "VDM", "LCC"
 
@@ -39,14 +39,15 @@ class VehicleConfig:
     never compared or copied."""
 
     __slots__ = ("scenario", "params", "preset", "sensor_period_ns", "chassis_period_ns", "command_timeout_ns",
-                 "tick_ns", "faults", "record", "secoc_key", "u_max", "payload_counts")
+                 "tick_ns", "faults", "record", "secoc_key", "u_max", "payload_counts", "plant")
 
     def __init__(self, scenario: Manoeuvre, params: VehicleParams, preset: BusPreset, *,
                  sensor_period_ns: int = 10_000_000, chassis_period_ns: int = 10_000_000,
                  command_timeout_ns: int = 50_000_000, tick_ns: int = 1_000_000, faults: FaultPlan | None = None,
                  record: bool = False, secoc_key: Key | None = None, u_max: float | None = None,
-                 payload_counts: bool = False) -> None:
+                 payload_counts: bool = False, plant: PlantSpec = ST) -> None:
         self.scenario, self.params, self.preset = scenario, params, preset
+        self.plant = plant  # which plant runs (canhil.vehicle.plants)
         self.sensor_period_ns = sensor_period_ns
         self.chassis_period_ns = chassis_period_ns
         self.command_timeout_ns = command_timeout_ns  # no valid command for this long → driver steering
@@ -76,7 +77,8 @@ class VehicleEcu:
         self._next_event_time = bus.engine.next_event_time  # what BusSession.next_event_time asks, without its call
         p = config.scenario.params_for(config.params)
         self.params = p
-        self.plant = Plant(p, vx=config.scenario.speed(0.0))
+        self.plant = make_plant(config.plant, p, config.scenario)
+        self.plant_event = None  # the plant left its valid range (then the run ended there)
         self._wake_at: int | None = None
         self._loop: LoopDelay[int] = LoopDelay(contract.sample_time_wrap_ms * 1_000_000)  # instants in ns
         self._last_cmd_ns: int | None = None
@@ -92,7 +94,9 @@ class VehicleEcu:
                           if config.secoc_key is not None else None)
         self._tx = {c.name: c.sender() for c in (contract.sensors, contract.chassis)}  # alive counters
         config.faults.check_messages([contract.sensors.name, contract.chassis.name])
-        self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
+        self._extra = self.plant.extra_series  # outputs only this plant has (recorded beside SERIES)
+        self.series: dict[str, list[float]] | None = {k: [] for k in SERIES + self._extra} if config.record \
+            else None
         self._fyf_demand = 0.0
         self.observers: list[Callable[[FrameRecord], None]] = []  # told of every frame the bus delivered
         self.used_from: Counter[str] = Counter()  # commands used, by the node that really sent them
@@ -102,12 +106,13 @@ class VehicleEcu:
         # restbus messages not handed to the transport: an in-process channel on which no ECU receives them
         # (set by the virtual-time runner; on a real bus every frame goes out)
         self.not_handed_over: frozenset[str] = frozenset()
-        self._speed_varies = config.scenario.accel != 0.0  # else the plant keeps the speed it was built with
+        # the ECU imposes a varying speed on a plant that takes it (else the plant keeps or holds it itself)
+        self._speed_varies = config.scenario.accel != 0.0 and self.plant.imposed_speed
         self._next_tick_ns = 0  # when the next 1 ms tick is due (see _run_ticks)
-        # what the compiled ticks need, when they can run: no time series to record, and a constant speed (so
-        # the reference's denominator stays what it is now)
+        # what the compiled ticks need, when they can run: no time series to record, and no speed imposed tick
+        # by tick (so the reference is computed from what the plant's tick_reference gives now)
         self._compiled_ticks = None if self.series is not None or self._speed_varies else (
-            config.scenario.segment_rows, reference_denominator(self.plant.vx, p), self.metrics.tracking)
+            config.scenario.segment_rows, self.plant.tick_reference(p), self.metrics.tracking)
         self._pending = 0  # frames this ECU queued (its own, commands, injected) not yet delivered
         self._bus_may_lag = False  # set by start(): see _lagging_bus_allowed
 
@@ -313,7 +318,9 @@ class VehicleEcu:
             out = plant.outputs()
             row = (t, delta_sw, plant.delta_cmd, out.delta, out.fyf, self._fyf_demand, out.vx, out.vy, out.r, r_ref,
                    out.ay, 1.0 if self.controlled else 0.0)
-            for key, value in zip(SERIES, row):
+            if self._extra:
+                row += plant.extra_values()
+            for key, value in zip(self.series, row):
                 self.series[key].append(value)
         if self._speed_varies:
             vx = scenario.speed(t)
@@ -323,6 +330,9 @@ class VehicleEcu:
     def _sample_sensors(self) -> None:
         now = self.clock.now()
         self._advance_plant(now)
+        if self.plant.event is not None:  # it integrates no further: the run ends at this sample
+            self._plant_left_range()
+            return
         t = now / NS_PER_S
         out = self.plant.outputs()
         sample_ms = sample_time_ms(now, self.contract.sample_time_wrap_ms)
@@ -347,6 +357,11 @@ class VehicleEcu:
         for data in self.cfg.faults.outgoing(codec, self._tx[codec.name], values, now):
             self._queue_own(codec, data)
 
+    def _plant_left_range(self) -> None:
+        if self.plant_event is None:
+            self.plant_event = self.plant.event
+            self.clock.stop()
+
     # -- end of run ---------------------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:
         """Bring the bus and plant up to now, return the summary."""
@@ -356,6 +371,10 @@ class VehicleEcu:
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
+        summary["plant"] = self.cfg.plant.text
+        if self.plant.event is not None:
+            self.plant_event = self.plant.event
+            summary["plant_event"] = self.plant_event.to_dict()
         summary["commands_used_by_sender"] = dict(self.used_from)
         if self.cfg.payload_counts:
             summary["used_payloads"] = {data.hex(): n for data, n in self.used_payloads.items()}

@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 from canhil._core import SingleTrack, TrackingStats, actuator_step
 from canhil.errors import InputError
+from canhil.vehicle.manoeuvres import reference_denominator
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.tyre import make_tyre
 
@@ -74,6 +75,11 @@ def _check_vx(vx: float) -> float:
 
 class Plant:
     """Single-track vehicle with saturating tyres and a steering actuator, integrated by fixed-step RK4."""
+
+    kind = "st"
+    imposed_speed = True  # vx is what set_vx last imposed (the scenario's speed)
+    extra_series: tuple[str, ...] = ()
+    event = None  # it has no valid range to leave: vx is imposed and at least MIN_VX
 
     def __init__(self, params: VehicleParams, *, vx: float | None = None) -> None:
         self.params = params
@@ -132,6 +138,10 @@ class Plant:
         if self._core.advance_sample(self._forward(t), self.params.dt, _TIME_EPS, r_ref, stats):
             self._outputs = None
 
+    def tick_reference(self, params: VehicleParams) -> float:
+        """What :meth:`run_ticks` computes the reference from: its denominator at the imposed speed."""
+        return reference_denominator(self.vx, params)
+
     def run_ticks(self, t_ns: int, last_ns: int, tick_ns: int, segment_rows: tuple[tuple[float, ...], ...],
                   ref_denominator: float, stats: TrackingStats) -> int:
         """:meth:`advance_and_sample` at every tick t_ns, t_ns + tick_ns, … up to ``last_ns`` (integer ns) against
@@ -157,3 +167,6 @@ class Plant:
         if self._outputs is None:
             self._outputs = PlantOutputs(*self._core.snapshot(self._delta_cmd))
         return self._outputs
+
+    def extra_values(self) -> tuple[float, ...]:
+        return ()

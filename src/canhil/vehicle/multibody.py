@@ -1,0 +1,196 @@
+"""The CommonRoad multi-body plant (MB): a car the controllers were not designed on.
+
+``vehicle_dynamics_mb`` of commonroad-vehicle-models (Althoff and Würsching, "CommonRoad: Vehicle Models", TU
+Munich, 2020): 29 states — the sprung mass with roll and pitch, the front and rear unsprung masses on compliant
+joints, four wheel speeds — and a PAC2002 Magic Formula tyre at each wheel, so the loads move between the
+wheels, the body rolls and the speed is no longer imposed. Its derivatives are computed in the compiled core
+(``canhil._core.MultiBody``) with the library's own operations in its order: they equal the library's Python
+to the bit (a test checks it), at a tenth of its cost.
+
+Around the library's model, as on the single-track plant:
+
+* **Steering.** canhil's actuator (lag, rate limit, angle limit; :func:`canhil._core.actuator_step`, solved
+  exactly) stays in front of the plant. The road-wheel angle is MB's state x3 and the actuator's rate is MB's
+  input u1 (steering-angle velocity), which the library limits as well (``p.steering``): the two limits
+  combine to the smaller rate and the smaller angle, and the actuator is given those, so the library's limit
+  never cuts into a rate the actuator moves at.
+* **Speed.** The longitudinal input u2 (acceleration, limited by the library's ``p.longitudinal``) comes from a
+  cruise controller that holds the scenario's speed profile v_ref(t) = v0 + accel·t as a driver would:
+  u2 = accel + KP·(v_ref − vx) + KI·∫(v_ref − vx), in continuous time (its integral is one more state). The
+  sensors report the vx MB has, which the tyres' drag in a lane change pulls below v_ref for a while.
+* **Start.** The library's ``init_mb`` straight-running state, with the sprung mass put at rest on its springs
+  (its height and pitch solved from the four suspension travels being zero): ``init_mb`` leaves it at height
+  0, from where it would first drop onto them.
+* **Valid range.** After each step the state is checked: every number finite, vx at least :data:`MIN_VX`
+  (below 0.1 m/s the library switches to a kinematic model, and its slip angles become singular on the way
+  there), every wheel on the ground (tyre load above 0) and turning forwards. A step that leaves the range is
+  not taken: the plant keeps its last valid state, integrates no further and reports the event with its time
+  (:attr:`MultiBodyPlant.event`), and the vehicle ECU ends the run there.
+
+Integration: fixed-step RK4 at :data:`STEP_S`, the last step shortened to land on an event instant, as on the
+single-track plant. The step was chosen from measured stability and error (``benchmarks/mb_integration.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import NamedTuple
+
+from canhil._core import MultiBody, TrackingStats
+from canhil.errors import InputError
+from canhil.vehicle.mb_params import MbParams
+from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plant import PlantOutputs
+
+STEP_S = 0.001  # RK4 step (see the module docstring)
+MIN_VX = 1.0  # m/s
+CRUISE_KP = 1.0  # 1/s: the speed error is halved in about 0.7 s
+CRUISE_KI = 0.25  # 1/s²: with KP, a critically damped speed loop (ω = 0.5 rad/s)
+_TIME_EPS = 1e-12  # as the single-track plant's
+
+WHEELS = ("left front", "right front", "left rear", "right rear")
+_EVENTS = {1: "the state is no longer finite", 2: f"the speed fell below {MIN_VX:g} m/s",
+           3: "wheel lift-off ({wheel} tyre load no longer positive)", 4: "the {wheel} wheel turns backwards"}
+
+
+class BodyOutputs(NamedTuple):
+    """What the single-track plant has no state for: the body's roll and pitch and the four tyre loads."""
+
+    roll: float  # rad, positive: the body leans to the right (the library's sign)
+    pitch: float  # rad
+    fz_lf: float  # tyre loads, N
+    fz_rf: float
+    fz_lr: float
+    fz_rr: float
+
+
+class PlantEvent(NamedTuple):
+    """The plant left its valid range at ``t_s``: ``what`` happened (the run ends there)."""
+
+    t_s: float
+    what: str
+
+    def to_dict(self) -> dict[str, float | str]:
+        return {"t_s": self.t_s, "what": self.what}
+
+
+def _finite(name: str, value: float) -> float:
+    if not (isinstance(value, (int, float)) and math.isfinite(value)):
+        raise InputError(f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def initial_state(mb: MbParams, vx: float) -> list[float]:
+    """Straight running at ``vx``: the library's ``init_mb`` with the sprung mass at rest on its springs."""
+    from vehiclemodels.init_mb import init_mb  # the library's own initial state (a module of plain math)
+
+    body = mb.body
+    x = init_mb([0.0, 0.0, 0.0, vx, 0.0, 0.0, 0.0], SimpleNamespace(**body))
+    pitch = (x[21] - x[16]) / (body["a"] + body["b"])  # front and rear suspension travel both zero
+    x[8] = pitch
+    x[11] = x[16] + body["a"] * pitch
+    return [float(v) for v in x] + [0.0]  # and the speed controller's integral
+
+
+class MultiBodyPlant:
+    """MB with canhil's steering actuator and a cruise controller, integrated by fixed-step RK4 in C."""
+
+    kind = "mb"
+    imposed_speed = False  # the plant's own longitudinal dynamics follow the scenario's speed profile
+    extra_series = BodyOutputs._fields
+
+    def __init__(self, params: VehicleParams, mb: MbParams, *, vx: float, accel: float = 0.0) -> None:
+        vx = _finite("vx", vx)
+        if vx < MIN_VX:
+            raise InputError(f"vx must be at least {MIN_VX} m/s on the MB plant, got {vx!r}")
+        self.params, self.mb = params, mb
+        steering = mb.groups["steering"]
+        self._limit = min(params.steer_max, steering["max"], -steering["min"])
+        rate = min(params.steer_rate_max, steering["v_max"], -steering["v_min"])
+        self._core = MultiBody(mb.core_row(), params.steer_lag, rate, vx, _finite("accel", accel), CRUISE_KP,
+                               CRUISE_KI, MIN_VX)
+        self._core.state = initial_state(mb, vx)
+        self._delta_cmd = 0.0
+        self._outputs: PlantOutputs | None = None
+
+    @property
+    def vx(self) -> float:
+        return self._core.vx
+
+    @property
+    def t(self) -> float:
+        return self._core.t
+
+    @property
+    def delta_cmd(self) -> float:
+        return self._delta_cmd
+
+    @property
+    def state(self) -> tuple[float, ...]:
+        """MB's 29 states (the library's order) and the cruise controller's integral."""
+        return self._core.state
+
+    @state.setter
+    def state(self, value: tuple[float, ...]) -> None:
+        self._core.state = value
+        self._outputs = None
+
+    @property
+    def event(self) -> PlantEvent | None:
+        """Why and when the plant left its valid range, or None."""
+        core = self._core
+        if not core.event:
+            return None
+        wheel = WHEELS[core.event_wheel] if core.event_wheel >= 0 else ""
+        return PlantEvent(core.event_t, _EVENTS[core.event].format(wheel=wheel))
+
+    def set_steer_command(self, delta_cmd: float) -> None:
+        """Road-wheel angle demand (rad), held until changed; the actuator clips it to the combined limit."""
+        if type(delta_cmd) is not float or not math.isfinite(delta_cmd):
+            delta_cmd = _finite("steer command", delta_cmd)
+        self._delta_cmd = delta_cmd
+        limit = self._limit
+        self._core.target = min(limit, max(-limit, delta_cmd))
+        self._outputs = None
+
+    def advance_to(self, t: float) -> None:
+        if self._core.advance(self._forward(t), STEP_S, _TIME_EPS):
+            self._outputs = None
+
+    def advance_and_sample(self, t: float, r_ref: float, stats: TrackingStats) -> None:
+        if self._core.advance_sample(self._forward(t), STEP_S, _TIME_EPS, r_ref, stats):
+            self._outputs = None
+
+    @staticmethod
+    def tick_reference(params: VehicleParams) -> tuple[float, float]:
+        """What :meth:`run_ticks` computes the reference from at each tick's speed: l and kus."""
+        return params.l, params.kus
+
+    def run_ticks(self, t_ns: int, last_ns: int, tick_ns: int, segment_rows: tuple[tuple[float, ...], ...],
+                  reference: tuple[float, float], stats: TrackingStats) -> int:
+        """As :meth:`canhil.vehicle.plant.Plant.run_ticks`, the reference's denominator at each tick's vx;
+        it stops after a tick in which the plant left its valid range."""
+        next_ns = self._core.run_ticks(t_ns, last_ns, tick_ns, STEP_S, _TIME_EPS, segment_rows, *reference, stats)
+        if next_ns != t_ns:
+            self._outputs = None
+        return next_ns
+
+    def _forward(self, t: float) -> float:
+        if type(t) is not float or not math.isfinite(t):
+            t = _finite("time", t)
+        if t < self._core.t:
+            raise InputError(f"cannot advance the plant backwards: now {self._core.t!r} s, asked for {t!r} s")
+        return t
+
+    def outputs(self) -> PlantOutputs:
+        if self._outputs is None:
+            self._outputs = PlantOutputs(*self._core.snapshot(self._delta_cmd))
+        return self._outputs
+
+    def body(self) -> BodyOutputs:
+        return BodyOutputs(*self._core.body())
+
+    def extra_values(self) -> tuple[float, ...]:
+        """The :data:`extra_series` values now (the vehicle ECU records them beside its own series)."""
+        return self._core.body()
