@@ -53,12 +53,13 @@ class _PerAxleTyres:
         return call
 
 
-def library_derivatives(mb: MbParams) -> Derivatives:
-    """``f(x, u)``: the library's ``vehicle_dynamics_mb`` with this set (per-axle tyres where they differ)."""
+def library_derivatives(mb: MbParams, *, per_axle: bool | None = None) -> Derivatives:
+    """``f(x, u)``: the library's ``vehicle_dynamics_mb`` with this set, with per-axle tyres where they differ
+    (``per_axle``: always or never)."""
     from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
 
     p = library_params(mb)
-    if mb.groups["front"] == mb.groups["rear"]:
+    if not (per_axle if per_axle is not None else mb.groups["front"] != mb.groups["rear"]):
         return lambda x, u: vehicle_dynamics_mb(list(x), list(u), p)
     tyres = _PerAxleTyres(library_params(mb, "front").tire, library_params(mb, "rear").tire)
     function = types.FunctionType(vehicle_dynamics_mb.__code__, {**vehicle_dynamics_mb.__globals__,

@@ -6,12 +6,23 @@ Escort, a BMW 320i and a VW Vanagon (set 4, a truck, has none). They are read wi
 kept in canhil's on-disk cache (the loader's configuration library takes a fifth of a second to import).
 
 ``paper`` is the paper's car (Wang et al. 2016, Table 1) in MB form. From the paper: mass m, yaw inertia I_z,
-the axle distances a = lf and b = lr, and the track T_f = T_r = 2 x the half track; the unsprung masses are the
-BMW's and the sprung mass is the rest (m_s = m - m_uf - m_ur). The tyres are the BMW's PAC2002 set with one
-change per axle: the cornering stiffness factor p_ky1 is scaled so that each axle's linear cornering stiffness
-(p_ky1 x the axle's static load, the slope at straight running, where the camber is zero) equals the paper's
-Cf and Cr0. Everything else (roll and pitch inertias, springs, dampers, roll axis, tyre radius and vertical
-stiffness, the torque split, the longitudinal limits) is the BMW 320i's as it is.
+the axle distances lf and lr from the car's centre of mass, and the track T_f = T_r = 2 x the half track. The
+unsprung masses are the BMW's and the sprung mass is the rest (m_s = m - m_uf - m_ur). MB measures a and b from
+the sprung mass's centre, and its unsprung masses sit on the axles, so a = (m·lf - m_ur·l)/m_s and b = l - a put
+the whole car's centre where the paper's is: the static axle loads are the paper's m·g·lr/l and m·g·lf/l (with
+a = lf the unsprung masses would move it 4 mm back, and the car would understeer 1.4 % less at 30 m/s).
+
+The tyres are the BMW's PAC2002 set with two changes. Per axle, the cornering stiffness factor p_ky1 is scaled
+so that the axle's linear cornering stiffness (p_ky1 x the axle's static load: the slope at straight running,
+where the camber is zero) equals the paper's Cf and Cr0. On both axles, the offsets p_hy1 (slip) and p_vy1
+(force) are 0: the library multiplies these constant offsets of PAC2002 by the sign of the camber, so that they
+mirror between the left and right wheels; but at straight running the camber is zero and they switch with the
+body's roll, a relay of ±p_vy1·Fz (about ±40 N per tyre on μ = 0.3) that makes the car wander with no steering
+and dominates a gentle manoeuvre. The paper's car is symmetric and has no such offsets; the camber terms p_hy3
+and p_vy3, continuous in the camber, stay. The CommonRoad sets keep the offsets as they are.
+
+Everything else (roll and pitch inertias, springs, dampers, roll axis, tyre radius and vertical stiffness, the
+torque split, the longitudinal limits) is the BMW 320i's as it is.
 
 Every set, on the road of a scenario: the scenario's friction μ scales the tyre's friction as PAC2002's friction
 scaling factor λ_μ = μ / p_dy1 does (p_dx1, p_dy1 and the vertical shifts p_vx1, p_vy1, p_vy3, which PAC2002
@@ -39,6 +50,7 @@ BASE_OF_PAPER = "bmw-320i"
 
 GROUPS = ("body", "steering", "longitudinal", "front", "rear")  # the compiled model's parameters, by group
 FRICTION_SCALED = ("p_dx1", "p_dy1", "p_vx1", "p_vy1", "p_vy3")  # multiplied by λ_μ (see the module docstring)
+SIGN_OFFSETS = ("p_hy1", "p_vy1")  # the offsets the library switches with the camber's sign: 0 on the paper's car
 
 
 def _group_fields() -> dict[str, tuple[str, ...]]:
@@ -138,15 +150,18 @@ class MbParams:
 def _paper_groups(vehicle: VehicleParams) -> dict[str, dict[str, float]]:
     base = library_set(BASE_OF_PAPER)
     body = dict(base["body"])
-    body.update(m=vehicle.m, I_z=vehicle.iz, a=vehicle.lf, b=vehicle.lr, T_f=2.0 * vehicle.half_track,
-                T_r=2.0 * vehicle.half_track)
-    body["m_s"] = vehicle.m - body["m_uf"] - body["m_ur"]
-    if not body["m_s"] > 0:
+    m_s = vehicle.m - body["m_uf"] - body["m_ur"]
+    if not m_s > 0:
         raise InputError(f"the paper's car in MB form: mass {vehicle.m!r} kg leaves no sprung mass")
+    a = (vehicle.m * vehicle.lf - body["m_ur"] * vehicle.l) / m_s  # the whole car's centre of mass at lf
+    body.update(m=vehicle.m, m_s=m_s, I_z=vehicle.iz, a=a, b=vehicle.l - a, T_f=2.0 * vehicle.half_track,
+                T_r=2.0 * vehicle.half_track)
     fz_f, fz_r = static_axle_loads(body)
     front, rear = dict(base["front"]), dict(base["rear"])
     front["p_ky1"] = -vehicle.cf / fz_f  # negative: the library's slip angle has the opposite sign of canhil's
     rear["p_ky1"] = -vehicle.cr0 / fz_r
+    for tyre in (front, rear):
+        tyre.update(dict.fromkeys(SIGN_OFFSETS, 0.0))
     steering = {"min": -vehicle.steer_max, "max": vehicle.steer_max, "v_min": -vehicle.steer_rate_max,
                 "v_max": vehicle.steer_rate_max}
     return {"body": body, "steering": steering, "longitudinal": dict(base["longitudinal"]), "front": front,

@@ -57,9 +57,10 @@ _EVENTS = {1: "the state is no longer finite", 2: f"the speed fell below {MIN_VX
 class BodyOutputs(NamedTuple):
     """What the single-track plant has no state for: the body's roll and pitch and the four tyre loads."""
 
-    roll: float  # rad, positive: the body leans to the right (the library's sign)
+    roll: float  # rad, the library's sign: negative when a positive (leftward) steer makes it lean outwards
     pitch: float  # rad
-    fz_lf: float  # tyre loads, N
+    fz_lf: float  # tyre loads, N, the wheels named as the library names them (its "left" is the outer wheel
+    # when a positive steer turns the car)
     fz_rf: float
     fz_lr: float
     fz_rr: float
