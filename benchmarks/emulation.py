@@ -10,7 +10,9 @@
 3. Memory: peak resident memory of a virtual-time run of 1 minute and of 1 hour (each in its own process);
    flat memory means the two are close.
 
-Usage: python benchmarks/emulation.py [--quick] [--minutes 60] [--skip-realtime] [--skip-memory]
+``--plant mb`` runs all of it on the multi-body plant (``canhil sim --plant mb``, ``canhil vehicle --plant mb``).
+
+Usage: python benchmarks/emulation.py [--quick] [--plant st|mb] [--minutes 60] [--skip-realtime] [--skip-memory]
 """
 
 from __future__ import annotations
@@ -33,14 +35,19 @@ from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.errors import LatenessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
+from canhil.vehicle.plants import parse_plant
 
 SIM_SECONDS = 10.0  # the double lane change
 SIM_REQUIRED, SIM_GOAL = 40.0, 100.0  # x real time, wall, including start-up
 RT_REQUIRED_S, RT_GOAL_S = 1e-3, 200e-6  # p99 emission error
 
 
+PLANT = "st"  # --plant
+
+
 def specs(duration: float | None = None) -> tuple[VehicleSpec, ControllerSpec]:
-    vehicle = VehicleSpec(scenario=get_manoeuvre("dlc"), preset=get_preset("loaded"), duration_s=duration)
+    vehicle = VehicleSpec(scenario=get_manoeuvre("dlc"), preset=get_preset("loaded"), duration_s=duration,
+                          plant=parse_plant(PLANT))
     controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
     return vehicle, controller
 
@@ -66,13 +73,13 @@ def virtual_handoff_s(n: int = 20_000) -> float:
 
 def virtual_speed(repeats: int) -> None:
     """``canhil sim --scenario dlc --bus loaded`` as a fresh process: wall and CPU time including start-up."""
-    cmd = [*CANHIL, "sim", "--scenario", "dlc", "--bus", "loaded", "--json"]
+    cmd = [*CANHIL, "sim", "--scenario", "dlc", "--bus", "loaded", "--plant", PLANT, "--json"]
     wall, cpu, out = best_child(cmd, repeats)
     summary = json.loads(out)
     frames = sum(summary["frames"].values())
     handoff = virtual_handoff_s()
     anchor = SIM_SECONDS / (frames * handoff)
-    row("canhil sim --scenario dlc --bus loaded (10 s), incl. start-up",
+    row(f"canhil sim --scenario dlc --bus loaded --plant {PLANT} (10 s), incl. start-up",
         f"{SIM_SECONDS / wall:.1f}x real time by wall ({wall:.3f} s), {SIM_SECONDS / cpu:.1f}x by CPU ({cpu:.3f} s)",
         f"python-can virtual hand-off {1e6 * handoff:.1f} us/frame x {frames} frames = {anchor:.0f}x real time",
         f">= {SIM_REQUIRED:g}x", f">= {SIM_GOAL:g}x", verdict(SIM_SECONDS / wall, SIM_REQUIRED, SIM_GOAL))
@@ -106,7 +113,7 @@ def realtime_fidelity(busy: bool, duration: float | None, realtime: bool = False
         except LatenessError as exc:
             out["c_error"] = str(exc)
 
-    mode = ("--realtime, " if realtime else "") + ("busy-waiting" if busy else "sleeping")
+    mode = ("--realtime, " if realtime else "") + ("busy-waiting" if busy else "sleeping") + f", plant {PLANT}"
     figure = f"real-time emission error (two threads, virtual interface, vehicle {mode})"
     th = threading.Thread(target=ctl)
     th.start()
@@ -143,8 +150,8 @@ def memory_child(seconds: float) -> None:
 def memory(minutes: float) -> None:
     results = []
     for seconds in (60.0, minutes * 60.0):
-        p = subprocess.run([sys.executable, __file__, "--memory-child", str(seconds)], capture_output=True,
-                           text=True, check=True)
+        p = subprocess.run([sys.executable, __file__, "--plant", PLANT, "--memory-child", str(seconds)],
+                           capture_output=True, text=True, check=True)
         results.append(json.loads(p.stdout.strip().splitlines()[-1]))
     one, end = results
     ratio = end["peak_rss_mib"] / one["peak_rss_mib"]
@@ -158,9 +165,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="one run each, 2 s real-time runs, no memory runs (CI)")
     ap.add_argument("--minutes", type=float, default=60.0, help="length of the long memory run (default 60)")
     ap.add_argument("--skip-realtime", action="store_true")
+    ap.add_argument("--plant", choices=("st", "mb"), default="st", help="the plant every run uses (default st)")
     ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--memory-child", type=float, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    global PLANT
+    PLANT = args.plant
     if args.memory_child is not None:
         memory_child(args.memory_child)
         return

@@ -27,8 +27,10 @@ Around the library's model, as on the single-track plant:
   not taken: the plant keeps its last valid state, integrates no further and reports the event with its time
   (:attr:`MultiBodyPlant.event`), and the vehicle ECU ends the run there.
 
-Integration: fixed-step RK4 at :data:`STEP_S`, the last step shortened to land on an event instant, as on the
-single-track plant. The step was chosen from measured stability and error (``benchmarks/mb_integration.py``).
+Integration: fixed-step RK4 at :data:`STEP_S` = 1 ms, the last step shortened to land on an event instant, as on
+the single-track plant, chosen from measured stability and error (``benchmarks/mb_integration.py``): 1e-9 rad/s
+in yaw rate from the library integrated by LSODA at rtol 1e-10 in a lane change, bounded up to 10 ms steps down
+to 1 m/s; the vehicle ECU's 1 ms tick stops the plant every millisecond anyway.
 """
 
 from __future__ import annotations
