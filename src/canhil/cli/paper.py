@@ -12,6 +12,7 @@ from canhil.cli import _common as t
 from canhil.cli._common import format_table, print_json
 from canhil.paper.experiment import PaperConfig, default_jobs
 from canhil.paper.run import run_paper
+from canhil.vehicle.plants import ST, parse_plant
 
 COMMAND = "paper"
 HELP = "run the paper's experiment over the emulated bus: figures, metrics.json, results.md and traces"
@@ -37,6 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bus", action="append", metavar="PRESET", help="network (repeatable; default: ideal, loaded)")
     p.add_argument("--reading", action="append", choices=("axle", "wheel"),
                    help="reading of u1max (repeatable; default: both)")
+    p.add_argument("--plant", action="append", metavar="KIND",
+                   help="also run every claim on this plant (repeatable): mb (the CommonRoad multi-body model of "
+                        "the paper's car) or mb:SET; the single-track plant always runs")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
     p.add_argument("--jobs", type=t.jobs, metavar="N", help="worker processes (default: up to 2)")
@@ -50,6 +54,8 @@ def config_from(args: argparse.Namespace) -> PaperConfig:
                          ("readings", args.reading)):
         if value:
             changes[field] = tuple(dict.fromkeys(value))
+    if args.plant:
+        changes["plants"] = tuple(dict.fromkeys([ST, *(parse_plant(text) for text in args.plant)]))
     return dataclasses.replace(base, **changes)
 
 
@@ -89,8 +95,14 @@ def _text(o: Any) -> str:
     lines = [f"canhil paper: {len(doc['runs'])} runs in {doc['wall_time_s']:.1f} s", "",
              format_table(net_rows, list(net_rows[0])), ""]
     lines += [f"  {net}: {b.describe()}" for net, b in o.budgets.items()]
-    claim_rows = [{"claim": c.id, "reading": c.reading, "verdict": c.verdict} for c in o.claims]
-    lines += ["", format_table(claim_rows, ["claim", "reading", "verdict"]), ""]
+    plants = doc["config"]["plants"]
+    if len(plants) == 1:
+        claim_rows = [{"claim": c.id, "reading": c.reading, "verdict": c.verdict} for c in o.claims]
+    else:  # side by side
+        by = {(c.id, c.reading, c.plant): c.verdict for c in o.claims}
+        claim_rows = [{"claim": c.id, "reading": c.reading, **{p: by.get((c.id, c.reading, p), "") for p in plants}}
+                      for c in o.claims if c.plant == "st"]
+    lines += ["", format_table(claim_rows, list(claim_rows[0]) if claim_rows else ["claim"]), ""]
     lines += [f"figures: {root / 'figures'} ({len(o.figures)} PNG: the paper's Figures 2-15 per reading of u1max, "
               "loop_delay_histogram.png)",
               f"results: {root / 'results.md'}, {root / 'metrics.json'}; traces: {root / 'traces'}"]

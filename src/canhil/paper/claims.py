@@ -36,18 +36,20 @@ class Claim:
     statement: str
     verdict: str
     evidence: str
+    plant: str = "st"
 
     def to_dict(self) -> dict[str, str]:
-        return {"id": self.id, "reading": self.reading, "statement": self.statement, "verdict": self.verdict,
-                "evidence": self.evidence}
+        return {"id": self.id, "reading": self.reading, "plant": self.plant, "statement": self.statement,
+                "verdict": self.verdict, "evidence": self.evidence}
 
 
 class Runs:
-    """The measures of one reading's runs, by (manoeuvre, law, network)."""
+    """The measures of one reading's runs on one plant, by (manoeuvre, law, network)."""
 
     def __init__(self, measures: dict[RunKey, dict[str, Any]], reading: str, manoeuvres: tuple[str, ...],
-                 controllers: ControllerSet, floors: dict[str, Any] | None = None) -> None:
-        self.m = {(k.manoeuvre, k.law, k.network): v for k, v in measures.items() if k.reading == reading}
+                 controllers: ControllerSet, floors: dict[str, Any] | None = None, plant: str = "st") -> None:
+        self.m = {(k.manoeuvre, k.law, k.network): v for k, v in measures.items()
+                  if k.reading == reading and k.plant == plant}
         self.floors = floors or {}  # manoeuvre → Floor of this reading
         self.reading = reading
         self.manoeuvres = manoeuvres
@@ -234,20 +236,34 @@ CLAIMS: tuple[ClaimSpec, ...] = (
 )
 
 
+def _ended_early(runs: Runs) -> str:
+    """The runs whose plant left its valid range (their numbers stop there): named in every verdict's evidence."""
+    ended = [f"{'/'.join(key)} at {m['plant_event']['t_s']:.3f} s ({m['plant_event']['what']})"
+             for key, m in sorted(runs.m.items()) if m.get("plant_event")]
+    return f"; the plant left its valid range in {', '.join(ended)}" if ended else ""
+
+
 def evaluate(measures: dict[RunKey, dict[str, Any]], controllers: dict[str, ControllerSet],
-             manoeuvres: tuple[str, ...], floors: dict[tuple[str, str], Any] | None = None) -> list[Claim]:
-    """Every claim under every reading that was run; ``floors`` by (reading, manoeuvre)."""
+             manoeuvres: tuple[str, ...], floors: dict[tuple[str, str], Any] | None = None,
+             plants: tuple[str, ...] = ("st",)) -> list[Claim]:
+    """Every claim under every reading that was run, on every plant; ``floors`` by (reading, manoeuvre) for the
+    single-track plant, by (plant, reading, manoeuvre) for the others."""
     out = []
-    for reading, cset in controllers.items():
-        mine = {man: f for (rd, man), f in (floors or {}).items() if rd == reading}
-        runs = Runs(measures, reading, manoeuvres, cset, mine)
-        for spec in CLAIMS:
-            ok, evidence = spec.judge(runs)
-            if ok is None:
-                verdict = NOT_RUN
-            elif spec.target:
-                verdict = TARGET_MET if ok else TARGET_MISSED
-            else:
-                verdict = REPRODUCED if ok else NOT_REPRODUCED
-            out.append(Claim(spec.id, reading, spec.statement, verdict, evidence))
+    for plant in plants:
+        for reading, cset in controllers.items():
+            mine = {key[-1]: f for key, f in (floors or {}).items()
+                    if key[:-1] == ((reading,) if plant == "st" else (plant, reading))}
+            runs = Runs(measures, reading, manoeuvres, cset, mine, plant)
+            ended = _ended_early(runs)
+            for spec in CLAIMS:
+                ok, evidence = spec.judge(runs)
+                if ended and ok is not None:
+                    ok, evidence = False, evidence + ended  # a run that stopped cannot support a claim
+                if ok is None:
+                    verdict = NOT_RUN
+                elif spec.target:
+                    verdict = TARGET_MET if ok else TARGET_MISSED
+                else:
+                    verdict = REPRODUCED if ok else NOT_REPRODUCED
+                out.append(Claim(spec.id, reading, spec.statement, verdict, evidence, plant))
     return out

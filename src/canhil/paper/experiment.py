@@ -1,4 +1,9 @@
-"""The run matrix: manoeuvres × controllers × networks × readings of u1max, each an independent virtual-time run.
+"""The run matrix: manoeuvres × controllers × networks × readings of u1max × plants, each an independent
+virtual-time run.
+
+Plants (:mod:`canhil.vehicle.plants`): the single-track plant the controllers were designed on always runs; a
+``--plant mb`` adds the CommonRoad multi-body plant, a car the design never saw, and every claim is judged on
+both.
 
 Readings of the paper's u1max = 1125 N (see :mod:`canhil.vehicle.params`): ``axle`` uses the packaged
 controller files (designed for |Fyf| ≤ 1125 N); ``wheel`` designs every law once per invocation for the
@@ -33,6 +38,7 @@ from canhil.paper.measures import loop_delays_from_trace, run_measures
 from canhil.vehicle.afi import design_model
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plants import ST, PlantSpec
 
 IMPROVED = "hinf-tracking"
 READINGS = ("axle", "wheel")
@@ -76,6 +82,7 @@ class PaperConfig:
     jobs: int = 2
     controller_offset_s: float = CONTROLLER_OFFSET_S
     quick: bool = False
+    plants: tuple[PlantSpec, ...] = (ST,)  # the single-track plant first, always
 
     @classmethod
     def quick_run(cls, out: Path, **kw: Any) -> PaperConfig:
@@ -89,10 +96,12 @@ class RunKey:
     law: str
     network: str
     reading: str
+    plant: str = "st"  # PlantSpec.text
 
     @property
     def id(self) -> str:
-        return f"{self.manoeuvre}_{self.law}_{self.network}_{self.reading}"
+        base = f"{self.manoeuvre}_{self.law}_{self.network}_{self.reading}"
+        return base if self.plant == "st" else f"{base}_{self.plant.replace(':', '-')}"
 
 
 @dataclass(frozen=True)
@@ -105,6 +114,7 @@ class RunTask:
     trace: Path
     dbc: Path | None
     offset_s: float
+    plant: PlantSpec = ST
 
 
 @dataclass
@@ -185,7 +195,7 @@ def run_one(task: RunTask) -> RunResult:
 
     started = time.perf_counter()
     vehicle = VehicleSpec(scenario=task.scenario, preset=task.preset, params=task.params, trace=task.trace,
-                          record=True)
+                          record=True, plant=task.plant)
     controller = ControllerSpec(controller=task.controller, offset_s=task.offset_s)
     result = simulate(vehicle, controller, dbc=task.dbc)
     series = {k: np.asarray(v, dtype=float) for k, v in (result.series or {}).items()}
@@ -196,8 +206,20 @@ def run_one(task: RunTask) -> RunResult:
     delays = loop_delays_from_trace(task.trace, contract, command_timeout_s=vehicle.command_timeout_s)
     measures["loop_delay_trace"] = _trace_check(delays, result.summary.get("loop_delay_s", {}))
     measures["ringing_prediction"] = _ringing(task.controller, measures["loop_delay_s"].get("median_s"))
+    if "plant_event" in result.summary:
+        measures["plant_event"] = result.summary["plant_event"]
+    if "roll" in series:  # what only the multi-body plant has: the speed it held, its roll and load transfer
+        measures["body"] = _body_measures(series)
     return RunResult(task.key, measures, result.summary, series, delays, task.trace,
                      time.perf_counter() - started)
+
+
+def _body_measures(series: dict[str, np.ndarray]) -> dict[str, float]:
+    transfer = np.maximum(np.abs(series["fz_lf"] - series["fz_rf"]), np.abs(series["fz_lr"] - series["fz_rr"]))
+    return {"vx_min_m_s": float(series["vx"].min()), "vx_max_m_s": float(series["vx"].max()),
+            "peak_roll_deg": float(np.degrees(np.abs(series["roll"]).max())),
+            "peak_axle_load_transfer_n": float(transfer.max()),
+            "min_tyre_load_n": float(min(series[k].min() for k in ("fz_lf", "fz_rf", "fz_lr", "fz_rr")))}
 
 
 def _ringing(cf: ControllerFile, median_delay_s: float | None) -> dict[str, Any] | None:
@@ -250,12 +272,15 @@ def default_jobs() -> int:
 
 def build_tasks(cfg: PaperConfig, controllers: ControllerSet, scenarios: dict[str, Manoeuvre],
                 presets: dict[str, BusPreset], traces: Path) -> list[RunTask]:
-    return [
-        RunTask(RunKey(man, law, net, controllers.reading), scenarios[man], controllers.params, presets[net],
-                cf, traces / f"{RunKey(man, law, net, controllers.reading).id}.log", cfg.dbc,
-                cfg.controller_offset_s)
-        for man in cfg.manoeuvres for law, cf in controllers.files.items() for net in cfg.networks
-    ]
+    tasks = []
+    for plant in cfg.plants:
+        for man in cfg.manoeuvres:
+            for law, cf in controllers.files.items():
+                for net in cfg.networks:
+                    key = RunKey(man, law, net, controllers.reading, plant.text)
+                    tasks.append(RunTask(key, scenarios[man], controllers.params, presets[net], cf,
+                                         traces / f"{key.id}.log", cfg.dbc, cfg.controller_offset_s, plant))
+    return tasks
 
 
 def task_batches(cfg: PaperConfig, laws: tuple[str, ...], scenarios: dict[str, Manoeuvre],

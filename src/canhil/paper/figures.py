@@ -14,6 +14,7 @@ import numpy as np
 from canhil.paper.claims import AY_PAPER_M_S2, DELAYED, ay_bound
 from canhil.paper.experiment import LAW_INFO, ControllerSet, RunKey, RunResult
 from canhil.paper.floor import Floor
+from canhil.vehicle.plants import PlantSpec
 
 DEG = 180.0 / math.pi
 PAPER_FIRST_FIGURE = {"slc": 2, "dlc": 9}  # Figures 2–8: single lane change, 9–15: double lane change
@@ -68,10 +69,12 @@ def _hline_pair(ax: Any, value: float, label: str, style: str, color: str = "bla
 
 
 def paper_figures(results: list[RunResult], manoeuvre: str, title: str, cset: ControllerSet,
-                  folder: Path, floor: Floor | None = None) -> list[Path]:
-    """Figures 2–8 (slc) or 9–15 (dlc) for one reading; other manoeuvres get the same set, unnumbered. The
-    yaw-rate figure also draws the tracking floor's trajectory (``floor``: :class:`canhil.paper.floor.Floor`)."""
-    runs = [r for r in results if r.key.manoeuvre == manoeuvre and r.key.reading == cset.reading]
+                  folder: Path, floor: Floor | None = None, plant: str = "st") -> list[Path]:
+    """Figures 2–8 (slc) or 9–15 (dlc) for one reading on one plant; other manoeuvres get the same set,
+    unnumbered. The yaw-rate figure also draws the tracking floor's trajectory (``floor``:
+    :class:`canhil.paper.floor.Floor`)."""
+    runs = [r for r in results if r.key.manoeuvre == manoeuvre and r.key.reading == cset.reading
+            and r.key.plant == plant]
     if not runs:
         return []
     networks = list(dict.fromkeys(r.key.network for r in runs))
@@ -98,7 +101,8 @@ def paper_figures(results: list[RunResult], manoeuvre: str, title: str, cset: Co
                         label=_label(r.key))
         _extras(ax, panel, cset, runs)
         number = f"Figure {first + i}: " if first is not None else ""
-        ax.set_title(f"{number}{panel.title}\n{title}, u1max read per {cset.reading} "
+        on = "" if plant == "st" else f", plant {plant}"
+        ax.set_title(f"{number}{panel.title}\n{title}{on}, u1max read per {cset.reading} "
                      f"(|Fyf| ≤ {cset.params.u_max:.0f} N)", fontsize="medium")
         ax.set_xlabel("time (s)")
         ax.set_ylabel(panel.ylabel)
@@ -166,7 +170,7 @@ def ay_readings(results: list[RunResult], sets: dict[str, ControllerSet], manoeu
     for ax, man in zip(axes[:, 0], manoeuvres):
         for r in results:
             k = r.key
-            if k.manoeuvre == man and k.network == DELAYED and k.law in ("hinf", "lqr-paper"):
+            if k.manoeuvre == man and k.network == DELAYED and k.law in ("hinf", "lqr-paper") and k.plant == "st":
                 ax.plot(r.series["t"], r.series["ay"], color=LAW_INFO[k.law].color,
                         linestyle=styles.get(k.reading, ":"), linewidth=1.0,
                         label=f"{LAW_INFO[k.law].label}, {k.network}, {k.reading} reading")
@@ -181,5 +185,34 @@ def ay_readings(results: list[RunResult], sets: dict[str, ControllerSet], manoeu
         ax.grid(True, alpha=0.3)
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize="small")
+    fig.savefig(path)
+    return path
+
+
+def body_figure(results: list[RunResult], manoeuvre: str, title: str, plant: PlantSpec, network: str,
+                path: Path) -> Path | None:
+    """Roll angle and lateral load transfer (left minus right tyre loads, per axle) of ``plant``'s runs."""
+    runs = [r for r in results if r.key.manoeuvre == manoeuvre and r.key.plant == plant.text
+            and r.key.network == network and "roll" in r.series]
+    if not runs:
+        return None
+    fig, axes = _new_figure(3, 1, (8.0, 9.0))
+    for r in runs:
+        info = LAW_INFO.get(r.key.law)
+        style = {"color": info.color if info else None, "linewidth": 1.0,
+                 "linestyle": "-" if r.key.reading == "axle" else "--"}
+        label = f"{info.label if info else r.key.law}, {r.key.reading} reading"
+        s = r.series
+        axes[0][0].plot(s["t"], s["roll"] * DEG, label=label, **style)
+        axes[1][0].plot(s["t"], s["fz_lf"] - s["fz_rf"], **style)
+        axes[2][0].plot(s["t"], s["fz_lr"] - s["fz_rr"], **style)
+    for ax, ylabel, what in ((axes[0][0], "roll (deg)", "body roll"),
+                             (axes[1][0], "Fz left − right (N)", "front axle lateral load transfer"),
+                             (axes[2][0], "Fz left − right (N)", "rear axle lateral load transfer")):
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{what}: {title}, plant {plant.text}, network {network}", fontsize="medium")
+        ax.grid(True, alpha=0.3)
+    axes[2][0].set_xlabel("time (s)")
+    fig.legend(loc="outside lower center", ncols=2, fontsize="small")
     fig.savefig(path)
     return path

@@ -12,6 +12,7 @@ import numpy as np
 from canhil.paper import claims as cl
 from canhil.paper.experiment import LAW_INFO, ControllerSet, PaperConfig, RunResult
 from canhil.paper.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER, SETTLE_S
+from canhil.paper.plants import FLOOR_DEFINITION
 
 FORMAT = "canhil-paper/1"
 FLOOR_ZERO_DEG_S = 0.01  # a floor below this is "the reference can be tracked": a ratio to it means nothing
@@ -61,13 +62,17 @@ def _worst_afi_crossover(ver: dict[str, Any]) -> float | None:
 
 def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, ControllerSet],
                      presets: dict[str, Any], budgets: dict[str, Any], results: list[RunResult],
-                     claims: list[cl.Claim], wall_s: float, floors: dict[tuple[str, str], Any]) -> dict[str, Any]:
+                     claims: list[cl.Claim], wall_s: float, floors: dict[tuple[str, ...], Any],
+                     margins: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``floors`` by (reading, manoeuvre) for the single-track plant and (plant, reading, manoeuvre) for the
+    others; ``margins`` by plant (:func:`canhil.paper.plants.plant_margins`) for the others."""
     root = cfg.out
-    return {
+    doc = {
         "format": FORMAT,
         "quick": cfg.quick,
         "config": {"manoeuvres": list(cfg.manoeuvres), "laws": list(laws), "networks": list(cfg.networks),
-                   "readings": list(sets), "controller_offset_s": cfg.controller_offset_s, "jobs": cfg.jobs},
+                   "readings": list(sets), "controller_offset_s": cfg.controller_offset_s, "jobs": cfg.jobs,
+                   "plants": [p.text for p in cfg.plants]},
         "definitions": {
             "fyf_hf_rms_n": f"RMS of Fyf high-pass filtered above {HIGH_PASS_HZ} Hz (order-{HIGH_PASS_ORDER} "
                             f"Butterworth, zero phase) from {SETTLE_S} s after the steering request is back at "
@@ -78,18 +83,27 @@ def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, Co
             "ay_tolerance": cl.AY_TOLERANCE, "tracking_fraction": cl.TRACKING_FRACTION,
             "floor_ratio_target": cl.FLOOR_RATIO_TARGET,
         },
-        "floors": {reading: {man: f.to_dict() for (rd, man), f in floors.items() if rd == reading}
+        "floors": {reading: {key[1]: f.to_dict() for key, f in floors.items() if key[0] == reading and len(key) == 2}
                    for reading in sets},
         "controllers": controller_rows(sets),
         "networks": {net: {"preset": presets[net].to_dict(), "budget": budgets[net].to_dict(),
                            "observed": pooled_delays(results, net)} for net in cfg.networks},
         "runs": [{"id": r.key.id, "manoeuvre": r.key.manoeuvre, "law": r.key.law, "network": r.key.network,
-                  "reading": r.key.reading, "trace": str(r.trace.relative_to(root)), "seconds": r.seconds,
-                  "metrics": r.measures} for r in results],
+                  "reading": r.key.reading, "plant": r.key.plant, "trace": str(r.trace.relative_to(root)),
+                  "seconds": r.seconds, "metrics": r.measures} for r in results],
         "claims": [c.to_dict() for c in claims],
         "controller_period_s": next(iter(budgets.values())).controller_period_s,
         "wall_time_s": wall_s,
     }
+    others = [p for p in cfg.plants if not p.is_default]
+    if others:
+        doc["plants"] = {p.text: {
+            "floor_definition": FLOOR_DEFINITION,
+            "floors": {reading: {key[2]: f.to_dict() for key, f in floors.items() if key[:2] == (p.text, reading)}
+                       for reading in sets},
+            "real_loop": (margins or {}).get(p.text, {}),
+        } for p in others}
+    return doc
 
 
 def write_json(doc: dict[str, Any], path: Path) -> None:
@@ -131,6 +145,8 @@ def results_markdown(doc: dict[str, Any], titles: dict[str, str], figures: list[
         for man in doc["config"]["manoeuvres"]:
             out += [_manoeuvre_md(doc, man, reading, titles.get(man, man)), ""]
     out += ["## Claims", "", _claims_md(doc), ""]
+    for plant in doc.get("plants", {}):
+        out += [_plant_md(doc, plant, titles), ""]
     out += ["## Definitions", "", _definitions_md(doc), ""]
     out += ["## Files", ""]
     out += [f"- `{p.relative_to(root)}`" for p in figures]
@@ -158,7 +174,7 @@ def _summary_md(doc: dict[str, Any]) -> str:
     """One line per reading: how many of the paper's claims reproduce, and the tracking design's targets."""
     lines = []
     for reading in doc["config"]["readings"]:
-        mine = [c for c in doc["claims"] if c["reading"] == reading]
+        mine = [c for c in doc["claims"] if c["reading"] == reading and c.get("plant", "st") == "st"]
         paper = [c for c in mine if c["verdict"] in (cl.REPRODUCED, cl.NOT_REPRODUCED)]
         targets = [c for c in mine if c["verdict"] in (cl.TARGET_MET, cl.TARGET_MISSED)]
         yes = [c["id"] for c in paper if c["verdict"] == cl.REPRODUCED]
@@ -208,7 +224,7 @@ def _controller2_md(doc: dict[str, Any]) -> str:
     for reading, block in doc["controllers"].items():
         c = block["controllers"].get("lqr-paper")
         runs = [r for r in doc["runs"] if r["law"] == "lqr-paper" and r["reading"] == reading
-                and r["network"] == cl.DELAYED]
+                and r["network"] == cl.DELAYED and r.get("plant", "st") == "st"]
         if c is None or not runs or c["real_loop_margin_s"] is None:
             continue
         period = doc["controller_period_s"]
@@ -260,12 +276,14 @@ def _networks_md(doc: dict[str, Any]) -> str:
     return md_table(header, rows) + "\n\n" + "\n".join(notes)
 
 
-def _manoeuvre_md(doc: dict[str, Any], man: str, reading: str, title: str) -> str:
-    runs = [r for r in doc["runs"] if r["manoeuvre"] == man and r["reading"] == reading]
+def _manoeuvre_md(doc: dict[str, Any], man: str, reading: str, title: str, plant: str = "st") -> str:
+    runs = [r for r in doc["runs"] if r["manoeuvre"] == man and r["reading"] == reading
+            and r.get("plant", "st") == plant]
     if not runs:
         return ""
     u_max = runs[0]["metrics"]["u_max_n"]
-    floor = doc.get("floors", {}).get(reading, {}).get(man)
+    floors = doc.get("floors", {}) if plant == "st" else doc["plants"][plant]["floors"]
+    floor = floors.get(reading, {}).get(man)
     rows = []
     if floor:
         rows.append(["**tracking floor** (|Fyf| ≤ u_max, full preview)", "—",
@@ -286,17 +304,108 @@ def _manoeuvre_md(doc: dict[str, Any], man: str, reading: str, title: str) -> st
               "peak |vy| (m/s)",
               "peak |ay| (m/s²)", "peak |Fyf| (N)", "time at saturation (s)", "Fyf > 3 Hz after steering, RMS (N)",
               "loop delay min / median / p99 / max (ms)"]
-    return f"### {title}, {reading} reading (|Fyf| ≤ {u_max:.0f} N)\n\n" + md_table(header, rows)
+    on = "" if plant == "st" else f", plant {plant}"
+    table = md_table(header, rows)
+    ended = [f"- **{r['law']} / {r['network']}: the plant left its valid range at t = "
+             f"{r['metrics']['plant_event']['t_s']:.3f} s ({r['metrics']['plant_event']['what']}); the run ended "
+             "there, and its numbers are those of the run up to then.**"
+             for r in runs if r["metrics"].get("plant_event")]
+    return f"### {title}{on}, {reading} reading (|Fyf| ≤ {u_max:.0f} N)\n\n" + table + \
+        ("\n\n" + "\n".join(ended) if ended else "")
+
+
+def _plant_md(doc: dict[str, Any], plant: str, titles: dict[str, str]) -> str:
+    """The claims, margins, floors and runs on ``plant`` beside the single-track plant's."""
+    block = doc["plants"][plant]
+    out = [f"## On a plant the design never saw: {plant}", "", PLANT_INTRO, ""]
+    verdicts = {(c["id"], c["reading"], c.get("plant", "st")): c for c in doc["claims"]}
+    rows, fails, holds = [], [], []
+    for c in doc["claims"]:
+        if c.get("plant", "st") != "st":
+            continue
+        other = verdicts.get((c["id"], c["reading"], plant))
+        if other is None:
+            continue
+        rows.append([c["statement"], c["reading"], f"**{c['verdict']}**", f"**{other['verdict']}**",
+                     other["evidence"] or "—"])
+        good = (cl.REPRODUCED, cl.TARGET_MET)
+        if c["verdict"] in good and other["verdict"] not in good:
+            fails.append(f"{c['statement']} ({c['reading']}): {other['verdict']} on {plant}")
+        elif c["verdict"] in good:
+            holds.append(f"{c['id']} ({c['reading']})")
+    out += ["### The claims on both plants", "",
+            md_table(["claim", "reading", "single track", plant, f"numbers on {plant}"], rows), ""]
+    out.append("**Holding on the single-track plant and failing on " + plant + ":** "
+               + ("; ".join(fails) + "." if fails else "none."))
+    out += ["", f"**Holding on both:** {', '.join(holds) if holds else 'none'}.", ""]
+    out += ["### Real-loop margin on both plants", "", _plant_margins_md(doc, plant), ""]
+    out += ["### Tracking floor", "", f"On {plant}: {block['floor_definition']}. Its numbers are in each run "
+            "table below (first row) and in `metrics.json` (`plants`).", ""]
+    out += [f"### Runs on {plant}", ""]
+    for reading in doc["config"]["readings"]:
+        for man in doc["config"]["manoeuvres"]:
+            table = _manoeuvre_md(doc, man, reading, titles.get(man, man), plant)
+            if table:
+                out += [table, "", _body_md(doc, man, reading, plant), ""]
+    return "\n".join(out).rstrip()
+
+
+PLANT_INTRO = (
+    "The CommonRoad multi-body model (commonroad-vehicle-models, Althoff and Würsching 2020): 29 states, the body's "
+    "roll and pitch, unsprung masses, load transfer, wheel spin and a PAC2002 tyre at each wheel, with the "
+    "paper's car in MB form (its mass, yaw inertia, centre of mass, track and axle cornering stiffnesses; the rest "
+    "the BMW 320i's) unless the plant names another car. The controllers were designed on the single-track model "
+    "and never saw it. The speed is no longer imposed: a cruise controller holds the scenario's speed with MB's "
+    "acceleration input, and the sensors report what MB says (Figure 5 shows vx move); the body rolls and the "
+    "loads move between the wheels (the roll and load-transfer figures). Every claim below is judged on both "
+    "plants by the same rules.")
+
+
+def _plant_margins_md(doc: dict[str, Any], plant: str) -> str:
+    rows = []
+    for reading, laws in doc["plants"][plant]["real_loop"].items():
+        controllers = doc["controllers"].get(reading, {}).get("controllers", {})
+        for law, m in laws.items():
+            c = controllers.get(law, {})
+            needed = c.get("real_loop_required_s")
+            on = m["plant"]["loop_delay_margin_s"]
+            covers = "—" if needed is None or on is None else ("yes" if on >= needed else "**no**")
+            rows.append([c.get("label", law), reading, _ms(c.get("real_loop_margin_s")),
+                         _ms(m["st"]["loop_delay_margin_s"]), _ms(on), _ms(m["eaten_s"]),
+                         f"{_num(m['st']['crossover_hz'])} / {_num(m['plant']['crossover_hz'])}",
+                         "—" if needed is None else f"{1e3 * needed:.1f} ({c.get('real_loop_bus')})", covers])
+    table = md_table(["controller", "reading", "single track, analytical, min over λ (ms)",
+                      "single track, numerical, λ = 0 (ms)", f"{plant}, numerical (ms)", "eaten by the mismatch (ms)",
+                      f"crossover single track / {plant} (Hz)", "needed (ms, bus)", f"{plant} covers it"], rows)
+    return table + "\n\n" + (
+        "Both numerical margins linearise the code that runs — the plant with its actuator, the law, its inner force "
+        "loop, the samples taken at the period's start and the command taking effect a loop delay later and held — "
+        "by central differences over one controller period, at straight running at the scenario's speed "
+        "(`canhil.paper.plant_margin`). On the single-track plant that gives the analytical real-loop margin at "
+        "λ = 0; the difference between the two plants is what the model mismatch eats.")
+
+
+def _body_md(doc: dict[str, Any], man: str, reading: str, plant: str) -> str:
+    runs = [r for r in doc["runs"] if r["manoeuvre"] == man and r["reading"] == reading and r.get("plant") == plant
+            and r["metrics"].get("body")]
+    rows = [[LAW_INFO[r["law"]].label if r["law"] in LAW_INFO else r["law"], r["network"],
+             f"{r['metrics']['body']['vx_min_m_s']:.3f} – {r['metrics']['body']['vx_max_m_s']:.3f}",
+             _num(r["metrics"]["body"]["peak_roll_deg"]), f"{r['metrics']['body']['peak_axle_load_transfer_n']:.0f}",
+             f"{r['metrics']['body']['min_tyre_load_n']:.0f}"] for r in runs]
+    return md_table(["controller", "network", "vx (m/s)", "peak roll (deg)", "peak axle load transfer (N)",
+                     "least tyre load (N)"], rows)
 
 
 def _claims_md(doc: dict[str, Any]) -> str:
-    rows = [[c["statement"], c["reading"], f"**{c['verdict']}**", c["evidence"] or "—"] for c in doc["claims"]]
+    rows = [[c["statement"], c["reading"], f"**{c['verdict']}**", c["evidence"] or "—"] for c in doc["claims"]
+            if c.get("plant", "st") == "st"]
     lines = [md_table(["claim", "reading", "verdict", "numbers from this run"], rows), ""]
     for title, verdicts in (("Reproduced", (cl.REPRODUCED,)), ("Not reproduced", (cl.NOT_REPRODUCED,)),
                             ("Tracking design targets met", (cl.TARGET_MET,)),
                             ("Tracking design targets missed", (cl.TARGET_MISSED,)),
                             ("Not run here", (cl.NOT_RUN,))):
-        hits = [f"{c['statement']} ({c['reading']})" for c in doc["claims"] if c["verdict"] in verdicts]
+        hits = [f"{c['statement']} ({c['reading']})" for c in doc["claims"] if c["verdict"] in verdicts
+                and c.get("plant", "st") == "st"]
         if hits:
             lines.append(f"**{title}:** " + "; ".join(hits) + ".")
             lines.append("")

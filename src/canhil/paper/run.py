@@ -17,6 +17,7 @@ from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.errors import InputError
 from canhil.paper import claims as cl
 from canhil.paper import figures as fg
+from canhil.paper import plants as pl
 from canhil.paper import report as rp
 from canhil.paper.experiment import (
     READINGS,
@@ -102,7 +103,7 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
                                       event_triggered=False) for net, p in presets.items()}
     dirs = prepare_output(cfg.out)  # only once every input has been checked
     sets: dict[str, ControllerSet] = {}
-    total = len(cfg.manoeuvres) * len(laws) * len(cfg.networks) * len(cfg.readings)
+    total = len(cfg.manoeuvres) * len(laws) * len(cfg.networks) * len(cfg.readings) * len(cfg.plants)
     with tqdm(total=total, desc="canhil paper", unit="run", file=sys.stderr, disable=None if progress else True,
               monitor_interval=0) as bar:
         def done(result: RunResult) -> None:
@@ -114,18 +115,33 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
         results = execute(batches, min(cfg.jobs, total), done)  # never more processes than runs
         bar.total = len(results)
         bar.refresh()
-    results.sort(key=lambda r: (cfg.readings.index(r.key.reading), cfg.manoeuvres.index(r.key.manoeuvre),
-                                laws.index(r.key.law), cfg.networks.index(r.key.network)))
+    plants = [p.text for p in cfg.plants]
+    results.sort(key=lambda r: (plants.index(r.key.plant), cfg.readings.index(r.key.reading),
+                                cfg.manoeuvres.index(r.key.manoeuvre), laws.index(r.key.law),
+                                cfg.networks.index(r.key.network)))
+    others = {p.text: p for p in cfg.plants if not p.is_default}
+    for plant in others.values():  # the floors and margins of the other plants (see canhil.paper.plants)
+        floors.update(pl.plant_floors(plant, sets, scenarios, floors))
+    margins = {text: pl.plant_margins(plant, sets, scenarios[cfg.manoeuvres[0]]) for text, plant in others.items()}
     ran = time.perf_counter()
     measures = {r.key: r.measures for r in results}
-    claims = cl.evaluate(measures, sets, cfg.manoeuvres, floors)
+    claims = cl.evaluate(measures, sets, cfg.manoeuvres, floors, tuple(plants))
     titles = {name: s.title for name, s in scenarios.items()}
     figures = []
-    for reading, cset in sets.items():
-        folder = dirs["figures"] / reading
-        folder.mkdir(exist_ok=True)
-        for man in cfg.manoeuvres:
-            figures += fg.paper_figures(results, man, titles[man], cset, folder, floors.get((reading, man)))
+    for plant in cfg.plants:
+        base = dirs["figures"] if plant.is_default else dirs["figures"] / pl.folder_name(plant)
+        for reading, cset in sets.items():
+            folder = base / reading
+            folder.mkdir(parents=True, exist_ok=True)
+            for man in cfg.manoeuvres:
+                floor = floors.get((reading, man) if plant.is_default else (plant.text, reading, man))
+                figures += fg.paper_figures(results, man, titles[man], cset, folder, floor, plant.text)
+        if not plant.is_default:
+            for man in cfg.manoeuvres:
+                body = fg.body_figure(results, man, titles[man], plant, cl.DELAYED,
+                                      base / f"{man}_roll_load_transfer.png")
+                if body is not None:
+                    figures.append(body)
     tau = min(cf.tau_max for s in sets.values() for cf in s.files.values())
     figures.append(fg.delay_histograms(results, budgets, tau, dirs["figures"] / "loop_delay_histogram.png"))
     ay = fg.ay_readings(results, sets, cfg.manoeuvres, titles, dirs["figures"] / "ay_readings.png")
@@ -133,7 +149,7 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
         figures.append(ay)
     drawn = time.perf_counter()
     wall = drawn - started
-    doc = rp.metrics_document(cfg, laws, sets, presets, budgets, results, claims, wall, floors)
+    doc = rp.metrics_document(cfg, laws, sets, presets, budgets, results, claims, wall, floors, margins)
     rp.write_json(doc, cfg.out / "metrics.json")
     (cfg.out / "results.md").write_text(rp.results_markdown(doc, titles, figures, cfg.out), encoding="utf-8")
     phases = {"runs": ran - started, "figures": drawn - ran, "report": time.perf_counter() - drawn}

@@ -111,8 +111,9 @@ class MultiBodyPlant:
         steering = mb.groups["steering"]
         self._limit = min(params.steer_max, steering["max"], -steering["min"])
         rate = min(params.steer_rate_max, steering["v_max"], -steering["v_min"])
-        self._core = MultiBody(mb.core_row(), params.steer_lag, rate, vx, _finite("accel", accel), CRUISE_KP,
-                               CRUISE_KI, MIN_VX)
+        self._args = (mb.core_row(), params.steer_lag, rate, vx, _finite("accel", accel), CRUISE_KP, CRUISE_KI,
+                      MIN_VX)
+        self._core = MultiBody(*self._args)
         self._core.state = initial_state(mb, vx)
         self._delta_cmd = 0.0
         self._outputs: PlantOutputs | None = None
@@ -138,6 +139,15 @@ class MultiBodyPlant:
     def state(self, value: tuple[float, ...]) -> None:
         self._core.state = value
         self._outputs = None
+
+    def copy_at(self, state: tuple[float, ...] | list[float]) -> MultiBodyPlant:
+        """A plant of the same car and road in ``state`` at time 0, steering straight (to linearise it)."""
+        other = object.__new__(MultiBodyPlant)
+        other.params, other.mb, other._limit, other._args = self.params, self.mb, self._limit, self._args
+        other._core = MultiBody(*self._args)
+        other._core.state = state
+        other._delta_cmd, other._outputs = 0.0, None
+        return other
 
     @property
     def event(self) -> PlantEvent | None:
