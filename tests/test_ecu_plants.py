@@ -15,6 +15,7 @@ from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
+from canhil.errors import InputError
 from canhil.trace.reader import LogReader
 from canhil.vehicle.manoeuvres import Manoeuvre, Step, get_manoeuvre
 from canhil.vehicle.plants import parse_plant
@@ -75,3 +76,34 @@ def test_the_command_line_names_the_plant_and_refuses_bad_ones_in_one_line(capsy
         assert main(["sim", "--plant", plant, "--duration", "0.5"]) == 1
         err = capsys.readouterr().err.strip()
         assert needle in err and len(err.splitlines()) == 1 and err.startswith("canhil sim: error:")
+
+
+def test_the_plant_is_a_study_parameter_and_the_single_track_points_keep_their_keys():
+    from canhil.study import space, tasks
+    from canhil.study.runner import Settings
+
+    grid = space.grid([space.parse_range("plant=st,mb")])
+    assert [p["plant"] for p in grid] == ["st", "mb"]
+    st = grid[0]
+    without = {k: v for k, v in st.items() if k != "plant"}
+    import hashlib
+    import json
+
+    assert space.point_key(st) == hashlib.sha256(json.dumps(without, sort_keys=True).encode()).hexdigest()[:20]
+    assert space.point_key(grid[1]) != space.point_key(st)
+    with pytest.raises(InputError, match="parameter 'plant': 'nope' must be st, mb or mb:"):
+        space.parse_range("plant=st,nope")
+    settings = Settings(base_preset=get_preset("loaded").to_dict(), dbc=str(default_dbc_path()), duration_s=1.0)
+    row = tasks.run_task(grid[1], None, settings.base_preset, settings.dbc, settings.duration_s)
+    assert row["error"] == "" and math.isfinite(row["rms_yaw_error_deg_s"]) and math.isnan(row["plant_event_t_s"])
+
+
+def test_codesign_runs_its_manoeuvres_on_the_plant_it_is_given():
+    from canhil.codesign.flow import codesign
+    from canhil.codesign.network import Network
+
+    net = Network.load(default_dbc_path(), get_preset("ideal"))
+    result = codesign(net, law="lqr", manoeuvres=("step",), duration_s=1.5, plant=parse_plant("mb"))
+    assert result.to_dict()["plant"] == "mb:paper" and result.runs
+    st = codesign(net, law="lqr", manoeuvres=("step",), duration_s=1.5)
+    assert result.runs[0].metrics["rms_yaw_error_deg_s"] != st.runs[0].metrics["rms_yaw_error_deg_s"]

@@ -16,6 +16,7 @@ from canhil.codesign.flow import codesign
 from canhil.codesign.network import Network
 from canhil.control.law import LAWS  # light: the runtime module
 from canhil.errors import InputError
+from canhil.vehicle.plants import parse_plant
 
 COMMAND = "codesign"
 HELP = "design a controller for a bus's worst-case loop delay, verify and run it, or propose network changes"
@@ -59,6 +60,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--safety", type=t.safety, default=1.1, metavar="F",
                    help="tau = F x worst-case delay, 1 <= F <= 10 (default 1.1)")
     p.add_argument("--scenario", action="append", metavar="NAME", help="manoeuvre (repeatable; default: slc, dlc)")
+    p.add_argument("--plant", default="st", metavar="KIND",
+                   help="the plant the manoeuvres run on: st (default), mb or mb:SET (the design stays the "
+                        "single-track model's)")
     p.add_argument("--out", type=Path, default=Path("canhil-codesign"), metavar="DIR",
                    help="output folder (default: ./canhil-codesign)")
     p.add_argument("--json", action="store_true", help="print codesign.json")
@@ -86,9 +90,10 @@ def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
 
 
 def run(args: argparse.Namespace) -> int:
+    plant = parse_plant(args.plant)
     net = network(args)
     result = codesign(net, law=args.law, safety=args.safety, manoeuvres=tuple(args.scenario or ("slc", "dlc")),
-                      say=lambda text: print(f"canhil codesign: {text}", file=sys.stderr))
+                      say=lambda text: print(f"canhil codesign: {text}", file=sys.stderr), plant=plant)
     files = report.write(result, args.out)
     if args.json:
         print_json(result.to_dict())

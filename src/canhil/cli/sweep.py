@@ -19,8 +19,9 @@ DESCRIPTION = (
     "Each point is a deterministic virtual-time run (plus a synthesis when the point sets tau_s, cached by its "
     "inputs). --param NAME=v1,v2 lists values, NAME=lo:hi:n spaces n values (grid), NAME=lo:hi is a uniform "
     "range (with --samples). Parameters: bitrate, phasing, seed, load_scale, controller_period_s, "
-    "sensor_period_s, tau_s, mu, vx, lam, manoeuvre, law. Writes results.csv (one row per run, every input and "
-    "metric a column), summary.json (with the Monte-Carlo fractions and Wilson 95 % intervals) and figures. "
+    "sensor_period_s, tau_s, mu, vx, lam, manoeuvre, law, plant (st, mb, mb:SET). Writes results.csv (one row "
+    "per run, every input and metric a column), summary.json (with the Monte-Carlo fractions and Wilson 95 % "
+    "intervals) and figures. "
     "Runs on a LocalCluster of --workers processes, or on an existing cluster with --scheduler."
 )
 

@@ -16,6 +16,7 @@ from canhil.control.law import ControllerFile
 from canhil.errors import DesignError, InputError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plants import ST, PlantSpec
 
 SMALLEST_TAU_S = 0.01  # the bisection for the law's largest τ̄ starts here
 LARGEST_TAU_S = 0.2  # and assumes no synthesis has a solution beyond this (checked)
@@ -87,6 +88,7 @@ class Codesign:
     tau_limit_s: float | None = None  # the largest τ̄ the synthesis solves (searched only when it fails at τ̄)
     hopeless: str | None = None  # why no network change can help, when none can
     proposals: list[proposals.Proposal] = field(default_factory=list)
+    plant: PlantSpec = ST  # the plant the manoeuvres run on (the design and its check are the single-track model's)
 
     @property
     def delay(self) -> LoopDelay:
@@ -144,6 +146,7 @@ class Codesign:
             "runs": [{"scenario": r.scenario, **r.metrics} for r in self.runs],
             "bound_held": self.bound_held, "verdict": self.verdict, "tau_limit_s": self.tau_limit_s,
             "hopeless": self.hopeless, "proposals": [p.to_dict() for p in self.proposals],
+            "plant": self.plant.text,
         }
 
 
@@ -159,7 +162,8 @@ def tau_limit(law: str, params: VehicleParams, infeasible_at: float) -> float | 
 
 def codesign(net: Network, *, law: str = design.DEFAULT_LAW, safety: float = design.DEFAULT_SAFETY,
              params: VehicleParams | None = None, manoeuvres: Sequence[str] = ("slc", "dlc"),
-             duration_s: float | None = None, say: Callable[[str], None] = lambda _: None) -> Codesign:
+             duration_s: float | None = None, say: Callable[[str], None] = lambda _: None,
+             plant: PlantSpec = ST) -> Codesign:
     """Design ``law`` for ``net``'s worst case and judge it on the loop that runs; propose network changes,
     judged the same way, when it is not certified."""
     if not (math.isfinite(safety) and safety >= 1):
@@ -169,14 +173,14 @@ def codesign(net: Network, *, law: str = design.DEFAULT_LAW, safety: float = des
     designer = Designer(law, safety, params)
     delay = loop_delay(net)
     say(delay.budget.describe())
-    out = Codesign(net, law, safety, params, designer.judge(net, delay))
+    out = Codesign(net, law, safety, params, designer.judge(net, delay), plant=plant)
     c = out.check
     if c is not None:
         say(f"designed {law} for tau = {1e3 * out.tau_s:.2f} ms: real-loop margin {1e3 * c.real_margin_s:.2f} ms "
             f"against {1e3 * c.real_required_s:.2f} ms (AFI margin {1e3 * c.afi_margin_s:.1f} ms)")
     if out.certified:
         for scenario in scenarios:
-            out.runs.append(run(net, out.controller, scenario, params=params, duration_s=duration_s))
+            out.runs.append(run(net, out.controller, scenario, params=params, duration_s=duration_s, plant=plant))
             say(f"ran {scenario.name}: RMS yaw-rate error {out.runs[-1].metrics['rms_yaw_error_deg_s']:.3f} deg/s")
         return out
     say(f"not certified: {out.design_error}")

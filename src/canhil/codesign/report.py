@@ -75,7 +75,8 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
         lines.append(f"| not certified | {r.design_error} |")
     lines = [x for x in lines if x is not None]
     if r.runs:
-        lines += ["", "## Virtual-time runs on this bus", "",
+        on = "" if r.plant.is_default else f", on the plant {r.plant.text} (the design never saw it)"
+        lines += ["", f"## Virtual-time runs on this bus{on}", "",
                   "| manoeuvre | RMS yaw-rate error | peak error | max abs Fyf | saturated | Fyf HF RMS | "
                   "max loop delay | within bound |", "|---|---|---|---|---|---|---|---|"]
         for run in r.runs:

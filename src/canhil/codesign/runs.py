@@ -18,6 +18,7 @@ from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.paper.measures import run_measures
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plants import ST, PlantSpec
 
 OSCILLATION_FRACTION = 0.05  # RMS of Fyf above 3 Hz after the steering, as a fraction of u_max (as canhil paper)
 
@@ -30,10 +31,10 @@ class RunOutcome:
 
 
 def run(net: Network, cf: ControllerFile, scenario: Manoeuvre, *, params: VehicleParams | None = None,
-        duration_s: float | None = None) -> RunOutcome:
-    """One virtual-time run of ``cf`` on ``net`` through ``scenario``."""
+        duration_s: float | None = None, plant: PlantSpec = ST) -> RunOutcome:
+    """One virtual-time run of ``cf`` on ``net`` through ``scenario``, on ``plant``."""
     vehicle = VehicleSpec(scenario=scenario, preset=net.preset, params=params or VehicleParams(), record=True,
-                          duration_s=duration_s, sensor_period_s=net.sensor_period_s)
+                          duration_s=duration_s, sensor_period_s=net.sensor_period_s, plant=plant)
     controller = ControllerSpec(controller=cf, period_s=net.controller_period_s,
                                 event_triggered=net.event_triggered)
     result = simulate(vehicle, controller, dbc=net.dbc_path)
@@ -54,6 +55,7 @@ def run(net: Network, cf: ControllerFile, scenario: Manoeuvre, *, params: Vehicl
         "bus_load_mean": s["bus_load"]["mean"],
         "bus_load_peak": s["bus_load"]["peak"],
         "fallback_events": sum(s["fallback_events"].values()),
+        "plant_event_t_s": s["plant_event"]["t_s"] if "plant_event" in s else None,
     })
     return RunOutcome(scenario.name, m, series)
 

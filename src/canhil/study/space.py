@@ -17,8 +17,10 @@ from typing import Any
 
 from canhil.codesign.design import DEFAULT_LAW
 from canhil.control.law import LAWS
-from canhil.errors import InputError
+from canhil.errors import CanhilError, InputError
 from canhil.vehicle.manoeuvres import MANOEUVRES
+from canhil.vehicle.mb_params import SET_NAMES
+from canhil.vehicle.plants import PlantSpec, parse_plant
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,13 @@ class Parameter:
 
 def _positive(v: Any) -> bool:
     return v > 0
+
+
+def _plant_name(v: str) -> bool:
+    try:
+        return isinstance(parse_plant(v), PlantSpec)
+    except CanhilError:  # an unknown kind or set, or a FILE.fmu (not built yet)
+        return False
 
 
 PARAMETERS: dict[str, Parameter] = {
@@ -50,6 +59,8 @@ PARAMETERS: dict[str, Parameter] = {
                      "in (-2.5, 10): the stiffness stays positive"),
     "manoeuvre": Parameter(str, "slc", "manoeuvre", lambda v: v in MANOEUVRES, "one of " + ", ".join(MANOEUVRES)),
     "law": Parameter(str, DEFAULT_LAW, "control law", lambda v: v in LAWS, "one of " + ", ".join(LAWS)),
+    "plant": Parameter(str, "st", "the plant: st, mb or mb:SET (canhil.vehicle.plants)", _plant_name,
+                       "st, mb or mb:" + "|".join(SET_NAMES)),
 }
 INPUTS = tuple(PARAMETERS)
 
@@ -140,8 +151,9 @@ def parse_range(text: str) -> Range:
 
 
 def point_key(inputs: dict[str, Any]) -> str:
-    """A point's identity: a hash of its inputs (the same inputs are the same task, in any study)."""
-    text = json.dumps({k: inputs[k] for k in INPUTS}, sort_keys=True)
+    """A point's identity: a hash of its inputs (the same inputs are the same task, in any study). A point on
+    the single-track plant keeps the key it had before the plant was a parameter (a study can be resumed)."""
+    text = json.dumps({k: inputs[k] for k in INPUTS if not (k == "plant" and inputs[k] == "st")}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 

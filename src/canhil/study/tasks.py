@@ -22,6 +22,7 @@ from canhil.control.law import ControllerFile, controller_from_dict, default_con
 from canhil.errors import CanhilError, FileAccessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plants import parse_plant
 
 METRICS = (
     "worst_loop_delay_s", "worst_with_hold_s", "utilization", "controller_tau_s", "delay_margin_s",
@@ -29,7 +30,7 @@ METRICS = (
     "rms_yaw_error_deg_s", "peak_yaw_error_deg_s", "peak_yaw_ref_deg_s", "max_abs_vy_m_s", "max_abs_ay_m_s2",
     "max_abs_fyf_n", "u_max_n", "time_at_saturation_s", "saturated_fraction", "fyf_hf_rms_n", "fyf_hf_peak_hz",
     "within_fyf_limit", "oscillating", "loop_delay_count", "loop_delay_median_s", "loop_delay_max_s",
-    "bus_load_mean", "bus_load_peak", "fallback_events",
+    "bus_load_mean", "bus_load_peak", "fallback_events", "plant_event_t_s",
 )
 
 
@@ -92,7 +93,8 @@ def run_task(inputs: dict[str, Any], design: dict[str, Any] | None, base: dict[s
         net = _network(inputs, base, dbc)
         delay = loop_delay(net)
         scenario = get_manoeuvre(inputs["manoeuvre"]).replace(mu=inputs["mu"], vx=inputs["vx"])
-        outcome = run(net, cf, scenario, params=_params(inputs["lam"]), duration_s=duration_s)
+        outcome = run(net, cf, scenario, params=_params(inputs["lam"]), duration_s=duration_s,
+                      plant=parse_plant(inputs["plant"]))
         worst = delay.with_hold_s
         row.update({"worst_loop_delay_s": delay.bound_s, "worst_with_hold_s": worst,
                     "utilization": delay.budget.utilization, "controller_tau_s": cf.tau_max,
