@@ -2950,8 +2950,9 @@ static PyTypeObject TrackingStatsType = {
     .tp_members = TrackingStats_members,
 };
 
-/* advance(t, dt, eps), then the outputs at t added to stats against r_ref: the vehicle ECU's 1 ms step. */
-static PyObject *SingleTrack_advance_sample(SingleTrack *self, PyObject *const *args, Py_ssize_t nargs) {
+/* The arguments (t, dt, eps, r_ref, stats) of advance_sample: the numbers into v, the statistics (NULL: an
+ * exception is set). */
+static TrackingStats *sample_args(PyObject *const *args, Py_ssize_t nargs, double *v) {
     if (nargs != 5) {
         PyErr_SetString(PyExc_TypeError, "advance_sample(t, dt, eps, r_ref, stats) takes 5 arguments");
         return NULL;
@@ -2960,15 +2961,23 @@ static PyObject *SingleTrack_advance_sample(SingleTrack *self, PyObject *const *
         PyErr_SetString(PyExc_TypeError, "advance_sample: stats must be a TrackingStats");
         return NULL;
     }
-    double v[4];
     for (int i = 0; i < 4; i++) {
         v[i] = PyFloat_AsDouble(args[i]);
         if (v[i] == -1.0 && PyErr_Occurred())
             return NULL;
     }
+    return (TrackingStats *)args[4];
+}
+
+/* advance(t, dt, eps), then the outputs at t added to stats against r_ref: the vehicle ECU's 1 ms step. */
+static PyObject *SingleTrack_advance_sample(SingleTrack *self, PyObject *const *args, Py_ssize_t nargs) {
+    double v[4];
+    TrackingStats *stats = sample_args(args, nargs, v);
+    if (!stats)
+        return NULL;
     int changed = advance(self, v[0], v[1], v[2]);
     forces_t f = forces(self);
-    tracking_add((TrackingStats *)args[4], self->r, self->vy, f.ay, f.fyf, v[3]);
+    tracking_add(stats, self->r, self->vy, f.ay, f.fyf, v[3]);
     return PyBool_FromLong(changed);
 }
 
@@ -3752,23 +3761,13 @@ static PyObject *MultiBody_body(MultiBody *self, PyObject *unused) {
 }
 
 static PyObject *MultiBody_advance_sample(MultiBody *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 5) {
-        PyErr_SetString(PyExc_TypeError, "advance_sample(t, dt, eps, r_ref, stats) takes 5 arguments");
-        return NULL;
-    }
-    if (!PyObject_TypeCheck(args[4], &TrackingStatsType)) {
-        PyErr_SetString(PyExc_TypeError, "advance_sample: stats must be a TrackingStats");
-        return NULL;
-    }
     double v[4];
-    for (int i = 0; i < 4; i++) {
-        v[i] = PyFloat_AsDouble(args[i]);
-        if (v[i] == -1.0 && PyErr_Occurred())
-            return NULL;
-    }
+    TrackingStats *stats = sample_args(args, nargs, v);
+    if (!stats)
+        return NULL;
     int changed = mb_advance(self, v[0], v[1], v[2]);
     mb_outputs o = mb_read(self);
-    tracking_add((TrackingStats *)args[4], self->x[5], self->x[10], o.ay, o.fyf, v[3]);
+    tracking_add(stats, self->x[5], self->x[10], o.ay, o.fyf, v[3]);
     return PyBool_FromLong(changed);
 }
 

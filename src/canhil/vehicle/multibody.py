@@ -35,7 +35,6 @@ to 1 m/s; the vehicle ECU's 1 ms tick stops the plant every millisecond anyway.
 
 from __future__ import annotations
 
-import math
 from types import SimpleNamespace
 from typing import NamedTuple
 
@@ -43,7 +42,7 @@ from canhil._core import MultiBody, TrackingStats
 from canhil.errors import InputError
 from canhil.vehicle.mb_params import MbParams
 from canhil.vehicle.params import VehicleParams
-from canhil.vehicle.plant import PlantOutputs
+from canhil.vehicle.plant import CompiledPlant, finite
 
 STEP_S = 0.001  # RK4 step (see the module docstring)
 MIN_VX = 1.0  # m/s
@@ -78,12 +77,6 @@ class PlantEvent(NamedTuple):
         return {"t_s": self.t_s, "what": self.what}
 
 
-def _finite(name: str, value: float) -> float:
-    if not (isinstance(value, (int, float)) and math.isfinite(value)):
-        raise InputError(f"{name} must be a finite number, got {value!r}")
-    return float(value)
-
-
 def initial_state(mb: MbParams, vx: float) -> list[float]:
     """Straight running at ``vx``: the library's ``init_mb`` with the sprung mass at rest on its springs."""
     from vehiclemodels.init_mb import init_mb  # the library's own initial state (a module of plain math)
@@ -96,7 +89,7 @@ def initial_state(mb: MbParams, vx: float) -> list[float]:
     return [float(v) for v in x] + [0.0]  # and the speed controller's integral
 
 
-class MultiBodyPlant:
+class MultiBodyPlant(CompiledPlant):
     """MB with canhil's steering actuator and a cruise controller, integrated by fixed-step RK4 in C."""
 
     kind = "mb"
@@ -104,31 +97,20 @@ class MultiBodyPlant:
     extra_series = BodyOutputs._fields
 
     def __init__(self, params: VehicleParams, mb: MbParams, *, vx: float, accel: float = 0.0) -> None:
-        vx = _finite("vx", vx)
+        vx = finite("vx", vx)
         if vx < MIN_VX:
             raise InputError(f"vx must be at least {MIN_VX} m/s on the MB plant, got {vx!r}")
         self.params, self.mb = params, mb
         steering = mb.groups["steering"]
         self._limit = min(params.steer_max, steering["max"], -steering["min"])
         rate = min(params.steer_rate_max, steering["v_max"], -steering["v_min"])
-        self._args = (mb.core_row(), params.steer_lag, rate, vx, _finite("accel", accel), CRUISE_KP, CRUISE_KI,
+        self._args = (mb.core_row(), params.steer_lag, rate, vx, finite("accel", accel), CRUISE_KP, CRUISE_KI,
                       MIN_VX)
         self._core = MultiBody(*self._args)
         self._core.state = initial_state(mb, vx)
+        self._step = STEP_S
         self._delta_cmd = 0.0
-        self._outputs: PlantOutputs | None = None
-
-    @property
-    def vx(self) -> float:
-        return self._core.vx
-
-    @property
-    def t(self) -> float:
-        return self._core.t
-
-    @property
-    def delta_cmd(self) -> float:
-        return self._delta_cmd
+        self._outputs = None
 
     @property
     def state(self) -> tuple[float, ...]:
@@ -158,23 +140,6 @@ class MultiBodyPlant:
         wheel = WHEELS[core.event_wheel] if core.event_wheel >= 0 else ""
         return PlantEvent(core.event_t, _EVENTS[core.event].format(wheel=wheel))
 
-    def set_steer_command(self, delta_cmd: float) -> None:
-        """Road-wheel angle demand (rad), held until changed; the actuator clips it to the combined limit."""
-        if type(delta_cmd) is not float or not math.isfinite(delta_cmd):
-            delta_cmd = _finite("steer command", delta_cmd)
-        self._delta_cmd = delta_cmd
-        limit = self._limit
-        self._core.target = min(limit, max(-limit, delta_cmd))
-        self._outputs = None
-
-    def advance_to(self, t: float) -> None:
-        if self._core.advance(self._forward(t), STEP_S, _TIME_EPS):
-            self._outputs = None
-
-    def advance_and_sample(self, t: float, r_ref: float, stats: TrackingStats) -> None:
-        if self._core.advance_sample(self._forward(t), STEP_S, _TIME_EPS, r_ref, stats):
-            self._outputs = None
-
     @staticmethod
     def tick_reference(params: VehicleParams) -> tuple[float, float]:
         """What :meth:`run_ticks` computes the reference from at each tick's speed: l and kus."""
@@ -188,18 +153,6 @@ class MultiBodyPlant:
         if next_ns != t_ns:
             self._outputs = None
         return next_ns
-
-    def _forward(self, t: float) -> float:
-        if type(t) is not float or not math.isfinite(t):
-            t = _finite("time", t)
-        if t < self._core.t:
-            raise InputError(f"cannot advance the plant backwards: now {self._core.t!r} s, asked for {t!r} s")
-        return t
-
-    def outputs(self) -> PlantOutputs:
-        if self._outputs is None:
-            self._outputs = PlantOutputs(*self._core.snapshot(self._delta_cmd))
-        return self._outputs
 
     def body(self) -> BodyOutputs:
         return BodyOutputs(*self._core.body())

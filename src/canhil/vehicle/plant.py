@@ -21,7 +21,7 @@ virtual-time run. This class validates and keeps the Python interface; the state
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from canhil._core import SingleTrack, TrackingStats, actuator_step
 from canhil.errors import InputError
@@ -29,7 +29,7 @@ from canhil.vehicle.manoeuvres import reference_denominator
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.tyre import make_tyre
 
-__all__ = ["MIN_VX", "Plant", "PlantOutputs", "TrackingStats", "actuator_step"]
+__all__ = ["MIN_VX", "CompiledPlant", "Plant", "PlantOutputs", "TrackingStats", "actuator_step"]
 
 MIN_VX = 1.0  # m/s; the slip angles and the RK4 step become stiff towards standstill
 
@@ -59,21 +59,83 @@ class PlantOutputs(NamedTuple):
     y: float  # m
 
 
-def _finite(name: str, value: float) -> float:
+def finite(name: str, value: float) -> float:
+    """``value`` as a float, refused (naming ``name``) unless it is a finite number."""
     if not (isinstance(value, (int, float)) and math.isfinite(value)):
         raise InputError(f"{name} must be a finite number, got {value!r}")
     return float(value)
 
 
 def _check_vx(vx: float) -> float:
-    vx = _finite("vx", vx)
+    vx = finite("vx", vx)
     if vx < MIN_VX:
         raise InputError(f"vx must be at least {MIN_VX} m/s (the single-track model is singular at "
                          f"standstill), got {vx!r}")
     return vx
 
 
-class Plant:
+class CompiledPlant:
+    """What the plants in the compiled core share: time, the steering command with its clip, stepping to an
+    instant in steps of ``_step`` (the last one shortened), the outputs' snapshot cached until something changes.
+    A subclass sets ``params``, ``_core``, ``_limit`` (the angle clip) and ``_step`` (the RK4 step)."""
+
+    _core: Any
+    _limit: float
+    _step: float
+    _delta_cmd: float
+    _outputs: PlantOutputs | None
+
+    @property
+    def vx(self) -> float:
+        return self._core.vx
+
+    @property
+    def t(self) -> float:
+        """Time the plant has been integrated to, s."""
+        return self._core.t
+
+    @property
+    def delta_cmd(self) -> float:
+        """The road-wheel angle demand last set (before the clip), rad."""
+        return self._delta_cmd
+
+    def set_steer_command(self, delta_cmd: float) -> None:
+        """Road-wheel angle demand (rad), held until changed; the actuator clips it to ±its angle limit."""
+        if type(delta_cmd) is not float or not math.isfinite(delta_cmd):  # as in advance_to
+            delta_cmd = finite("steer command", delta_cmd)
+        self._delta_cmd = delta_cmd
+        limit = self._limit
+        self._core.target = min(limit, max(-limit, self._delta_cmd))
+        self._outputs = None
+
+    def advance_to(self, t: float) -> None:
+        """Integrate to ``t`` (s) in RK4 steps of ``_step``, the last one shortened to end at ``t``."""
+        if self._core.advance(self._forward(t), self._step, _TIME_EPS):
+            self._outputs = None
+
+    def advance_and_sample(self, t: float, r_ref: float, stats: TrackingStats) -> None:
+        """:meth:`advance_to` ``t``, then add the outputs there to ``stats`` against the yaw-rate reference
+        ``r_ref``: the vehicle ECU's 1 ms step, in one compiled call (as separate calls they were a fifth of a
+        virtual-time run)."""
+        if self._core.advance_sample(self._forward(t), self._step, _TIME_EPS, r_ref, stats):
+            self._outputs = None
+
+    def _forward(self, t: float) -> float:
+        """``t`` as a float, refused if it is not finite or before the plant's time."""
+        if type(t) is not float or not math.isfinite(t):  # finite's check, its call saved on the common case
+            t = finite("time", t)
+        if t < self._core.t:
+            raise InputError(f"cannot advance the plant backwards: now {self._core.t!r} s, asked for {t!r} s")
+        return t
+
+    def outputs(self) -> PlantOutputs:
+        """The current snapshot (cached until the state, the command or the speed changes)."""
+        if self._outputs is None:
+            self._outputs = PlantOutputs(*self._core.snapshot(self._delta_cmd))
+        return self._outputs
+
+
+class Plant(CompiledPlant):
     """Single-track vehicle with saturating tyres and a steering actuator, integrated by fixed-step RK4."""
 
     kind = "st"
@@ -89,54 +151,20 @@ class Plant:
         self._core = SingleTrack(params.lf, params.lr, params.m, params.iz, params.steer_lag, params.steer_rate_max,
                                  _check_vx(params.vx if vx is None else vx), front.MODEL, front.coef, front.fmax,
                                  rear.MODEL, rear.coef, rear.fmax)
+        self._limit, self._step = params.steer_max, params.dt
         self._delta_cmd = 0.0
         self._outputs: PlantOutputs | None = None
-
-    @property
-    def vx(self) -> float:
-        return self._core.vx
-
-    @property
-    def t(self) -> float:
-        """Time the plant has been integrated to, s."""
-        return self._core.t
-
-    @property
-    def delta_cmd(self) -> float:
-        """The road-wheel angle demand last set (before the ±steer_max clip), rad."""
-        return self._delta_cmd
-
-    def set_steer_command(self, delta_cmd: float) -> None:
-        """Road-wheel angle demand (rad), held until changed; the actuator clips it to ±steer_max."""
-        if type(delta_cmd) is not float or not math.isfinite(delta_cmd):  # as in advance_to
-            delta_cmd = _finite("steer command", delta_cmd)
-        self._delta_cmd = delta_cmd
-        limit = self.params.steer_max
-        self._core.target = min(limit, max(-limit, self._delta_cmd))
-        self._outputs = None
 
     def set_motion(self, vy: float, r: float, delta: float) -> None:
         """Put the plant in this lateral motion (m/s, rad/s, road-wheel rad), e.g. to linearise it around it."""
         core = self._core
-        core.vy, core.r, core.delta = _finite("vy", vy), _finite("r", r), _finite("delta", delta)
+        core.vy, core.r, core.delta = finite("vy", vy), finite("r", r), finite("delta", delta)
         self._outputs = None
 
     def set_vx(self, vx: float) -> None:
         """Change the imposed longitudinal speed (m/s) from now on."""
         self._core.vx = _check_vx(vx)
         self._outputs = None
-
-    def advance_to(self, t: float) -> None:
-        """Integrate to ``t`` (s) in RK4 steps of ``params.dt``, the last one shortened to end at ``t``."""
-        if self._core.advance(self._forward(t), self.params.dt, _TIME_EPS):
-            self._outputs = None
-
-    def advance_and_sample(self, t: float, r_ref: float, stats: TrackingStats) -> None:
-        """:meth:`advance_to` ``t``, then add the outputs there to ``stats`` against the yaw-rate reference
-        ``r_ref``: the vehicle ECU's 1 ms step, in one compiled call (as separate calls they were a fifth of a
-        virtual-time run)."""
-        if self._core.advance_sample(self._forward(t), self.params.dt, _TIME_EPS, r_ref, stats):
-            self._outputs = None
 
     def tick_reference(self, params: VehicleParams) -> float:
         """What :meth:`run_ticks` computes the reference from: its denominator at the imposed speed."""
@@ -153,20 +181,6 @@ class Plant:
         if next_ns != t_ns:
             self._outputs = None
         return next_ns
-
-    def _forward(self, t: float) -> float:
-        """``t`` as a float, refused if it is not finite or before the plant's time."""
-        if type(t) is not float or not math.isfinite(t):  # _finite's check, its call saved on the common case
-            t = _finite("time", t)
-        if t < self._core.t:
-            raise InputError(f"cannot advance the plant backwards: now {self._core.t!r} s, asked for {t!r} s")
-        return t
-
-    def outputs(self) -> PlantOutputs:
-        """The current snapshot (cached until the state, the command or the speed changes)."""
-        if self._outputs is None:
-            self._outputs = PlantOutputs(*self._core.snapshot(self._delta_cmd))
-        return self._outputs
 
     def extra_values(self) -> tuple[float, ...]:
         return ()
