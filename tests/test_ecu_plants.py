@@ -107,3 +107,13 @@ def test_codesign_runs_its_manoeuvres_on_the_plant_it_is_given():
     assert result.to_dict()["plant"] == "mb:paper" and result.runs
     st = codesign(net, law="lqr", manoeuvres=("step",), duration_s=1.5)
     assert result.runs[0].metrics["rms_yaw_error_deg_s"] != st.runs[0].metrics["rms_yaw_error_deg_s"]
+
+
+def test_canhil_run_hands_the_plant_to_its_vehicle_process():
+    from canhil.cli import build_parser
+    from canhil.cli.run import _passthrough
+
+    args = build_parser("run").parse_args(["run", "--interface", "socketcan", "--channel", "vcan0", "--plant",
+                                           "mb:bmw-320i"])
+    vehicle, controller = _passthrough(args)
+    assert vehicle[vehicle.index("--plant") + 1] == "mb:bmw-320i" and "--plant" not in controller

@@ -25,7 +25,7 @@ import numpy as np
 
 from canhil.control.inner import make_inner_loop
 from canhil.control.law import ControllerFile, PiLaw
-from canhil.vehicle.manoeuvres import Manoeuvre, Sine
+from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.multibody import MultiBodyPlant
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant
@@ -45,7 +45,7 @@ class _PlantState:
     """A plant's state as a vector, and a fresh plant at any state (at time 0)."""
 
     def __init__(self, spec: PlantSpec, params: VehicleParams) -> None:
-        straight = Manoeuvre("straight", "straight running", SETTLE_S, params.vx, params.mu, (Sine(0.0, 1.0, 0.0),))
+        straight = Manoeuvre("straight", "straight running", SETTLE_S, params.vx, params.mu, ())
         self.plant = make_plant(spec, params, straight)
         if isinstance(self.plant, MultiBodyPlant):
             self.plant.advance_to(SETTLE_S)
