@@ -285,15 +285,23 @@ def build_tasks(cfg: PaperConfig, controllers: ControllerSet, scenarios: dict[st
 
 def task_batches(cfg: PaperConfig, laws: tuple[str, ...], scenarios: dict[str, Manoeuvre],
                  presets: dict[str, BusPreset], traces: Path, sets: dict[str, ControllerSet],
-                 bus: BusRequirement, floors: dict[tuple[str, str], Any]) -> Iterator[list[RunTask]]:
+                 bus: BusRequirement, floors: dict[tuple[str, str], Any],
+                 also: Callable[[str], None] | None = None) -> Iterator[list[RunTask]]:
     """One batch per reading; the controllers of a reading are prepared only when its batch is asked for,
-    and its tracking floors (:mod:`canhil.paper.floor`) right after, while the runs already go."""
+    and its tracking floors (:mod:`canhil.paper.floor`) and ``also(reading)`` (the other plants' work) right
+    after, while the runs already go."""
     previous = None
+
+    def after(reading: str) -> None:
+        floors.update({(reading, m): tracking_floor(scenarios[m], sets[reading].params) for m in scenarios})
+        if also is not None:
+            also(reading)
+
     for reading in cfg.readings:
         sets[reading] = controllers_for(reading, laws, bus)
         if previous is not None:
-            floors.update({(previous, m): tracking_floor(scenarios[m], sets[previous].params) for m in scenarios})
+            after(previous)
         yield build_tasks(cfg, sets[reading], scenarios, presets, traces)
         previous = reading
     if previous is not None:
-        floors.update({(previous, m): tracking_floor(scenarios[m], sets[previous].params) for m in scenarios})
+        after(previous)

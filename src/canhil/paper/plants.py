@@ -33,31 +33,27 @@ def folder_name(plant: PlantSpec) -> str:
     return plant.text.replace(":", "-")
 
 
-def plant_floors(plant: PlantSpec, sets: dict[str, ControllerSet], scenarios: dict[str, Manoeuvre],
+def plant_floors(plant: PlantSpec, reading: str, cset: ControllerSet, scenarios: dict[str, Manoeuvre],
                  st_floors: dict[tuple[str, str], Floor]) -> dict[tuple[str, str, str], Floor]:
-    """(plant, reading, manoeuvre) → the floor of ``plant``'s car (see the module docstring)."""
+    """(plant, reading, manoeuvre) → the floor of ``plant``'s car under ``reading`` (see the module docstring)."""
     out = {}
-    for reading, cset in sets.items():
-        for name, man in scenarios.items():
-            if plant.vehicle_set == PAPER and (reading, name) in st_floors:
-                out[(plant.text, reading, name)] = st_floors[(reading, name)]
-            else:
-                car = mb_params(plant.vehicle_set, man.params_for(cset.params)).single_track(cset.params)
-                out[(plant.text, reading, name)] = tracking_floor(man, car)
+    for name, man in scenarios.items():
+        if plant.vehicle_set == PAPER and (reading, name) in st_floors:
+            out[(plant.text, reading, name)] = st_floors[(reading, name)]
+        else:
+            car = mb_params(plant.vehicle_set, man.params_for(cset.params)).single_track(cset.params)
+            out[(plant.text, reading, name)] = tracking_floor(man, car)
     return out
 
 
-def plant_margins(plant: PlantSpec, sets: dict[str, ControllerSet], scenario: Manoeuvre) -> dict[str, Any]:
-    """reading → law → the numerical real-loop margin on ``plant`` and on the single-track plant, at the
-    operating point of ``scenario`` (its speed and friction)."""
-    out: dict[str, Any] = {}
-    for reading, cset in sets.items():
-        params = scenario.params_for(cset.params)
-        rows = {}
-        for law, cf in cset.files.items():
-            on_plant = numeric_margin(cf, plant, params)
-            on_st = numeric_margin(cf, ST, params)
-            eaten = on_st["loop_delay_margin_s"] - on_plant["loop_delay_margin_s"]
-            rows[law] = {"plant": on_plant, "st": on_st, "eaten_s": eaten if np.isfinite(eaten) else None}
-        out[reading] = rows
-    return out
+def plant_margins(plant: PlantSpec, cset: ControllerSet, scenario: Manoeuvre) -> dict[str, Any]:
+    """law → the numerical real-loop margin on ``plant`` and on the single-track plant, at the operating point
+    of ``scenario`` (its speed and friction)."""
+    params = scenario.params_for(cset.params)
+    rows = {}
+    for law, cf in cset.files.items():
+        on_plant = numeric_margin(cf, plant, params)
+        on_st = numeric_margin(cf, ST, params)
+        eaten = on_st["loop_delay_margin_s"] - on_plant["loop_delay_margin_s"]
+        rows[law] = {"plant": on_plant, "st": on_st, "eaten_s": eaten if np.isfinite(eaten) else None}
+    return rows

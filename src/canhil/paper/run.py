@@ -110,8 +110,17 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
             bar.set_postfix_str(result.key.id, refresh=False)
             bar.update()
 
-        floors: dict[tuple[str, str], Any] = {}
-        batches = task_batches(cfg, laws, scenarios, presets, dirs["traces"], sets, design_bus(budgets), floors)
+        floors: dict[tuple[str, ...], Any] = {}
+        others = {p.text: p for p in cfg.plants if not p.is_default}
+        margins: dict[str, dict[str, Any]] = {text: {} for text in others}
+
+        def other_plants(reading: str) -> None:  # their floors and margins (canhil.paper.plants), runs going
+            for text, plant in others.items():
+                floors.update(pl.plant_floors(plant, reading, sets[reading], scenarios, floors))
+                margins[text][reading] = pl.plant_margins(plant, sets[reading], scenarios[cfg.manoeuvres[0]])
+
+        batches = task_batches(cfg, laws, scenarios, presets, dirs["traces"], sets, design_bus(budgets), floors,
+                               other_plants)
         results = execute(batches, min(cfg.jobs, total), done)  # never more processes than runs
         bar.total = len(results)
         bar.refresh()
@@ -119,10 +128,6 @@ def run_paper(cfg: PaperConfig, *, progress: bool = True) -> PaperOutcome:
     results.sort(key=lambda r: (plants.index(r.key.plant), cfg.readings.index(r.key.reading),
                                 cfg.manoeuvres.index(r.key.manoeuvre), laws.index(r.key.law),
                                 cfg.networks.index(r.key.network)))
-    others = {p.text: p for p in cfg.plants if not p.is_default}
-    for plant in others.values():  # the floors and margins of the other plants (see canhil.paper.plants)
-        floors.update(pl.plant_floors(plant, sets, scenarios, floors))
-    margins = {text: pl.plant_margins(plant, sets, scenarios[cfg.manoeuvres[0]]) for text, plant in others.items()}
     ran = time.perf_counter()
     measures = {r.key: r.measures for r in results}
     claims = cl.evaluate(measures, sets, cfg.manoeuvres, floors, tuple(plants))

@@ -125,7 +125,7 @@ class MultiBodyPlant(CompiledPlant):
     def copy_at(self, state: tuple[float, ...] | list[float]) -> MultiBodyPlant:
         """A plant of the same car and road in ``state`` at time 0, steering straight (to linearise it)."""
         other = object.__new__(MultiBodyPlant)
-        other.params, other.mb, other._limit, other._args = self.params, self.mb, self._limit, self._args
+        other.__dict__.update(self.__dict__)  # the same car, road, limits and step
         other._core = MultiBody(*self._args)
         other._core.state = state
         other._delta_cmd, other._outputs = 0.0, None
