@@ -69,6 +69,9 @@ def test_the_paper_car_has_the_papers_mass_geometry_loads_and_cornering_stiffnes
     assert mb.cornering_stiffness() == pytest.approx((PAPER_CAR.cf, PAPER_CAR.cr0), rel=1e-12)
     assert body["T_f"] == body["T_r"] == 2 * PAPER_CAR.half_track
     assert body["K_sf"] == bmw["K_sf"] and body["I_Phi_s"] == bmw["I_Phi_s"]  # the rest is the BMW's
+    car = mb.single_track(PAPER_CAR)  # its single-track equivalent (the floor's car) is the paper's
+    for field in ("m", "iz", "lf", "lr", "half_track", "cf", "cr0", "mu"):
+        assert getattr(car, field) == pytest.approx(getattr(PAPER_CAR, field), rel=1e-12)
     # the slope of the library's own tyre formula at the static load is the paper's stiffness, per axle
     import vehiclemodels.utils.tire_model as tyres
 

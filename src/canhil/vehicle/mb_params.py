@@ -140,7 +140,9 @@ class MbParams:
         (the other fields, the actuator and the reference's kus among them, are ``base``'s)."""
         cf, cr = self.cornering_stiffness()
         b = self.body
-        return base.replace(m=b["m"], iz=b["I_z"], lf=b["a"], lr=b["b"], half_track=0.5 * b["T_f"], cf=cf, cr0=cr,
+        l = b["a"] + b["b"]
+        lf = (b["m_s"] * b["a"] + b["m_ur"] * l) / b["m"]  # the whole car's centre: the unsprung masses on the axles
+        return base.replace(m=b["m"], iz=b["I_z"], lf=lf, lr=l - lf, half_track=0.5 * b["T_f"], cf=cf, cr0=cr,
                             mu=self.mu)
 
     def to_dict(self) -> dict[str, Any]:
