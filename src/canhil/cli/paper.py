@@ -22,7 +22,9 @@ DESCRIPTION = (
     "time over the DBC-encoded emulated bus, and write the paper's Figures 2-15, the loop-delay histograms, "
     "metrics.json, results.md (the paper's claims checked against this run, every error beside the tracking floor) "
     "and every run's candump trace. "
-    "--quick: the single lane change with Controllers 1 and 2 on both networks, in seconds."
+    "--quick: the single lane change with Controllers 1 and 2 on both networks, in seconds. "
+    "--plant mb: every run also on the CommonRoad multi-body plant, a car the design never saw, and every claim "
+    "and real-loop margin beside the single-track plant's (docs/plants.md)."
 )
 
 
