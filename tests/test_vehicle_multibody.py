@@ -312,3 +312,5 @@ def test_plant_names() -> None:
     assert plant.mb.body == library_set("ford-escort")["body"]
     with pytest.raises(InputError, match="at least 1"):
         plant_for(vx=0.5)
+    with pytest.raises(InputError, match="cannot be imposed"):
+        plant.set_vx(20.0)

@@ -140,6 +140,11 @@ class MultiBodyPlant(CompiledPlant):
         wheel = WHEELS[core.event_wheel] if core.event_wheel >= 0 else ""
         return PlantEvent(core.event_t, _EVENTS[core.event].format(wheel=wheel))
 
+    def set_vx(self, vx: float) -> None:
+        """Not for this plant: its speed is its own (the vehicle ECU imposes one only where imposed_speed)."""
+        raise InputError("the multi-body plant's speed cannot be imposed: its cruise controller holds the "
+                         "scenario's speed profile")
+
     @staticmethod
     def tick_reference(params: VehicleParams) -> tuple[float, float]:
         """What :meth:`run_ticks` computes the reference from at each tick's speed: l and kus."""
