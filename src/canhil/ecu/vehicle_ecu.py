@@ -1,5 +1,8 @@
 """The vehicle-dynamics ECU: the HIL side. It owns the plant, the sensors, the rest of the bus and the bus timing.
 
+The plant is whichever ``--plant`` names (:mod:`canhil.vehicle.plants`); the ECU reads and steers it through the
+one plant interface, and ends the run at the next sensor sample if the plant leaves its valid range.
+
 Every frame this ECU transmits (its own and the restbus) is queued in the bus engine at its request time and
 handed to the transport at its emulated end of frame. Every frame it receives from the controller is
 queued in the engine at the moment it arrives and takes effect in the plant at its emulated end of frame. So the
