@@ -218,12 +218,12 @@ def test_a_signal_too_narrow_for_the_loop_is_refused_with_both_ranges(tmp_path):
     trace = tmp_path / "t.log"
     with pytest.raises(ParseError) as caught:
         run("hinf", "ideal", roles, trace=trace)
-    # the reference's peak at 1.5° and 30 m/s, 30·0.02618/(2.7·(1 + 0.002·30²)) = 0.1039 rad/s, is above
-    # mu·g/vx = 0.0981 rad/s: the loop needs 1.5 × 0.1039
+    # the reference's peak at 1.5° and 30 m/s, 30·0.02618/(2.7·(1 + 0.002·30²)) = 0.1039 rad/s, is above the
+    # car's largest yaw rate there, mu·g/vx = 0.0981 rad/s (full lock would give 30·tan(0.35)/2.7): 1.5 × 0.1039
     assert str(caught.value) == (
         f"{roles}:6: sensors.yaw_rate: signal 'YawRateDeg' carries -0.08727 to 0.08727 rad/s (-5 to 5 deg/s), too "
-        "narrow for the -0.1558 to 0.1558 rad/s the loop needs (1.5 x the larger of the reference's peak and "
-        "mu*g/vx)")
+        "narrow for the -0.1558 to 0.1558 rad/s the loop needs (1.5 x the larger of the reference's peak and the "
+        "car's largest yaw rate)")
     assert not trace.exists()  # nothing ran
 
 
@@ -233,8 +233,8 @@ def test_a_command_that_cannot_be_sent_at_its_period_on_the_bus_is_refused(tmp_p
                                                '[command]\nmessage = "SteerCommand"\nperiod_ms = 1\n'))
     with pytest.raises(ParseError, match=r"foreign\.toml:20: command\.period_ms: message 'SteerCommand' \(8 bytes, "
                                          r"135 bits at worst\) cannot be sent every 1 ms on bus loaded "
-                                         r"\(125000 bit/s\): its worst-case response time is unbounded with only the control messages on "
-                                         r"the bus \(they alone load it to 130 %\)"):
+                                         r"\(125000 bit/s\): its worst-case response time is unbounded with only "
+                                         r"the control messages on the bus \(they alone load it to 130 %\)"):
         run("hinf", "loaded", roles)
 
 

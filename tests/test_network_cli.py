@@ -23,6 +23,7 @@ from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.errors import LatenessError
+from canhil.study import space
 from canhil.study.tasks import run_task
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from foreign_networks import foreign, opendbc
@@ -186,9 +187,8 @@ def test_codesign_designs_for_and_runs_on_a_map(networks):
 
 
 def test_a_sweeps_point_runs_on_a_map(networks):
-    inputs = {"bitrate": 250_000, "phasing": "synchronous", "seed": 1, "load_scale": 1.0, "sensor_period_s": None,
-              "controller_period_s": None, "tau_s": None, "law": "hinf", "manoeuvre": "slc", "mu": 0.3, "vx": 30.0,
-              "lam": 0.0}
+    (inputs,) = space.grid([space.parse_range("law=hinf")], {"bitrate": 250_000, "phasing": "synchronous",
+                                                              "seed": 1, "load_scale": 1.0})
     roles = networks[1]
     row = run_task(inputs, None, get_preset("loaded").to_dict(), str(roles.with_suffix(".dbc")), 1.5, str(roles))
     assert row["error"] == "" and row["loop_delay_count"] >= 145 and row["worst_loop_delay_s"] > 0.015

@@ -11,7 +11,8 @@ controller and the bus.
   ==================  ==================================================================================
   speed               the manoeuvre's speeds
   steer_request       the manoeuvre's largest steering request
-  yaw_rate            1.5 × the larger of the reference's peak r_d and μ·g/vx (the tyres' steady limit)
+  yaw_rate            1.5 × the larger of the reference's peak r_d and the car's largest yaw rate, the less
+                      of μ·g/vx (the tyres' friction) and vx·tan(steer_max)/l (full lock)
   lat_accel           μ·g (no axle gives more than μ·Fz)
   front_force         μ·Fzf, the front tyres' largest force; the command's: the controller's u_max
   steer_angle         the actuator's ±steer_max
@@ -67,13 +68,18 @@ def needed_ranges(params: VehicleParams, scenario: Manoeuvre | None,
     v_lo, v_hi = min(speeds), max(speeds)
     steer = max((abs(seg.amplitude) for seg in scenario.segments), default=0.0)
     r_ref = max(abs(yaw_rate_reference(steer, v, p)) for v in speeds)
-    yaw = YAW_HEADROOM * max(r_ref, p.mu * G / v_lo)
+    # the car's largest yaw rate: the tyres' friction, mu·g/vx, or at full lock the kinematic vx·tan(steer_max)/l,
+    # whichever is less; over the speeds, largest where the two meet (or at the end nearest to that speed)
+    lock = math.tan(p.steer_max) / p.l
+    v = min(max(math.sqrt(p.mu * G / lock), v_lo), v_hi)
+    yaw = YAW_HEADROOM * max(r_ref, min(p.mu * G / v, v * lock))
     slip = math.atan(p.lr / p.l * math.tan(p.steer_max))
     fzf = p.mu * p.fzf
     needs.update({
         ("sensors", "VehSpeed"): (v_lo, v_hi, "the manoeuvre's speeds"),
         ("sensors", "SteerWheelReq"): (-steer, steer, "the manoeuvre's largest steering request"),
-        ("sensors", "YawRate"): (-yaw, yaw, f"{YAW_HEADROOM:g} x the larger of the reference's peak and mu*g/vx"),
+        ("sensors", "YawRate"): (-yaw, yaw, f"{YAW_HEADROOM:g} x the larger of the reference's peak and the car's "
+                                            "largest yaw rate"),
         ("sensors", "LatAccel"): (-p.mu * G, p.mu * G, "mu*g"),
         ("chassis", "FyfActual"): (-fzf, fzf, "mu*Fzf, the front tyres' largest force"),
         ("chassis", "LatVelocity"): (-v_hi * math.tan(slip), v_hi * math.tan(slip),
