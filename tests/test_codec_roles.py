@@ -117,15 +117,20 @@ def test_units_of_another_quantity_are_unknown():
     assert unit_factor("speed", "rad/s") is None
 
 
+def command_of(folder, signals: str, roles: str):
+    """The command codec of a small network: a command message of these signals, mapped by these lines."""
+    (folder / "n.dbc").write_text(_dbc(f"BO_ 417 Cmd: 8 LCC\n{signals}"))
+    (folder / "n.toml").write_text(_map("n.dbc", roles))
+    return open_network(folder / "n.toml").contract
+
+
 def test_a_status_the_network_numbers_its_own_way_translates_both_ways(tmp_path):
-    dbc = tmp_path / "s.dbc"
-    dbc.write_text(_dbc('BO_ 417 Cmd: 8 LCC\n SG_ Angle : 0|16@1- (0.001,0) [-32|32] "deg" VDM\n'
-                        ' SG_ State : 16|4@1+ (1,0) [0|15] "" VDM\n'))
-    roles = tmp_path / "s.toml"
-    roles.write_text(_map("s.dbc", 'steer_angle = "Angle"\nstatus = { signal = "State", active = 5, '
-                                   'saturated = 6, fallback = 9 }\n'))
-    command = open_network(roles).contract.command
-    assert open_network(roles).contract.status
+    contract = command_of(tmp_path, ' SG_ Angle : 0|16@1- (0.001,0) [-32|32] "deg" VDM\n'
+                                    ' SG_ State : 16|4@1+ (1,0) [0|15] "" VDM\n',
+                          'steer_angle = "Angle"\nstatus = { signal = "State", active = 5, saturated = 6, '
+                          'fallback = 9 }\n')
+    command = contract.command
+    assert contract.status
     for state, raw in ((CtrlStatus.ACTIVE, 5), (CtrlStatus.SATURATED, 6), (CtrlStatus.FALLBACK, 9),
                        (CtrlStatus.INIT, 9), (CtrlStatus.FAULT, 9)):  # INIT, FAULT: sent as FALLBACK
         data = command.encode({"SteerAngleCmd": 0.0, "CtrlStatus": state.value})
@@ -137,13 +142,9 @@ def test_a_status_the_network_numbers_its_own_way_translates_both_ways(tmp_path)
 
 
 def test_e2e_profile_1_under_the_networks_own_names_and_data_id(tmp_path):
-    dbc = tmp_path / "e.dbc"
-    dbc.write_text(_dbc('BO_ 417 Cmd: 8 LCC\n SG_ Chk : 0|8@1+ (1,0) [0|255] "" VDM\n'
-                        ' SG_ Ctr : 8|4@1+ (1,0) [0|14] "" VDM\n SG_ Angle : 16|16@1- (0.001,0) [-32|32] "deg" VDM\n'))
-    roles = tmp_path / "e.toml"
-    roles.write_text(_map("e.dbc", 'e2e = "P01"\ndata_id = 777\ncrc = "Chk"\ncounter = "Ctr"\n'
-                                   'steer_angle = "Angle"\n'))
-    command = open_network(roles).contract.command
+    command = command_of(tmp_path, ' SG_ Chk : 0|8@1+ (1,0) [0|255] "" VDM\n SG_ Ctr : 8|4@1+ (1,0) [0|14] "" VDM\n'
+                                   ' SG_ Angle : 16|16@1- (0.001,0) [-32|32] "deg" VDM\n',
+                         'e2e = "P01"\ndata_id = 777\ncrc = "Chk"\ncounter = "Ctr"\nsteer_angle = "Angle"\n').command
     tx, rx = command.sender(), command.receiver(timeout_ns=10**9)
     frames = [command.encode({"SteerAngleCmd": 0.01}, counter=tx.next_counter()) for _ in range(3)]
     assert frames[1][0] == p1_crc(777, frames[1][1:]) and frames[1][1] & 0x0F == 1

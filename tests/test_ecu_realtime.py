@@ -8,18 +8,13 @@ threads (a loaded machine), the test says so and skips instead of failing on the
 
 from __future__ import annotations
 
-import threading
-import time
-
 import pytest
 
+import realtime_threads
 from canhil.bus.presets import get_preset
-from canhil.clock import RealTimeClock, ns
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.controller_ecu import ControllerConfig
-from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
-from canhil.errors import LatenessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
 # Half speed, and a bound of 15 ms of emulated time on each ECU's lateness: a run that stayed within it must
@@ -37,35 +32,9 @@ def specs() -> tuple[VehicleSpec, ControllerSpec]:
 
 
 def run_threads() -> tuple[dict, dict]:
-    """Both ECUs on clocks that share time zero; skip (with the lateness seen) if the host stalled them."""
     vehicle, controller = specs()
-    origin = time.perf_counter_ns() + 300_000_000  # both clocks start together, once both threads are up
-    stop = threading.Event()
-    out: dict[str, dict] = {}
-    errors: list[BaseException] = []
-
-    def clock() -> RealTimeClock:
-        return RealTimeClock(TIME_SCALE, origin_ns=origin, max_lateness_ns=ns(MAX_LATENESS_S))
-
-    def controller_thread() -> None:
-        try:
-            out["controller"] = run_realtime(controller, "virtual", "canhil-rt-test", stop=stop, clock=clock())
-        except LatenessError as exc:
-            errors.append(exc)
-
-    th = threading.Thread(target=controller_thread)
-    th.start()
-    try:
-        out["vehicle"] = run_realtime(vehicle, "virtual", "canhil-rt-test", stop=threading.Event(), clock=clock())
-    except LatenessError as exc:
-        errors.append(exc)
-    finally:
-        stop.set()
-        th.join(30)
-    if errors:
-        pytest.skip(f"the host stalled the real-time threads beyond the bound, so no agreement is promised: "
-                    f"{errors[0]}")
-    return out["vehicle"], out["controller"]
+    return realtime_threads.run_threads(vehicle, controller, time_scale=TIME_SCALE, max_lateness_s=MAX_LATENESS_S,
+                                        channel="canhil-rt-test")
 
 
 @pytest.mark.slow

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -16,17 +14,15 @@ from canhil.bus.presets import get_preset
 from canhil.cli import codesign as codesign_cli
 from canhil.cli import main
 from canhil.cli import run as run_cli
-from canhil.clock import RealTimeClock, ns
 from canhil.codesign.network import loop_delay
 from canhil.codesign.runs import run as codesign_run
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
-from canhil.errors import LatenessError
 from canhil.study import space
 from canhil.study.tasks import run_task
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from foreign_networks import foreign, opendbc
+from realtime_threads import run_threads
 
 HINF = default_controller_path("hinf")
 
@@ -138,35 +134,9 @@ def test_run_checks_the_map_first_and_hands_it_to_both_processes(networks, tmp_p
 def test_the_vehicle_and_the_controller_in_real_time_on_a_map(networks):
     """Both ECUs on the wall clock (two threads, python-can's virtual interface), as canhil vehicle and canhil
     controller run them; skipped with the lateness seen if the host stalled them beyond the bound."""
-    roles = networks[0]
-    origin = time.perf_counter_ns() + 300_000_000
-    out, errors, stop = {}, [], threading.Event()
-
-    def clock() -> RealTimeClock:
-        return RealTimeClock(2.0, origin_ns=origin, max_lateness_ns=ns(0.015))
-
-    def controller() -> None:
-        try:
-            spec = ControllerSpec(controller=load_controller(HINF))
-            out["controller"] = run_realtime(spec, "virtual", "canhil-network-test", network=roles, stop=stop,
-                                             clock=clock())
-        except LatenessError as exc:
-            errors.append(exc)
-
-    thread = threading.Thread(target=controller)
-    thread.start()
-    try:
-        spec = VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("ideal"), duration_s=1.5)
-        out["vehicle"] = run_realtime(spec, "virtual", "canhil-network-test", network=roles, clock=clock(),
-                                      stop=threading.Event())
-    except LatenessError as exc:
-        errors.append(exc)
-    finally:
-        stop.set()
-        thread.join(30)
-    if errors:
-        pytest.skip(f"the host stalled the real-time threads beyond the bound: {errors[0]}")
-    vehicle, ctl = out["vehicle"], out["controller"]
+    vehicle, ctl = run_threads(VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("ideal"), duration_s=1.5),
+                               ControllerSpec(controller=load_controller(HINF)), time_scale=2.0, max_lateness_s=0.015,
+                               channel="canhil-network-test", network=networks[0])
     assert vehicle["commands_applied"] > 120 and vehicle["loop_delay_measure"] == "newest-delivered-sample"
     assert vehicle["frames"]["YawSensorCluster"] == pytest.approx(150, abs=2)
     assert ctl["commands"].get("ACTIVE", 0) > 120 and ctl["commands_withheld"] <= 2
