@@ -40,8 +40,6 @@ from canhil.record import Record
 if TYPE_CHECKING:
     import cantools.database
 
-    from canhil.codec.network import Network
-
 DATA_ID_ATTRIBUTE = "E2E_DataID"
 CRC_SIGNAL = "Crc"
 COUNTER_SIGNAL = "AliveCounter"
@@ -544,12 +542,13 @@ class Contract(Record):
         self._assign(locals())
 
     @classmethod
-    def from_database(cls, db: cantools.database.Database | Network, path: object = None) -> Contract:
-        """The packaged network's roles (its map, ``canhil.toml``) on ``db``, loaded from ``path``."""
+    def from_database(cls, db: cantools.database.Database, path: object = None) -> Contract:
+        """The packaged network's roles (its map, ``canhil.toml``) on ``db`` (a cantools ``Database`` or the
+        :class:`canhil.codec.network.Network` that mirrors one), loaded from ``path``."""
         return cls.from_map(db, load_map(dbc=Path(str(path)) if path is not None else None))
 
     @classmethod
-    def from_map(cls, db: cantools.database.Database | Network, roles: RoleMap) -> Contract:
+    def from_map(cls, db: cantools.database.Database, roles: RoleMap) -> Contract:
         """The contract of a network map on ``db`` (the map's DBC, loaded). Every problem is an error naming the
         map's key (see :meth:`RoleMap.error`), before anything runs."""
         named: dict[str, str] = {}
