@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 
 from canhil.bus.presets import get_preset
+from canhil.codec import network
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
 from canhil.codec.network import Network, load_network
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu import runner
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
@@ -80,7 +80,7 @@ def test_a_simulation_over_the_network_is_the_one_over_the_cantools_database(
     vehicle = VehicleSpec(scenario=get_manoeuvre("dlc"), preset=get_preset("loaded"), duration_s=1.0)
     controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
     over_network = simulate(vehicle, controller).summary
-    monkeypatch.setattr(runner, "load_network", load_database)
+    monkeypatch.setattr(network, "load_network", load_database)  # what open_network reads the DBC with
     assert simulate(vehicle, controller).summary == over_network
 
 
