@@ -14,6 +14,7 @@ from canhil.codec.dbc import load_database
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
+from canhil.ecu.laws import PackagedLaw
 
 MS = 1_000_000
 ABSURD_YAW = 1.5  # rad/s: the law would demand far more than u_max
@@ -27,7 +28,7 @@ class Bench:
         self.contract = Contract.from_database(db)
         self.clock = VirtualClock()
         self.sent: list[Frame] = []
-        self.ecu = ControllerEcu(self.clock, self.contract, load_controller(default_controller_path(law)),
+        self.ecu = ControllerEcu(self.clock, self.contract, PackagedLaw(load_controller(default_controller_path(law))),
                                  ControllerConfig(offset_ns=1 * MS), self.sent.append)
         self.sensors = MessageCodec.from_message(db.get_message_by_name("VDM_Sensors"))
         self.chassis = MessageCodec.from_message(db.get_message_by_name("VDM_Chassis"))
@@ -91,7 +92,7 @@ def test_valid_absurd_frame_does_saturate():
     b.play(50)
     b.play(60, special={50: absurd_frame(b, 50, "valid")})
     assert "SATURATED" in b.statuses()
-    assert max(abs(c["FyfDemand"]) for c in b.commands) == pytest.approx(b.ecu.cf.u_max, abs=0.1)
+    assert max(abs(c["FyfDemand"]) for c in b.commands) == pytest.approx(b.ecu.law.u_max, abs=0.1)
 
 
 @pytest.mark.parametrize("fault, kind", [("crc", "WRONG_CRC"), ("length", "WRONG_LENGTH"),
@@ -102,7 +103,7 @@ def test_faulty_frames_are_caught_and_never_used(fault, kind):
     b.play(200, special={50: absurd_frame(b, 50, fault)})
     assert b.ecu.e2e_errors[("VDM_Sensors", kind)] >= 1
     assert "SATURATED" not in b.statuses()
-    assert max(abs(c["FyfDemand"]) for c in b.commands) < 0.5 * b.ecu.cf.u_max
+    assert max(abs(c["FyfDemand"]) for c in b.commands) < 0.5 * b.ecu.law.u_max
 
 
 def test_a_caught_crc_fault_is_as_if_the_frame_never_came():

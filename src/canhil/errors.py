@@ -69,3 +69,16 @@ class NotBuiltError(CanhilError, NotImplementedError):
 
 class SecOCError(CanhilError, ValueError):
     """Secured communication cannot go on as configured (freshness counter exhausted, no key for a message)."""
+
+
+class DutError(CanhilError, RuntimeError):
+    """The device under test (a controller the user supplied) cannot be loaded or run as one; the message says
+    why in one line, and ``user_traceback`` holds the user's own frames when their code raised."""
+
+    def __init__(self, message: str, *, user_traceback: str | None = None) -> None:
+        super().__init__(message)
+        self.user_traceback = user_traceback
+
+
+class FmuError(CanhilError, RuntimeError):
+    """An FMU cannot be opened or run: not an FMU, no co-simulation, a variable missing, a call that failed."""

@@ -2,7 +2,9 @@
 
 It only speaks python-can: the delays it suffers are whatever the bus emulation in the vehicle ECU makes them.
 Data are used only while their E2E receiver says VALID and they are younger than the timeout; otherwise the ECU
-is in FALLBACK (or INIT before the first valid data) and says so in ``CtrlStatus``.
+is in FALLBACK (or INIT before the first valid data) and says so in ``CtrlStatus``. The law is a
+:class:`canhil.ecu.laws.Law`: a packaged one or the user's controller, and everything here is the same for both.
+A period in which the law has no usable command (:class:`LawFault`) is sent as FAULT.
 """
 
 from __future__ import annotations
@@ -17,12 +19,10 @@ from canhil.clock import NS_PER_S, Clock
 from canhil.codec.e2e import E2EReceiver, E2EState
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec
 from canhil.control.inner import make_inner_loop
-from canhil.control.law import ControllerFile, PiLaw
 from canhil.ecu.faults import FaultPlan
+from canhil.ecu.laws import Law, LawFault
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCSender
-from canhil.vehicle.manoeuvres import yaw_rate_reference
-from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.tyre import make_tyre
 
 
@@ -63,20 +63,19 @@ class _Input:
 class ControllerEcu:
     """Periodic (or event-triggered) lateral controller; ``send`` puts a frame on the transport."""
 
-    def __init__(self, clock: Clock, contract: Contract, controller: ControllerFile, config: ControllerConfig,
+    def __init__(self, clock: Clock, contract: Contract, law: Law, config: ControllerConfig,
                  send: Callable[[Frame], None]) -> None:
         self.clock = clock
         self.contract = contract
-        self.cf = controller
+        self.law = law
         self.cfg = config
         self._send = send
-        p = VehicleParams.from_dict(controller.vehicle)
+        p = law.vehicle
         self.params = p
-        self.law = PiLaw(controller)
         front = make_tyre(p.tyre_model, p.cf, p.mu, p.fzf)
-        self.inner = make_inner_loop(controller.inner, cf_front=p.cf, lf=p.lf, delta_max=p.steer_max,
+        self.inner = make_inner_loop(law.inner, cf_front=p.cf, lf=p.lf, delta_max=p.steer_max,
                                      slip_for_force=front.slip)
-        self._needs_chassis_vy = controller.needs_vy or controller.inner.get("kind") == "inversion"
+        self._needs_chassis = law.needs_chassis
         self.sensors = _Input(contract.sensors, config.data_timeout_ns)
         self.chassis = _Input(contract.chassis, config.data_timeout_ns)
         self._inputs = {contract.sensors.name: self.sensors, contract.chassis.name: self.chassis}
@@ -92,6 +91,7 @@ class ControllerEcu:
         self.sent_payloads: Counter[bytes] = Counter()
 
     def start(self) -> None:
+        self._reset_law()  # a controller object used before starts this run afresh
         if not self.cfg.event_triggered:
             self.clock.every(self.cfg.period_ns, self._task, offset=self.cfg.offset_ns, priority=5)
         else:
@@ -141,7 +141,7 @@ class ControllerEcu:
     def _compute(self) -> None:
         now = self.clock.now()
         s, c = self.sensors, self.chassis
-        ok = s.fresh(now) and (c.fresh(now) or not self._needs_chassis_vy)
+        ok = s.fresh(now) and (c.fresh(now) or not self._needs_chassis)
         if not ok:
             self._enter(CtrlStatus.FALLBACK if self.status is not CtrlStatus.INIT else CtrlStatus.INIT)
             self._last_compute_ns = None
@@ -153,24 +153,42 @@ class ControllerEcu:
             dt = max(1e-6, min((now - self._last_compute_ns) / NS_PER_S, 4 * dt))
         self._last_compute_ns = now
         sv = s.values
-        chassis_ok = c.fresh(now)
-        vy = c.values["LatVelocity"] if (chassis_ok and self.cf.needs_vy) else None
-        vx = max(sv["VehSpeed"], 1.0)
-        r = sv["YawRate"]
-        r_ref = yaw_rate_reference(sv["SteerWheelReq"], vx, self.params)
-        step = self.law.update(r, r_ref, vy, dt)
-        fyf_actual = c.values["FyfActual"] if chassis_ok else None
-        vy_inner = c.values["LatVelocity"] if chassis_ok else None
-        delta = self.inner.update(step.fyf_demand, fyf_actual, r, vy_inner, vx, dt)
-        self._enter(CtrlStatus.SATURATED if step.saturated else CtrlStatus.ACTIVE)
-        self._transmit(step.fyf_demand, delta, int(sv["SampleTime"]))
+        cv = c.values if c.fresh(now) else None
+        try:
+            demand, steer = self.law.step(now, dt, sv, cv)
+        except LawFault:  # the law said what went wrong; the vehicle must not apply this period's command
+            self._enter(CtrlStatus.FAULT)
+            self._last_compute_ns = None
+            self._transmit(0.0, 0.0, int(sv["SampleTime"]))
+            return
+        u_max = self.law.u_max
+        fyf = min(u_max, max(-u_max, demand))  # canhil's clamp, whoever computed the demand
+        saturated = fyf != demand
+        if steer is None:  # the inner force loop (eq. (49)) turns the demand into the steering angle
+            vx = max(sv["VehSpeed"], 1.0)
+            fyf_actual = cv["FyfActual"] if cv is not None else None
+            vy_inner = cv["LatVelocity"] if cv is not None else None
+            delta = self.inner.update(fyf, fyf_actual, sv["YawRate"], vy_inner, vx, dt)
+        else:  # the law steers itself, within the actuator's range
+            limit = self.params.steer_max
+            delta = min(limit, max(-limit, steer))
+            saturated = saturated or delta != steer
+        self._enter(CtrlStatus.SATURATED if saturated else CtrlStatus.ACTIVE)
+        self._transmit(fyf, delta, int(sv["SampleTime"]))
 
     def _enter(self, status: CtrlStatus) -> None:
-        if status is CtrlStatus.FALLBACK and self.status is not CtrlStatus.FALLBACK:
-            self.fallback_events += 1
-            self.law.reset()
+        if status is not self.status and status in (CtrlStatus.FALLBACK, CtrlStatus.FAULT):
+            if status is CtrlStatus.FALLBACK:
+                self.fallback_events += 1
+            self._reset_law()
             self.inner.reset()
         self.status = status
+
+    def _reset_law(self) -> None:
+        try:
+            self.law.reset()
+        except LawFault:
+            pass  # recorded by the law; its next step says whether it recovered
 
     def _transmit(self, fyf: float, delta: float, echo: int) -> None:
         codec = self.contract.command
@@ -193,7 +211,7 @@ class ControllerEcu:
         for (msg, kind), n in sorted(self.e2e_errors.items()):
             errors.setdefault(msg, {})[kind] = n
         summary = {"commands": dict(self.commands), "e2e_errors": errors, "fallback_events": self.fallback_events,
-                   "status": self.status.name}
+                   "status": self.status.name, **self.law.summary()}
         if self.cfg.payload_counts:
             summary["sent_payloads"] = {data.hex(): n for data, n in self.sent_payloads.items()}
         return summary

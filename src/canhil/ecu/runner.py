@@ -26,9 +26,12 @@ from canhil.codec.network import Network, load_network
 from canhil.control.law import ControllerFile
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
+from canhil.ecu.dut import Dut, DutLaw
 from canhil.ecu.faults import FaultPlan
+from canhil.ecu.laws import Law, PackagedLaw
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
+from canhil.errors import InputError
 from canhil.record import Record
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import key_for
@@ -98,33 +101,59 @@ class VehicleSpec(Record):
 
 
 class ControllerSpec(Record):
-    """Everything the controller ECU process needs, as plain values (the CLI fills it)."""
+    """Everything the controller ECU process needs, as plain values (the CLI fills it).
+
+    The law is a controller file's (``controller``) or the user's controller object (``dut``), whose own
+    ``period_s`` is then the task period."""
 
     __slots__ = _fields = ("controller", "period_s", "offset_s", "event_triggered", "data_timeout_s", "faults",
-                           "secoc", "payload_counts")
-    controller: ControllerFile
-    period_s: float | None  # default: LCC_Command's GenMsgCycleTime
+                           "secoc", "payload_counts", "dut")
+    controller: ControllerFile | None  # None: the DUT runs
+    period_s: float | None  # default: LCC_Command's GenMsgCycleTime (the DUT's period_s when it runs)
     offset_s: float
     event_triggered: bool
     data_timeout_s: float
     faults: FaultPlan
     secoc: Path | None  # key file: send the commands SecOC-secured as CAN FD frames
     payload_counts: bool  # the summary counts each command payload sent (see canhil.ecu.attacker)
+    dut: Dut | None  # the user's controller (canhil.hil), instead of a controller file
 
-    def __init__(self, controller: ControllerFile, period_s: float | None = None, offset_s: float = DEFAULT_OFFSET_S,
-                 event_triggered: bool = False, data_timeout_s: float = 0.03, faults: FaultPlan | None = None,
-                 secoc: Path | None = None, payload_counts: bool = False) -> None:
+    def __init__(self, controller: ControllerFile | None = None, period_s: float | None = None,
+                 offset_s: float = DEFAULT_OFFSET_S, event_triggered: bool = False, data_timeout_s: float = 0.03,
+                 faults: FaultPlan | None = None, secoc: Path | None = None, payload_counts: bool = False,
+                 dut: Dut | None = None) -> None:
         self._assign(locals())
         if faults is None:
             self.faults = FaultPlan()
+        if (controller is None) == (dut is None):
+            raise InputError("a controller ECU runs either a controller file or a controller object (dut)")
+        if dut is not None:
+            if period_s is not None and period_s != dut.period_s:
+                raise InputError(f"controller {dut.name} runs at its own period_s ({dut.period_s:g} s), "
+                                 f"not {period_s:g} s")
+            self.period_s = dut.period_s
 
     role: ClassVar[str] = "controller"
+
+    @property
+    def u_max(self) -> float:
+        """The |Fyf| limit the controller ECU clamps to (N)."""
+        return self.dut.u_max if self.dut is not None else self.controller.u_max
+
+    @property
+    def tau_max(self) -> float | None:
+        """The loop delay the law was designed for (s); None for a controller object, which does not say."""
+        return None if self.controller is None else self.controller.tau_max
 
     def until_ns(self, duration_s: float | None) -> int | None:
         """A real-time controller runs until stopped unless told otherwise."""
         return None if duration_s is None else ns(duration_s)
 
-    def lateness_bound_ns(self, contract: Contract) -> int:
+    def lateness_bound_ns(self, contract: Contract) -> int | None:
+        """Three periods for a packaged law; none for a controller object: a step that takes long is its overrun
+        (recorded as its fault, and the vehicle falls back), not a host that cannot keep up."""
+        if self.dut is not None:
+            return None
         return LATENESS_PERIODS * _cycle_ns(contract.command, self.period_s)
 
     def open_trace(self) -> None:
@@ -172,7 +201,9 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
                            faults=spec.faults, payload_counts=spec.payload_counts)
     if spec.secoc is not None:
         cfg.secoc_key = key_for(spec.secoc, contract.command.name)
-    return ControllerEcu(clock, contract, spec.controller, cfg, send)
+    law: Law = PackagedLaw(spec.controller) if spec.dut is None else \
+        DutLaw(spec.dut, contract, clock.now, cfg.period_ns)
+    return ControllerEcu(clock, contract, law, cfg, send)
 
 
 class SimResult(NamedTuple):
@@ -219,7 +250,7 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
             local = LocalChannel()
             vt = local.join(lambda f: veh.on_frame(f))
             ct = local.join(lambda f: ctl.on_frame(f))
-        veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace, controller.controller.u_max)
+        veh = make_vehicle(clock, contract, db, vehicle, vt.send, trace, controller.u_max)
         ctl = make_controller(clock, contract, controller, ct.send)
         for sender, receiver in ((vt, veh), (ct, ctl)):
             sender.accept_only(receiver.receives)
@@ -238,7 +269,7 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
     summary["duration_s"] = vehicle.duration_ns / NS_PER_S
     budget = delay_budget(db, contract, vehicle, controller)
     summary["loop_delay_budget"] = budget.to_dict()
-    summary["tau_max_s"] = controller.controller.tau_max
+    summary["tau_max_s"] = controller.tau_max
     return SimResult(summary, veh.series, budget)
 
 
