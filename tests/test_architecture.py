@@ -61,9 +61,12 @@ def test_the_package_graph_has_no_cycle_and_nothing_imports_the_cli():
         done.update(ready)
 
 
-# The one exception, said where it is: the controller file check loads numpy, which a start whose file is
-# already known to pass (the on-disk cache) must not pay for.
-LAZY = {("src/canhil/cli/_ecu_args.py", "_reverify"), ("src/canhil/cli/_ecu_args.py", "check")}
+# The exceptions, said where they are: the controller file check loads numpy, which a start whose file is
+# already known to pass (the on-disk cache) must not pay for; canhil.hil loads numpy and the user's code, which
+# neither a packaged-law run nor the start of every pytest session (the plugin) must pay for.
+LAZY = {("src/canhil/cli/_ecu_args.py", "_reverify"), ("src/canhil/cli/_ecu_args.py", "check"),
+        ("src/canhil/cli/_dut.py", "load_dut"), ("src/canhil/cli/_dut.py", "judge_and_report"),
+        ("src/canhil/pytest_plugin.py", "run"), ("src/canhil/pytest_plugin.py", "run_realtime")}
 
 
 def test_no_canhil_module_is_imported_inside_a_function():

@@ -81,6 +81,7 @@ seed = number(0, 2**63 - 1, integer=True, unit="")
 jobs = number(1, 64, integer=True, unit="")  # worker processes (and never more than there are runs)
 samples = number(1, 1_000_000, integer=True, unit="")  # Monte-Carlo points: each is a run, kept in one table
 safety = number(1.0, 10.0, unit="")  # design for F x the worst-case delay: F < 1 does not cover it
+force = number(0.0, 1e6, low_open=True, unit="N")  # a force limit: above zero, and 1 MN is beyond any tyre
 
 
 def subparsers(parser: argparse.ArgumentParser, prefix: str = "") -> list[tuple[str, argparse.ArgumentParser]]:

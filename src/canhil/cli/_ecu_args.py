@@ -11,6 +11,7 @@ from typing import Any
 from canhil.bus.presets import get_preset
 from canhil.cache import cached, source_digest
 from canhil.cli import _common as t
+from canhil.cli import _dut
 from canhil.cli._common import print_json
 from canhil.control.law import ControllerFile, default_controller_path, load_controller
 from canhil.ecu.faults import FaultPlan
@@ -49,10 +50,27 @@ def add_attack(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--attack", action="append", default=[], metavar="KIND:T0-T1[:k=v,...]", help=what)
 
 
-def add_controller_file(p: argparse.ArgumentParser, *, required: bool = False, what: str = "") -> None:
+def add_controller_file(p: argparse.ArgumentParser, *, required: bool = False, what: str = "",
+                        dut: bool = True) -> None:
+    """``--controller``/``--law`` (and, where the controller ECU runs, ``--controller-py``); without ``dut`` (the
+    vehicle ECU alone) ``--u-max`` instead, for a controller it did not build."""
     g = p.add_mutually_exclusive_group(required=required)
-    g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)" + what)
+    if dut:
+        g.add_argument("--controller", type=Path, metavar="FILE.json|FILE.fmu",
+                       help="controller file (canhil synth), or a co-simulation FMU (FMI 2.0/3.0)" + what)
+    else:
+        g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)" + what)
     g.add_argument("--law", help="packaged controller: hinf, hinf-tracking, lqr, lqr-paper (default: hinf)")
+    if dut:
+        g.add_argument("--controller-py", metavar="FILE.py:NAME",
+                       help="your controller: a class (called with no arguments) or a factory in FILE.py whose "
+                            "object has period_s and step(t_s, inputs) (see canhil.hil)")
+        p.add_argument("--fmu-map", type=Path, metavar="FILE.toml",
+                       help="how the FMU's variables map to the DBC's signals (default: by name)")
+    else:
+        g.add_argument("--u-max", type=t.force, metavar="N",
+                       help="the front-force limit of the controller under test (N): the vehicle counts the "
+                            "commands above it and judges its oscillation against it")
     p.add_argument("--unverified", action="store_true",
                    help="run a controller file without re-verifying its gains (every summary says so)")
 
@@ -75,13 +93,22 @@ def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
                        duration_s=args.duration, secoc=getattr(args, "secoc", None),
                        payload_counts=getattr(args, "payload_counts", False))
-    if args.controller is not None or args.law is not None:
+    if getattr(args, "u_max", None) is not None:
+        spec.u_max = args.u_max
+    elif getattr(args, "controller_py", None) is not None or _dut.is_fmu(args.controller):
+        spec.u_max = _dut.load_dut(args).u_max
+    elif args.controller is not None or args.law is not None:
         spec.u_max = controller_file(args).u_max  # the limit of the controller the vehicle runs with
+    if _dut.wants_verdict(args) or getattr(args, "series_file", None) is not None:
+        spec.record = True  # the verdict's oscillation and loop-closed checks read the 1 ms series
     return spec
 
 
 def controller_file(args: argparse.Namespace) -> ControllerFile:
     """The controller file ``--controller`` or ``--law`` names (default: the packaged hinf)."""
+    if _dut.is_fmu(args.controller) and not hasattr(args, "controller_py"):
+        raise InputError(f"--controller {args.controller}: the vehicle ECU does not run an FMU; give it the "
+                         "FMU's front-force limit with --u-max N")
     path = args.controller if args.controller is not None else default_controller_path(args.law or "hinf")
     controller = load_controller(path)
     if not args.unverified:
@@ -90,9 +117,11 @@ def controller_file(args: argparse.Namespace) -> ControllerFile:
 
 
 def controller_spec(args: argparse.Namespace) -> ControllerSpec:
-    spec = ControllerSpec(controller=controller_file(args), period_s=args.period,
+    dut = _dut.load_dut(args)
+    spec = ControllerSpec(controller=controller_file(args) if dut is None else None, period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault),
-                          secoc=getattr(args, "secoc", None), payload_counts=getattr(args, "payload_counts", False))
+                          secoc=getattr(args, "secoc", None), payload_counts=getattr(args, "payload_counts", False),
+                          dut=dut)
     if args.offset is not None:
         spec.offset_s = args.offset
     return spec
@@ -100,7 +129,7 @@ def controller_spec(args: argparse.Namespace) -> ControllerSpec:
 
 def check_outputs(args: argparse.Namespace) -> None:
     """Before any work: the files this run will write can be written."""
-    for attr, what in (("summary", "summary"), ("trace", "trace")):
+    for attr, what in (("summary", "summary"), ("trace", "trace"), ("junit", "JUnit report")):
         path = getattr(args, attr, None)
         if path is not None:
             check_writable(path, what)
@@ -150,6 +179,10 @@ def _limit(s: dict[str, Any]) -> str:
 
 def summary_text(s: dict[str, Any]) -> str:
     """A short readable account of a run."""
+    return "\n".join([_run_text(s), *_dut.fault_lines(s)])
+
+
+def _run_text(s: dict[str, Any]) -> str:
     d = s.get("loop_delay_s", {})
     law = f", law {s['law']}" if s.get("law") else ""  # the vehicle ECU alone does not know the controller
     lines = [

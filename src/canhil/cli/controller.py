@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from canhil.cli import _common as t
+from canhil.cli import _dut
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
 from canhil.ecu.realtime_runner import run_realtime
@@ -32,14 +33,16 @@ def run(args: argparse.Namespace) -> int:
                            duration_s=args.duration, dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
                            busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
                            realtime=args.realtime)
-    summary["law"] = spec.controller.law
+    summary["law"] = spec.controller.law if spec.controller is not None else None
     ea.emit_summary(summary, args, controller_text(summary))
+    _dut.print_tracebacks({"controller": summary}, COMMAND)
     return 0
 
 
 def controller_text(s: dict) -> str:
     n_err = sum(n for kinds in s.get("e2e_errors", {}).values() for n in kinds.values())
+    name = s.get("law") or s.get("dut", {}).get("name")
     return "\n".join([
-        f"controller {s.get('law')} stopped after {s.get('duration_s', 0):.3g} s in {s.get('status')}: "
+        f"controller {name} stopped after {s.get('duration_s', 0):.3g} s in {s.get('status')}: "
         f"commands {s.get('commands')}, E2E errors {n_err}, fallback events {s.get('fallback_events')}",
-        *ea.lateness_lines(s)])
+        *ea.lateness_lines(s), *_dut.fault_lines({"controller": s})])

@@ -9,13 +9,21 @@ traces and summaries are written) and it exits 130. ``--attack`` starts an attac
 from __future__ import annotations
 
 import argparse
+import tempfile
+import time
+from pathlib import Path
 
+from canhil.cli import _dut
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.codec.dbc import default_dbc_path
+from canhil.codec.messages import Contract
+from canhil.codec.network import load_network
 from canhil.ecu.attacker import attribute_commands
 from canhil.ecu.processes import run_two_processes
-from canhil.ecu.runner import merge_summaries
+from canhil.ecu.runner import delay_budget, merge_summaries
 from canhil.errors import InputError, NotBuiltError
+from canhil.files import read_json
 from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
 from canhil.secure.keys import load_keys
 
@@ -32,6 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ea.add_secoc(p)
     ea.add_attack(p, "start an attacker process too (canhil attack run): injection, replay or flood, START-END "
                      "from when the loop runs (repeatable)")
+    _dut.add_verdict(p)
     ea.add_common(p)
 
 
@@ -56,10 +65,16 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
             veh += [opt, str(value)]
     for fault in args.vehicle_fault:
         veh += ["--vehicle-fault", fault]
-    which = ["--controller", str(args.controller)] if args.controller else ["--law", args.law or "hinf"]
-    veh += which
+    if args.controller_py is not None:
+        which = ["--controller-py", args.controller_py]
+    else:
+        which = ["--controller", str(args.controller)] if args.controller else ["--law", args.law or "hinf"]
+    dut = _dut.load_dut(args)
+    veh += ["--u-max", repr(dut.u_max)] if dut is not None else which  # the vehicle does not run the controller
     ctl = [] if args.offset is None else ["--offset", str(args.offset)]
     ctl += which
+    if args.fmu_map is not None:
+        ctl += ["--fmu-map", str(args.fmu_map)]
     ctl += ["--unverified"] if args.unverified else []
     if args.period is not None:
         ctl += ["--period", str(args.period)]
@@ -90,13 +105,19 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("the virtual interface works within one process only: use 'canhil sim' for the whole "
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
     ea.check_outputs(args)
+    started = time.perf_counter()
     vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
-    ea.controller_spec(args)
+    controller = ea.controller_spec(args)
     if args.secoc is not None:
         load_keys(args.secoc)
     attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate)
     veh_args, ctl_args = _passthrough(args)
-    done = run_two_processes(veh_args, ctl_args, attackers)
+    with tempfile.TemporaryDirectory(prefix="canhil-run-series-") as tmp:
+        series_file = Path(tmp) / "series.json"
+        if _dut.wants_verdict(args):
+            veh_args += ["--series-file", str(series_file)]
+        done = run_two_processes(veh_args, ctl_args, attackers)
+        series = read_json(series_file, "series file") if _dut.wants_verdict(args) else None
     used = attribute_commands(done.vehicle, done.controller)
     summary = merge_summaries(done.vehicle, done.controller)
     summary["processes"] = {"vehicle_exit": done.vehicle_exit, "controller_exit": done.controller_exit}
@@ -106,5 +127,13 @@ def run(args: argparse.Namespace) -> int:
                               for a, text in zip(done.attackers, args.attack)]
         summary["processes"]["attacker_exits"] = done.attacker_exits
         summary["commands_used_by_sender"] = used
-    ea.emit_summary(summary, args, ea.summary_text(summary) + ea.security_text(summary))
-    return 130 if done.interrupted else 0
+    text, status = ea.summary_text(summary) + ea.security_text(summary), 0
+    if _dut.wants_verdict(args) and not done.interrupted:
+        dbc = args.dbc if args.dbc is not None else default_dbc_path()
+        db = load_network(dbc)
+        budget = delay_budget(db, Contract.from_database(db, path=dbc), vehicle, controller).to_dict()
+        status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, vehicle, started, budget)
+        text += "\n" + verdict
+    ea.emit_summary(summary, args, text)
+    _dut.print_tracebacks(summary, COMMAND)
+    return 130 if done.interrupted else status

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
+from canhil.cli import _dut
 from canhil.cli import _ecu_args as ea
 from canhil.ecu.runner import simulate
 from canhil.secure.attacks import AttackSpec
@@ -20,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ea.add_common(p)
     ea.add_secoc(p)
     ea.add_attack(p, "an attacker node on the bus: injection, replay, flood, busoff (repeatable)")
+    _dut.add_verdict(p)
     p.add_argument("--python-can", action="store_true",
                    help="hand the frames between the two ECUs over python-can's virtual interface instead of the "
                         "in-process channel: the same frames and results, slower (python-can copies every frame)")
@@ -27,20 +30,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
-
+    started = time.perf_counter()
     vehicle = ea.vehicle_spec(args)
     controller = ea.controller_spec(args)
     vehicle.attacks = tuple(AttackSpec.parse(a) for a in args.attack)
     result = simulate(vehicle, controller, dbc=args.dbc, python_can=args.python_can)
     s = result.summary
-    warning = _margin_warning(controller.controller, result.budget, s)
+    cf = controller.controller
+    warning = _margin_warning(cf, result.budget, s) if cf is not None else None
     s["scenario"] = vehicle.scenario.name
-    s["law"] = controller.controller.law
-    ea.emit_summary(s, args, ea.summary_text(s) + ea.security_text(s))
+    s["law"] = cf.law if cf is not None else None
+    text = ea.summary_text(s) + ea.security_text(s)
+    status = 0
+    if _dut.wants_verdict(args):
+        status, verdict = _dut.judge_and_report(args, COMMAND, s, result.series, vehicle, started)
+        text += "\n" + verdict
+    ea.emit_summary(s, args, text)
+    _dut.print_tracebacks(s, COMMAND)
     if warning:
         sys.stdout.flush()
         print(f"canhil sim: warning: {warning}", file=sys.stderr)
-    return 0
+    return status
 
 
 def _margin_warning(cf, budget, summary: dict) -> str | None:

@@ -69,7 +69,8 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
                  clock: RealTimeClock | None = None, stop: threading.Event | None = None,
                  on_ready: Callable[[], None] | None = None, busy_wait: bool = False,
-                 max_lateness_s: float | None = None, realtime: bool = False) -> dict[str, Any]:
+                 max_lateness_s: float | None = None, realtime: bool = False,
+                 on_finish: Callable[[Ecu], None] | None = None) -> dict[str, Any]:
     """One ECU on the wall clock: until its spec says its run ends (the vehicle's scenario, an attack's end),
     ``duration_s``, a signal or ``stop``.
 
@@ -79,7 +80,8 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
     lateness of every event (``lateness_s``) and the periodic tasks that overran their period.
     ``realtime`` asks Linux for a SCHED_FIFO priority, locked memory and a CPU of its own for the calling
     thread, and a CPU wake-up latency of zero (:mod:`canhil.clock.realtime`); what it refuses is said on stderr
-    and in the summary, and the run goes on without it.
+    and in the summary, and the run goes on without it. ``on_finish`` is given the ECU once its run is over (to
+    keep what the summary does not hold, such as the vehicle's recorded series).
     """
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_database(dbc_path)
@@ -112,6 +114,8 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
                     on_ready()
                 clock.run(until=spec.until_ns(duration_s))
                 summary = ecu.finish()
+                if on_finish is not None:
+                    on_finish(ecu)
         finally:
             bus.shutdown()
     summary["mode"] = "real-time"
