@@ -182,11 +182,12 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
         if "error" in out:
             raise out["error"]
         ctl = out.get("summary")
-        if ctl is None:  # its step never returned: the thread is left, its summary is what the vehicle saw
+        if ctl is None:  # its step never returned: the thread is left, and the fault is all that is known of it
+            end = veh["duration_s"]
             ctl = {"dut": {**dut.to_dict(), "faults": {"overrun": {
-                "count": 1, "first_s": None, "last_s": None, "traceback": None,
-                "message": f"step() had not returned {stuck_after_s:g} s after the run ended: its thread was left "
-                           "running"}}}}
+                "count": 1, "first_s": end, "last_s": end, "traceback": None,
+                "message": f"step() had not returned {stuck_after_s:g} s after the run ended at {end:.3f} s: its "
+                           "thread was left running"}}}}
         summary = merge_summaries(veh, ctl)
         summary["loop_delay_budget"] = delay_budget(load_network(default_dbc_path()), _contract(), vehicle,
                                                     spec).to_dict()
