@@ -30,6 +30,8 @@ def load_dut(args: argparse.Namespace) -> Dut | None:
     command), or None for a controller file or a packaged law."""
     if getattr(args, "_dut", None) is not None:
         return args._dut
+    if not hasattr(args, "controller_py"):
+        return None  # canhil vehicle: it does not run the controller
     source = getattr(args, "controller_py", None)
     fmu = getattr(args, "controller", None)
     if source is None and not is_fmu(fmu):

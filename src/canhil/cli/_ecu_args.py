@@ -95,7 +95,7 @@ def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
                        payload_counts=getattr(args, "payload_counts", False))
     if getattr(args, "u_max", None) is not None:
         spec.u_max = args.u_max
-    elif getattr(args, "controller_py", None) is not None or _dut.is_fmu(args.controller):
+    elif _dut.load_dut(args) is not None:
         spec.u_max = _dut.load_dut(args).u_max
     elif args.controller is not None or args.law is not None:
         spec.u_max = controller_file(args).u_max  # the limit of the controller the vehicle runs with
@@ -246,4 +246,9 @@ def lateness_lines(s: dict[str, Any]) -> list[str]:
         return ["  real time: no event ran"]
     return [f"  real time at scale {s.get('time_scale', 1):g}: events late p50 {1e3 * late['median_s']:.3f} ms, "
             f"p99 {1e3 * late['p99_s']:.3f} ms, max {1e3 * late['max_s']:.3f} ms over {late['count']} events; "
-            f"{late['overruns']} overruns (bound {1e3 * late['bound_s']:.3g} ms)"]
+            f"{late['overruns']} overruns ({_bound(late['bound_s'])})"]
+
+
+def _bound(bound_s: float | None) -> str:
+    return "no lateness bound: a controller object's slow steps are its overruns" if bound_s is None else \
+        f"bound {1e3 * bound_s:.3g} ms"
