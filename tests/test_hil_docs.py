@@ -42,3 +42,25 @@ def test_the_guide_lists_the_inputs_and_outputs_the_ecu_gives_and_takes():
     rows = re.findall(r"^\| `(\w+)` \| (VDM_\w+) \|", text, re.M)
     assert rows == [(name, "VDM_Sensors") for name in sensors] + [(name, "VDM_Chassis") for name in chassis]
     assert all(f"`{name}`" in text for name in OUTPUTS) and all(f"`{name}`" in text for name in NOT_INPUTS)
+
+
+def test_every_name_canhil_hil_exports_is_documented_and_typed():
+    import inspect
+
+    import canhil.hil as hil
+
+    assert hil.__doc__ and "run(" in hil.__doc__
+    for name in hil.__all__:
+        obj = getattr(hil, name)
+        if isinstance(obj, tuple):  # a constant: named in the guide
+            assert f"`{obj[0]}`" in GUIDE.read_text(encoding="utf-8")
+            continue
+        assert inspect.getdoc(obj), f"canhil.hil.{name} has no docstring"
+        functions = [obj] if inspect.isfunction(obj) else [
+            f for k, f in vars(obj).items() if inspect.isfunction(f) and not k.startswith("_")]
+        for fn in functions:
+            sig = inspect.signature(fn)
+            unannotated = [p for p in sig.parameters.values()
+                           if p.name not in ("self", "cls") and p.annotation is inspect.Parameter.empty]
+            assert not unannotated, f"canhil.hil.{name}: {fn.__name__}({', '.join(p.name for p in unannotated)})"
+            assert sig.return_annotation is not inspect.Signature.empty, f"canhil.hil.{name}: {fn.__name__} -> ?"
