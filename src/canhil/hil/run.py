@@ -11,7 +11,6 @@ import itertools
 import math
 import os
 import threading
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -248,8 +247,3 @@ def _number(value: Any) -> str:
     if value is None:
         return "-"
     return f"{value:.4g}" if isinstance(value, float) else str(value)
-
-
-def key_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
-    """The figures a test report shows of a run."""
-    return {k: metrics.get(k) for k in KEY_METRICS}
