@@ -64,6 +64,7 @@ OPTIONS = [
     (["codesign"], "--safety"), (["codesign"], "--bitrate"), (["codesign"], "--sensor-period"),
     (["codesign"], "--controller-period"), (["codesign"], "--sensor-id"), (["codesign"], "--command-id"),
     (["sweep"], "--samples"), (["sweep"], "--seed"), (["sweep"], "--duration"), (["sweep"], "--workers"),
+    (SIM, "--tracking-factor"), (VEHICLE, "--tracking-factor"), (VEHICLE, "--u-max"), (RUN, "--tracking-factor"),
 ]
 
 

@@ -115,7 +115,7 @@ def test_a_packaged_run_without_junit_is_unchanged_by_the_verdict(capsys):
 def test_the_vehicle_alone_judges_what_it_can_and_says_what_it_cannot(tmp_path, capsys):
     report = tmp_path / "vehicle.xml"
     code, s, _ = run_json(["vehicle", "--interface", "virtual", "--channel", "canhil-test-vehicle-junit", "--bus",
-                           "ideal", "--duration", "0.3", "--junit", str(report)], capsys)
+                           "ideal", "--duration", "0.3", "--max-lateness", "1", "--junit", str(report)], capsys)
     assert code == 3  # no controller on the channel: the loop never closed
     cases = {c.name: c for c in next(iter(JUnitXml.fromfile(str(report))))}
     assert isinstance(cases["loop_closed"].result[0], Failure)
@@ -124,7 +124,8 @@ def test_the_vehicle_alone_judges_what_it_can_and_says_what_it_cannot(tmp_path, 
                        ("loop_delay_bound", "no command took effect")):
         assert isinstance(cases[name].result[0], Skipped) and says in cases[name].result[0].message
     code, s, _ = run_json(["vehicle", "--interface", "virtual", "--channel", "canhil-test-vehicle-junit", "--bus",
-                           "ideal", "--duration", "0.3", "--u-max", "900", "--junit", str(report)], capsys)
+                           "ideal", "--duration", "0.3", "--max-lateness", "1", "--u-max", "900", "--junit",
+                           str(report)], capsys)
     cases = {c.name: c for c in next(iter(JUnitXml.fromfile(str(report))))}
     assert s["u_max_n"] == 900.0 and s["commands_over_limit"] == 0 and not cases["limits_respected"].result
 
@@ -156,7 +157,7 @@ def test_bad_controller_options_are_one_line_errors(ctl, capsys, argv, says):
 
 @pytest.mark.parametrize("argv, says", [
     (["--controller-py", "x.py:Pi", "--law", "hinf"], "argument --law: not allowed with argument --controller-py"),
-    (["--tracking-factor", "0.5"], "argument --tracking-factor: must be from 1 to 1e6"),
+    (["--tracking-factor", "0.5"], "argument --tracking-factor: must be from 1 to 1e+06: '0.5'"),
 ])
 def test_bad_option_combinations_are_usage_errors(capsys, argv, says):
     with pytest.raises(SystemExit) as info:

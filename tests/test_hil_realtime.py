@@ -2,7 +2,7 @@
 
 What real time guarantees on a busy host is asserted, not how well it keeps time: the loop runs and closes, a
 step slower than its period is an overrun fault whose command is not sent (the vehicle falls back), and a step
-that never returns does not hang the run.
+that never returns does not hang the run. The vehicle may run a second late (a loaded host), not stop.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ class Pi:
 @pytest.mark.slow
 def test_the_controller_runs_on_the_wall_clock():
     pi = Pi()
-    r = hil.run_realtime(pi, bus="ideal", duration_s=1.5)
+    r = hil.run_realtime(pi, bus="ideal", duration_s=1.5, max_lateness_s=1.0)
     m = r.metrics
     assert m["mode"] == "real-time" and m["controller"]["mode"] == "real-time"
     assert m["commands_applied"] > 50 and pi.calls == m["controller"]["dut"]["steps"]
@@ -53,7 +53,7 @@ class Sleepy(Pi):
 
 @pytest.mark.slow
 def test_a_step_longer_than_its_period_is_an_overrun_and_the_vehicle_falls_back():
-    r = hil.run_realtime(Sleepy(), bus="ideal", duration_s=1.5)
+    r = hil.run_realtime(Sleepy(), bus="ideal", duration_s=1.5, max_lateness_s=1.0)
     overrun = r.faults["overrun"]
     assert overrun.count >= 5 and overrun.first_s > 0.5
     assert "longer than its period of 10 ms (its command was not sent)" in overrun.message
@@ -73,7 +73,7 @@ def test_a_step_that_never_returns_does_not_hang_the_run():
 
     try:
         started = time.monotonic()
-        r = hil.run_realtime(Stuck(), bus="ideal", duration_s=1.0, stuck_after_s=0.5)
+        r = hil.run_realtime(Stuck(), bus="ideal", duration_s=1.0, stuck_after_s=0.5, max_lateness_s=1.0)
         assert time.monotonic() - started < 10
     finally:
         release.set()  # let the controller's thread end

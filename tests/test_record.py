@@ -12,6 +12,7 @@ from canhil.bus.frame import Frame
 from canhil.bus.presets import get_preset
 from canhil.bus.units import BitTiming
 from canhil.codec.messages import Contract
+from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.errors import InputError
 from canhil.record import Frozen
@@ -74,7 +75,9 @@ def test_specs_are_mutable_records_with_their_own_defaults() -> None:
     assert a.replace(record=False).record is False and a.record is True
     with pytest.raises(TypeError):
         hash(a)
-    controller = ControllerSpec(controller=None)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="either a controller file or a controller object"):
+        ControllerSpec()
+    controller = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
     assert controller.offset_s == 0.001 and controller.replace(offset_s=0.004).offset_s == 0.004
     contract = Contract.load()
     assert copy.copy(contract) == contract and contract.names == ("VDM_Sensors", "VDM_Chassis", "LCC_Command")

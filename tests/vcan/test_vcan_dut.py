@@ -13,6 +13,10 @@ import json
 import pytest
 from junitparser import JUnitXml
 
+from canhil.hil.floor import tracking_floor
+from canhil.vehicle.manoeuvres import get_manoeuvre
+from canhil.vehicle.params import VehicleParams
+
 SCRIPT = r"""
 set -u
 cat > "$OUT/my_controller.py" <<'EOF'
@@ -41,8 +45,11 @@ echo "run=$?" > "$OUT/rc.txt"
 @pytest.mark.vcan
 @pytest.mark.slow
 def test_canhil_run_loads_the_users_controller_and_writes_its_verdict(vcan_vm, tmp_path_factory) -> None:
+    # the verdict's tracking floor (a cvxpy problem: minutes under software emulation) from this host's on-disk
+    # cache, which the VM reads through its read-only view of the host
+    tracking_floor(get_manoeuvre("slc"), VehicleParams(u1max=1000.0))
     out = tmp_path_factory.mktemp("vcan-dut")
-    result = vcan_vm(SCRIPT, timeout_s=600, out_dir=out)
+    result = vcan_vm(SCRIPT, timeout_s=900, out_dir=out)
     assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
     rc = (out / "rc.txt").read_text()
     err = (out / "run.err").read_text()

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from canhil.cli import _common as t
 from canhil.ecu.dut import Dut
 from canhil.ecu.runner import VehicleSpec
 from canhil.errors import DutError
@@ -83,21 +84,10 @@ def add_verdict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--junit", type=Path, metavar="FILE.xml",
                    help="judge the run and write the verdict as JUnit XML, one test case per check; exit status "
                         f"{EXIT_VERDICT_FAILED} when a check fails")
-    p.add_argument("--tracking-factor", type=_factor, metavar="F",
+    p.add_argument("--tracking-factor", type=t.number(1.0, 1e6, unit=""), metavar="F",
                    help="the verdict's tracking check fails above F times the manoeuvre's tracking floor "
                         "(default: the check is skipped)")
     p.add_argument("--series-file", type=Path, help=argparse.SUPPRESS)  # canhil run: the vehicle's 1 ms series
-
-
-def _factor(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 1.0 <= value <= 1e6:
-        raise argparse.ArgumentTypeError(f"must be from 1 to 1e6 (the floor is the best any controller can do): "
-                                         f"{text!r}")
-    return value
 
 
 def wants_verdict(args: argparse.Namespace) -> bool:

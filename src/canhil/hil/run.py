@@ -135,14 +135,16 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
                  bus: str = "loaded", duration_s: float | None = None, seed: int | None = None,
                  trace: str | os.PathLike[str] | None = None, time_scale: float = 1.0, realtime: bool = False,
                  tracking_factor: float | None = None, presets: str | os.PathLike[str] | None = None,
-                 stuck_after_s: float = 5.0) -> RunResult:
+                 max_lateness_s: float | None = None, stuck_after_s: float = 5.0) -> RunResult:
     """Run ``controller`` with both ECUs on the wall clock: its ``step`` meets real sleeps and lateness.
 
     The controller ECU runs in a thread of this process, the vehicle ECU in the calling thread, over python-can:
     ``interface="virtual"`` (one process; a channel of its own unless ``channel`` is given) or a real one such
     as ``"socketcan"`` with ``channel="vcan0"``. ``time_scale`` runs F times slower than real time;
     ``realtime`` asks Linux for a SCHED_FIFO priority, locked memory and a CPU per ECU (what it refuses is said
-    on stderr). A step that takes longer than ``period_s`` is the controller's ``overrun`` fault (its command is
+    on stderr). The vehicle ECU stops the run with :class:`canhil.errors.LatenessError` when one of its events
+    runs more than ``max_lateness_s`` late (default: three controller periods): the host could not keep up.
+    A step that takes longer than ``period_s`` is the controller's ``overrun`` fault (its command is
     not sent, the vehicle falls back); one that has not returned ``stuck_after_s`` after the vehicle's run ended
     is reported so and its thread left behind. The other arguments are :func:`run`'s; real time is not
     deterministic, so two runs differ.
@@ -174,7 +176,7 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
         kept: dict[str, Any] = {}
         try:
             veh = run_ecu_realtime(vehicle, interface, channel, clock=RealTimeClock(time_scale), realtime=realtime,
-                                   on_finish=lambda ecu: kept.update(ecu.series or {}))
+                                   max_lateness_s=max_lateness_s, on_finish=lambda ecu: kept.update(ecu.series or {}))
         finally:
             stop.set()
             thread.join(stuck_after_s + 0.05 * time_scale)
