@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from canhil import hil
 from canhil.bus.presets import BusPreset, get_preset
 from canhil.codec.network import open_network
 from canhil.control.law import default_controller_path, load_controller
@@ -254,3 +255,38 @@ def test_a_sample_time_that_wraps_within_the_loop_delay_is_refused(tmp_path):
     with pytest.raises(ParseError, match=r"sensors\.sample_time: signal 'Tick' wraps every 16 ms, within the "
                                          r"worst-case loop delay of 25\.656 ms"):
         run("hinf", "loaded", roles)
+
+
+# -- the user's controller on the user's network --------------------------------------------------------------
+class _Pi:
+    """A PI yaw-rate controller written against canhil.hil, returning the force by its role's name; it keeps the
+    inputs of its last step."""
+
+    period_s = 0.01
+
+    def __init__(self) -> None:
+        self.integral, self.seen = 0.0, {}
+
+    def reset(self) -> None:
+        self.integral = 0.0
+
+    def step(self, t_s, inputs):
+        self.seen = dict(inputs)
+        error = inputs["yaw_rate"] - hil.yaw_rate_reference(inputs["steer_request"], inputs["speed"])
+        self.integral += error * self.period_s
+        return {"front_force": -30_000.0 * error - 200_000.0 * self.integral}
+
+
+def test_a_users_controller_runs_on_a_foreign_network_under_roles_canhils_and_the_dbcs_names(foreign_map):
+    ours, packaged = _Pi(), _Pi()
+    a = hil.run(ours, bus="ideal", network=foreign_map)
+    b = hil.run(packaged, bus="ideal")
+    assert a.metrics["commands_applied"] >= 590 and a.verdict.passed
+    assert a.metrics["rms_yaw_error_deg_s"] == pytest.approx(b.metrics["rms_yaw_error_deg_s"], rel=0.05)
+    seen = ours.seen
+    assert seen["yaw_rate"] == seen["YawRate"] and seen["speed"] == seen["VehSpeed"]
+    assert seen["YawRateDeg"] == pytest.approx(seen["YawRate"] * RAD, rel=1e-12)  # the DBC's name, in deg/s
+    assert seen["VehicleSpeedKmh"] == pytest.approx(seen["VehSpeed"] * 3.6, rel=1e-12)
+    assert seen["FrontForceKn"] == pytest.approx(seen["FyfActual"] / 1000, rel=1e-12)
+    assert "YawRateDeg" not in packaged.seen and packaged.seen["yaw_rate"] == packaged.seen["YawRate"]
+    assert "SampleTime" not in seen and "SensorQualifier" not in seen  # bookkeeping, and a signal of no role

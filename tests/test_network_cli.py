@@ -174,3 +174,15 @@ def test_paper_style_runs_on_a_map(networks, tmp_path, capsys):
     assert run["metrics"]["loop_delay_trace"]["agrees"] is None  # no echo: nothing to compare the trace with
     assert run["metrics"]["loop_delay_s"]["count"] >= 590
     assert "cannot be checked against the vehicle ECU's own statistics" in (tmp_path / "results.md").read_text()
+
+
+def test_sim_runs_a_users_controller_file_on_a_map(networks, tmp_path, capsys):
+    (tmp_path / "mine.py").write_text(
+        "from canhil import hil\n\n\nclass P:\n    period_s = 0.01\n\n    def step(self, t_s, inputs):\n"
+        "        error = inputs['YawRateDeg'] / 57.29577951308232 - hil.yaw_rate_reference(\n"
+        "            inputs['steer_request'], inputs['VehicleSpeedKmh'] / 3.6)\n"
+        "        return {'FyfDemand': -30000.0 * error}\n")
+    code, out, _ = cli(["sim", "--controller-py", f"{tmp_path / 'mine.py'}:P", "--network", str(networks[0]),
+                        "--bus", "ideal", "--duration", "2", "--json"], capsys)
+    s = json.loads(out)
+    assert code == 0 and s["commands_applied"] == 200 and s["controller"]["dut"]["faults"] == {}
