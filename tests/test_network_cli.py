@@ -18,6 +18,7 @@ from canhil.codesign.network import loop_delay
 from canhil.codesign.runs import run as codesign_run
 from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
+from canhil.pytest_plugin import CanhilHil
 from canhil.study import space
 from canhil.study.tasks import run_task
 from canhil.vehicle.manoeuvres import get_manoeuvre
@@ -186,3 +187,14 @@ def test_sim_runs_a_users_controller_file_on_a_map(networks, tmp_path, capsys):
                         "--bus", "ideal", "--duration", "2", "--json"], capsys)
     s = json.loads(out)
     assert code == 0 and s["commands_applied"] == 200 and s["controller"]["dut"]["faults"] == {}
+
+
+def test_the_pytest_fixture_runs_on_the_network_of_its_option(networks, tmp_path):
+    class Quiet:
+        period_s = 0.01
+
+        def step(self, t_s, inputs):
+            return {"front_force": 0.0}
+
+    result = CanhilHil("ideal", tmp_path, network=str(networks[0])).run(Quiet(), duration_s=0.5)
+    assert result.metrics["frames"]["YawSensorCluster"] == 50 and result.trace.is_file()

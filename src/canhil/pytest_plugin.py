@@ -1,7 +1,8 @@
-"""The pytest plugin of :mod:`canhil.hil` (entry point ``pytest11``): the ``canhil_hil`` fixture and two options.
+"""The pytest plugin of :mod:`canhil.hil` (entry point ``pytest11``): the ``canhil_hil`` fixture and its options.
 
 ``canhil_hil.run(controller, **kw)`` is :func:`canhil.hil.run` (``run_realtime`` likewise), with the bus of
-``--canhil-bus PRESET`` for runs that name none and a trace of each run in the test's temporary folder. When a
+``--canhil-bus PRESET`` and the network of ``--canhil-network FILE.toml`` for runs that name none and a trace
+of each run in the test's temporary folder. When a
 test fails, its report gets a section with every run's key metrics, faults, verdict and trace, and with
 ``--canhil-keep-traces DIR`` its traces are copied to ``DIR/<test>/``. Parametrise over buses and scenarios the
 ordinary pytest way; ``pytest --junitxml`` then holds the section in each failure.
@@ -27,33 +28,40 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     group = parser.getgroup("canhil", "canhil hardware-in-the-loop (the canhil_hil fixture)")
     group.addoption("--canhil-bus", metavar="PRESET", default=None,
                     help=f"bus preset of canhil_hil runs that name none (default: {DEFAULT_BUS})")
+    group.addoption("--canhil-network", metavar="FILE.toml", default=None,
+                    help="network map of canhil_hil runs that name none (default: the packaged network)")
     group.addoption("--canhil-keep-traces", metavar="DIR", default=None,
                     help="copy the candump traces of every failed test's runs to DIR/<test>/")
 
 
 class CanhilHil:
     """The ``canhil_hil`` fixture: :meth:`run` and :meth:`run_realtime` are :mod:`canhil.hil`'s, with this
-    session's default bus and a trace of each run; :attr:`results` are the runs of this test so far."""
+    session's default bus and network and a trace of each run; :attr:`results` are the runs of this test so far."""
 
-    def __init__(self, bus: str, folder: Path) -> None:
+    def __init__(self, bus: str, folder: Path, network: str | None = None) -> None:
         self.bus = bus
+        self.network = network
         self._folder = folder
         self.results: list[Any] = []
 
     def run(self, controller: Any, **kwargs: Any) -> Any:
-        """:func:`canhil.hil.run` (same arguments; ``bus`` defaults to ``--canhil-bus``)."""
+        """:func:`canhil.hil.run` (same arguments; ``bus`` and ``network`` default to ``--canhil-bus`` and
+        ``--canhil-network``)."""
         from canhil.hil import run  # here, not at the top: see the module docstring
 
         return self._record(run(controller, **self._defaults(kwargs)))
 
     def run_realtime(self, controller: Any, **kwargs: Any) -> Any:
-        """:func:`canhil.hil.run_realtime` (same arguments; ``bus`` defaults to ``--canhil-bus``)."""
+        """:func:`canhil.hil.run_realtime` (same arguments; ``bus`` and ``network`` default to ``--canhil-bus``
+        and ``--canhil-network``)."""
         from canhil.hil import run_realtime  # here, not at the top: see the module docstring
 
         return self._record(run_realtime(controller, **self._defaults(kwargs)))
 
     def _defaults(self, kwargs: dict[str, Any]) -> dict[str, Any]:
         kwargs.setdefault("bus", self.bus)
+        if self.network is not None:
+            kwargs.setdefault("network", self.network)
         if kwargs.get("trace") is None:
             name = f"run{len(self.results) + 1}-{kwargs.get('scenario', 'slc')}-{kwargs['bus']}.log"
             kwargs["trace"] = self._folder / re.sub(r"[^\w.-]", "_", name)
@@ -69,7 +77,7 @@ def canhil_hil(request: pytest.FixtureRequest, tmp_path: Path) -> CanhilHil:
     """Run a controller in canhil's loop: ``canhil_hil.run(controller, scenario=..., bus=...)`` returns a
     :class:`canhil.hil.RunResult` (metrics, series, floor, verdict, faults)."""
     bus = request.config.getoption("--canhil-bus") or DEFAULT_BUS
-    fixture = CanhilHil(bus, tmp_path)
+    fixture = CanhilHil(bus, tmp_path, request.config.getoption("--canhil-network"))
     request.node.stash[_RUNS] = fixture.results
     return fixture
 
