@@ -26,6 +26,7 @@ finds them in the text).
 
 # No ``from __future__ import annotations`` here: a NamedTuple's string annotations are each compiled into a
 # ForwardRef when its class is made, a few milliseconds of every start for these four; real ones cost nothing.
+import functools
 import math
 import os
 import re
@@ -160,6 +161,7 @@ class RoleMap(NamedTuple):
         return "packaged canhil.toml" if self.packaged else str(self.path)
 
 
+@functools.cache  # where the package is does not change while it runs; resolving it costs a few stat calls
 def default_map_path() -> Path:
     """The packaged map of the packaged network: ``canhil.toml`` beside :func:`default_dbc_path`'s DBC."""
     here = Path(__file__).resolve().parents[1]

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from canhil.bus.frame import worst_bits_for
 from canhil.bus.presets import BusPreset
 from canhil.codec.messages import Contract
 from canhil.ecu.budget import DelayBudget, loop_message_specs, response_times
@@ -119,6 +120,12 @@ def check_periods(db: Any, contract: Contract, preset: BusPreset, *, sensor_peri
     its period (see the module); else the map's error naming its period."""
     specs = loop_message_specs(db, contract, preset.replace(restbus=False), sensor_period_s=sensor_period_s,
                                controller_period_s=controller_period_s, event_triggered=event_triggered)
+    if all(not spec.fd for spec in specs):
+        # At worst all are released at once behind the longest: if all of them are through within the shortest
+        # period (less a bit, the revised analysis' margin), none is released again before it is sent.
+        bits = [worst_bits_for(spec.extended, spec.dlc) for spec in specs]
+        if (sum(bits) + max(bits) + 1) / preset.bitrate <= min(spec.period_s for spec in specs):
+            return
     periods = {spec.name: spec.period_s for spec in specs}
     report = response_times(specs, preset.bitrate, preset.data_bitrate)
     results = {r.name: r for r in report.results}
