@@ -21,6 +21,7 @@ from canhil.ecu.attacker import AttackerSpec, attribute_commands
 from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.secure.attacks import ATTACKER, CONTROLLER, AttackSpec
+from canhil.secure.keys import load_key_file
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
 TIME_SCALE = 2.0
@@ -78,7 +79,7 @@ def test_with_e2e_only_forged_commands_from_another_ecu_steer_the_car():
 def test_with_secoc_every_frame_of_the_attacker_ecu_is_rejected_and_none_used(tmp_path):
     keys = tmp_path / "keys.toml"
     keys.write_text('LCC_Command = "2b7e151628aed2a6abf7158809cf4f3c"\n')
-    vehicle, controller, attacker = run_three(keys)
+    vehicle, controller, attacker = run_three(load_key_file(keys))
     assert attacker["frames_sent"] > 20
     assert attribute_commands(vehicle, controller) == {CONTROLLER: vehicle["commands_applied"], ATTACKER: 0}
     assert sum(vehicle["secoc"]["rejected"].values()) == attacker["frames_sent"]

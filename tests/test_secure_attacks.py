@@ -15,6 +15,7 @@ from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.errors import InputError
 from canhil.paper.attacks import run_attacks
 from canhil.secure.attacks import AttackSpec, flood_spec
+from canhil.secure.keys import load_key_file
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
 TIMEOUT_S = 0.05  # the vehicle's command timeout
@@ -33,7 +34,7 @@ def outcomes(tmp_path_factory):
     keys = tmp_path_factory.mktemp("keys") / "keys.toml"
     keys.write_text('LCC_Command = "000102030405060708090a0b0c0d0e0f"\n')
     vehicle, controller = specs()
-    result = run_attacks(vehicle, controller, [AttackSpec.parse(a) for a in ATTACKS], key_file=keys)
+    result = run_attacks(vehicle, controller, [AttackSpec.parse(a) for a in ATTACKS], key_file=load_key_file(keys))
     return {(o.attack.split(":")[0], o.defence): o for o in result}
 
 
@@ -130,6 +131,7 @@ def _sim(*argv: str) -> int:
 def test_sim_with_secoc_and_an_attack_keeps_the_key_out_of_summary_and_trace(tmp_path, capsys):
     keys = tmp_path / "keys.toml"
     keys.write_text(f'LCC_Command = "{KEY_HEX}"\n')
+    keys.chmod(0o600)
     trace, summary = tmp_path / "wire.log", tmp_path / "summary.json"
     code = _sim("--duration", "1.4", "--secoc", str(keys), "--attack", "injection:1.1-1.3", "--trace", str(trace),
                 "--summary", str(summary), "--json")
@@ -148,13 +150,14 @@ def test_sim_with_secoc_and_an_attack_keeps_the_key_out_of_summary_and_trace(tmp
 
 @pytest.mark.parametrize(
     "content, says",
-    [(None, "key file not found"), ("LCC_Command = 12\n", "must be a string"), ("VDM_Sensors = \"" + KEY_HEX + "\"\n",
+    [(None, "does not exist"), ("LCC_Command = 12\n", "must be a string"), ("VDM_Sensors = \"" + KEY_HEX + "\"\n",
                                                                               "no key for LCC_Command")],
 )
 def test_sim_with_a_bad_key_file_is_a_one_line_error(tmp_path, capsys, content, says):
     keys = tmp_path / "keys.toml"
     if content is not None:
         keys.write_text(content)
+        keys.chmod(0o600)
     assert _sim("--duration", "0.1", "--secoc", str(keys)) == 1
     err = capsys.readouterr().err
     assert says in err and str(keys) in err and err.count("\n") == 1 and KEY_HEX not in err

@@ -11,6 +11,7 @@ from typing import Any
 
 from canhil.bus.units import MAX_BITRATE, MIN_BITRATE
 from canhil.files import write_text  # noqa: F401 - the one writer, for the subcommands
+from canhil.secure.keys import KeyFile, load_key_file
 
 
 def print_json(obj: Any) -> None:
@@ -24,6 +25,15 @@ def _jsonable(obj: Any) -> Any:
     if hasattr(obj, "__float__"):
         return float(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def read_key_file(path: Any, command: str) -> KeyFile:
+    """A key file, read once, with one line of warning on stderr when others may read it."""
+    keys = load_key_file(path)
+    exposure = keys.exposure()
+    if exposure is not None:
+        print(f"canhil {command}: warning: {exposure}", file=sys.stderr)
+    return keys
 
 
 def format_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> str:

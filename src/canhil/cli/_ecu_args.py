@@ -6,7 +6,7 @@ import argparse
 import hashlib
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.presets import get_preset
 from canhil.cache import cached, source_digest
@@ -19,6 +19,9 @@ from canhil.errors import InputError, ParseError
 from canhil.files import check_writable, write_text
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams
+
+if TYPE_CHECKING:
+    from canhil.secure.keys import KeyFile
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -73,7 +76,7 @@ def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
         scenario = scenario.replace(mu=args.mu)
     spec = VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
-                       duration_s=args.duration, secoc=getattr(args, "secoc", None),
+                       duration_s=args.duration, secoc=key_file(args),
                        payload_counts=getattr(args, "payload_counts", False))
     if args.controller is not None or args.law is not None:
         spec.u_max = controller_file(args).u_max  # the limit of the controller the vehicle runs with
@@ -92,10 +95,19 @@ def controller_file(args: argparse.Namespace) -> ControllerFile:
 def controller_spec(args: argparse.Namespace) -> ControllerSpec:
     spec = ControllerSpec(controller=controller_file(args), period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault),
-                          secoc=getattr(args, "secoc", None), payload_counts=getattr(args, "payload_counts", False))
+                          secoc=key_file(args), payload_counts=getattr(args, "payload_counts", False))
     if args.offset is not None:
         spec.offset_s = args.offset
     return spec
+
+
+def key_file(args: argparse.Namespace) -> KeyFile | None:
+    """The ``--secoc`` key file, read once however many ECUs of the command use it."""
+    if getattr(args, "secoc", None) is None:
+        return None
+    if getattr(args, "_key_file", None) is None:
+        args._key_file = t.read_key_file(args.secoc, args.command)
+    return args._key_file
 
 
 def check_outputs(args: argparse.Namespace) -> None:

@@ -14,7 +14,6 @@ from canhil.control.law import default_controller_path, load_controller
 from canhil.ecu.attacker import AttackerSpec
 from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
-from canhil.errors import FileAccessError
 from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
 from canhil.secure.attacks import AttackSpec
 from canhil.vehicle.manoeuvres import get_manoeuvre
@@ -65,11 +64,10 @@ def _run(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     presets = [get_preset(name, args.presets) for name in args.bus or ("ideal", "loaded")]
     attacks = [AttackSpec.parse(a) for a in args.attack or DEFAULT_ATTACKS]
-    if args.secoc is not None and not args.secoc.is_file():
-        raise FileAccessError(f"{args.secoc}: key file not found")
+    keys = t.read_key_file(args.secoc, COMMAND) if args.secoc is not None else None
     vehicle = VehicleSpec(scenario=get_manoeuvre(args.scenario), preset=presets[0])
     controller = ControllerSpec(controller=load_controller(default_controller_path(args.law)))
-    report = attack_report(vehicle, controller, presets, attacks, key_file=args.secoc)
+    report = attack_report(vehicle, controller, presets, attacks, key_file=keys)
     text = markdown(report)
     if args.out is not None:
         write_text(args.out, text + "\n", "report")

@@ -17,7 +17,6 @@ from canhil.ecu.processes import run_two_processes
 from canhil.ecu.runner import merge_summaries
 from canhil.errors import InputError, NotBuiltError
 from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
-from canhil.secure.keys import load_keys
 
 COMMAND = "run"
 EXIT_AT_ONCE = True  # a signal ends it within a second: no interpreter teardown after the summary
@@ -92,8 +91,6 @@ def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
     vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
     ea.controller_spec(args)
-    if args.secoc is not None:
-        load_keys(args.secoc)
     attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate)
     veh_args, ctl_args = _passthrough(args)
     done = run_two_processes(veh_args, ctl_args, attackers)

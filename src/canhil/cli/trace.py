@@ -20,8 +20,8 @@ from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.network import Network, load_network
 from canhil.control.law import load_controller
-from canhil.errors import FileAccessError, InputError, ParseError
-from canhil.secure.keys import load_keys
+from canhil.errors import InputError, ParseError
+from canhil.files import read_json
 from canhil.trace.decode import Decoder, Style, output_lines
 from canhil.trace.plot import collect, plot_review, plot_series, resolve_signals
 from canhil.trace.reader import LogReader
@@ -177,7 +177,7 @@ def _review(args: argparse.Namespace) -> int:
                          "the CAN FD data phase is never slower")
     keys = None
     if args.secoc:
-        keys = load_keys(args.secoc)
+        keys = dict(t.read_key_file(args.secoc, COMMAND).keys)
     reader, db, dbc = _open(args)
     reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
                         channel=args.channel, limits=limits,
@@ -208,17 +208,7 @@ def _limits(path: str) -> Limits:
 
 def _summary_bitrate(path: str) -> int:
     """``bus.bitrate`` of a run summary written by ``canhil sim/run --summary``."""
-    import json
-
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except OSError as exc:
-        raise FileAccessError(f"cannot read summary {path}: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ParseError(f"not valid JSON: {exc.msg}", path=path, line=exc.lineno) from None
-    except UnicodeDecodeError:
-        raise ParseError("not UTF-8 text", path=path) from None
+    data = read_json(path, "summary")
     bitrate = data.get("bus", {}).get("bitrate") if isinstance(data, dict) and isinstance(data.get("bus"), dict) \
         else None
     if not isinstance(bitrate, int) or isinstance(bitrate, bool) or bitrate <= 0:

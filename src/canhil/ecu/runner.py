@@ -31,7 +31,7 @@ from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_b
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.record import Record
 from canhil.secure.attacks import Attacker, AttackSpec
-from canhil.secure.keys import key_for
+from canhil.secure.keys import KeyFile
 from canhil.secure.secoc import PROFILE_1
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
@@ -59,7 +59,7 @@ class VehicleSpec(Record):
     duration_s: float | None  # default: the scenario's duration
     sensor_period_s: float | None  # default: the DBC's GenMsgCycleTime
     command_timeout_s: float
-    secoc: Path | None  # key file: commands must be SecOC-secured (CAN FD) to be used
+    secoc: KeyFile | None  # keys: commands must be SecOC-secured (CAN FD) to be used
     attacks: tuple[AttackSpec, ...]  # attacker nodes on the emulated bus
     u_max: float | None  # the Fyf limit of the controller it runs with (that file's u_max), if known
     payload_counts: bool  # the summary counts each command payload used (see canhil.ecu.attacker)
@@ -67,7 +67,7 @@ class VehicleSpec(Record):
     def __init__(self, scenario: Manoeuvre, preset: BusPreset, params: VehicleParams | None = None,
                  faults: FaultPlan | None = None, trace: Path | None = None, record: bool = False,
                  duration_s: float | None = None, sensor_period_s: float | None = None,
-                 command_timeout_s: float = 0.05, secoc: Path | None = None, attacks: tuple[AttackSpec, ...] = (),
+                 command_timeout_s: float = 0.05, secoc: KeyFile | None = None, attacks: tuple[AttackSpec, ...] = (),
                  u_max: float | None = None, payload_counts: bool = False) -> None:
         self._assign(locals())
         if params is None:
@@ -108,12 +108,12 @@ class ControllerSpec(Record):
     event_triggered: bool
     data_timeout_s: float
     faults: FaultPlan
-    secoc: Path | None  # key file: send the commands SecOC-secured as CAN FD frames
+    secoc: KeyFile | None  # keys: send the commands SecOC-secured as CAN FD frames
     payload_counts: bool  # the summary counts each command payload sent (see canhil.ecu.attacker)
 
     def __init__(self, controller: ControllerFile, period_s: float | None = None, offset_s: float = DEFAULT_OFFSET_S,
                  event_triggered: bool = False, data_timeout_s: float = 0.03, faults: FaultPlan | None = None,
-                 secoc: Path | None = None, payload_counts: bool = False) -> None:
+                 secoc: KeyFile | None = None, payload_counts: bool = False) -> None:
         self._assign(locals())
         if faults is None:
             self.faults = FaultPlan()
@@ -156,7 +156,7 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec:
         command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max,
         payload_counts=spec.payload_counts)
     if spec.secoc is not None:
-        cfg.secoc_key = key_for(spec.secoc, contract.command.name)
+        cfg.secoc_key = spec.secoc.key(contract.command.name)
     bus = vehicle_bus(contract, db, spec.preset)
     if trace is not None:
         bus.add_observer(trace)
@@ -171,7 +171,7 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
                            event_triggered=spec.event_triggered, data_timeout_ns=ns(spec.data_timeout_s),
                            faults=spec.faults, payload_counts=spec.payload_counts)
     if spec.secoc is not None:
-        cfg.secoc_key = key_for(spec.secoc, contract.command.name)
+        cfg.secoc_key = spec.secoc.key(contract.command.name)
     return ControllerEcu(clock, contract, spec.controller, cfg, send)
 
 

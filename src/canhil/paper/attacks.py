@@ -18,7 +18,6 @@ classical (8 bytes) and secured (CAN FD, 12 bytes), and the worst-case loop dela
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -31,6 +30,7 @@ from canhil.codec.messages import Contract
 from canhil.ecu.budget import loop_delay_budget
 from canhil.ecu.runner import ControllerSpec, SimResult, VehicleSpec, secured_length, simulate
 from canhil.secure.attacks import ATTACKER, CONTROLLER, AttackSpec
+from canhil.secure.keys import KEY_BYTES, Key, KeyFile
 from canhil.secure.secoc import PROFILE_1
 
 if TYPE_CHECKING:
@@ -100,23 +100,20 @@ def secoc_cost(preset: BusPreset, db: Database, contract: Contract, *,
 
 
 def run_attacks(vehicle: VehicleSpec, controller: ControllerSpec, attacks: list[AttackSpec], *,
-                key_file: Path | None = None, dbc: str | Path | None = None) -> list[Outcome]:
-    """Every attack under both defences on ``vehicle.preset``, each against its own attack-free run."""
-    with tempfile.TemporaryDirectory(prefix="canhil-keys-") as tmp:
-        if key_file is None:  # a fresh random key for this report only, in a private file
-            key_file = Path(tmp) / "keys.toml"
-            fd = os.open(key_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            with os.fdopen(fd, "w", encoding="ascii") as out:
-                out.write(f'LCC_Command = "{os.urandom(16).hex()}"\n')
-        outcomes = []
-        for defence in DEFENCES:
-            key = key_file if defence == "E2E+SecOC" else None
-            veh = vehicle.replace(record=True, secoc=key, attacks=())
-            ctl = controller.replace(secoc=key)
-            base = simulate(veh, ctl, dbc=dbc)
-            for attack in attacks:
-                hit = simulate(veh.replace(attacks=(attack,)), ctl, dbc=dbc)
-                outcomes.append(_outcome(vehicle.preset.name, attack, defence, hit, base))
+                key_file: KeyFile | None = None, dbc: str | Path | None = None) -> list[Outcome]:
+    """Every attack under both defences on ``vehicle.preset``, each against its own attack-free run; without
+    ``key_file`` SecOC runs with a fresh random key, made for this report and kept in memory only."""
+    if key_file is None:
+        key_file = KeyFile(Path("(a fresh random key)"), {"LCC_Command": Key(os.urandom(KEY_BYTES))})
+    outcomes = []
+    for defence in DEFENCES:
+        key = key_file if defence == "E2E+SecOC" else None
+        veh = vehicle.replace(record=True, secoc=key, attacks=())
+        ctl = controller.replace(secoc=key)
+        base = simulate(veh, ctl, dbc=dbc)
+        for attack in attacks:
+            hit = simulate(veh.replace(attacks=(attack,)), ctl, dbc=dbc)
+            outcomes.append(_outcome(vehicle.preset.name, attack, defence, hit, base))
     return outcomes
 
 
@@ -161,7 +158,7 @@ def _fallback(series: dict[str, list[float]], start: float, end: float) -> tuple
 
 
 def attack_report(vehicle: VehicleSpec, controller: ControllerSpec, presets: list[BusPreset],
-                  attacks: list[AttackSpec], *, key_file: Path | None = None,
+                  attacks: list[AttackSpec], *, key_file: KeyFile | None = None,
                   dbc: str | Path | None = None) -> dict[str, Any]:
     """Outcomes on every preset and SecOC's cost on each; plain values, ready for JSON."""
     path = dbc if dbc is not None else default_dbc_path()

@@ -22,6 +22,7 @@ from typing import Any
 from canhil._tracecore import plain_frames
 from canhil.bus.candump import CAN_EFF_MASK, CAN_ERR_DLC, FD_LENGTHS, BadLine, LogFrame, candump_line, parse_line
 from canhil.errors import FileAccessError, InputError
+from canhil.files import check_regular
 
 _new = tuple.__new__  # builds a LogFrame 4x faster than its keyword-checking constructor (hot path)
 
@@ -84,12 +85,8 @@ class LogReader:
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = os.fspath(path)
         self.report = ReadReport(self.path)
-        if self.path != "-":
-            p = Path(self.path)
-            if not p.exists():
-                raise FileAccessError(f"log {self.path} does not exist")
-            if p.is_dir():
-                raise FileAccessError(f"log {self.path} is a directory")
+        if self.path != "-":  # a pipe is read from stdin ('-'): a FIFO or a device by name would block or never end
+            check_regular(self.path, "log")
 
     def __iter__(self) -> Iterator[LogFrame]:
         return itertools.chain.from_iterable(self.frame_chunks())
