@@ -85,7 +85,9 @@ def _long_by_request(args: argparse.Namespace) -> bool:
     if args.command in EXPENSIVE or (args.command == "attack" and args.action == "report"):
         return True
     duration = getattr(args, "duration", None) or 0.05
-    return duration > 0.2 or duration * getattr(args, "time_scale", 1.0) > 0.5
+    if duration > 0.2 or duration * getattr(args, "time_scale", 1.0) > 0.5:
+        return True
+    return getattr(args, "wait", 0.0) * getattr(args, "time_scale", 1.0) > 2.0  # an attacker listening long
 
 
 def _clean(rc: int, err: str, argv: list[str]) -> bool:
@@ -234,7 +236,7 @@ def bases(inputs: Inputs) -> dict[str, list[str]]:
         "codesign": ["codesign", "--out", str(inputs.folder / "cd")],
         "sweep": ["sweep", "--out", str(inputs.folder / "sw")],
         "attack report": ["attack", "report"],
-        "attack run": ["attack", "run", "injection:0-0.05", *virtual],
+        "attack run": ["attack", "run", "injection:0-0.05", *virtual, "--wait", "0.2"],  # no loop there
     }
 
 

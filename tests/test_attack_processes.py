@@ -106,3 +106,25 @@ def test_canhil_run_refuses_a_key_file_that_is_not_there_before_starting_any_pro
     assert main(["run", "--interface", "socketcan", "--channel", "vcan-none", "--secoc", str(missing)]) == 1
     err = capsys.readouterr().err
     assert str(missing) in err and err.count("\n") == 1
+
+
+def test_an_attacker_on_a_channel_without_the_loop_gives_up_with_one_line_of_error():
+    """``canhil attack run`` on a channel where no command steers the car stops after its wait (default 10 s)
+    with an error saying so, instead of listening for ever."""
+    import subprocess
+    import sys
+
+    from canhil.cli import build_parser
+    from canhil.errors import SilentBusError
+
+    argv = ["attack", "run", "injection:0-1", "--interface", "virtual", "--channel", "canhil-silent"]
+    assert build_parser().parse_args(argv).wait == 10.0
+    started = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "canhil", *argv, "--wait", "0.3"], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 1 and p.stderr.count("\n") == 1, p.stderr
+    assert "no LCC_Command that steers the car" in p.stderr and "virtual channel canhil-silent within 0.3 s" \
+        in p.stderr
+    assert time.monotonic() - started < 30
+    with pytest.raises(SilentBusError):
+        run_realtime(AttackerSpec(AttackSpec.parse("flood:0-1"), wait_s=0.2), "virtual", "canhil-silent-2")

@@ -60,7 +60,7 @@ OPTIONS = [
     (["bus", "analyze", str(DBC), "--bitrate", "500000"], "--sporadic-ms"),
     (["trace", "review", LOG], "--bitrate"), (["trace", "review", LOG], "--window"),
     (["trace", "review", LOG], "--data-bitrate"), (SIMULATE, "--data-bitrate"),
-    *((ATTACK_RUN, name) for name in ("--bitrate", "--time-scale", "--max-lateness")),
+    *((ATTACK_RUN, name) for name in ("--bitrate", "--time-scale", "--max-lateness", "--wait")),
     (["codesign"], "--safety"), (["codesign"], "--bitrate"), (["codesign"], "--sensor-period"),
     (["codesign"], "--controller-period"), (["codesign"], "--sensor-id"), (["codesign"], "--command-id"),
     (["sweep"], "--samples"), (["sweep"], "--seed"), (["sweep"], "--duration"), (["sweep"], "--workers"),

@@ -59,6 +59,10 @@ class LatenessError(CanhilError, TimeoutError):
     """A real-time run fell further behind emulated time than its bound allows (the host cannot keep up)."""
 
 
+class SilentBusError(CanhilError, TimeoutError):
+    """What a node waits for never came on the bus (an attacker on a channel where the loop does not run)."""
+
+
 class E2EError(CanhilError, ValueError):
     """A received frame fails its end-to-end protection (length, CRC, counter)."""
 

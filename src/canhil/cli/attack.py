@@ -11,7 +11,7 @@ from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
 from canhil.cli._common import print_json, write_text
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu.attacker import AttackerSpec
+from canhil.ecu.attacker import DEFAULT_WAIT_S, AttackerSpec
 from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
@@ -42,6 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(a, lateness_default="none: an attacker only reports how late it ran")
     a.add_argument("--bitrate", type=t.bitrate, default=500_000, metavar="N",
                    help="bit/s the flood's load refers to (default 500000)")
+    a.add_argument("--wait", type=t.duration, default=DEFAULT_WAIT_S, metavar="S",
+                   help="give up with an error if no command that steers the car is seen within S seconds "
+                        f"(default {DEFAULT_WAIT_S:g})")
     ea.add_common(a)
     a.set_defaults(_exit_at_once=True)
 
@@ -51,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    spec = AttackerSpec(AttackSpec.parse(args.attack), bitrate=args.bitrate)
+    spec = AttackerSpec(AttackSpec.parse(args.attack), bitrate=args.bitrate, wait_s=args.wait,
+                        channel=f"{args.interface} channel {args.channel}")
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale, dbc=args.dbc,
                            on_ready=rt.ready_callback(args.ready_file), busy_wait=args.busy_wait,
                            max_lateness_s=args.max_lateness)

@@ -12,8 +12,9 @@ import argparse
 
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.cli._common import MAX_DURATION_S
 from canhil.ecu.attacker import attribute_commands
-from canhil.ecu.processes import run_two_processes
+from canhil.ecu.processes import READY_TIMEOUT_S, run_two_processes
 from canhil.ecu.runner import merge_summaries
 from canhil.errors import InputError, NotBuiltError
 from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
@@ -75,9 +76,11 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     return common + veh, common + ctl
 
 
-def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int) -> list[list[str]]:
-    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate."""
-    common = [*_transport(args), "--bitrate", str(bitrate)]
+def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int, run_s: float) -> list[list[str]]:
+    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate,
+    and a wait for the loop as long as the vehicle may take to start and run (this run stops the attackers)."""
+    wait_s = min(MAX_DURATION_S, READY_TIMEOUT_S + run_s)
+    common = [*_transport(args), "--bitrate", str(bitrate), "--wait", str(wait_s)]
     for attack in attacks:
         if attack.kind == "busoff":
             raise NotBuiltError(BUS_OFF_NOT_BUILT)
@@ -91,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
     vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
     ea.controller_spec(args)
-    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate)
+    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate,
+                           vehicle.duration_ns / 1e9)
     veh_args, ctl_args = _passthrough(args)
     done = run_two_processes(veh_args, ctl_args, attackers)
     used = attribute_commands(done.vehicle, done.controller)

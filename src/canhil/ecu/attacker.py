@@ -4,8 +4,9 @@ The attack logic is :class:`canhil.secure.attacks.Attacker`; here it becomes an 
 protocol.Ecu` shape) whose port is its transport, run by :func:`canhil.ecu.realtime_runner.run_realtime` like the other
 two. Its START/END count from the first command it sniffs that steers the car (CtrlStatus ACTIVE or SATURATED):
 the moment the loop runs, so the attack lands at the same point of the scenario whatever each process's start-up
-took. It ends at END (or on a signal). The bus-off attack needs bits inside another node's frame and exists only
-on the emulated bus.
+took. It ends at END (or on a signal); an attacker that sees no such command within its wait (a channel without
+the loop) stops with an error instead of listening forever. The bus-off attack needs bits inside another node's
+frame and exists only on the emulated bus.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from canhil.bus.frame import Frame
 from canhil.bus.units import BitTiming
 from canhil.clock import NS_PER_S, Clock, ns
 from canhil.codec.messages import Contract, CtrlStatus
+from canhil.errors import SilentBusError
 from canhil.secure.attacks import ATTACKER, CONTROLLER, Attacker, AttackSpec, Delivered
 
 if TYPE_CHECKING:
@@ -26,6 +28,7 @@ if TYPE_CHECKING:
 
 
 LISTEN_NS = 100_000_000  # a clock with nothing scheduled would return at once
+DEFAULT_WAIT_S = 10.0  # for the loop to be seen: the controller steers within a few frames of the vehicle's start
 
 
 class _Seen(NamedTuple):
@@ -43,7 +46,7 @@ class AttackerEcu:
     bus = None  # frames go whole onto the transport
 
     def __init__(self, clock: Clock, contract: Contract, spec: AttackSpec, send: Callable[[Frame], None],
-                 timing: BitTiming) -> None:
+                 timing: BitTiming, wait_ns: int = int(DEFAULT_WAIT_S * NS_PER_S), channel: str = "the bus") -> None:
         self.clock = clock
         self.contract = contract
         self.timing = timing
@@ -51,6 +54,8 @@ class AttackerEcu:
         self.observers: list[Callable[[Delivered], None]] = []
         self.attacker = Attacker(spec, self)
         self.origin_ns: int | None = None  # when the loop was first seen running
+        self.wait_ns = wait_ns  # how long to listen for the loop before giving up
+        self.channel = channel
 
     # -- the port -----------------------------------------------------------------------------------------
     def add_node(self, name: str) -> None:
@@ -66,8 +71,16 @@ class AttackerEcu:
         return [(c.frame_id, c.extended)]
 
     def start(self) -> None:
-        """The attack is scheduled when the loop is first seen running; until then the clock only listens."""
+        """The attack is scheduled when the loop is first seen running; until then the clock only listens, for
+        at most :attr:`wait_ns`."""
         self._listening = self.clock.every(LISTEN_NS, lambda: None)
+        self._giving_up = self.clock.call_at(self.clock.now() + self.wait_ns, self._no_loop, priority=8)
+
+    def _no_loop(self) -> None:
+        c = self.contract.command
+        raise SilentBusError(f"no {c.name} that steers the car (CtrlStatus ACTIVE or SATURATED) on {self.channel} "
+                             f"within {self.wait_ns / NS_PER_S:g} s: the loop is not running there, nothing "
+                             "to attack (--wait waits longer)")
 
     def on_frame(self, frame: Frame) -> None:
         if self.origin_ns is None:
@@ -77,6 +90,7 @@ class AttackerEcu:
                 return
             self.origin_ns = self.clock.now()
             self._listening.cancel()
+            self._giving_up.cancel()
             self.attacker.start(self.origin_ns)
             self.clock.call_at(self.attacker.end_ns, self.clock.stop, priority=7)
         for observe in self.observers:
@@ -93,6 +107,8 @@ class AttackerSpec:
 
     attack: AttackSpec
     bitrate: int = 500_000
+    wait_s: float = DEFAULT_WAIT_S  # for the loop to be seen running, before giving up
+    channel: str = "the bus"  # named in the error when the loop is never seen
 
     role: ClassVar[str] = "attacker"
 
@@ -108,7 +124,8 @@ class AttackerSpec:
 
     def build(self, clock: Clock, contract: Contract, db: Database, send: Callable[[Frame], None],
               trace: None) -> AttackerEcu:
-        return AttackerEcu(clock, contract, self.attack, send, BitTiming(self.bitrate))
+        return AttackerEcu(clock, contract, self.attack, send, BitTiming(self.bitrate), ns(self.wait_s),
+                           self.channel)
 
 
 def attribute_commands(vehicle: dict[str, Any], controller: dict[str, Any] | None) -> dict[str, int] | None:
