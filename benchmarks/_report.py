@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import compileall
 import os
+import platform
 import resource
 import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from datetime import datetime, timezone
 from pathlib import Path
 
 import canhil
@@ -22,8 +24,24 @@ CANHIL = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "canhil"
 
 
 def host_load() -> str:
+    """The host, its load and the date: a figure means something only beside the machine and the day it was
+    measured on."""
     one, five, fifteen = os.getloadavg()
-    return f"host: {os.cpu_count()} CPUs, load average {one:.2f} {five:.2f} {fifteen:.2f}"
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return (f"host: {platform.node() or 'unnamed'} ({_cpu_model()}, {os.cpu_count()} CPUs, Python "
+            f"{platform.python_version()}), load average {one:.2f} {five:.2f} {fifteen:.2f}, {when}")
+
+
+def _cpu_model() -> str:
+    """The processor's name as Linux reports it, else what Python knows of the machine."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown CPU"
 
 
 def verdict(value: float, required: float, goal: float, *, lower_is_better: bool = False) -> str:

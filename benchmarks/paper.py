@@ -11,6 +11,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
+from _report import host_load
+
 from canhil.paper.experiment import PaperConfig, default_jobs
 from canhil.paper.run import run_paper
 
@@ -22,6 +24,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--jobs", type=int, default=default_jobs())
     args = parser.parse_args()
+    print(host_load())
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         cfg = PaperConfig.quick_run(out, jobs=args.jobs) if args.quick else PaperConfig(out=out, jobs=args.jobs)

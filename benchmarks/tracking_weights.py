@@ -6,7 +6,8 @@ changes on that bus. Prints one row per triple; the packaged law takes the row w
 RMS among the covering ones. The SDPs are poorly conditioned (feasible and infeasible weights alternate), so an
 infeasible row is a result, not an error; the solver that answered is printed.
 
-Run: python benchmarks/tracking_weights.py [--bus loaded] [--grid w_vy,w_r,w_int ...]   (about a minute per row)
+Run: python benchmarks/tracking_weights.py [--quick] [--bus loaded] [--grid w_vy,w_r,w_int ...]   (about a minute
+per row; --quick: the packaged law's weights only, with the single lane change, for CI)
 """
 
 from __future__ import annotations
@@ -14,9 +15,11 @@ from __future__ import annotations
 import argparse
 import time
 
+from _report import host_load
+
 from canhil.bus.presets import get_preset
 from canhil.cli.synth import bus_requirement
-from canhil.control.design import design_controller
+from canhil.control.design import DEFAULT_TAU_MAX_S, TRACKING_WEIGHTS, design_controller
 from canhil.control.inner import default_inner
 from canhil.control.model import DesignPlant
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
@@ -34,8 +37,13 @@ def main() -> None:
     ap.add_argument("--bus", default="loaded")
     ap.add_argument("--reading", default="axle", choices=("axle", "wheel"))
     ap.add_argument("--grid", nargs="*", help="weight triples w_vy,w_r,w_int (default: the built-in grid)")
+    ap.add_argument("--quick", action="store_true", help="the packaged law's weights, single lane change only")
     args = ap.parse_args()
     grid = [tuple(float(x) for x in g.split(",")) for g in args.grid] if args.grid else GRID
+    manoeuvres = ("slc", "dlc")
+    if args.quick:
+        grid, manoeuvres = [tuple(TRACKING_WEIGHTS)], ("slc",)
+    print(host_load())
     params = VehicleParams(u_max_reading=args.reading)
     m = design_model(params)
     plant = DesignPlant(m.Aa, m.Ba, m.Ea, m.Fa, m.Bwa, m.Ca)
@@ -48,7 +56,7 @@ def main() -> None:
     for w in grid:
         start = time.perf_counter()
         try:
-            cf = design_controller("hinf-tracking", plant, u_max=params.u_max, tau_max=params.tau_max,
+            cf = design_controller("hinf-tracking", plant, u_max=params.u_max, tau_max=DEFAULT_TAU_MAX_S,
                                    vehicle=params.to_dict(), inner=default_inner(params.cf),
                                    bus=bus.__class__("none", 0.0), performance=w)
         except CanhilError as exc:
@@ -59,6 +67,9 @@ def main() -> None:
         dem = 0.0
         if real >= bus.required_s(0.01):
             for man in ("slc", "dlc"):
+                if man not in manoeuvres:
+                    runs += "(not run: --quick) | "
+                    continue
                 res = simulate(VehicleSpec(scenario=get_manoeuvre(man), preset=preset, params=params),
                                ControllerSpec(controller=cf))
                 s = res.summary
