@@ -100,3 +100,23 @@ def test_contract_names_what_is_missing(tmp_path):
     no_id.write_text(REPO_DBC.read_text().replace('BA_ "E2E_DataID" BO_ 417 3105;\n', ""))
     with pytest.raises(ParseError, match="'LCC_Command' has no E2E_DataID"):
         Contract.load(no_id)
+
+
+def test_a_byte_cp1252_does_not_define_is_read_as_cantools_reads_it(tmp_path):
+    """cantools reads a DBC as cp1252 with ``errors='replace'``: a byte cp1252 leaves undefined (0x81, 0x8D,
+    0x8F, 0x90, 0x9D) becomes U+FFFD and the file loads, strictly or not; so it does here."""
+    import cantools
+
+    from canhil.codec.network import load_network
+
+    text = REPO_DBC.read_bytes().replace(b"Vehicle dynamics module", b"Vehicle dynamics \x81\x8d\x8f\x90\x9d", 1)
+    assert text != REPO_DBC.read_bytes()
+    path = tmp_path / "odd.dbc"
+    path.write_bytes(text)
+    theirs = cantools.database.load_file(path)
+    for strict in (True, False):
+        ours = load_database(path, strict=strict)
+        assert [m.name for m in ours.messages] == [m.name for m in theirs.messages]
+        assert ours.get_node_by_name("VDM").comment == theirs.get_node_by_name("VDM").comment
+        assert "\ufffd" in ours.get_node_by_name("VDM").comment
+        assert [m.name for m in load_network(path, strict=strict).messages] == [m.name for m in theirs.messages]

@@ -7,6 +7,7 @@ import gzip
 import json
 import math
 import random
+import re
 from pathlib import Path
 
 import cantools
@@ -360,3 +361,133 @@ def test_frames_of_refused_messages_come_out_byte_for_byte_as_through_cantools(t
         database = Loader(db)
         out = "".join(Decoder(Network.of(db), style, database).decode_candump(LogReader(tmp_path / "right.log")))
         assert database.calls == 0 and len(out.splitlines()) == len(right)
+
+
+# -- against cantools' own refusals, its --no-strict decode and its identifier lookup --------------------------
+def _on_disk(path: Path, tmp_path: Path) -> Path:
+    """A corpus database as a file of its own format (the opendbc copies are gzipped)."""
+    if path.suffix != ".gz":
+        return path
+    out = tmp_path / path.name[:-3]
+    out.write_bytes(gzip.decompress(path.read_bytes()))
+    return out
+
+
+@pytest.mark.parametrize("path", [*DATABASES, REAL_CAR / "ReferenceDBC.dbc.gz"], ids=lambda p: p.name)
+def test_a_database_is_refused_exactly_when_cantools_refuses_it_with_its_whole_reason(tmp_path, path):
+    """Strict loading refuses a database exactly when cantools' strict ``load_file`` does, and the one-line
+    error is the file and cantools' own reason, whole (its message names the message and the signal)."""
+    from canhil.codec.dbc import load_database
+    from canhil.codec.network import load_network
+    from canhil.errors import ParseError
+
+    file = _on_disk(path, tmp_path)
+    try:
+        cantools.database.load_file(file, strict=True)
+        reason = None
+    except cantools.database.Error as exc:
+        fmt = file.suffix.lower()[1:]
+        reason = str(getattr(exc, f"e_{fmt}", None) or exc)
+    for loader in (load_database, load_network):
+        if reason is None:
+            loader(file)
+            continue
+        with pytest.raises(ParseError) as info:
+            loader(file)
+        assert str(info.value) == f"{file}: {reason}" and "\n" not in str(info.value)
+        assert re.search(r"in message \w+\.$", reason), reason  # cantools names the message, canhil keeps it
+    loader(file, strict=False)
+
+
+def cantools_no_strict_text(msg, data: bytes) -> str:
+    """What ``cantools decode --no-strict --single-line`` prints after `` ::`` for a frame of ``msg``, as its
+    ``format_message_by_frame_id`` makes it once it has found the message (found here by the frame's message:
+    the command's lookup by identifier value misses extended messages with identifiers below 0x800)."""
+    try:
+        values = msg.decode_simple(data, True, allow_truncated=True, allow_excess=True)
+    except cantools.database.DecodeError as exc:
+        return str(exc)
+    return format_message(msg, values, True).strip()
+
+
+@pytest.mark.parametrize("path", DATABASES, ids=lambda p: p.name)
+def test_no_strict_decodes_short_and_long_frames_as_cantools_decode_no_strict(tmp_path, path):
+    """With ``--no-strict`` a frame shorter or longer than its message (a tenth of the random log, 0 to 8
+    bytes) decodes to the signals it holds, as cantools' --no-strict decode prints them (where cantools cannot
+    decode a frame, canhil gives its reason after the message's name); the frames of the right length as
+    before."""
+    db = load(path)
+    log = tmp_path / "random.log"
+    frames = random_log(db, log, seed=11)
+    decoder = Decoder(db, lenient=True)
+    lines = "".join(decoder.decode_candump(LogReader(log))).splitlines()
+    assert len(lines) == len(frames)
+    wrong = 0
+    for line, (msg, data) in zip(lines, frames):
+        ours = line.split(" :: ", 1)[1]
+        theirs = cantools_no_strict_text(msg, data)
+        if not theirs.startswith(f"{msg.name}("):
+            theirs = f"{msg.name}: {theirs}"  # cantools' reason without the name
+        assert ours == theirs, line
+        wrong += len(data) != msg.length
+    assert wrong > 0
+
+
+def test_the_no_strict_decode_command_prints_what_cantools_decode_no_strict_prints(tmp_path, capsys):
+    """The two command lines on one log of short, long and right frames: line for line the same text."""
+    import subprocess
+    import sys
+
+    from canhil.cli import main
+
+    gz = CORPUS / "opendbc" / "tesla_model3_party.dbc.gz"
+    dbc = _on_disk(gz, tmp_path)
+    db = load(gz)
+    log = tmp_path / "random.log"
+    frames = random_log(db, log, seed=12)[:3000]
+    log.write_text("".join(log.read_text().splitlines(keepends=True)[:3000]))
+    theirs = subprocess.run([sys.executable, "-m", "cantools", "decode", "--no-strict", "-s", str(dbc)],
+                            input=log.read_text(), capture_output=True, text=True, timeout=120, check=True).stdout
+    assert main(["trace", "decode", str(log), "--dbc", str(dbc), "--no-strict"]) == 0
+    ours = capsys.readouterr().out.splitlines()
+    assert len(ours) == len(theirs.splitlines()) == len(frames)
+    for line, expected, (msg, _) in zip(ours, theirs.splitlines(), frames):
+        head, text = expected.split(" :: ", 1)
+        if not text.startswith(f"{msg.name}("):  # cantools' reason: canhil writes it after the message's name
+            expected = f"{head} :: {msg.name}: {text}"
+        assert line == expected
+    assert sum(len(d) != m.length for m, d in frames) > 50  # a tenth less the draws of the right length
+
+
+def test_eight_digit_identifiers_of_standard_messages_decode_as_cantools_decodes_them(tmp_path, capsys):
+    """A logger that writes every identifier with 8 digits: cantools decode finds the standard message by the
+    identifier's value; canhil decodes the same frames to the same text, and says so in one line."""
+    import subprocess
+    import sys
+
+    from canhil.cli import main
+
+    gz = CORPUS / "opendbc" / "toyota_prius_2010_pt.dbc.gz"
+    dbc = _on_disk(gz, tmp_path)
+    db = load(gz)
+    assert not any(m.is_extended_frame for m in db.messages)
+    log = tmp_path / "eight.log"
+    frames = random_log(db, log, seed=13)
+    log.write_text("".join(f"({1_600_000_000 + i / 1000:.6f}) can0 {m.frame_id:08X}#{d.hex().upper()}\n"
+                           for i, (m, d) in enumerate(frames)))
+    theirs = subprocess.run([sys.executable, "-m", "cantools", "decode", "-s", str(dbc)], input=log.read_text(),
+                            capture_output=True, text=True, timeout=120, check=True).stdout.splitlines()
+    assert main(["trace", "decode", str(log), "--dbc", str(dbc)]) == 0
+    captured = capsys.readouterr()
+    ours = captured.out.splitlines()
+    assert len(ours) == len(theirs) == len(frames)
+    for line, (msg, data), expected in zip(ours, frames, theirs):
+        if len(data) == msg.length:  # (cantools' reason for a wrong length is its own text)
+            assert line == expected
+        assert f":: {msg.name}" in line
+    notes = [line for line in captured.err.splitlines() if "note:" in line]
+    assert len(notes) == 1 and f"{len(frames)} frames with 8-digit (extended) identifiers" in notes[0]
+    assert "wrong DBC" not in captured.err
+    assert main(["trace", "review", str(log), "--dbc", str(dbc)]) == 1  # the review says exactly why not
+    err = capsys.readouterr().err
+    assert "have the identifiers of standard messages" in err and "wrong DBC?" not in err

@@ -84,7 +84,8 @@ def _common(p: argparse.ArgumentParser) -> None:
                         ".asc/.blf/.trc/.csv/.db/.mf4 via python-can; any of them compressed as .gz")
     p.add_argument("--dbc", metavar="DBC", help="DBC, ARXML, KCD or SYM file (default: the packaged canhil.dbc)")
     p.add_argument("--no-strict", action="store_true",
-                   help="load the DBC without cantools' consistency checks (as cantools decode --no-strict)")
+                   help="load the DBC without cantools' consistency checks and (decode) decode frames shorter or "
+                        "longer than their message as far as they go, as cantools decode --no-strict does")
     p.add_argument("--strict", action="store_true", help="exit 1 if any line of the log is bad or the log is cut")
     p.add_argument("--channel", metavar="NAME", help="only frames of this channel")
 
@@ -107,8 +108,9 @@ def _filtered(frames: Any, channel: str | None) -> Any:
 
 
 def _report_problems(reader: LogReader, strict: bool, known: int | None = None, frames: int = 0, dbc: str = "",
-                     channel: str | None = None) -> int:
-    """Print the log's problems to stderr, one per line; return the exit status they call for.
+                     channel: str | None = None, why: str | None = None) -> int:
+    """Print the log's problems to stderr, one per line; return the exit status they call for (``why``: the
+    reason none of the frames is the DBC's, when it is known).
 
     Bad lines and a cut last line are reported and, unless ``strict``, do not fail: the rest of the log was
     read. A log without frames (or none on ``channel``, or none the DBC knows) was not read at all.
@@ -120,7 +122,7 @@ def _report_problems(reader: LogReader, strict: bool, known: int | None = None, 
         problems.append(f"{reader.path}: no frames on channel {channel!r}")
         fatal = True
     if frames and known == 0:
-        problems.append(f"{reader.path}: none of its {frames} frames is a message of {dbc} (wrong DBC?)")
+        problems.append(f"{reader.path}: none of its {frames} frames is a message of {dbc} ({why or 'wrong DBC?'})")
         fatal = True
     for line in problems:
         print(f"canhil trace: {line}", file=sys.stderr)
@@ -132,7 +134,7 @@ def _report_problems(reader: LogReader, strict: bool, known: int | None = None, 
 def _decode(args: argparse.Namespace) -> int:
     reader, db, dbc = _open(args)
     decoder = Decoder(db, Style(json=args.json_lines, choices=args.choices == "labels"),
-                      functools.partial(load_database, dbc, strict=not args.no_strict))
+                      functools.partial(load_database, dbc, strict=not args.no_strict), lenient=args.no_strict)
     stdout = sys.stdout
     buffer = getattr(stdout, "buffer", None)  # None: a text-only stdout (captured by a test, or replaced)
     encoding = None if buffer is None else stdout.encoding
@@ -148,6 +150,11 @@ def _decode(args: argparse.Namespace) -> int:
     frames = counts.decoded + counts.unknown + sum(counts.errors.values()) + sum(counts.other.values())
     print(f"canhil trace: {reader.path}: {frames} frames: {counts.summary()}; {reader.report.bad} bad lines",
           file=sys.stderr)
+    if counts.extended_as_standard:
+        print(f"canhil trace: {reader.path}: note: {counts.extended_as_standard} frames with 8-digit (extended) "
+              f"identifiers that no extended message of {dbc} has were decoded as its standard messages of the same "
+              "identifier, as cantools decode does (some loggers write every identifier with 8 digits)",
+              file=sys.stderr)
     known = frames - counts.unknown - counts.other.get("error", 0)
     return _report_problems(reader, args.strict, known, frames, dbc, args.channel)
 
@@ -192,11 +199,25 @@ def _review(args: argparse.Namespace) -> int:
         print(format_review(result))
     if args.plot:
         plot_review(result, args.plot, f"canhil trace review: {reader.path}")
-    status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel)
+    status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel,
+                              _why_unknown(db, result))
     verdict = result.get("verdict")
     if verdict is not None and not verdict["passed"]:
         return EXIT_VERDICT_FAILED
     return status
+
+
+def _why_unknown(db: Network | Database, result: dict[str, Any]) -> str | None:
+    """Why a review found none of the DBC's messages, when its frames' 8-digit identifiers name standard ones
+    (some loggers write every identifier so): the review does not take an extended frame for a standard one."""
+    standard = {m.frame_id for m in db.messages if not m.is_extended_frame}
+    named = [name for name in result.get("intrusion", {}).get("unknown_ids", {})
+             if len(name) == 8 and int(name, 16) in standard]
+    if not named:
+        return None
+    return (f"its extended frames {', '.join(named[:5])}{' ...' if len(named) > 5 else ''} have the identifiers of "
+            "standard messages: a review does not take an extended frame for a standard message; trace decode "
+            "decodes them as those messages, as cantools does")
 
 
 def _limits(path: str) -> Limits:

@@ -19,8 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.cache import cached
-from canhil.codec.dbc import OTHER_FORMATS, default_dbc_path, load_database
-from canhil.files import read_text
+from canhil.codec.dbc import database_format, default_dbc_path, load_database, read_database_text
 
 if TYPE_CHECKING:
     import cantools.database
@@ -135,8 +134,8 @@ def load_network(path: str | os.PathLike[str] | None = None, *,
     """The network of a DBC (or ARXML, KCD, SYM) file, with :func:`canhil.codec.dbc.load_database`'s checks
     and errors; the cantools ``Database`` when one of its messages needs cantools to decode."""
     path = Path(path) if path is not None else default_dbc_path()
-    fmt = OTHER_FORMATS.get(path.suffix.lower(), "dbc")
-    raw = read_text(path, f"{fmt.upper()} file", encoding="cp1252" if fmt == "dbc" else "utf-8")
+    fmt = database_format(path)
+    raw = read_database_text(path, fmt)
     digest = hashlib.sha256(raw.encode("utf-8", "surrogatepass")).hexdigest()
 
     def build() -> Network | None:

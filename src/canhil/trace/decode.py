@@ -2,9 +2,15 @@
 
 The text form is ``<log line> :: Name(Signal: value unit, ...)``, identical to ``cantools decode
 --single-line`` for frames that decode, so tools written for one read the other. A bad CRC is shown after the
-values (``!! CRC 0x12, expected 0x34``). The plain lines of a candump log are decoded by compiled code
-(:mod:`canhil._tracecore`, payload to text in one go) from a description of each message made here: parsing and
-formatting are most of the cost of decoding a log, and Python's per-line overhead was most of that.
+values (``!! CRC 0x12, expected 0x34``). As ``cantools decode`` does, a frame with an 8-digit (extended)
+identifier that no extended message has is decoded as the standard message of that identifier (some loggers
+write every identifier with 8 digits), and counted apart so that the command can say so; with ``lenient``
+(``--no-strict``) a frame shorter or longer than its message is decoded as far as it goes, as ``cantools decode
+--no-strict`` does (the signals it holds; excess bytes ignored), and counted as ``WRONG_LENGTH``.
+
+The plain lines of a candump log are decoded by compiled code (:mod:`canhil._tracecore`, payload to text in one
+go) from a description of each message made here: parsing and formatting are most of the cost of decoding a
+log, and Python's per-line overhead was most of that.
 """
 
 from __future__ import annotations
@@ -257,6 +263,7 @@ class DecodeCounts:
 
     decoded: int = 0
     unknown: int = 0
+    extended_as_standard: int = 0  # frames with 8-digit identifiers decoded as a standard message (as cantools)
     errors: Counter[str] = field(default_factory=Counter)  # "LCC_Command WRONG_CRC" → count
     other: Counter[str] = field(default_factory=Counter)  # remote / error / CAN FD frames
 
@@ -274,13 +281,19 @@ class Decoder:
     every message for the compiled formatter without importing cantools (cantools and the python-can it
     imports are most of a short decode's start-up). The frames that only cantools decodes (of a message the
     formatter does not handle, or with a bad CRC or an undefined multiplexer value) need cantools' own
-    messages: with a network, ``database`` loads them when the first such frame comes.
+    messages: with a network, ``database`` loads them when the first such frame comes. ``lenient`` decodes
+    frames of a wrong length as far as they go (see the module's docstring).
     """
 
     def __init__(self, db: Database | Network, style: Style = TEXT,
-                 database: Callable[[], Database] | None = None) -> None:
+                 database: Callable[[], Database] | None = None, *, lenient: bool = False) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
         self.style = style
+        self.lenient = lenient
+        # cantools finds a message by the identifier's value alone: an extended frame no extended message
+        # has is taken for the standard message of that value
+        self._as_standard = {(can_id, True): c for (can_id, extended), c in self.codecs.items()
+                             if not extended and (can_id, True) not in self.codecs}
         if isinstance(db, Network) and database is None:
             raise TypeError("a Decoder of a Network needs its database loader")
         self._database = database
@@ -291,6 +304,10 @@ class Decoder:
         candump = [c for (can_id, extended), c in self.codecs.items()
                    if can_id <= (CAN_EFF_MASK if extended else CAN_SFF_MASK)]
         self._specs = [_message_spec(c, style) for c in candump]
+        # the extended frames decoded as standard messages take the checked path, which counts them
+        self._specs += [(can_id, True, _CHECKED, c.length, -1, "", "", [])
+                        for (can_id, _), c in self._as_standard.items()]
+        candump += self._as_standard.values()
         self._refused_errors = [f"{c.name} DECODE_ERROR" for c in candump]  # by spec: how refused frames count
         self._core = self._formatter()
         self.counts = DecodeCounts()
@@ -320,8 +337,12 @@ class Decoder:
         return text
 
     def _codec(self, frame: LogFrame) -> MessageCodec | None:
-        """The frame's message, counting error frames, unknown identifiers and remote frames."""
+        """The frame's message, counting error frames, unknown identifiers, remote frames and extended frames
+        taken for standard messages."""
         codec = None if frame.error else self.codecs.get((frame.can_id, frame.extended))
+        if codec is None and frame.extended and not frame.error:
+            codec = self._as_standard.get((frame.can_id, True))
+            self.counts.extended_as_standard += codec is not None
         if codec is None:
             if frame.error:
                 self.counts.other["error"] += 1
@@ -335,13 +356,14 @@ class Decoder:
         """(problem, values) through cantools' decode: problem is None, ``WRONG_CRC`` (values still given),
         ``WRONG_LENGTH`` or cantools' reason (no values); counted either way."""
         status = codec.verify(data)
-        if status is E2EStatus.WRONG_LENGTH:
+        if status is E2EStatus.WRONG_LENGTH and not self.lenient:
             self.counts.errors[f"{codec.name} WRONG_LENGTH"] += 1
             return f"length {len(data)}, expected {codec.length}", None
         message = self._message(codec)
+        lenient = status is E2EStatus.WRONG_LENGTH  # and self.lenient: the signals it holds, as cantools does
         try:
-            values = message.decode(data, decode_choices=self.style.choices, scaling=True, allow_truncated=False,
-                                    allow_excess=False)
+            values = message.decode(data, decode_choices=self.style.choices, scaling=True, allow_truncated=lenient,
+                                    allow_excess=lenient)
         except _cantools().DecodeError as exc:  # e.g. a multiplexer value the DBC does not define
             self.counts.errors[f"{codec.name} DECODE_ERROR"] += 1
             return str(exc), None
