@@ -356,3 +356,28 @@ def test_bus_load_windows_are_those_of_a_load_meter_and_cost_entries_per_frame_n
     assert load.peak_window() == meter.peak_window(load.end, load.begin)
     assert load.mean() == meter.mean(load.end, load.begin)
     assert len(load._windows) + len(load._runs) <= 3 * frames
+
+
+def test_a_log_without_a_whole_window_has_no_peak_and_its_mean_over_its_span(tmp_path, capsys):
+    """A log shorter than one load window: no window's load can be measured, so there is no peak, and the
+    mean is over the log's own span, which the text names; a single frame has no span at all (its mean would
+    be 100 % by construction)."""
+    one, two = tmp_path / "one.log", tmp_path / "two.log"
+    one.write_text("(0.000656) can0 050#32E5DFAE\n")
+    two.write_text("(0.000656) can0 050#32E5DFAE\n(0.001560) can0 0B0#C34C2D6B53C49642\n")
+    code, out, _ = run_cli(["trace", "review", str(one), "--bitrate", "500000", "--json"], capsys)
+    load = json.loads(out)["bus_load"]
+    assert code == 0 and load["mean"] is None and load["peak"] is None
+    code, out, _ = run_cli(["trace", "review", str(one), "--bitrate", "500000"], capsys)
+    assert "one frame, no span to measure a load over" in out and "100.00 %" not in out
+    code, out, _ = run_cli(["trace", "review", str(two), "--bitrate", "500000", "--json"], capsys)
+    load = json.loads(out)["bus_load"]
+    bits = [exact_bits(Frame(0x050, bytes.fromhex("32E5DFAE"))),
+            exact_bits(Frame(0x0B0, bytes.fromhex("C34C2D6B53C49642")))]
+    span = 0.001560 - (0.000656 - bits[0] / BITRATE)
+    assert load["peak"] is None and load["span_s"] == pytest.approx(span)
+    assert load["mean"] == pytest.approx(sum(bits) / BITRATE / span)
+    code, out, _ = run_cli(["trace", "review", str(two), "--bitrate", "500000"], capsys)
+    line = next(line for line in out.splitlines() if line.startswith("bus load"))
+    assert f"mean {100 * load['mean']:.2f} % over the log's {span * 1000:.3f} ms" in line
+    assert "no peak" in line and "(window at" not in line

@@ -237,6 +237,10 @@ def _summary_bitrate(path: str) -> int:
     return bitrate
 
 
+def _span(seconds: float) -> str:
+    return f"{seconds * 1000:.3f} ms" if seconds < 1 else f"{seconds:.3f} s"
+
+
 def _ms(x: float | None) -> str:
     return "" if x is None else f"{x * 1000:.3f}"
 
@@ -283,12 +287,18 @@ def format_review(r: dict[str, Any]) -> str:
         out += [f"  {e['status']:<10} {e['start']:.6f} .. {e['end']:.6f} s ({e['commands']} commands)"
                 for e in c["episodes"][:20]]
     b = r.get("bus_load")
-    if b is not None and b["peak"] is not None:
-        where = "no complete window: the whole log" if b["peak_window_start_s"] is None else \
-            f"window at {b['peak_window_start_s']:.3f} s"
+    if b is not None and b["span_s"] is not None:
         fd = f"; {b['fd_frames']} CAN FD frames, data phase at {b['data_bitrate']} bit/s" if b["fd_frames"] else ""
-        out += ["", f"bus load at {b['bitrate']} bit/s in {b['window_s']:g} s windows: mean {b['mean'] * 100:.2f} %,"
-                    f" peak {b['peak'] * 100:.2f} % ({where}){fd}"]
+        if b["mean"] is None:
+            load = ": one frame, no span to measure a load over"
+        elif b["peak"] is None:
+            load = (f": mean {b['mean'] * 100:.2f} % over the log's {_span(b['span_s'])}; no {b['window_s']:g} s "
+                    f"window (they start at multiples of {b['window_s']:g} s) lies wholly in it: no peak (--window "
+                    "sets shorter ones)")
+        else:
+            load = (f" in {b['window_s']:g} s windows: mean {b['mean'] * 100:.2f} % over the log's "
+                    f"{_span(b['span_s'])}, peak {b['peak'] * 100:.2f} % (window at {b['peak_window_start_s']:.3f} s)")
+        out += ["", f"bus load at {b['bitrate']} bit/s{load}{fd}"]
     alerts = r.get("intrusion", {}).get("alerts", [])
     out += ["", f"intrusion checks: {len(alerts)} findings"] + [f"  {a}" for a in alerts]
     v = r.get("verdict")

@@ -118,7 +118,9 @@ class BusLoad:
     :func:`~canhil.bus.canfd.phase_bits` counts them. Frames are serialised: one bus carries one frame at a
     time, so a frame whose timestamp would make it start before the previous one ended (a log's timestamps are
     coarser than a frame) is moved to start then; no window reads above 100 %. The peak is over windows the log
-    covers completely, the mean is all busy time over the whole covered time. Error frames count their flag,
+    covers completely (none in a log shorter than one window: then there is no peak), the mean is all busy time
+    over the log's span, from its first frame's start to its last frame's end (none for a single frame, whose
+    span is itself). Error frames count their flag,
     delimiter and intermission (the log does not show how much of the destroyed frame was sent before, so
     error-heavy windows are underestimated).
 
@@ -143,6 +145,7 @@ class BusLoad:
         self.data_bitrate = data_bitrate
         self.window_s = window_s
         self.fd_frames = 0
+        self.frames = 0
         self.begin: int | None = None  # ticks
         self.end: int | float = -math.inf  # ticks (after the first frame)
         self._windows: dict[int, Any] = {}  # window index -> busy ticks, for windows frames fill partly
@@ -160,6 +163,7 @@ class BusLoad:
         self.add(end_s, nominal * self.tick_bits + data * self.data_tick_bits)
 
     def add(self, end_s: float, ticks: int) -> None:
+        self.frames += 1
         end = round(end_s * self.ticks_per_s)
         start = end - ticks
         if start < self.end:
@@ -227,8 +231,9 @@ class BusLoad:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"bitrate": self.bitrate, "data_bitrate": self.data_bitrate,
-                               "window_s": self.window_s, "mean": None, "peak": None, "peak_window_start_s": None,
-                               "windows": [], "windows_listed": 0, "fd_frames": self.fd_frames}
+                               "window_s": self.window_s, "span_s": None, "mean": None, "peak": None,
+                               "peak_window_start_s": None, "windows": [], "windows_listed": 0,
+                               "fd_frames": self.fd_frames}
         if self.begin is None:
             return out
         w, per_s = self.window_ticks, self.ticks_per_s
@@ -238,7 +243,9 @@ class BusLoad:
             windows.append({"start_s": float(i * w / per_s), "covered_s": float(covered / per_s),
                             "bits": float(ticks / self.tick_bits), "load": float(ticks / covered)})
         peak, index = self.peak_window()
-        return out | {"mean": float(self.mean()), "peak": float(peak),
+        return out | {"span_s": float((self.end - self.begin) / per_s),
+                      "mean": float(self.mean()) if self.frames > 1 else None,
+                      "peak": None if index is None else float(peak),  # no window lies in the log: no peak
                       "peak_window_start_s": None if index is None else float(index * w / per_s),
                       "windows": windows, "windows_listed": len(windows), "busy_windows": self.busy_window_count()}
 
