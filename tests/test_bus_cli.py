@@ -218,3 +218,31 @@ def test_a_bus_simulate_process_exits_at_once_with_its_output_complete(tmp_path:
     assert p.returncode == 0, p.stderr
     counts = [m["count"] for m in json.loads(p.stdout)["messages"]]
     assert trace.read_text().count("\n") == sum(counts) > 100
+
+
+def test_an_asc_trace_holds_the_emulated_end_of_frame_times(capsys, tmp_path: Path) -> None:
+    """python-can reads back from ``--trace b.asc`` the times the candump trace of the same run holds, the
+    first frame's end of frame among them (synchronous phasing: it started at 0 on an idle bus), rather than
+    every time moved by the first one's."""
+    from canhil.bus.frame import Frame, exact_bits
+
+    args = ["bus", "simulate", str(DBC), "--bitrate", "500000", "--duration", "0.2", "--trace"]
+    cli_json(capsys, *args, str(tmp_path / "wire.asc"))
+    cli_json(capsys, *args, str(tmp_path / "wire.log"))
+    with can.ASCReader(tmp_path / "wire.asc") as asc, can.CanutilsLogReader(tmp_path / "wire.log") as log:
+        asc_times = [m.timestamp for m in asc]
+        log_messages = list(log)
+    assert len(asc_times) == len(log_messages) > 100
+    assert asc_times == pytest.approx([m.timestamp for m in log_messages], abs=1e-6)  # both have 6 decimals
+    first = log_messages[0]
+    end_of_first = exact_bits(Frame(first.arbitration_id, bytes(first.data))) / 500_000
+    assert asc_times[0] == pytest.approx(end_of_first, abs=1e-6) and asc_times[0] > 0
+
+
+def test_analyze_of_a_dbc_without_messages_says_so_whatever_the_options(capsys, tmp_path: Path) -> None:
+    empty = tmp_path / "empty.dbc"
+    empty.write_text('VERSION ""\nBS_:\nBU_: A\n')
+    for extra in ([], ["--sporadic-ms", "10"]):
+        rc, _, err = cli(capsys, "bus", "analyze", str(empty), "--bitrate", "500000", *extra)
+        assert_one_line_error(rc, err, "defines no messages")
+        assert "--sporadic-ms" not in err

@@ -142,7 +142,8 @@ class PythonCanWriter:
 
         self._message = can.Message
         try:
-            self._writer = can.Logger(self.path)
+            self._writer = _asc_writer(self.path) if Path(self.path).suffix.lower() == ".asc" else \
+                can.Logger(self.path)
         except (OSError, ValueError) as exc:
             raise FileAccessError(f"cannot write trace {self.path}: {exc}") from None
 
@@ -167,6 +168,30 @@ class PythonCanWriter:
 
     def close(self) -> None:
         self._writer.stop()
+
+
+def _asc_writer(path: str) -> Any:
+    """python-can's ASC writer with the measurement starting at time 0, the start of the emulation.
+
+    python-can starts an ASC measurement at the first frame and subtracts that frame's timestamp from every
+    line ("the measurement starts with the timestamp of the first registered message"), so a trace read back
+    would hold every emulated end of frame moved by the first one's. Here the trigger block and its "Start of
+    measurement" come first, at time 0, and every line keeps its emulated time. (A class made on first use:
+    python-can is imported only to write its formats.)"""
+    import datetime
+
+    import can
+
+    class EmulatedTimeAscWriter(can.ASCWriter):
+        def log_event(self, message: str, timestamp: float | None = None) -> None:
+            if not self.header_written:  # self.started stays 0.0, python-can's value before the first event
+                self.header_written = True
+                start = datetime.datetime.fromtimestamp(0).strftime(self.FORMAT_DATE.format("000"))
+                self.file.write(f"Begin Triggerblock {start}\n")
+                super().log_event("Start of measurement", 0.0)
+            super().log_event(message, timestamp)
+
+    return EmulatedTimeAscWriter(path)
 
 
 WireWriter = CandumpWriter | PythonCanWriter  # what writes the emulated wire, whatever the format

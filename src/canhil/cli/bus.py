@@ -109,9 +109,12 @@ def _analyze(args: argparse.Namespace) -> int:
     db = _load(args.dbc)
     sporadic_s = None if args.sporadic_ms is None else args.sporadic_ms / 1000
     specs = specs_from_database(db, jitter_s=args.jitter_us * 1e-6, sporadic_s=sporadic_s)
-    if not any(s.period_s is not None for s in specs):
-        raise InputError(f"{args.dbc}: no message has a cycle time (GenMsgCycleTime) or a minimum inter-arrival "
-                         "time (GenMsgMinimumInterval): nothing to analyse; give --sporadic-ms")
+    if not specs:
+        raise InputError(f"{args.dbc}: the DBC defines no messages: nothing to analyse")
+    if not any(s.period_s is not None for s in specs):  # only without --sporadic-ms: it bounds every message
+        count = f"{len(specs)} message" + ("s" if len(specs) > 1 else "")
+        raise InputError(f"{args.dbc}: {count}, none with a cycle time (GenMsgCycleTime) or a minimum "
+                         "inter-arrival time (GenMsgMinimumInterval): nothing to analyse; give --sporadic-ms")
     data_bitrate = args.data_bitrate or max(DEFAULT_DATA_BITRATE, args.bitrate)
     if data_bitrate < args.bitrate:
         raise InputError(f"--data-bitrate {data_bitrate} is below --bitrate {args.bitrate}: the CAN FD data "
