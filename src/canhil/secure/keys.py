@@ -107,17 +107,14 @@ def load_key_file(path: str | Path) -> KeyFile:
         raise ParseError("key file holds no keys", path=path)
     keys = {}
     for name, value in table.items():
-        entry = _entry(name, text)
         if not isinstance(value, str):
-            raise ParseError(f"{entry} must be a string of {2 * KEY_BYTES} hex digits", path=path)
+            raise ParseError(f"{_entry(name, text)} must be a string of {2 * KEY_BYTES} hex digits", path=path)
         digits = value.strip()
         if not _HEX.fullmatch(digits) or len(digits) % 2:
-            raise ParseError(f"{entry} is not hex digits", path=path)
+            raise ParseError(f"{_entry(name, text)} is not hex digits", path=path)
         if len(digits) != 2 * KEY_BYTES:
-            raise ParseError(
-                f"{entry} is {len(digits) // 2} bytes, AES-128 needs {KEY_BYTES} ({2 * KEY_BYTES} hex digits)",
-                path=path,
-            )
+            raise ParseError(f"{_entry(name, text)} is {len(digits) // 2} bytes, AES-128 needs {KEY_BYTES} "
+                             f"({2 * KEY_BYTES} hex digits)", path=path)
         keys[name] = Key(bytes.fromhex(digits))
     return KeyFile(path, keys, mode)
 
@@ -138,8 +135,3 @@ def _entry(name: str, text: str) -> str:
 def load_keys(path: str | Path) -> dict[str, Key]:
     """Message name → key, from a TOML key file (see :func:`load_key_file`)."""
     return dict(load_key_file(path).keys)
-
-
-def key_for(path: str | Path, message: str) -> Key:
-    """The key of one message from a key file; a file without it is a one-line error naming file and message."""
-    return load_key_file(path).key(message)
