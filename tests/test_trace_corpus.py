@@ -373,7 +373,7 @@ def _on_disk(path: Path, tmp_path: Path) -> Path:
     return out
 
 
-@pytest.mark.parametrize("path", [*DATABASES, REAL_CAR / "ReferenceDBC.dbc.gz"], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", DATABASES, ids=lambda p: p.name)  # the real car's DBC among them
 def test_a_database_is_refused_exactly_when_cantools_refuses_it_with_its_whole_reason(tmp_path, path):
     """Strict loading refuses a database exactly when cantools' strict ``load_file`` does, and the one-line
     error is the file and cantools' own reason, whole (its message names the message and the signal)."""
