@@ -145,8 +145,8 @@ class BusLoad:
         self.data_bitrate = data_bitrate
         self.window_s = window_s
         self.fd_frames = 0
-        self.frames = 0
         self.begin: int | None = None  # ticks
+        self._first_end: int | float = -math.inf  # the first frame's end: a log whose end it is has one frame
         self.end: int | float = -math.inf  # ticks (after the first frame)
         self._windows: dict[int, Any] = {}  # window index -> busy ticks, for windows frames fill partly
         self._runs: list[tuple[int, int]] = []  # windows first..stop-1 completely busy
@@ -163,7 +163,6 @@ class BusLoad:
         self.add(end_s, nominal * self.tick_bits + data * self.data_tick_bits)
 
     def add(self, end_s: float, ticks: int) -> None:
-        self.frames += 1
         end = round(end_s * self.ticks_per_s)
         start = end - ticks
         if start < self.end:
@@ -173,7 +172,7 @@ class BusLoad:
             self._current += ticks
             return
         if self.begin is None:
-            self.begin = start
+            self.begin, self._first_end = start, end
         self._flush()
         w, windows = self.window_ticks, self._windows
         i = int(start // w)
@@ -244,7 +243,7 @@ class BusLoad:
                             "bits": float(ticks / self.tick_bits), "load": float(ticks / covered)})
         peak, index = self.peak_window()
         return out | {"span_s": float((self.end - self.begin) / per_s),
-                      "mean": float(self.mean()) if self.frames > 1 else None,
+                      "mean": float(self.mean()) if self.end > self._first_end else None,
                       "peak": None if index is None else float(peak),  # no window lies in the log: no peak
                       "peak_window_start_s": None if index is None else float(index * w / per_s),
                       "windows": windows, "windows_listed": len(windows), "busy_windows": self.busy_window_count()}
