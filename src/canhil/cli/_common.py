@@ -27,11 +27,11 @@ def _jsonable(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def read_key_file(path: Any, command: str) -> KeyFile:
-    """A key file, read once, with one line of warning on stderr when others may read it."""
+def read_key_file(path: Any, command: str, *, warn: bool = True) -> KeyFile:
+    """A key file, read once, with one line of warning on stderr when others may read it (``warn``)."""
     keys = load_key_file(path)
     exposure = keys.exposure()
-    if exposure is not None:
+    if exposure is not None and warn:
         print(f"canhil {command}: warning: {exposure}", file=sys.stderr)
     return keys
 

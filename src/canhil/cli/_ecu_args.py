@@ -105,8 +105,8 @@ def key_file(args: argparse.Namespace) -> KeyFile | None:
     """The ``--secoc`` key file, read once however many ECUs of the command use it."""
     if getattr(args, "secoc", None) is None:
         return None
-    if getattr(args, "_key_file", None) is None:
-        args._key_file = t.read_key_file(args.secoc, args.command)
+    if getattr(args, "_key_file", None) is None:  # canhil run only checks it: each of its ECU processes warns
+        args._key_file = t.read_key_file(args.secoc, args.command, warn=args.command != "run")
     return args._key_file
 
 
