@@ -90,6 +90,8 @@ nav:
       - Co-design network and controller: codesign.md
       - Design studies: studies.md
       - Attacks and SecOC: attacks.md
+      - Key files: key-files.md
+      - DBC files and logs, as cantools reads them: dbc-and-cantools.md
   - The network contract: network.md
   - Architecture: architecture.md
   - Results:
