@@ -24,12 +24,12 @@ CANHIL = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "canhil"
 
 
 def host_load() -> str:
-    """The host, its load and the date: a figure means something only beside the machine and the day it was
-    measured on."""
+    """The host (its CPU, OS and Python; not its name), its load and the date: a figure means something only
+    beside the machine and the day it was measured on."""
     one, five, fifteen = os.getloadavg()
     when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    return (f"host: {platform.node() or 'unnamed'} ({_cpu_model()}, {os.cpu_count()} CPUs, Python "
-            f"{platform.python_version()}), load average {one:.2f} {five:.2f} {fifteen:.2f}, {when}")
+    return (f"host: {_cpu_model()}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}, Python "
+            f"{platform.python_version()}; load average {one:.2f} {five:.2f} {fifteen:.2f}; {when}")
 
 
 def _cpu_model() -> str:
