@@ -51,8 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     a.add_argument("--bitrate", type=t.bitrate, default=500_000, metavar="N",
                    help="bit/s the flood's load refers to (default 500000)")
     a.add_argument("--wait", type=t.duration, default=DEFAULT_WAIT_S, metavar="S",
-                   help="give up with an error if no command that steers the car is seen within S seconds "
-                        f"(default {DEFAULT_WAIT_S:g})")
+                   help="give up with an error if no command that steers the car is seen within S seconds, "
+                        f"counted like T0-T1 in emulated time (default {DEFAULT_WAIT_S:g})")
     ea.add_common(a)
     a.set_defaults(_exit_at_once=True)
 
