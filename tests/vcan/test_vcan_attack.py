@@ -41,6 +41,7 @@ run secoc --secoc "$OUT/keys.toml"
 def vm_run(vcan_vm, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("vcan-attack")
     (out / "keys.toml").write_text(f'LCC_Command = "{KEY_HEX}"\n')
+    (out / "keys.toml").chmod(0o600)  # a private key file, as a user keeps one (else each process warns)
     script = f"ATTACK='{ATTACK}'\n" + SCRIPT
     result = vcan_vm(script, timeout_s=600, out_dir=out)  # six Pythons start under emulation
     assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"

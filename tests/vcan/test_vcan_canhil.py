@@ -70,8 +70,9 @@ def skip_if_the_host_stalled(*errs: Path) -> None:
     """A stall of the emulator beyond the lateness bound stops the ECU: the host, not canhil, decided that."""
     for err in errs:
         text = err.read_text() if err.exists() else ""
-        if "real time fell behind" in text:
-            pytest.skip(f"the emulated host stalled beyond the lateness bound: {text.strip().splitlines()[0]}")
+        stalled = [line for line in text.splitlines() if "real time fell behind" in line]
+        if stalled:
+            pytest.skip(f"the emulated host stalled beyond the lateness bound: {stalled[0]}")
 
 
 def frames_by_name(path: Path) -> dict[str, int]:
