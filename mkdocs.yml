@@ -75,6 +75,8 @@ extra:
     - canhil.paper
     - canhil.codesign
     - canhil.study
+    - canhil.hil
+    - canhil.fmu
 
 nav:
   - Home: index.md
@@ -93,6 +95,7 @@ nav:
       - Attacks and SecOC: attacks.md
       - Key files: key-files.md
       - DBC files and logs, as cantools reads them: dbc-and-cantools.md
+      - Test your own controller: your-controller.md
   - The network contract: network.md
   - Architecture: architecture.md
   - Results:
