@@ -83,6 +83,12 @@ class BusPreset(Frozen):
 
 _FIELDS = set(BusPreset._fields) - {"name", "source"}
 
+# The name of no preset: a real bus, whose own timing the loop sees (``canhil vehicle --bus wire``). Reserved, so
+# that a presets file cannot make it mean an emulated bus.
+WIRE = "wire"
+WIRE_NOT_EMULATED = (f"bus {WIRE!r} is a real bus with its own timing, not an emulated preset: only canhil vehicle "
+                     "and canhil run can run on it (with --interface and --channel of a real bus)")
+
 
 def _parse(text: str, source: str) -> dict[str, BusPreset]:
     doc = parse_toml(text, source)
@@ -90,6 +96,9 @@ def _parse(text: str, source: str) -> dict[str, BusPreset]:
     for name, table in doc.items():
         if not isinstance(table, dict):
             raise ParseError(f"preset {name!r} must be a table ([{name}])", path=source)
+        if name == WIRE:
+            raise ParseError(f"preset name {WIRE!r} is reserved for a real bus's own timing (--bus {WIRE})",
+                             path=source)
         unknown = sorted(set(table) - _FIELDS)
         if unknown:
             raise ParseError(f"preset {name!r}: unknown key(s) {', '.join(unknown)}", path=source)
@@ -126,6 +135,8 @@ def _packaged() -> dict[str, BusPreset]:
 
 
 def get_preset(name: str, extra: str | Path | None = None) -> BusPreset:
+    if name == WIRE:
+        raise InputError(WIRE_NOT_EMULATED)
     presets = load_presets(extra)
     if name not in presets:
         raise InputError(f"unknown bus preset {name!r} (known: {', '.join(sorted(presets))})")

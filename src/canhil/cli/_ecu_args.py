@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from canhil.bus.presets import get_preset
+from canhil.bus.presets import WIRE, get_preset
 from canhil.cache import cached, source_digest
 from canhil.cli import _common as t
 from canhil.cli._common import print_json
@@ -27,8 +27,10 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--summary", type=Path, metavar="FILE.json", help="also write the summary to this file")
 
 
-def add_vehicle(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--bus", default="loaded", metavar="PRESET", help="bus preset (default: loaded)")
+def add_vehicle(p: argparse.ArgumentParser, *, wire: bool = False) -> None:
+    """The vehicle ECU's options; ``wire``: ``--bus wire`` (a real bus's own timing) is one of the choices."""
+    what = f"bus preset, or {WIRE} for the real bus's own timing (no emulation)" if wire else "bus preset"
+    p.add_argument("--bus", default="loaded", metavar="PRESET", help=f"{what} (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--scenario", default="slc", help="manoeuvre: slc, dlc, step, sweep (default: slc)")
     p.add_argument("--mu", type=t.friction, help="road friction (default: the scenario's)")
@@ -67,11 +69,13 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
                    help="make the controller ECU corrupt its own frames")
 
 
-def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
+def vehicle_spec(args: argparse.Namespace, *, wire: bool = False) -> VehicleSpec:
+    """The vehicle's spec from its options; ``wire``: ``--bus wire`` means no preset (the real bus's timing)."""
     scenario = get_manoeuvre(args.scenario)
     if args.mu is not None:
         scenario = scenario.replace(mu=args.mu)
-    spec = VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
+    preset = None if wire and args.bus == WIRE else get_preset(args.bus, args.presets)
+    spec = VehicleSpec(scenario=scenario, preset=preset,
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
                        duration_s=args.duration, secoc=getattr(args, "secoc", None),
                        payload_counts=getattr(args, "payload_counts", False))
@@ -148,25 +152,43 @@ def _limit(s: dict[str, Any]) -> str:
     return "unknown (no --controller/--law)" if u_max is None else f"{u_max:.0f} N"
 
 
+def _bus_line(s: dict[str, Any]) -> str:
+    """The bus and whose timing the loop saw: the emulated preset's, or the real bus's own."""
+    bus = s.get("bus", {})
+    if s.get("bus_timing") == WIRE:
+        return f"bus {bus.get('name', '?')}: the wire's own timing, no emulation"
+    rate = bus.get("bitrate")
+    return f"bus {bus.get('name', '?')}" + (f": emulated at {rate / 1e3:g} kbit/s" if rate else "")
+
+
 def summary_text(s: dict[str, Any]) -> str:
     """A short readable account of a run."""
     d = s.get("loop_delay_s", {})
     law = f", law {s['law']}" if s.get("law") else ""  # the vehicle ECU alone does not know the controller
     lines = [
-        f"scenario {s.get('scenario', '?')}{law}, bus {s.get('bus', {}).get('name', '?')} "
-        f"({s.get('mode', '?')}, {s.get('duration_s', 0):.3g} s)",
+        f"scenario {s.get('scenario', '?')}{law}, {_bus_line(s)} ({s.get('mode', '?')}, {s.get('duration_s', 0):.3g} s)",
         f"  yaw-rate error RMS {s['rms_yaw_error_deg_s']:.3f} deg/s, peak {s['peak_yaw_error_deg_s']:.3f} deg/s",
         f"  |Fyf| max {s['max_abs_fyf_n']:.1f} N (demand max {s['max_abs_fyf_demand_n']:.1f} N, "
-        f"limit {_limit(s)}), saturated {100 * s['saturated_fraction']:.1f} % of commands",
+        f"limit {_limit(s)}), {s['commands_applied']} commands applied, saturated "
+        f"{100 * s['saturated_fraction']:.1f} % of them",
     ]
     if s.get("commands_over_limit"):
         lines.append(f"  {s['commands_over_limit']} applied commands exceeded the controller's limit")
+    wire = s.get("bus_timing") == WIRE
     if d.get("count"):
-        lines.append(f"  loop delay (sampling -> command in effect) min {1e3 * d['min_s']:.2f} ms, median "
+        ends = "command received (its receive timestamp)" if wire else "command in effect"
+        lines.append(f"  loop delay (sampling -> {ends}) min {1e3 * d['min_s']:.2f} ms, median "
                      f"{1e3 * d['median_s']:.2f} ms, p99 {1e3 * d['p99_s']:.2f} ms, max {1e3 * d['max_s']:.2f} ms "
                      f"over {d['count']} commands")
     else:
         lines.append("  loop delay: no command took effect")
+    late = s.get("apply_lateness_s", {})
+    if wire and late.get("count"):
+        lines.append(f"  commands handled after their receipt: median {1e3 * late['median_s']:.3f} ms, "
+                     f"max {1e3 * late['max_s']:.3f} ms (this host's share, not in the loop delay)")
+    if s.get("unstamped_commands"):
+        lines.append(f"  {s['unstamped_commands']} commands had a receive timestamp off this host's clock: their "
+                     "loop delay ends when they were handled")
     load = s.get("bus_load", {})
     if load:
         lines.append(f"  bus load mean {100 * load.get('mean', 0):.1f} %, peak {100 * load.get('peak', 0):.1f} %")
@@ -181,12 +203,27 @@ def summary_text(s: dict[str, Any]) -> str:
     lines += lateness_lines(s)
     e2e = s.get("e2e_errors", {})
     n_e2e = _total(e2e)  # by side, message and kind once merged; by message and kind in one ECU's summary
-    lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
+    kinds = f" ({_kinds(e2e)})" if n_e2e else ""
+    lines.append(f"  E2E errors {n_e2e}{kinds}, fallback events {s.get('fallback_events', {})}")
     return "\n".join(lines)
 
 
 def _total(counts: dict[str, Any]) -> int:
     return sum(_total(v) if isinstance(v, dict) else v for v in counts.values())
+
+
+def _kinds(e2e: dict[str, Any]) -> str:
+    """``LCC_Command at the vehicle: WRONG_CRC 2, REPEATED 1; ...``: the nonzero counts by message and kind, in a
+    merged summary (``received_by_vehicle``, ``received_by_controller``) or in one ECU's."""
+    sides = {k.removeprefix("received_by_"): v for k, v in e2e.items() if k.startswith("received_by_")}
+    by_side = sides if sides else {"": e2e}
+    parts = []
+    for side, messages in by_side.items():
+        for message, kinds in messages.items():
+            counts = ", ".join(f"{kind} {n}" for kind, n in kinds.items() if n)
+            if counts:
+                parts.append(f"{message}{f' at the {side}' if side else ''}: {counts}")
+    return "; ".join(parts)
 
 
 def security_text(s: dict[str, Any]) -> str:

@@ -27,7 +27,7 @@ HELP = "launch the vehicle and controller ECUs as two processes on a real interf
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
     rt.add_realtime(p)
-    ea.add_vehicle(p)
+    ea.add_vehicle(p, wire=True)
     ea.add_controller(p)
     ea.add_secoc(p)
     ea.add_attack(p, "start an attacker process too (canhil attack run): injection, replay or flood, START-END "
@@ -76,9 +76,10 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     return common + veh, common + ctl
 
 
-def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int) -> list[list[str]]:
-    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate."""
-    common = [*_transport(args), "--bitrate", str(bitrate)]
+def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int | None) -> list[list[str]]:
+    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate
+    (on the wire, whose bit rate the vehicle does not know, the attacker's default)."""
+    common = [*_transport(args), *(["--bitrate", str(bitrate)] if bitrate is not None else [])]
     for attack in attacks:
         if attack.kind == "busoff":
             raise NotBuiltError(BUS_OFF_NOT_BUILT)
@@ -90,11 +91,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("the virtual interface works within one process only: use 'canhil sim' for the whole "
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
     ea.check_outputs(args)
-    vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
+    vehicle = ea.vehicle_spec(args, wire=True)  # validate scenario, preset, faults and keys before starting anything
     ea.controller_spec(args)
     if args.secoc is not None:
         load_keys(args.secoc)
-    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate)
+    bitrate = vehicle.preset.bitrate if vehicle.preset is not None else None
+    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], bitrate)
     veh_args, ctl_args = _passthrough(args)
     done = run_two_processes(veh_args, ctl_args, attackers)
     used = attribute_commands(done.vehicle, done.controller)

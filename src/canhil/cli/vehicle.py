@@ -16,7 +16,7 @@ HELP = "run the vehicle-dynamics ECU (the HIL side) in real time on a python-can
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
     rt.add_realtime(p)
-    ea.add_vehicle(p)
+    ea.add_vehicle(p, wire=True)
     ea.add_secoc(p, payload_counts=True)
     ea.add_controller_file(p, what=": the vehicle reports and checks its u_max")
     ea.add_common(p)
@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
 
-    spec = ea.vehicle_spec(args)
+    spec = ea.vehicle_spec(args, wire=True)
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,
                            dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
                            busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,

@@ -14,6 +14,11 @@ from typing import Any
 from canhil.bus.stats import ResponseStats
 from canhil.vehicle.plant import PlantOutputs, TrackingStats
 
+# The kind counted for an intact, new frame that a receiver did not use because earlier errors left its E2E
+# state machine INVALID (the E2E statuses name the others: WRONG_CRC, WRONG_LENGTH, REPEATED, WRONG_SEQUENCE,
+# OK_SOME_LOST)
+INVALID_STATE = "INVALID_STATE"
+
 
 class RunMetrics:
     """Streaming accumulators over the 1 ms plant grid, the frames on the bus and the received commands."""
@@ -47,7 +52,9 @@ class RunMetrics:
         self.fallbacks += 1
 
     def summary(self, bus: dict[str, Any]) -> dict[str, Any]:
-        """Everything measured, with the bus figures of :meth:`BusSession.summary` at the end of the run."""
+        """Everything measured, with the bus figures at the end of the run (:func:`bus_figures` of the emulated
+        bus, or the wire's own: ``frames``, ``lost_frames``, ``response_s``, ``frames_per_s``, ``bus_load``,
+        ``error_frames``)."""
         errors: dict[str, dict[str, int]] = {}
         for (msg, kind), n in sorted(self.e2e.items()):
             errors.setdefault(msg, {})[kind] = n
@@ -63,14 +70,15 @@ class RunMetrics:
             "commands_applied": self._commands,
             "commands_over_limit": None if self.u_max is None else self._over_limit,
             "saturated_fraction": self._saturated / self._commands if self._commands else 0.0,
-            **_bus_summary(bus),
+            **bus,
             "e2e_errors": errors,
             "fallback_events": {"vehicle": self.fallbacks},
         }
 
 
 
-def _bus_summary(bus: dict[str, Any]) -> dict[str, Any]:
+def bus_figures(bus: dict[str, Any]) -> dict[str, Any]:
+    """The run summary's figures of an emulated bus, from :meth:`BusSession.summary`."""
     load = {k: bus["bus_load"][k] for k in ("window_s", "mean", "peak")}  # not every window of a long run
     messages = sorted(bus["messages"], key=lambda m: m["name"])
     return {

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
 from canhil.bus.frame import Frame
 from canhil.bus.tracelog import WireWriter
@@ -33,6 +33,15 @@ class Ecu(Protocol):
     def finish(self) -> dict[str, Any]:
         """Bring its state up to the clock's now and return the summary of its run."""
         ...
+
+
+@runtime_checkable
+class StampedEcu(Protocol):
+    """An ECU that reads each received frame's receive timestamp (the vehicle ECU on the wire): the real-time
+    runner sets ``receive_timestamp`` to a function that says python-can's ``Message.timestamp`` (seconds since
+    the epoch) of the frame being handed to ``on_frame``."""
+
+    receive_timestamp: Callable[[], float] | None
 
 
 class EcuSpec(Protocol):

@@ -20,7 +20,7 @@ from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode, 
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
 from canhil.ecu.metrics import delay_summary
-from canhil.ecu.protocol import Ecu, EcuSpec
+from canhil.ecu.protocol import Ecu, EcuSpec, StampedEcu
 from canhil.ecu.runner import closing_if_any
 from canhil.ecu.transport import Transport, open_bus
 from canhil.pending import signal_received
@@ -103,6 +103,8 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
             with stop_on_signals(clock) if stop is None else nullcontext():
                 transport = Transport(bus, lambda f: ecu.on_frame(f), lambda: clock.now() / NS_PER_S)
                 ecu: Ecu = spec.build(clock, contract, db, transport.send, trace)
+                if isinstance(ecu, StampedEcu):
+                    ecu.receive_timestamp = lambda: transport.timestamp_s
                 transport.accept_only(ecu.receives)
                 clock.add_poller(transport.poll)
                 if stop is not None:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 from canhil.bus.canfd import fd_length
 from canhil.bus.frame import Frame
-from canhil.bus.presets import BusPreset
+from canhil.bus.presets import WIRE_NOT_EMULATED, BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.tracelog import WireWriter, open_writer
 from canhil.clock import NS_PER_S, Clock, VirtualClock, ns
@@ -29,6 +29,8 @@ from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
+from canhil.ecu.wire import WireVehicleEcu
+from canhil.errors import InputError
 from canhil.record import Record
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import key_for
@@ -51,7 +53,7 @@ class VehicleSpec(Record):
     __slots__ = _fields = ("scenario", "preset", "params", "faults", "trace", "record", "duration_s",
                            "sensor_period_s", "command_timeout_s", "secoc", "attacks", "u_max", "payload_counts")
     scenario: Manoeuvre
-    preset: BusPreset
+    preset: BusPreset | None  # None: a real bus, with its own timing (canhil.ecu.wire); real time only
     params: VehicleParams
     faults: FaultPlan
     trace: Path | None
@@ -64,7 +66,7 @@ class VehicleSpec(Record):
     u_max: float | None  # the Fyf limit of the controller it runs with (that file's u_max), if known
     payload_counts: bool  # the summary counts each command payload used (see canhil.ecu.attacker)
 
-    def __init__(self, scenario: Manoeuvre, preset: BusPreset, params: VehicleParams | None = None,
+    def __init__(self, scenario: Manoeuvre, preset: BusPreset | None, params: VehicleParams | None = None,
                  faults: FaultPlan | None = None, trace: Path | None = None, record: bool = False,
                  duration_s: float | None = None, sensor_period_s: float | None = None,
                  command_timeout_s: float = 0.05, secoc: Path | None = None, attacks: tuple[AttackSpec, ...] = (),
@@ -89,7 +91,7 @@ class VehicleSpec(Record):
         return LATENESS_PERIODS * _cycle_ns(contract.command, None)
 
     def open_trace(self) -> WireWriter | None:
-        """The writer of the emulated wire (candump -L, or any python-can format by the file's suffix)."""
+        """The writer of the wire (candump -L, or any python-can format by the file's suffix)."""
         return open_writer(self.trace) if self.trace is not None else None
 
     def build(self, clock: Clock, contract: Contract, db: Database, send: Callable[[Frame], None],
@@ -148,7 +150,8 @@ def vehicle_bus(contract: Contract, db: Database | Network, preset: BusPreset) -
 
 
 def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec: VehicleSpec, send: Callable,
-                 trace: WireWriter | None, u_max: float | None) -> VehicleEcu:
+                 trace: WireWriter | None, u_max: float | None) -> VehicleEcu | WireVehicleEcu:
+    """The vehicle ECU of ``spec``: on the emulated bus of its preset, or on the wire when it has none."""
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
@@ -157,6 +160,11 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec:
         payload_counts=spec.payload_counts)
     if spec.secoc is not None:
         cfg.secoc_key = key_for(spec.secoc, contract.command.name)
+    if spec.preset is None:
+        if spec.attacks:
+            raise InputError("attacker nodes are nodes of the emulated bus: on the wire, start an attacker "
+                             "process (canhil attack run)")
+        return WireVehicleEcu(clock, contract, cfg, send, trace)
     bus = vehicle_bus(contract, db, spec.preset)
     if trace is not None:
         bus.add_observer(trace)
@@ -202,6 +210,8 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
              python_can: bool = False) -> SimResult:
     """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`),
     or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can)."""
+    if vehicle.preset is None:
+        raise InputError(WIRE_NOT_EMULATED)
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_network(dbc_path)  # what the run reads of the DBC, without importing cantools
     contract = Contract.from_database(db, path=dbc_path)

@@ -81,6 +81,7 @@ class Transport:
         self.on_send = on_send  # told of every frame sent
         self.sent = 0
         self.received = 0
+        self.timestamp_s = 0.0  # python-can's timestamp of the frame being handed to on_frame
 
     def accept_only(self, frames: Iterable[tuple[int, bool]]) -> None:
         """Receive only these (frame id, extended) frames.
@@ -132,6 +133,7 @@ class Transport:
                     self._wanted is not None and (msg.arbitration_id, msg.is_extended_id) not in self._wanted):
                 continue
             self.received += 1
+            self.timestamp_s = msg.timestamp
             self._on_frame(to_frame(msg))
 
     def close(self) -> None:
