@@ -133,8 +133,9 @@ def test_a_foreign_command_stream_is_reported_by_kind_of_fault(preset):
     rejected = sum(n for kind, n in EXPECTED.items() if kind != "OK_SOME_LOST")
     assert summary["commands_applied"] == foreign.sent - 1 - rejected
     text = summary_text({**summary, "scenario": "slc", "mode": "virtual-time", "duration_s": 1.0})
-    assert ("E2E errors 14 (LCC_Command: INVALID_STATE 3, OK_SOME_LOST 3, REPEATED 1, WRONG_CRC 3, "
-            "WRONG_LENGTH 1, WRONG_SEQUENCE 3)") in text
+    assert "E2E errors 14, fallback events" in text
+    assert ("E2E errors by kind: LCC_Command: INVALID_STATE 3, OK_SOME_LOST 3, REPEATED 1, WRONG_CRC 3, "
+            "WRONG_LENGTH 1, WRONG_SEQUENCE 3") in text
 
 
 @pytest.mark.parametrize("preset", ["ideal", None], ids=["emulated", "wire"])

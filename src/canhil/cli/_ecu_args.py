@@ -203,8 +203,9 @@ def summary_text(s: dict[str, Any]) -> str:
     lines += lateness_lines(s)
     e2e = s.get("e2e_errors", {})
     n_e2e = _total(e2e)  # by side, message and kind once merged; by message and kind in one ECU's summary
-    kinds = f" ({_kinds(e2e)})" if n_e2e else ""
-    lines.append(f"  E2E errors {n_e2e}{kinds}, fallback events {s.get('fallback_events', {})}")
+    lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
+    if n_e2e:
+        lines.append(f"  E2E errors by kind: {_kinds(e2e)}")
     return "\n".join(lines)
 
 
