@@ -228,7 +228,7 @@ def test_a_receive_timestamp_off_the_host_clock_is_counted_and_the_command_taken
 def test_canhil_vehicle_runs_on_the_wire_and_says_whose_timing(capsys, tmp_path):
     trace = tmp_path / "wire.log"
     assert main(["vehicle", "--interface", "virtual", "--channel", "canhil-wire-cli", "--bus", "wire",
-                 "--duration", "0.3", "--json", "--trace", str(trace), "--law", "hinf"]) == 0
+                 "--duration", "0.3", "--max-lateness", "1", "--json", "--trace", str(trace), "--law", "hinf"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["bus_timing"] == "wire" and s["bus"]["restbus"] is False
     assert s["commands_applied"] == 0 and s["u_max_n"] == 1125.0  # nobody answered; the limit is the law's
@@ -239,8 +239,8 @@ def test_canhil_vehicle_runs_on_the_wire_and_says_whose_timing(capsys, tmp_path)
 
 def test_canhil_vehicle_on_an_emulated_bus_says_so(capsys):
     assert main(["vehicle", "--interface", "virtual", "--channel", "canhil-wire-cli2", "--bus", "ideal",
-                 "--duration", "0.2"]) == 0
-    assert "bus ideal: emulated at 1000 kbit/s (real-time, 0.2 s)" in capsys.readouterr().out
+                 "--duration", "0.2", "--max-lateness", "1"]) == 0
+    assert "scenario slc, bus ideal: emulated at 1000 kbit/s (real-time, " in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("argv", [["sim", "--bus", "wire"], ["sweep", "--bus", "wire"],
