@@ -3,7 +3,8 @@ on a real vcan0 (natively, or inside the QEMU harness), and ``canhil run --bus w
 
 The program is built inside the guest with the host's compiler (into the guest's RAM: its root is read-only
 underneath), knows nothing of canhil but ``docs/protocol.md``, and answers every sensor frame. The vehicle runs
-the whole single lane change ten times slower than real time, as the other vcan tests do, and reports what the
+the whole single lane change twenty times slower than real time (the guest is slow, and the host it shares is
+often busy: at ten times a stall of the guest was seen to outlast the command timeout), and reports what the
 foreign ECU did: commands applied, E2E faults by kind, the tracking of its PI law, the loop delay from the
 kernel's receive timestamps. ``candump`` beside them shows what vcan0 really carried.
 """
@@ -18,10 +19,11 @@ import pytest
 from .test_vcan_canhil import frames_by_name, skip_if_the_host_stalled
 
 # The C program runs the packaged H∞ law's gains with eq. (49); canhil sim measures that law at 1.025 deg/s on
-# this manoeuvre. On vcan0 in the QEMU guest it measured 1.02 to 1.03 deg/s; the bound leaves room for a
-# guest that ran late, not for a law that does not track (the driver alone: 3.9 deg/s).
+# this manoeuvre, and on vcan0 in the QEMU guest the vehicle measured the C program at 1.025 deg/s too (599 of
+# 601 samples answered and applied, loop delay median 0.71 ms). The bound leaves room for a guest that ran
+# late, not for a law that does not track.
 RMS_BOUND_DEG_S = 1.2
-STALL_BOUND_S = 0.04  # within the vehicle's 50 ms command timeout, with a period to spare
+STALL_BOUND_S = 0.04  # a command handled this late still comes within the 50 ms command timeout
 
 SCRIPT = r"""
 set -u
@@ -29,9 +31,9 @@ build=$(mktemp -d)
 cc -std=c11 -O2 -Wall -Wextra -Werror -o "$build/lcc" "$REPO/examples/c-controller/lcc.c" -lm 2> "$OUT/cc.err"
 echo "cc=$?" > "$OUT/rc.txt"
 candump -L vcan0 > "$OUT/candump.log" & cd_pid=$!
-"$build/lcc" -i vcan0 -s 10 > "$OUT/lcc.json" 2> "$OUT/lcc.err" & lcc_pid=$!
+"$build/lcc" -i vcan0 -s 20 > "$OUT/lcc.json" 2> "$OUT/lcc.err" & lcc_pid=$!
 for i in $(seq 100); do test "$(grep -c 'vcan0 .* raw' /proc/net/can/rcvlist_all)" -ge 3 && break; sleep 0.1; done
-"$PYTHON" -m canhil vehicle --interface socketcan --channel vcan0 --bus wire --scenario slc --time-scale 10 \
+"$PYTHON" -m canhil vehicle --interface socketcan --channel vcan0 --bus wire --scenario slc --time-scale 20 \
     --max-lateness 1 --law hinf --trace "$OUT/wire.log" --summary "$OUT/wire.json" > "$OUT/wire.txt" 2> "$OUT/wire.err"
 echo "vehicle=$?" >> "$OUT/rc.txt"
 kill "$lcc_pid"; wait "$lcc_pid"
@@ -75,13 +77,16 @@ def test_the_c_controller_closes_the_loop_with_the_vehicle_on_the_wire(vm_run: P
     text = (vm_run / "wire.txt").read_text()
     assert "bus wire: the wire's own timing, no emulation" in text and "commands applied" in text
     assert frames_by_name(vm_run / "wire.log") == s["frames"]  # the trace holds what the summary counted
-    # The loop is the host's as much as the programs': when the guest stalled one of them for longer than
-    # the vehicle's command timeout, the vehicle fell back to the driver and the tracking is the host's.
+    # The loop is the host's as much as the programs': a guest stalled beyond this bound can hold commands past
+    # the vehicle's command timeout, which then gives the steering back to the driver. Only then, and only if
+    # the figures below show it, the host and not the controller is to blame.
     stalled = max(s["lateness_s"]["max_s"], s["apply_lateness_s"]["max_s"], s["loop_delay_s"]["max_s"])
-    if stalled > STALL_BOUND_S:
+    off = (s["fallback_events"]["vehicle"] or s["commands_applied"] <= 0.9 * s["frames"]["VDM_Sensors"]
+           or s["rms_yaw_error_deg_s"] >= RMS_BOUND_DEG_S)
+    if stalled > STALL_BOUND_S and off:
         pytest.skip(f"the emulated host held the loop up to {1e3 * stalled:.0f} ms (vehicle events, handling or "
-                    f"the C program), beyond {1e3 * STALL_BOUND_S:.0f} ms: commands applied and tracking not "
-                    f"judged ({s['commands_applied']} applied, RMS {s['rms_yaw_error_deg_s']:.3f} deg/s)")
+                    f"the C program), beyond {1e3 * STALL_BOUND_S:.0f} ms: {s['commands_applied']} commands "
+                    f"applied, RMS {s['rms_yaw_error_deg_s']:.3f} deg/s are the host's")
     assert s["commands_applied"] > 0.9 * s["frames"]["VDM_Sensors"]
     assert s["loop_delay_s"]["count"] > 0.9 * s["frames"]["VDM_Sensors"]
     assert s["fallback_events"] == {"vehicle": 0}
