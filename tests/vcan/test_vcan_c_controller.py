@@ -19,8 +19,8 @@ import pytest
 from .test_vcan_canhil import frames_by_name, skip_if_the_host_stalled
 
 # The C program runs the packaged H∞ law's gains with eq. (49); canhil sim measures that law at 1.025 deg/s on
-# this manoeuvre, and on vcan0 in the QEMU guest the vehicle measured the C program at 1.025 deg/s too (599 of
-# 601 samples answered and applied, loop delay median 0.71 ms). The bound leaves room for a guest that ran
+# this manoeuvre, and on vcan0 in the QEMU guest the vehicle measured the C program at 1.025 deg/s too in two
+# runs (599 of 601 samples answered and applied, loop delay median 0.7 and 1.0 ms). The bound leaves room for a guest that ran
 # late, not for a law that does not track.
 RMS_BOUND_DEG_S = 1.2
 STALL_BOUND_S = 0.04  # a command handled this late still comes within the 50 ms command timeout

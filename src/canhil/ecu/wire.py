@@ -54,23 +54,27 @@ class WireVehicleEcu(VehicleSide):
         codec = self.contract.command
         if frame.can_id != codec.frame_id or frame.extended != codec.extended:
             return
-        now = self.clock.now()
-        received = self._received_ns(now)
+        received, now = self._received_ns()
         self.frames[codec.name] += 1
         self.apply_lateness.add(now - received)
         if self.trace is not None:
             self.trace.write(received / NS_PER_S, frame)
         self._use_command(frame.data, LCC, received)
 
-    def _received_ns(self, now: int) -> int:
-        """When the frame being handled was received, on this ECU's clock (never after ``now``)."""
+    def _received_ns(self) -> tuple[int, int]:
+        """When the frame being handled was received, and now, on this ECU's clock (received never after now).
+
+        The host's clock and this ECU's are read one right after the other, so that a pause of the process
+        between the two reads cannot make the frame look received before it was sent."""
         if self.receive_timestamp is None:
-            return now
+            now = self.clock.now()
+            return now, now
         age_s = time.time() - self.receive_timestamp()
+        now = self.clock.now()
         if not -MAX_STAMP_AHEAD_S <= age_s <= MAX_STAMP_AGE_S:
             self.unstamped += 1
-            return now
-        return now - max(0, round(age_s * NS_PER_S / self._time_scale))
+            return now, now
+        return now - max(0, round(age_s * NS_PER_S / self._time_scale)), now
 
     def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
         frame = Frame(codec.frame_id, data, extended=codec.extended)
