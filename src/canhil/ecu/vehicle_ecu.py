@@ -3,6 +3,9 @@
 :class:`VehicleSide` is the plant, its sensors and what a command does; :class:`VehicleEcu` puts it on the
 emulated bus described here (and :mod:`canhil.ecu.wire` on a real one, with the wire's own timing).
 
+The plant is whichever ``--plant`` names (:mod:`canhil.vehicle.plants`); the ECU reads and steers it through the
+one plant interface, and ends the run at the next sensor sample if the plant leaves its valid range.
+
 Every frame this ECU transmits (its own and the restbus) is queued in the bus engine at its request time and
 handed to the transport at its emulated end of frame. Every frame it receives from the controller is
 queued in the engine at the moment it arrives and takes effect in the plant at its emulated end of frame. So the
@@ -31,9 +34,9 @@ from canhil.secure.attacks import Attacker
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCReceiver
 from canhil.trace.loop_delay import LoopDelay
-from canhil.vehicle.manoeuvres import Manoeuvre, reference_denominator, yaw_rate_reference
+from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
-from canhil.vehicle.plant import Plant
+from canhil.vehicle.plants import ST, PlantSpec, make_plant
 
 VDM, LCC = "VDM", "LCC"
 EMULATED_TIMING = "emulated"  # the summary's ``bus_timing`` of a real-time run on the emulated bus
@@ -44,14 +47,15 @@ class VehicleConfig:
     never compared or copied."""
 
     __slots__ = ("scenario", "params", "preset", "sensor_period_ns", "chassis_period_ns", "command_timeout_ns",
-                 "tick_ns", "faults", "record", "secoc_key", "u_max", "payload_counts")
+                 "tick_ns", "faults", "record", "secoc_key", "u_max", "payload_counts", "plant")
 
     def __init__(self, scenario: Manoeuvre, params: VehicleParams, preset: BusPreset | None, *,
                  sensor_period_ns: int = 10_000_000, chassis_period_ns: int = 10_000_000,
                  command_timeout_ns: int = 50_000_000, tick_ns: int = 1_000_000, faults: FaultPlan | None = None,
                  record: bool = False, secoc_key: Key | None = None, u_max: float | None = None,
-                 payload_counts: bool = False) -> None:
+                 payload_counts: bool = False, plant: PlantSpec = ST) -> None:
         self.scenario, self.params, self.preset = scenario, params, preset  # no preset: a real bus's own timing
+        self.plant = plant  # which plant runs (canhil.vehicle.plants)
         self.sensor_period_ns = sensor_period_ns
         self.chassis_period_ns = chassis_period_ns
         self.command_timeout_ns = command_timeout_ns  # no valid command for this long → driver steering
@@ -78,7 +82,8 @@ class VehicleSide:
         self._send = send
         p = config.scenario.params_for(config.params)
         self.params = p
-        self.plant = Plant(p, vx=config.scenario.speed(0.0))
+        self.plant = make_plant(config.plant, p, config.scenario)
+        self.plant_event = None  # the plant left its valid range (then the run ended there)
         self._loop: LoopDelay[int] = LoopDelay(contract.sample_time_wrap_ms * 1_000_000)  # instants in ns
         self._last_cmd_ns: int | None = None
         self.controlled = False  # True while valid controller commands steer the car
@@ -92,17 +97,20 @@ class VehicleSide:
                           if config.secoc_key is not None else None)
         self._tx = {c.name: c.sender() for c in (contract.sensors, contract.chassis)}  # alive counters
         config.faults.check_messages([contract.sensors.name, contract.chassis.name])
-        self.series: dict[str, list[float]] | None = {k: [] for k in SERIES} if config.record else None
+        self._extra = self.plant.extra_series  # outputs only this plant has (recorded beside SERIES)
+        self.series: dict[str, list[float]] | None = {k: [] for k in SERIES + self._extra} if config.record \
+            else None
         self._fyf_demand = 0.0
         self.used_from: Counter[str] = Counter()  # commands used, by the node that really sent them
         self.used_payloads: Counter[bytes] = Counter()  # on a transport every sender looks like LCC
         self.control_changes: list[tuple[int, bool]] = []  # (ns, controlled) at every change
-        self._speed_varies = config.scenario.accel != 0.0  # else the plant keeps the speed it was built with
+        # the ECU imposes a varying speed on a plant that takes it (else the plant keeps or holds it itself)
+        self._speed_varies = config.scenario.accel != 0.0 and self.plant.imposed_speed
         self._next_tick_ns = 0  # when the next 1 ms tick is due (see _run_ticks)
-        # what the compiled ticks need, when they can run: no time series to record, and a constant speed (so
-        # the reference's denominator stays what it is now)
+        # what the compiled ticks need, when they can run: no time series to record, and no speed imposed tick
+        # by tick (so the reference is computed from what the plant's tick_reference gives now)
         self._compiled_ticks = None if self.series is not None or self._speed_varies else (
-            config.scenario.segment_rows, reference_denominator(self.plant.vx, p), self.metrics.tracking)
+            config.scenario.segment_rows, self.plant.tick_reference(p), self.metrics.tracking)
 
     def start(self) -> None:
         """The plant's tasks: its ticks (in real time), the sensor and chassis samples."""
@@ -216,7 +224,9 @@ class VehicleSide:
             out = plant.outputs()
             row = (t, delta_sw, plant.delta_cmd, out.delta, out.fyf, self._fyf_demand, out.vx, out.vy, out.r, r_ref,
                    out.ay, 1.0 if self.controlled else 0.0)
-            for key, value in zip(SERIES, row):
+            if self._extra:
+                row += plant.extra_values()
+            for key, value in zip(self.series, row):
                 self.series[key].append(value)
         if self._speed_varies:
             vx = scenario.speed(t)
@@ -226,6 +236,9 @@ class VehicleSide:
     def _sample_sensors(self) -> None:
         now = self.clock.now()
         self._advance_plant(now)
+        if self.plant.event is not None:  # it integrates no further: the run ends at this sample
+            self._plant_left_range()
+            return
         t = now / NS_PER_S
         out = self.plant.outputs()
         sample_ms = sample_time_ms(now, self.contract.sample_time_wrap_ms)
@@ -250,12 +263,22 @@ class VehicleSide:
         for data in self.cfg.faults.outgoing(codec, self._tx[codec.name], values, now):
             self._queue_own(codec, data)
 
+    def _plant_left_range(self) -> None:
+        if self.plant_event is None:
+            self.plant_event = self.plant.event
+            self.clock.stop()
+
     def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
         """One of this ECU's own frames, to go out on the bus."""
         raise NotImplementedError
 
-    def _add_command_counts(self, summary: dict[str, Any]) -> None:
-        """The summary's account of the commands used: by sender, by payload (when asked), SecOC's verdicts."""
+    def _add_plant_and_commands(self, summary: dict[str, Any]) -> None:
+        """The summary's account of the plant (which one; where it left its valid range) and of the commands
+        used: by sender, by payload (when asked), SecOC's verdicts."""
+        summary["plant"] = self.cfg.plant.text
+        if self.plant.event is not None:
+            self.plant_event = self.plant.event
+            summary["plant_event"] = self.plant_event.to_dict()
         summary["commands_used_by_sender"] = dict(self.used_from)
         if self.cfg.payload_counts:
             summary["used_payloads"] = {data.hex(): n for data, n in self.used_payloads.items()}
@@ -400,7 +423,7 @@ class VehicleEcu(VehicleSide):
         summary["bus"] = self.cfg.preset.to_dict()
         if self._real_time:  # beside a run on the wire's own timing (canhil.ecu.wire); virtual time is emulated
             summary["bus_timing"] = EMULATED_TIMING
-        self._add_command_counts(summary)
+        self._add_plant_and_commands(summary)
         if self.bus.engine.bus_offs:
             summary["bus_off_events"] = dict(self.bus.engine.bus_offs)
         if self.attackers:

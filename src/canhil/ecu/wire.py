@@ -99,5 +99,5 @@ class WireVehicleEcu(VehicleSide):
         summary["bus"] = {"name": WIRE_TIMING, "restbus": False,
                           "description": "a real bus: no emulated arbitration, the wire's own timing"}
         summary["bus_timing"] = WIRE_TIMING
-        self._add_command_counts(summary)
+        self._add_plant_and_commands(summary)
         return summary
