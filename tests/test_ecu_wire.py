@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import can
 import pytest
@@ -166,11 +168,11 @@ STAMP_AFTER_S = 0.004  # the foreign controller stamps its command this long aft
 SEND_AFTER_S = 0.012  # ...and sends it this much later: only the stamp can make the loop delay shorter
 
 
-def run_stamped(stamp: bool) -> dict:
-    """The wire vehicle ECU in real time (half speed) against a foreign controller thread on python-can's virtual
-    bus; the foreign bus keeps the timestamps its sender sets (epoch seconds, as SocketCAN gives), or sets
-    none (0.0: not on this host's clock)."""
-    channel = f"canhil-wire-test-{stamp}"
+@contextmanager
+def foreign_thread(channel: str, stamp: bool) -> Iterator[None]:
+    """A foreign controller thread on python-can's virtual bus ``channel``: it answers every VDM_Sensors frame
+    SEND_AFTER_S later; its bus keeps the timestamps its sender sets (epoch seconds, as SocketCAN gives:
+    STAMP_AFTER_S after the sample arrived), or sets none (0.0: not on this host's clock)."""
     stop = threading.Event()
 
     def foreign() -> None:
@@ -189,14 +191,22 @@ def run_stamped(stamp: bool) -> dict:
 
     thread = threading.Thread(target=foreign)
     thread.start()
-    spec = VehicleSpec(scenario=get_manoeuvre("slc"), preset=None, duration_s=1.0)
     try:
-        return run_realtime(spec, "virtual", channel, clock=RealTimeClock(2.0, max_lateness_ns=ns(0.05)))
-    except LatenessError as exc:
-        pytest.skip(f"the host stalled the real-time run beyond its bound: {exc}")
+        yield
     finally:
         stop.set()
         thread.join(10)
+
+
+def run_stamped(stamp: bool) -> dict:
+    """The wire vehicle ECU in real time (half speed) against the foreign controller thread."""
+    channel = f"canhil-wire-test-{stamp}"
+    spec = VehicleSpec(scenario=get_manoeuvre("slc"), preset=None, duration_s=1.0)
+    with foreign_thread(channel, stamp):
+        try:
+            return run_realtime(spec, "virtual", channel, clock=RealTimeClock(2.0, max_lateness_ns=ns(0.05)))
+        except LatenessError as exc:
+            pytest.skip(f"the host stalled the real-time run beyond its bound: {exc}")
 
 
 @pytest.mark.slow
@@ -235,6 +245,21 @@ def test_canhil_vehicle_runs_on_the_wire_and_says_whose_timing(capsys, tmp_path)
     assert s["frames"] == {"VDM_Chassis": 31, "VDM_Sensors": 31}  # at 0, 10, ..., 300 ms
     lines = trace.read_text().splitlines()
     assert len(lines) == 62 and all(" can0 1A0#" in line or " can0 1A2#" in line for line in lines)
+
+
+@pytest.mark.slow
+def test_canhil_vehicle_on_the_wire_judges_the_run_without_a_delay_bound_it_cannot_know(capsys, tmp_path):
+    junit = tmp_path / "dut.xml"
+    with foreign_thread("canhil-wire-junit", stamp=True):
+        main(["vehicle", "--interface", "virtual", "--channel", "canhil-wire-junit", "--bus", "wire",
+              "--duration", "1", "--max-lateness", "1", "--u-max", "1125", "--junit", str(junit), "--json"])
+    s = json.loads(capsys.readouterr().out)
+    assert s["commands_applied"] > 20
+    checks = {c["name"]: c for c in s["verdict"]["checks"]}
+    assert checks["loop_delay_bound"]["status"] == "skipped"  # the wire's own timing: no analytical bound
+    assert "no analytical bound" in checks["loop_delay_bound"]["message"]
+    assert checks["limits_respected"]["status"] == "passed"  # |FyfDemand| 0 ≤ the 1125 N it was told
+    assert "canhil vehicle slc wire" in junit.read_text()
 
 
 def test_canhil_vehicle_on_an_emulated_bus_says_so(capsys):

@@ -41,7 +41,7 @@ echo "lcc=$?" >> "$OUT/rc.txt"
 kill "$cd_pid"; wait "$cd_pid"
 
 "$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus wire --scenario slc --duration 1.5 --time-scale 10 \
-    --max-lateness 1 --summary "$OUT/run.json" > "$OUT/run.txt" 2> "$OUT/run.err"
+    --max-lateness 1 --junit "$OUT/run.xml" --summary "$OUT/run.json" > "$OUT/run.txt" 2> "$OUT/run.err"
 echo "run=$?" >> "$OUT/rc.txt"
 """
 
@@ -108,10 +108,14 @@ def test_the_c_controller_sent_valid_frames_on_vcan0_and_rejected_none(vm_run: P
 @pytest.mark.vcan
 @pytest.mark.slow
 def test_canhil_run_on_the_wire(vm_run: Path) -> None:
-    if "run=0" not in _rc(vm_run):
+    # 0: the verdict passed, 3: a check failed (the run itself went through either way)
+    if "run=0" not in _rc(vm_run) and "run=3" not in _rc(vm_run):
         skip_if_the_host_stalled(vm_run / "run.err")
-    assert "run=0" in _rc(vm_run), (vm_run / "run.err").read_text()
+    assert "run=0" in _rc(vm_run) or "run=3" in _rc(vm_run), (vm_run / "run.err").read_text()
     s = json.loads((vm_run / "run.json").read_text())
+    checks = {c["name"]: c for c in s["verdict"]["checks"]}
+    assert checks["loop_delay_bound"]["status"] == "skipped"  # the wire's own timing has no analytical bound
+    assert "canhil run slc wire" in (vm_run / "run.xml").read_text()
     assert s["bus_timing"] == "wire" and s["processes"] == {"vehicle_exit": 0, "controller_exit": 0}
     assert s["commands_applied"] > 50 and s["e2e_errors"]["received_by_vehicle"] == {}
     assert s["loop_delay_s"]["count"] > 50 and s["unstamped_commands"] == 0

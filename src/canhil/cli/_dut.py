@@ -112,8 +112,8 @@ def judge_and_report(args: argparse.Namespace, command: str, summary: dict[str, 
     verdict = judge(summary, arrays, floor=floor, budget=budget, tracking_factor=args.tracking_factor)
     dut = summary.get("controller", {}).get("dut")
     who = dut["name"] if dut else summary.get("law") or "controller"
-    suite = f"canhil {command} {vehicle.scenario.name} {vehicle.preset.name}"
-    props = {"command": command, "scenario": vehicle.scenario.name, "bus": vehicle.preset.name, "controller": who,
+    suite = f"canhil {command} {vehicle.scenario.name} {vehicle.bus_name}"
+    props = {"command": command, "scenario": vehicle.scenario.name, "bus": vehicle.bus_name, "controller": who,
              "u_max_n": u_max, "tracking_floor_deg_s": f"{floor.rms_yaw_error_deg_s:.6g}",
              **{k: summary.get(k) for k in ("rms_yaw_error_deg_s", "peak_yaw_error_deg_s", "max_abs_fyf_n",
                                             "commands_applied", "saturated_fraction")}}

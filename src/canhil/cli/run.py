@@ -134,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
     if _dut.wants_verdict(args) and not done.interrupted:
         dbc = args.dbc if args.dbc is not None else default_dbc_path()
         db = load_network(dbc)
-        budget = delay_budget(db, Contract.from_database(db, path=dbc), vehicle, controller).to_dict()
+        budget = None if vehicle.preset is None else (  # the wire's own timing has no analytical bound here
+            delay_budget(db, Contract.from_database(db, path=dbc), vehicle, controller).to_dict())
         status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, vehicle, started, budget)
         text += "\n" + verdict
     ea.emit_summary(summary, args, text)

@@ -50,9 +50,11 @@ def run(args: argparse.Namespace) -> int:
     if _dut.wants_verdict(args):
         dbc = args.dbc if args.dbc is not None else default_dbc_path()
         db = load_network(dbc)
-        # the vehicle does not know the controller's task: the bound assumes the DBC's command period
-        budget = loop_delay_budget(db, Contract.from_database(db, path=dbc), spec.preset, sensor_period_s=None,
-                                   controller_period_s=None, event_triggered=False).to_dict()
+        # the vehicle does not know the controller's task: the bound assumes the DBC's command period; on the
+        # wire the timing is the real bus's own, which has no analytical bound here
+        budget = None if spec.preset is None else loop_delay_budget(
+            db, Contract.from_database(db, path=dbc), spec.preset, sensor_period_s=None, controller_period_s=None,
+            event_triggered=False).to_dict()
         status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, spec, started, budget)
         text += "\n" + verdict
     ea.emit_summary(summary, args, text)

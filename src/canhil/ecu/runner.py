@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 from canhil.bus.canfd import fd_length
 from canhil.bus.frame import Frame
-from canhil.bus.presets import WIRE_NOT_EMULATED, BusPreset
+from canhil.bus.presets import WIRE, WIRE_NOT_EMULATED, BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.tracelog import WireWriter, open_writer
 from canhil.clock import NS_PER_S, Clock, VirtualClock, ns
@@ -83,6 +83,11 @@ class VehicleSpec(Record):
             self.faults = FaultPlan()
 
     role: ClassVar[str] = "vehicle"
+
+    @property
+    def bus_name(self) -> str:
+        """The preset's name, or ``wire`` for a real bus's own timing."""
+        return WIRE if self.preset is None else self.preset.name
 
     @property
     def duration_ns(self) -> int:
