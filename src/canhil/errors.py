@@ -69,3 +69,7 @@ class NotBuiltError(CanhilError, NotImplementedError):
 
 class SecOCError(CanhilError, ValueError):
     """Secured communication cannot go on as configured (freshness counter exhausted, no key for a message)."""
+
+
+class ViewError(CanhilError, OSError):
+    """The live view cannot be served (its address is taken or not this machine's, its server did not start)."""

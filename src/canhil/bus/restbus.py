@@ -72,7 +72,7 @@ class Restbus:
                 raise InputError(f"message {m.name!r}: need period > 0 and 0 <= jitter < period")
             if math.ceil(m.jitter) >= MAX_JITTER_BITS:
                 raise InputError(f"message {m.name!r}: jitter of {float(m.jitter):g} bit times is not below 2**64")
-        self.payload = payload
+        self.payload, self.seed = payload, seed
         self.length = "worst" if payload == "worst" else "exact"  # how the engine charges the frames
         fresh = payload == "random"
         rng = random.Random(f"{seed}:payload")
@@ -136,6 +136,19 @@ class Restbus:
             ext = bool(msg.is_extended_frame)
             messages.append(PeriodicMessage(msg.name, node, msg.frame_id, ext, msg.length, period, offset, jitter))
         return cls(messages, seed=seed, payload=payload)
+
+    def rescaled(self, factor: float | Fraction, start: BitTime) -> Restbus:
+        """The same messages at ``factor`` times their rates, released from bit time ``start`` on (each at its
+        offset after it); periods are rounded to whole bit times, jitter kept below the new period."""
+        scale = exact(factor, "rate scale")
+        if not 0 < scale <= 100:
+            raise InputError(f"restbus rate scale must be above 0 and at most 100, got {factor}")
+        messages = []
+        for m in self.messages:
+            period = Fraction(max(1, round(m.period / scale)))
+            messages.append(m._replace(period=period, offset=start + min(m.offset, period - 1),
+                                       jitter=min(m.jitter, period - 1)))
+        return Restbus(messages, seed=self.seed, payload=self.payload)
 
     @property
     def nodes(self) -> list[str]:

@@ -67,6 +67,7 @@ class BusSession:
                  nodes: Iterable[str] = (), load_window_s: float | Fraction = 1.0) -> None:
         self.timing = timing
         self.restbus = restbus
+        self._base_restbus: Restbus | None = None  # the restbus as built, once scale_restbus replaced it
         self._errors: deque[ErrorFrame] = deque()
         self.engine = BusEngine(timing, faults=faults, on_error=self._errors.append)
         self.monitor = BusMonitor(timing, load_window_s)
@@ -159,6 +160,15 @@ class BusSession:
             out.append({"name": name, "tec": s.tec, "rec": s.rec, "state": s.state})
         return out
 
-    def summary(self, until: BitTime) -> dict[str, Any]:
+    def summary(self, until: BitTime, *, windows: bool = True) -> dict[str, Any]:
         """The monitor's figures up to bit time ``until`` (see :meth:`BusMonitor.summary`)."""
-        return self.monitor.summary(until)
+        return self.monitor.summary(until, windows=windows)
+
+    def scale_restbus(self, factor: float, at: BitTime) -> None:
+        """From bit time ``at`` on, the restbus plays its messages at ``factor`` times the rates it was built
+        with (1: as built); releases already queued stay queued. No restbus: nothing changes."""
+        if self.restbus is None:
+            return
+        if self._base_restbus is None:
+            self._base_restbus = self.restbus
+        self.restbus = self._base_restbus.rescaled(factor, at)

@@ -120,6 +120,10 @@ class LoadMeter(Load):
             loads.append(Fraction(self._windows.get(i, 0)) / length)
         return loads
 
+    def window_load(self, index: int) -> float:
+        """Load (0..1) of window ``index`` (a live view's reading of the last complete window)."""
+        return self._windows.get(index, 0) / self.window_bits
+
     def busy_windows(self) -> list[tuple[int, Ticks]]:
         """(window index, busy bits) of the windows that saw traffic, in time order."""
         return sorted(self._windows.items())
@@ -203,8 +207,9 @@ class BusMonitor:
         self.load.add(err.start, err.end)
         self.counter.add("error")
 
-    def summary(self, until: Ticks) -> dict[str, Any]:
-        """Field names as ``canhil bus simulate --json`` prints them; ``until`` is the run's end in bit times."""
+    def summary(self, until: Ticks, *, windows: bool = True) -> dict[str, Any]:
+        """Field names as ``canhil bus simulate --json`` prints them; ``until`` is the run's end in bit times.
+        ``windows=False`` leaves out the load of every window (a list as long as the run)."""
         duration_s = self.timing.to_seconds(until)
         messages = [
             {"name": name, **s.response.summary(), "lost": s.lost}
@@ -217,7 +222,7 @@ class BusMonitor:
                 "window_s": float(self.timing.to_seconds(self.load.window_bits)),
                 "mean": float(self.load.mean(until)),
                 "peak": float(self.load.peak(until)),
-                "windows": [float(w) for w in self.load.windows(until)],
+                "windows": [float(w) for w in self.load.windows(until)] if windows else [],
             },
             "frames_per_s": self.counter.per_second(duration_s),
             "error_frames": self.counter.counts["error"],

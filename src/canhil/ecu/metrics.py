@@ -29,6 +29,16 @@ class RunMetrics:
         self.e2e: Counter[tuple[str, str]] = Counter()
         self.fallbacks = 0  # the vehicle went back to the driver's steering
 
+    @property
+    def commands(self) -> int:
+        """Commands applied so far."""
+        return self._commands
+
+    @property
+    def saturated(self) -> int:
+        """Of those, commands that said SATURATED."""
+        return self._saturated
+
     def sample(self, out: PlantOutputs, r_ref: float) -> None:
         """One point of the grid (the vehicle ECU adds its own with :meth:`Plant.advance_and_sample`)."""
         self.tracking.add(out.r, out.vy, out.ay, out.fyf, r_ref)

@@ -69,7 +69,8 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
                  clock: RealTimeClock | None = None, stop: threading.Event | None = None,
                  on_ready: Callable[[], None] | None = None, busy_wait: bool = False,
-                 max_lateness_s: float | None = None, realtime: bool = False) -> dict[str, Any]:
+                 max_lateness_s: float | None = None, realtime: bool = False,
+                 attach: Callable[[Clock, Ecu], None] | None = None) -> dict[str, Any]:
     """One ECU on the wall clock: until its spec says its run ends (the vehicle's scenario, an attack's end),
     ``duration_s``, a signal or ``stop``.
 
@@ -79,7 +80,8 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
     lateness of every event (``lateness_s``) and the periodic tasks that overran their period.
     ``realtime`` asks Linux for a SCHED_FIFO priority, locked memory and a CPU of its own for the calling
     thread, and a CPU wake-up latency of zero (:mod:`canhil.clock.realtime`); what it refuses is said on stderr
-    and in the summary, and the run goes on without it.
+    and in the summary, and the run goes on without it. ``attach`` is shown the clock and the ECU before it
+    starts (a live view's tap).
     """
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_database(dbc_path)
@@ -105,6 +107,8 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
                 ecu: Ecu = spec.build(clock, contract, db, transport.send, trace)
                 transport.accept_only(ecu.receives)
                 clock.add_poller(transport.poll)
+                if attach is not None:
+                    attach(clock, ecu)
                 if stop is not None:
                     clock.every(10_000_000, lambda: clock.stop() if stop.is_set() else None, priority=9)
                 ecu.start()

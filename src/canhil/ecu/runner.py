@@ -199,9 +199,10 @@ def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) 
 
 
 def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None,
-             python_can: bool = False) -> SimResult:
+             python_can: bool = False, attach: Callable[[VirtualClock, VehicleEcu], None] | None = None) -> SimResult:
     """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`),
-    or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can)."""
+    or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can).
+    ``attach`` is shown the clock and the vehicle ECU before they start (a live view's tap)."""
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_network(dbc_path)  # what the run reads of the DBC, without importing cantools
     contract = Contract.from_database(db, path=dbc_path)
@@ -230,6 +231,8 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
         _poll_on_send(clock, ct, set(veh.receives))
         clock.add_poller(vt.poll)
         clock.add_poller(ct.poll)
+        if attach is not None:
+            attach(clock, veh)
         veh.start()
         ctl.start()
         clock.run(until=vehicle.duration_ns)
@@ -248,6 +251,19 @@ def delay_budget(db: Database | Network, contract: Contract, vehicle: VehicleSpe
     return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
                              controller_period_s=controller.period_s, event_triggered=controller.event_triggered,
                              secured_bytes=secured_length(contract) if controller.secoc is not None else None)
+
+
+def loop_budget(vehicle: VehicleSpec, controller: ControllerSpec | None = None, *,
+                dbc: str | Path | None = None) -> DelayBudget:
+    """The worst-case loop delay of a run, before it starts (a vehicle ECU alone assumes the controller's
+    defaults: the DBC's cycle, time-triggered)."""
+    dbc_path = dbc if dbc is not None else default_dbc_path()
+    db = load_network(dbc_path)
+    contract = Contract.from_database(db, path=dbc_path)
+    return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
+                             controller_period_s=controller.period_s if controller is not None else None,
+                             event_triggered=controller is not None and controller.event_triggered,
+                             secured_bytes=secured_length(contract) if vehicle.secoc is not None else None)
 
 
 def secured_length(contract: Contract) -> int:

@@ -19,11 +19,13 @@ from canhil.bus.frame import Frame
 from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.stats import ResponseStats
-from canhil.clock import NS_PER_S, Clock, VirtualClock
+from canhil.clock import NS_PER_S, Clock, Event, VirtualClock
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, sample_time_ms
-from canhil.ecu.faults import FaultPlan
+from canhil.ecu.faults import KINDS as FAULT_KINDS
+from canhil.ecu.faults import Fault, FaultPlan
 from canhil.ecu.metrics import RunMetrics, delay_summary
-from canhil.secure.attacks import Attacker
+from canhil.errors import InputError
+from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCReceiver
 from canhil.trace.loop_delay import LoopDelay
@@ -110,6 +112,8 @@ class VehicleEcu:
             config.scenario.segment_rows, reference_denominator(self.plant.vx, p), self.metrics.tracking)
         self._pending = 0  # frames this ECU queued (its own, commands, injected) not yet delivered
         self._bus_may_lag = False  # set by start(): see _lagging_bus_allowed
+        self._restbus_event: Event | None = None  # the next restbus release, while the bus does not lag
+        self.actions: list[dict[str, Any]] = []  # changes made while it runs (a live panel's), with their time
 
     # -- wiring -------------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -175,7 +179,7 @@ class VehicleEcu:
     def _schedule_restbus(self) -> None:
         t = self.bus.next_release()
         if t is not None:
-            self.clock.call_at(self._ns_ceil(t), self._release_restbus, priority=1)
+            self._restbus_event = self.clock.call_at(self._ns_ceil(t), self._release_restbus, priority=1)
 
     def _release_restbus(self) -> None:
         self._pump()
@@ -347,12 +351,79 @@ class VehicleEcu:
         for data in self.cfg.faults.outgoing(codec, self._tx[codec.name], values, now):
             self._queue_own(codec, data)
 
+    # -- changes while it runs (a live panel's controls) ---------------------------------------------------
+    def note(self, action: str, what: str) -> None:
+        """Record a change made while the run goes on (it appears in the summary's ``actions``)."""
+        self.actions.append({"t_s": self.clock.now() / NS_PER_S, "action": action, "what": what})
+
+    def start_fault(self, message: str, kind: str) -> None:
+        """From now until :meth:`stop_fault`, commit ``kind`` on this ECU's own ``message`` frames."""
+        if kind not in FAULT_KINDS:
+            raise InputError(f"fault kind {kind!r} unknown (known: {', '.join(FAULT_KINDS)})")
+        plan = FaultPlan((Fault(message, kind, self.clock.now(), 2**62),))
+        plan.check_messages([self.contract.sensors.name, self.contract.chassis.name])
+        self.cfg.faults.faults += plan.faults
+        self.note("start fault", f"{message}:{kind}")
+
+    def stop_fault(self, message: str, kind: str) -> None:
+        now, faults = self.clock.now(), self.cfg.faults
+        faults.faults = tuple(f._replace(end_ns=now) if (f.message, f.kind) == (message, kind) and f.end_ns > now
+                              else f for f in faults.faults)
+        self.note("stop fault", f"{message}:{kind}")
+
+    def start_attack(self, spec: AttackSpec) -> None:
+        """An attacker node joins the bus now and attacks from now until its END or :meth:`stop_attack`.
+
+        Its observer must see every frame at its end, so the bus stops lagging (see _lagging_bus_allowed)."""
+        attacker = Attacker(spec, self)
+        if self._bus_may_lag:
+            self._pump()
+            self._bus_may_lag = False
+            self._schedule_restbus()
+            self._reschedule()
+        self.attackers.append(attacker)
+        attacker.start()
+        self.note("start attack", spec.label())
+
+    def stop_attack(self, kind: str) -> None:
+        """End every running attack of ``kind``."""
+        for attacker in self.attackers:
+            if attacker.spec.kind == kind and attacker.active():
+                attacker.stop()
+                self.note("stop attack", attacker.spec.label())
+
+    def scale_restbus(self, factor: float) -> None:
+        """From now on the restbus plays at ``factor`` times the rates of its preset."""
+        self._pump()
+        self.bus.scale_restbus(factor, self._bits_ceil(self.clock.now()))
+        if self._restbus_event is not None:
+            self._restbus_event.cancel()
+            self._restbus_event = None
+        if not self._bus_may_lag:
+            self._schedule_restbus()
+        self.note("scale restbus", f"{factor:g}")
+
+    @property
+    def fyf_demand(self) -> float:
+        """The front force the last applied command asked for (N)."""
+        return self._fyf_demand
+
+    @property
+    def secoc_rejected(self) -> int:
+        """Commands SecOC refused so far (0 without SecOC)."""
+        return 0 if self._secoc_rx is None else sum(self._secoc_rx.failures.values())
+
     # -- end of run ---------------------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:
         """Bring the bus and plant up to now, return the summary."""
         self._pump()
         self._advance_plant(self.clock.now())
-        summary = self.metrics.summary(self.bus.summary(self._bits_floor(self.clock.now())))
+        return self.summary()
+
+    def summary(self, *, windows: bool = True) -> dict[str, Any]:
+        """The summary of the run so far (:meth:`finish` brings it up to now first); ``windows=False`` leaves
+        out the list of every load window, which grows with the run."""
+        summary = self.metrics.summary(self.bus.summary(self._bits_floor(self.clock.now()), windows=windows))
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
@@ -366,6 +437,8 @@ class VehicleEcu:
             summary["bus_off_events"] = dict(self.bus.engine.bus_offs)
         if self.attackers:
             summary["attacks"] = [a.summary() for a in self.attackers]
+        if self.actions:
+            summary["actions"] = list(self.actions)
         return summary
 
 

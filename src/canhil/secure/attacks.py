@@ -204,6 +204,15 @@ class Attacker:
             period_ns = max(1, round(NS_PER_S / spec.rate))
             self._task = self.clock.every(period_ns, self._forge_now, offset=self.clock.now(), priority=6)
 
+    def stop(self) -> None:
+        """End the attack now (before its END): its label then gives the span it really ran."""
+        now = self.clock.now()
+        if now >= self.end_ns:
+            return
+        self.end_ns = now
+        self.spec = self.spec.replace(end_s=max(now / NS_PER_S, self.spec.start_s + 1e-9))
+        self._end()
+
     def _end(self) -> None:
         if self._task is not None:
             self._task.cancel()
