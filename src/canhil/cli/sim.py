@@ -6,8 +6,10 @@ import argparse
 import sys
 
 from canhil.cli import _ecu_args as ea
-from canhil.ecu.runner import simulate
+from canhil.cli import _view as vw
+from canhil.ecu.runner import loop_budget, simulate
 from canhil.secure.attacks import AttackSpec
+from canhil.view.tap import ViewTap
 
 COMMAND = "sim"
 HELP = "run both ECUs over the emulated bus in virtual time (one process)"
@@ -23,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--python-can", action="store_true",
                    help="hand the frames between the two ECUs over python-can's virtual interface instead of the "
                         "in-process channel: the same frames and results, slower (python-can copies every frame)")
+    vw.add_view(p, speed=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,16 +34,30 @@ def run(args: argparse.Namespace) -> int:
     vehicle = ea.vehicle_spec(args)
     controller = ea.controller_spec(args)
     vehicle.attacks = tuple(AttackSpec.parse(a) for a in args.attack)
-    result = simulate(vehicle, controller, dbc=args.dbc, python_can=args.python_can)
-    s = result.summary
-    warning = _margin_warning(controller.controller, result.budget, s)
-    s["scenario"] = vehicle.scenario.name
-    s["law"] = controller.controller.law
-    ea.emit_summary(s, args, ea.summary_text(s) + ea.security_text(s))
-    if warning:
-        sys.stdout.flush()
-        print(f"canhil sim: warning: {warning}", file=sys.stderr)
+    with vw.serving(args, COMMAND) as server:
+        tap = None if server is None else _tap(server, args, vehicle, controller)
+        result = simulate(vehicle, controller, dbc=args.dbc, python_can=args.python_can,
+                          attach=None if tap is None else tap.attach)
+        s = result.summary
+        warning = _margin_warning(controller.controller, result.budget, s)
+        s["scenario"] = vehicle.scenario.name
+        s["law"] = controller.controller.law
+        ea.emit_summary(s, args, ea.summary_text(s) + ea.security_text(s))
+        if warning:
+            sys.stdout.flush()
+            print(f"canhil sim: warning: {warning}", file=sys.stderr)
+        vw.hold(server, args, s)
     return 0
+
+
+def _tap(server, args: argparse.Namespace, vehicle, controller) -> ViewTap:
+    """The view's tap of this run, with the summary keys the run adds to the vehicle ECU's."""
+    budget = loop_budget(vehicle, controller, dbc=args.dbc)
+    extra = {"mode": "virtual-time", "duration_s": vehicle.duration_ns / 1e9, "scenario": vehicle.scenario.name,
+             "law": controller.controller.law, "loop_delay_budget": budget.to_dict(),
+             "tau_max_s": controller.controller.tau_max}
+    return ViewTap(server.link, command=COMMAND, speed=args.view_speed, extra=extra,
+                   delay_bound_s=budget.total_s if budget.bounded else None)
 
 
 def _margin_warning(cf, budget, summary: dict) -> str | None:
