@@ -12,9 +12,10 @@ import argparse
 
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.cli import _view as vw
 from canhil.ecu.attacker import attribute_commands
 from canhil.ecu.processes import run_two_processes
-from canhil.ecu.runner import merge_summaries
+from canhil.ecu.runner import loop_budget, merge_summaries
 from canhil.errors import InputError, NotBuiltError
 from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
 from canhil.secure.keys import load_keys
@@ -33,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ea.add_attack(p, "start an attacker process too (canhil attack run): injection, replay or flood, START-END "
                      "from when the loop runs (repeatable)")
     ea.add_common(p)
+    vw.add_view(p)
 
 
 def _transport(args: argparse.Namespace) -> list[str]:
@@ -91,12 +93,27 @@ def run(args: argparse.Namespace) -> int:
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
     ea.check_outputs(args)
     vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
-    ea.controller_spec(args)
+    controller = ea.controller_spec(args)
     if args.secoc is not None:
         load_keys(args.secoc)
     attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate)
     veh_args, ctl_args = _passthrough(args)
-    done = run_two_processes(veh_args, ctl_args, attackers)
+    with vw.serving(args, COMMAND) as server:
+        fds: tuple[int, ...] = ()
+        if server is not None:  # the vehicle ECU owns the bus: its tap feeds the view this process serves
+            fds_arg, fds = server.child_fds()
+            veh_args += ["--view-fds", fds_arg]
+            budget = loop_budget(vehicle, controller, dbc=args.dbc)
+            if budget.bounded:
+                veh_args += ["--view-bound", repr(budget.total_s)]
+        done = run_two_processes(veh_args, ctl_args, attackers, vehicle_fds=fds)
+        summary = _summary(args, done, attackers)
+        vw.hold(server, args, summary)
+    return 130 if done.interrupted else 0
+
+
+def _summary(args: argparse.Namespace, done, attackers: list[list[str]]) -> dict:
+    """The merged summary of the two (or more) processes, printed."""
     used = attribute_commands(done.vehicle, done.controller)
     summary = merge_summaries(done.vehicle, done.controller)
     summary["processes"] = {"vehicle_exit": done.vehicle_exit, "controller_exit": done.controller_exit}
@@ -107,4 +124,4 @@ def run(args: argparse.Namespace) -> int:
         summary["processes"]["attacker_exits"] = done.attacker_exits
         summary["commands_used_by_sender"] = used
     ea.emit_summary(summary, args, ea.summary_text(summary) + ea.security_text(summary))
-    return 130 if done.interrupted else 0
+    return summary

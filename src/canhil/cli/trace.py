@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE
 from canhil.cli import _common as t
+from canhil.cli import _view as vw
 from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.network import Network, load_network
@@ -26,6 +27,7 @@ from canhil.trace.decode import Decoder, Style, output_lines
 from canhil.trace.plot import collect, plot_review, plot_series, resolve_signals
 from canhil.trace.reader import LogReader
 from canhil.trace.review import Limits, Reviewer
+from canhil.view.replay import LogReplay
 
 if TYPE_CHECKING:
     from cantools.database import Database
@@ -54,9 +56,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("review", help="timing, E2E, loop delay, saturation and bus load of a log",
                        description="Review a log. Exit 3 if --controller is given and the verdict fails.")
     _common(p)
-    p.add_argument("--controller", metavar="FILE.json", help="controller file: verdict against its tau_max/u_max")
+    _review_options(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--plot", metavar="FILE.png", help="write the loop-delay histogram and bus load plot")
+    p.set_defaults(_action=_review)
+
+    p = sub.add_parser("view", help="replay a log in the live view (a browser panel) at a chosen speed",
+                       description="Replay a log in the live view: the plots of a running loop and the review's "
+                                   "figures as they grow; it can be paused. Exit status as trace review.")
+    _common(p)
+    _review_options(p)
+    vw.add_view(p, speed=True, default="0")
+    p.set_defaults(_action=_view)
+
+    p = sub.add_parser("plot", help="plot signals against time to a PNG")
+    _common(p)
+    p.add_argument("signals", nargs="+", metavar="SIGNAL", help="Signal or Msg.Signal")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.png")
+    p.set_defaults(_action=_plot)
+
+
+def _review_options(p: argparse.ArgumentParser) -> None:
+    """What the review of a log takes (review and view)."""
+    p.add_argument("--controller", metavar="FILE.json", help="controller file: verdict against its tau_max/u_max")
     p.add_argument("--bitrate", type=t.bitrate, metavar="N",
                    help="bus bit rate in bit/s for the bus load (else taken from --summary; no load without)")
     p.add_argument("--data-bitrate", type=t.bitrate, metavar="N",
@@ -67,13 +89,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--window", type=t.window, default=1.0, metavar="S",
                    help="bus load window in seconds, at least 1e-6 (default 1.0, as canbusload)")
     p.add_argument("--secoc", metavar="KEYS.toml", help="key file: verify the SecOC authenticators of secured frames")
-    p.set_defaults(_action=_review)
-
-    p = sub.add_parser("plot", help="plot signals against time to a PNG")
-    _common(p)
-    p.add_argument("signals", nargs="+", metavar="SIGNAL", help="Signal or Msg.Signal")
-    p.add_argument("-o", "--output", required=True, metavar="FILE.png")
-    p.set_defaults(_action=_plot)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -169,6 +184,56 @@ def _write(chunks: Any) -> None:
 
 # -- review ---------------------------------------------------------------------------------------------------
 def _review(args: argparse.Namespace) -> int:
+    reviewer, reader, dbc = _reviewer(args)
+    for frames in reader.frame_chunks():
+        reviewer.add_all(frames)
+    result = {"log": reader.path, "dbc": dbc, "input": reader.report.to_dict(), **reviewer.result()}
+    if args.json:
+        print_json(result)
+    else:
+        print(format_review(result))
+    if args.plot:
+        plot_review(result, args.plot, f"canhil trace review: {reader.path}")
+    return _review_status(args, reader, result, dbc)
+
+
+def _review_status(args: argparse.Namespace, reader: LogReader, result: dict[str, Any], dbc: str) -> int:
+    status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel)
+    verdict = result.get("verdict")
+    if verdict is not None and not verdict["passed"]:
+        return EXIT_VERDICT_FAILED
+    return status
+
+
+def _view(args: argparse.Namespace) -> int:
+    """The log replayed in the live view; then the review's text, as trace review prints it."""
+    reviewer, reader, dbc = _reviewer(args)
+    meta: dict[str, Any] = {"log": str(reader.path), "bus": f"{reviewer.bitrate} bit/s" if reviewer.bitrate else None,
+                            "u_max_n": reviewer.limits.u_max, "delay_bound_s": _summary_bound(args.summary)}
+    with vw.serving(args, "trace") as server:
+        replay = LogReplay(reviewer, server.link, speed=args.view_speed, meta=meta)
+        replay.play(reader.frame_chunks())
+        result = {"log": reader.path, "dbc": dbc, "input": reader.report.to_dict(), **reviewer.result()}
+        if replay.actions:
+            result["actions"] = replay.actions
+        print(format_review(result))
+        replay.finish(result)
+        status = _review_status(args, reader, result, dbc)
+        server.hold(args.view_linger)
+    return status
+
+
+def _summary_bound(path: str | None) -> float | None:
+    """The worst-case loop delay a run's summary gives (``loop_delay_budget.total_s``), if any."""
+    if not path:
+        return None
+    budget = _read_summary(path).get("loop_delay_budget")
+    total = budget.get("total_s") if isinstance(budget, dict) else None
+    return float(total) if isinstance(total, (int, float)) and not isinstance(total, bool) else None
+
+
+def _reviewer(args: argparse.Namespace) -> tuple[Reviewer, LogReader, str]:
+    """The review of ``args.log`` as its options ask, before any frame: its reviewer, reader and DBC."""
     limits = _limits(args.controller) if args.controller else Limits()
     bitrate = args.bitrate if args.bitrate is not None or not args.summary else _summary_bitrate(args.summary)
     data_bitrate = args.data_bitrate or max(DEFAULT_DATA_BITRATE, bitrate or 0)
@@ -182,21 +247,7 @@ def _review(args: argparse.Namespace) -> int:
     reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
                         channel=args.channel, limits=limits,
                         dbc_path=dbc, keys=keys)
-    for frames in reader.frame_chunks():
-        reviewer.add_all(frames)
-    result = reviewer.result()
-    result = {"log": reader.path, "dbc": dbc, "input": reader.report.to_dict(), **result}
-    if args.json:
-        print_json(result)
-    else:
-        print(format_review(result))
-    if args.plot:
-        plot_review(result, args.plot, f"canhil trace review: {reader.path}")
-    status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel)
-    verdict = result.get("verdict")
-    if verdict is not None and not verdict["passed"]:
-        return EXIT_VERDICT_FAILED
-    return status
+    return reviewer, reader, dbc
 
 
 def _limits(path: str) -> Limits:
@@ -208,6 +259,15 @@ def _limits(path: str) -> Limits:
 
 def _summary_bitrate(path: str) -> int:
     """``bus.bitrate`` of a run summary written by ``canhil sim/run --summary``."""
+    data = _read_summary(path)
+    bitrate = data.get("bus", {}).get("bitrate") if isinstance(data.get("bus"), dict) else None
+    if not isinstance(bitrate, int) or isinstance(bitrate, bool) or bitrate <= 0:
+        raise ParseError("no positive integer 'bus.bitrate' in this summary", path=path)
+    return bitrate
+
+
+def _read_summary(path: str) -> dict[str, Any]:
+    """A run summary written by ``canhil sim/run --summary``, as a JSON object."""
     import json
 
     try:
@@ -219,11 +279,9 @@ def _summary_bitrate(path: str) -> int:
         raise ParseError(f"not valid JSON: {exc.msg}", path=path, line=exc.lineno) from None
     except UnicodeDecodeError:
         raise ParseError("not UTF-8 text", path=path) from None
-    bitrate = data.get("bus", {}).get("bitrate") if isinstance(data, dict) and isinstance(data.get("bus"), dict) \
-        else None
-    if not isinstance(bitrate, int) or isinstance(bitrate, bool) or bitrate <= 0:
-        raise ParseError("no positive integer 'bus.bitrate' in this summary", path=path)
-    return bitrate
+    if not isinstance(data, dict):
+        raise ParseError("not a JSON object (a run summary)", path=path)
+    return data
 
 
 def _ms(x: float | None) -> str:

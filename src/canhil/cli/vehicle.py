@@ -6,7 +6,11 @@ import argparse
 
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.cli import _view as vw
 from canhil.ecu.realtime_runner import run_realtime
+from canhil.ecu.runner import VehicleSpec, loop_budget
+from canhil.view.link import Link
+from canhil.view.tap import ViewTap
 
 COMMAND = "vehicle"
 EXIT_AT_ONCE = True  # a signal ends it within a second: no interpreter teardown after the summary
@@ -20,16 +24,37 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ea.add_secoc(p, payload_counts=True)
     ea.add_controller_file(p, what=": the vehicle reports and checks its u_max")
     ea.add_common(p)
+    vw.add_view(p, hidden_fds=True)
 
 
 def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
 
     spec = ea.vehicle_spec(args)
-    summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,
-                           dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
-                           busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
-                           realtime=args.realtime)
-    summary["scenario"] = spec.scenario.name
-    ea.emit_summary(summary, args, ea.summary_text(summary))
+    with vw.serving(args, COMMAND) as server:
+        tap = _tap(args, spec, server.link if server is not None else None)
+        summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,
+                               dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
+                               busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
+                               realtime=args.realtime, attach=None if tap is None else tap.attach)
+        summary["scenario"] = spec.scenario.name
+        ea.emit_summary(summary, args, ea.summary_text(summary))
+        if tap is not None:
+            tap.finish(summary)
+        vw.hold(server, args)
     return 0
+
+
+def _tap(args: argparse.Namespace, spec: VehicleSpec, link: Link | None) -> ViewTap | None:
+    """The view's tap: of this command's own view, or of the view ``canhil run`` serves (``--view-fds``)."""
+    if link is None and args.view_fds is None:
+        return None
+    command = COMMAND if link is not None else "run"
+    if link is None:
+        link = Link.from_fds(args.view_fds)
+    bound = args.view_bound
+    if bound is None:
+        budget = loop_budget(spec, dbc=args.dbc)
+        bound = budget.total_s if budget.bounded else None
+    extra = {"mode": "real-time", "scenario": spec.scenario.name, "duration_s": spec.duration_ns / 1e9}
+    return ViewTap(link, command=command, extra=extra, delay_bound_s=bound)

@@ -70,10 +70,10 @@ def _wait_first(*procs: subprocess.Popen) -> subprocess.Popen:
         time.sleep(0.02)
 
 
-def _spawn(argv: list[str], err: Path) -> subprocess.Popen:
+def _spawn(argv: list[str], err: Path, pass_fds: tuple[int, ...] = ()) -> subprocess.Popen:
     """A child whose stderr goes to ``err``: its error line becomes this process's, the rest is relayed."""
     with err.open("wb") as sink:
-        return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=sink)
+        return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=sink, pass_fds=pass_fds)
 
 
 def _reason(err: Path, role: str) -> str:
@@ -95,7 +95,7 @@ def _lines(err: Path) -> list[str]:
 
 
 def run_two_processes(vehicle_args: list[str], controller_args: list[str],
-                      attackers_args: list[list[str]] = ()) -> TwoProcessRun:
+                      attackers_args: list[list[str]] = (), vehicle_fds: tuple[int, ...] = ()) -> TwoProcessRun:
     """Run ``canhil controller CONTROLLER_ARGS``, ``canhil attack run ARGS`` for each of ``attackers_args`` and
     ``canhil vehicle VEHICLE_ARGS`` as children.
 
@@ -103,6 +103,7 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str],
     an error (a lateness error, a bus that went away); the others are then stopped. Raises
     :class:`EcuProcessError` with the failing ECU's one-line error when one of the two fails or a child never
     gets ready, and ``KeyboardInterrupt`` when a signal stopped the run before the vehicle started.
+    ``vehicle_fds``: descriptors the vehicle inherits (the pipes of a live view).
     """
     cmd = [sys.executable, "-m", "canhil"]
     with tempfile.TemporaryDirectory(prefix="canhil-run-") as tmp:
@@ -141,7 +142,8 @@ def run_two_processes(vehicle_args: list[str], controller_args: list[str],
                 if interrupted:
                     raise KeyboardInterrupt from None  # stopped before the run began: nothing to summarise
                 raise
-            veh = _spawn([*cmd, "vehicle", *vehicle_args, "--summary", str(t / "vehicle.json")], err["vehicle"])
+            veh = _spawn([*cmd, "vehicle", *vehicle_args, "--summary", str(t / "vehicle.json")], err["vehicle"],
+                         vehicle_fds)
             first = _wait_first(veh, ctl)  # an attacker that ends (its attack is over) does not end the run
         finally:
             ctl_rc = _stop(ctl, signalled)

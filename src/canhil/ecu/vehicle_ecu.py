@@ -395,7 +395,7 @@ class VehicleEcu:
     def scale_restbus(self, factor: float) -> None:
         """From now on the restbus plays at ``factor`` times the rates of its preset."""
         self._pump()
-        self.bus.scale_restbus(factor, self._bits_ceil(self.clock.now()))
+        self.bus.scale_restbus(factor, self._bits_floor(self.clock.now()) + 1)  # after what _pump released
         if self._restbus_event is not None:
             self._restbus_event.cancel()
             self._restbus_event = None

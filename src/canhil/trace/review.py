@@ -182,6 +182,13 @@ class BusLoad:
             i, start = last, last * w
         self._high, self._index, self._current = (i + 1) * w, i, end - start
 
+    def window_load(self, index: int) -> float:
+        """Load (0..1) of window ``index`` once a later frame has ended (a live replay's reading)."""
+        busy = self._windows.get(index, 0) + (self._current if index == self._index else 0)
+        if self._runs and self._runs[-1][0] <= index < self._runs[-1][1]:
+            busy = self.window_ticks
+        return float(busy / self.window_ticks)
+
     def _flush(self) -> None:
         """The busy ticks of the last frame's window into the table of windows."""
         if self._current:

@@ -11,6 +11,7 @@ terminal (as Jupyter does), so a browser opened without it watches only.
 
 from __future__ import annotations
 
+import importlib.util
 import ipaddress
 import json
 import math
@@ -29,6 +30,9 @@ from canhil.errors import InputError, ViewError
 LOOPBACK = "127.0.0.1"
 MAX_BACKLOG = 4 << 20  # bytes waiting for the server; beyond this rows are dropped, the loop never waits
 READY_TIMEOUT_S = 60.0  # the server imports aiohttp: seconds on a loaded host
+FLUSH_S = 0.05  # wall seconds between batches to the server (and between looks for controls)
+SUMMARY_S = 1.0  # wall seconds between summaries so far
+PAUSE_POLL_S = 0.05  # how often a paused replay looks for its resume
 TOKEN_ENV = "CANHIL_VIEW_TOKEN"  # the token reaches the server in its environment, not on its command line
 
 
@@ -185,6 +189,8 @@ class ViewServer:
 
     def __init__(self, address: str, command: str, *, controls: bool = True) -> None:
         host, port, explicit = parse_address(address)
+        if importlib.util.find_spec("aiohttp") is None:
+            raise ViewError("--view needs the view extra (its server, aiohttp): pip install 'canhil[view]'")
         self.command = command
         self.token = secrets.token_urlsafe(18)
         rows_r, rows_w = os.pipe()
@@ -237,9 +243,8 @@ class ViewServer:
                                     f"{self.process.returncode} before it listened")
 
     def child_fds(self) -> tuple[str, tuple[int, int]]:
-        """``--view-fds`` for a child process that runs the loop, and the descriptors it must inherit."""
-        os.set_inheritable(self.link.out_fd, True)
-        os.set_inheritable(self.link.in_fd, True)
+        """``--view-fds`` for a child process that runs the loop, and the descriptors it must inherit
+        (``pass_fds``)."""
         return f"{self.link.out_fd},{self.link.in_fd}", (self.link.out_fd, self.link.in_fd)
 
     def hold(self, linger_s: float | None) -> None:

@@ -56,6 +56,7 @@ class ViewApp:
         self.app = web.Application(client_max_size=MAX_CONTROL_BYTES)
         self.app.add_routes([
             web.get("/", self.index),
+            web.get("/favicon.ico", self.no_icon),
             web.get("/api/summary", self.summary),
             web.get("/api/series", self.series),
             web.get("/api/state", self.state),
@@ -65,6 +66,9 @@ class ViewApp:
 
     async def index(self, request: web.Request) -> web.FileResponse:
         return web.FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+
+    async def no_icon(self, request: web.Request) -> web.Response:
+        return web.Response(status=204)
 
     async def summary(self, request: web.Request) -> web.Response:
         return _json(self.store.summary)

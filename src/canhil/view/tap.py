@@ -30,11 +30,8 @@ from canhil.errors import CanhilError, InputError
 from canhil.secure.attacks import KINDS as ATTACK_KINDS
 from canhil.secure.attacks import AttackSpec
 from canhil.vehicle.manoeuvres import yaw_rate_reference
-from canhil.view.link import Link
+from canhil.view.link import FLUSH_S, PAUSE_POLL_S, SUMMARY_S, Link
 
-FLUSH_S = 0.05  # wall seconds between batches (and between looks for controls)
-SUMMARY_S = 1.0  # wall seconds between summaries so far
-PAUSE_POLL_S = 0.05
 ATTACK_SPAN_S = 1e6  # an attack started from the panel runs until stopped (or the run ends)
 
 
@@ -176,9 +173,10 @@ class ViewTap:
                 veh.stop_attack(kind)
                 return
             t = self.clock.now() / NS_PER_S
+            end = self.extra.get("duration_s") or 0.0  # until the run ends (or it is stopped)
+            end = end if end > t else t + ATTACK_SPAN_S
             options = str(msg.get("options") or "")
-            veh.start_attack(AttackSpec.parse(f"{kind}:{t:.9f}-{t + ATTACK_SPAN_S:.9f}"
-                                              + (f":{options}" if options else "")))
+            veh.start_attack(AttackSpec.parse(f"{kind}:{t:.9f}-{end:.9f}" + (f":{options}" if options else "")))
         elif do == "load":
             veh.scale_restbus(float(msg["scale"]))
         elif do == "pause":
