@@ -98,6 +98,7 @@ class Link:
 
     def send(self, obj: Any) -> bool:
         """Queue one message and write what the pipe takes now; False when it was dropped."""
+        self.flush()  # first what waits: it makes room, or finds the server gone
         if self.broken:
             return False
         data = dumps(obj)
