@@ -40,7 +40,7 @@ def _chromium() -> str | None:
 
 
 @pytest.fixture(scope="module")
-def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator:
+def browser() -> Iterator:
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
@@ -49,8 +49,8 @@ def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator:
     if chromium is None:
         _unavailable("no chromium: install Debian's chromium package (apt-get install chromium) as root")
     with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=chromium, args=[
-            *CHROMIUM_ARGS, f"--user-data-dir={tmp_path_factory.mktemp('chromium')}"])
+        # launch() gives the browser a fresh profile of its own (Playwright refuses --user-data-dir here)
+        b = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
         yield b
         b.close()
 
