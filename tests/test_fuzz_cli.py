@@ -64,6 +64,10 @@ OPTIONS = [
     (["codesign"], "--safety"), (["codesign"], "--bitrate"), (["codesign"], "--sensor-period"),
     (["codesign"], "--controller-period"), (["codesign"], "--sensor-id"), (["codesign"], "--command-id"),
     (["sweep"], "--samples"), (["sweep"], "--seed"), (["sweep"], "--duration"), (["sweep"], "--workers"),
+    (SIM, "--view-speed"), (SIM, "--view-linger"), (VEHICLE, "--view-linger"), (VEHICLE, "--view-bound"),
+    (RUN, "--view-linger"), (["trace", "view", LOG], "--view-speed"), (["trace", "view", LOG], "--view-linger"),
+    (["trace", "view", LOG], "--bitrate"), (["trace", "view", LOG], "--window"),
+    (["trace", "view", LOG], "--data-bitrate"),
 ]
 
 
@@ -96,6 +100,8 @@ def _cheap(args: argparse.Namespace) -> bool:
     cmd = args.command
     if cmd in ("synth", "paper", "run", "codesign", "sweep", "attack"):
         return False  # minutes of design or runs, or a real interface: their values are checked at parse
+    if getattr(args, "view", None) is not None:
+        return False  # a live view serves until Ctrl-C or --view-linger: its values are checked at parse
     duration = getattr(args, "duration", None) or 0.05
     return duration <= 0.2 and duration * getattr(args, "time_scale", 1.0) <= 0.5
 

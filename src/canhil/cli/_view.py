@@ -12,6 +12,7 @@ from canhil.view.link import ViewServer
 
 view_speed = t.number(0.0, 1000.0, unit="x real time")  # 0: unpaced
 linger = t.number(0.0, t.MAX_DURATION_S)
+bound = t.number(0.0, 3600.0)  # a worst-case loop delay, in seconds (canhil run computes it)
 
 
 def add_view(p: argparse.ArgumentParser, *, speed: bool = False, default: str | None = None,
@@ -28,7 +29,7 @@ def add_view(p: argparse.ArgumentParser, *, speed: bool = False, default: str | 
                    help="keep the view up S seconds after the run (default: until Ctrl-C)")
     if hidden_fds:  # canhil run hands its vehicle ECU the pipes of the view it serves
         p.add_argument("--view-fds", help=argparse.SUPPRESS)
-        p.add_argument("--view-bound", type=float, help=argparse.SUPPRESS)
+        p.add_argument("--view-bound", type=bound, help=argparse.SUPPRESS)
 
 
 @contextmanager

@@ -81,7 +81,7 @@ function plot(id, series, opts = {}) {
   const u = new uPlot({
     width: width(el), height: 190, legend: {live: false}, cursor: {drag: {x: true, y: false}},
     scales: {x: {time: false}, ...(opts.scales || {})},
-    axes: opts.axes || [{}, {}],
+    axes: opts.axes || [{}, {size: 64}],  // room for "−2,000"
     series: [{label: opts.xlabel || "t (s)"}, ...series],
     hooks: opts.hooks || {},
   }, [[], ...series.map(() => [])], el);
@@ -116,7 +116,7 @@ function buildPlots() {
     status: plot("plot-status", [line("E2E", "#c62828"), line("SecOC", "#6a1b9a"),
                                  line("status", "#2e7d32", {scale: "status", paths: uPlot.paths.stepped({align: 1})})],
                  {scales: {status: {range: [-0.2, 2.2]}},
-                  axes: [{}, {}, {scale: "status", side: 1, grid: {show: false}, size: 90,
+                  axes: [{}, {size: 64}, {scale: "status", side: 1, grid: {show: false}, size: 90,
                                   values: (u, v) => v.map(x => ["driver", "ACTIVE", "SATURATED"][x] || "")}]}),
   };
   addEventListener("resize", () => { for (const p of Object.values(plots)) p.u.setSize({width: width(p.el), height: 190}); });
