@@ -268,3 +268,25 @@ def test_sim_with_a_view_prints_the_summary_it_prints_without_and_a_bad_port_is_
     bad = subprocess.run([*cmd, "--view", "70000"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 1 and bad.stderr.strip().splitlines() == [
         "canhil sim: error: --view '70000': the port must be within 0..65535 (0: any free port)"]
+
+
+def test_a_vehicle_ecu_feeds_the_view_its_parent_serves_through_the_pipes_it_inherits():
+    """What ``canhil run --view`` hands its vehicle process (``--view-fds``): the rows, then its summary."""
+    rows_r, rows_w = os.pipe()
+    ctl_r, ctl_w = os.pipe()
+    cmd = [sys.executable, "-m", "canhil", "vehicle", "--interface", "virtual", "--channel", "canhil-view-fds",
+           "--bus", "ideal", "--duration", "0.3", "--law", "hinf", "--json", "--view-fds", f"{rows_w},{ctl_r}",
+           "--view-bound", "0.02"]
+    proc = subprocess.Popen(cmd, pass_fds=(rows_w, ctl_r), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    os.close(rows_w)
+    os.close(ctl_r)
+    with os.fdopen(rows_r, "rb") as f:
+        got = [json.loads(line) for line in f if line.strip()]
+    out, err = proc.communicate(timeout=120)
+    os.close(ctl_w)
+    assert proc.returncode == 0, err
+    assert got[0]["meta"]["command"] == "run" and got[0]["meta"]["mode"] == "real-time"
+    assert got[0]["meta"]["delay_bound_s"] == 0.02 and got[0]["meta"]["controls"]["pause"] is False
+    assert sum(len(m.get("rows", ())) for m in got) >= 20  # 0.3 s of 10 ms rows (the wall clock may drop none)
+    assert got[-1] == {"final": json.loads(out)}
+    assert "live view" not in err  # the parent serves it and prints its address
