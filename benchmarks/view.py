@@ -114,8 +114,15 @@ def realtime_pair(duration: float, tap: ViewTap | None) -> dict:
     vehicle, controller = specs(duration)
     origin = time.perf_counter_ns() + 300_000_000
     stop = threading.Event()
-    th = threading.Thread(target=lambda: run_realtime(controller, "virtual", "canhil-bench-view", stop=stop,
-                                                      clock=RealTimeClock(1.0, origin_ns=origin)))
+
+    def ctl() -> None:
+        try:
+            run_realtime(controller, "virtual", "canhil-bench-view", stop=stop,
+                         clock=RealTimeClock(1.0, origin_ns=origin))
+        except LatenessError as exc:  # the host could not keep up: the vehicle's figures say so
+            print(f"  controller stopped: {exc}")
+
+    th = threading.Thread(target=ctl)
     th.start()
     try:
         return run_realtime(vehicle, "virtual", "canhil-bench-view", stop=threading.Event(),

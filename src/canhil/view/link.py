@@ -11,17 +11,11 @@ terminal (as Jupyter does), so a browser opened without it watches only.
 
 from __future__ import annotations
 
-import importlib.util
-import ipaddress
 import json
 import math
 import os
-import secrets
 import select
-import signal
-import subprocess
 import sys
-import threading
 import time
 from typing import Any
 
@@ -55,6 +49,8 @@ def parse_address(text: str) -> tuple[str, int, bool]:
 
 
 def is_loopback(host: str) -> bool:
+    import ipaddress  # only a view's start needs it (as the other modules below: a run without --view pays none)
+
     if host == "localhost":
         return True
     try:
@@ -189,6 +185,10 @@ class ViewServer:
     :meth:`close` (after :meth:`hold`, which keeps the finished run on the page)."""
 
     def __init__(self, address: str, command: str, *, controls: bool = True) -> None:
+        import importlib.util
+        import secrets
+        import subprocess
+
         host, port, explicit = parse_address(address)
         if importlib.util.find_spec("aiohttp") is None:
             raise ViewError("--view needs the view extra (its server, aiohttp): pip install 'canhil[view]'")
@@ -250,6 +250,9 @@ class ViewServer:
 
     def hold(self, linger_s: float | None) -> None:
         """Keep the finished run on the page: ``linger_s`` seconds, or (None) until SIGINT/SIGTERM."""
+        import signal
+        import threading
+
         if linger_s is not None and linger_s <= 0:
             return
         until = "until Ctrl-C" if linger_s is None else f"for {linger_s:g} s"
@@ -266,6 +269,8 @@ class ViewServer:
 
     def close(self) -> None:
         """End the server: it ends when its rows pipe closes."""
+        import subprocess
+
         self.link.close()
         try:
             self.process.wait(10)
