@@ -203,14 +203,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="2 repeats, 2 s real-time runs, 2 min memory run (CI)")
     ap.add_argument("--minutes", type=float, default=60.0, help="length of the long memory run (default 60)")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, help="runs of each kind (default 5; 2 with --quick)")
     ap.add_argument("--memory-child", type=float, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_child is not None:
         memory_child(args.memory_child)
         return
     print(host_load())
-    repeats = 2 if args.quick else args.repeats
+    repeats = args.repeats or (2 if args.quick else 5)
     sim_speed(repeats)
     realtime(2.0 if args.quick else 10.0, repeats)
     memory(2.0 if args.quick else args.minutes)
