@@ -290,3 +290,74 @@ def test_a_vehicle_ecu_feeds_the_view_its_parent_serves_through_the_pipes_it_inh
     assert sum(len(m.get("rows", ())) for m in got) >= 20  # 0.3 s of 10 ms rows (the wall clock may drop none)
     assert got[-1] == {"final": json.loads(out)}
     assert "live view" not in err  # the parent serves it and prints its address
+
+
+def _serving(argv: list[str]) -> tuple[subprocess.Popen, str, str]:
+    """A command with ``--view 0`` running: the process, its address and its token."""
+    proc = subprocess.Popen([sys.executable, "-m", "canhil", *argv, "--view", "0", "--view-linger", "60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in proc.stderr:
+        if "live view with controls at " in line:
+            url, _, token = line.split(" at ", 1)[1].strip().partition("?token=")
+            return proc, url, token
+    raise AssertionError(f"no view address: {proc.communicate()}")
+
+
+def _wait_final(url: str) -> None:
+    for _ in range(600):
+        if _get(url + "api/state")["final"]:
+            return
+        threading.Event().wait(0.1)
+    raise AssertionError("the run did not end")
+
+
+def test_a_paused_replay_of_a_virtual_time_run_stops_the_run_and_both_are_in_its_summary(tmp_path):
+    proc, url, token = _serving(["sim", "--duration", "4", "--view-speed", "2", "--json"])
+    try:
+        for _ in range(300):
+            if _get(url + "api/series?since=-1")["rows"]["count"] > 50:
+                break
+            threading.Event().wait(0.05)
+        assert _post(url + "api/control", {"do": "pause", "on": True}, token)[0] == 202
+        for _ in range(100):
+            if _get(url + "api/state")["paused"]:
+                break
+            threading.Event().wait(0.05)
+        held = _get(url + "api/series?since=-1")["rows"]["count"]
+        threading.Event().wait(1.0)  # 2 s of the run at 2x, had it not been paused
+        assert _get(url + "api/series?since=-1")["rows"]["count"] <= held + 5  # one batch in flight at most
+        assert _post(url + "api/control", {"do": "pause", "on": False}, token)[0] == 202
+        _wait_final(url)
+        summary = _get(url + "api/summary")
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=60)
+    printed = json.loads(out)
+    assert summary == json.loads(json.dumps(printed))
+    assert [a["action"] for a in printed["actions"]] == ["pause", "resume"]
+    assert printed["actions"][0]["t_s"] == printed["actions"][1]["t_s"]  # no emulated time passed meanwhile
+
+
+def test_a_log_replayed_in_the_view_ends_with_the_review_of_the_same_log(tmp_path):
+    log, summary = tmp_path / "run.log", tmp_path / "run.json"
+    subprocess.run([sys.executable, "-m", "canhil", "sim", "--duration", "2", "--trace", str(log), "--summary",
+                    str(summary)], check=True, capture_output=True)
+    review = subprocess.run([sys.executable, "-m", "canhil", "trace", "review", str(log), "--summary", str(summary),
+                             "--json"], check=True, capture_output=True, text=True)
+    proc, url, _ = _serving(["trace", "view", str(log), "--summary", str(summary), "--view-speed", "0"])
+    try:
+        _wait_final(url)
+        final = _get(url + "api/summary")
+        series = _get(url + "api/series?since=-1&delays_since=-1")
+        state = _get(url + "api/state")
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=60)
+    expected = json.loads(review.stdout)
+    assert final == expected
+    sensors = next(m for m in expected["messages"] if m["name"] == "VDM_Sensors")["count"]
+    assert series["rows"]["count"] == sensors  # one row per sensor frame
+    assert series["delays"]["count"] == expected["loop_delay_s"]["count"]  # the review's matched delays
+    assert max(series["delays"]["columns"]["delay_s"]) == pytest.approx(expected["loop_delay_s"]["max"], abs=1e-6)
+    assert state["meta"]["delay_bound_s"] == json.loads(summary.read_text())["loop_delay_budget"]["total_s"]
+    assert [x for x in series["rows"]["columns"]["bus_load"] if x is not None]  # --summary gave the bit rate
