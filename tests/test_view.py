@@ -97,10 +97,17 @@ def test_the_tap_changes_nothing_the_run_computes_and_sees_every_sensor_period()
     link, got, th = _drained_link()
     tap = ViewTap(link, command="sim", speed=0)
     tapped = simulate(vehicle, controller, attach=tap.attach).summary
+    so_far = tap.summary_so_far()  # at the end: what the page showed last before the command's own summary
     tap.finish(tapped)
     link.close()
     th.join()
     assert tapped == plain
+    assert set(so_far) <= set(plain)  # the command's keys (it adds the budget's figures at the end)
+    for key in ("rms_yaw_error_deg_s", "max_abs_fyf_n", "loop_delay_s", "frames", "duration_s"):
+        assert so_far[key] == plain[key], key
+    # the tap reads the vehicle ECU: the controller's findings join at the end
+    assert so_far["e2e_errors"] == {"received_by_vehicle": plain["e2e_errors"]["received_by_vehicle"]}
+    assert so_far["bus_load"] == {**plain["bus_load"]}  # the peak kept by the tap is the windows' peak
     rows = [r for m in got for r in m.get("rows", ())]
     assert len(rows) == round(vehicle.duration_ns / 10_000_000) + 1  # t = 0, 0.01, ... 10.00 (the end included)
     delays = [d for m in got for d in m.get("delays", ())]

@@ -209,7 +209,8 @@ class BusMonitor:
 
     def summary(self, until: Ticks, *, windows: bool = True) -> dict[str, Any]:
         """Field names as ``canhil bus simulate --json`` prints them; ``until`` is the run's end in bit times.
-        ``windows=False`` leaves out the load of every window (a list as long as the run)."""
+        ``windows=False`` leaves out the load of every window and the peak over them (``peak`` None): both cost
+        time in proportion to the run's length, too much for a summary taken again and again while it runs."""
         duration_s = self.timing.to_seconds(until)
         messages = [
             {"name": name, **s.response.summary(), "lost": s.lost}
@@ -221,7 +222,7 @@ class BusMonitor:
             "bus_load": {
                 "window_s": float(self.timing.to_seconds(self.load.window_bits)),
                 "mean": float(self.load.mean(until)),
-                "peak": float(self.load.peak(until)),
+                "peak": float(self.load.peak(until)) if windows else None,
                 "windows": [float(w) for w in self.load.windows(until)] if windows else [],
             },
             "frames_per_s": self.counter.per_second(duration_s),

@@ -422,7 +422,8 @@ class VehicleEcu:
 
     def summary(self, *, windows: bool = True) -> dict[str, Any]:
         """The summary of the run so far (:meth:`finish` brings it up to now first); ``windows=False`` leaves
-        out the list of every load window, which grows with the run."""
+        out what costs time in proportion to the run's length: the list of every load window and the peak load
+        (None) over them."""
         summary = self.metrics.summary(self.bus.summary(self._bits_floor(self.clock.now()), windows=windows))
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)

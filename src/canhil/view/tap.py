@@ -65,6 +65,7 @@ class ViewTap:
         self._delays: list[tuple[float, float]] = []
         self._saturated = 0
         self._dropped_told = 0
+        self._peak_load = 0.0  # of the complete load windows so far (the summary so far does not scan them)
 
     # -- wiring -------------------------------------------------------------------------------------------
     def attach(self, clock: Clock, veh: VehicleEcu) -> None:
@@ -103,6 +104,8 @@ class ViewTap:
         self._saturated = saturated
         window = self._bits_floor(now) // self._window_bits - 1  # the last complete load window
         load = veh.bus.monitor.load.window_load(window) if window >= 0 else None
+        if load is not None and load > self._peak_load:  # every window is read: the sensor period is shorter
+            self._peak_load = load
         self._rows.append([t, out.r, yaw_rate_reference(steer, plant.vx, veh.params), veh.fyf_demand, out.fyf,
                            steer, plant.delta_cmd, out.delta, status, load, sum(veh.metrics.e2e.values()),
                            veh.secoc_rejected])
@@ -144,8 +147,10 @@ class ViewTap:
             self._flush(time.monotonic())
 
     def summary_so_far(self) -> dict[str, Any]:
-        """The run's summary as of now, with the command's keys (the loop-delay histogram's windows left out)."""
+        """The run's summary as of now, with the command's keys; the peak bus load is the tap's own (the same
+        windows' maximum), since scanning every window costs the loop time in proportion to the run's length."""
         s = merge_summaries(self.veh.summary(windows=False), None)
+        s["bus_load"]["peak"] = self._peak_load
         s.update(self.extra)
         s["duration_s"] = self.clock.now() / NS_PER_S
         return s
