@@ -57,10 +57,11 @@ def browser() -> Iterator:
 
 @pytest.fixture
 def sim(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, str, Path]]:
-    """A running ``canhil sim --view`` (played at 2x), its address with the token, and its summary file."""
+    """A running ``canhil sim --view`` (played at half real time: 20 s, so that a browser slowed by a busy host
+    still finds it running), its address with the token, and its summary file."""
     summary = tmp_path / "summary.json"
     proc = subprocess.Popen([sys.executable, "-m", "canhil", "sim", "--scenario", "dlc", "--view", "0",
-                             "--view-speed", "2", "--view-linger", "300", "--summary", str(summary), "--json"],
+                             "--view-speed", "0.5", "--view-linger", "300", "--summary", str(summary), "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     url = None
     try:
@@ -87,20 +88,27 @@ def test_the_panel_follows_the_run_shows_its_summary_and_its_controls_act_on_the
     page.on("pageerror", lambda e: problems.append(str(e)))
     page.on("requestfailed", lambda r: problems.append(f"request failed: {r.url}"))
     page.goto(url)
-    page.wait_for_function("Number(document.querySelector('#plot-yaw').dataset.points) >= 150", timeout=60_000)
+    page.wait_for_function("Number(document.querySelector('#plot-yaw').dataset.points) >= 100", timeout=60_000)
     assert page.inner_text("#access") == "controls"
-    assert page.is_visible("#attack-start")
+    page.select_option("#attack-kind", "injection")
+    page.click("#attack-start", timeout=5_000)  # the run is still going: the controls are there
+    page.wait_for_function("document.querySelector('#actions').textContent.includes('start attack')", timeout=30_000)
+
+    page.click("#pause", timeout=5_000)  # the run waits while a second browser joins (slow on a busy host)
+    page.wait_for_selector("#state.paused", timeout=30_000)
 
     watcher = browser.new_page()  # a second browser, without the token: it watches only
     watcher.goto(url.split("?")[0])
     watcher.wait_for_function("document.querySelector('#access').textContent === 'watch only'", timeout=30_000)
     assert not watcher.is_visible("#controls")
+    assert not watcher.is_visible("#attack-start")
+    watcher.close()
 
-    page.select_option("#attack-kind", "injection")
-    page.click("#attack-start")
-    page.wait_for_function("document.querySelector('#actions').textContent.includes('start attack')", timeout=30_000)
-    page.wait_for_timeout(1000)
-    page.click("#attack-stop")
+    page.bring_to_front()
+    page.click("#resume", timeout=5_000)
+    page.wait_for_selector("#state.running", timeout=30_000)
+    page.wait_for_timeout(500)
+    page.click("#attack-stop", timeout=5_000)
     page.wait_for_selector("#state.done", timeout=120_000)
     page.wait_for_timeout(700)  # one more poll of the summary
 
@@ -117,9 +125,9 @@ def test_the_panel_follows_the_run_shows_its_summary_and_its_controls_act_on_the
     assert page.inner_text("#num-loop_delay_p99") == f"{1e3 * summary['loop_delay_s']['p99_s']:.3f} ms"
     # the click is in the summary, with its time, and the attack really ran
     actions = summary["actions"]
-    assert [a["action"] for a in actions] == ["start attack", "stop attack"]
-    start, stop = actions[0]["t_s"], actions[1]["t_s"]
-    assert 0 < start < stop < 10
+    assert [a["action"] for a in actions] == ["start attack", "pause", "resume", "stop attack"]
+    start, stop = actions[0]["t_s"], actions[3]["t_s"]
+    assert 0 < start <= actions[1]["t_s"] == actions[2]["t_s"] < stop < 10  # no emulated time passed in the pause
     assert summary["attacks"] == [{"attack": f"injection:{start:g}-{stop:g}",
                                    "frames_sent": summary["attacks"][0]["frames_sent"]}]
     assert summary["attacks"][0]["frames_sent"] > 0
