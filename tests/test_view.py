@@ -282,7 +282,8 @@ def test_a_vehicle_ecu_feeds_the_view_its_parent_serves_through_the_pipes_it_inh
     rows_r, rows_w = os.pipe()
     ctl_r, ctl_w = os.pipe()
     cmd = [sys.executable, "-m", "canhil", "vehicle", "--interface", "virtual", "--channel", "canhil-view-fds",
-           "--bus", "ideal", "--duration", "0.3", "--law", "hinf", "--json", "--view-fds", f"{rows_w},{ctl_r}",
+           "--bus", "ideal", "--duration", "0.3", "--max-lateness", "1", "--law", "hinf", "--json",
+           "--view-fds", f"{rows_w},{ctl_r}",
            "--view-bound", "0.02"]
     proc = subprocess.Popen(cmd, pass_fds=(rows_w, ctl_r), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     os.close(rows_w)
