@@ -16,6 +16,7 @@ from .test_vcan_canhil import skip_if_the_host_stalled
 
 SCRIPT = r"""
 set -u
+ip link set lo up  # the view listens on loopback, which the VM's init leaves down
 "$PYTHON" -m canhil run --interface socketcan --channel vcan0 --bus ideal --scenario slc --duration 3 \
     --time-scale 10 --max-lateness 1 --view 0 --view-linger 600 --summary "$OUT/view.json" \
     > /dev/null 2> "$OUT/view.err" & r_pid=$!
@@ -88,7 +89,7 @@ def vm_view(vcan_vm, tmp_path_factory) -> Path:
 @pytest.mark.slow
 def test_canhil_run_with_a_view_shows_the_loop_and_an_attack_posted_to_it_runs_in_the_vehicle(vm_view: Path):
     rc = (vm_view / "rc.txt").read_text()
-    if "run=0" not in rc:
+    if "run=0" not in rc or "client=0" not in rc:
         skip_if_the_host_stalled(vm_view / "view.err")
     client = (vm_view / "client.txt").read_text()
     assert "client=0" in rc, client + (vm_view / "view.err").read_text()

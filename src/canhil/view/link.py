@@ -23,7 +23,7 @@ from canhil.errors import InputError, ViewError
 
 LOOPBACK = "127.0.0.1"
 MAX_BACKLOG = 4 << 20  # bytes waiting for the server; beyond this rows are dropped, the loop never waits
-READY_TIMEOUT_S = 60.0  # the server imports aiohttp: seconds on a loaded host
+READY_TIMEOUT_S = 300.0  # the server imports aiohttp: seconds on a loaded host, minutes under emulation (QEMU/TCG)
 FLUSH_S = 0.05  # wall seconds between batches to the server (and between looks for controls)
 SUMMARY_S = 1.0  # wall seconds between summaries so far
 PAUSE_POLL_S = 0.05  # how often a paused replay looks for its resume
