@@ -110,7 +110,7 @@ def sim_speed(repeats: int) -> None:
         verdict(cost, 0.05, 0.02, lower_is_better=True))
 
 
-def realtime_pair(duration: float, tap: ViewTap | None) -> dict:
+def realtime_pair(duration: float, tap: ViewTap | None, scale: float) -> dict:
     vehicle, controller = specs(duration)
     origin = time.perf_counter_ns() + 300_000_000
     stop = threading.Event()
@@ -118,7 +118,7 @@ def realtime_pair(duration: float, tap: ViewTap | None) -> dict:
     def ctl() -> None:
         try:
             run_realtime(controller, "virtual", "canhil-bench-view", stop=stop,
-                         clock=RealTimeClock(1.0, origin_ns=origin))
+                         clock=RealTimeClock(scale, origin_ns=origin))
         except LatenessError as exc:  # the host could not keep up: the vehicle's figures say so
             print(f"  controller stopped: {exc}")
 
@@ -126,14 +126,14 @@ def realtime_pair(duration: float, tap: ViewTap | None) -> dict:
     th.start()
     try:
         return run_realtime(vehicle, "virtual", "canhil-bench-view", stop=threading.Event(),
-                            clock=RealTimeClock(1.0, origin_ns=origin),
+                            clock=RealTimeClock(scale, origin_ns=origin),
                             attach=None if tap is None else tap.attach)
     finally:
         stop.set()
         th.join()
 
 
-def realtime(duration: float, repeats: int) -> None:
+def realtime(duration: float, repeats: int, scale: float) -> None:
     sys.setswitchinterval(0.0002)  # two ECU threads share one interpreter lock: hand it over often
     server = ViewServer("127.0.0.1:0", "benchmark", controls=False)
     figures: dict[str, list[tuple[float, float]]] = {"without": [], "with": []}
@@ -144,7 +144,7 @@ def realtime(duration: float, repeats: int) -> None:
                 for name in ("without", "with"):
                     tap = ViewTap(server.link, command="vehicle") if name == "with" else None
                     try:
-                        s = realtime_pair(duration, tap)
+                        s = realtime_pair(duration, tap, scale)
                     except LatenessError as exc:
                         print(f"  real time {name} the view: stopped: {exc}")
                         continue
@@ -160,7 +160,8 @@ def realtime(duration: float, repeats: int) -> None:
     late = {k: med([f[0] for f in v]) for k, v in figures.items()}
     emit = {k: med([f[1] for f in v]) for k, v in figures.items()}
     extra = late["with"] - late["without"]
-    row(f"vehicle ECU lateness p99 with the view and a browser ({duration:g} s runs, median of {repeats})",
+    row(f"vehicle ECU lateness p99 with the view and a browser ({duration:g} s runs at time scale {scale:g}, "
+        f"median of {repeats})",
         f"{1e6 * late['with']:.0f} us with, {1e6 * late['without']:.0f} us without ({1e6 * extra:+.0f} us); "
         f"emission error p99 {1e6 * emit['with']:.0f} us with, {1e6 * emit['without']:.0f} us without",
         f"the same run without the view; browser: {who}", "<= +200 us", "<= +50 us",
@@ -204,6 +205,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="2 repeats, 2 s real-time runs, 2 min memory run (CI)")
     ap.add_argument("--minutes", type=float, default=60.0, help="length of the long memory run (default 60)")
     ap.add_argument("--repeats", type=int, help="runs of each kind (default 5; 2 with --quick)")
+    ap.add_argument("--time-scale", type=float, default=1.0,
+                    help="real-time runs this many times slower than real time (a busy host: 2 or more)")
     ap.add_argument("--memory-child", type=float, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_child is not None:
@@ -212,7 +215,7 @@ def main() -> None:
     print(host_load())
     repeats = args.repeats or (2 if args.quick else 5)
     sim_speed(repeats)
-    realtime(2.0 if args.quick else 10.0, repeats)
+    realtime(2.0 if args.quick else 10.0, repeats, args.time_scale)
     memory(2.0 if args.quick else args.minutes)
     print(host_load())
 
