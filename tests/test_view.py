@@ -20,8 +20,8 @@ from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.errors import InputError, ViewError
 from canhil.secure.attacks import AttackSpec
 from canhil.vehicle.manoeuvres import get_manoeuvre
-from canhil.view.link import MAX_BACKLOG, Link, ViewServer, is_loopback, parse_address
-from canhil.view.store import HISTORY, RECENT, ROW, RunStore, Series
+from canhil.view.link import MAX_BACKLOG, Link, ViewServer, is_loopback, parse_address, unpack
+from canhil.view.store import DELAY, HISTORY, RECENT, ROW, RunStore, Series
 from canhil.view.tap import ViewTap
 
 HOUR_ROWS = 360_000  # an hour of 10 ms rows
@@ -30,6 +30,12 @@ HOUR_ROWS = 360_000  # an hour of 10 ms rows
 def _specs(**vehicle) -> tuple[VehicleSpec, ControllerSpec]:
     v = VehicleSpec(scenario=get_manoeuvre("dlc"), preset=get_preset("loaded"), **vehicle)
     return v, ControllerSpec(controller=load_controller(default_controller_path("hinf")))
+
+
+def _unpacked(got: list[dict], key: str) -> list[tuple]:
+    """The rows (``key`` "rows") or delays ("delays") of the messages a tap sent, unpacked."""
+    width = len(ROW) if key == "rows" else len(DELAY)
+    return [r for m in got if key in m for r in unpack(m[key], width)]
 
 
 def _drained_link() -> tuple[Link, list[dict], threading.Thread]:
@@ -108,9 +114,11 @@ def test_the_tap_changes_nothing_the_run_computes_and_sees_every_sensor_period()
     # the tap reads the vehicle ECU: the controller's findings join at the end
     assert so_far["e2e_errors"] == {"received_by_vehicle": plain["e2e_errors"]["received_by_vehicle"]}
     assert so_far["bus_load"] == {**plain["bus_load"]}  # the peak kept by the tap is the windows' peak
-    rows = [r for m in got for r in m.get("rows", ())]
+    rows = _unpacked(got, "rows")
     assert len(rows) == round(vehicle.duration_ns / 10_000_000) + 1  # t = 0, 0.01, ... 10.00 (the end included)
-    delays = [d for m in got for d in m.get("delays", ())]
+    assert rows[500][0] == 5.0 and rows[500][ROW.index("status")] == 1  # t, and the controller steering
+    assert all(r[ROW.index("bus_load")] is None for r in rows[:10]) and rows[500][ROW.index("bus_load")] > 0.5
+    delays = _unpacked(got, "delays")
     assert len(delays) == plain["loop_delay_s"]["count"]
     assert max(d[1] for d in delays) == pytest.approx(plain["loop_delay_s"]["max_s"], abs=1e-9)
     assert got[-1] == {"final": json.loads(json.dumps(plain))}
@@ -295,8 +303,8 @@ def test_a_vehicle_ecu_feeds_the_view_its_parent_serves_through_the_pipes_it_inh
     assert proc.returncode == 0, err
     assert got[0]["meta"]["command"] == "run" and got[0]["meta"]["mode"] == "real-time"
     assert got[0]["meta"]["delay_bound_s"] == 0.02 and got[0]["meta"]["controls"]["pause"] is False
-    assert sum(len(m.get("rows", ())) for m in got) >= 20  # 0.3 s of 10 ms rows (the wall clock may drop none)
-    assert got[-1] == {"final": json.loads(out)}
+    assert len(_unpacked(got, "rows")) == 31  # 0.3 s of 10 ms rows, from 0 to 0.3 s
+    assert got[-1] == {"summary": json.loads(out)}  # not final: canhil run sends the merged summary last
     assert "live view" not in err  # the parent serves it and prints its address
 
 

@@ -39,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
                                realtime=args.realtime, attach=None if tap is None else tap.attach)
         summary["scenario"] = spec.scenario.name
         ea.emit_summary(summary, args, ea.summary_text(summary))
-        if tap is not None:
-            tap.finish(summary)
+        if tap is not None:  # under canhil run, the run's merged summary is the last word
+            tap.finish(summary, final=args.view_fds is None)
         vw.hold(server, args)
     return 0
 

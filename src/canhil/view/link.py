@@ -11,12 +11,14 @@ terminal (as Jupyter does), so a browser opened without it watches only.
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 import os
 import select
 import sys
 import time
+from array import array
 from typing import Any
 
 from canhil.errors import InputError, ViewError
@@ -57,6 +59,18 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def pack(values: array) -> str:
+    """Rows of floats for the pipe: the base64 of their bytes (NaN: no value). JSON's text of a float cost the
+    loop 1.5 µs, eighteen microseconds a row, more than the rest of the tap together."""
+    return base64.b64encode(values.tobytes()).decode("ascii")
+
+
+def unpack(text: str, width: int) -> list[tuple[float | None, ...]]:
+    """:func:`pack`'s rows of ``width`` floats, NaN as None."""
+    values = array("d", base64.b64decode(text))
+    return [tuple(None if v != v else v for v in values[i:i + width]) for i in range(0, len(values), width)]
 
 
 def _finite(obj: Any) -> Any:

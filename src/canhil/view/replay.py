@@ -10,7 +10,9 @@ pause, since a recorded loop cannot be changed.
 
 from __future__ import annotations
 
+import math
 import time
+from array import array
 from collections.abc import Iterable
 from typing import Any
 
@@ -21,7 +23,7 @@ from canhil.trace.loop_delay import LoopDelay, sample_instant
 from canhil.trace.review import EPOCH_THRESHOLD_S, Reviewer
 from canhil.vehicle.manoeuvres import yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
-from canhil.view.link import FLUSH_S, PAUSE_POLL_S, SUMMARY_S, Link
+from canhil.view.link import FLUSH_S, PAUSE_POLL_S, SUMMARY_S, Link, pack
 
 _STATUS = {CtrlStatus.ACTIVE.value: 1, CtrlStatus.SATURATED.value: 2}  # else: the driver steers
 
@@ -41,9 +43,11 @@ class LogReplay:
         self._loop: LoopDelay[float] = LoopDelay(self._wrap_ms / 1000)
         self._offset: float | None = None  # log clock minus ECU clock, for logs with absolute times
         self._t0: float | None = None
-        self._rows: list[list[Any]] = []
-        self._delays: list[tuple[float, float]] = []
-        self._latest = {"fyf": None, "steer_actual": None, "fyf_demand": None, "steer_cmd": None, "status": 0}
+        self._rows = array("d")  # as the tap's (NaN: not known yet)
+        self._delays = array("d")
+        self._now = 0.0  # the replay's time: of the last sensor frame
+        nan = math.nan
+        self._latest = {"fyf": nan, "steer_actual": nan, "fyf_demand": nan, "steer_cmd": nan, "status": 0}
         self.paused = False
         self.actions: list[dict[str, Any]] = []
         link.send({"meta": {**meta, "command": "trace view", "mode": "replay", "speed": speed, "paced": speed > 0,
@@ -85,7 +89,7 @@ class LogReplay:
         if status:
             delay = self._loop.command(int(v["EchoSampleTime"]), t)
             if delay is not None:
-                self._delays.append((self._time(t), delay))
+                self._delays.extend((self._time(t), delay))
 
     def _sensor(self, t: float, v: dict[str, float]) -> None:
         st = int(v["SampleTime"])
@@ -95,9 +99,10 @@ class LogReplay:
         self._loop.sensor(st, sample_instant(t, st, self._wrap_ms, self._offset or 0.0))
         steer, vx = v["SteerWheelReq"], v["VehSpeed"]
         latest = self._latest
-        self._rows.append([self._time(t), v["YawRate"], yaw_rate_reference(steer, vx, self.params),
+        self._now = self._time(t)
+        self._rows.extend((self._now, v["YawRate"], yaw_rate_reference(steer, vx, self.params),
                            latest["fyf_demand"], latest["fyf"], steer, latest["steer_cmd"], latest["steer_actual"],
-                           latest["status"], self._load(t), self._rejected(), 0])
+                           latest["status"], self._load(t), self._rejected(), 0))
         self._pace(t)
 
     def _time(self, t: float) -> float:
@@ -105,12 +110,12 @@ class LogReplay:
             self._t0 = t
         return t - self._t0
 
-    def _load(self, t: float) -> float | None:
+    def _load(self, t: float) -> float:
         load = self.reviewer.load
         if load is None:
-            return None
+            return math.nan
         index = int(round(t * load.ticks_per_s) // load.window_ticks) - 1  # the last complete window
-        return load.window_load(index) if index >= 0 else None
+        return load.window_load(index) if index >= 0 else math.nan
 
     def _rejected(self) -> int:
         return sum(n for m in self.reviewer.stats.values() for status, n in m.e2e.items() if not status.usable)
@@ -134,13 +139,13 @@ class LogReplay:
             self._flush(time.monotonic())
 
     def _flush(self, wall: float) -> None:
-        msg: dict[str, Any] = {"rows": self._rows, "delays": self._delays}
+        msg: dict[str, Any] = {"rows": pack(self._rows), "delays": pack(self._delays)}
         if wall - self._last_summary >= max(SUMMARY_S, 10 * self._summary_cost):  # a long log's review costs
             msg["summary"] = self.summary_so_far()
             self._summary_cost = time.monotonic() - wall
             self._last_summary = time.monotonic()
         self.link.send(msg)
-        self._rows, self._delays = [], []
+        self._rows, self._delays = array("d"), array("d")
         self._last_flush = wall
         for control in self.link.receive():
             self._control(control)
@@ -152,8 +157,7 @@ class LogReplay:
         on = bool(msg.get("on", True))
         if on != self.paused:
             self.paused = on
-            t = self._rows[-1][0] if self._rows else 0.0
-            action = {"t_s": t, "action": "pause" if on else "resume", "what": "replay"}
+            action = {"t_s": self._now, "action": "pause" if on else "resume", "what": "replay"}
             self.actions.append(action)
             self.link.send({"action": action, "paused": on})
 
@@ -162,6 +166,6 @@ class LogReplay:
 
     def finish(self, result: dict[str, Any]) -> None:
         """The log is read: the rows left, then the review's own result (what ``trace review --json`` says)."""
-        self.link.send({"rows": self._rows, "delays": self._delays, "paused": False})
-        self._rows, self._delays = [], []
+        self.link.send({"rows": pack(self._rows), "delays": pack(self._delays), "paused": False})
+        self._rows, self._delays = array("d"), array("d")
         self.link.final(result)

@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
+from canhil.view.link import unpack
+
 RECENT = 6000  # points: a minute of 10 ms rows at full resolution
 HISTORY = 4000  # points over the whole run, however long
 MAX_ANSWER = RECENT + HISTORY  # the most one answer carries
@@ -86,6 +88,11 @@ class Histogram:
                 "above": self.counts[n], "top_s": self.top_s}
 
 
+def _rows(given: Any, width: int) -> Any:
+    """Rows packed by the loop (:func:`canhil.view.link.pack`), or a JSON list of rows (a script's)."""
+    return unpack(given, width) if isinstance(given, str) else given
+
+
 class RunStore:
     """Everything the server knows of one run: its description, its series, its summary so far."""
 
@@ -108,10 +115,10 @@ class RunStore:
             self.meta = msg["meta"]
             bound = self.meta.get("delay_bound_s") or 0.0
             self.histogram = Histogram(max(1.5 * bound, 0.02))
-        for row in msg.get("rows", ()):
+        for row in _rows(msg.get("rows", ()), len(ROW)):
             if len(row) == len(ROW):
                 self.rows.add(tuple(row))
-        for point in msg.get("delays", ()):
+        for point in _rows(msg.get("delays", ()), len(DELAY)):
             if len(point) == len(DELAY):
                 self.delays.add(tuple(point))
                 if self.histogram is None:

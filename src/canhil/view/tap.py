@@ -3,7 +3,8 @@
 One clock event per sensor period (10 ms), just after the ECU sampled its sensors and chassis at that instant,
 reads what the ECU already keeps: the plant's outputs, the command in force, its counters (commands, E2E and
 SecOC rejections) and the bus monitor's last complete load window; the loop delays are the ECU's own, seen
-as it adds them. A row is twelve numbers; rows are handed to the server in batches through the link's
+as it adds them. A row is twelve numbers, packed as bytes (JSON's text of them cost more than the rest of the tap);
+rows are handed to the server in batches through the link's
 non-blocking pipe (:class:`canhil.view.link.Link`), and the tap holds at most one batch. Nothing runs per frame
 or per tick, and nothing at all without ``--view``.
 
@@ -18,7 +19,9 @@ loop computes: a paced run's summary is the unpaced run's.
 
 from __future__ import annotations
 
+import math
 import time
+from array import array
 from typing import Any
 
 from canhil.bus.stats import ResponseStats
@@ -30,7 +33,7 @@ from canhil.errors import CanhilError, InputError
 from canhil.secure.attacks import KINDS as ATTACK_KINDS
 from canhil.secure.attacks import AttackSpec
 from canhil.vehicle.manoeuvres import yaw_rate_reference
-from canhil.view.link import FLUSH_S, PAUSE_POLL_S, SUMMARY_S, Link
+from canhil.view.link import FLUSH_S, PAUSE_POLL_S, SUMMARY_S, Link, pack
 
 ATTACK_SPAN_S = 1e6  # an attack started from the panel runs until stopped (or the run ends)
 
@@ -61,8 +64,8 @@ class ViewTap:
         self.extra = dict(extra or {})
         self.delay_bound_s = delay_bound_s
         self.paused = False
-        self._rows: list[list[Any]] = []
-        self._delays: list[tuple[float, float]] = []
+        self._rows = array("d")  # the rows since the last batch, flat (see canhil.view.store.ROW)
+        self._delays = array("d")  # (t, delay) pairs
         self._saturated = 0
         self._dropped_told = 0
         self._peak_load = 0.0  # of the complete load windows so far (the summary so far does not scan them)
@@ -103,15 +106,16 @@ class ViewTap:
         status = 0 if not veh.controlled else (2 if saturated > self._saturated else 1)
         self._saturated = saturated
         window = self._bits_floor(now) // self._window_bits - 1  # the last complete load window
-        load = veh.bus.monitor.load.window_load(window) if window >= 0 else None
-        if load is not None and load > self._peak_load:  # every window is read: the sensor period is shorter
+        load = veh.bus.monitor.load.window_load(window) if window >= 0 else math.nan
+        if load > self._peak_load:  # every window is read: the sensor period is shorter than a window
             self._peak_load = load
-        self._rows.append([t, out.r, yaw_rate_reference(steer, plant.vx, veh.params), veh.fyf_demand, out.fyf,
+        self._rows.extend((t, out.r, yaw_rate_reference(steer, plant.vx, veh.params), veh.fyf_demand, out.fyf,
                            steer, plant.delta_cmd, out.delta, status, load, sum(veh.metrics.e2e.values()),
-                           veh.secoc_rejected])
+                           veh.secoc_rejected))
         recent = veh.loop_delay.recent
         if recent:
-            self._delays.extend((t, d / NS_PER_S) for d in recent)
+            for d in recent:
+                self._delays.extend((t, d / NS_PER_S))
             recent.clear()
         wall = time.monotonic()
         if wall - self._last_flush >= FLUSH_S:
@@ -120,14 +124,14 @@ class ViewTap:
             self._pace(now)
 
     def _flush(self, wall: float) -> None:
-        msg: dict[str, Any] = {"rows": self._rows, "delays": self._delays}
+        msg: dict[str, Any] = {"rows": pack(self._rows), "delays": pack(self._delays)}
         if wall - self._last_summary >= SUMMARY_S:
             msg["summary"] = self.summary_so_far()
             self._last_summary = wall
         if self.link.dropped != self._dropped_told:
             msg["dropped"] = self._dropped_told = self.link.dropped
         self.link.send(msg)
-        self._rows, self._delays = [], []
+        self._rows, self._delays = array("d"), array("d")
         self._last_flush = wall
         self._apply(self.link.receive())
 
@@ -195,9 +199,14 @@ class ViewTap:
             raise InputError("unknown control")
 
     # -- end of run ---------------------------------------------------------------------------------------
-    def finish(self, summary: dict[str, Any]) -> None:
-        """The run is over: the rows left, then the command's own summary (what it printed)."""
-        self.link.send({"rows": self._rows, "delays": self._delays, "dropped": self.link.dropped,
+    def finish(self, summary: dict[str, Any], *, final: bool = True) -> None:
+        """The run is over: the rows left, then the command's own summary (what it printed); ``final=False``
+        when another process has the last word (``canhil run`` merges the two ECUs' summaries)."""
+        self.link.send({"rows": pack(self._rows), "delays": pack(self._delays), "dropped": self.link.dropped,
                         "paused": False})
-        self._rows, self._delays = [], []
-        self.link.final(summary)
+        self._rows, self._delays = array("d"), array("d")
+        if final:
+            self.link.final(summary)
+        else:
+            self.link.send({"summary": summary})
+            self.link.drain()
