@@ -97,7 +97,7 @@ def test_a_server_that_reads_nothing_costs_the_loop_a_bounded_backlog_and_droppe
 
 
 # -- the tap --------------------------------------------------------------------------------------------------
-def test_the_tap_changes_nothing_the_run_computes_and_sees_every_sensor_period():
+def test_the_tap_changes_nothing_the_run_computes_and_sees_every_loop_delay():
     vehicle, controller = _specs()
     plain = simulate(vehicle, controller).summary
     link, got, th = _drained_link()
@@ -115,9 +115,10 @@ def test_the_tap_changes_nothing_the_run_computes_and_sees_every_sensor_period()
     assert so_far["e2e_errors"] == {"received_by_vehicle": plain["e2e_errors"]["received_by_vehicle"]}
     assert so_far["bus_load"] == {**plain["bus_load"]}  # the peak kept by the tap is the windows' peak
     rows = _unpacked(got, "rows")
-    assert len(rows) == round(vehicle.duration_ns / 10_000_000) + 1  # t = 0, 0.01, ... 10.00 (the end included)
-    assert rows[500][0] == 5.0 and rows[500][ROW.index("status")] == 1  # t, and the controller steering
-    assert all(r[ROW.index("bus_load")] is None for r in rows[:10]) and rows[500][ROW.index("bus_load")] > 0.5
+    # unpaced: a row every fifth sensor period, t = 0, 0.05, ... 10.00 (the end included)
+    assert len(rows) == round(vehicle.duration_ns / 50_000_000) + 1
+    assert rows[100][0] == 5.0 and rows[100][ROW.index("status")] == 1  # t, and the controller steering
+    assert all(r[ROW.index("bus_load")] is None for r in rows[:2]) and rows[100][ROW.index("bus_load")] > 0.5
     delays = _unpacked(got, "delays")
     assert len(delays) == plain["loop_delay_s"]["count"]
     assert max(d[1] for d in delays) == pytest.approx(plain["loop_delay_s"]["max_s"], abs=1e-9)

@@ -1,6 +1,7 @@
 """The bounded tap: what the live view reads of a running vehicle ECU, and where its controls act.
 
-One clock event per sensor period (10 ms), just after the ECU sampled its sensors and chassis at that instant,
+One clock event per sensor period (10 ms; every fifth in an unpaced simulation), just after the ECU sampled its
+sensors and chassis at that instant,
 reads what the ECU already keeps: the plant's outputs, the command in force, its counters (commands, E2E and
 SecOC rejections) and the bus monitor's last complete load window; the loop delays are the ECU's own, seen
 as it adds them. A row is twelve numbers, packed as bytes (JSON's text of them cost more than the rest of the tap);
@@ -35,6 +36,7 @@ from canhil.secure.attacks import AttackSpec
 from canhil.vehicle.manoeuvres import yaw_rate_reference
 from canhil.view.link import FLUSH_S, PAUSE_POLL_S, SUMMARY_S, Link, pack
 
+UNPACED_ROWS = 5  # an unpaced run (shown whole when done) gets a row every 5th sensor period: 50 ms
 ATTACK_SPAN_S = 1e6  # an attack started from the panel runs until stopped (or the run ends)
 
 
@@ -79,8 +81,10 @@ class ViewTap:
         self.paced = self.virtual and self.speed > 0
         self._window_bits = veh.bus.monitor.load.window_bits
         self._bits_floor = veh.timing.bits_floor
-        period = veh.cfg.sensor_period_ns
         cfg = veh.cfg
+        # a row per sensor period while the page follows the run; an unpaced run is seen whole when done, at
+        # most 8000 points a plot, and a row per sensor period would cost it ~5 % of its speed for nothing
+        period = cfg.sensor_period_ns * (UNPACED_ROWS if self.virtual and not self.paced else 1)
         self.link.send({"meta": {
             "command": self.command, "mode": "virtual-time" if self.virtual else "real-time",
             "speed": self.speed if self.virtual else None, "paced": self.paced,
