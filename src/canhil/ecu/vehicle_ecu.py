@@ -352,24 +352,27 @@ class VehicleEcu:
             self._queue_own(codec, data)
 
     # -- changes while it runs (a live panel's controls) ---------------------------------------------------
-    def note(self, action: str, what: str) -> None:
-        """Record a change made while the run goes on (it appears in the summary's ``actions``)."""
-        self.actions.append({"t_s": self.clock.now() / NS_PER_S, "action": action, "what": what})
+    def note(self, action: str, what: str, at_ns: int | None = None) -> None:
+        """Record a change made while the run goes on (it appears in the summary's ``actions``) at ``at_ns``
+        (default now: on the wall clock, read once by the change itself, since now moves between two reads)."""
+        t = self.clock.now() if at_ns is None else at_ns
+        self.actions.append({"t_s": t / NS_PER_S, "action": action, "what": what})
 
     def start_fault(self, message: str, kind: str) -> None:
         """From now until :meth:`stop_fault`, commit ``kind`` on this ECU's own ``message`` frames."""
         if kind not in FAULT_KINDS:
             raise InputError(f"fault kind {kind!r} unknown (known: {', '.join(FAULT_KINDS)})")
-        plan = FaultPlan((Fault(message, kind, self.clock.now(), 2**62),))
+        now = self.clock.now()
+        plan = FaultPlan((Fault(message, kind, now, 2**62),))
         plan.check_messages([self.contract.sensors.name, self.contract.chassis.name])
         self.cfg.faults.faults += plan.faults
-        self.note("start fault", f"{message}:{kind}")
+        self.note("start fault", f"{message}:{kind}", now)
 
     def stop_fault(self, message: str, kind: str) -> None:
         now, faults = self.clock.now(), self.cfg.faults
         faults.faults = tuple(f._replace(end_ns=now) if (f.message, f.kind) == (message, kind) and f.end_ns > now
                               else f for f in faults.faults)
-        self.note("stop fault", f"{message}:{kind}")
+        self.note("stop fault", f"{message}:{kind}", now)
 
     def start_attack(self, spec: AttackSpec) -> None:
         """An attacker node joins the bus now and attacks from now until its END or :meth:`stop_attack`.
@@ -383,25 +386,26 @@ class VehicleEcu:
             self._reschedule()
         self.attackers.append(attacker)
         attacker.start()
-        self.note("start attack", spec.label())
+        self.note("start attack", spec.label(), attacker.start_ns)
 
     def stop_attack(self, kind: str) -> None:
         """End every running attack of ``kind``."""
         for attacker in self.attackers:
             if attacker.spec.kind == kind and attacker.active():
                 attacker.stop()
-                self.note("stop attack", attacker.spec.label())
+                self.note("stop attack", attacker.spec.label(), attacker.end_ns)
 
     def scale_restbus(self, factor: float) -> None:
         """From now on the restbus plays at ``factor`` times the rates of its preset."""
-        self._pump()
-        self.bus.scale_restbus(factor, self._bits_floor(self.clock.now()) + 1)  # after what _pump released
+        now = self.clock.now()
+        self._pump(now)
+        self.bus.scale_restbus(factor, self._bits_floor(now) + 1)  # after what _pump released
         if self._restbus_event is not None:
             self._restbus_event.cancel()
             self._restbus_event = None
         if not self._bus_may_lag:
             self._schedule_restbus()
-        self.note("scale restbus", f"{factor:g}")
+        self.note("scale restbus", f"{factor:g}", now)
 
     @property
     def fyf_demand(self) -> float:
