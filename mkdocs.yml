@@ -77,6 +77,7 @@ extra:
     - canhil.study
     - canhil.hil
     - canhil.fmu
+    - canhil.view
 
 nav:
   - Home: index.md
@@ -94,6 +95,7 @@ nav:
       - Design studies: studies.md
       - Attacks and SecOC: attacks.md
       - Test your own controller: your-controller.md
+      - Watch the loop live: live-view.md
   - The network contract: network.md
   - The wire protocol: protocol.md
   - Architecture: architecture.md

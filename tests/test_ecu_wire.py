@@ -268,6 +268,13 @@ def test_canhil_vehicle_on_an_emulated_bus_says_so(capsys):
     assert "scenario slc, bus ideal: emulated at 1000 kbit/s (real-time, " in capsys.readouterr().out
 
 
+def test_the_live_view_is_refused_on_the_wire_with_the_reason(capsys):
+    assert main(["vehicle", "--interface", "virtual", "--channel", "canhil-wire-view", "--bus", "wire",
+                 "--view", "0"]) != 0
+    err = capsys.readouterr().err
+    assert "not built for --bus wire" in err and len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("argv", [["sim", "--bus", "wire"], ["sweep", "--bus", "wire"],
                                   ["synth", "--bus", "wire"]])
 def test_the_wire_is_refused_where_the_bus_is_emulated(capsys, argv):

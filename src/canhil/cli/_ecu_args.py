@@ -17,7 +17,7 @@ from canhil.control.law import LAWS, ControllerFile, default_controller_path, lo
 from canhil.ecu.faults import KINDS as FAULT_KINDS
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
-from canhil.errors import InputError, ParseError
+from canhil.errors import InputError, NotBuiltError, ParseError
 from canhil.files import check_writable, write_text
 from canhil.vehicle.manoeuvres import MANOEUVRES, get_manoeuvre
 from canhil.vehicle.params import VehicleParams
@@ -100,6 +100,12 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
     p.add_argument("--controller-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
                    help="make the controller ECU corrupt its own frames of MSG from T0 to T1 s (kinds: "
                         f"{' '.join(FAULT_KINDS)}; repeatable)")
+
+
+def refuse_view_on_wire(args: argparse.Namespace, spec: VehicleSpec) -> None:
+    """The live view draws the emulated bus (its load, its frames' times): on the wire there is none to draw."""
+    if spec.preset is None and (getattr(args, "view", None) is not None or getattr(args, "view_fds", None)):
+        raise NotBuiltError(f"the live view (--view) shows the emulated bus: it is not built for --bus {WIRE}")
 
 
 def vehicle_spec(args: argparse.Namespace, *, wire: bool = False) -> VehicleSpec:

@@ -16,12 +16,10 @@ from pathlib import Path
 from canhil.cli import _dut
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
-from canhil.codec.dbc import default_dbc_path
-from canhil.codec.messages import Contract
-from canhil.codec.network import load_network
+from canhil.cli import _view as vw
 from canhil.ecu.attacker import attribute_commands
 from canhil.ecu.processes import run_two_processes
-from canhil.ecu.runner import delay_budget, merge_summaries
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, loop_budget, merge_summaries
 from canhil.errors import InputError, NotBuiltError
 from canhil.files import read_json
 from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
@@ -43,6 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      "from when the loop runs (repeatable)")
     _dut.add_verdict(p)
     ea.add_common(p)
+    vw.add_view(p)
 
 
 def _transport(args: argparse.Namespace) -> list[str]:
@@ -109,18 +108,38 @@ def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
     started = time.perf_counter()
     vehicle = ea.vehicle_spec(args, wire=True)  # validate scenario, preset, faults and keys before starting anything
+    ea.refuse_view_on_wire(args, vehicle)
     controller = ea.controller_spec(args)
     if args.secoc is not None:
         load_keys(args.secoc)
     bitrate = vehicle.preset.bitrate if vehicle.preset is not None else None
     attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], bitrate)
     veh_args, ctl_args = _passthrough(args)
-    with tempfile.TemporaryDirectory(prefix="canhil-run-series-") as tmp:
+    judged = _dut.wants_verdict(args)
+    # the wire's own timing has no analytical bound here (and the view, which shows it, is not built for it)
+    bounded = (judged or args.view is not None) and vehicle.preset is not None
+    budget = loop_budget(vehicle, controller, dbc=args.dbc) if bounded else None
+    with vw.serving(args, COMMAND) as server, tempfile.TemporaryDirectory(prefix="canhil-run-series-") as tmp:
         series_file = Path(tmp) / "series.json"
-        if _dut.wants_verdict(args):
+        if judged:
             veh_args += ["--series-file", str(series_file)]
-        done = run_two_processes(veh_args, ctl_args, attackers)
-        series = read_json(series_file, "series file") if _dut.wants_verdict(args) else None
+        fds: tuple[int, ...] = ()
+        if server is not None:  # the vehicle ECU owns the bus: its tap feeds the view this process serves
+            fds_arg, fds = server.child_fds()
+            veh_args += ["--view-fds", fds_arg]
+            if budget.bounded:
+                veh_args += ["--view-bound", repr(budget.total_s)]
+        done = run_two_processes(veh_args, ctl_args, attackers, vehicle_fds=fds)
+        series = read_json(series_file, "series file") if judged else None
+        summary, status = _summary(args, done, attackers, vehicle, controller, series, budget, started)
+        vw.hold(server, args, summary)
+    return 130 if done.interrupted else status
+
+
+def _summary(args: argparse.Namespace, done, attackers: list[list[str]], vehicle: VehicleSpec,
+             controller: ControllerSpec, series: dict | None, budget, started: float) -> tuple[dict, int]:
+    """The merged summary of the two (or more) processes, printed with the verdict when one is asked for, and
+    the exit status."""
     used = attribute_commands(done.vehicle, done.controller)
     summary = merge_summaries(done.vehicle, done.controller)
     summary["processes"] = {"vehicle_exit": done.vehicle_exit, "controller_exit": done.controller_exit}
@@ -131,13 +150,10 @@ def run(args: argparse.Namespace) -> int:
         summary["processes"]["attacker_exits"] = done.attacker_exits
         summary["commands_used_by_sender"] = used
     text, status = ea.summary_text(summary) + ea.security_text(summary), 0
-    if _dut.wants_verdict(args) and not done.interrupted:
-        dbc = args.dbc if args.dbc is not None else default_dbc_path()
-        db = load_network(dbc)
-        budget = None if vehicle.preset is None else (  # the wire's own timing has no analytical bound here
-            delay_budget(db, Contract.from_database(db, path=dbc), vehicle, controller).to_dict())
-        status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, vehicle, started, budget)
+    if series is not None and not done.interrupted:
+        status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, vehicle, started,
+                                                None if budget is None else budget.to_dict())
         text += "\n" + verdict
     ea.emit_summary(summary, args, text)
     _dut.print_tracebacks(summary, COMMAND)
-    return 130 if done.interrupted else status
+    return summary, status
