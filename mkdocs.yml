@@ -97,6 +97,7 @@ nav:
       - Test your own controller: your-controller.md
       - Watch the loop live: live-view.md
   - The network contract: network.md
+  - The wire protocol: protocol.md
   - Architecture: architecture.md
   - Results:
       - Paper reproduction: paper-results.md

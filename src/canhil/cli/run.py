@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p, interface_help="python-can interface both processes share, e.g. socketcan (not virtual, "
                                        "which reaches only its own process: canhil sim runs the loop in one)")
     rt.add_realtime(p)
-    ea.add_vehicle(p)
+    ea.add_vehicle(p, wire=True)
     ea.add_controller(p)
     ea.add_secoc(p)
     ea.add_attack(p, "start an attacker process too (canhil attack run): injection, replay or flood, START-END "
@@ -91,9 +91,10 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     return common + veh, common + ctl
 
 
-def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int) -> list[list[str]]:
-    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate."""
-    common = [*_transport(args), "--bitrate", str(bitrate)]
+def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int | None) -> list[list[str]]:
+    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate
+    (on the wire, whose bit rate the vehicle does not know, the attacker's default)."""
+    common = [*_transport(args), *(["--bitrate", str(bitrate)] if bitrate is not None else [])]
     for attack in attacks:
         if attack.kind == "busoff":
             raise NotBuiltError(BUS_OFF_NOT_BUILT)
@@ -106,14 +107,18 @@ def run(args: argparse.Namespace) -> int:
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
     ea.check_outputs(args)
     started = time.perf_counter()
-    vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
+    vehicle = ea.vehicle_spec(args, wire=True)  # validate scenario, preset, faults and keys before starting anything
+    ea.refuse_view_on_wire(args, vehicle)
     controller = ea.controller_spec(args)
     if args.secoc is not None:
         load_keys(args.secoc)
-    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate)
+    bitrate = vehicle.preset.bitrate if vehicle.preset is not None else None
+    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], bitrate)
     veh_args, ctl_args = _passthrough(args)
     judged = _dut.wants_verdict(args)
-    budget = loop_budget(vehicle, controller, dbc=args.dbc) if judged or args.view is not None else None
+    # the wire's own timing has no analytical bound here (and the view, which shows it, is not built for it)
+    bounded = (judged or args.view is not None) and vehicle.preset is not None
+    budget = loop_budget(vehicle, controller, dbc=args.dbc) if bounded else None
     with vw.serving(args, COMMAND) as server, tempfile.TemporaryDirectory(prefix="canhil-run-series-") as tmp:
         series_file = Path(tmp) / "series.json"
         if judged:
@@ -146,7 +151,8 @@ def _summary(args: argparse.Namespace, done, attackers: list[list[str]], vehicle
         summary["commands_used_by_sender"] = used
     text, status = ea.summary_text(summary) + ea.security_text(summary), 0
     if series is not None and not done.interrupted:
-        status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, vehicle, started, budget.to_dict())
+        status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, vehicle, started,
+                                                None if budget is None else budget.to_dict())
         text += "\n" + verdict
     ea.emit_summary(summary, args, text)
     _dut.print_tracebacks(summary, COMMAND)

@@ -25,7 +25,7 @@ HELP = "run the vehicle-dynamics ECU (the HIL side) in real time on a python-can
 def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p)
     rt.add_realtime(p)
-    ea.add_vehicle(p)
+    ea.add_vehicle(p, wire=True)
     ea.add_secoc(p, payload_counts=True)
     ea.add_controller_file(p, what=": the vehicle reports and checks its u_max",
                            default="(default: none, the vehicle then reports the limit as unknown, unless --u-max)",
@@ -38,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     ea.check_outputs(args)
     started = time.perf_counter()
-    spec = ea.vehicle_spec(args)
+    spec = ea.vehicle_spec(args, wire=True)
+    ea.refuse_view_on_wire(args, spec)
     series: dict[str, Any] = {}
     with vw.serving(args, COMMAND) as server:
         tap = _tap(args, spec, server.link if server is not None else None)
@@ -52,8 +53,9 @@ def run(args: argparse.Namespace) -> int:
             write_text(args.series_file, json.dumps(series), "series file")
         text, status = ea.summary_text(summary), 0
         if _dut.wants_verdict(args):
-            # the vehicle does not know the controller's task: the bound assumes the DBC's command period
-            budget = loop_budget(spec, dbc=args.dbc).to_dict()
+            # the vehicle does not know the controller's task: the bound assumes the DBC's command period; on the
+            # wire the timing is the real bus's own, which has no analytical bound here
+            budget = None if spec.preset is None else loop_budget(spec, dbc=args.dbc).to_dict()
             status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, spec, started, budget)
             text += "\n" + verdict
         ea.emit_summary(summary, args, text)
