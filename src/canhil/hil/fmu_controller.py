@@ -28,11 +28,10 @@ from canhil.codec.dbc import default_dbc_path
 from canhil.codec.messages import Contract
 from canhil.codec.network import load_network
 from canhil.ecu.dut import OUTPUTS, controller_inputs
-from canhil.errors import FmuError, ParseError
-from canhil.files import read_toml
-from canhil.fmu import Fmu
+from canhil.errors import FmuError
+from canhil.fmu import Fmu, bind, read_mapping
 
-MAPPING_KEYS = ("period_s", "u_max", "inputs", "outputs", "parameters")
+SCALARS = ("period_s", "u_max")  # what a controller's mapping file holds besides its tables
 
 
 class FmuController:
@@ -40,44 +39,27 @@ class FmuController:
 
     def __init__(self, path: str | Path, mapping: str | Path | Mapping[str, Any] | None = None, *,
                  period_s: float | None = None, u_max: float | None = None) -> None:
-        table = _mapping(mapping)
+        table = read_mapping(mapping, SCALARS)
         self.name = Path(path).name
         self.fmu = Fmu(path, start_values=table.get("parameters", {}))
         fmu = self.fmu
         sensor_inputs, chassis_inputs = controller_inputs(Contract.from_database(load_network(default_dbc_path())))
-        known = set(sensor_inputs) | set(chassis_inputs)
-        by_variable = {var: sig for sig, var in table.get("inputs", {}).items()}
-        for signal in table.get("inputs", {}):
-            if signal not in known:
-                raise FmuError(f"{self.name}: mapping [inputs] names {signal!r}, not a signal a controller gets "
-                               f"(those are: {', '.join(sorted(known))})")
-        self._inputs: list[tuple[str, str]] = []  # (DBC signal, FMU variable)
+        known = sorted(set(sensor_inputs) | set(chassis_inputs))
+        inputs = bind(fmu, table.get("inputs", {}), dict.fromkeys(known, "input"), table="inputs",
+                      what="a signal a controller gets")
+        fed = set(inputs.values())
         for var in fmu.names("input"):
-            signal = by_variable.get(var, var)
-            if signal not in known:
+            if var not in fed:
                 raise FmuError(f"{self.name}: FMU input {var!r} has no source: name it after a signal "
-                               f"({', '.join(sorted(known))}) or map it in the mapping file's [inputs]")
-            self._inputs.append((signal, var))
-        for var in by_variable:
-            if fmu.variable(var).causality != "input":
-                raise FmuError(f"{self.name}: mapping [inputs] maps to {var!r}, which is not an input of the FMU")
-        out_map = dict(table.get("outputs", {}))
-        for signal in out_map:
-            if signal not in OUTPUTS:
-                raise FmuError(f"{self.name}: mapping [outputs] names {signal!r}; a controller returns "
-                               f"{' and '.join(OUTPUTS)}")
-        outputs = set(fmu.names("output"))
-        self._outputs: list[tuple[str, str]] = []
-        for signal in OUTPUTS:
-            var = out_map.get(signal, signal)
-            if var in outputs:
-                self._outputs.append((signal, var))
-            elif signal in out_map:
-                raise FmuError(f"{self.name}: mapping [outputs] maps {signal} to {var!r}, which is not an output of "
-                               f"the FMU (its outputs: {', '.join(sorted(outputs)) or 'none'})")
-        if not any(signal == "FyfDemand" for signal, _ in self._outputs):
+                               f"({', '.join(known)}) or map it in the mapping file's [inputs]")
+        outputs = bind(fmu, table.get("outputs", {}), dict.fromkeys(OUTPUTS, "output"), table="outputs",
+                       what="a command a controller returns")
+        if "FyfDemand" not in outputs:
+            have = ", ".join(sorted(fmu.names("output"))) or "none"
             raise FmuError(f"{self.name}: no output for FyfDemand: name an FMU output FyfDemand or map one in the "
-                           f"mapping file's [outputs] (its outputs: {', '.join(sorted(outputs)) or 'none'})")
+                           f"mapping file's [outputs] (its outputs: {have})")
+        self._inputs: list[tuple[str, str]] = list(inputs.items())  # (DBC signal, FMU variable)
+        self._outputs: list[tuple[str, str]] = list(outputs.items())
         self._in_refs = fmu.references(var for _, var in self._inputs)
         self._out_refs = fmu.references(var for _, var in self._outputs)
         self._in_signals = [signal for signal, _ in self._inputs]
@@ -106,30 +88,3 @@ class FmuController:
 
     def close(self) -> None:
         self.fmu.close()
-
-
-def _mapping(mapping: str | Path | Mapping[str, Any] | None) -> dict[str, Any]:
-    if mapping is None:
-        return {}
-    source = "mapping"
-    if isinstance(mapping, (str, Path)):
-        source = str(mapping)
-        mapping = read_toml(mapping, "FMU mapping file")
-    table = dict(mapping)
-    for key in table:
-        if key not in MAPPING_KEYS:
-            raise ParseError(f"unknown key {key!r} (known: {', '.join(MAPPING_KEYS)})", path=source)
-    for key in ("inputs", "outputs", "parameters"):
-        value = table.get(key, {})
-        if not isinstance(value, Mapping):
-            raise ParseError(f"[{key}] must be a table", path=source)
-        for name, item in value.items():
-            want = (int, float) if key == "parameters" else str
-            if isinstance(item, bool) or not isinstance(item, want):
-                kind = "a number" if key == "parameters" else "an FMU variable name (a string)"
-                raise ParseError(f"[{key}] {name} must be {kind}, got {item!r}", path=source)
-    for key in ("period_s", "u_max"):
-        value = table.get(key)
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0):
-            raise ParseError(f"{key} must be a positive number, got {value!r}", path=source)
-    return table
