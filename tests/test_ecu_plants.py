@@ -71,7 +71,8 @@ def test_a_plant_leaving_its_valid_range_ends_the_run_with_the_event_and_no_nan(
 def test_the_command_line_names_the_plant_and_refuses_bad_ones_in_one_line(capsys):
     assert main(["sim", "--plant", "mb", "--bus", "ideal", "--duration", "0.5"]) == 0
     assert "plant mb:paper" in capsys.readouterr().out
-    for plant, needle in (("mb:nope", "unknown MB vehicle set 'nope'"), ("car.fmu", "FMU plants are not built yet"),
+    for plant, needle in (("mb:nope", "unknown MB vehicle set 'nope'"),
+                          ("car.fmu", "cannot read FMU car.fmu: not found"),
                           ("bicycle", "unknown plant kind 'bicycle'")):
         assert main(["sim", "--plant", plant, "--duration", "0.5"]) == 1
         err = capsys.readouterr().err.strip()

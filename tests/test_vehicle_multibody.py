@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from canhil._core import actuator_step, mb_derivatives
 
-from canhil.errors import InputError, NotBuiltError
+from canhil.errors import InputError
 from canhil.vehicle.manoeuvres import MANOEUVRES
 from canhil.vehicle.mb_library import actuator_rate, library_derivatives, library_params, reference_run
 from canhil.vehicle.mb_params import LIBRARY_SETS, SET_NAMES, MbParams, library_set, mb_params, static_axle_loads
@@ -298,7 +298,7 @@ def test_speed_near_standstill_and_a_state_that_is_not_finite_are_events() -> No
     ("mb:porsche", InputError, r"unknown MB vehicle set 'porsche' \(known: paper, ford-escort, bmw-320i"),
     ("kinematic", InputError, r"unknown plant kind 'kinematic' \(known: st, mb, or a FILE.fmu\)"),
     ("st:bmw-320i", InputError, "takes no vehicle set"),
-    ("car.fmu", NotBuiltError, "FMU plants are not built yet"),
+    ("fmu", InputError, "an FMU plant is a path FILE.fmu"),
 ])
 def test_bad_plant_names_are_one_line_errors(text: str, error: type, match: str) -> None:
     with pytest.raises(error, match=match):

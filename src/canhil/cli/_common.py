@@ -7,6 +7,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from canhil.bus.units import MAX_BITRATE, MIN_BITRATE
@@ -92,3 +93,12 @@ def subparsers(parser: argparse.ArgumentParser, prefix: str = "") -> list[tuple[
             for name, sub in action.choices.items():
                 out += [(f"{prefix}{name}", sub), *subparsers(sub, f"{prefix}{name} ")]
     return out
+
+
+def add_plant(p: argparse.ArgumentParser, what: str = "the vehicle model") -> None:
+    p.add_argument("--plant", default="st", metavar="KIND",
+                   help=f"{what}: st (single track, the design's, default), mb (the CommonRoad multi-body model of "
+                        "the paper's car), mb:SET (a CommonRoad car: ford-escort, bmw-320i, vw-vanagon) or FILE.fmu (a "
+                        "co-simulation FMU, FMI 2.0/3.0)")
+    p.add_argument("--plant-map", type=Path, metavar="FILE.toml",
+                   help="how the plant FMU's variables map to canhil's plant inputs and outputs (default: by name)")

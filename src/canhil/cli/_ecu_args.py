@@ -35,19 +35,13 @@ def add_vehicle(p: argparse.ArgumentParser) -> None:
                    "--presets (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--scenario", default="slc", help=f"manoeuvre: {', '.join(MANOEUVRES)} (default: slc)")
-    add_plant(p)
+    t.add_plant(p)
     p.add_argument("--mu", type=t.friction, help="road friction (default: the scenario's)")
     p.add_argument("--duration", type=t.duration, metavar="S", help="run length (default: the scenario's)")
     p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
     p.add_argument("--vehicle-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
                    help="make the vehicle ECU corrupt its own frames of MSG from T0 to T1 s (kinds: "
                         f"{' '.join(FAULT_KINDS)}; repeatable)")
-
-
-def add_plant(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--plant", default="st", metavar="KIND",
-                   help="the vehicle model: st (single track, the design's, default), mb (the CommonRoad multi-body "
-                        "model of the paper's car) or mb:SET (a CommonRoad car: ford-escort, bmw-320i, vw-vanagon)")
 
 
 def add_secoc(p: argparse.ArgumentParser, *, payload_counts: bool = False) -> None:
@@ -107,7 +101,8 @@ def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
     spec = VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
                        duration_s=args.duration, secoc=getattr(args, "secoc", None),
-                       payload_counts=getattr(args, "payload_counts", False), plant=parse_plant(args.plant))
+                       payload_counts=getattr(args, "payload_counts", False),
+                       plant=parse_plant(args.plant, args.plant_map))
     if getattr(args, "u_max", None) is not None:
         spec.u_max = args.u_max
     elif _dut.load_dut(args) is not None:

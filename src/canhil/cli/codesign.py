@@ -60,9 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--safety", type=t.safety, default=1.1, metavar="F",
                    help="tau = F x worst-case delay, 1 <= F <= 10 (default 1.1)")
     p.add_argument("--scenario", action="append", metavar="NAME", help="manoeuvre (repeatable; default: slc, dlc)")
-    p.add_argument("--plant", default="st", metavar="KIND",
-                   help="the plant the manoeuvres run on: st (default), mb or mb:SET (the design stays the "
-                        "single-track model's)")
+    t.add_plant(p, "the plant the manoeuvres run on (the design stays the single-track model's)")
     p.add_argument("--out", type=Path, default=Path("canhil-codesign"), metavar="DIR",
                    help="output folder (default: ./canhil-codesign)")
     p.add_argument("--json", action="store_true", help="print codesign.json")
@@ -90,7 +88,7 @@ def network(args: argparse.Namespace):  # -> canhil.codesign.network.Network
 
 
 def run(args: argparse.Namespace) -> int:
-    plant = parse_plant(args.plant)
+    plant = parse_plant(args.plant, args.plant_map)
     net = network(args)
     result = codesign(net, law=args.law, safety=args.safety, manoeuvres=tuple(args.scenario or ("slc", "dlc")),
                       say=lambda text: print(f"canhil codesign: {text}", file=sys.stderr), plant=plant)

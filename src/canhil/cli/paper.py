@@ -42,7 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="reading of u1max (repeatable; default: both)")
     p.add_argument("--plant", action="append", metavar="KIND",
                    help="also run every claim on this plant (repeatable): mb (the CommonRoad multi-body model of "
-                        "the paper's car) or mb:SET; the single-track plant always runs")
+                        "the paper's car) or mb:SET; the single-track plant always runs (an FMU plant has no margin "
+                        "or floor the report can judge: see docs/plants.md)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--dbc", type=Path, help="DBC of the network (default: the packaged canhil.dbc)")
     p.add_argument("--jobs", type=t.jobs, metavar="N", help="worker processes (default: up to 2)")

@@ -60,8 +60,8 @@ def _transport(args: argparse.Namespace) -> list[str]:
 def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     common = _transport(args) + (["--realtime"] if args.realtime else [])
     veh = ["--bus", args.bus, "--scenario", args.scenario, "--plant", args.plant]
-    for opt, value in (("--presets", args.presets), ("--mu", args.mu), ("--duration", args.duration),
-                       ("--trace", args.trace)):
+    for opt, value in (("--presets", args.presets), ("--plant-map", args.plant_map), ("--mu", args.mu),
+                       ("--duration", args.duration), ("--trace", args.trace)):
         if value is not None:
             veh += [opt, str(value)]
     for fault in args.vehicle_fault:

@@ -367,9 +367,10 @@ class VehicleEcu:
 
     # -- end of run ---------------------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:
-        """Bring the bus and plant up to now, return the summary."""
+        """Bring the bus and plant up to now, free what the plant holds, return the summary."""
         self._pump()
         self._advance_plant(self.clock.now())
+        self.plant.close()
         summary = self.metrics.summary(self.bus.summary(self._bits_floor(self.clock.now())))
         summary["loop_delay_s"] = delay_summary(self.loop_delay)
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)

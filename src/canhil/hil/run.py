@@ -31,6 +31,9 @@ from canhil.hil.floor import Floor, tracking_floor
 from canhil.hil.fmu_controller import FmuController
 from canhil.hil.verdict import Verdict, judge
 from canhil.vehicle.manoeuvres import Manoeuvre, get_manoeuvre
+from canhil.vehicle.mb_params import PAPER, mb_params
+from canhil.vehicle.params import VehicleParams
+from canhil.vehicle.plants import parse_plant
 
 MAX_DURATION_S = 86_400.0  # a day of emulated time, as the command line allows
 KEY_METRICS = ("rms_yaw_error_deg_s", "peak_yaw_error_deg_s", "max_abs_fyf_n", "max_abs_fyf_demand_n",
@@ -68,7 +71,9 @@ class RunResult:
     * ``verdict`` — the named checks (:class:`canhil.hil.Verdict`);
     * ``faults`` — what the controller did wrong, by kind (empty when nothing);
     * ``u_max``, ``u_max_source`` — the limit canhil clamped to, and whose it was (``"controller"``: its own
-      ``u_max``; ``"vehicle"``: the vehicle's front-force limit, for a controller without one).
+      ``u_max``; ``"vehicle"``: the vehicle's front-force limit, for a controller without one);
+    * ``plant`` — the plant that ran, as ``--plant`` names it: ``"st"``, ``"mb:paper"``, ``"mb:bmw-320i"``, or the
+      FMU's path.
     """
 
     metrics: dict[str, Any]
@@ -79,6 +84,7 @@ class RunResult:
     faults: dict[str, Fault]
     u_max: float
     u_max_source: str
+    plant: str = "st"
 
     @property
     def passed(self) -> bool:
@@ -91,7 +97,7 @@ class RunResult:
         d = m.get("loop_delay_s", {})
         dut = m.get("controller", {}).get("dut", {})
         lines = [f"canhil: {dut.get('name', 'controller')} on {m.get('scenario')} over bus "
-                 f"{m.get('bus', {}).get('name')} ({m.get('mode')}, {m.get('duration_s', 0):g} s)",
+                 f"{m.get('bus', {}).get('name')}, plant {self.plant} ({m.get('mode')}, {m.get('duration_s', 0):g} s)",
                  "  " + ", ".join(f"{k} {_number(m.get(k))}" for k in KEY_METRICS),
                  f"  u_max {self.u_max:g} N ({self.u_max_source}), loop delay max "
                  f"{_number(None if not d.get('count') else 1e3 * d['max_s'])} ms, fallback events "
@@ -107,7 +113,8 @@ class RunResult:
 
 def run(controller: Any, *, scenario: str = "slc", bus: str = "loaded", duration_s: float | None = None,
         seed: int | None = None, trace: str | os.PathLike[str] | None = None, tracking_factor: float | None = None,
-        presets: str | os.PathLike[str] | None = None) -> RunResult:
+        presets: str | os.PathLike[str] | None = None, plant: str | os.PathLike[str] = "st",
+        plant_map: str | os.PathLike[str] | None = None) -> RunResult:
     """Run ``controller`` in the loop, in deterministic virtual time: the same arguments give the same metrics.
 
     ``controller`` is an object with ``period_s`` and ``step(t_s, inputs)`` (see :class:`canhil.hil.Controller`),
@@ -118,10 +125,14 @@ def run(controller: Any, *, scenario: str = "slc", bus: str = "loaded", duration
     errors where the preset has them; None keeps the preset's own. ``trace`` writes the emulated wire as a
     candump log. ``tracking_factor`` makes the verdict's ``tracking`` check fail above that multiple of the
     floor (without it the check is skipped). The controller's ``reset()``, if it has one, is called first.
+    ``plant`` is the car the controller drives, as ``--plant`` names it: ``"st"`` (the single-track plant),
+    ``"mb"`` (the CommonRoad multi-body model of the paper's car), ``"mb:SET"`` (a CommonRoad car) or the path of a
+    co-simulation FMU, whose variables ``plant_map`` (a TOML file) maps when they are not named as canhil's (see
+    docs/plants.md).
     """
     dut, owned = _dut(controller)
     try:
-        vehicle, spec, man = _specs(dut, scenario, bus, duration_s, seed, trace, presets)
+        vehicle, spec, man = _specs(dut, scenario, bus, duration_s, seed, trace, presets, plant, plant_map)
         result = simulate(vehicle, spec)
         summary = _finish(result.summary, man)
         series = {k: np.asarray(v, dtype=float) for k, v in (result.series or {}).items()}
@@ -135,7 +146,8 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
                  bus: str = "loaded", duration_s: float | None = None, seed: int | None = None,
                  trace: str | os.PathLike[str] | None = None, time_scale: float = 1.0, realtime: bool = False,
                  tracking_factor: float | None = None, presets: str | os.PathLike[str] | None = None,
-                 max_lateness_s: float | None = None, stuck_after_s: float = 5.0) -> RunResult:
+                 max_lateness_s: float | None = None, stuck_after_s: float = 5.0, plant: str | os.PathLike[str] = "st",
+                 plant_map: str | os.PathLike[str] | None = None) -> RunResult:
     """Run ``controller`` with both ECUs on the wall clock: its ``step`` meets real sleeps and lateness.
 
     The controller ECU runs in a thread of this process, the vehicle ECU in the calling thread, over python-can:
@@ -146,12 +158,12 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
     runs more than ``max_lateness_s`` late (default: three controller periods): the host could not keep up.
     A step that takes longer than ``period_s`` is the controller's ``overrun`` fault (its command is
     not sent, the vehicle falls back); one that has not returned ``stuck_after_s`` after the vehicle's run ended
-    is reported so and its thread left behind. The other arguments are :func:`run`'s; real time is not
-    deterministic, so two runs differ.
+    is reported so and its thread left behind. The other arguments (``plant`` and ``plant_map`` among them) are
+    :func:`run`'s; real time is not deterministic, so two runs differ.
     """
     dut, owned = _dut(controller)
     try:
-        vehicle, spec, man = _specs(dut, scenario, bus, duration_s, seed, trace, presets)
+        vehicle, spec, man = _specs(dut, scenario, bus, duration_s, seed, trace, presets, plant, plant_map)
         if channel is None:
             if interface != "virtual":
                 raise InputError(f"interface {interface!r} needs a channel (e.g. vcan0)")
@@ -209,8 +221,12 @@ def _dut(controller: Any) -> tuple[Dut, FmuController | None]:
 
 
 def _specs(dut: Dut, scenario: str, bus: str, duration_s: float | None, seed: int | None,
-           trace: str | os.PathLike[str] | None, presets: str | os.PathLike[str] | None
+           trace: str | os.PathLike[str] | None, presets: str | os.PathLike[str] | None,
+           plant: str | os.PathLike[str], plant_map: str | os.PathLike[str] | None
            ) -> tuple[VehicleSpec, ControllerSpec, Manoeuvre]:
+    if not isinstance(plant, (str, os.PathLike)):
+        raise InputError(f"plant must be st, mb, mb:SET or the path of an FMU, got {plant!r}")
+    plant_spec = parse_plant(os.fspath(plant), None if plant_map is None else os.fspath(plant_map))
     man = get_manoeuvre(scenario)
     preset: BusPreset = get_preset(bus, presets)
     if seed is not None:
@@ -221,7 +237,7 @@ def _specs(dut: Dut, scenario: str, bus: str, duration_s: float | None, seed: in
                                    or not math.isfinite(duration_s) or not 0.001 <= duration_s <= MAX_DURATION_S):
         raise InputError(f"duration_s must be from 0.001 to {MAX_DURATION_S:g} s, got {duration_s!r}")
     vehicle = VehicleSpec(scenario=man, preset=preset, duration_s=duration_s, record=True, u_max=dut.u_max,
-                          trace=Path(trace) if trace is not None else None)
+                          trace=Path(trace) if trace is not None else None, plant=plant_spec)
     return vehicle, ControllerSpec(dut=dut), man
 
 
@@ -233,11 +249,22 @@ def _finish(summary: dict[str, Any], man: Manoeuvre) -> dict[str, Any]:
 
 def _result(summary: dict[str, Any], series: dict[str, np.ndarray], vehicle: VehicleSpec, dut: Dut,
             man: Manoeuvre, tracking_factor: float | None) -> RunResult:
-    floor = tracking_floor(man, vehicle.params.replace(u1max=dut.u_max, u_max_reading="axle"))
+    floor = tracking_floor(man, _floor_car(vehicle, man).replace(u1max=dut.u_max, u_max_reading="axle"))
     verdict = judge(summary, series, floor=floor, tracking_factor=tracking_factor)
     faults = {kind: Fault(kind, f["count"], f["first_s"], f["last_s"], f["message"], f["traceback"])
               for kind, f in summary.get("controller", {}).get("dut", {}).get("faults", {}).items()}
-    return RunResult(summary, series, vehicle.trace, floor, verdict, faults, dut.u_max, dut.u_max_source)
+    return RunResult(summary, series, vehicle.trace, floor, verdict, faults, dut.u_max, dut.u_max_source,
+                     vehicle.plant.text)
+
+
+def _floor_car(vehicle: VehicleSpec, man: Manoeuvre) -> VehicleParams:
+    """The single-track car whose floor judges the run: a CommonRoad car's own (as ``canhil paper`` takes it), else
+    the paper's car (the single-track plant's, the paper's car in MB form, and an FMU's, whose car canhil does not
+    know)."""
+    plant = vehicle.plant
+    if plant.kind == "mb" and plant.vehicle_set != PAPER:
+        return mb_params(plant.vehicle_set, man.params_for(vehicle.params)).single_track(vehicle.params)
+    return vehicle.params
 
 
 def _contract() -> Contract:

@@ -9,6 +9,8 @@
   in it, and an MB error below it would show that MB's roll, which raises its yaw gain by about 5 %, helps.
 * **Real-loop margin.** :func:`canhil.paper.plant_margin.numeric_margin` on each plant, the single-track one too,
   so that both are measured by the same code.
+
+An FMU plant has neither (:data:`NO_FMU`), so the paper does not run on one.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from canhil.errors import InputError
 from canhil.paper.experiment import ControllerSet
 from canhil.paper.floor import Floor, tracking_floor
 from canhil.paper.plant_margin import numeric_margin
@@ -26,6 +29,17 @@ from canhil.vehicle.plants import ST, PlantSpec
 
 FLOOR_DEFINITION = ("the single-track floor of the same car (mass, yaw inertia, centre of mass, track, linear axle "
                     "cornering stiffnesses); for the paper's car in MB form it is the single-track plant's floor")
+
+
+NO_FMU = ("the paper's report needs each plant's real-loop margin, a linearisation of the plant's state, which an "
+          "FMU does not expose, and its tracking floor, from the single-track car the plant stands for, which an FMU "
+          "does not declare; run the manoeuvres on an FMU plant with canhil sim or canhil codesign")
+
+
+def check_plant(plant: PlantSpec) -> None:
+    """Refuse a plant the paper cannot judge (an FMU: :data:`NO_FMU`)."""
+    if plant.kind == "fmu":
+        raise InputError(f"plant {plant.text}: {NO_FMU}")
 
 
 def folder_name(plant: PlantSpec) -> str:

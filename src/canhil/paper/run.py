@@ -73,6 +73,8 @@ def _check(cfg: PaperConfig) -> tuple[dict[str, Any], dict[str, Any], tuple[str,
         raise InputError("nothing to run: give at least one manoeuvre, network and reading")
     if cfg.jobs < 1:
         raise InputError(f"jobs must be at least 1, got {cfg.jobs}")
+    for plant in cfg.plants:
+        pl.check_plant(plant)
     scenarios = {name: get_manoeuvre(name) for name in cfg.manoeuvres}
     presets = {name: get_preset(name, cfg.presets) for name in cfg.networks}
     laws = cfg.laws if cfg.laws is not None else comparison_laws()

@@ -20,7 +20,7 @@ from canhil.control.law import LAWS
 from canhil.errors import CanhilError, InputError
 from canhil.vehicle.manoeuvres import MANOEUVRES
 from canhil.vehicle.mb_params import SET_NAMES
-from canhil.vehicle.plants import PlantSpec, parse_plant
+from canhil.vehicle.plants import parse_plant
 
 
 @dataclass(frozen=True)
@@ -37,9 +37,11 @@ def _positive(v: Any) -> bool:
 
 
 def _plant_name(v: str) -> bool:
+    """A plant a study can vary: not an FMU, whose car the study's car parameters (lam, mu, vx) do not reach as
+    they reach st's and mb's, and whose content a point's key (its inputs) would not name (docs/plants.md)."""
     try:
-        return isinstance(parse_plant(v), PlantSpec)
-    except CanhilError:  # an unknown kind or set, or a FILE.fmu (not built yet)
+        return parse_plant(v).kind != "fmu"
+    except CanhilError:  # an unknown kind or set
         return False
 
 
@@ -60,7 +62,8 @@ PARAMETERS: dict[str, Parameter] = {
     "manoeuvre": Parameter(str, "slc", "manoeuvre", lambda v: v in MANOEUVRES, "one of " + ", ".join(MANOEUVRES)),
     "law": Parameter(str, DEFAULT_LAW, "control law", lambda v: v in LAWS, "one of " + ", ".join(LAWS)),
     "plant": Parameter(str, "st", "the plant: st, mb or mb:SET (canhil.vehicle.plants)", _plant_name,
-                       "st, mb or mb:" + "|".join(SET_NAMES)),
+                       "st, mb or mb:" + "|".join(SET_NAMES) + " (an FMU plant is not a study parameter: see "
+                       "docs/plants.md)"),
 }
 INPUTS = tuple(PARAMETERS)
 

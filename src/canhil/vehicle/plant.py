@@ -134,6 +134,9 @@ class CompiledPlant:
             self._outputs = PlantOutputs(*self._core.snapshot(self._delta_cmd))
         return self._outputs
 
+    def close(self) -> None:
+        """Nothing to free: the state lives in the compiled object."""
+
 
 class Plant(CompiledPlant):
     """Single-track vehicle with saturating tyres and a steering actuator, integrated by fixed-step RK4."""

@@ -5,7 +5,8 @@
 ``mb``          the CommonRoad multi-body model, the paper's car in MB form (``mb:paper``)
 ``mb:NAME``     the multi-body model with a CommonRoad car as it is: ``ford-escort``, ``bmw-320i``,
                 ``vw-vanagon`` (:mod:`canhil.vehicle.mb_params`)
-``FILE.fmu``    a co-simulation FMU: named here, not built yet (the shared FMU adapter will serve it)
+``FILE.fmu``    an FMI 2.0 / 3.0 co-simulation FMU, its variables matched by name or by a mapping file
+                (:mod:`canhil.vehicle.fmu_plant`)
 ==============  ===========================================================================================
 
 Every plant offers :class:`VehiclePlant`; a new kind is one row of :data:`_MAKERS` and a class that offers it.
@@ -16,16 +17,16 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Protocol
 
-from canhil.errors import InputError, NotBuiltError
+from canhil.errors import InputError
 from canhil.record import Frozen
+from canhil.vehicle.fmu_plant import FmuPlant
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.mb_params import PAPER, SET_NAMES, mb_params
 from canhil.vehicle.multibody import MultiBodyPlant, PlantEvent
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plant import Plant, PlantOutputs, TrackingStats
 
-KINDS = ("st", "mb")
-FMU_NOT_BUILT = "FMU plants are not built yet: --plant takes st or mb[:SET] for now"
+KINDS = ("st", "mb", "fmu")
 
 
 class VehiclePlant(Protocol):
@@ -52,21 +53,28 @@ class VehiclePlant(Protocol):
                   reference: object, stats: TrackingStats) -> int: ...
     def outputs(self) -> PlantOutputs: ...
     def extra_values(self) -> tuple[float, ...]: ...
+    def close(self) -> None: ...  # at the end of the run: what the plant holds (an FMU instance) is freed
 
 
 class PlantSpec(Frozen):
-    """A plant by kind and, for ``mb``, its vehicle set (``st`` has none)."""
+    """A plant by kind and, for ``mb``, its vehicle set; for ``fmu`` the FMU's path and its mapping file (or "")."""
 
-    __slots__ = _fields = ("kind", "vehicle_set")
+    __slots__ = _fields = ("kind", "vehicle_set", "path", "mapping")
     kind: str
     vehicle_set: str
+    path: str
+    mapping: str
 
-    def __init__(self, kind: str = "st", vehicle_set: str = "") -> None:
+    def __init__(self, kind: str = "st", vehicle_set: str = "", path: str = "", mapping: str = "") -> None:
         self._assign(locals())
         if kind not in KINDS:
-            raise InputError(f"unknown plant kind {kind!r} (known: {', '.join(KINDS)}, or a FILE.fmu)")
-        if kind == "st" and vehicle_set:
-            raise InputError("the single-track plant st takes no vehicle set (its vehicle is the paper's)")
+            raise InputError(f"unknown plant kind {kind!r} (known: st, mb, or a FILE.fmu)")
+        if kind != "mb" and vehicle_set:
+            raise InputError(f"the plant {kind} takes no vehicle set (only mb does)")
+        if (kind == "fmu") != bool(path):
+            raise InputError("an FMU plant is a path FILE.fmu" if kind == "fmu" else f"the plant {kind} is no file")
+        if mapping and kind != "fmu":
+            raise InputError(f"a plant mapping file is for an FMU plant (FILE.fmu), not for {kind}")
         if kind == "mb":
             if not vehicle_set:
                 object.__setattr__(self, "vehicle_set", PAPER)
@@ -75,7 +83,9 @@ class PlantSpec(Frozen):
 
     @property
     def text(self) -> str:
-        """How ``--plant`` names it: ``st``, ``mb:paper``, ``mb:bmw-320i``."""
+        """How ``--plant`` names it: ``st``, ``mb:paper``, ``mb:bmw-320i``, ``path/to/car.fmu``."""
+        if self.kind == "fmu":
+            return self.path
         return self.kind if not self.vehicle_set else f"{self.kind}:{self.vehicle_set}"
 
     @property
@@ -86,12 +96,14 @@ class PlantSpec(Frozen):
 ST = PlantSpec()
 
 
-def parse_plant(text: str) -> PlantSpec:
-    """``st``, ``mb``, ``mb:NAME``; ``FILE.fmu`` is named but not built (:class:`NotBuiltError`)."""
+def parse_plant(text: str, mapping: str | None = None) -> PlantSpec:
+    """``st``, ``mb``, ``mb:NAME`` or ``FILE.fmu`` (with ``mapping``, its mapping file)."""
     text = text.strip()
     if text.lower().endswith(".fmu"):
-        raise NotBuiltError(f"--plant {text}: {FMU_NOT_BUILT}")
+        return PlantSpec("fmu", path=text, mapping=str(mapping or ""))
     kind, _, vehicle_set = text.partition(":")
+    if mapping:
+        raise InputError(f"a plant mapping file is for an FMU plant (FILE.fmu), not for {text!r}")
     return PlantSpec(kind.strip(), vehicle_set.strip())
 
 
@@ -103,8 +115,12 @@ def _multibody(spec: PlantSpec, params: VehicleParams, scenario: Manoeuvre) -> M
     return MultiBodyPlant(params, mb_params(spec.vehicle_set, params), vx=scenario.speed(0.0), accel=scenario.accel)
 
 
+def _fmu(spec: PlantSpec, params: VehicleParams, scenario: Manoeuvre) -> FmuPlant:
+    return FmuPlant(spec.path, spec.mapping or None, params, scenario)
+
+
 _MAKERS: dict[str, Callable[[PlantSpec, VehicleParams, Manoeuvre], VehiclePlant]] = {
-    "st": _single_track, "mb": _multibody}
+    "st": _single_track, "mb": _multibody, "fmu": _fmu}
 
 
 def make_plant(spec: PlantSpec, params: VehicleParams, scenario: Manoeuvre) -> VehiclePlant:
