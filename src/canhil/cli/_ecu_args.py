@@ -223,6 +223,7 @@ def _run_text(s: dict[str, Any]) -> str:
         lines.append(f"  analytical worst case {worst} (sensor + sampling + command), observed max {observed}, "
                      f"designed for tau_max {1e3 * tau:.1f} ms{verified}")
     lines += lateness_lines(s)
+    lines += _fmu_plant_lines(s)
     event = s.get("plant_event")
     if event:
         lines.append(f"  the plant left its valid range at t = {event['t_s']:.4f} s: {event['what']}; the run "
@@ -231,6 +232,16 @@ def _run_text(s: dict[str, Any]) -> str:
     n_e2e = _total(e2e)  # by side, message and kind once merged; by message and kind in one ECU's summary
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
     return "\n".join(lines)
+
+
+def _fmu_plant_lines(s: dict[str, Any]) -> list[str]:
+    """What an FMU plant took and gave, and that its road is its own when it takes no friction."""
+    variables = s.get("plant_variables")
+    if not variables:
+        return []
+    ins, outs = variables["inputs"], variables["outputs"]
+    own = "" if "RoadFriction" in ins else "; it takes no RoadFriction: its road is its own, --mu does not reach it"
+    return [f"  the FMU plant takes {', '.join(ins)} and gives {', '.join(outs)}{own}"]
 
 
 def _total(counts: dict[str, Any]) -> int:

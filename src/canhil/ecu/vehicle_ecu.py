@@ -376,6 +376,8 @@ class VehicleEcu:
         summary["emit_lateness_s"] = delay_summary(self.emit_lateness)
         summary["bus"] = self.cfg.preset.to_dict()
         summary["plant"] = self.cfg.plant.text
+        if self.plant.variables:
+            summary["plant_variables"] = self.plant.variables
         if self.plant.event is not None:
             self.plant_event = self.plant.event
             summary["plant_event"] = self.plant_event.to_dict()

@@ -133,8 +133,8 @@ class FmuPlant:
             raise FmuError(f"{name}: VehSpeed is {which}: an input is the speed canhil imposes (the scenario's), an "
                            "output the FMU's own; it needs one of the two")
         if not self.imposed_speed and scenario.accel != 0.0:
-            raise FmuError(f"{name}: its speed is its own (output VehSpeed), so it cannot follow scenario "
-                           f"{scenario.name!r}'s acceleration of {scenario.accel:g} m/s²")
+            raise FmuError(f"{name}: its speed is its own (output VehSpeed), so it cannot follow the acceleration "
+                           f"of scenario {scenario.name} ({scenario.accel:g} m/s²)")
         parameters = dict(table.get("parameters", {}))
         start = {var: float(value) for var, value in parameters.items()}
         v0 = scenario.speed(0.0)
@@ -153,6 +153,8 @@ class FmuPlant:
         if not fmu.variable_step:
             raise FmuError(f"{name}: it cannot take communication steps of varying length "
                            "(canHandleVariableCommunicationStepSize is false): canhil steps a plant to every bus event")
+        # how it was matched, for the run's summary: role → FMU variable
+        self.variables = {"inputs": dict(ins), "outputs": {role: outs[role] for role in _OUTPUTS if role in outs}}
         self._in_roles = tuple(role for role in _STEP_INPUTS if role in ins)
         self._in_refs = fmu.references(ins[role] for role in self._in_roles)
         self._out_roles = tuple(role for role in _OUTPUTS if role in outs)
@@ -279,8 +281,8 @@ class FmuPlant:
             fmu.set_reals(self._in_refs, [given[role] for role in self._in_roles])
             fmu.do_step(self._t, h)
             values = self._read()
-        except FmuError as exc:
-            self._event = PlantEvent(self._t + h, f"the FMU failed: {exc}")
+        except FmuError as exc:  # the adapter's one line, without the path the summary names already
+            self._event = PlantEvent(self._t + h, f"the FMU stopped: {str(exc).removeprefix(f'{fmu.path}: ')}")
             return
         bad = self._not_finite(values)
         if bad:

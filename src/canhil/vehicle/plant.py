@@ -84,6 +84,7 @@ class CompiledPlant:
     _step: float
     _delta_cmd: float
     _outputs: PlantOutputs | None
+    variables: dict[str, dict[str, str]] = {}  # no FMU's variables to name
 
     @property
     def vx(self) -> float:

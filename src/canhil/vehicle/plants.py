@@ -35,6 +35,7 @@ class VehiclePlant(Protocol):
     kind: str
     imposed_speed: bool  # True: the ECU imposes the scenario's speed (set_vx); False: the plant holds it itself
     extra_series: tuple[str, ...]  # outputs beyond PlantOutputs that a recorded run keeps (extra_values)
+    variables: dict[str, dict[str, str]]  # an FMU's: its inputs' and outputs' roles → its variables (else empty)
 
     @property
     def vx(self) -> float: ...
