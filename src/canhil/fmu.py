@@ -14,7 +14,6 @@ fmpy is imported when an FMU is opened, not before: it is an optional dependency
 
 from __future__ import annotations
 
-import shutil
 import weakref
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -49,7 +48,9 @@ class Fmu:
         if not self.path.is_file():
             reason = "not a file" if self.path.exists() else "not found"
             raise FileAccessError(f"cannot read FMU {self.path}: {reason}")
-        try:
+        try:  # here, not at the top: every run names the FMU plant's module, few open an FMU (shutil: fmpy's too)
+            import shutil
+
             import fmpy
             from fmpy import read_model_description
         except ImportError:

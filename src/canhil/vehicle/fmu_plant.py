@@ -97,17 +97,20 @@ class FmuPlant:
     def __init__(self, path: str | Path, mapping: str | Path | Mapping[str, object] | None, params: VehicleParams,
                  scenario: Manoeuvre) -> None:
         table = read_mapping(mapping)
-        self.params = params
-        self.name = Path(path).name
+        self.params, self.name = params, Path(path).name
         self.fmu = Fmu(path, start=False)
         try:
-            self._bind(table, params, scenario)
+            ins, outs = self._match(table, scenario)
+            self._wire(ins, outs)
+            self.fmu.start(self._start_values(ins, table, params, scenario))
+            self._begin(params, scenario)
         except BaseException:
             self.fmu.close()
             raise
 
     # -- set-up ---------------------------------------------------------------------------------------------
-    def _bind(self, table: Mapping[str, object], params: VehicleParams, scenario: Manoeuvre) -> None:
+    def _match(self, table: Mapping[str, object], scenario: Manoeuvre) -> tuple[dict[str, str], dict[str, str]]:
+        """Role → FMU variable of its inputs and outputs, checked against the rules of the module docstring."""
         fmu, name = self.fmu, self.name
         ins = bind(fmu, table.get("inputs", {}), _roles("inputs"), table="inputs", what="a plant input")
         outs = bind(fmu, table.get("outputs", {}), _roles("outputs"), table="outputs", what="a plant output")
@@ -135,16 +138,7 @@ class FmuPlant:
         if not self.imposed_speed and scenario.accel != 0.0:
             raise FmuError(f"{name}: its speed is its own (output VehSpeed), so it cannot follow the acceleration "
                            f"of scenario {scenario.name} ({scenario.accel:g} m/s²)")
-        parameters = dict(table.get("parameters", {}))
-        start = {var: float(value) for var, value in parameters.items()}
-        v0 = scenario.speed(0.0)
-        for role, value in (("RoadFriction", params.mu), ("InitialSpeed", v0), ("VehSpeed", v0)):
-            if role in ins:
-                if ins[role] in parameters:
-                    raise FmuError(f"{name}: mapping [parameters] sets {ins[role]!r}, which canhil sets to the "
-                                   f"scenario's {role}")
-                start[ins[role]] = value
-        fed = set(ins.values()) | set(parameters)
+        fed = set(ins.values()) | set(table.get("parameters", {}))
         for var in fmu.names("input"):
             if var not in fed:
                 raise FmuError(f"{name}: FMU input {var!r} has no source: name it after a plant input "
@@ -153,16 +147,34 @@ class FmuPlant:
         if not fmu.variable_step:
             raise FmuError(f"{name}: it cannot take communication steps of varying length "
                            "(canHandleVariableCommunicationStepSize is false): canhil steps a plant to every bus event")
-        # how it was matched, for the run's summary: role → FMU variable
+        return ins, outs
+
+    def _wire(self, ins: dict[str, str], outs: dict[str, str]) -> None:
+        """The value references set at every step and read after it, in a fixed order."""
         self.variables = {"inputs": dict(ins), "outputs": {role: outs[role] for role in _OUTPUTS if role in outs}}
         self._in_roles = tuple(role for role in _STEP_INPUTS if role in ins)
-        self._in_refs = fmu.references(ins[role] for role in self._in_roles)
+        self._in_refs = self.fmu.references(ins[role] for role in self._in_roles)
         self._out_roles = tuple(role for role in _OUTPUTS if role in outs)
         self._out_vars = tuple(outs[role] for role in self._out_roles)
-        self._out_refs = fmu.references(self._out_vars)
+        self._out_refs = self.fmu.references(self._out_vars)
         self._attrs = tuple(_OUTPUTS[role] for role in self._out_roles)
-        fmu.start(start)
 
+    def _start_values(self, ins: dict[str, str], table: Mapping[str, object], params: VehicleParams,
+                      scenario: Manoeuvre) -> dict[str, float]:
+        """The mapping file's [parameters], and what canhil sets from the scenario (which they may not set)."""
+        parameters = dict(table.get("parameters", {}))
+        start = {var: float(value) for var, value in parameters.items()}
+        v0 = scenario.speed(0.0)
+        for role, value in (("RoadFriction", params.mu), ("InitialSpeed", v0), ("VehSpeed", v0)):
+            if role in ins:
+                if ins[role] in parameters:
+                    raise FmuError(f"{self.name}: mapping [parameters] sets {ins[role]!r}, which canhil sets to the "
+                                   f"scenario's {role}")
+                start[ins[role]] = value
+        return start
+
+    def _begin(self, params: VehicleParams, scenario: Manoeuvre) -> None:
+        """Time 0: straight running at the scenario's speed, the FMU's first outputs read and checked."""
         self._step = params.dt
         self._lag, self._rate, self._limit = params.steer_lag, params.steer_rate_max, params.steer_max
         self._t = 0.0  # the FMU's time: the steps taken, summed
@@ -170,16 +182,15 @@ class FmuPlant:
         self._delta_cmd = self._target = self._actuator = 0.0
         self._event: PlantEvent | None = None
         self._outputs: PlantOutputs | None = None
-        self.vx = self._vx0 = scenario.speed(0.0)
-        self.delta = 0.0
-        self.r = self.ay = self.vy = self.fyf = 0.0
+        v0 = scenario.speed(0.0)
+        self.vx, self.delta, self.r, self.ay, self.vy, self.fyf = v0, 0.0, 0.0, 0.0, 0.0, 0.0
         values = self._read()
         bad = self._not_finite(values)
         if bad:
-            raise FmuError(f"{name}: after its initialisation it gives {bad}")
+            raise FmuError(f"{self.name}: after its initialisation it gives {bad}")
         self._keep(values)
-        if not self.imposed_speed and abs(self.vx - self._vx0) > _START_SPEED_RTOL * self._vx0:
-            raise FmuError(f"{name}: it starts at {self.vx:g} m/s, the scenario at {self._vx0:g} m/s: give it a "
+        if not self.imposed_speed and abs(self.vx - v0) > _START_SPEED_RTOL * v0:
+            raise FmuError(f"{self.name}: it starts at {self.vx:g} m/s, the scenario at {v0:g} m/s: give it a "
                            "parameter InitialSpeed (canhil sets it to the scenario's speed) or map one in [inputs]")
 
     # -- the plant interface (canhil.vehicle.plants.VehiclePlant) ------------------------------------------
