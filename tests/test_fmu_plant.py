@@ -71,17 +71,60 @@ class Probe(Fmi2Slave):
         self.o_time = current_time + step_size
         return True
 '''
+# A linear single-track car behind canhil's actuator, the same equations exported for FMI 2.0 (pythonfmu) and FMI
+# 3.0 (pythonfmu3); an FMI 3 FMU asks to end the simulation from stop_after_s on.
+LINEAR_CAR = {
+    "pythonfmu": ("from pythonfmu import Fmi2Causality as C, Fmi2Slave, Fmi2Variability as V, Real as Num",
+                  "True", ""),
+    "pythonfmu3": ("from pythonfmu3 import Fmi3Causality as C, Fmi3Slave, Fmi3StepResult, Fmi3Variability as V, "
+                   "Float64 as Num",
+                   "Fmi3StepResult(terminateSimulation=current_time >= self.stop_after_s)",
+                   'self.register_variable(Num("time", causality=C.independent, variability=V.continuous))'),
+}
+LINEAR_SOURCE = '''
+{imports}
+
+
+class {name}({base}):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.time = 0.0
+        self.SteerAngleActual, self.VehSpeed, self.stop_after_s = 0.0, 30.0, 1e9
+        self.LatVelocity = self.YawRate = self.LatAccel = self.FyfActual = 0.0
+        {time}
+        for name in ("SteerAngleActual", "VehSpeed"):
+            self.register_variable(Num(name, causality=C.input))
+        self.register_variable(Num("stop_after_s", causality=C.parameter, variability=V.fixed))
+        for name in ("LatVelocity", "YawRate", "LatAccel", "FyfActual"):
+            self.register_variable(Num(name, causality=C.output))
+
+    def slopes(self, vy, r):
+        m, iz, lf, lr, cf, cr, vx = 1500.0, 2500.0, 1.3, 1.4, 36261.0, 45000.0, self.VehSpeed
+        self.FyfActual = cf * (self.SteerAngleActual - (vy + lf * r) / vx)
+        fyr = cr * (lr * r - vy) / vx
+        self.LatAccel = (self.FyfActual + fyr) / m
+        return self.LatAccel - vx * r, (lf * self.FyfActual - lr * fyr) / iz
+
+    def do_step(self, current_time, step_size):
+        h = step_size / 4
+        for _ in range(4):
+            dvy, dr = self.slopes(self.LatVelocity, self.YawRate)
+            self.LatVelocity, self.YawRate = self.LatVelocity + h * dvy, self.YawRate + h * dr
+        self.slopes(self.LatVelocity, self.YawRate)
+        return {result}
+'''
+
 # the probe behind canhil's actuator at an imposed speed: its echoes read back through the plant's outputs
 PROBE_MAP = {"inputs": {"SteerAngleActual": "angle", "SteerRate": "rate", "VehSpeed": "speed"},
              "outputs": {"YawRate": "o_angle", "LatAccel": "o_rate", "FyfActual": "o_time", "LatVelocity": "o_speed"},
              "parameters": {"cmd": 0.0, "grade": 0.0}}
 
 
-def build(folder: Path, source: Path) -> Path:
-    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(source), "-d", str(folder)], check=True,
+def build(folder: Path, source: Path, exporter: str = "pythonfmu") -> Path:
+    subprocess.run([sys.executable, "-m", exporter, "build", "-f", str(source), "-d", str(folder)], check=True,
                    capture_output=True)
-    name = {"single_track": "SingleTrack", "commonroad_st": "CommonRoadSt", "probe": "Probe"}[source.stem]
-    return folder / f"{name}.fmu"
+    name = {"single_track": "SingleTrack", "commonroad_st": "CommonRoadSt", "probe": "Probe"}.get(source.stem)
+    return folder / f"{name or source.stem.replace('linearcar', 'LinearCar')}.fmu"
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +134,12 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     probe.write_text(PROBE)
     built = {"st": build(folder, DATA / "single_track.py"), "commonroad": build(folder, DATA / "commonroad_st.py"),
              "probe": build(folder, probe)}
+    for exporter, name in (("pythonfmu", "LinearCar2"), ("pythonfmu3", "LinearCar3")):
+        imports, result, time = LINEAR_CAR[exporter]
+        source = folder / f"{name.lower()}.py"
+        base = "Fmi3Slave" if exporter == "pythonfmu3" else "Fmi2Slave"  # its exporter finds the class by its base
+        source.write_text(LINEAR_SOURCE.format(imports=imports, name=name, base=base, result=result, time=time))
+        built[name] = build(folder, source, exporter)
     built["lat_accel_renamed"] = _rewrite(built["st"], folder / "NoLatAccel.fmu",
                                           lambda xml: xml.replace('name="LatAccel"', 'name="LateralAcc"'))
     return built
@@ -212,6 +261,23 @@ class PythonPi:
         error = inputs["YawRate"] - hil.yaw_rate_reference(inputs["SteerWheelReq"], inputs["VehSpeed"])
         self.integral += error * self.period_s
         return {"FyfDemand": -40_000.0 * error - 200_000.0 * self.integral}
+
+
+def test_an_fmi3_plant_runs_as_the_same_model_exported_for_fmi2(fmus, capsys):
+    """FMI 3.0's own calls (setFloat64, getFloat64, its doStep's results) give what FMI 2.0's give: the same Python
+    model in both, so the same run to the bit."""
+    common = ("--law", "hinf-tracking", "--bus", "loaded", "--scenario", "dlc", "--duration", "4")
+    fmi2, fmi3 = (sim_json(capsys, *common, "--plant", str(fmus[name])) for name in ("LinearCar2", "LinearCar3"))
+    assert fmi3.pop("plant").endswith("LinearCar3.fmu") and fmi2.pop("plant").endswith("LinearCar2.fmu")
+    assert fmi3 == fmi2 and fmi3["commands_applied"] > 350 and "plant_event" not in fmi3
+
+
+def test_an_fmi3_plant_that_asks_to_end_the_simulation_ends_the_run_there(fmus, tmp_path):
+    r = hil.run(PythonPi(), plant=fmus["LinearCar3"], plant_map=_map(tmp_path, {"parameters": {"stop_after_s": 0.7}}),
+                bus="ideal", duration_s=2.0)
+    event = r.metrics["plant_event"]
+    assert event["what"] == "the FMU stopped: the FMU asked to end the simulation at t = 0.7 s"
+    assert event["t_s"] == pytest.approx(0.701) and r.metrics["duration_s"] == pytest.approx(0.71)
 
 
 # -- the co-simulation, seen from inside the FMU ----------------------------------------------------------------
