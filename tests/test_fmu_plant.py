@@ -569,3 +569,17 @@ def test_a_plant_that_is_not_a_name_or_path_or_a_mapping_without_an_fmu_is_refus
         hil.run(PythonPi(), plant=3)
     with pytest.raises(InputError, match="a plant mapping file is for an FMU plant"):
         hil.run(PythonPi(), plant="mb", plant_map="car.toml")
+
+
+def test_canhil_hil_judges_a_commonroad_car_against_that_cars_floor_as_the_paper_does():
+    from canhil.paper.floor import tracking_floor
+    from canhil.vehicle.mb_params import mb_params
+
+    man = MANOEUVRES["slc"]
+    bmw = hil.run(PythonPi(), plant="mb:bmw-320i", bus="ideal", duration_s=1.0)
+    paper_car = hil.run(PythonPi(), plant="mb", bus="ideal", duration_s=1.0)
+    base = VehicleParams()
+    car = mb_params("bmw-320i", man.params_for(base)).single_track(base)  # canhil paper's floor of that car
+    assert bmw.plant == "mb:bmw-320i" and bmw.floor.rms_yaw_error_deg_s == pytest.approx(
+        tracking_floor(man, car).rms_deg_s, rel=1e-9)
+    assert paper_car.floor == hil.run(PythonPi(), bus="ideal", duration_s=1.0).floor != bmw.floor
