@@ -37,19 +37,13 @@ def add_vehicle(p: argparse.ArgumentParser, *, wire: bool = False) -> None:
     p.add_argument("--bus", default="loaded", metavar="PRESET", help=f"{what} (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--scenario", default="slc", help=f"manoeuvre: {', '.join(MANOEUVRES)} (default: slc)")
-    add_plant(p)
+    t.add_plant(p)
     p.add_argument("--mu", type=t.friction, help="road friction (default: the scenario's)")
     p.add_argument("--duration", type=t.duration, metavar="S", help="run length (default: the scenario's)")
     p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
     p.add_argument("--vehicle-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
                    help="make the vehicle ECU corrupt its own frames of MSG from T0 to T1 s (kinds: "
                         f"{' '.join(FAULT_KINDS)}; repeatable)")
-
-
-def add_plant(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--plant", default="st", metavar="KIND",
-                   help="the vehicle model: st (single track, the design's, default), mb (the CommonRoad multi-body "
-                        "model of the paper's car) or mb:SET (a CommonRoad car: ford-escort, bmw-320i, vw-vanagon)")
 
 
 def add_secoc(p: argparse.ArgumentParser, *, payload_counts: bool = False) -> None:
@@ -117,7 +111,8 @@ def vehicle_spec(args: argparse.Namespace, *, wire: bool = False) -> VehicleSpec
     spec = VehicleSpec(scenario=scenario, preset=preset,
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
                        duration_s=args.duration, secoc=getattr(args, "secoc", None),
-                       payload_counts=getattr(args, "payload_counts", False), plant=parse_plant(args.plant))
+                       payload_counts=getattr(args, "payload_counts", False),
+                       plant=parse_plant(args.plant, args.plant_map))
     if getattr(args, "u_max", None) is not None:
         spec.u_max = args.u_max
     elif _dut.load_dut(args) is not None:
@@ -257,6 +252,7 @@ def _run_text(s: dict[str, Any]) -> str:
         lines.append(f"  analytical worst case {worst} (sensor + sampling + command), observed max {observed}, "
                      f"designed for tau_max {1e3 * tau:.1f} ms{verified}")
     lines += lateness_lines(s)
+    lines += _fmu_plant_lines(s)
     event = s.get("plant_event")
     if event:
         lines.append(f"  the plant left its valid range at t = {event['t_s']:.4f} s: {event['what']}; the run "
@@ -267,6 +263,16 @@ def _run_text(s: dict[str, Any]) -> str:
     if n_e2e:
         lines.append(f"  E2E errors by kind: {_kinds(e2e)}")
     return "\n".join(lines)
+
+
+def _fmu_plant_lines(s: dict[str, Any]) -> list[str]:
+    """What an FMU plant took and gave, and that its road is its own when it takes no friction."""
+    variables = s.get("plant_variables")
+    if not variables:
+        return []
+    ins, outs = variables["inputs"], variables["outputs"]
+    own = "" if "RoadFriction" in ins else "; it takes no RoadFriction: its road is its own, --mu does not reach it"
+    return [f"  the FMU plant takes {', '.join(ins)} and gives {', '.join(outs)}{own}"]
 
 
 def _total(counts: dict[str, Any]) -> int:

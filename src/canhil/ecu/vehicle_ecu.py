@@ -312,6 +312,8 @@ class VehicleSide:
         """The summary's account of the plant (which one; where it left its valid range) and of the commands
         used: by sender, by payload (when asked), SecOC's verdicts."""
         summary["plant"] = self.cfg.plant.text
+        if self.plant.variables:
+            summary["plant_variables"] = self.plant.variables
         if self.plant.event is not None:
             self.plant_event = self.plant.event
             summary["plant_event"] = self.plant_event.to_dict()
@@ -485,9 +487,10 @@ class VehicleEcu(VehicleSide):
 
     # -- end of run ---------------------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:
-        """Bring the bus and plant up to now, return the summary."""
+        """Bring the bus and plant up to now, free what the plant holds, return the summary."""
         self._pump()
         self._advance_plant(self.clock.now())
+        self.plant.close()
         return self.summary()
 
     def summary(self, *, windows: bool = True) -> dict[str, Any]:

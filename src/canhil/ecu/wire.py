@@ -84,10 +84,12 @@ class WireVehicleEcu(VehicleSide):
             self.trace.write(self.clock.now() / NS_PER_S, frame)
 
     def finish(self) -> dict[str, Any]:
-        """Bring the plant up to now, return the summary: the bus figures are what this ECU counted on the wire
-        (no load, response times or error frames: the wire's own, which it does not see)."""
+        """Bring the plant up to now, free what the plant holds, return the summary: the bus figures are what
+        this ECU counted on the wire (no load, response times or error frames: the wire's own, which it does not
+        see)."""
         now = self.clock.now()
         self._advance_plant(now)
+        self.plant.close()
         frames = dict(sorted(self.frames.items()))
         figures = {"frames": frames, "lost_frames": None, "response_s": None,
                    "frames_per_s": sum(frames.values()) / (now / NS_PER_S) if now > 0 else 0.0,
