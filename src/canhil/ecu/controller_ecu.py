@@ -2,7 +2,9 @@
 
 It only speaks python-can: the delays it suffers are whatever the bus emulation in the vehicle ECU makes them.
 Data are used only while their E2E receiver says VALID and they are younger than the timeout; otherwise the ECU
-is in FALLBACK (or INIT before the first valid data) and says so in ``CtrlStatus``.
+is in FALLBACK (or INIT before the first valid data) and says so in ``CtrlStatus``. The timeout is set from the
+period the sensor frames come at (:mod:`canhil.ecu.timeouts`): a fixed one shorter than that period would never
+see fresh data, and the loop would never close.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from canhil.codec.messages import Contract, CtrlStatus, MessageCodec
 from canhil.control.inner import make_inner_loop
 from canhil.control.law import ControllerFile, PiLaw
 from canhil.ecu.faults import FaultPlan
+from canhil.ecu.timeouts import MIN_DATA_TIMEOUT_NS
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCSender
 from canhil.vehicle.manoeuvres import yaw_rate_reference
@@ -34,8 +37,8 @@ class ControllerConfig:
                  "payload_counts")
 
     def __init__(self, *, period_ns: int = 10_000_000, offset_ns: int = 0, event_triggered: bool = False,
-                 data_timeout_ns: int = 30_000_000, faults: FaultPlan | None = None, secoc_key: Key | None = None,
-                 payload_counts: bool = False) -> None:
+                 data_timeout_ns: int = MIN_DATA_TIMEOUT_NS, faults: FaultPlan | None = None,
+                 secoc_key: Key | None = None, payload_counts: bool = False) -> None:
         self.period_ns = period_ns
         self.offset_ns = offset_ns  # phase of the periodic task from the ECU's start
         self.event_triggered = event_triggered  # compute on every valid sensor frame instead of periodically
@@ -193,7 +196,7 @@ class ControllerEcu:
         for (msg, kind), n in sorted(self.e2e_errors.items()):
             errors.setdefault(msg, {})[kind] = n
         summary = {"commands": dict(self.commands), "e2e_errors": errors, "fallback_events": self.fallback_events,
-                   "status": self.status.name}
+                   "status": self.status.name, "data_timeout_s": self.cfg.data_timeout_ns / NS_PER_S}
         if self.cfg.payload_counts:
             summary["sent_payloads"] = {data.hex(): n for data, n in self.sent_payloads.items()}
         return summary

@@ -27,6 +27,7 @@ from canhil.control.law import ControllerFile
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.faults import FaultPlan
+from canhil.ecu.timeouts import data_timeout_ns
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.record import Record
@@ -101,19 +102,20 @@ class ControllerSpec(Record):
     """Everything the controller ECU process needs, as plain values (the CLI fills it)."""
 
     __slots__ = _fields = ("controller", "period_s", "offset_s", "event_triggered", "data_timeout_s", "faults",
-                           "secoc", "payload_counts")
+                           "secoc", "payload_counts", "sensor_period_s")
     controller: ControllerFile
     period_s: float | None  # default: LCC_Command's GenMsgCycleTime
     offset_s: float
     event_triggered: bool
-    data_timeout_s: float
+    data_timeout_s: float | None  # default: 3 sensor periods, at least 30 ms (see canhil.ecu.timeouts)
     faults: FaultPlan
     secoc: Path | None  # key file: send the commands SecOC-secured as CAN FD frames
     payload_counts: bool  # the summary counts each command payload sent (see canhil.ecu.attacker)
+    sensor_period_s: float | None  # the period the sensor frames come at; default: VDM_Sensors' GenMsgCycleTime
 
     def __init__(self, controller: ControllerFile, period_s: float | None = None, offset_s: float = DEFAULT_OFFSET_S,
-                 event_triggered: bool = False, data_timeout_s: float = 0.03, faults: FaultPlan | None = None,
-                 secoc: Path | None = None, payload_counts: bool = False) -> None:
+                 event_triggered: bool = False, data_timeout_s: float | None = None, faults: FaultPlan | None = None,
+                 secoc: Path | None = None, payload_counts: bool = False, sensor_period_s: float | None = None) -> None:
         self._assign(locals())
         if faults is None:
             self.faults = FaultPlan()
@@ -167,8 +169,10 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec:
 
 
 def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send: Callable) -> ControllerEcu:
+    timeout_ns = data_timeout_ns(_cycle_ns(contract.sensors, spec.sensor_period_s)) if spec.data_timeout_s is None \
+        else ns(spec.data_timeout_s)
     cfg = ControllerConfig(period_ns=_cycle_ns(contract.command, spec.period_s), offset_ns=ns(spec.offset_s),
-                           event_triggered=spec.event_triggered, data_timeout_ns=ns(spec.data_timeout_s),
+                           event_triggered=spec.event_triggered, data_timeout_ns=timeout_ns,
                            faults=spec.faults, payload_counts=spec.payload_counts)
     if spec.secoc is not None:
         cfg.secoc_key = key_for(spec.secoc, contract.command.name)
