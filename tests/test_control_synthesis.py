@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cvxpy as cp
 import numpy as np
 import pytest
 
@@ -109,6 +110,20 @@ def test_a_solution_whose_certificate_fails_is_not_a_design(plant, monkeypatch):
     monkeypatch.setattr(synthesis, "KAPPA_RANGE", (0.004, 0.016))
     with pytest.raises(DesignError, match="no certified design"):
         design_hinf(plant, tau_max=0.02, u_max=U_MAX, output_feedback=False)
+
+
+def test_a_solver_stopping_with_an_arithmetic_error_leaves_the_next_to_try(plant, monkeypatch):
+    solve = cp.Problem.solve
+
+    def cvxopt_divides_by_zero(problem, *args, solver=None, **kwargs):
+        if solver == "CVXOPT":  # as CVXOPT's scaling update does on some problems, unwrapped by cvxpy
+            raise ZeroDivisionError("float division by zero")
+        return solve(problem, *args, solver=solver, **kwargs)
+
+    monkeypatch.setattr(cp.Problem, "solve", cvxopt_divides_by_zero)
+    monkeypatch.setattr(synthesis, "KAPPA_RANGE", (0.004, 0.016))
+    found = design_hinf(plant, tau_max=0.02, u_max=U_MAX, output_feedback=False)
+    assert found.solver == "CLARABEL" and found.certificate["ok"]
 
 
 @pytest.mark.parametrize(("kwargs", "field"), [

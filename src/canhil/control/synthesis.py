@@ -133,7 +133,9 @@ class _Sdp:
                 with warnings.catch_warnings():  # "may be inaccurate": the certificate check decides
                     warnings.simplefilter("ignore", UserWarning)
                     self.problem.solve(solver=solver, **SOLVER_OPTIONS.get(solver, {}))
-            except cp.error.SolverError:
+            except (cp.error.SolverError, ArithmeticError):
+                # CVXOPT can also stop with a bare ZeroDivisionError in its scaling update (seen for hinf-tracking
+                # at tau = 35.09 ms), which cvxpy does not wrap: a failure of that solver, as a SolverError is
                 continue
             if self.problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
                 continue
