@@ -10,7 +10,7 @@ from typing import Any
 
 from canhil.codesign import design, proposals
 from canhil.codesign.network import LoopDelay, Network, loop_delay, loop_period
-from canhil.codesign.runs import RunOutcome, run
+from canhil.codesign.runs import CERTIFIED, RunOutcome, Timeouts, run, timeouts, verdict
 from canhil.control.design import BusRequirement
 from canhil.control.law import ControllerFile
 from canhil.errors import DesignError, InputError
@@ -19,7 +19,6 @@ from canhil.vehicle.params import VehicleParams
 
 SMALLEST_TAU_S = 0.01  # the bisection for the law's largest τ̄ starts here
 LARGEST_TAU_S = 0.2  # and assumes no synthesis has a solution beyond this (checked)
-MEASURED_SLACK_S = 1e-6  # measured delays carry µs timestamps
 
 
 @dataclass
@@ -109,18 +108,36 @@ class Codesign:
         return self.judgement.error
 
     @property
-    def certified(self) -> bool:
+    def covered(self) -> bool:
+        """The gain covers the network's worst case on the loop that runs (what the analysis can say)."""
         return self.judgement.ok
 
     @property
+    def loop_closed(self) -> bool:
+        return not any(r.faults for r in self.runs)
+
+    @property
     def bound_held(self) -> bool:
-        return all(not r.metrics["loop_delay_max_s"] > self.delay.bound_s + MEASURED_SLACK_S for r in self.runs)
+        return all(r.within(self.delay.bound_s) for r in self.runs)
 
     @property
     def verdict(self) -> str:
-        if not self.certified:
-            return "infeasible"
-        return "certified" if self.bound_held else "bound violated"
+        """The one verdict, which codesign.json, codesign.md and the exit status all give."""
+        return verdict(self.covered, self.runs, self.delay.bound_s)
+
+    @property
+    def certified(self) -> bool:
+        return self.verdict == CERTIFIED
+
+    @property
+    def late_messages(self) -> list[str]:
+        """The bus's messages that can miss their own deadline (reported; the certificate is the loop's)."""
+        return proposals.late_messages(self.network)
+
+    @property
+    def timeouts(self) -> Timeouts:
+        """The ECUs' reception timeouts in the runs: they follow the sensor and command periods."""
+        return timeouts(self.network)
 
     @property
     def decided_by(self) -> str:
@@ -141,8 +158,11 @@ class Codesign:
                                                    "tau_max": cf.tau_max, "u_max": cf.u_max},
             "check": None if self.check is None else self.check.to_dict(), "design_error": self.design_error,
             "decided_by": self.decided_by,
-            "runs": [{"scenario": r.scenario, **r.metrics} for r in self.runs],
-            "bound_held": self.bound_held, "verdict": self.verdict, "tau_limit_s": self.tau_limit_s,
+            "late_messages": self.late_messages, "timeouts": self.timeouts._asdict(),
+            "runs": [{"scenario": r.scenario, **r.metrics, "within_bound": r.within(self.delay.bound_s)}
+                     for r in self.runs],
+            "loop_closed": self.loop_closed, "bound_held": self.bound_held, "verdict": self.verdict,
+            "tau_limit_s": self.tau_limit_s,
             "hopeless": self.hopeless, "proposals": [p.to_dict() for p in self.proposals],
         }
 
@@ -174,10 +194,12 @@ def codesign(net: Network, *, law: str = design.DEFAULT_LAW, safety: float = des
     if c is not None:
         say(f"designed {law} for tau = {1e3 * out.tau_s:.2f} ms: real-loop margin {1e3 * c.real_margin_s:.2f} ms "
             f"against {1e3 * c.real_required_s:.2f} ms (AFI margin {1e3 * c.afi_margin_s:.1f} ms)")
-    if out.certified:
+    if out.covered:
         for scenario in scenarios:
-            out.runs.append(run(net, out.controller, scenario, params=params, duration_s=duration_s))
-            say(f"ran {scenario.name}: RMS yaw-rate error {out.runs[-1].metrics['rms_yaw_error_deg_s']:.3f} deg/s")
+            outcome = run(net, out.controller, scenario, params=params, duration_s=duration_s)
+            out.runs.append(outcome)
+            say(f"ran {scenario.name}: RMS yaw-rate error {outcome.metrics['rms_yaw_error_deg_s']:.3f} deg/s"
+                + (f"; the loop did not close: {'; '.join(outcome.faults)}" if outcome.faults else ""))
         return out
     say(f"not certified: {out.design_error}")
     if not delay.bounded:

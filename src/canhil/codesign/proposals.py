@@ -9,11 +9,15 @@ taking the first candidate that is certified:
 * **controller period** — the standard periods below the current one, longest first (a shorter period shortens
   the hold, but adds command frames);
 * **event-triggered control** — compute on each sensor frame's arrival: no sampling wait;
-* **priorities** — Audsley's optimal assignment over every periodic message of the DBC: each keeps its own
-  deadline, the sensor and command frames get deadlines that share what the law can tolerate, and the
-  identifiers that realise the order are the proposal (see :mod:`canhil.codesign.priority`).
+* **priorities** — Audsley's optimal assignment over every periodic message of the bus: each keeps its own
+  deadline (the DBC's ``GenMsgDeadline``, else its period, as :func:`canhil.bus.rta.analyze` defines it), the
+  sensor and command frames get deadlines that share what the law can tolerate — never later than their own —
+  and the identifiers that realise the order are the proposal (see :mod:`canhil.codesign.priority`). When no
+  order lets every message meet its own deadline, the proposal says so.
 
-A candidate whose τ̄ is above the largest τ̄ the synthesis solves (when that is known) is skipped unjudged.
+A candidate is offered only if every message of its bus meets its deadline (:func:`schedulable`: a network
+change that certifies the loop by making another frame late is no answer). A candidate whose τ̄ is above the
+largest τ̄ the synthesis solves (when that is known) is skipped unjudged.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
-from canhil.bus.rta import MessageSpec
+from canhil.bus.rta import MessageSpec, analyze, specs_from_database
 from canhil.codesign import priority
 from canhil.codesign.network import LoopDelay, Network, loop_delay
 
@@ -46,9 +50,42 @@ class Search:
     tau_limit_s: float | None  # the largest τ̄ the synthesis solves (None: not searched)
     real_margin_s: float | None  # the real-loop margin of the gain designed for the bus now (None: no gain)
 
-    def solvable(self, net: Network) -> bool:
+    def obstacle(self, net: Network) -> str | None:
+        """Why ``net`` is not worth judging (None: it is): a message would miss its deadline, or the synthesis
+        cannot solve its τ̄."""
         d = loop_delay(net)
-        return d.bounded and (self.tau_limit_s is None or self.safety * d.with_hold_s <= self.tau_limit_s)
+        if not d.bounded:
+            return "the bus is overloaded"
+        late = late_messages(net)
+        if late:
+            return f"{', '.join(late)} would miss {'its deadline' if len(late) == 1 else 'their deadlines'}"
+        if self.tau_limit_s is not None and self.safety * d.with_hold_s > self.tau_limit_s:
+            return f"tau {1e3 * self.safety * d.with_hold_s:.1f} ms is beyond what the synthesis solves"
+        return None
+
+
+def deadlined(net: Network, tighter: dict[str, Fraction] | None = None) -> list[MessageSpec]:
+    """The bus's periodic messages as the analysis sees them, each with its own deadline (the DBC's
+    ``GenMsgDeadline`` where it has one, else its period), and ``tighter`` ones for some (never later)."""
+    own = {s.name: s.deadline_s for s in specs_from_database(net.db) if s.deadline_s is not None}
+    out = []
+    for s in net.specs():
+        deadline = own.get(s.name, s.period_s)
+        if tighter and s.name in tighter:
+            deadline = min(Fraction(deadline), tighter[s.name])
+        out.append(s._replace(deadline_s=deadline))
+    return out
+
+
+def late_messages(net: Network) -> list[str]:
+    """The messages of ``net``'s bus that can miss their own deadline (as ``canhil bus analyze`` judges it; a
+    bound it cannot prove counts as missed)."""
+    report = analyze(deadlined(net), net.preset.bitrate, net.preset.data_bitrate)
+    return [r.name for r in report.results if r.schedulable is not True]
+
+
+def schedulable(net: Network) -> bool:
+    return not late_messages(net)
 
 
 @dataclass
@@ -59,6 +96,7 @@ class Proposal:
     judgement: Judgement | None = None  # of the changed network
     details: dict[str, Any] = field(default_factory=dict)
     tried: int = 0  # candidates judged
+    skipped: dict[str, str] = field(default_factory=dict)  # candidate → why it was not judged
 
     @property
     def feasible(self) -> bool:
@@ -77,19 +115,22 @@ class Proposal:
         return {"kind": self.kind, "change": self.change, "found": self.network is not None, "tried": self.tried,
                 "loop_delay": None if j is None else j.delay.to_dict(), "tau_s": None if j is None else j.tau_s,
                 "feasible": self.feasible, "check": None if j is None or j.check is None else j.check.to_dict(),
-                "design_error": None if j is None else j.error, **self.details}
+                "design_error": None if j is None else j.error, "skipped": self.skipped, **self.details}
 
 
 def _first(kind: str, candidates: list[tuple[str, Network]], search: Search, none: str) -> Proposal:
     tried = 0
+    skipped = {}
     for change, net in candidates:
-        if not search.solvable(net):
+        obstacle = search.obstacle(net)
+        if obstacle is not None:
+            skipped[change] = obstacle
             continue
         tried += 1
         j = search.judge(net)
         if j.ok:
-            return Proposal(kind, change, net, j, tried=tried)
-    return Proposal(kind, none, None, tried=tried)
+            return Proposal(kind, change, net, j, tried=tried, skipped=skipped)
+    return Proposal(kind, none, None, tried=tried, skipped=skipped)
 
 
 def by_bitrate(net: Network, search: Search) -> Proposal:
@@ -136,26 +177,37 @@ def frames_budget(net: Network, search: Search, command_share: float) -> Fractio
 
 
 def by_priorities(net: Network, search: Search) -> Proposal:
-    """Audsley's assignment with deadlines for the control frames that fit what the law tolerates."""
+    """Audsley's assignment over every message of the bus, with deadlines for the control frames that fit what
+    the law tolerates; offered only when every message meets its own deadline with the new identifiers."""
     kind = "priorities"
     if net.event_triggered:
         return Proposal(kind, "priority assignment is searched for a periodic controller only", None)
-    specs = net.specs()
+    bitrate = net.preset.bitrate
+    if priority.optimal_order(deadlined(net), bitrate) is None:
+        return Proposal(kind, "no priority order lets every message of the bus meet its deadline", None)
     sensor, command = net.contract.sensors.name, net.contract.command.name
     tried = 0
     budgets = 0
+    seen: set[tuple[Fraction, Fraction]] = set()
+    skipped: dict[str, str] = {}
     for share in COMMAND_SHARES:
         frames = frames_budget(net, search, share)
         if frames is None:
             continue
         budgets += 1
         d_c = frames * Fraction(share).limit_denominator(100)
-        d_s = frames - d_c
-        a = priority.assign(_with_deadlines(specs, {sensor: d_s, command: d_c}), net.preset.bitrate)
+        specs = deadlined(net, {sensor: frames - d_c, command: d_c})
+        deadlines = {s.name: Fraction(s.deadline_s) for s in specs if s.name in (sensor, command)}
+        if (deadlines[sensor], deadlines[command]) in seen:
+            continue  # both capped at the frames' own deadlines: the same search again
+        seen.add((deadlines[sensor], deadlines[command]))
+        a = priority.assign(specs, bitrate)
         if a is None:
             continue
         moved = net.with_ids({name: new for name, (_, new) in a.changed.items()})
-        if not search.solvable(moved):
+        obstacle = search.obstacle(moved)
+        if obstacle is not None:
+            skipped[", ".join(f"{n} 0x{new:X}" for n, (_, new) in a.changed.items())] = obstacle
             continue
         tried += 1
         j = search.judge(moved)
@@ -163,17 +215,13 @@ def by_priorities(net: Network, search: Search) -> Proposal:
             words = ", ".join(f"{n} 0x{old:X} -> 0x{new:X}" for n, (old, new) in a.changed.items())
             return Proposal(kind, f"new identifiers: {words}", moved, j,
                             {"order": list(a.order), "changed_ids": {n: list(v) for n, v in a.changed.items()},
-                             "deadlines_s": {sensor: float(d_s), command: float(d_c)},
-                             "all_schedulable": a.report.schedulable}, tried=tried)
+                             "deadlines_s": {n: float(d) for n, d in deadlines.items()},
+                             "all_schedulable": schedulable(moved)}, tried=tried, skipped=skipped)
     if not budgets:
         return Proposal(kind, "the task periods alone exceed what the law tolerates: no priority order helps",
                         None)
-    return Proposal(kind, "no priority order meets the control frames' deadlines and every other message's",
-                    None, tried=tried)
-
-
-def _with_deadlines(specs: list[MessageSpec], deadlines: dict[str, Fraction]) -> list[MessageSpec]:
-    return [s._replace(deadline_s=deadlines[s.name]) if s.name in deadlines else s for s in specs]
+    return Proposal(kind, "no priority order meets the deadlines the law needs of the control frames and every "
+                    "other message's", None, tried=tried, skipped=skipped)
 
 
 SEARCHES: tuple[Callable[[Network, Search], Proposal], ...] = (

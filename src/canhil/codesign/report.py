@@ -9,9 +9,11 @@ from typing import Any
 
 from canhil.codesign.flow import Codesign
 from canhil.control.law import save_controller
+from canhil.ecu.timeouts import MIN_COMMAND_TIMEOUT_NS, MIN_DATA_TIMEOUT_NS, TIMEOUT_PERIODS
 from canhil.errors import FileAccessError
 
 RAD2DEG = 180.0 / math.pi
+PRIORITIES_DBC = "priorities.dbc"  # the DBC with the identifiers a priorities proposal gives
 
 
 def _ms(seconds: float | None) -> str:
@@ -29,6 +31,9 @@ def write(result: Codesign, out: Path) -> list[Path]:
         (out / "codesign.md").write_text(markdown(result, files), encoding="utf-8")
         if result.controller is not None:
             save_controller(result.controller, out / "controller.json")
+        for p in result.proposals:
+            if p.kind == "priorities" and p.network is not None:  # to check, load or analyse (canhil bus analyze)
+                p.network.write_dbc(out / PRIORITIES_DBC)
     except OSError as exc:
         raise FileAccessError(f"cannot write the codesign report into {out}: {exc.strerror or exc}") from None
     return [out / "codesign.md", out / "codesign.json", *files]
@@ -42,11 +47,22 @@ def _json(obj: Any) -> Any:
     return float(obj)
 
 
+def _late(names: list[str]) -> str:
+    return "yes" if not names else f"NO: {', '.join(names)} can miss {'it' if len(names) == 1 else 'theirs'}"
+
+
 def markdown(r: Codesign, figures: list[Path]) -> str:
     b = r.delay.budget
-    lines = [f"# Codesign: {r.law} on {r.network.describe()}", "", f"**Verdict: {r.verdict}.**", "",
-             "## Chain of numbers", "", "| step | value |", "|---|---|",
+    lines = [f"# Codesign: {r.law} on {r.network.describe()}", "", f"**Verdict: {r.verdict}.**", ""]
+    if r.covered and not r.loop_closed:
+        lines += ["The gain covers the worst case, but the loop did not close in its runs, so nothing is certified: "
+                  + "; ".join(f"{run.scenario}: {'; '.join(run.faults)}" for run in r.runs if run.faults) + ".", ""]
+    elif r.covered and not r.bound_held:
+        lines += ["A run measured a loop delay beyond the worst case of the analysis (or none at all), so the "
+                  "bound the design rests on did not hold.", ""]
+    lines += ["## Chain of numbers", "", "| step | value |", "|---|---|",
              f"| bus | {b.messages} periodic messages, worst-case load {100 * b.utilization:.1f} % |",
+             f"| every message meets its deadline | {_late(r.late_messages)} |",
              f"| sensor frame WCRT | {_ms(b.sensor_wcrt_s)} |",
              f"| sampling and task phase | {_ms(b.task_wait_s)} |",
              f"| command frame WCRT | {_ms(b.command_wcrt_s)} |",
@@ -54,6 +70,10 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
              f"| worst-case loop delay (what the vehicle ECU measures) | {_ms(r.delay.bound_s)} |",
              f"| hold of the command (period {_ms(b.controller_period_s)} + command WCRT) | {_ms(b.hold_s)} |",
              f"| worst-case input delay (loop delay + hold) | {_ms(r.delay.with_hold_s)} |",
+             f"| controller's data timeout in the runs (older sensor data are not used) | {_ms(r.timeouts.data_s)} "
+             f"({TIMEOUT_PERIODS} sensor periods, at least {_ms(MIN_DATA_TIMEOUT_NS / 1e9)}) |",
+             f"| vehicle's command timeout in the runs (then the driver steers) | {_ms(r.timeouts.command_s)} "
+             f"({TIMEOUT_PERIODS} command periods, at least {_ms(MIN_COMMAND_TIMEOUT_NS / 1e9)}) |",
              f"| safety factor | {r.safety:g} |",
              f"| design delay bound tau | {_ms(r.tau_s)} |"]
     cf = r.controller
@@ -77,17 +97,20 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
     if r.runs:
         lines += ["", "## Virtual-time runs on this bus", "",
                   "| manoeuvre | RMS yaw-rate error | peak error | max abs Fyf | saturated | Fyf HF RMS | "
-                  "max loop delay | within bound |", "|---|---|---|---|---|---|---|---|"]
+                  "max loop delay | within bound | loop closed |", "|---|---|---|---|---|---|---|---|---|"]
         for run in r.runs:
             m = run.metrics
             hf = "n/a" if m["fyf_hf_rms_n"] is None else f"{m['fyf_hf_rms_n']:.1f} N"
-            held = m["loop_delay_max_s"] <= r.delay.bound_s + 1e-6
+            measured = f"{_ms(m['loop_delay_max_s'])} over {m['loop_delay_count']} commands" \
+                if m["loop_delay_count"] else "none measured"
+            closed = "NO: " + "; ".join(run.faults) if run.faults else \
+                f"yes ({m['commands_applied']} commands applied, ends {m['controller_status']})"
             lines.append(f"| {run.scenario} | {m['rms_yaw_error_deg_s']:.3f} deg/s | "
                          f"{m['peak_yaw_error_deg_s']:.3f} deg/s | {m['max_abs_fyf_n']:.0f} N of "
                          f"{m['u_max_n']:.0f} N | {100 * m['saturated_fraction']:.1f} % | {hf} | "
-                         f"{_ms(m['loop_delay_max_s'])} over {m['loop_delay_count']} commands | "
-                         f"{'yes' if held else 'NO'} |")
-    if not r.certified:
+                         f"{measured} | "
+                         f"{'yes' if run.within(r.delay.bound_s) else 'NO'} | {closed} |")
+    if not r.covered:
         lines += ["", "## Network changes that certify it", ""]
         if r.hopeless is not None:
             lines.append(f"No network change helps: {r.hopeless}.")
@@ -101,10 +124,12 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
                       "certified |", "|---|---|---|---|---|---|---|"]
             for p in r.proposals:
                 if p.network is None:
-                    lines.append(f"| {p.kind}: {p.change} ({p.tried} judged) | | | | | | no |")
+                    skipped = "".join(f"; {change} not judged: {why}" for change, why in p.skipped.items())
+                    lines.append(f"| {p.kind}: {p.change} ({p.tried} judged{skipped}) | | | | | | no |")
                     continue
                 c = p.check
-                lines.append(f"| {p.change} | {_ms(p.delay.bound_s)} | {_ms(p.delay.with_hold_s)} | "
+                change = f"{p.change} (in {PRIORITIES_DBC})" if p.kind == "priorities" else p.change
+                lines.append(f"| {change} | {_ms(p.delay.bound_s)} | {_ms(p.delay.with_hold_s)} | "
                              f"{_ms(p.judgement.tau_s)} | {_ms(c.real_margin_s)} / {_ms(c.real_required_s)} | "
                              f"{_ms(c.afi_margin_s)} | {'yes' if p.feasible else 'no'} |")
     if figures:
