@@ -1,8 +1,11 @@
 """canhil sweep: rows reproducible on 1 and 4 workers, no point lost with a worker, --resume recomputes
 nothing, failing points recorded, bad input one line."""
 
+import dataclasses
+import hashlib
 import json
 import os
+import re
 import signal
 
 import distributed
@@ -12,8 +15,9 @@ from canhil.bus.presets import get_preset
 from canhil.cli import main
 from canhil.codec.dbc import default_dbc_path
 from canhil.codesign.network import Network, loop_delay
+from canhil.ecu import runner as ecu_runner
 from canhil.errors import InputError
-from canhil.study import runner, space, stats
+from canhil.study import runner, space, stats, tasks
 
 SETTINGS = runner.Settings(base_preset=get_preset("loaded").to_dict(), dbc=str(default_dbc_path()), duration_s=1.5)
 RANGES = ["bitrate=125000,250000", "seed=1,2", "tau_s=0.03,0.04", "law=lqr", "lam=-1"]
@@ -115,6 +119,9 @@ def test_sweep_command_on_an_existing_scheduler(four, tmp_path, capsys):
                  "--duration", "1.5", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["points"] == 6 and summary["computed"] == 6 and summary["mode"] == "random sample"
+    inputs = summary["inputs"]
+    assert inputs["duration_s"] == 1.5 and inputs["base_preset"]["name"] == "loaded"
+    assert inputs["dbc_sha256"] == hashlib.sha256(default_dbc_path().read_bytes()).hexdigest()
     mc = summary["monte_carlo"]["within_and_not_oscillating"]
     assert mc["of"] == 6 and mc["wilson95"][0] <= mc["fraction"] <= mc["wilson95"][1]
     lines = (tmp_path / "results.csv").read_text().splitlines()
@@ -130,7 +137,7 @@ def test_random_sample_is_reproducible_and_grid_is_complete():
     assert all(0.3 <= p["mu"] <= 1.0 and 0 <= p["seed"] <= 1000 for p in a)
     g = space.grid([space.parse_range("mu=0.3:0.9:4"), space.parse_range("law=hinf,lqr")])
     assert [p["mu"] for p in g[::2]] == [0.3, 0.5, 0.7, 0.9] and len(g) == 8
-    assert len({space.point_key(p) for p in g}) == 8
+    assert len({space.point_key(p, SETTINGS.key_inputs()) for p in g}) == 8
 
 
 @pytest.mark.parametrize("text, message", [
@@ -172,3 +179,91 @@ def test_load_scale_multiplies_the_restbus_rates():
     doubled = loop_delay(Network.load(default_dbc_path(), preset.replace(load_scale=0.5))).budget
     own = 3 * 135 * 100 / 125_000  # the three control frames: 135 worst-case bits every 10 ms
     assert doubled.utilization - own == pytest.approx((base.utilization - own) / 2, rel=1e-9)
+
+
+def slow_sensor_row(duration_s=1.5):
+    """One point with 40 ms sensor frames on the ideal bus, the packaged hinf: its row, computed in this process."""
+    base = get_preset("ideal")
+    [point] = space.grid([space.parse_range("sensor_period_s=0.04")], {"bitrate": base.bitrate})
+    return tasks.run_task(point, None, base.to_dict(), str(default_dbc_path()), duration_s)
+
+
+def test_a_slow_sensor_point_closes_its_loop_and_its_row_says_so():
+    row = slow_sensor_row()
+    assert row["error"] == "" and row["certified"] and row["loop_closed"] and row["loop_faults"] == ""
+    assert row["loop_delay_count"] > 100 and row["commands_applied"] > 100
+    assert row["controller_status"] in ("ACTIVE", "SATURATED") and row["data_timeout_s"] == pytest.approx(0.12)
+
+
+def test_a_point_whose_loop_never_closes_is_not_certified(monkeypatch):
+    monkeypatch.setattr(ecu_runner, "data_timeout_ns", lambda sensor_period_ns: 30_000_000)  # the old fixed limit
+    row = slow_sensor_row()
+    assert row["error"] == "" and row["real_loop_margin_s"] >= row["real_loop_required_s"]  # the gain would pass
+    assert not row["certified"] and not row["loop_closed"] and "no command was applied" in row["loop_faults"]
+    assert row["loop_delay_count"] == 0 and row["commands_applied"] == 0 and row["controller_status"] == "INIT"
+    closed = stats.monte_carlo([row])
+    assert closed["loop_closed"]["count"] == 0 and closed["closed_within_and_not_oscillating"]["count"] == 0
+
+
+def test_rows_record_the_study_inputs_and_the_control_frames_response_times(reference, capsys):
+    out, outcome = reference
+    digest = hashlib.sha256(default_dbc_path().read_bytes()).hexdigest()
+    wcrt = {}
+    for bitrate in (125000, 250000):  # the analysis of the DBC by canhil bus analyze, another path
+        capsys.readouterr()
+        assert main(["bus", "analyze", "--bitrate", str(bitrate), "--json", str(default_dbc_path())]) == 0
+        wcrt[bitrate] = {m["name"]: m["wcrt_s"] for m in json.loads(capsys.readouterr().out)["messages"]}
+    for row in outcome.rows:
+        assert row["duration_s"] == 1.5 and row["base_preset"] == "loaded" and row["dbc_sha256"] == digest
+        assert row["sensor_wcrt_s"] == pytest.approx(wcrt[row["bitrate"]]["VDM_Sensors"])
+        assert row["command_wcrt_s"] == pytest.approx(wcrt[row["bitrate"]]["LCC_Command"])
+        assert row["loop_closed"] and row["certified"] and row["controller_status"] in ("ACTIVE", "SATURATED")
+        assert row["commands_applied"] >= row["loop_delay_count"] > 100
+    recorded = json.loads((out / runner.MANIFEST).read_text())
+    assert recorded["duration_s"] == 1.5 and recorded["dbc_sha256"] == digest
+    assert recorded["base_preset"] == json.loads(json.dumps(SETTINGS.base_preset))
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    for column in ("duration_s", "base_preset", "dbc_sha256", "sensor_wcrt_s", "command_wcrt_s", "commands_applied",
+                   "controller_status", "loop_closed"):
+        assert column in header
+
+
+def other_dbc(tmp_path):
+    path = tmp_path / "other.dbc"
+    path.write_text(default_dbc_path().read_text() + "\n")  # the same messages, other bytes
+    return str(path)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"duration_s": 2.0}, "--duration 1.5 s, not 2 s"),
+    ({"duration_s": None}, "--duration 1.5 s, not unset"),
+    ({"base_preset": {**SETTINGS.base_preset, "jitter_us": 100.0}},
+     "base preset 'loaded' with jitter_us 0, not 100.0"),
+    ({"base_preset": get_preset("ideal").to_dict()}, "--bus 'loaded', not 'ideal'"),
+    ({"dbc": other_dbc}, "a DBC of other content"),
+])
+def test_resume_refuses_a_study_of_other_inputs(four, reference, tmp_path, change, message):
+    out, _ = reference
+    changes = {k: v(tmp_path) if callable(v) else v for k, v in change.items()}
+    settings = dataclasses.replace(SETTINGS, **changes)
+    before = sorted(p.name for p in (out / "points").iterdir())
+    with pytest.raises(InputError, match=re.escape(message)):
+        runner.run_study(points(), four, settings, out, resume=True, progress=False)
+    assert sorted(p.name for p in (out / "points").iterdir()) == before  # nothing computed, nothing reused
+    assert json.loads((out / runner.MANIFEST).read_text())["duration_s"] == 1.5
+    # and no row of the study stands for a point of the other one
+    assert {space.point_key(p, settings.key_inputs()) for p in points()}.isdisjoint(
+        {space.point_key(p, SETTINGS.key_inputs()) for p in points()})
+
+
+def test_sweep_resume_with_another_duration_is_a_one_line_error(four, tmp_path, capsys):
+    common = ["sweep", "--scheduler", four.scheduler.address, "--param", "law=lqr", "--out", str(tmp_path)]
+    assert main([*common, "--duration", "1.0"]) == 0
+    capsys.readouterr()
+    assert main([*common, "--duration", "1.5", "--resume"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"canhil sweep: error: --resume: the study in {tmp_path} was run with --duration 1 s, not 1.5 s "
+                   "(resume with the same inputs, or use another --out)"]
+    assert main([*common, "--duration", "1.5", "--json"]) == 0  # without --resume: a new study, computed
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["computed"] == 1 and summary["reused"] == 0 and summary["inputs"]["duration_s"] == 1.5

@@ -20,8 +20,11 @@ DESCRIPTION = (
     "inputs). --param NAME=v1,v2 lists values, NAME=lo:hi:n spaces n values (grid), NAME=lo:hi is a uniform "
     "range (with --samples). Parameters: bitrate, phasing, seed, load_scale, controller_period_s, "
     "sensor_period_s, tau_s, mu, vx, lam, manoeuvre, law. Writes results.csv (one row per run, every input and "
-    "metric a column), summary.json (with the Monte-Carlo fractions and Wilson 95 % intervals) and figures. "
-    "Runs on a LocalCluster of --workers processes, or on an existing cluster with --scheduler."
+    "metric a column, with the run length, base preset and DBC digest; a row is certified only when the loop "
+    "closed in its run), summary.json (with the Monte-Carlo fractions and Wilson 95 % intervals) and figures. "
+    "Runs on a LocalCluster of --workers processes, or on an existing cluster with --scheduler. --resume reuses "
+    "the finished rows of the same study and refuses a folder whose study had another --duration, base preset "
+    "(--bus, --presets), DBC content or canhil release."
 )
 
 
@@ -37,7 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS", help="use this Dask scheduler (tcp://host:port)")
     p.add_argument("--out", type=Path, default=Path("canhil-sweep"), metavar="DIR",
                    help="output folder (default: ./canhil-sweep)")
-    p.add_argument("--resume", action="store_true", help="reuse the rows of points already finished in --out")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the rows of points already finished in --out (the same --duration, --bus and DBC)")
     p.add_argument("--json", action="store_true", help="print summary.json")
 
 
@@ -56,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     points, base = points_from(args)
     dbc = str(args.dbc if args.dbc is not None else default_dbc_path())
     settings = runner.Settings(base_preset=base, dbc=dbc, duration_s=args.duration)
+    if args.resume:  # before a cluster starts for nothing
+        runner.check_resumable(args.out, settings)
     with client_for(args.scheduler, args.workers) as client:
         where = args.scheduler or f"a LocalCluster of {args.workers} workers"
         print(f"canhil sweep: {len(points)} points on {where}", file=sys.stderr)
@@ -65,16 +71,18 @@ def run(args: argparse.Namespace) -> int:
     summary = {"points": len(points), "computed": outcome.computed, "reused": outcome.reused,
                "failed": outcome.failed, "designs": outcome.designs, "wall_s": outcome.wall_s,
                "cluster": where, "mode": "random sample" if args.samples else "grid",
-               "seed": args.seed if args.samples else None, "params": args.param,
+               "seed": args.seed if args.samples else None, "params": args.param, "inputs": settings.inputs(),
                "monte_carlo": stats.monte_carlo(outcome.rows), "figures": [f.name for f in figures]}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
-    mc = summary["monte_carlo"]["within_and_not_oscillating"]
+    mc = summary["monte_carlo"]["closed_within_and_not_oscillating"]
     frac = "n/a" if mc["fraction"] is None else f"{mc['count']}/{mc['of']} = {mc['fraction']:.3f} " \
         f"(Wilson 95 % [{mc['wilson95'][0]:.3f}, {mc['wilson95'][1]:.3f}])"
+    closed = summary["monte_carlo"]["loop_closed"]
+    dead = "" if closed["count"] == closed["of"] else f"; the loop did not close in {closed['of'] - closed['count']}"
     print(f"{len(points)} points: {outcome.computed} run, {outcome.reused} reused, {outcome.failed} failed, "
-          f"in {outcome.wall_s:.1f} s; within |Fyf| limits and not oscillating: {frac}; "
+          f"in {outcome.wall_s:.1f} s{dead}; loop closed, within |Fyf| limits and not oscillating: {frac}; "
           f"table {args.out / 'results.csv'}")
     return 0

@@ -46,7 +46,7 @@ def figures(rows: list[dict[str, Any]], folder: Path) -> list[Path]:
         return []
     folder.mkdir(parents=True, exist_ok=True)
     files = []
-    stable = [not r["oscillating"] and r["within_fyf_limit"] for r in ok]
+    stable = [r["loop_closed"] and not r["oscillating"] and r["within_fyf_limit"] for r in ok]
     colours = ["tab:green" if s else "tab:red" for s in stable]
     rms = [r["rms_yaw_error_deg_s"] for r in ok]
 
@@ -57,7 +57,8 @@ def figures(rows: list[dict[str, Any]], folder: Path) -> list[Path]:
     a1.set_ylabel("RMS yaw-rate error (deg/s)")
     a2.scatter([100 * r["bus_load_mean"] for r in ok], rms, c=colours, s=14)
     a2.set_xlabel("measured mean bus load (%)")
-    fig.suptitle("tracking against the network (green: within |Fyf| limits and not oscillating)", fontsize=9)
+    fig.suptitle("tracking against the network (green: loop closed, within |Fyf| limits, not oscillating)",
+                 fontsize=9)
     files.append(_save(plt, fig, folder / "tracking_vs_network.png"))
 
     fig, ax = plt.subplots(figsize=(5.5, 4.2))

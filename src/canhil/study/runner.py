@@ -4,10 +4,18 @@ Each point is a task keyed by its inputs (``point-<hash>``), each distinct synth
 (``design-<hash>``) that the points needing it wait for; designs are cached on disk too. Tasks are pure, so a
 worker that dies takes nothing with it: the scheduler runs its tasks again elsewhere. Rows are written by the
 client as they arrive (``points/<key>.json``); a task that fails for good is recorded as a row with its error.
+
+A row depends on more than its point: on the study's run length, its base bus preset (every field of it), the
+DBC's content and the canhil release that computed it (its code, packaged controllers and syntheses). These
+are the study's inputs (:meth:`Settings.inputs`): each point's key covers them, and ``study.json`` records them
+when a study starts. A ``--resume`` whose inputs differ from the folder's is refused, naming what differs:
+resuming is meant to finish the same study, so a changed input is a mistake to point out, not a reason to
+recompute the whole study in a folder that would then hold two.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -19,11 +27,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from canhil.errors import FileAccessError
+import canhil
+from canhil.errors import FileAccessError, InputError
 from canhil.study.space import INPUTS, point_key
 from canhil.study.tasks import METRICS, design_task, run_task
+from canhil.vehicle.manoeuvres import get_manoeuvre
 
-COLUMNS = ("index", "key", *INPUTS, *METRICS, "error")
+STUDY_COLUMNS = ("duration_s", "base_preset", "dbc_sha256")  # what a row records of the study's inputs
+COLUMNS = ("index", "key", *INPUTS, *STUDY_COLUMNS, *METRICS, "error")
+MANIFEST = "study.json"
 
 
 @dataclass
@@ -33,6 +45,22 @@ class Settings:
     base_preset: dict[str, Any]  # the bus preset the points vary (BusPreset fields)
     dbc: str
     duration_s: float | None = None
+
+    @functools.cached_property
+    def dbc_sha256(self) -> str:
+        try:
+            return hashlib.sha256(Path(self.dbc).read_bytes()).hexdigest()
+        except OSError as exc:
+            raise FileAccessError(f"cannot read DBC file {self.dbc}: {exc.strerror or exc}") from None
+
+    def inputs(self) -> dict[str, Any]:
+        """Everything besides its point that a row depends on (recorded in ``study.json`` and summary.json)."""
+        return {"duration_s": self.duration_s, "base_preset": self.base_preset, "dbc": self.dbc,
+                "dbc_sha256": self.dbc_sha256, "canhil_version": canhil.__version__}
+
+    def key_inputs(self) -> dict[str, Any]:
+        """:meth:`inputs` without the DBC's path: the same content anywhere is the same study."""
+        return {k: v for k, v in self.inputs().items() if k != "dbc"}
 
 
 @dataclass
@@ -62,7 +90,41 @@ def _read_json(path: Path) -> Any | None:
 
 
 def design_key(law: str, tau_s: float) -> str:
-    return hashlib.sha256(json.dumps([law, tau_s]).encode()).hexdigest()[:20]
+    """A synthesis depends on the law, τ̄ and the code that solves it."""
+    return hashlib.sha256(json.dumps([law, tau_s, canhil.__version__]).encode()).hexdigest()[:20]
+
+
+def _preset_difference(was: Any, now: dict[str, Any]) -> str:
+    if not isinstance(was, dict) or was.get("name") != now.get("name"):
+        return f"--bus {was.get('name') if isinstance(was, dict) else was!r}, not {now.get('name')!r}"
+    fields = [f"{k} {was.get(k)!r}, not {now.get(k)!r}" for k in sorted(set(was) | set(now))
+              if was.get(k) != now.get(k)]
+    return f"base preset {now['name']!r} with {', '.join(fields)}"
+
+
+_DIFFERENCES: dict[str, Callable[[Any, Any], str]] = {  # a study input: how a difference in it is said
+    "duration_s": lambda was, now: f"--duration {_duration(was)}, not {_duration(now)}",
+    "base_preset": _preset_difference,
+    "dbc_sha256": lambda was, now: f"a DBC of other content (sha256 {str(was)[:12]}..., not {now[:12]}...)",
+    "canhil_version": lambda was, now: f"canhil {was}, not {now}",
+}
+
+
+def _duration(value: Any) -> str:
+    return "unset (each manoeuvre's)" if value is None else f"{value:g} s"
+
+
+def check_resumable(out: Path, settings: Settings) -> None:
+    """Refuse to resume a study in ``out`` whose recorded inputs differ from ``settings``: one line naming them."""
+    recorded = _read_json(out / MANIFEST)
+    if not isinstance(recorded, dict):
+        return  # nothing recorded (a new folder): the rows' keys still hold every input, none is reused wrongly
+    now = json.loads(json.dumps(settings.key_inputs()))  # as recorded: tuples become lists
+    differ = [say(recorded.get(name), now[name]) for name, say in _DIFFERENCES.items()
+              if recorded.get(name) != now[name]]
+    if differ:
+        raise InputError(f"--resume: the study in {out} was run with {'; '.join(differ)} "
+                         "(resume with the same inputs, or use another --out)")
 
 
 def run_study(points: list[dict[str, Any]], client: Any, settings: Settings, out: Path, *, resume: bool = False,
@@ -78,7 +140,11 @@ def run_study(points: list[dict[str, Any]], client: Any, settings: Settings, out
         designs_dir.mkdir(exist_ok=True)
     except OSError as exc:
         raise FileAccessError(f"cannot write the study folder {out}: {exc.strerror or exc}") from None
-    keys = [point_key(p) for p in points]
+    study = settings.key_inputs()
+    if resume:
+        check_resumable(out, settings)
+    _write_json(out / MANIFEST, settings.inputs())
+    keys = [point_key(p, study) for p in points]
     rows: dict[str, dict[str, Any]] = {}
     if resume:
         for key in dict.fromkeys(keys):
@@ -109,7 +175,7 @@ def run_study(points: list[dict[str, Any]], client: Any, settings: Settings, out
                 row = future.result()
             except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the point is recorded, the study goes on
                 row = {**{m: math.nan for m in METRICS}, "error": f"{type(exc).__name__}: {exc}"}
-            row = {"key": key, **todo[key], **row}
+            row = {"key": key, **todo[key], **_recorded(todo[key], settings), **row}
             rows[key] = row
             _write_json(store / f"{key}.json", row)
             if on_row is not None:
@@ -123,6 +189,13 @@ def run_study(points: list[dict[str, Any]], client: Any, settings: Settings, out
     ordered = [{"index": i, **rows[key]} for i, key in enumerate(keys)]
     failed = sum(bool(r["error"]) for r in ordered)
     return StudyOutcome(ordered, len(futures), reused, failed, len(fresh_designs), time.perf_counter() - started)
+
+
+def _recorded(point: dict[str, Any], settings: Settings) -> dict[str, Any]:
+    """What a row records of the study's inputs: the run's length, the base preset's name, the DBC's digest."""
+    duration = settings.duration_s if settings.duration_s is not None else get_manoeuvre(point["manoeuvre"]).duration
+    return {"duration_s": duration, "base_preset": settings.base_preset.get("name"),
+            "dbc_sha256": settings.dbc_sha256}
 
 
 def _cell(value: Any) -> str:

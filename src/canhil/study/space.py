@@ -139,9 +139,10 @@ def parse_range(text: str) -> Range:
     return Range(name, values=values)
 
 
-def point_key(inputs: dict[str, Any]) -> str:
-    """A point's identity: a hash of its inputs (the same inputs are the same task, in any study)."""
-    text = json.dumps({k: inputs[k] for k in INPUTS}, sort_keys=True)
+def point_key(inputs: dict[str, Any], study: dict[str, Any]) -> str:
+    """A point's identity: a hash of its inputs and of the ``study``'s (run length, base preset, DBC content,
+    release: what else its row depends on), so the same key is the same row in any study."""
+    text = json.dumps({"point": {k: inputs[k] for k in INPUTS}, "study": study}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 

@@ -26,11 +26,15 @@ def _fraction(rows: list[dict[str, Any]], good) -> dict[str, Any]:
 
 
 def monte_carlo(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Of the runs that completed: within |Fyf| limits, not oscillating, and both."""
+    """Of the runs that completed: the loop closed, within |Fyf| limits, not oscillating, both, and all three (a
+    loop that never closed neither saturates nor oscillates: the driver steered alone)."""
     done = [r for r in rows if not r["error"]]
     return {
         "runs": len(rows), "failed": len(rows) - len(done),
+        "loop_closed": _fraction(done, lambda r: r["loop_closed"]),
         "within_fyf_limit": _fraction(done, lambda r: r["within_fyf_limit"]),
         "not_oscillating": _fraction(done, lambda r: not r["oscillating"]),
         "within_and_not_oscillating": _fraction(done, lambda r: r["within_fyf_limit"] and not r["oscillating"]),
+        "closed_within_and_not_oscillating": _fraction(
+            done, lambda r: r["loop_closed"] and r["within_fyf_limit"] and not r["oscillating"]),
     }

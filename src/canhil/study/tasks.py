@@ -17,15 +17,16 @@ from canhil.codec.dbc import load_database
 from canhil.codec.messages import Contract
 from canhil.codesign.design import check_loop, synthesise
 from canhil.codesign.network import Network, loop_delay, loop_period
-from canhil.codesign.runs import run
+from canhil.codesign.runs import CERTIFIED, run, verdict
 from canhil.control.law import ControllerFile, controller_from_dict, default_controller_path, load_controller
 from canhil.errors import CanhilError, FileAccessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams
 
 METRICS = (
-    "worst_loop_delay_s", "worst_with_hold_s", "utilization", "controller_tau_s", "delay_margin_s",
-    "real_loop_margin_s", "real_loop_required_s", "design_covers", "afi_margin_covers", "certified",
+    "worst_loop_delay_s", "worst_with_hold_s", "sensor_wcrt_s", "command_wcrt_s", "utilization", "controller_tau_s",
+    "delay_margin_s", "real_loop_margin_s", "real_loop_required_s", "design_covers", "afi_margin_covers",
+    "certified", "loop_closed", "loop_faults", "commands_applied", "controller_status", "data_timeout_s",
     "rms_yaw_error_deg_s", "peak_yaw_error_deg_s", "peak_yaw_ref_deg_s", "max_abs_vy_m_s", "max_abs_ay_m_s2",
     "max_abs_fyf_n", "u_max_n", "time_at_saturation_s", "saturated_fraction", "fyf_hf_rms_n", "fyf_hf_peak_hz",
     "within_fyf_limit", "oscillating", "loop_delay_count", "loop_delay_median_s", "loop_delay_max_s",
@@ -95,15 +96,19 @@ def run_task(inputs: dict[str, Any], design: dict[str, Any] | None, base: dict[s
         outcome = run(net, cf, scenario, params=_params(inputs["lam"]), duration_s=duration_s)
         worst = delay.with_hold_s
         row.update({"worst_loop_delay_s": delay.bound_s, "worst_with_hold_s": worst,
+                    "sensor_wcrt_s": delay.budget.sensor_wcrt_s, "command_wcrt_s": delay.budget.command_wcrt_s,
                     "utilization": delay.budget.utilization, "controller_tau_s": cf.tau_max,
                     "delay_margin_s": cf.delay_margin_s, "design_covers": bool(cf.tau_max >= worst)})
+        covered = False
         if delay.bounded:  # judged as codesign and canhil sim judge it: on the loop that runs
             check = check_loop(cf, period_s=loop_period(delay.budget), loop_delay_s=delay.bound_s,
                                with_hold_s=worst)
+            covered = check.ok
             row.update({"real_loop_margin_s": check.real_margin_s, "real_loop_required_s": check.real_required_s,
-                        "afi_margin_covers": check.afi_ok, "certified": check.ok})
+                        "afi_margin_covers": check.afi_ok})
         else:
-            row.update({"afi_margin_covers": False, "certified": False})
+            row.update({"afi_margin_covers": False})
+        row["certified"] = verdict(covered, [outcome], delay.bound_s) == CERTIFIED  # codesign's verdict
         row.update({k: outcome.metrics[k] for k in METRICS if k in outcome.metrics})
         row = {k: (math.nan if v is None else v) for k, v in row.items()}
         row["error"] = ""
