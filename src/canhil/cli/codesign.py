@@ -25,10 +25,14 @@ DESCRIPTION = (
     "tau = safety x (loop delay + hold) and certified when its real-loop margin (the linearised loop the ECUs "
     "run: plant, actuator, law and inner loop at the period, stale data and hold) covers the worst-case loop "
     "delay plus half a period, as canhil sim checks at load; then it is run through the manoeuvres on that bus "
-    "in virtual time. When it is not certified, the network changes that certify it are searched (bit rate, "
-    "controller period, event-triggered control, Audsley's priority assignment), each re-analysed, designed for "
-    "and judged the same way. Writes codesign.md, codesign.json, controller.json and figures. "
-    "Exit status 0 when a design is certified, 3 when it is not."
+    "in virtual time, with the ECUs' timeouts set from the sensor and command periods (3 periods, at least 30 "
+    "and 50 ms), and it is certified only if the loop closes in every run (commands applied, no fallback) and "
+    "every measured loop delay stays within the worst case. When the gain does not cover the worst case, the "
+    "network changes that certify it are searched (bit rate, controller period, event-triggered control, "
+    "Audsley's priority assignment over every message), each re-analysed, designed for and judged the same way, "
+    "and offered only if every message of the changed bus still meets its deadline. Writes codesign.md, "
+    "codesign.json, controller.json, figures and, for new identifiers, priorities.dbc. "
+    "Exit status 0 when a design is certified, 3 when it is not (the verdict of codesign.json and codesign.md)."
 )
 
 
@@ -51,7 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--sensor-id", type=_frame_id, metavar="ID", help="identifier of VDM_Sensors")
     p.add_argument("--command-id", type=_frame_id, metavar="ID", help="identifier of LCC_Command")
-    p.add_argument("--sensor-period", type=t.period, metavar="S", help="sensor period (default: DBC)")
+    p.add_argument("--sensor-period", type=t.period, metavar="S",
+                   help="sensor period (default: DBC); the controller's data timeout is 3 of them, at least 30 ms")
     p.add_argument("--controller-period", type=t.period, metavar="S",
                    help="controller task period (default: DBC)")
     p.add_argument("--event-triggered", action="store_true", help="the controller computes on each sensor frame")
