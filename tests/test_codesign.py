@@ -176,7 +176,7 @@ def verdict_of(folder, code):
     assert code == (0 if doc["verdict"] == "certified" else 3)
     if doc["verdict"] == "certified":
         assert doc["loop_closed"] and doc["bound_held"] and all(r["within_bound"] for r in doc["runs"])
-        assert " | NO" not in md.split("## Virtual-time runs", 1)[-1]
+        assert " | NO" not in md.partition("## Virtual-time runs")[2]
     return doc, md
 
 
