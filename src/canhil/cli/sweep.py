@@ -60,8 +60,7 @@ def run(args: argparse.Namespace) -> int:
     points, base = points_from(args)
     dbc = str(args.dbc if args.dbc is not None else default_dbc_path())
     settings = runner.Settings(base_preset=base, dbc=dbc, duration_s=args.duration)
-    if args.resume:  # before a cluster starts for nothing
-        runner.check_resumable(args.out, settings)
+    runner.check_start(args.out, settings, resume=args.resume)  # before a cluster starts for nothing
     with client_for(args.scheduler, args.workers) as client:
         where = args.scheduler or f"a LocalCluster of {args.workers} workers"
         print(f"canhil sweep: {len(points)} points on {where}", file=sys.stderr)

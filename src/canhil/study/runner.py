@@ -114,12 +114,13 @@ def _duration(value: Any) -> str:
     return "unset (each manoeuvre's)" if value is None else f"{value:g} s"
 
 
-def check_resumable(out: Path, settings: Settings) -> None:
-    """Refuse to resume a study in ``out`` whose recorded inputs differ from ``settings``: one line naming them."""
-    recorded = _read_json(out / MANIFEST)
-    if not isinstance(recorded, dict):
-        return  # nothing recorded (a new folder): the rows' keys still hold every input, none is reused wrongly
+def check_start(out: Path, settings: Settings, *, resume: bool) -> None:
+    """Before any work: the DBC can be read (its digest is an input), and a ``resume`` in ``out`` is of the same
+    study; a study recorded there with other inputs is refused, in one line naming them."""
     now = json.loads(json.dumps(settings.key_inputs()))  # as recorded: tuples become lists
+    recorded = _read_json(out / MANIFEST) if resume else None
+    if not isinstance(recorded, dict):
+        return  # nothing to resume, or nothing recorded: the rows' keys still hold every input
     differ = [say(recorded.get(name), now[name]) for name, say in _DIFFERENCES.items()
               if recorded.get(name) != now[name]]
     if differ:
@@ -140,9 +141,8 @@ def run_study(points: list[dict[str, Any]], client: Any, settings: Settings, out
         designs_dir.mkdir(exist_ok=True)
     except OSError as exc:
         raise FileAccessError(f"cannot write the study folder {out}: {exc.strerror or exc}") from None
+    check_start(out, settings, resume=resume)
     study = settings.key_inputs()
-    if resume:
-        check_resumable(out, settings)
     _write_json(out / MANIFEST, settings.inputs())
     keys = [point_key(p, study) for p in points]
     rows: dict[str, dict[str, Any]] = {}
