@@ -78,22 +78,17 @@ def test_the_command_line_names_the_plant_and_refuses_bad_ones_in_one_line(capsy
         assert needle in err and len(err.splitlines()) == 1 and err.startswith("canhil sim: error:")
 
 
-def test_the_plant_is_a_study_parameter_and_the_single_track_points_keep_their_keys():
+def test_the_plant_is_a_study_parameter_and_part_of_a_points_key():
     from canhil.study import space, tasks
     from canhil.study.runner import Settings
 
     grid = space.grid([space.parse_range("plant=st,mb")])
     assert [p["plant"] for p in grid] == ["st", "mb"]
-    st = grid[0]
-    without = {k: v for k, v in st.items() if k != "plant"}
-    import hashlib
-    import json
-
-    assert space.point_key(st) == hashlib.sha256(json.dumps(without, sort_keys=True).encode()).hexdigest()[:20]
-    assert space.point_key(grid[1]) != space.point_key(st)
+    settings = Settings(base_preset=get_preset("loaded").to_dict(), dbc=str(default_dbc_path()), duration_s=1.0)
+    study = settings.key_inputs()
+    assert space.point_key(grid[1], study) != space.point_key(grid[0], study)
     with pytest.raises(InputError, match="parameter 'plant': 'nope' must be st, mb or mb:"):
         space.parse_range("plant=st,nope")
-    settings = Settings(base_preset=get_preset("loaded").to_dict(), dbc=str(default_dbc_path()), duration_s=1.0)
     row = tasks.run_task(grid[1], None, settings.base_preset, settings.dbc, settings.duration_s)
     assert row["error"] == "" and math.isfinite(row["rms_yaw_error_deg_s"]) and math.isnan(row["plant_event_t_s"])
 
