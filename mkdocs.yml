@@ -75,6 +75,8 @@ extra:
     - canhil.paper
     - canhil.codesign
     - canhil.study
+    - canhil.hil
+    - canhil.fmu
 
 nav:
   - Home: index.md
@@ -91,6 +93,7 @@ nav:
       - Co-design network and controller: codesign.md
       - Design studies: studies.md
       - Attacks and SecOC: attacks.md
+      - Test your own controller: your-controller.md
   - The network contract: network.md
   - Architecture: architecture.md
   - Results:
