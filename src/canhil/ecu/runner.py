@@ -29,6 +29,7 @@ from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.dut import Dut, DutLaw
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.laws import Law, PackagedLaw
+from canhil.ecu.timeouts import data_timeout_ns
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
 from canhil.ecu.wire import WireVehicleEcu
@@ -116,21 +117,22 @@ class ControllerSpec(Record):
     ``period_s`` is then the task period."""
 
     __slots__ = _fields = ("controller", "period_s", "offset_s", "event_triggered", "data_timeout_s", "faults",
-                           "secoc", "payload_counts", "dut")
+                           "secoc", "payload_counts", "dut", "sensor_period_s")
     controller: ControllerFile | None  # None: the DUT runs
     period_s: float | None  # default: LCC_Command's GenMsgCycleTime (the DUT's period_s when it runs)
     offset_s: float
     event_triggered: bool
-    data_timeout_s: float
+    data_timeout_s: float | None  # default: 3 sensor periods, at least 30 ms (see canhil.ecu.timeouts)
     faults: FaultPlan
     secoc: Path | None  # key file: send the commands SecOC-secured as CAN FD frames
     payload_counts: bool  # the summary counts each command payload sent (see canhil.ecu.attacker)
     dut: Dut | None  # the user's controller (canhil.hil), instead of a controller file
+    sensor_period_s: float | None  # the period the sensor frames come at; default: VDM_Sensors' GenMsgCycleTime
 
     def __init__(self, controller: ControllerFile | None = None, period_s: float | None = None,
-                 offset_s: float = DEFAULT_OFFSET_S, event_triggered: bool = False, data_timeout_s: float = 0.03,
-                 faults: FaultPlan | None = None, secoc: Path | None = None, payload_counts: bool = False,
-                 dut: Dut | None = None) -> None:
+                 offset_s: float = DEFAULT_OFFSET_S, event_triggered: bool = False,
+                 data_timeout_s: float | None = None, faults: FaultPlan | None = None, secoc: Path | None = None,
+                 payload_counts: bool = False, dut: Dut | None = None, sensor_period_s: float | None = None) -> None:
         self._assign(locals())
         if faults is None:
             self.faults = FaultPlan()
@@ -211,8 +213,10 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec:
 
 
 def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send: Callable) -> ControllerEcu:
+    timeout_ns = data_timeout_ns(_cycle_ns(contract.sensors, spec.sensor_period_s)) if spec.data_timeout_s is None \
+        else ns(spec.data_timeout_s)
     cfg = ControllerConfig(period_ns=_cycle_ns(contract.command, spec.period_s), offset_ns=ns(spec.offset_s),
-                           event_triggered=spec.event_triggered, data_timeout_ns=ns(spec.data_timeout_s),
+                           event_triggered=spec.event_triggered, data_timeout_ns=timeout_ns,
                            faults=spec.faults, payload_counts=spec.payload_counts)
     if spec.secoc is not None:
         cfg.secoc_key = key_for(spec.secoc, contract.command.name)

@@ -153,10 +153,11 @@ def parse_range(text: str) -> Range:
     return Range(name, values=values)
 
 
-def point_key(inputs: dict[str, Any]) -> str:
-    """A point's identity: a hash of its inputs (the same inputs are the same task, in any study). A point on
-    the single-track plant keeps the key it had before the plant was a parameter (a study can be resumed)."""
-    text = json.dumps({k: inputs[k] for k in INPUTS if not (k == "plant" and inputs[k] == "st")}, sort_keys=True)
+def point_key(inputs: dict[str, Any], study: dict[str, Any]) -> str:
+    """A point's identity: a hash of its inputs and of the ``study``'s (run length, base preset, DBC content,
+    release: what else its row depends on), so the same key is the same row in any study. Keys of before the
+    study's inputs were part of them match none: such rows cannot tell what they were computed with."""
+    text = json.dumps({"point": {k: inputs[k] for k in INPUTS}, "study": study}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
