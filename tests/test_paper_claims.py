@@ -8,6 +8,7 @@ import pytest
 
 from canhil.bus.presets import get_preset
 from canhil.cli.synth import bus_requirement
+from canhil.control.measures import OSCILLATION_FRACTION
 from canhil.control.realloop import RealLoop, verify_real_loop
 from canhil.paper import claims as cl
 from canhil.paper.experiment import IMPROVED, PaperConfig, build_tasks, packaged_controllers, run_one
@@ -35,13 +36,13 @@ def runs(tmp_path_factory: pytest.TempPathFactory):
 def test_controller_1_stays_within_the_limit_and_calm(runs, man: str) -> None:
     m = runs[0][(man, "hinf")]
     assert m["max_abs_fyf_n"] <= m["u_max_n"]
-    assert m["fyf_hf_rms_n"] < cl.OSCILLATION_FRACTION * m["u_max_n"]
+    assert m["fyf_hf_rms_n"] < OSCILLATION_FRACTION * m["u_max_n"]
 
 
 @pytest.mark.parametrize("man", MANOEUVRES)
 def test_paper_tuned_lqr_oscillates_after_steering(runs, man: str) -> None:
     calm, wild = runs[0][(man, "hinf")], runs[0][(man, "lqr-paper")]
-    assert wild["fyf_hf_rms_n"] > cl.OSCILLATION_FRACTION * wild["u_max_n"]
+    assert wild["fyf_hf_rms_n"] > OSCILLATION_FRACTION * wild["u_max_n"]
     assert wild["fyf_hf_rms_n"] > 20 * calm["fyf_hf_rms_n"]
     assert wild["time_at_saturation_s"] > calm["time_at_saturation_s"]
 
@@ -68,7 +69,7 @@ def test_tracking_design_meets_its_targets_on_loaded(runs) -> None:
         m = measures[(man, IMPROVED)]
         assert m["peak_yaw_error_deg_s"] <= cl.TRACKING_FRACTION * m["peak_yaw_ref_deg_s"]
         assert m["max_abs_fyf_demand_n"] <= m["u_max_n"] + 1e-6
-        assert m["fyf_hf_rms_n"] < cl.OSCILLATION_FRACTION * m["u_max_n"]
+        assert m["fyf_hf_rms_n"] < OSCILLATION_FRACTION * m["u_max_n"]
     assert measures[("slc", IMPROVED)]["rms_yaw_error_deg_s"] <= cl.FLOOR_RATIO_TARGET * floor.rms_deg_s
     # the real-loop margin covers the loaded bus's worst case plus half a period; the paper's LQR does not
     budget = bus_requirement("loaded")

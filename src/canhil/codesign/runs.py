@@ -1,7 +1,8 @@
 """Deterministic virtual-time runs of a controller on a network, reduced to the numbers a design is judged by.
 
 A run is :func:`canhil.ecu.runner.simulate` (the same loop as ``canhil sim``); the judgement reuses the run
-measures of :mod:`canhil.paper.measures` (tracking, saturation, post-steering oscillation of Fyf).
+measures of :mod:`canhil.paper.measures` (tracking, saturation) and the oscillation test of
+:mod:`canhil.control.measures` (Fyf above 3 Hz after the steering).
 """
 
 from __future__ import annotations
@@ -14,12 +15,11 @@ import numpy as np
 
 from canhil.codesign.network import Network
 from canhil.control.law import ControllerFile
+from canhil.control.measures import oscillates
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.paper.measures import run_measures
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
-
-OSCILLATION_FRACTION = 0.05  # RMS of Fyf above 3 Hz after the steering, as a fraction of u_max (as canhil paper)
 
 
 @dataclass
@@ -46,7 +46,7 @@ def run(net: Network, cf: ControllerFile, scenario: Manoeuvre, *, params: Vehicl
     hf = m["fyf_hf_rms_n"]
     m.update({
         "within_fyf_limit": bool(m["max_abs_fyf_n"] <= m["u_max_n"]),
-        "oscillating": bool(hf is not None and hf > OSCILLATION_FRACTION * m["u_max_n"]),
+        "oscillating": oscillates(hf, m["u_max_n"]),
         "saturated_fraction": s["saturated_fraction"],
         "loop_delay_count": delay["count"] or 0,
         "loop_delay_median_s": _num(delay["median_s"]),

@@ -14,11 +14,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from canhil.control.measures import oscillates, oscillation_limit
 from canhil.paper.experiment import IMPROVED, ControllerSet, RunKey
 from canhil.vehicle.params import VehicleParams
 
 DELAYED, IDEAL = "loaded", "ideal"
-OSCILLATION_FRACTION = 0.05  # Fyf above 3 Hz after steering, RMS > 5 % of u_max: the loop oscillates
 AY_PAPER_M_S2 = 2.5  # the paper's Figure 8: "ay = 2.5 m/s², close to μg"
 AY_TOLERANCE = 0.10  # reproduced when the peak |ay| is within 10 % of it
 TRACKING_FRACTION = 0.20  # "close to the reference": peak |r − r_d| ≤ 20 % of peak |r_d|
@@ -67,7 +67,7 @@ Verdict = tuple[bool | None, str]
 
 
 def _oscillates(m: dict[str, Any]) -> bool:
-    return m["fyf_hf_rms_n"] is not None and m["fyf_hf_rms_n"] > OSCILLATION_FRACTION * m["u_max_n"]
+    return oscillates(m["fyf_hf_rms_n"], m["u_max_n"])
 
 
 def _osc_text(man: str, m: dict[str, Any]) -> str:
@@ -78,7 +78,7 @@ def _osc_text(man: str, m: dict[str, Any]) -> str:
 
 
 def _osc_limit(rows: list[tuple[str, dict[str, Any]]]) -> str:
-    return f"(oscillation above {OSCILLATION_FRACTION * rows[0][1]['u_max_n']:.0f} N)"
+    return f"(oscillation above {oscillation_limit(rows[0][1]['u_max_n']):.0f} N)"
 
 
 def _oscillation(law: str, net: str, *, expected: bool) -> Callable[[Runs], Verdict]:

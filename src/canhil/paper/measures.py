@@ -1,14 +1,7 @@
 """What one run is judged by, computed from its 1 ms time series, its summary and its trace.
 
-The oscillation measure (the paper's "fluctuations" after the manoeuvre): the front axle force Fyf is
-high-pass filtered above :data:`HIGH_PASS_HZ` (4th-order Butterworth, run forward and backward so it adds no
-phase lag) over the whole run, and its RMS is taken over the window from :data:`SETTLE_S` after the driver's
-request δ_sw has returned to 0 for good to the end of the run. The vehicle's own response to a lane change
-lies below about 1 Hz, so a well-damped loop leaves almost nothing above 3 Hz there; the first half second
-is left out because every loop rings briefly at the end of the manoeuvre itself (a lightly damped one for
-a few tenths of a second), which is not the oscillation that "does not converge after δ_sw returns to 0".
-A sustained oscillation (a limit cycle) leaves an RMS of the order of the force limit. The dominant
-frequency in the window is reported with it.
+The oscillation measure is :func:`canhil.control.measures.fyf_oscillation` (the trace review computes the
+same one from a log), on the run's 1 ms series of Fyf and of the driver's request δ_sw.
 
 Time at saturation: the time during which the applied force demand sat at ±u_max (the controller's clamp).
 """
@@ -16,58 +9,16 @@ Time at saturation: the time during which the applied force demand sat at ±u_ma
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from canhil.codec.messages import Contract, CtrlStatus
+from canhil.control.measures import fyf_oscillation
 from canhil.errors import FileAccessError, ParseError
 from canhil.trace.loop_delay import LoopDelay, sample_instant
 from canhil.trace.reader import LogReader
-
-HIGH_PASS_HZ = 3.0
-HIGH_PASS_ORDER = 4
-SETTLE_S = 0.5  # left out after the steering ends (see the module docstring)
-STEER_ZERO_RAD = 1e-9  # |δ_sw| below this counts as "returned to 0"
-
-
-@dataclass(frozen=True)
-class Oscillation:
-    """High-frequency content of Fyf after the steering has ended."""
-
-    rms_n: float | None  # None when the steering never returns to 0 before the end
-    peak_hz: float | None
-    window_s: tuple[float, float] | None
-
-
-def post_steering_window(t: np.ndarray, steer: np.ndarray, settle_s: float = SETTLE_S) -> tuple[float, float] | None:
-    """From ``settle_s`` after δ_sw's last non-zero value to the end; None if that leaves < 0.1 s."""
-    active = np.nonzero(np.abs(steer) > STEER_ZERO_RAD)[0]
-    first = int(active[-1]) + 1 if active.size else 0
-    if first >= t.size:
-        return None
-    start, end = float(t[first]) + settle_s, float(t[-1])
-    return (start, end) if end - start >= 0.1 else None
-
-
-def fyf_oscillation(t: np.ndarray, fyf: np.ndarray, steer: np.ndarray) -> Oscillation:
-    """RMS (N) and dominant frequency (Hz) of Fyf above HIGH_PASS_HZ in the post-steering window."""
-    from scipy.signal import butter, sosfiltfilt
-
-    window = post_steering_window(t, steer)
-    if window is None or t.size < 32:
-        return Oscillation(None, None, None)
-    fs = 1.0 / float(np.median(np.diff(t)))
-    sos = butter(HIGH_PASS_ORDER, HIGH_PASS_HZ, btype="highpass", fs=fs, output="sos")
-    high = sosfiltfilt(sos, fyf)
-    part = high[(t >= window[0]) & (t <= window[1])]
-    rms = float(np.sqrt(np.mean(part * part)))
-    spectrum = np.abs(np.fft.rfft(part * np.hanning(part.size)))
-    freqs = np.fft.rfftfreq(part.size, 1.0 / fs)
-    peak = float(freqs[int(np.argmax(spectrum))]) if part.size > 1 else None
-    return Oscillation(rms, peak, window)
 
 
 def time_at_saturation(t: np.ndarray, demand: np.ndarray, u_max: float, resolution: float) -> float:

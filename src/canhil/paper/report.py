@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
+from canhil.control.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER, OSCILLATION_FRACTION, SETTLE_S, oscillates
 from canhil.paper import claims as cl
 from canhil.paper.experiment import LAW_INFO, ControllerSet, PaperConfig, RunResult
-from canhil.paper.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER, SETTLE_S
 
 FORMAT = "canhil-paper/1"
 FLOOR_ZERO_DEG_S = 0.01  # a floor below this is "the reference can be tracked": a ratio to it means nothing
@@ -74,7 +74,7 @@ def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, Co
                             "0 to the end of the run",
             "time_at_saturation_s": "time the applied force demand sat at +-u_max",
             "loop_delay_s": "sampling instant of VDM_Sensors to the end of the LCC_Command frame echoing it",
-            "oscillation_fraction": cl.OSCILLATION_FRACTION, "ay_paper_m_s2": cl.AY_PAPER_M_S2,
+            "oscillation_fraction": OSCILLATION_FRACTION, "ay_paper_m_s2": cl.AY_PAPER_M_S2,
             "ay_tolerance": cl.AY_TOLERANCE, "tracking_fraction": cl.TRACKING_FRACTION,
             "floor_ratio_target": cl.FLOOR_RATIO_TARGET,
         },
@@ -274,7 +274,7 @@ def _manoeuvre_md(doc: dict[str, Any], man: str, reading: str, title: str) -> st
     for r in runs:
         m = r["metrics"]
         hf = _num(m["fyf_hf_rms_n"], ".1f")
-        if m["fyf_hf_rms_n"] is not None and m["fyf_hf_rms_n"] > cl.OSCILLATION_FRACTION * u_max:
+        if oscillates(m["fyf_hf_rms_n"], u_max):
             hf += f" ({m['fyf_hf_peak_hz']:.1f} Hz)"
         ratio = "—" if not floor or floor["rms_yaw_error_deg_s"] < FLOOR_ZERO_DEG_S else \
             f"{m['rms_yaw_error_deg_s'] / floor['rms_yaw_error_deg_s']:.1f}×"
