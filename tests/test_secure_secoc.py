@@ -8,7 +8,15 @@ import pytest
 
 from canhil.errors import CanhilError, InputError, SecOCError
 from canhil.secure.keys import Key
-from canhil.secure.secoc import PROFILE_1, SecOCProfile, SecOCReceiver, SecOCSender, aes_cmac
+from canhil.secure.secoc import (
+    PROFILE_1,
+    SYNC_SEARCHES,
+    JoiningReceiver,
+    SecOCProfile,
+    SecOCReceiver,
+    SecOCSender,
+    aes_cmac,
+)
 
 RFC_KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
 DATA_ID = 0x01A1
@@ -99,7 +107,21 @@ def test_a_replayed_frame_is_rejected_at_once_and_later():
     for _ in range(300):
         receiver.verify(sender.protect(PDU))
     assert receiver.verify(recorded) is None  # much later: the low byte comes round again
-    assert receiver.failures["stale"] == 1 and receiver.rejected == 2 and receiver.accepted == 301
+    assert receiver.failures["stale"] == 2 and receiver.rejected == 2 and receiver.accepted == 301
+
+
+def test_a_replay_older_than_one_epoch_of_the_truncated_freshness_is_stale_not_a_mac_failure():
+    sender, receiver = pair()
+    recorded = [sender.protect(PDU[:-1] + bytes([i])) for i in range(3)]
+    for frame in recorded:
+        assert receiver.verify(frame) is not None
+    for _ in range(1000):  # 1000 frames later: four epochs of the 8-bit freshness value
+        assert receiver.verify(sender.protect(PDU)) == PDU
+    assert all(receiver.verify(frame) is None for frame in recorded)
+    assert receiver.failures == {"length": 0, "window": 0, "mac": 0, "stale": 3}
+    forged = bytearray(recorded[0])
+    forged[-1] ^= 1  # not a copy of an accepted frame: a MAC failure
+    assert receiver.verify(bytes(forged)) is None and receiver.failures["mac"] == 1
 
 
 def test_a_frame_with_a_wrong_mac_or_changed_payload_is_rejected_and_leaves_the_state_alone():
@@ -181,3 +203,60 @@ def test_a_receiver_with_a_pdu_length_refuses_other_lengths():
     receiver = SecOCReceiver(DATA_ID, Key(RFC_KEY), pdu_length=8)
     assert receiver.verify(sender.protect(PDU[:7])) is None and receiver.failures["length"] == 1
     assert receiver.verify(sender.protect(PDU)) == PDU
+
+
+def joining(sender_start: int) -> tuple[SecOCSender, JoiningReceiver]:
+    return SecOCSender(DATA_ID, Key(RFC_KEY), start=sender_start), JoiningReceiver(DATA_ID, Key(RFC_KEY))
+
+
+def test_a_stream_joined_mid_run_is_synchronised_on_its_first_frames_and_then_accepted():
+    sender, receiver = joining(50_000)  # far beyond the window of a receiver starting at 0
+    frames = [sender.protect(PDU[:-1] + bytes([i])) for i in range(20)]
+    plain = SecOCReceiver(DATA_ID, Key(RFC_KEY))
+    assert all(plain.verify(f) is None for f in frames)  # what the review showed: every frame a MAC failure
+    used = [receiver.verify(f) for f in frames]
+    assert used[0] is None and used[1:] == [f[:8] for f in frames[1:]]
+    assert receiver.synchronised and receiver.synchronised_at == 50_002 and receiver.last == 50_020
+    assert receiver.failures["unsynchronised"] == 1 and receiver.rejected == 1 and receiver.accepted == 19
+
+
+def test_a_joining_receiver_of_a_stream_from_its_start_uses_every_frame_after_the_first():
+    sender, receiver = joining(0)
+    assert receiver.verify(sender.protect(PDU)) is None
+    assert all(receiver.verify(sender.protect(PDU)) == PDU for _ in range(5)) and receiver.synchronised_at == 2
+    assert receiver.rejected == receiver.failures["unsynchronised"] == 1
+
+
+def test_an_old_frame_first_in_the_log_does_not_capture_the_synchronisation():
+    sender, receiver = joining(0)
+    old = sender.protect(PDU)  # freshness 1, replayed at the start of a log taken much later
+    sender.freshness = 9_000
+    genuine = [sender.protect(PDU) for _ in range(5)]
+    assert receiver.verify(old) is None and receiver.verify(genuine[0]) is None  # two tentative values
+    assert [receiver.verify(f) for f in genuine[1:]] == [PDU] * 4
+    assert receiver.synchronised_at == 9_002 and receiver.failures["unsynchronised"] == 2
+    assert receiver.verify(old) is None and receiver.failures["stale"] == 0 and receiver.failures["mac"] == 1
+
+
+def test_forgeries_between_the_genuine_frames_of_a_joined_stream_never_count_as_authentic():
+    rng = random.Random(3)
+    sender, receiver = joining(70_000)
+    used = 0
+    for _ in range(50):
+        used += receiver.verify(sender.protect(PDU)) is not None
+        forged = PDU + bytes([sender.freshness + 1 & 0xFF]) + rng.randbytes(3)  # the next freshness, a guessed MAC
+        assert receiver.verify(forged) is None
+    assert receiver.synchronised and used == receiver.accepted == 49
+    assert receiver.failures["mac"] + receiver.failures["unsynchronised"] == 51
+
+
+def test_joining_gives_up_after_a_bounded_number_of_searches():
+    receiver = JoiningReceiver(DATA_ID, Key(RFC_KEY), sync_limit=1 << 12)  # 16 CMACs a search, for speed
+    rng = random.Random(4)
+    for _ in range(3 * SYNC_SEARCHES):
+        assert receiver.verify(rng.randbytes(12)) is None
+    assert receiver.searches == SYNC_SEARCHES and not receiver.synchronised
+    assert receiver.failures["unsynchronised"] == 3 * SYNC_SEARCHES
+    sender = SecOCSender(DATA_ID, Key(RFC_KEY), start=(1 << 12) + 10)  # beyond what is searched
+    late = JoiningReceiver(DATA_ID, Key(RFC_KEY), sync_limit=1 << 12)
+    assert all(late.verify(sender.protect(PDU)) is None for _ in range(3)) and not late.synchronised

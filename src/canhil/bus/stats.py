@@ -90,6 +90,16 @@ class ResponseStats(Response):
         }
 
 
+def delay_summary(stats: ResponseStats) -> dict[str, float | int | None]:
+    """count, min_s, median_s, p99_s, max_s, mean_s of a streaming delay statistic: the one definition of a
+    loop delay's median and p99 (nearest rank, as :meth:`ResponseStats.percentile` reports it), whoever counts
+    the delays (the vehicle ECU while it runs, the trace review and the paper from a trace)."""
+    out = stats.summary()
+    median = stats.percentile(50)
+    out["median_s"] = None if median is None else float(median * stats.tick_s)
+    return out
+
+
 MIN_LOAD_WINDOW_S = Fraction(1, 1_000_000)  # 1 µs: shorter windows than any frame say nothing more
 
 

@@ -11,7 +11,6 @@ import math
 from collections import Counter
 from typing import Any
 
-from canhil.bus.stats import ResponseStats
 from canhil.vehicle.plant import PlantOutputs, TrackingStats
 
 
@@ -83,10 +82,3 @@ def _bus_summary(bus: dict[str, Any]) -> dict[str, Any]:
         "error_frames": bus["error_frames"],
     }
 
-
-def delay_summary(stats: ResponseStats) -> dict[str, Any]:
-    """count, min_s, median_s, p99_s, max_s, mean_s of a streaming delay statistic."""
-    out = stats.summary()
-    median = stats.percentile(50)
-    out["median_s"] = None if median is None else float(median * stats.tick_s)
-    return out

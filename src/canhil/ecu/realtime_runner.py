@@ -14,12 +14,11 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
-from canhil.bus.stats import ResponseStats
+from canhil.bus.stats import ResponseStats, delay_summary
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, ns
 from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode, rt_throttled
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract
-from canhil.ecu.metrics import delay_summary
 from canhil.ecu.protocol import Ecu, EcuSpec
 from canhil.ecu.runner import closing_if_any
 from canhil.ecu.transport import Transport, open_bus

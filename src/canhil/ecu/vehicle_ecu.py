@@ -18,11 +18,11 @@ from canhil.bus.engine import FrameRecord
 from canhil.bus.frame import Frame
 from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
-from canhil.bus.stats import ResponseStats
+from canhil.bus.stats import ResponseStats, delay_summary
 from canhil.clock import NS_PER_S, Clock, VirtualClock
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, sample_time_ms
 from canhil.ecu.faults import FaultPlan
-from canhil.ecu.metrics import RunMetrics, delay_summary
+from canhil.ecu.metrics import RunMetrics
 from canhil.secure.attacks import Attacker
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCReceiver

@@ -7,29 +7,29 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from canhil.control.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER, OSCILLATION_FRACTION, SETTLE_S, oscillates
 from canhil.paper import claims as cl
 from canhil.paper.experiment import LAW_INFO, ControllerSet, PaperConfig, RunResult
+from canhil.trace.loop_delay import delay_figures
 
 FORMAT = "canhil-paper/1"
 FLOOR_ZERO_DEG_S = 0.01  # a floor below this is "the reference can be tracked": a ratio to it means nothing
 
 
 def pooled_delays(results: list[RunResult], network: str) -> dict[str, Any]:
-    """Loop delays of every run on ``network``: exact min/max from the ECU, median/p99 from the traces."""
+    """Loop delays of every run on ``network``: exact min/max from the ECU, median/p99 of the traces' delays
+    pooled, by the one definition the ECU and the trace review use (:func:`~canhil.trace.loop_delay.delay_figures`)."""
     runs = [r for r in results if r.key.network == network]
     ecu = [r.summary.get("loop_delay_s", {}) for r in runs]
     ecu = [d for d in ecu if d.get("count")]
-    samples = np.concatenate([r.delays_s for r in runs] or [np.zeros(0)])
-    if not ecu or not samples.size:
+    pooled = delay_figures(x for r in runs for x in r.delays_s.tolist())
+    if not ecu or not pooled["count"]:
         return {"count": 0, "min_s": None, "median_s": None, "p99_s": None, "max_s": None}
     return {
         "count": int(sum(d["count"] for d in ecu)),
         "min_s": min(d["min_s"] for d in ecu),
-        "median_s": float(np.percentile(samples, 50, method="inverted_cdf")),
-        "p99_s": float(np.percentile(samples, 99, method="inverted_cdf")),
+        "median_s": pooled["median_s"],
+        "p99_s": pooled["p99_s"],
         "max_s": max(d["max_s"] for d in ecu),
     }
 

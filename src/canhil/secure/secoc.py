@@ -11,7 +11,12 @@ verify, the candidates one, two, ... epochs (2^fv_bits) further up are tried whi
 of L, so the receiver resynchronises after a long outage (frames lost while the sender kept counting, e.g. a
 bus-off attack); each extra candidate is one more chance for a guessed MAC, so ``window`` is a security
 parameter. Only a verifying candidate is accepted and only then becomes L: an old frame (replay) or a frame from
-an attacker without the key is discarded before any use. Failures are counted by kind.
+an attacker without the key is discarded before any use. Failures are counted by kind; a frame that fails is
+"stale" when it is a byte-for-byte copy of one of the last :data:`REPLAY_MEMORY` accepted frames (a replay, however
+old within that memory) or verifies at the epoch just below the first candidate (a reordered frame).
+
+A receiver that joins a stream already running (the trace review of a log captured mid-run) does not know L:
+:class:`JoiningReceiver` learns it from the first frames, as described there.
 
 The CMAC is the ``cryptography`` package's; only the framing, truncation and freshness logic are written here.
 """
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import hmac
 from collections import Counter
+from typing import ClassVar
 
 from canhil.errors import InputError, SecOCError
 from canhil.record import Frozen
@@ -28,6 +34,7 @@ from canhil.secure.keys import Key
 # Why a frame was discarded: too short to hold FV and MAC; candidate freshness beyond the acceptance window;
 # MAC wrong; MAC right for an older freshness value than the last accepted (a replayed or reordered frame).
 FAILURE_KINDS = ("length", "window", "mac", "stale")
+REPLAY_MEMORY = 1 << 14  # accepted frames remembered to tell a replay (164 s of commands at 100 per second)
 
 
 def _cmac_classes() -> tuple[type, type]:
@@ -130,6 +137,8 @@ class SecOCSender(_Authenticator):
 class SecOCReceiver(_Authenticator):
     """Verifies secured PDUs; :meth:`verify` returns the authentic PDU only for a fresh, authentic one."""
 
+    kinds: ClassVar[tuple[str, ...]] = FAILURE_KINDS
+
     def __init__(
         self, data_id: int, key: Key, profile: SecOCProfile = PROFILE_1, *, last: int = 0, pdu_length: int | None = None
     ) -> None:
@@ -137,7 +146,8 @@ class SecOCReceiver(_Authenticator):
         self.last = last  # last accepted freshness value
         self.pdu_length = pdu_length  # when given, a secured PDU of any other length is refused
         self.accepted = 0
-        self.failures: Counter[str] = Counter({kind: 0 for kind in FAILURE_KINDS})
+        self.failures: Counter[str] = Counter({kind: 0 for kind in self.kinds})
+        self._seen: dict[bytes, None] = {}  # the last REPLAY_MEMORY accepted secured PDUs, oldest first
 
     @property
     def rejected(self) -> int:
@@ -151,22 +161,116 @@ class SecOCReceiver(_Authenticator):
 
     def verify(self, secured: bytes) -> bytes | None:
         """The authentic PDU if ``secured`` is fresh and authentic, else None (and the failure is counted)."""
+        fresh, failure = self._check(secured)
+        if fresh is None:
+            self.failures[failure] += 1
+            return None
+        return self._accept(secured, fresh)
+
+    def _split(self, secured: bytes) -> tuple[bytes, int, bytes] | None:
+        """(authentic PDU, received low freshness bits, truncated MAC); None if the length is wrong."""
         p = self.profile
         trailer = p.trailer_bytes
         if len(secured) <= trailer or (self.pdu_length is not None and len(secured) != self.pdu_length + trailer):
-            self.failures["length"] += 1
             return None
         cut = len(secured) - p.mac_bits // 8
-        pdu, low, mac = secured[: len(secured) - trailer], secured[len(secured) - trailer : cut], secured[cut:]
-        first = self.candidate(int.from_bytes(low, "big"))
+        return secured[: len(secured) - trailer], int.from_bytes(secured[len(secured) - trailer : cut], "big"), \
+            secured[cut:]
+
+    def _check(self, secured: bytes) -> tuple[int | None, str]:
+        """(the full freshness value ``secured`` verifies at, newer than the last accepted and within the
+        window, or None and why not). Changes no state."""
+        parts = self._split(secured)
+        if parts is None:
+            return None, "length"
+        pdu, low, mac = parts
+        p = self.profile
+        first = self.candidate(low)
         step = 1 << p.fv_bits
         limit = min(self.last + p.window, p.counter_max)
         fresh = next((c for c in range(first, limit + 1, step) if hmac.compare_digest(self._mac(pdu, c), mac)), None)
-        if fresh is None:
-            older = first - step  # an authentic frame re-sent within the last 2^fv_bits verifies here
-            stale = older >= 0 and hmac.compare_digest(self._mac(pdu, older), mac)
-            self.failures["stale" if stale else "mac" if first <= limit else "window"] += 1
-            return None
+        if fresh is not None:
+            return fresh, ""
+        if bytes(secured) in self._seen:
+            return None, "stale"  # a copy of a frame accepted before: a replay
+        older = first - step  # an authentic frame never accepted, re-sent within the last 2^fv_bits
+        stale = older >= 0 and hmac.compare_digest(self._mac(pdu, older), mac)
+        return None, "stale" if stale else "mac" if first <= limit else "window"
+
+    def _accept(self, secured: bytes, fresh: int) -> bytes:
         self.last = fresh
         self.accepted += 1
-        return bytes(pdu)
+        seen = self._seen
+        seen[bytes(secured)] = None
+        if len(seen) > REPLAY_MEMORY:
+            del seen[next(iter(seen))]
+        return bytes(secured[: len(secured) - self.profile.trailer_bytes])
+
+
+SYNC_LIMIT = 1 << 20  # full freshness values a joining receiver searches (2.9 h of commands at 100 per second)
+SYNC_SEARCHES = 64  # frames it searches before it gives up (each search costs SYNC_LIMIT >> fv_bits CMACs)
+
+
+class JoiningReceiver(SecOCReceiver):
+    """A receiver that joins a stream without the sender's freshness value: the review of a log that starts
+    mid-run, where a receiver starting at 0 would reject every frame beyond its window as a MAC failure.
+
+    How it synchronises. Until it is synchronised, a frame is checked as any receiver checks it, from each
+    *tentative* value in turn; the first frame that verifies so, newer than one of them and within the window,
+    synchronises the receiver and is accepted: from then on it is a :class:`SecOCReceiver`, exactly as
+    strict. A frame that does not verify so is searched: its MAC is tried at every full value up to
+    :data:`SYNC_LIMIT` with its low bits, lowest first (SYNC_LIMIT >> fv_bits CMACs at most); a value that
+    verifies becomes one more tentative value. No frame is used before the receiver is synchronised (each is
+    counted as ``unsynchronised``, the first frame of a log from the start of a run too), so it trusts a
+    freshness value only once two frames have verified in sequence, and an old frame replayed at the start
+    of the log, which verifies at its own old value, does not capture it.
+
+    What an attacker gains. To have a forged frame accepted at synchronisation it must forge two: one that
+    verifies at one of the searched values (at most 2^12 values for a 24-bit MAC: a chance of 2^-12) and one
+    that verifies within the window above it (4 candidates: 2^-22), 2^-34 in all, and only among the first
+    frames of the log. A genuine frame confirming a forged tentative value is accepted at its own, true
+    value. What it can do is deny synchronisation: forged frames that fill the first :data:`SYNC_SEARCHES`
+    searches leave every later frame ``unsynchronised``, which the review reports; it never counts them as
+    authentic. A receiver on the bus (the vehicle ECU) starts synchronised and does none of this.
+    """
+
+    kinds: ClassVar[tuple[str, ...]] = (*FAILURE_KINDS, "unsynchronised")
+
+    def __init__(self, data_id: int, key: Key, profile: SecOCProfile = PROFILE_1, *,
+                 pdu_length: int | None = None, sync_limit: int = SYNC_LIMIT) -> None:
+        super().__init__(data_id, key, profile, pdu_length=pdu_length)
+        self.sync_limit = min(sync_limit, profile.counter_max)
+        self.synchronised = False
+        self.synchronised_at: int | None = None  # the freshness value of the frame it synchronised on
+        self.searches = 0
+        self._tentative: list[int] = []
+
+    def verify(self, secured: bytes) -> bytes | None:
+        if self.synchronised:
+            return super().verify(secured)
+        if self._split(secured) is None:
+            self.failures["length"] += 1
+            return None
+        for last in self._tentative:
+            self.last = last
+            fresh, _ = self._check(secured)
+            if fresh is not None:
+                self.synchronised, self.synchronised_at = True, fresh
+                self._tentative = []
+                return self._accept(secured, fresh)
+        if self.searches < SYNC_SEARCHES:
+            self.searches += 1
+            found = self._search(secured)
+            if found is not None:
+                self._tentative.append(found)
+        self.failures["unsynchronised"] += 1
+        return None
+
+    def _search(self, secured: bytes) -> int | None:
+        """The smallest full freshness value up to the sync limit at which ``secured`` verifies."""
+        parts = self._split(secured)
+        assert parts is not None
+        pdu, low, mac = parts
+        step = 1 << self.profile.fv_bits
+        return next((c for c in range(low, self.sync_limit + 1, step) if hmac.compare_digest(self._mac(pdu, c), mac)),
+                    None)

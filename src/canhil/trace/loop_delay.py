@@ -5,13 +5,19 @@ VDM_Sensors; the controller echoes it in ``LCC_Command.EchoSampleTime``. A comma
 took effect minus the sampling instant of the latest sensor frame, at or before the command, with the
 ``SampleTime`` it echoes. The vehicle ECU knows that instant exactly; a reader of a trace recovers it from the
 sensor frame's timestamp with :func:`sample_instant`. This one routine serves the ECU's run metrics, the
-paper's trace check and the trace review, so all three count the same delays.
+paper's trace check and the trace review, so all three count the same delays; and :func:`delay_figures` gives
+the figures of delays read from a trace by the same streaming statistic (whole nanoseconds, nearest-rank
+median and p99 of :func:`canhil.bus.stats.delay_summary`) as the vehicle ECU's, so a run and the review of
+its trace report the same numbers.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Generic, TypeVar
+from collections.abc import Iterable
+from typing import Any, Generic, TypeVar
+
+from canhil.bus.stats import ResponseStats, delay_summary
 
 T = TypeVar("T", int, float)
 
@@ -47,3 +53,12 @@ def sample_instant(t: float, sample_time: int, wrap_ms: int, offset: float = 0.0
     ``offset``) modulo ``wrap_ms`` is ``sample_time``: the sampling instant of a sensor frame logged at ``t``."""
     m = math.floor((t - offset) * 1000 + 1e-6)
     return offset + (m - (m - sample_time) % wrap_ms) / 1000
+
+
+def delay_figures(delays_s: Iterable[float]) -> dict[str, Any]:
+    """count, min_s, median_s, p99_s, max_s, mean_s of loop delays in seconds, counted as the vehicle ECU counts
+    them: in whole nanoseconds (a trace's microsecond timestamps lose nothing) in a :class:`ResponseStats`."""
+    stats = ResponseStats()
+    for d in delays_s:
+        stats.add(round(d * 1e9))
+    return delay_summary(stats)

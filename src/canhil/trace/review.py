@@ -36,7 +36,7 @@ from canhil.codec.e2e import E2EReceiver, E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs
 from canhil.errors import InputError, ParseError
 from canhil.trace.ids import IntrusionDetector
-from canhil.trace.loop_delay import LoopDelay, sample_instant
+from canhil.trace.loop_delay import LoopDelay, delay_figures, sample_instant
 
 if TYPE_CHECKING:
     from cantools.database import Database
@@ -535,13 +535,13 @@ def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, An
                 delays.append(delay)
     out: dict[str, Any] = {"count": len(delays), "unmatched": matcher.unmatched}
     if not delays:
-        return out | {"min": None, "median": None, "p99": None, "max": None, "histogram": None}
+        return out | {"min": None, "median": None, "p99": None, "max": None, "mean": None, "histogram": None}
     import numpy as np
 
-    d = np.frombuffer(delays)
-    counts, edges = np.histogram(d, bins=HISTOGRAM_BINS)
-    return out | {"min": float(d.min()), "median": float(np.median(d)), "p99": float(np.percentile(d, 99)),
-                  "max": float(d.max()), "histogram": {"edges": edges.tolist(), "counts": counts.tolist()}}
+    figures = delay_figures(delays)  # as the vehicle ECU counts them: the same median as its run summary
+    counts, edges = np.histogram(np.frombuffer(delays), bins=HISTOGRAM_BINS)
+    return out | {k: figures[f"{k}_s"] for k in ("min", "median", "p99", "max", "mean")} | {
+        "histogram": {"edges": edges.tolist(), "counts": counts.tolist()}}
 
 
 def _verdict(out: dict[str, Any], limits: Limits) -> dict[str, Any]:
