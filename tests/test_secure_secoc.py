@@ -235,7 +235,7 @@ def test_an_old_frame_first_in_the_log_does_not_capture_the_synchronisation():
     assert receiver.verify(old) is None and receiver.verify(genuine[0]) is None  # two tentative values
     assert [receiver.verify(f) for f in genuine[1:]] == [PDU] * 4
     assert receiver.synchronised_at == 9_002 and receiver.failures["unsynchronised"] == 2
-    assert receiver.verify(old) is None and receiver.failures["stale"] == 0 and receiver.failures["mac"] == 1
+    assert receiver.verify(old) is None and receiver.failures["stale"] == 1  # a copy of a frame seen authentic
 
 
 def test_forgeries_between_the_genuine_frames_of_a_joined_stream_never_count_as_authentic():

@@ -98,3 +98,59 @@ def test_review_flags_an_attacked_run(tmp_path):
     ids = reviewer.result()["intrusion"]
     assert ids["too_fast"]["LCC_Command"] == 30 and ids["counter"]["LCC_Command"]["repeated"] == 30
     assert ids["bus_off_suspected"] >= 15 and ids["error_burst_targets"] == {"LCC_Command": ids["error_bursts"]}
+
+
+def test_every_frame_of_a_keyed_message_is_verified_whatever_its_shape(db):
+    """A classical (unsecured) command or one of the wrong length is rejected by the vehicle's SecOC receiver:
+    the review counts it as a SecOC failure and keeps it out of everything it says about the controller."""
+    codec = Contract.from_database(db).command
+    sender = SecOCSender(codec.frame_id, KEY)
+    frames = [f._replace(data=sender.protect(f.data), fd_flags=1) for f in command_frames(db, 30)]
+    forged = codec.encode({"FyfDemand": 3000.0, "SteerAngleCmd": 0.02, "EchoSampleTime": 0, "CtrlStatus": 1},
+                          counter=5)
+    classical = frames[10]._replace(timestamp=frames[10].timestamp + 0.0002, data=forged, fd_flags=None)
+    padded = frames[20]._replace(timestamp=frames[20].timestamp + 0.0002, data=forged + bytes(8))  # 16 bytes
+    reviewer = Reviewer(db, keys={"LCC_Command": KEY})
+    for f in sorted([*frames, classical, padded], key=lambda f: f.timestamp):
+        reviewer.add(f)
+    r = reviewer.result()
+    assert r["intrusion"]["mac_failures"] == {"LCC_Command": {"length": 2}}
+    assert r["saturation"]["max_abs_fyf_demand"] == 0.0  # the forged 3000 N never counts
+    command = next(m for m in r["messages"] if m["name"] == "LCC_Command")
+    assert command["e2e"] == {} and command["count"] == 29 and command["secoc_unused"] == 3  # and the first frame
+
+
+def test_without_a_key_secured_frames_are_used_unverified_and_the_review_says_so(db):
+    codec = Contract.from_database(db).command
+    sender = SecOCSender(codec.frame_id, KEY)
+    reviewer = Reviewer(db)
+    for f in command_frames(db, 10):
+        reviewer.add(f._replace(data=sender.protect(f.data), fd_flags=1))
+    r = reviewer.result()
+    assert r["intrusion"]["secured_unverified"] == {"LCC_Command": 10}
+    assert any("not verified (LCC_Command 10)" in n for n in r["notes"])
+
+
+def test_the_burst_gap_is_each_messages_worst_case_retransmission(tmp_path):
+    """Three 10 ms messages at 125 kbit/s, hand-computed with the revised analysis (worst-case lengths: 8 bytes
+    135 bits, 1 byte 65 bits): R_A = B 135 + C 135 = 270 bits; R_B = B 65 + A 135 + C 135 = 335; R_C = A 135 + B
+    135 + C 65 = 335; each gap adds the longest error frame (23 bits) and the suspend (8 bits)."""
+    dbc = tmp_path / "three.dbc"
+    dbc.write_text('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: N\n\n'
+                   'BO_ 256 A: 8 N\n SG_ a : 0|8@1+ (1,0) [0|255] "" N\n\n'
+                   'BO_ 512 B: 8 N\n SG_ b : 0|8@1+ (1,0) [0|255] "" N\n\n'
+                   'BO_ 768 C: 1 N\n SG_ c : 0|8@1+ (1,0) [0|255] "" N\n\n'
+                   'BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;\nBA_DEF_DEF_ "GenMsgCycleTime" 0;\n'
+                   'BA_ "GenMsgCycleTime" BO_ 256 10;\nBA_ "GenMsgCycleTime" BO_ 512 10;\n'
+                   'BA_ "GenMsgCycleTime" BO_ 768 10;\n')
+    ids = IntrusionDetector(build_codecs(load_database(dbc)), bitrate=125_000)
+    assert {n: round(g.gap_s * 125_000, 9) for n, g in ids.gaps.items()} == {"A": 301, "B": 366, "C": 366}
+    assert IntrusionDetector(build_codecs(load_database(dbc))).gaps == {}  # no bit rate: the fixed 5 ms
+
+
+def test_a_burst_of_64_errors_is_two_bus_offs(db):
+    ids = IntrusionDetector(build_codecs(db))
+    for i in range(64):
+        ids.add(LogFrame(0, 0.05 + i * 0.0001, "can0", 0x20000088, True, bytes(8), error=True))
+    r = ids.result()
+    assert r["error_bursts"] == 1 and r["bus_off_suspected"] == 2

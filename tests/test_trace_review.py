@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -102,8 +103,11 @@ def test_loop_delay_matches_ground_truth(tmp_path):
     assert d["count"] == len(expected) and d["unmatched"] == 0
     assert d["min"] == pytest.approx(expected.min(), abs=1e-6)
     assert d["max"] == pytest.approx(expected.max(), abs=1e-6)
-    assert d["median"] == pytest.approx(np.median(expected), abs=1e-6)
-    assert d["p99"] == pytest.approx(np.percentile(expected, 99), abs=1e-6)
+    # nearest rank, reported as ResponseStats reports it (never below, at most 0.1 % above): the vehicle's figures
+    ranked = np.sort(expected)
+    for key, p in (("median", 50), ("p99", 99)):
+        true = ranked[math.ceil(p / 100 * len(ranked)) - 1]
+        assert true - 1e-9 <= d[key] <= true * 1.001 + 1e-9
     assert sum(d["histogram"]["counts"]) == len(expected)
     assert r["time_base"] == "ecu" and r["clock_offset_s"] == 0.0
 
@@ -356,3 +360,34 @@ def test_bus_load_windows_are_those_of_a_load_meter_and_cost_entries_per_frame_n
     assert load.peak_window() == meter.peak_window(load.end, load.begin)
     assert load.mean() == meter.mean(load.end, load.begin)
     assert len(load._windows) + len(load._runs) <= 3 * frames
+
+
+def test_the_vehicles_fallbacks_are_replayed_from_the_commands(tmp_path):
+    """The vehicle falls back at a command it does not apply, and after 50 ms without one."""
+    truth = build_log(tmp_path / "f.log", garbage=False, fallback=range(150, 160))
+    f = review(tmp_path / "f.log")["fallback"]
+    assert f["events"] == 1 and f["loop_closed_at_s"] == pytest.approx(truth.delays[0], abs=1e-6)
+    assert f["episodes"] == [{"start": pytest.approx(truth.fallback_times[0], abs=1e-6),
+                              "end": pytest.approx(1.60 + 0.002 + (160 % 7) * 0.0005, abs=1e-6)}]
+    build_log(tmp_path / "d.log", garbage=False, drop=range(50, 60), late={49: 0.0})  # 110 ms without a command
+    f = review(tmp_path / "d.log")["fallback"]
+    last = 0.49 + 0.002 + (49 % 7) * 0.0005
+    assert f["events"] == 1 and f["episodes"][0]["start"] == pytest.approx(last + 0.05, abs=1e-6)
+    build_log(tmp_path / "ok.log", garbage=False, drop=range(50, 53))  # 40 ms: within the timeout
+    assert review(tmp_path / "ok.log")["fallback"]["events"] == 0
+
+
+def test_the_verdict_is_a_table_of_named_checks_that_skips_what_it_cannot_judge(tmp_path, capsys):
+    build_log(tmp_path / "t.log", garbage=False)  # the driver's request never stays at 0: no window to judge
+    r = review(tmp_path / "t.log", limits=Limits(tau_max_s=0.02, u_max=U_MAX))
+    checks = {c["name"]: c for c in r["verdict"]["checks"]}
+    assert list(checks) == ["loop_closed", "loop_delay_bound", "limits_respected", "no_oscillation",
+                            "no_saturation_after_steering", "no_fallback"]
+    assert checks["loop_delay_bound"] == {"name": "loop_delay_bound", "value": pytest.approx(0.005), "limit": 0.02,
+                                          "unit": "s", "passed": True, "text": "", "relation": "<=",
+                                          "status": "passed"}
+    oscillation = checks["no_oscillation"]
+    assert oscillation["status"] == "skipped" and "does not return to 0" in oscillation["text"]
+    assert r["verdict"]["passed"]  # skipped is not failed; the table says what was not judged
+    code, out, _ = run_cli(["trace", "review", str(tmp_path / "t.log"), "--controller", str(HINF)], capsys)
+    assert code == 0 and "no_oscillation" in out and "skipped" in out

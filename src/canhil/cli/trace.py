@@ -3,8 +3,9 @@
 Exit status: 0 when the log was read, even if some lines were bad (each bad line goes to stderr with file,
 line and reason, and is counted: in the summary on stderr, and in review's JSON); 1 when it could not be read
 at all (missing or unreadable file, no frame in it, none on --channel, none of the DBC's messages), or with
---strict when any line was bad or the log was cut; 3 when ``review --controller`` gives a verdict and it fails
-(this takes precedence over 1); 2 for usage errors.
+--strict when any line was bad, the log was cut, or (review --secoc) a frame of a keyed message failed its
+SecOC verification or the freshness never synchronised; 3 when ``review --controller`` gives a verdict and it
+fails (this takes precedence over 1); 2 for usage errors.
 """
 
 from __future__ import annotations
@@ -61,9 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="bus bit rate in bit/s for the bus load (else taken from --summary; no load without)")
     p.add_argument("--data-bitrate", type=t.bitrate, metavar="N",
                    help="CAN FD data-phase bit rate in bit/s for the bus load of FD frames that switch bit rate "
-                        f"(BRS), at least --bitrate (default {DEFAULT_DATA_BITRATE}, or --bitrate if faster)")
+                        f"(BRS), at least --bitrate (else taken from --summary; default {DEFAULT_DATA_BITRATE}, or "
+                        "--bitrate if faster)")
     p.add_argument("--summary", metavar="FILE.json",
-                   help="the run's summary (canhil sim/run --summary): its bus bit rate is used")
+                   help="the run's summary (canhil sim/run --summary): its bus bit rates are used")
     p.add_argument("--window", type=t.window, default=1.0, metavar="S",
                    help="bus load window in seconds, at least 1e-6 (default 1.0, as canbusload)")
     p.add_argument("--secoc", metavar="KEYS.toml", help="key file: verify the SecOC authenticators of secured frames")
@@ -78,14 +80,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.epilog = ("exit status: 0 the log was read (bad lines reported and counted), 1 it could not be read at all "
-                "(or --strict and a bad line), 3 a verdict failed, 2 usage")
+                "(or --strict and a bad line, or a SecOC failure under review --secoc), 3 a verdict failed, 2 usage")
     p.add_argument("log", metavar="LOG",
                    help="candump log: -L, or candump's screen output (default, -ta/-td/-tz/-tA); '-' for stdin; "
                         ".asc/.blf/.trc/.csv/.db/.mf4 via python-can; any of them compressed as .gz")
     p.add_argument("--dbc", metavar="DBC", help="DBC, ARXML, KCD or SYM file (default: the packaged canhil.dbc)")
     p.add_argument("--no-strict", action="store_true",
                    help="load the DBC without cantools' consistency checks (as cantools decode --no-strict)")
-    p.add_argument("--strict", action="store_true", help="exit 1 if any line of the log is bad or the log is cut")
+    p.add_argument("--strict", action="store_true",
+                   help="exit 1 if any line of the log is bad or the log is cut (review --secoc: or a SecOC failure)")
     p.add_argument("--channel", metavar="NAME", help="only frames of this channel")
 
 
@@ -170,8 +173,10 @@ def _write(chunks: Any) -> None:
 # -- review ---------------------------------------------------------------------------------------------------
 def _review(args: argparse.Namespace) -> int:
     limits = _limits(args.controller) if args.controller else Limits()
-    bitrate = args.bitrate if args.bitrate is not None or not args.summary else _summary_bitrate(args.summary)
-    data_bitrate = args.data_bitrate or max(DEFAULT_DATA_BITRATE, bitrate or 0)
+    bitrate, summary_data_bitrate = args.bitrate, None
+    if bitrate is None and args.summary:
+        bitrate, summary_data_bitrate = _summary_bitrates(args.summary)
+    data_bitrate = args.data_bitrate or summary_data_bitrate or max(DEFAULT_DATA_BITRATE, bitrate or 0)
     if bitrate is not None and data_bitrate < bitrate:
         raise InputError(f"--data-bitrate {data_bitrate} is below the arbitration bit rate {bitrate}: "
                          "the CAN FD data phase is never slower")
@@ -180,8 +185,7 @@ def _review(args: argparse.Namespace) -> int:
         keys = load_keys(args.secoc)
     reader, db, dbc = _open(args)
     reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
-                        channel=args.channel, limits=limits,
-                        dbc_path=dbc, keys=keys)
+                        channel=args.channel, limits=limits, dbc_path=dbc, keys=keys, keys_path=args.secoc)
     for frames in reader.frame_chunks():
         reviewer.add_all(frames)
     result = reviewer.result()
@@ -193,10 +197,19 @@ def _review(args: argparse.Namespace) -> int:
     if args.plot:
         plot_review(result, args.plot, f"canhil trace review: {reader.path}")
     status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel)
+    if args.strict and _secoc_failed(result["intrusion"]):
+        print(f"canhil trace: {reader.path}: SecOC verification failed (see the intrusion checks)", file=sys.stderr)
+        status = EXIT_NOT_READ
     verdict = result.get("verdict")
     if verdict is not None and not verdict["passed"]:
         return EXIT_VERDICT_FAILED
     return status
+
+
+def _secoc_failed(ids: dict[str, Any]) -> bool:
+    """A keyed message had frames SecOC rejects, or its freshness never synchronised."""
+    return any(ids["mac_failures"].values()) or any(not s["synchronised"] and s["frames_before"]
+                                                    for s in ids["secoc_sync"].values())
 
 
 def _limits(path: str) -> Limits:
@@ -206,8 +219,9 @@ def _limits(path: str) -> Limits:
     return Limits(tau_max_s=float(cf.tau_max), u_max=float(cf.u_max))
 
 
-def _summary_bitrate(path: str) -> int:
-    """``bus.bitrate`` of a run summary written by ``canhil sim/run --summary``."""
+def _summary_bitrates(path: str) -> tuple[int, int | None]:
+    """``bus.bitrate`` and ``bus.data_bitrate`` (None if it has none) of a run summary written by
+    ``canhil sim/run --summary``."""
     import json
 
     try:
@@ -221,13 +235,31 @@ def _summary_bitrate(path: str) -> int:
         raise ParseError("not UTF-8 text", path=path) from None
     bitrate = data.get("bus", {}).get("bitrate") if isinstance(data, dict) and isinstance(data.get("bus"), dict) \
         else None
-    if not isinstance(bitrate, int) or isinstance(bitrate, bool) or bitrate <= 0:
+    if not _positive_int(bitrate):
         raise ParseError("no positive integer 'bus.bitrate' in this summary", path=path)
-    return bitrate
+    data_bitrate = data["bus"].get("data_bitrate")
+    if data_bitrate is not None and not (_positive_int(data_bitrate) and data_bitrate >= bitrate):
+        raise ParseError("'bus.data_bitrate' of this summary is not an integer of at least 'bus.bitrate'", path=path)
+    return bitrate, data_bitrate
+
+
+def _positive_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x > 0
 
 
 def _ms(x: float | None) -> str:
     return "" if x is None else f"{x * 1000:.3f}"
+
+
+def _value(x: float | None, unit: str) -> str:
+    """A check's value or limit with its unit (seconds as ms, fractions as %)."""
+    if x is None:
+        return "-"
+    if unit == "s":
+        return f"{x * 1000:.3f} ms"
+    if unit == "":
+        return f"{x * 100:.1f} %"
+    return f"{x:g} {unit}" if isinstance(x, int) else f"{x:.1f} {unit}"
 
 
 def format_review(r: dict[str, Any]) -> str:
@@ -271,6 +303,19 @@ def format_review(r: dict[str, Any]) -> str:
         out += ["", f"CtrlStatus: {counts}; {c['episode_count']} episodes other than ACTIVE"]
         out += [f"  {e['status']:<10} {e['start']:.6f} .. {e['end']:.6f} s ({e['commands']} commands)"
                 for e in c["episodes"][:20]]
+    o = r.get("oscillation")
+    if o is not None:
+        if o["fyf_hf_rms_n"] is None:
+            out += ["", f"oscillation (Fyf above 3 Hz after the steering): not measured: {o['problem']}"]
+        else:
+            out += ["", f"oscillation (Fyf above 3 Hz after the steering, {o['fyf']} against {o['steer']}): "
+                        f"{o['fyf_hf_rms_n']:.1f} N RMS, dominant {o['fyf_hf_peak_hz']:.1f} Hz, "
+                        f"{o['window_s'][0]:.3f} .. {o['window_s'][1]:.3f} s"]
+    f = r.get("fallback")
+    if f is not None and f["loop_closed_at_s"] is not None:
+        out += ["", f"vehicle fallbacks after the loop closed at {f['loop_closed_at_s']:.6f} s: {f['events']}"]
+        out += [f"  {e['start']:.6f} .. " + ("end of log" if e["end"] is None else f"{e['end']:.6f} s")
+                for e in f["episodes"][:20]]
     b = r.get("bus_load")
     if b is not None and b["peak"] is not None:
         where = "no complete window: the whole log" if b["peak_window_start_s"] is None else \
@@ -283,9 +328,11 @@ def format_review(r: dict[str, Any]) -> str:
     v = r.get("verdict")
     if v is not None:
         word = "PASS" if v["passed"] else "FAIL"
-        out += ["", f"verdict: {word} (max delay {_ms(v['max_delay_s'])} ms vs tau_max {_ms(v['tau_max_s'])} ms; "
-                    f"max |FyfDemand| {v['max_abs_fyf_demand']} N vs u_max {v['u_max']} N)"]
-        out += [f"  {reason}" for reason in v["reasons"]]
+        rows = [{"check": c["name"], "value": _value(c["value"], c["unit"]),
+                 "limit": f"{c['relation']} {_value(c['limit'], c['unit'])}", "result": c["status"],
+                 "why": c["text"]} for c in v["checks"]]
+        table = format_table(rows, ["check", "value", "limit", "result", "why"])
+        out += ["", f"verdict: {word}"] + [f"  {line}" for line in table.splitlines()]
     out += [f"note: {n}" for n in r["notes"]]
     return "\n".join(out)
 

@@ -263,6 +263,7 @@ class JoiningReceiver(SecOCReceiver):
             found = self._search(secured)
             if found is not None:
                 self._tentative.append(found)
+                self._seen[bytes(secured)] = None  # authentic: a copy of it later is a replay
         self.failures["unsynchronised"] += 1
         return None
 

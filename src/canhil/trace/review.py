@@ -13,6 +13,20 @@ millisecond at or before the sensor frame's timestamp whose value modulo the wra
 When the log's timestamps are absolute (epoch) times, the log clock and the ECU clock differ by an unknown
 offset; it is estimated as the smallest observed (sensor frame time − its sample time) modulo the wrap, minus
 the frame's own transmission time when the bit rate is known (exact when any sensor frame found the bus idle).
+The figures of the delays (median, p99) are those the vehicle ECU reports for its run
+(:func:`~canhil.trace.loop_delay.delay_figures`).
+
+Oscillation. The measure is :func:`canhil.control.measures.fyf_oscillation`, the one of the paper's runs: Fyf
+is ``VDM_Chassis.FyfActual`` and δ_sw is ``VDM_Sensors.SteerWheelReq``. VDM_Chassis carries no sampling instant:
+the vehicle ECU samples it at the instant it samples VDM_Sensors and queues it after it, so each chassis frame
+is placed at the sampling instant of the latest sensor frame before it, with that frame's δ_sw; the samples are
+put on a uniform grid of their median spacing (10 ms: a lost frame is interpolated over). Against the paper's
+measure on the 1 ms series of the same run the RMS agrees within 5 % + 1 N.
+
+The verdict (with a controller file) is a table of named checks, each with its value, its limit and whether it
+passed, failed or was skipped (and why): see :func:`verdict_checks`. Only authentic frames count: with a key
+file, the frames of a keyed message that do not verify are security findings (``intrusion``), not the
+controller's commands.
 """
 
 from __future__ import annotations
@@ -25,7 +39,7 @@ from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from canhil.bus.candump import LogFrame
 from canhil.bus.canfd import DEFAULT_DATA_BITRATE, FdFrame, phase_bits
@@ -34,7 +48,8 @@ from canhil.bus.stats import MIN_LOAD_WINDOW_S
 from canhil.bus.units import BitTiming, bit_time, exact
 from canhil.codec.e2e import E2EReceiver, E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, build_codecs
-from canhil.errors import InputError, ParseError
+from canhil.control.measures import MIN_SAMPLES, fyf_oscillation, oscillation_limit
+from canhil.errors import InputError, ParseError, SecOCError
 from canhil.trace.ids import IntrusionDetector
 from canhil.trace.loop_delay import LoopDelay, delay_figures, sample_instant
 
@@ -49,6 +64,8 @@ MAX_LISTED_WINDOWS = 100_000  # windows with traffic listed in the result (all a
 MAX_EPISODES = 200
 HISTOGRAM_BINS = 20
 NS = 1_000_000_000
+VEHICLE_COMMAND_TIMEOUT_S = 0.05  # canhil's vehicle ECU falls back after this long without a command (its default)
+SATURATION_AFTER_STEERING = 0.05  # at most 5 % of the commands at ±u_max once the steering has ended
 
 
 @dataclass
@@ -68,6 +85,7 @@ class MessageStats:
     gaps: int = 0
     gap_episodes: list[tuple[float, float]] = field(default_factory=list)
     e2e: dict[E2EStatus, int] = field(default_factory=dict)  # first failure of a kind first, as listed
+    secoc_unused: int = 0  # frames SecOC did not pass (rejected, or before it synchronised): not counted above
 
     def __post_init__(self) -> None:
         self._gap_s = GAP_FACTOR * self.cycle_s if self.cycle_s else math.inf  # a longer period is a gap
@@ -105,7 +123,7 @@ class MessageStats:
             "period_min_s": self.min_period if n > 0 else None, "period_max_s": self.max_period if n > 0 else None,
             "gaps": self.gaps if self.cycle_s else None,
             "gap_episodes": [{"start": a, "end": b} for a, b in self.gap_episodes],
-            "e2e": {status.name: n for status, n in self.e2e.items()},
+            "e2e": {status.name: n for status, n in self.e2e.items()}, "secoc_unused": self.secoc_unused,
         }
 
 
@@ -243,7 +261,7 @@ class BusLoad:
                       "windows": windows, "windows_listed": len(windows), "busy_windows": self.busy_window_count()}
 
 
-_SENSOR, _COMMAND = "sensor", "command"  # the contract's roles of messages in the loop review
+_SENSOR, _COMMAND, _CHASSIS = "sensor", "command", "chassis"  # the contract's roles of messages in the loop review
 
 
 @dataclass
@@ -253,6 +271,9 @@ class ControlFrames:
     sensor_t: array = field(default_factory=lambda: array("d"))
     sensor_st: array = field(default_factory=lambda: array("l"))
     sensor_tx_s: array = field(default_factory=lambda: array("d"))  # own transmission time, 0 if unknown
+    sensor_steer: array = field(default_factory=lambda: array("d"))  # SteerWheelReq: the driver's request δ_sw
+    chassis_t: array = field(default_factory=lambda: array("d"))
+    chassis_fyf: array = field(default_factory=lambda: array("d"))  # FyfActual
     cmd_t: array = field(default_factory=lambda: array("d"))
     cmd_echo: array = field(default_factory=lambda: array("l"))
     cmd_fyf: array = field(default_factory=lambda: array("d"))
@@ -272,9 +293,9 @@ class Reviewer:
 
     def __init__(self, db: Database, *, bitrate: int | None = None, data_bitrate: int = DEFAULT_DATA_BITRATE,
                  window_s: float = 1.0, channel: str | None = None, limits: Limits | None = None,
-                 dbc_path: object = None, keys: dict[str, Any] | None = None) -> None:
+                 dbc_path: object = None, keys: dict[str, Any] | None = None, keys_path: object = None) -> None:
         self.codecs: dict[tuple[int, bool], MessageCodec] = build_codecs(db)
-        self.ids = IntrusionDetector(self.codecs, keys)
+        self.keys_path = keys_path
         self.stats = {key: MessageStats(c.name, c.frame_id, c.extended,
                                         c.cycle_time_ms / 1000 if c.cycle_time_ms else None)
                       for key, c in self.codecs.items()}
@@ -297,10 +318,27 @@ class Reviewer:
             self.contract_problem = ""
         except ParseError as exc:
             self.contract, self.contract_problem = None, str(exc)
-        roles = {_key(self.contract.sensors): _SENSOR, _key(self.contract.command): _COMMAND} if self.contract else {}
+        self.key_notes = self._check_keys(keys) if keys is not None else []
+        self.ids = IntrusionDetector(self.codecs, keys, bitrate=bitrate, data_bitrate=data_bitrate)
+        contract = self.contract
+        roles = {_key(contract.sensors): _SENSOR, _key(contract.command): _COMMAND,
+                 _key(contract.chassis): _CHASSIS} if contract else {}
         # what add needs of a message, found with one lookup per frame
         self._messages = {key: (c, self.stats[key], self.receivers.get(key), roles.get(key))
                           for key, c in self.codecs.items()}
+
+    def _check_keys(self, keys: dict[str, Any]) -> list[str]:
+        """Refuse a key file that cannot verify what the vehicle verifies (as ``canhil sim`` refuses it): without
+        the key of the command, or, for a DBC without the loop's messages, of any message; notes for keys of
+        messages the DBC does not have."""
+        where = f"{self.keys_path}: " if self.keys_path is not None else ""
+        names = {c.name for c in self.codecs.values()}
+        if self.contract is not None and self.contract.command.name not in keys:
+            raise SecOCError(f"{where}no key for {self.contract.command.name}")
+        if not names & set(keys):
+            raise SecOCError(f"{where}no key for any message of the DBC")
+        unknown = sorted(set(keys) - names)
+        return [f"{where}keys for messages the DBC does not have: {', '.join(unknown)}"] if unknown else []
 
     @property
     def frames(self) -> int:
@@ -318,17 +356,17 @@ class Reviewer:
         channels = self.channels
         channels[channel] = channels.get(channel, 0) + 1
         message = None if error else self._messages.get((can_id, extended))
-        frame = self.ids.check(frame, message and message[0])  # SecOC-secured frames go on as their authentic PDU
         if self.first_t is None:
             self.first_t = t
         self.last_t = t
         load, bits = self.load, None
-        if load is not None:
+        if load is not None:  # the frame as it was on the bus (a secured one with its trailer)
             if error or fd_flags is not None:
                 self._add_load(frame)
             else:  # a classical frame (the hot path: its fields as they are, no frame object to make)
                 bits = frame_length(can_id, extended, remote, len(data) if dlc is None else dlc, data)
                 load.add(t, bits * load.tick_bits)
+        checked = self.ids.check(frame, message and message[0])  # SecOC-secured frames go on as their authentic PDU
         if error:
             self.error_frames += 1
             return
@@ -339,6 +377,10 @@ class Reviewer:
         if remote:
             return
         codec, stats, receiver, role = message
+        if checked is None:  # SecOC did not pass it: a finding of the intrusion checks, never the controller's frame
+            stats.secoc_unused += 1
+            return
+        frame = checked
         stats.add(t)
         data = frame.data
         if receiver is None:
@@ -363,6 +405,10 @@ class Reviewer:
             self._add_sensor(codec, t, frame, bits if dlc is None else None)
         elif role is _COMMAND:
             self._add_command(codec, t, data)
+        elif role is _CHASSIS:
+            c = self.control
+            c.chassis_t.append(t)
+            c.chassis_fyf.append(float(codec.decode(data, check=False)["FyfActual"]))
 
     def _add_load(self, frame: LogFrame) -> None:
         load = self.load
@@ -380,8 +426,10 @@ class Reviewer:
     def _add_sensor(self, codec: MessageCodec, t: float, frame: LogFrame, bits: int | None) -> None:
         """``bits``: the frame's exact length if the bus load has counted it as a classical data frame."""
         c = self.control
+        values = codec.decode(frame.data, check=False)
         c.sensor_t.append(t)
-        c.sensor_st.append(int(codec.decode(frame.data, check=False)["SampleTime"]))
+        c.sensor_st.append(int(values["SampleTime"]))
+        c.sensor_steer.append(float(values["SteerWheelReq"]))
         tx = 0.0
         if self.bitrate:  # its exact length as a classical frame (the frame was read and checked)
             if bits is None:
@@ -415,10 +463,13 @@ class Reviewer:
             out["notes"].append("bus load not computed: give --bitrate (or --summary of the run)")
         if len(self.channels) > 1 and self.channel is None:
             out["notes"].append(f"several channels in one review ({', '.join(self.channels)}): use --channel")
+        out["notes"] += self._security_notes()
+        if self.ids.gap_note and self.error_frames:
+            out["notes"].append(self.ids.gap_note)
         if self.contract is None:
             out["notes"].append(f"no loop review: {self.contract_problem}")
             out["loop_delay_s"] = out["saturation"] = out["ctrl_status"] = None
-            out["verdict"] = None
+            out["oscillation"] = out["fallback"] = out["verdict"] = None
             return out
         wrap_s = self.contract.sample_time_wrap_ms / 1000
         offset = _clock_offset(self.control, wrap_s) if epoch else 0.0
@@ -426,17 +477,55 @@ class Reviewer:
             out["notes"].append("epoch timestamps without --bitrate: the clock offset estimate ignores the sensor "
                                 "frame's transmission time, so delays may read that much short")
         out["clock_offset_s"] = offset
-        out["loop_delay_s"] = _loop_delays(self.control, wrap_s, offset)
-        out["saturation"] = self._saturation()
+        instants = _sample_instants(self.control, wrap_s, offset)
+        out["loop_delay_s"] = _loop_delays(self.control, instants, wrap_s)
+        out["oscillation"] = _oscillation(self.control, instants)
+        out["saturation"] = self._saturation(out["oscillation"]["window_s"])
         out["ctrl_status"] = self._ctrl_status()
+        out["fallback"] = self._fallback()
         out["verdict"] = _verdict(out, self.limits) if self.limits.tau_max_s is not None else None
         return out
 
-    def _saturation(self) -> dict[str, Any]:
+    def _security_notes(self) -> list[str]:
+        notes = list(self.key_notes)
+        unverified = self.ids.unverified
+        if unverified:
+            counts = ", ".join(f"{name} {n}" for name, n in unverified.items())
+            notes.append(f"SecOC-secured frames not verified ({counts}): give --secoc KEYS.toml, or the review takes "
+                         "them as authentic")
+        return notes
+
+    def _fallback(self) -> dict[str, Any]:
+        """The vehicle ECU's fallbacks to the driver's steering, replayed on the commands of the log: it steers
+        with the controller from the first applied command (ACTIVE, SATURATED) and falls back at a command
+        that is not applied (INIT, FALLBACK) or when none came for :data:`VEHICLE_COMMAND_TIMEOUT_S`."""
+        c, timeout = self.control, VEHICLE_COMMAND_TIMEOUT_S
+        applied = {raw: _applied(raw) for raw in set(c.cmd_status)}
+        episodes: list[dict[str, float | None]] = []
+        count, controlled, closed_at, last, start = 0, False, None, 0.0, None
+        for t, status in zip(c.cmd_t, c.cmd_status):
+            if controlled and t - last > timeout:
+                controlled, start, count = False, last + timeout, count + 1
+            if applied[status]:
+                if start is not None and len(episodes) < MAX_EPISODES:
+                    episodes.append({"start": start, "end": t})
+                controlled, last, start = True, t, None
+                closed_at = t if closed_at is None else closed_at
+            elif controlled:
+                controlled, start, count = False, t, count + 1
+        if controlled and self.last_t is not None and self.last_t - last > timeout:
+            start, count = last + timeout, count + 1
+        if start is not None and len(episodes) < MAX_EPISODES:
+            episodes.append({"start": start, "end": None})  # not closed again before the log ends
+        return {"command_timeout_s": timeout, "loop_closed_at_s": closed_at, "events": count,
+                "episodes": episodes}
+
+    def _saturation(self, window: tuple[float, float] | None = None) -> dict[str, Any]:
         c = self.control
         if not c.cmd_fyf:
             return {"commands": 0, "u_max": self.limits.u_max, "u_max_source": None, "resolution": None,
-                    "fraction": None, "max_abs_fyf_demand": None, "episodes": [], "episode_count": 0}
+                    "fraction": None, "max_abs_fyf_demand": None, "episodes": [], "episode_count": 0,
+                    "after_steering": None}
         max_abs = max(abs(x) for x in c.cmd_fyf)
         assert self.contract is not None
         resolution = self.contract.command.by_name["FyfDemand"].scale
@@ -448,14 +537,20 @@ class Reviewer:
         if u_max is None:
             return {"commands": len(c.cmd_fyf), "u_max": None, "u_max_source": "unknown (give --controller)",
                     "resolution": resolution, "fraction": None, "max_abs_fyf_demand": max_abs, "episodes": [],
-                    "episode_count": 0}
+                    "episode_count": 0, "after_steering": None}
         limit = u_max - resolution / 2 - 1e-9
         at_limit = (abs(x) >= limit for x in c.cmd_fyf)
         episodes, count, _ = _episodes(c.cmd_t, at_limit, keep=lambda flag: flag)
         saturated = sum(1 for x in c.cmd_fyf if abs(x) >= limit)
+        after = None
+        if window is not None:  # the oscillation measure's window: from 0.5 s after the steering ended
+            late = [abs(x) >= limit for t, x in zip(c.cmd_t, c.cmd_fyf) if window[0] <= t <= window[1]]
+            after = {"window_s": list(window), "commands": len(late),
+                     "fraction": sum(late) / len(late) if late else None}
         return {"commands": len(c.cmd_fyf), "u_max": u_max, "u_max_source": source, "resolution": resolution,
                 "fraction": saturated / len(c.cmd_fyf), "max_abs_fyf_demand": max_abs,
-                "episodes": [{"start": a, "end": b} for _, a, b, _ in episodes], "episode_count": count}
+                "episodes": [{"start": a, "end": b} for _, a, b, _ in episodes], "episode_count": count,
+                "after_steering": after}
 
     def _ctrl_status(self) -> dict[str, Any]:
         assert self.contract is not None
@@ -517,17 +612,22 @@ def _clock_offset(c: ControlFrames, wrap_s: float) -> float:
     return float(start + np.min(np.mod(r - start, wrap_s) - tx))
 
 
-def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, Any]:
+def _sample_instants(c: ControlFrames, wrap_s: float, offset: float) -> array:
+    """The sampling instant (log time) of every sensor frame."""
+    wrap_ms = round(wrap_s * 1000)
+    return array("d", (sample_instant(t, st, wrap_ms, offset) for t, st in zip(c.sensor_t, c.sensor_st)))
+
+
+def _loop_delays(c: ControlFrames, instants: array, wrap_s: float) -> dict[str, Any]:
     """Delays of the applied commands (ACTIVE, SATURATED): INIT/FALLBACK ones were not computed from the
     sample they echo."""
-    wrap_ms = round(wrap_s * 1000)
     matcher: LoopDelay[float] = LoopDelay(wrap_s)
     delays = array("d")
     i, n = 0, len(c.sensor_t)
     applied = {raw: _applied(raw) for raw in set(c.cmd_status)}  # CtrlStatus looked up per value, not per command
     for t_cmd, echo, status in zip(c.cmd_t, c.cmd_echo, c.cmd_status):
         while i < n and c.sensor_t[i] <= t_cmd:
-            matcher.sensor(c.sensor_st[i], sample_instant(c.sensor_t[i], c.sensor_st[i], wrap_ms, offset))
+            matcher.sensor(c.sensor_st[i], instants[i])
             i += 1
         if applied[status]:
             delay = matcher.command(echo, t_cmd)
@@ -544,17 +644,124 @@ def _loop_delays(c: ControlFrames, wrap_s: float, offset: float) -> dict[str, An
         "histogram": {"edges": edges.tolist(), "counts": counts.tolist()}}
 
 
-def _verdict(out: dict[str, Any], limits: Limits) -> dict[str, Any]:
-    reasons = []
-    delay = out["loop_delay_s"]
-    sat = out["saturation"]
+def _oscillation(c: ControlFrames, instants: array) -> dict[str, Any]:
+    """The oscillation measure on the log's Fyf and δ_sw (see the module docstring for how they are sampled)."""
+    out: dict[str, Any] = {"fyf": "VDM_Chassis.FyfActual", "steer": "VDM_Sensors.SteerWheelReq", "samples": 0,
+                           "fyf_hf_rms_n": None, "fyf_hf_peak_hz": None, "window_s": None, "problem": None}
+    if not c.chassis_t or not c.sensor_t:
+        return out | {"problem": "no intact VDM_Chassis and VDM_Sensors frames"}
+    import numpy as np
+
+    chassis_t = np.frombuffer(c.chassis_t)
+    sensor = np.searchsorted(np.frombuffer(c.sensor_t), chassis_t, side="right") - 1  # latest sensor frame before
+    keep = sensor >= 0
+    keep[1:] &= sensor[1:] != sensor[:-1]  # one chassis sample per sampling instant
+    sensor = sensor[keep]
+    t = np.frombuffer(instants)[sensor]
+    fyf, steer = np.frombuffer(c.chassis_fyf)[keep], np.frombuffer(c.sensor_steer)[sensor]
+    ok = np.concatenate(([True], np.diff(t) > 0))  # in time order (a reordered log would break the grid)
+    t, fyf, steer = t[ok], fyf[ok], steer[ok]
+    if t.size < MIN_SAMPLES:
+        return out | {"samples": int(t.size), "problem": f"{t.size} samples of Fyf: too few"}
+    step = float(np.median(np.diff(t)))
+    grid = t[0] + step * np.arange(int(round((t[-1] - t[0]) / step)) + 1)
+    osc = fyf_oscillation(grid, np.interp(grid, t, fyf), np.interp(grid, t, steer))
+    problem = None if osc.window_s is not None else \
+        "the driver's request δ_sw does not return to 0 for 0.6 s before the log ends"
+    return out | {"samples": int(t.size), "sample_period_s": step, "fyf_hf_rms_n": osc.rms_n,
+                  "fyf_hf_peak_hz": osc.peak_hz, "window_s": None if osc.window_s is None else list(osc.window_s),
+                  "problem": problem}
+
+
+class Check(NamedTuple):
+    """One named check of a verdict: ``value`` against ``limit`` (``value <= limit``, or ``>=`` where
+    ``relation`` says so); ``passed`` None when it was skipped, ``text`` saying why or what failed."""
+
+    name: str
+    value: float | int | None
+    limit: float | int | None
+    unit: str
+    passed: bool | None
+    text: str = ""
+    relation: str = "<="
+
+    @property
+    def status(self) -> str:
+        return "skipped" if self.passed is None else "passed" if self.passed else "failed"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self._asdict(), "status": self.status}
+
+
+def _judged(name: str, value: float | int, limit: float | int, unit: str, failure: str,
+            relation: str = "<=") -> Check:
+    passed = value >= limit if relation == ">=" else value <= limit
+    return Check(name, value, limit, unit, passed, "" if passed else failure, relation)
+
+
+def verdict_checks(out: dict[str, Any], limits: Limits) -> list[Check]:
+    """The checks a controller engineer reads a closed-loop log by, named as the HIL verdict names its own:
+
+    * ``loop_closed`` — at least one applied command matched to the sample it echoes;
+    * ``loop_delay_bound`` — the longest loop delay within the controller's τ_max;
+    * ``limits_respected`` — no |FyfDemand| above u_max (plus half the signal's resolution: it travels
+      quantised);
+    * ``no_oscillation`` — Fyf above 3 Hz after the steering (:mod:`canhil.control.measures`) at most 5 % of
+      u_max in RMS;
+    * ``no_saturation_after_steering`` — at most 5 % of the commands at ±u_max in that same window, when the
+      driver no longer asks for anything (a limit cycle sits at the clamp);
+    * ``no_fallback`` — the vehicle never fell back to the driver once the loop had closed (a command not
+      applied, or none for 50 ms).
+    """
     assert limits.tau_max_s is not None
-    if not delay["count"]:
-        reasons.append("no loop delay could be measured (no matched sensor/command pairs)")
-    elif delay["max"] > limits.tau_max_s:
-        reasons.append(f"max loop delay {delay['max'] * 1000:.3f} ms exceeds tau_max {limits.tau_max_s * 1000:g} ms")
-    max_fyf = sat["max_abs_fyf_demand"]
-    if limits.u_max is not None and max_fyf is not None and max_fyf > limits.u_max + sat["resolution"] / 2:
-        reasons.append(f"|FyfDemand| reached {max_fyf:g} N, above u_max {limits.u_max:g} N")
-    return {"passed": not reasons, "tau_max_s": limits.tau_max_s, "max_delay_s": delay["max"],
-            "u_max": limits.u_max, "max_abs_fyf_demand": max_fyf, "reasons": reasons}
+    delay, sat, osc, fallback = out["loop_delay_s"], out["saturation"], out["oscillation"], out["fallback"]
+    checks = [_judged("loop_closed", delay["count"], 1, "commands",
+                      "no loop delay could be measured (no matched sensor/command pairs)", ">=")]
+    if delay["count"]:
+        checks.append(_judged("loop_delay_bound", delay["max"], limits.tau_max_s, "s",
+                              f"max loop delay {delay['max'] * 1000:.3f} ms exceeds tau_max "
+                              f"{limits.tau_max_s * 1000:g} ms"))
+    else:
+        checks.append(Check("loop_delay_bound", None, limits.tau_max_s, "s", None, "no loop delay measured"))
+    u_max, max_fyf = limits.u_max, sat["max_abs_fyf_demand"]
+    if u_max is None or max_fyf is None:
+        why = "u_max unknown" if u_max is None else "no command"
+        checks.append(Check("limits_respected", max_fyf, u_max, "N", None, why))
+    else:
+        passed = max_fyf <= u_max + sat["resolution"] / 2
+        checks.append(Check("limits_respected", max_fyf, u_max, "N", passed,
+                            "" if passed else f"|FyfDemand| reached {max_fyf:g} N, above u_max {u_max:g} N"))
+    rms = osc["fyf_hf_rms_n"]
+    if u_max is None or rms is None:
+        checks.append(Check("no_oscillation", rms, None if u_max is None else oscillation_limit(u_max), "N", None,
+                            "u_max unknown" if u_max is None else osc["problem"]))
+    else:
+        limit = oscillation_limit(u_max)
+        checks.append(_judged("no_oscillation", rms, limit, "N",
+                              f"Fyf oscillates after the steering: {rms:.1f} N RMS above 3 Hz at "
+                              f"{osc['fyf_hf_peak_hz']:.1f} Hz (limit {limit:.1f} N, 5 % of u_max)"))
+    after = sat["after_steering"]
+    if after is None or after["fraction"] is None:
+        why = "u_max unknown" if u_max is None else osc["problem"] or "no command after the steering"
+        checks.append(Check("no_saturation_after_steering", None, SATURATION_AFTER_STEERING, "", None, why))
+    else:
+        checks.append(_judged("no_saturation_after_steering", after["fraction"], SATURATION_AFTER_STEERING, "",
+                              f"{after['fraction'] * 100:.1f} % of the commands at ±u_max after the steering "
+                              f"ended (limit {SATURATION_AFTER_STEERING * 100:g} %)"))
+    if fallback["loop_closed_at_s"] is None:
+        checks.append(Check("no_fallback", None, 0, "events", None, "the loop never closed"))
+    else:
+        checks.append(_judged("no_fallback", fallback["events"], 0, "events",
+                              f"the vehicle fell back to the driver {fallback['events']} times after the loop "
+                              f"closed (a command not applied, or none for "
+                              f"{fallback['command_timeout_s'] * 1000:g} ms)"))
+    return checks
+
+
+def _verdict(out: dict[str, Any], limits: Limits) -> dict[str, Any]:
+    checks = verdict_checks(out, limits)
+    return {"passed": not any(c.passed is False for c in checks), "tau_max_s": limits.tau_max_s,
+            "max_delay_s": out["loop_delay_s"]["max"], "u_max": limits.u_max,
+            "max_abs_fyf_demand": out["saturation"]["max_abs_fyf_demand"],
+            "reasons": [c.text for c in checks if c.passed is False],
+            "checks": [c.to_dict() for c in checks]}
