@@ -391,3 +391,22 @@ def test_the_verdict_is_a_table_of_named_checks_that_skips_what_it_cannot_judge(
     assert r["verdict"]["passed"]  # skipped is not failed; the table says what was not judged
     code, out, _ = run_cli(["trace", "review", str(tmp_path / "t.log"), "--controller", str(HINF)], capsys)
     assert code == 0 and "no_oscillation" in out and "skipped" in out
+
+
+def test_sampling_instants_that_are_not_regular_are_not_measured_and_cost_no_memory(tmp_path):
+    """Samples 1 ms apart, then none for a day: a grid of the median spacing over the log's span would hold 86
+    million points. The measure refuses samples that do not fill their grid, and says why."""
+    contract = Contract.load(DBC)
+    lines = []
+    for k in range(400):
+        t = k * 0.001 + (86_400.0 if k >= 200 else 0.0)
+        st = sample_time_ms(round(t * 1e9))
+        sensors = contract.sensors.encode({"YawRate": 0.0, "LatAccel": 0.0, "VehSpeed": 30.0, "SteerWheelReq": 0.0,
+                                           "SampleTime": st}, counter=k % 15)
+        chassis = contract.chassis.encode({"FyfActual": 10.0, "LatVelocity": 0.0, "SteerAngleActual": 0.0},
+                                          counter=k % 15)
+        lines += [f"({t + 0.0002:.6f}) can0 1A0#{sensors.hex().upper()}\n",
+                  f"({t + 0.0004:.6f}) can0 1A2#{chassis.hex().upper()}\n"]
+    (tmp_path / "r.log").write_text("".join(lines))
+    osc = review(tmp_path / "r.log")["oscillation"]
+    assert osc["samples"] == 400 and osc["fyf_hf_rms_n"] is None and "not regular" in osc["problem"]

@@ -55,11 +55,12 @@ def post_steering_window(t: np.ndarray, steer: np.ndarray, settle_s: float = SET
 def fyf_oscillation(t: np.ndarray, fyf: np.ndarray, steer: np.ndarray) -> Oscillation:
     """RMS (N) and dominant frequency (Hz) of Fyf above HIGH_PASS_HZ in the post-steering window."""
     import numpy as np
-    from scipy.signal import butter, sosfiltfilt
 
     window = post_steering_window(t, steer)
     if window is None or t.size < MIN_SAMPLES:
         return Oscillation(None, None, None)
+    from scipy.signal import butter, sosfiltfilt  # here: its import is most of a short review's time
+
     fs = 1.0 / float(np.median(np.diff(t)))
     sos = butter(HIGH_PASS_ORDER, HIGH_PASS_HZ, btype="highpass", fs=fs, output="sos")
     high = sosfiltfilt(sos, fyf)

@@ -659,12 +659,17 @@ def _oscillation(c: ControlFrames, instants: array) -> dict[str, Any]:
     sensor = sensor[keep]
     t = np.frombuffer(instants)[sensor]
     fyf, steer = np.frombuffer(c.chassis_fyf)[keep], np.frombuffer(c.sensor_steer)[sensor]
-    ok = np.concatenate(([True], np.diff(t) > 0))  # in time order (a reordered log would break the grid)
+    ok = t > np.concatenate(([-np.inf], np.maximum.accumulate(t)[:-1]))  # strictly increasing: a grid needs it
     t, fyf, steer = t[ok], fyf[ok], steer[ok]
     if t.size < MIN_SAMPLES:
         return out | {"samples": int(t.size), "problem": f"{t.size} samples of Fyf: too few"}
     step = float(np.median(np.diff(t)))
-    grid = t[0] + step * np.arange(int(round((t[-1] - t[0]) / step)) + 1)
+    points = int(round((t[-1] - t[0]) / step)) + 1
+    if points > 2 * t.size:  # memory follows the frames, never a spacing the log's values make up
+        return out | {"samples": int(t.size), "problem": f"the sampling instants are not regular (median spacing "
+                                                         f"{step * 1000:.3g} ms, {t.size} samples over "
+                                                         f"{t[-1] - t[0]:.3g} s)"}
+    grid = t[0] + step * np.arange(points)
     osc = fyf_oscillation(grid, np.interp(grid, t, fyf), np.interp(grid, t, steer))
     problem = None if osc.window_s is not None else \
         "the driver's request δ_sw does not return to 0 for 0.6 s before the log ends"
