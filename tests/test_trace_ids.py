@@ -7,9 +7,10 @@ import pytest
 from canhil.bus.candump import LogFrame
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.messages import Contract, build_codecs
+from canhil.errors import InputError
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCSender
-from canhil.trace.ids import IntrusionDetector
+from canhil.trace.ids import IntrusionDetector, retry_gaps
 from canhil.trace.reader import LogReader
 from canhil.trace.review import Reviewer
 
@@ -143,9 +144,15 @@ def test_the_burst_gap_is_each_messages_worst_case_retransmission(tmp_path):
                    'BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;\nBA_DEF_DEF_ "GenMsgCycleTime" 0;\n'
                    'BA_ "GenMsgCycleTime" BO_ 256 10;\nBA_ "GenMsgCycleTime" BO_ 512 10;\n'
                    'BA_ "GenMsgCycleTime" BO_ 768 10;\n')
-    ids = IntrusionDetector(build_codecs(load_database(dbc)), bitrate=125_000)
-    assert {n: round(g.gap_s * 125_000, 9) for n, g in ids.gaps.items()} == {"A": 301, "B": 366, "C": 366}
-    assert IntrusionDetector(build_codecs(load_database(dbc))).gaps == {}  # no bit rate: the fixed 5 ms
+    codecs = build_codecs(load_database(dbc))
+    gaps = retry_gaps(codecs, set(), 125_000, 125_000)
+    assert {n: round(g.gap_s * 125_000, 9) for n, g in gaps.items()} == {"A": 301, "B": 366, "C": 366}
+    with pytest.raises(InputError, match="needs 335 % of the bus at 10000 bit/s"):  # 335 bits per 100
+        retry_gaps(codecs, set(), 10_000, 10_000)
+    for bitrate, derived in ((125_000, True), (10_000, False), (None, False)):  # None: the fixed 5 ms
+        ids = IntrusionDetector(codecs, bitrate=bitrate)
+        ids.add(LogFrame(0, 0.05, "can0", 0x20000088, True, bytes(8), error=True))
+        assert ids.result()["burst_gap"]["derived_from_bus"] is derived
 
 
 def test_a_burst_of_64_errors_is_two_bus_offs(db):

@@ -275,9 +275,14 @@ def format_review(r: dict[str, Any]) -> str:
             "crc": e2e.get("WRONG_CRC", 0), "length": e2e.get("WRONG_LENGTH", 0),
             "counter": e2e.get("REPEATED", 0) + e2e.get("WRONG_SEQUENCE", 0),
             "lost": e2e.get("OK_SOME_LOST", 0), "timeout": e2e.get("NO_NEW_DATA", 0),
+            "secoc": m["secoc_unused"],
         })
-    out += ["", "messages (jitter = standard deviation of the period; counter = repeated + out of sequence)",
-            format_table(rows, list(rows[0]) if rows else ["message"])]
+    columns = list(rows[0]) if rows else ["message"]
+    if not any(row["secoc"] for row in rows):
+        columns = [c for c in columns if c != "secoc"]
+    out += ["", "messages (jitter = standard deviation of the period; counter = repeated + out of sequence"
+                + ("; secoc = frames SecOC did not pass, not counted in the others" if "secoc" in columns else "")
+                + ")", format_table(rows, columns)]
     d = r.get("loop_delay_s")
     if d is not None:
         out += ["", f"loop delay (sample to command end of frame): {d['count']} matched, {d['unmatched']} unmatched"]

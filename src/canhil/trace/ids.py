@@ -33,7 +33,7 @@ from canhil.bus.frame import ERROR_DELIMITER_BITS, ERROR_FLAG_BITS, INTERMISSION
 from canhil.bus.rta import MessageSpec, analyze
 from canhil.codec.e2e import COUNTER_BYTE, COUNTER_MODULO
 from canhil.codec.messages import MessageCodec
-from canhil.errors import CanhilError
+from canhil.errors import CanhilError, InputError
 from canhil.secure.keys import Key
 from canhil.secure.secoc import PROFILE_1, JoiningReceiver
 
@@ -51,7 +51,7 @@ class RetryGap(NamedTuple):
 
     gap_s: float
     period_s: float
-    wcrt_s: float | None  # None: the analysis has no bound (the DBC's traffic overloads the bus)
+    wcrt_s: float
 
 
 def retry_gaps(codecs: dict[tuple[int, bool], MessageCodec], secured: set[str], bitrate: int,
@@ -70,8 +70,9 @@ def retry_gaps(codecs: dict[tuple[int, bool], MessageCodec], secured: set[str], 
     that started first (B_v: after a suspend, a lower-priority frame can win), for every higher-priority frame
     released meanwhile, and takes its own worst-case length C_v, within which the error is placed. A message in
     ``secured`` is its SecOC-secured CAN FD frame (PDU and trailer, the data phase at ``data_bitrate``).
-    Where the DBC's traffic overloads the bus (no R_v), the message's period stands for R_v: its next
-    instance would be due by then. Messages without a cycle time have no G (they are never a burst's target)."""
+    Messages without a cycle time have no G (they are never a burst's target). When the DBC's periodic traffic
+    overloads the bus at ``bitrate`` no R_v is bounded: an :class:`InputError` says so (the review then falls
+    back to the fixed gap)."""
     specs, periodic = [], {}
     trailer = PROFILE_1.trailer_bytes
     for c in codecs.values():
@@ -82,10 +83,12 @@ def retry_gaps(codecs: dict[tuple[int, bool], MessageCodec], secured: set[str], 
         if period is not None:
             periodic[c.name] = period
     report = analyze(specs, bitrate, data_bitrate)
+    if not report.bounded:
+        raise InputError(f"the DBC's periodic traffic needs {float(report.utilization) * 100:.0f} % of the bus at "
+                         f"{bitrate} bit/s: no retransmission time is bounded")
     wcrt = {r.name: r.wcrt_s for r in report.results}
     overhead = Fraction(ERROR_FRAME_MAX_BITS + SUSPEND_BITS, bitrate)
-    return {name: RetryGap(float(overhead + (wcrt[name] if wcrt.get(name) is not None else period)),
-                           float(period), None if wcrt.get(name) is None else float(wcrt[name]))
+    return {name: RetryGap(float(overhead + wcrt[name]), float(period), float(wcrt[name]))
             for name, period in periodic.items()}
 
 
@@ -129,21 +132,28 @@ class IntrusionDetector:
         self.burst_count = 0
         self.bus_off_suspected = 0
         self.targets: Counter[str] = Counter()  # overdue messages over all bursts
-        self.gaps: dict[str, RetryGap] = {}
+        self.bitrate, self.data_bitrate = bitrate, data_bitrate or bitrate
+        self.gaps: dict[str, RetryGap] = {}  # at the first error frame (the analysis of a large DBC takes seconds)
         self.gap_note = "" if bitrate is not None else \
             f"error bursts grouped with a fixed {BURST_GAP_S * 1000:g} ms gap: give the bit rate to derive it"
-        if bitrate is not None:
-            try:
-                self.gaps = retry_gaps(codecs, set(self._receivers), bitrate, data_bitrate or bitrate)
-            except CanhilError as exc:  # a DBC the analysis cannot take (e.g. two messages on one identifier)
-                self.gap_note = f"error bursts grouped with a fixed {BURST_GAP_S * 1000:g} ms gap: {exc}"
+        self._gaps_known = bitrate is None
+        self._floor_gap = BURST_GAP_S
+        self._due_after: dict[str, float] = {}
+
+    def _derive_gaps(self) -> None:
+        self._gaps_known = True
+        assert self.bitrate is not None
+        try:
+            self.gaps = retry_gaps(self.codecs, set(self._receivers), self.bitrate, self.data_bitrate)
+        except CanhilError as exc:  # a DBC the analysis cannot take (e.g. two messages on one identifier)
+            self.gap_note = f"error bursts grouped with a fixed {BURST_GAP_S * 1000:g} ms gap: {exc}"
+            return
         # an error when no message of the DBC can be pending (a frame of an unknown sender): the shortest G
         self._floor_gap = min((g.gap_s for g in self.gaps.values()), default=BURST_GAP_S)
         # a message may be pending again this long after its last frame: its next release came a period after
         # the last one, which it may have waited up to R_v for (the analysis has no release jitter: a log
         # does not show it)
-        self._due_after = {n: g.period_s - (g.wcrt_s if g.wcrt_s is not None else g.period_s / 2)
-                           for n, g in self.gaps.items()}
+        self._due_after = {n: g.period_s - g.wcrt_s for n, g in self.gaps.items()}
 
     def add(self, frame: LogFrame) -> LogFrame | None:
         """Check one frame; returns it with a SecOC-secured PDU cut to its authentic part (for the review), or
@@ -160,6 +170,8 @@ class IntrusionDetector:
             self._close_burst()
             burst = None
         if error:
+            if not self._gaps_known:
+                self._derive_gaps()
             if burst is None:
                 burst = self._burst = _Burst(t)
             elif t - burst.end > burst.max_gap:
@@ -264,7 +276,7 @@ class IntrusionDetector:
             "bus_off_suspected": self.bus_off_suspected,
             "error_burst_list": bursts,
             "burst_gap": {"derived_from_bus": bool(self.gaps), "note": self.gap_note,
-                          "by_message_s": {n: g.gap_s for n, g in self.gaps.items()}},
+                          "by_message_s": {n: g.gap_s for n, g in self.gaps.items()}},  # empty: no error frame
         }
         out["alerts"] = _alerts(out)
         return out
