@@ -705,7 +705,7 @@ def _judged(name: str, value: float | int, limit: float | int, unit: str, failur
 
 
 def verdict_checks(out: dict[str, Any], limits: Limits) -> list[Check]:
-    """The checks a controller engineer reads a closed-loop log by, named as the HIL verdict names its own:
+    """The checks a controller engineer reads a closed-loop log by (named to read like the HIL verdict's):
 
     * ``loop_closed`` — at least one applied command matched to the sample it echoes;
     * ``loop_delay_bound`` — the longest loop delay within the controller's τ_max;
