@@ -390,7 +390,7 @@ def test_the_verdict_is_a_table_of_named_checks_that_skips_what_it_cannot_judge(
     assert oscillation["status"] == "skipped" and "does not return to 0" in oscillation["text"]
     assert r["verdict"]["passed"]  # skipped is not failed; the table says what was not judged
     code, out, _ = run_cli(["trace", "review", str(tmp_path / "t.log"), "--controller", str(HINF)], capsys)
-    assert code == 0 and "no_oscillation" in out and "skipped" in out
+    assert code == 0 and "verdict: PASS (2 of 6 checks skipped: the log cannot tell)" in out and "no_oscillation" in out
 
 
 def test_sampling_instants_that_are_not_regular_are_not_measured_and_cost_no_memory(tmp_path):

@@ -257,7 +257,7 @@ def _value(x: float | None, unit: str) -> str:
         return "-"
     if unit == "s":
         return f"{x * 1000:.3f} ms"
-    if unit == "":
+    if unit == "fraction":
         return f"{x * 100:.1f} %"
     return f"{x:g} {unit}" if isinstance(x, int) else f"{x:.1f} {unit}"
 
@@ -337,6 +337,9 @@ def format_review(r: dict[str, Any]) -> str:
                  "limit": f"{c['relation']} {_value(c['limit'], c['unit'])}", "result": c["status"],
                  "why": c["text"]} for c in v["checks"]]
         table = format_table(rows, ["check", "value", "limit", "result", "why"])
+        skipped = sum(c["status"] == "skipped" for c in v["checks"])
+        if skipped:  # a pass that did not judge everything says so where the word is
+            word += f" ({skipped} of {len(v['checks'])} checks skipped: the log cannot tell)"
         out += ["", f"verdict: {word}"] + [f"  {line}" for line in table.splitlines()]
     out += [f"note: {n}" for n in r["notes"]]
     return "\n".join(out)

@@ -32,7 +32,7 @@ from canhil.record import Frozen
 from canhil.secure.keys import Key
 
 # Why a frame was discarded: too short to hold FV and MAC; candidate freshness beyond the acceptance window;
-# MAC wrong; MAC right for an older freshness value than the last accepted (a replayed or reordered frame).
+# MAC wrong; a copy of a frame accepted before, or MAC right for an older freshness value (replayed, reordered).
 FAILURE_KINDS = ("length", "window", "mac", "stale")
 REPLAY_MEMORY = 1 << 14  # accepted frames remembered to tell a replay (164 s of commands at 100 per second)
 

@@ -748,9 +748,9 @@ def verdict_checks(out: dict[str, Any], limits: Limits) -> list[Check]:
     after = sat["after_steering"]
     if after is None or after["fraction"] is None:
         why = "u_max unknown" if u_max is None else osc["problem"] or "no command after the steering"
-        checks.append(Check("no_saturation_after_steering", None, SATURATION_AFTER_STEERING, "", None, why))
+        checks.append(Check("no_saturation_after_steering", None, SATURATION_AFTER_STEERING, "fraction", None, why))
     else:
-        checks.append(_judged("no_saturation_after_steering", after["fraction"], SATURATION_AFTER_STEERING, "",
+        checks.append(_judged("no_saturation_after_steering", after["fraction"], SATURATION_AFTER_STEERING, "fraction",
                               f"{after['fraction'] * 100:.1f} % of the commands at ±u_max after the steering "
                               f"ended (limit {SATURATION_AFTER_STEERING * 100:g} %)"))
     if fallback["loop_closed_at_s"] is None:
