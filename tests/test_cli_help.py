@@ -96,7 +96,7 @@ def test_controller_needs_a_law_or_a_file_and_its_help_says_so(capsys):
     with pytest.raises(SystemExit) as stop:
         main(["controller", "--interface", "socketcan", "--channel", "vcan0"])
     assert stop.value.code == 2
-    assert "one of the arguments --controller --law is required" in capsys.readouterr().err
+    assert "one of the arguments --controller --law --controller-py is required" in capsys.readouterr().err
 
 
 def test_the_vehicle_without_a_law_knows_no_limit_and_its_help_says_so():

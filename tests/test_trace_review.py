@@ -365,8 +365,12 @@ def test_bus_load_windows_are_those_of_a_load_meter_and_cost_entries_per_frame_n
 def test_the_vehicles_fallbacks_are_replayed_from_the_commands(tmp_path):
     """The vehicle falls back at a command it does not apply, and after 50 ms without one."""
     truth = build_log(tmp_path / "f.log", garbage=False, fallback=range(150, 160))
-    f = review(tmp_path / "f.log")["fallback"]
+    r = review(tmp_path / "f.log")
+    f = r["fallback"]
     assert f["events"] == 1 and f["loop_closed_at_s"] == pytest.approx(truth.delays[0], abs=1e-6)
+    resumed = 1.60 + 0.002 + (160 % 7) * 0.0005
+    steered = (truth.fallback_times[0] - truth.delays[0]) + (r["end_s"] - resumed)
+    assert f["steered_fraction"] == pytest.approx(steered / r["duration_s"], rel=1e-9)
     assert f["episodes"] == [{"start": pytest.approx(truth.fallback_times[0], abs=1e-6),
                               "end": pytest.approx(1.60 + 0.002 + (160 % 7) * 0.0005, abs=1e-6)}]
     build_log(tmp_path / "d.log", garbage=False, drop=range(50, 60), late={49: 0.0})  # 110 ms without a command
@@ -384,10 +388,10 @@ def test_the_verdict_is_a_table_of_named_checks_that_skips_what_it_cannot_judge(
     assert list(checks) == ["loop_closed", "loop_delay_bound", "limits_respected", "no_oscillation",
                             "no_saturation_after_steering", "no_fallback"]
     assert checks["loop_delay_bound"] == {"name": "loop_delay_bound", "value": pytest.approx(0.005), "limit": 0.02,
-                                          "unit": "s", "passed": True, "text": "", "relation": "<=",
+                                          "unit": "s", "passed": True, "message": "", "relation": "<=",
                                           "status": "passed"}
     oscillation = checks["no_oscillation"]
-    assert oscillation["status"] == "skipped" and "does not return to 0" in oscillation["text"]
+    assert oscillation["status"] == "skipped" and "does not return to 0" in oscillation["message"]
     assert r["verdict"]["passed"]  # skipped is not failed; the table says what was not judged
     code, out, _ = run_cli(["trace", "review", str(tmp_path / "t.log"), "--controller", str(HINF)], capsys)
     assert code == 0 and "verdict: PASS (2 of 6 checks skipped: the log cannot tell)" in out and "no_oscillation" in out

@@ -19,6 +19,8 @@ from canhil.codec import load_database
 from canhil.control.law import default_controller_path, load_controller
 from canhil.control.measures import fyf_oscillation
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
+from canhil.hil import verdict as hil_verdict
+from canhil.trace import review as review_module
 from canhil.trace.reader import LogReader
 from canhil.trace.review import VEHICLE_COMMAND_TIMEOUT_S, Limits, Reviewer
 from canhil.vehicle.manoeuvres import get_manoeuvre
@@ -187,6 +189,7 @@ def test_a_key_file_without_the_secured_message_is_refused(tmp_path, capsys):
     assert code == 1 and f"{keys}: no key for LCC_Command" in err  # as sim refuses it
 
 
-def test_the_fallback_timeout_is_the_vehicle_ecus():
+def test_the_fallback_timeout_is_the_vehicle_ecus_and_the_loop_closed_share_the_hil_verdicts():
     assert VehicleSpec(scenario=get_manoeuvre("slc"), preset=get_preset("loaded")).command_timeout_s == \
         VEHICLE_COMMAND_TIMEOUT_S
+    assert review_module.LOOP_CLOSED_FRACTION == hil_verdict.LOOP_CLOSED_FRACTION

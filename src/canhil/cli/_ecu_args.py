@@ -11,6 +11,7 @@ from typing import Any
 from canhil.bus.presets import get_preset
 from canhil.cache import cached, source_digest
 from canhil.cli import _common as t
+from canhil.cli import _dut
 from canhil.cli._common import print_json
 from canhil.control.law import LAWS, ControllerFile, default_controller_path, load_controller
 from canhil.ecu.faults import KINDS as FAULT_KINDS
@@ -61,13 +62,29 @@ def add_attack(p: argparse.ArgumentParser, what: str) -> None:
 
 
 def add_controller_file(p: argparse.ArgumentParser, *, required: bool = False, what: str = "",
-                        default: str = "(default: hinf)") -> None:
-    """``--controller``/``--law``; ``default`` says what happens without either (required: one must be given)."""
+                        default: str = "(default: hinf)", dut: bool = True) -> None:
+    """``--controller``/``--law`` (and, where the controller ECU runs, ``--controller-py``); without ``dut`` (the
+    vehicle ECU alone) ``--u-max`` instead, for a controller it did not build. ``default`` says what happens
+    without any of them (required: one must be given)."""
     g = p.add_mutually_exclusive_group(required=required)
     if required:
-        default = "(one of --controller and --law is required)"
-    g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)" + what)
+        default = "(one of --controller, --law and --controller-py is required)"
+    if dut:
+        g.add_argument("--controller", type=Path, metavar="FILE.json|FILE.fmu",
+                       help="controller file (canhil synth), or a co-simulation FMU (FMI 2.0/3.0)" + what)
+    else:
+        g.add_argument("--controller", type=Path, metavar="FILE.json", help="controller file (canhil synth)" + what)
     g.add_argument("--law", help=f"packaged controller: {', '.join(LAWS)} {default}")
+    if dut:
+        g.add_argument("--controller-py", metavar="FILE.py:NAME",
+                       help="your controller: a class (called with no arguments) or a factory in FILE.py whose "
+                            "object has period_s and step(t_s, inputs) (see canhil.hil)")
+        p.add_argument("--fmu-map", type=Path, metavar="FILE.toml",
+                       help="how the FMU's variables map to the DBC's signals (default: by name)")
+    else:
+        g.add_argument("--u-max", type=t.force, metavar="N",
+                       help="the front-force limit of the controller under test (N): the vehicle counts the "
+                            "commands above it and judges its oscillation against it")
     p.add_argument("--unverified", action="store_true",
                    help="run a controller file without re-verifying its gains (every summary says so)")
 
@@ -91,13 +108,22 @@ def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
                        duration_s=args.duration, secoc=getattr(args, "secoc", None),
                        payload_counts=getattr(args, "payload_counts", False), plant=parse_plant(args.plant))
-    if args.controller is not None or args.law is not None:
+    if getattr(args, "u_max", None) is not None:
+        spec.u_max = args.u_max
+    elif _dut.load_dut(args) is not None:
+        spec.u_max = _dut.load_dut(args).u_max
+    elif args.controller is not None or args.law is not None:
         spec.u_max = controller_file(args).u_max  # the limit of the controller the vehicle runs with
+    if _dut.wants_verdict(args) or getattr(args, "series_file", None) is not None:
+        spec.record = True  # the verdict's oscillation and loop-closed checks read the 1 ms series
     return spec
 
 
 def controller_file(args: argparse.Namespace) -> ControllerFile:
     """The controller file ``--controller`` or ``--law`` names (default: the packaged hinf)."""
+    if _dut.is_fmu(args.controller) and not hasattr(args, "controller_py"):
+        raise InputError(f"--controller {args.controller}: the vehicle ECU does not run an FMU; give it the "
+                         "FMU's front-force limit with --u-max N")
     path = args.controller if args.controller is not None else default_controller_path(args.law or "hinf")
     controller = load_controller(path)
     if not args.unverified:
@@ -106,9 +132,11 @@ def controller_file(args: argparse.Namespace) -> ControllerFile:
 
 
 def controller_spec(args: argparse.Namespace) -> ControllerSpec:
-    spec = ControllerSpec(controller=controller_file(args), period_s=args.period,
+    dut = _dut.load_dut(args)
+    spec = ControllerSpec(controller=controller_file(args) if dut is None else None, period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault),
-                          secoc=getattr(args, "secoc", None), payload_counts=getattr(args, "payload_counts", False))
+                          secoc=getattr(args, "secoc", None), payload_counts=getattr(args, "payload_counts", False),
+                          dut=dut)
     if args.offset is not None:
         spec.offset_s = args.offset
     return spec
@@ -116,7 +144,7 @@ def controller_spec(args: argparse.Namespace) -> ControllerSpec:
 
 def check_outputs(args: argparse.Namespace) -> None:
     """Before any work: the files this run will write can be written."""
-    for attr, what in (("summary", "summary"), ("trace", "trace")):
+    for attr, what in (("summary", "summary"), ("trace", "trace"), ("junit", "JUnit report")):
         path = getattr(args, attr, None)
         if path is not None:
             check_writable(path, what)
@@ -166,6 +194,10 @@ def _limit(s: dict[str, Any]) -> str:
 
 def summary_text(s: dict[str, Any]) -> str:
     """A short readable account of a run."""
+    return "\n".join([_run_text(s), *_dut.fault_lines(s)])
+
+
+def _run_text(s: dict[str, Any]) -> str:
     d = s.get("loop_delay_s", {})
     law = f", law {s['law']}" if s.get("law") else ""  # the vehicle ECU alone does not know the controller
     plant = f", plant {s['plant']}" if s.get("plant", "st") != "st" else ""
@@ -234,4 +266,9 @@ def lateness_lines(s: dict[str, Any]) -> list[str]:
         return ["  real time: no event ran"]
     return [f"  real time at scale {s.get('time_scale', 1):g}: events late p50 {1e3 * late['median_s']:.3f} ms, "
             f"p99 {1e3 * late['p99_s']:.3f} ms, max {1e3 * late['max_s']:.3f} ms over {late['count']} events; "
-            f"{late['overruns']} overruns (bound {1e3 * late['bound_s']:.3g} ms)"]
+            f"{late['overruns']} overruns ({_bound(late['bound_s'])})"]
+
+
+def _bound(bound_s: float | None) -> str:
+    return "no lateness bound: a controller object's slow steps are its overruns" if bound_s is None else \
+        f"bound {1e3 * bound_s:.3g} ms"

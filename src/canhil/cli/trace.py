@@ -358,7 +358,7 @@ def format_review(r: dict[str, Any]) -> str:
         word = "PASS" if v["passed"] else "FAIL"
         rows = [{"check": c["name"], "value": _value(c["value"], c["unit"]),
                  "limit": f"{c['relation']} {_value(c['limit'], c['unit'])}", "result": c["status"],
-                 "why": c["text"]} for c in v["checks"]]
+                 "why": c["message"]} for c in v["checks"]]
         table = format_table(rows, ["check", "value", "limit", "result", "why"])
         skipped = sum(c["status"] == "skipped" for c in v["checks"])
         if skipped:  # a pass that did not judge everything says so where the word is

@@ -66,6 +66,7 @@ HISTOGRAM_BINS = 20
 NS = 1_000_000_000
 VEHICLE_COMMAND_TIMEOUT_S = 0.05  # canhil's vehicle ECU falls back after this long without a command (its default)
 SATURATION_AFTER_STEERING = 0.05  # at most 5 % of the commands at ±u_max once the steering has ended
+LOOP_CLOSED_FRACTION = 0.9  # the controller steers at least 90 % of the time (as the HIL verdict asks of a run)
 
 
 @dataclass
@@ -503,22 +504,32 @@ class Reviewer:
         applied = {raw: _applied(raw) for raw in set(c.cmd_status)}
         episodes: list[dict[str, float | None]] = []
         count, controlled, closed_at, last, start = 0, False, None, 0.0, None
+        steered, since = 0.0, 0.0  # time steered by the controller, and since when it steers now
         for t, status in zip(c.cmd_t, c.cmd_status):
             if controlled and t - last > timeout:
                 controlled, start, count = False, last + timeout, count + 1
+                steered += start - since
             if applied[status]:
                 if start is not None and len(episodes) < MAX_EPISODES:
                     episodes.append({"start": start, "end": t})
+                if not controlled:
+                    since = t
                 controlled, last, start = True, t, None
                 closed_at = t if closed_at is None else closed_at
             elif controlled:
                 controlled, start, count = False, t, count + 1
-        if controlled and self.last_t is not None and self.last_t - last > timeout:
-            start, count = last + timeout, count + 1
+                steered += t - since
+        end = self.last_t if self.last_t is not None else 0.0
+        if controlled and end - last > timeout:
+            controlled, start, count = False, last + timeout, count + 1
+            steered += start - since
+        if controlled:
+            steered += end - since
         if start is not None and len(episodes) < MAX_EPISODES:
             episodes.append({"start": start, "end": None})  # not closed again before the log ends
+        span = end - self.first_t if self.first_t is not None else 0.0
         return {"command_timeout_s": timeout, "loop_closed_at_s": closed_at, "events": count,
-                "episodes": episodes}
+                "steered_fraction": steered / span if span > 0 else None, "episodes": episodes}
 
     def _saturation(self, window: tuple[float, float] | None = None) -> dict[str, Any]:
         c = self.control
@@ -680,14 +691,15 @@ def _oscillation(c: ControlFrames, instants: array) -> dict[str, Any]:
 
 class Check(NamedTuple):
     """One named check of a verdict: ``value`` against ``limit`` (``value <= limit``, or ``>=`` where
-    ``relation`` says so); ``passed`` None when it was skipped, ``text`` saying why or what failed."""
+    ``relation`` says so); ``passed`` None when it was skipped, ``message`` saying why or what failed (the fields
+    of :class:`canhil.hil.verdict.Check`, the HIL verdict's, with the unit and the relation)."""
 
     name: str
     value: float | int | None
     limit: float | int | None
     unit: str
     passed: bool | None
-    text: str = ""
+    message: str = ""
     relation: str = "<="
 
     @property
@@ -707,8 +719,10 @@ def _judged(name: str, value: float | int, limit: float | int, unit: str, failur
 def verdict_checks(out: dict[str, Any], limits: Limits) -> list[Check]:
     """The checks a controller engineer reads a closed-loop log by (named to read like the HIL verdict's):
 
-    * ``loop_closed`` — at least one applied command matched to the sample it echoes;
-    * ``loop_delay_bound`` — the longest loop delay within the controller's τ_max;
+    * ``loop_closed`` — the controller steered the car (as the vehicle's fallbacks are replayed, below) for at
+      least 90 % of the log's time, as the HIL verdict asks of a run;
+    * ``loop_delay_bound`` — the longest loop delay within the controller's τ_max (failed when commands were
+      applied but none echoes a sample of the log);
     * ``limits_respected`` — no |FyfDemand| above u_max (plus half the signal's resolution: it travels
       quantised);
     * ``no_oscillation`` — Fyf above 3 Hz after the steering (:mod:`canhil.control.measures`) at most 5 % of
@@ -720,14 +734,22 @@ def verdict_checks(out: dict[str, Any], limits: Limits) -> list[Check]:
     """
     assert limits.tau_max_s is not None
     delay, sat, osc, fallback = out["loop_delay_s"], out["saturation"], out["oscillation"], out["fallback"]
-    checks = [_judged("loop_closed", delay["count"], 1, "commands",
-                      "no loop delay could be measured (no matched sensor/command pairs)", ">=")]
+    steered = fallback["steered_fraction"]
+    if steered is None:
+        checks = [Check("loop_closed", None, LOOP_CLOSED_FRACTION, "fraction", None, "the log spans no time", ">=")]
+    else:
+        checks = [_judged("loop_closed", steered, LOOP_CLOSED_FRACTION, "fraction",
+                          f"the controller steered {steered * 100:.1f} % of the log (at least "
+                          f"{LOOP_CLOSED_FRACTION * 100:g} %)", ">=")]
     if delay["count"]:
         checks.append(_judged("loop_delay_bound", delay["max"], limits.tau_max_s, "s",
                               f"max loop delay {delay['max'] * 1000:.3f} ms exceeds tau_max "
                               f"{limits.tau_max_s * 1000:g} ms"))
+    elif fallback["loop_closed_at_s"] is not None:
+        checks.append(Check("loop_delay_bound", None, limits.tau_max_s, "s", False,
+                            "no loop delay could be measured (no matched sensor/command pairs)"))
     else:
-        checks.append(Check("loop_delay_bound", None, limits.tau_max_s, "s", None, "no loop delay measured"))
+        checks.append(Check("loop_delay_bound", None, limits.tau_max_s, "s", None, "no command was applied"))
     u_max, max_fyf = limits.u_max, sat["max_abs_fyf_demand"]
     if u_max is None or max_fyf is None:
         why = "u_max unknown" if u_max is None else "no command"
@@ -768,5 +790,5 @@ def _verdict(out: dict[str, Any], limits: Limits) -> dict[str, Any]:
     return {"passed": not any(c.passed is False for c in checks), "tau_max_s": limits.tau_max_s,
             "max_delay_s": out["loop_delay_s"]["max"], "u_max": limits.u_max,
             "max_abs_fyf_demand": out["saturation"]["max_abs_fyf_demand"],
-            "reasons": [c.text for c in checks if c.passed is False],
+            "reasons": [c.message for c in checks if c.passed is False],
             "checks": [c.to_dict() for c in checks]}
