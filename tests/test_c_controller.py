@@ -129,7 +129,8 @@ def test_its_commands_are_valid_frames_and_the_law_is_canhils(lcc, closed_loop):
         assert data[1] & 0x0F == (k + 1) % 15
         got = db.decode_message(0x1A1, data)
         assert got["EchoSampleTime"] == echo and got["CtrlStatus"] == status
-        assert got["FyfDemand"] == pytest.approx(fyf, abs=0.1) and got["SteerAngleCmd"] == pytest.approx(delta, abs=1e-5)
+        assert got["FyfDemand"] == pytest.approx(fyf, abs=0.1)
+        assert got["SteerAngleCmd"] == pytest.approx(delta, abs=1e-5)
     assert max(abs(f) for _, _, f, _, _ in expected) > 100  # the manoeuvre really asks the law for something
 
 

@@ -26,7 +26,6 @@ from canhil.codec.dbc import load_database
 from canhil.codec.messages import Contract
 from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import VehicleSpec, make_vehicle
-from canhil.ecu.wire import WireVehicleEcu
 from canhil.errors import LatenessError
 from canhil.vehicle.manoeuvres import get_manoeuvre
 

@@ -152,7 +152,8 @@ def numbers(db) -> dict[str, str]:
         "errors tolerated in the window while VALID": str(receiver.max_errors_valid),
         "period of every control message": f"{cycle.pop()} ms",
         "vehicle: command timeout (then the driver steers)": f"{round(vehicle_spec.command_timeout_s * 1000)} ms",
-        "canhil's controller: sensor data timeout (then FALLBACK)": f"{round(controller_spec.data_timeout_s * 1000)} ms",
+        "canhil's controller: sensor data timeout (then FALLBACK)":
+            f"{round(controller_spec.data_timeout_s * 1000)} ms",
         "SampleTime wrap": f"{wrap} ms",
         "receive timestamps further than this from the host's clock are not used": f"{number(MAX_STAMP_AGE_S)} s",
         "wheelbase l": f"{number(params.lf + params.lr)} m",

@@ -20,8 +20,8 @@ from .test_vcan_canhil import frames_by_name, skip_if_the_host_stalled
 
 # The C program runs the packaged H∞ law's gains with eq. (49); canhil sim measures that law at 1.025 deg/s on
 # this manoeuvre, and on vcan0 in the QEMU guest the vehicle measured the C program at 1.025 deg/s too in two
-# runs (599 of 601 samples answered and applied, loop delay median 0.7 and 1.0 ms). The bound leaves room for a guest that ran
-# late, not for a law that does not track.
+# runs (599 of 601 samples answered and applied, loop delay median 0.7 and 1.0 ms). The bound leaves room for a
+# guest that ran late, not for a law that does not track.
 RMS_BOUND_DEG_S = 1.2
 STALL_BOUND_S = 0.04  # a command handled this late still comes within the 50 ms command timeout
 
@@ -69,7 +69,8 @@ def test_the_c_controller_closes_the_loop_with_the_vehicle_on_the_wire(vm_run: P
     print(f"C controller on vcan0: {s['commands_applied']} commands applied of {s['frames']['VDM_Sensors']} "
           f"samples, RMS yaw error {s['rms_yaw_error_deg_s']:.3f} deg/s, loop delay median "
           f"{1e3 * s['loop_delay_s']['median_s']:.2f} ms, handled after receipt median "
-          f"{1e3 * s['apply_lateness_s']['median_s']:.2f} ms; vehicle late up to {1e3 * s['lateness_s']['max_s']:.0f} ms")
+          f"{1e3 * s['apply_lateness_s']['median_s']:.2f} ms; "
+          f"vehicle late up to {1e3 * s['lateness_s']['max_s']:.0f} ms")
     assert s["bus_timing"] == "wire"
     assert s["e2e_errors"] == {}
     assert s["unstamped_commands"] == 0  # SocketCAN's receive timestamps are on the host's clock

@@ -2,10 +2,10 @@
 and the one verdict on a design and its runs (:func:`verdict`: what ``codesign`` and ``sweep`` both report).
 
 A run is :func:`canhil.ecu.runner.simulate` (the same loop as ``canhil sim``); the judgement reuses the run
-measures of :mod:`canhil.paper.measures` (tracking, saturation, post-steering oscillation of Fyf). The controller
-is told the network's sensor period, so that its staleness limit follows it (as ``canhil sim`` does with the
-DBC's period), and the vehicle's command timeout follows the period the commands come at
-(:mod:`canhil.ecu.timeouts`).
+measures of :mod:`canhil.paper.measures` (tracking, saturation) and the oscillation test of
+:mod:`canhil.control.measures` (Fyf above 3 Hz after the steering). The controller is told the network's sensor
+period, so that its staleness limit follows it (as ``canhil sim`` does with the DBC's period), and the vehicle's
+command timeout follows the period the commands come at (:mod:`canhil.ecu.timeouts`).
 
 A run only counts for a design when the loop closed in it (:func:`loop_faults`): commands were applied and loop
 delays measured, nothing fell back, and the controller ended applying its commands. A controller that never left
@@ -24,6 +24,7 @@ import numpy as np
 from canhil.codec.messages import CtrlStatus
 from canhil.codesign.network import Network, loop_delay, loop_period
 from canhil.control.law import ControllerFile
+from canhil.control.measures import oscillates
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.ecu.timeouts import command_timeout_ns, data_timeout_ns
 from canhil.paper.measures import run_measures
@@ -31,7 +32,6 @@ from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plants import ST, PlantSpec
 
-OSCILLATION_FRACTION = 0.05  # RMS of Fyf above 3 Hz after the steering, as a fraction of u_max (as canhil paper)
 MEASURED_SLACK_S = 1e-6  # measured delays carry µs timestamps
 CERTIFIED, INFEASIBLE, NOT_CLOSED, BOUND_VIOLATED = "certified", "infeasible", "loop not closed", "bound violated"
 
@@ -111,7 +111,7 @@ def run(net: Network, cf: ControllerFile, scenario: Manoeuvre, *, params: Vehicl
     hf = m["fyf_hf_rms_n"]
     m.update({
         "within_fyf_limit": bool(m["max_abs_fyf_n"] <= m["u_max_n"]),
-        "oscillating": bool(hf is not None and hf > OSCILLATION_FRACTION * m["u_max_n"]),
+        "oscillating": oscillates(hf, m["u_max_n"]),
         "saturated_fraction": s["saturated_fraction"],
         "loop_delay_count": delay["count"] or 0,
         "loop_delay_median_s": _num(delay["median_s"]),

@@ -24,13 +24,13 @@ from canhil.bus.engine import FrameRecord
 from canhil.bus.frame import Frame
 from canhil.bus.presets import BusPreset
 from canhil.bus.session import BusSession
-from canhil.bus.stats import ResponseStats
+from canhil.bus.stats import ResponseStats, delay_summary
 from canhil.clock import NS_PER_S, Clock, Event, VirtualClock
 from canhil.codec.e2e import E2EState, E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, sample_time_ms
 from canhil.ecu.faults import KINDS as FAULT_KINDS
 from canhil.ecu.faults import Fault, FaultPlan
-from canhil.ecu.metrics import INVALID_STATE, RunMetrics, bus_figures, delay_summary
+from canhil.ecu.metrics import INVALID_STATE, RunMetrics, bus_figures
 from canhil.errors import InputError
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import Key

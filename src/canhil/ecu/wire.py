@@ -16,11 +16,10 @@ from collections.abc import Callable
 from typing import Any
 
 from canhil.bus.frame import Frame
-from canhil.bus.stats import ResponseStats
+from canhil.bus.stats import ResponseStats, delay_summary
 from canhil.bus.tracelog import WireWriter
 from canhil.clock import NS_PER_S, Clock
 from canhil.codec.messages import Contract, MessageCodec
-from canhil.ecu.metrics import delay_summary
 from canhil.ecu.vehicle_ecu import LCC, VehicleConfig, VehicleSide
 
 WIRE_TIMING = "wire"  # the summary's ``bus_timing`` on a real bus ("emulated" on the emulated one)
