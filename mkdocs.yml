@@ -77,6 +77,7 @@ extra:
     - canhil.study
     - canhil.hil
     - canhil.fmu
+    - canhil.view
 
 nav:
   - Home: index.md
@@ -96,7 +97,9 @@ nav:
       - Key files: key-files.md
       - DBC files and logs, as cantools reads them: dbc-and-cantools.md
       - Test your own controller: your-controller.md
+      - Watch the loop live: live-view.md
   - The network contract: network.md
+  - The wire protocol: protocol.md
   - Architecture: architecture.md
   - Results:
       - Paper reproduction: paper-results.md

@@ -86,3 +86,7 @@ class DutError(CanhilError, RuntimeError):
 
 class FmuError(CanhilError, RuntimeError):
     """An FMU cannot be opened or run: not an FMU, no co-simulation, a variable missing, a call that failed."""
+
+
+class ViewError(CanhilError, OSError):
+    """The live view cannot be served (its address is taken or not this machine's, its server did not start)."""

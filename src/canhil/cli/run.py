@@ -16,13 +16,11 @@ from pathlib import Path
 from canhil.cli import _dut
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
+from canhil.cli import _view as vw
 from canhil.cli._common import MAX_DURATION_S
-from canhil.codec.dbc import default_dbc_path
-from canhil.codec.messages import Contract
-from canhil.codec.network import load_network
 from canhil.ecu.attacker import attribute_commands
 from canhil.ecu.processes import READY_TIMEOUT_S, run_two_processes
-from canhil.ecu.runner import delay_budget, merge_summaries
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, loop_budget, merge_summaries
 from canhil.errors import InputError, NotBuiltError
 from canhil.files import read_json
 from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
@@ -36,13 +34,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(p, interface_help="python-can interface both processes share, e.g. socketcan (not virtual, "
                                        "which reaches only its own process: canhil sim runs the loop in one)")
     rt.add_realtime(p)
-    ea.add_vehicle(p)
+    ea.add_vehicle(p, wire=True)
     ea.add_controller(p)
     ea.add_secoc(p)
     ea.add_attack(p, "start an attacker process too (canhil attack run): injection, replay or flood, START-END "
                      "from when the loop runs (repeatable)")
     _dut.add_verdict(p)
     ea.add_common(p)
+    vw.add_view(p)
 
 
 def _transport(args: argparse.Namespace) -> list[str]:
@@ -60,8 +59,8 @@ def _transport(args: argparse.Namespace) -> list[str]:
 def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     common = _transport(args) + (["--realtime"] if args.realtime else [])
     veh = ["--bus", args.bus, "--scenario", args.scenario, "--plant", args.plant]
-    for opt, value in (("--presets", args.presets), ("--mu", args.mu), ("--duration", args.duration),
-                       ("--trace", args.trace)):
+    for opt, value in (("--presets", args.presets), ("--plant-map", args.plant_map), ("--mu", args.mu),
+                       ("--duration", args.duration), ("--trace", args.trace)):
         if value is not None:
             veh += [opt, str(value)]
     for fault in args.vehicle_fault:
@@ -92,11 +91,13 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     return common + veh, common + ctl
 
 
-def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int, run_s: float) -> list[list[str]]:
-    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate,
-    and a wait for the loop as long as the vehicle may take to start and run (this run stops the attackers)."""
+def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int | None,
+               run_s: float) -> list[list[str]]:
+    """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate
+    (on the wire, whose bit rate the vehicle does not know, the attacker's default), and a wait for the loop as
+    long as the vehicle may take to start and run (this run stops the attackers)."""
     wait_s = min(MAX_DURATION_S, READY_TIMEOUT_S + run_s)
-    common = [*_transport(args), "--bitrate", str(bitrate), "--wait", str(wait_s)]
+    common = [*_transport(args), *(["--bitrate", str(bitrate)] if bitrate is not None else []), "--wait", str(wait_s)]
     for attack in attacks:
         if attack.kind == "busoff":
             raise NotBuiltError(BUS_OFF_NOT_BUILT)
@@ -109,17 +110,37 @@ def run(args: argparse.Namespace) -> int:
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
     ea.check_outputs(args)
     started = time.perf_counter()
-    vehicle = ea.vehicle_spec(args)  # validate scenario, preset, faults and keys before starting anything
+    vehicle = ea.vehicle_spec(args, wire=True)  # validate scenario, preset, faults and keys before starting anything
+    ea.refuse_view_on_wire(args, vehicle)
     controller = ea.controller_spec(args)
-    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], vehicle.preset.bitrate,
-                           vehicle.duration_ns / 1e9)
+    bitrate = vehicle.preset.bitrate if vehicle.preset is not None else None
+    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], bitrate, vehicle.duration_ns / 1e9)
     veh_args, ctl_args = _passthrough(args)
-    with tempfile.TemporaryDirectory(prefix="canhil-run-series-") as tmp:
+    judged = _dut.wants_verdict(args)
+    # the wire's own timing has no analytical bound here (and the view, which shows it, is not built for it)
+    bounded = (judged or args.view is not None) and vehicle.preset is not None
+    budget = loop_budget(vehicle, controller, dbc=args.dbc) if bounded else None
+    with vw.serving(args, COMMAND) as server, tempfile.TemporaryDirectory(prefix="canhil-run-series-") as tmp:
         series_file = Path(tmp) / "series.json"
-        if _dut.wants_verdict(args):
+        if judged:
             veh_args += ["--series-file", str(series_file)]
-        done = run_two_processes(veh_args, ctl_args, attackers)
-        series = read_json(series_file, "series file") if _dut.wants_verdict(args) else None
+        fds: tuple[int, ...] = ()
+        if server is not None:  # the vehicle ECU owns the bus: its tap feeds the view this process serves
+            fds_arg, fds = server.child_fds()
+            veh_args += ["--view-fds", fds_arg]
+            if budget.bounded:
+                veh_args += ["--view-bound", repr(budget.total_s)]
+        done = run_two_processes(veh_args, ctl_args, attackers, vehicle_fds=fds)
+        series = read_json(series_file, "series file") if judged else None
+        summary, status = _summary(args, done, attackers, vehicle, controller, series, budget, started)
+        vw.hold(server, args, summary)
+    return 130 if done.interrupted else status
+
+
+def _summary(args: argparse.Namespace, done, attackers: list[list[str]], vehicle: VehicleSpec,
+             controller: ControllerSpec, series: dict | None, budget, started: float) -> tuple[dict, int]:
+    """The merged summary of the two (or more) processes, printed with the verdict when one is asked for, and
+    the exit status."""
     used = attribute_commands(done.vehicle, done.controller)
     summary = merge_summaries(done.vehicle, done.controller)
     summary["processes"] = {"vehicle_exit": done.vehicle_exit, "controller_exit": done.controller_exit}
@@ -130,12 +151,10 @@ def run(args: argparse.Namespace) -> int:
         summary["processes"]["attacker_exits"] = done.attacker_exits
         summary["commands_used_by_sender"] = used
     text, status = ea.summary_text(summary) + ea.security_text(summary), 0
-    if _dut.wants_verdict(args) and not done.interrupted:
-        dbc = args.dbc if args.dbc is not None else default_dbc_path()
-        db = load_network(dbc)
-        budget = delay_budget(db, Contract.from_database(db, path=dbc), vehicle, controller).to_dict()
-        status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, vehicle, started, budget)
+    if series is not None and not done.interrupted:
+        status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, vehicle, started,
+                                                None if budget is None else budget.to_dict())
         text += "\n" + verdict
     ea.emit_summary(summary, args, text)
     _dut.print_tracebacks(summary, COMMAND)
-    return 130 if done.interrupted else status
+    return summary, status

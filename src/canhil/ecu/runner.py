@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 from canhil.bus.canfd import fd_length
 from canhil.bus.frame import Frame
-from canhil.bus.presets import BusPreset
+from canhil.bus.presets import WIRE, WIRE_NOT_EMULATED, BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.tracelog import WireWriter, open_writer
 from canhil.clock import NS_PER_S, Clock, VirtualClock, ns
@@ -29,8 +29,10 @@ from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.dut import Dut, DutLaw
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.laws import Law, PackagedLaw
+from canhil.ecu.timeouts import data_timeout_ns
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
+from canhil.ecu.wire import WireVehicleEcu
 from canhil.errors import InputError
 from canhil.record import Record
 from canhil.secure.attacks import Attacker, AttackSpec
@@ -56,7 +58,7 @@ class VehicleSpec(Record):
                            "sensor_period_s", "command_timeout_s", "secoc", "attacks", "u_max", "payload_counts",
                            "plant")
     scenario: Manoeuvre
-    preset: BusPreset
+    preset: BusPreset | None  # None: a real bus, with its own timing (canhil.ecu.wire); real time only
     params: VehicleParams
     faults: FaultPlan
     trace: Path | None
@@ -70,7 +72,7 @@ class VehicleSpec(Record):
     payload_counts: bool  # the summary counts each command payload used (see canhil.ecu.attacker)
     plant: PlantSpec  # which plant runs (canhil.vehicle.plants; default: the single-track plant)
 
-    def __init__(self, scenario: Manoeuvre, preset: BusPreset, params: VehicleParams | None = None,
+    def __init__(self, scenario: Manoeuvre, preset: BusPreset | None, params: VehicleParams | None = None,
                  faults: FaultPlan | None = None, trace: Path | None = None, record: bool = False,
                  duration_s: float | None = None, sensor_period_s: float | None = None,
                  command_timeout_s: float = 0.05, secoc: KeyFile | None = None, attacks: tuple[AttackSpec, ...] = (),
@@ -84,6 +86,11 @@ class VehicleSpec(Record):
     role: ClassVar[str] = "vehicle"
 
     @property
+    def bus_name(self) -> str:
+        """The preset's name, or ``wire`` for a real bus's own timing."""
+        return WIRE if self.preset is None else self.preset.name
+
+    @property
     def duration_ns(self) -> int:
         return ns(self.duration_s if self.duration_s is not None else self.scenario.duration)
 
@@ -95,7 +102,7 @@ class VehicleSpec(Record):
         return LATENESS_PERIODS * _cycle_ns(contract.command, None)
 
     def open_trace(self) -> WireWriter | None:
-        """The writer of the emulated wire (candump -L, or any python-can format by the file's suffix)."""
+        """The writer of the wire (candump -L, or any python-can format by the file's suffix)."""
         return open_writer(self.trace) if self.trace is not None else None
 
     def build(self, clock: Clock, contract: Contract, db: Database, send: Callable[[Frame], None],
@@ -110,21 +117,22 @@ class ControllerSpec(Record):
     ``period_s`` is then the task period."""
 
     __slots__ = _fields = ("controller", "period_s", "offset_s", "event_triggered", "data_timeout_s", "faults",
-                           "secoc", "payload_counts", "dut")
+                           "secoc", "payload_counts", "dut", "sensor_period_s")
     controller: ControllerFile | None  # None: the DUT runs
     period_s: float | None  # default: LCC_Command's GenMsgCycleTime (the DUT's period_s when it runs)
     offset_s: float
     event_triggered: bool
-    data_timeout_s: float
+    data_timeout_s: float | None  # default: 3 sensor periods, at least 30 ms (see canhil.ecu.timeouts)
     faults: FaultPlan
     secoc: KeyFile | None  # keys: send the commands SecOC-secured as CAN FD frames
     payload_counts: bool  # the summary counts each command payload sent (see canhil.ecu.attacker)
     dut: Dut | None  # the user's controller (canhil.hil), instead of a controller file
+    sensor_period_s: float | None  # the period the sensor frames come at; default: VDM_Sensors' GenMsgCycleTime
 
     def __init__(self, controller: ControllerFile | None = None, period_s: float | None = None,
-                 offset_s: float = DEFAULT_OFFSET_S, event_triggered: bool = False, data_timeout_s: float = 0.03,
-                 faults: FaultPlan | None = None, secoc: KeyFile | None = None, payload_counts: bool = False,
-                 dut: Dut | None = None) -> None:
+                 offset_s: float = DEFAULT_OFFSET_S, event_triggered: bool = False,
+                 data_timeout_s: float | None = None, faults: FaultPlan | None = None, secoc: KeyFile | None = None,
+                 payload_counts: bool = False, dut: Dut | None = None, sensor_period_s: float | None = None) -> None:
         self._assign(locals())
         if faults is None:
             self.faults = FaultPlan()
@@ -180,7 +188,8 @@ def vehicle_bus(contract: Contract, db: Database | Network, preset: BusPreset) -
 
 
 def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec: VehicleSpec, send: Callable,
-                 trace: WireWriter | None, u_max: float | None) -> VehicleEcu:
+                 trace: WireWriter | None, u_max: float | None) -> VehicleEcu | WireVehicleEcu:
+    """The vehicle ECU of ``spec``: on the emulated bus of its preset, or on the wire when it has none."""
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
@@ -189,6 +198,11 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec:
         payload_counts=spec.payload_counts, plant=spec.plant)
     if spec.secoc is not None:
         cfg.secoc_key = spec.secoc.key(contract.command.name)
+    if spec.preset is None:
+        if spec.attacks:
+            raise InputError("attacker nodes are nodes of the emulated bus: on the wire, start an attacker "
+                             "process (canhil attack run)")
+        return WireVehicleEcu(clock, contract, cfg, send, trace)
     bus = vehicle_bus(contract, db, spec.preset)
     if trace is not None:
         bus.add_observer(trace)
@@ -199,8 +213,10 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec:
 
 
 def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send: Callable) -> ControllerEcu:
+    timeout_ns = data_timeout_ns(_cycle_ns(contract.sensors, spec.sensor_period_s)) if spec.data_timeout_s is None \
+        else ns(spec.data_timeout_s)
     cfg = ControllerConfig(period_ns=_cycle_ns(contract.command, spec.period_s), offset_ns=ns(spec.offset_s),
-                           event_triggered=spec.event_triggered, data_timeout_ns=ns(spec.data_timeout_s),
+                           event_triggered=spec.event_triggered, data_timeout_ns=timeout_ns,
                            faults=spec.faults, payload_counts=spec.payload_counts)
     if spec.secoc is not None:
         cfg.secoc_key = spec.secoc.key(contract.command.name)
@@ -233,9 +249,12 @@ def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) 
 
 
 def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None,
-             python_can: bool = False) -> SimResult:
+             python_can: bool = False, attach: Callable[[VirtualClock, VehicleEcu], None] | None = None) -> SimResult:
     """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`),
-    or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can)."""
+    or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can).
+    ``attach`` is shown the clock and the vehicle ECU before they start (a live view's tap)."""
+    if vehicle.preset is None:
+        raise InputError(WIRE_NOT_EMULATED)
     dbc_path = dbc if dbc is not None else default_dbc_path()
     db = load_network(dbc_path)  # what the run reads of the DBC, without importing cantools
     contract = Contract.from_database(db, path=dbc_path)
@@ -264,6 +283,8 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
         _poll_on_send(clock, ct, set(veh.receives))
         clock.add_poller(vt.poll)
         clock.add_poller(ct.poll)
+        if attach is not None:
+            attach(clock, veh)
         veh.start()
         ctl.start()
         clock.run(until=vehicle.duration_ns)
@@ -282,6 +303,19 @@ def delay_budget(db: Database | Network, contract: Contract, vehicle: VehicleSpe
     return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
                              controller_period_s=controller.period_s, event_triggered=controller.event_triggered,
                              secured_bytes=secured_length(contract) if controller.secoc is not None else None)
+
+
+def loop_budget(vehicle: VehicleSpec, controller: ControllerSpec | None = None, *,
+                dbc: str | Path | None = None) -> DelayBudget:
+    """The worst-case loop delay of a run, before it starts (a vehicle ECU alone assumes the controller's
+    defaults: the DBC's cycle, time-triggered)."""
+    dbc_path = dbc if dbc is not None else default_dbc_path()
+    db = load_network(dbc_path)
+    contract = Contract.from_database(db, path=dbc_path)
+    return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
+                             controller_period_s=controller.period_s if controller is not None else None,
+                             event_triggered=controller is not None and controller.event_triggered,
+                             secured_bytes=secured_length(contract) if vehicle.secoc is not None else None)
 
 
 def secured_length(contract: Contract) -> int:

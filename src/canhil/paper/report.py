@@ -7,30 +7,30 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from canhil.control.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER, OSCILLATION_FRACTION, SETTLE_S, oscillates
 from canhil.paper import claims as cl
 from canhil.paper.experiment import LAW_INFO, ControllerSet, PaperConfig, RunResult
-from canhil.paper.measures import HIGH_PASS_HZ, HIGH_PASS_ORDER, SETTLE_S
 from canhil.paper.plants import FLOOR_DEFINITION
+from canhil.trace.loop_delay import delay_figures
 
 FORMAT = "canhil-paper/1"
 FLOOR_ZERO_DEG_S = 0.01  # a floor below this is "the reference can be tracked": a ratio to it means nothing
 
 
 def pooled_delays(results: list[RunResult], network: str) -> dict[str, Any]:
-    """Loop delays of every run on ``network``: exact min/max from the ECU, median/p99 from the traces."""
+    """Loop delays of every run on ``network``: exact min/max from the ECU, median/p99 of the traces' delays
+    pooled, by the one definition the ECU and the trace review use (:func:`~canhil.trace.loop_delay.delay_figures`)."""
     runs = [r for r in results if r.key.network == network]
     ecu = [r.summary.get("loop_delay_s", {}) for r in runs]
     ecu = [d for d in ecu if d.get("count")]
-    samples = np.concatenate([r.delays_s for r in runs] or [np.zeros(0)])
-    if not ecu or not samples.size:
+    pooled = delay_figures(x for r in runs for x in r.delays_s.tolist())
+    if not ecu or not pooled["count"]:
         return {"count": 0, "min_s": None, "median_s": None, "p99_s": None, "max_s": None}
     return {
         "count": int(sum(d["count"] for d in ecu)),
         "min_s": min(d["min_s"] for d in ecu),
-        "median_s": float(np.percentile(samples, 50, method="inverted_cdf")),
-        "p99_s": float(np.percentile(samples, 99, method="inverted_cdf")),
+        "median_s": pooled["median_s"],
+        "p99_s": pooled["p99_s"],
         "max_s": max(d["max_s"] for d in ecu),
     }
 
@@ -79,7 +79,7 @@ def metrics_document(cfg: PaperConfig, laws: tuple[str, ...], sets: dict[str, Co
                             "0 to the end of the run",
             "time_at_saturation_s": "time the applied force demand sat at +-u_max",
             "loop_delay_s": "sampling instant of VDM_Sensors to the end of the LCC_Command frame echoing it",
-            "oscillation_fraction": cl.OSCILLATION_FRACTION, "ay_paper_m_s2": cl.AY_PAPER_M_S2,
+            "oscillation_fraction": OSCILLATION_FRACTION, "ay_paper_m_s2": cl.AY_PAPER_M_S2,
             "ay_tolerance": cl.AY_TOLERANCE, "tracking_fraction": cl.TRACKING_FRACTION,
             "floor_ratio_target": cl.FLOOR_RATIO_TARGET,
         },
@@ -292,7 +292,7 @@ def _manoeuvre_md(doc: dict[str, Any], man: str, reading: str, title: str, plant
     for r in runs:
         m = r["metrics"]
         hf = _num(m["fyf_hf_rms_n"], ".1f")
-        if m["fyf_hf_rms_n"] is not None and m["fyf_hf_rms_n"] > cl.OSCILLATION_FRACTION * u_max:
+        if oscillates(m["fyf_hf_rms_n"], u_max):
             hf += f" ({m['fyf_hf_peak_hz']:.1f} Hz)"
         ratio = "—" if not floor or floor["rms_yaw_error_deg_s"] < FLOOR_ZERO_DEG_S else \
             f"{m['rms_yaw_error_deg_s'] / floor['rms_yaw_error_deg_s']:.1f}×"
