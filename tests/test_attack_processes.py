@@ -21,6 +21,7 @@ from canhil.ecu.attacker import AttackerSpec, attribute_commands
 from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
 from canhil.secure.attacks import ATTACKER, CONTROLLER, AttackSpec
+from canhil.secure.keys import load_key_file
 from canhil.vehicle.manoeuvres import get_manoeuvre
 
 TIME_SCALE = 2.0
@@ -78,7 +79,7 @@ def test_with_e2e_only_forged_commands_from_another_ecu_steer_the_car():
 def test_with_secoc_every_frame_of_the_attacker_ecu_is_rejected_and_none_used(tmp_path):
     keys = tmp_path / "keys.toml"
     keys.write_text('LCC_Command = "2b7e151628aed2a6abf7158809cf4f3c"\n')
-    vehicle, controller, attacker = run_three(keys)
+    vehicle, controller, attacker = run_three(load_key_file(keys))
     assert attacker["frames_sent"] > 20
     assert attribute_commands(vehicle, controller) == {CONTROLLER: vehicle["commands_applied"], ATTACKER: 0}
     assert sum(vehicle["secoc"]["rejected"].values()) == attacker["frames_sent"]
@@ -105,3 +106,25 @@ def test_canhil_run_refuses_a_key_file_that_is_not_there_before_starting_any_pro
     assert main(["run", "--interface", "socketcan", "--channel", "vcan-none", "--secoc", str(missing)]) == 1
     err = capsys.readouterr().err
     assert str(missing) in err and err.count("\n") == 1
+
+
+def test_an_attacker_on_a_channel_without_the_loop_gives_up_with_one_line_of_error():
+    """``canhil attack run`` on a channel where no command steers the car stops after its wait (default 10 s)
+    with an error saying so, instead of listening for ever."""
+    import subprocess
+    import sys
+
+    from canhil.cli import build_parser
+    from canhil.errors import SilentBusError
+
+    argv = ["attack", "run", "injection:0-1", "--interface", "virtual", "--channel", "canhil-silent"]
+    assert build_parser().parse_args(argv).wait == 10.0
+    started = time.monotonic()
+    p = subprocess.run([sys.executable, "-m", "canhil", *argv, "--wait", "0.3"], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 1 and p.stderr.count("\n") == 1, p.stderr
+    assert "no LCC_Command that steers the car" in p.stderr and "virtual channel canhil-silent within 0.3 s" \
+        in p.stderr
+    assert time.monotonic() - started < 30
+    with pytest.raises(SilentBusError):
+        run_realtime(AttackerSpec(AttackSpec.parse("flood:0-1"), wait_s=0.2), "virtual", "canhil-silent-2")

@@ -6,7 +6,7 @@ import argparse
 import hashlib
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canhil.bus.presets import WIRE, get_preset
 from canhil.cache import cached, source_digest
@@ -22,6 +22,9 @@ from canhil.files import check_writable, write_text
 from canhil.vehicle.manoeuvres import MANOEUVRES, get_manoeuvre
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plants import parse_plant
+
+if TYPE_CHECKING:
+    from canhil.secure.keys import KeyFile
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
@@ -110,7 +113,7 @@ def vehicle_spec(args: argparse.Namespace, *, wire: bool = False) -> VehicleSpec
     preset = None if wire and args.bus == WIRE else get_preset(args.bus, args.presets)
     spec = VehicleSpec(scenario=scenario, preset=preset,
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
-                       duration_s=args.duration, secoc=getattr(args, "secoc", None),
+                       duration_s=args.duration, secoc=key_file(args),
                        payload_counts=getattr(args, "payload_counts", False),
                        plant=parse_plant(args.plant, args.plant_map))
     if getattr(args, "u_max", None) is not None:
@@ -140,11 +143,20 @@ def controller_spec(args: argparse.Namespace) -> ControllerSpec:
     dut = _dut.load_dut(args)
     spec = ControllerSpec(controller=controller_file(args) if dut is None else None, period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault),
-                          secoc=getattr(args, "secoc", None), payload_counts=getattr(args, "payload_counts", False),
+                          secoc=key_file(args), payload_counts=getattr(args, "payload_counts", False),
                           dut=dut)
     if args.offset is not None:
         spec.offset_s = args.offset
     return spec
+
+
+def key_file(args: argparse.Namespace) -> KeyFile | None:
+    """The ``--secoc`` key file, read once however many ECUs of the command use it."""
+    if getattr(args, "secoc", None) is None:
+        return None
+    if getattr(args, "_key_file", None) is None:  # canhil run only checks it: each of its ECU processes warns
+        args._key_file = t.read_key_file(args.secoc, args.command, warn=args.command != "run")
+    return args._key_file
 
 
 def check_outputs(args: argparse.Namespace) -> None:

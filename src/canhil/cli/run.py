@@ -17,13 +17,13 @@ from canhil.cli import _dut
 from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
 from canhil.cli import _view as vw
+from canhil.cli._common import MAX_DURATION_S
 from canhil.ecu.attacker import attribute_commands
-from canhil.ecu.processes import run_two_processes
+from canhil.ecu.processes import READY_TIMEOUT_S, run_two_processes
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, loop_budget, merge_summaries
 from canhil.errors import InputError, NotBuiltError
 from canhil.files import read_json
 from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
-from canhil.secure.keys import load_keys
 
 COMMAND = "run"
 EXIT_AT_ONCE = True  # a signal ends it within a second: no interpreter teardown after the summary
@@ -91,10 +91,13 @@ def _passthrough(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     return common + veh, common + ctl
 
 
-def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int | None) -> list[list[str]]:
+def _attackers(args: argparse.Namespace, attacks: list[AttackSpec], bitrate: int | None,
+               run_s: float) -> list[list[str]]:
     """``canhil attack run`` options of each attack: the same transport and time scale, the vehicle's bit rate
-    (on the wire, whose bit rate the vehicle does not know, the attacker's default)."""
-    common = [*_transport(args), *(["--bitrate", str(bitrate)] if bitrate is not None else [])]
+    (on the wire, whose bit rate the vehicle does not know, the attacker's default), and a wait for the loop as
+    long as the vehicle may take to start and run (this run stops the attackers)."""
+    wait_s = min(MAX_DURATION_S, READY_TIMEOUT_S + run_s)
+    common = [*_transport(args), *(["--bitrate", str(bitrate)] if bitrate is not None else []), "--wait", str(wait_s)]
     for attack in attacks:
         if attack.kind == "busoff":
             raise NotBuiltError(BUS_OFF_NOT_BUILT)
@@ -110,10 +113,8 @@ def run(args: argparse.Namespace) -> int:
     vehicle = ea.vehicle_spec(args, wire=True)  # validate scenario, preset, faults and keys before starting anything
     ea.refuse_view_on_wire(args, vehicle)
     controller = ea.controller_spec(args)
-    if args.secoc is not None:
-        load_keys(args.secoc)
     bitrate = vehicle.preset.bitrate if vehicle.preset is not None else None
-    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], bitrate)
+    attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], bitrate, vehicle.duration_ns / 1e9)
     veh_args, ctl_args = _passthrough(args)
     judged = _dut.wants_verdict(args)
     # the wire's own timing has no analytical bound here (and the view, which shows it, is not built for it)

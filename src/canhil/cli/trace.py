@@ -22,8 +22,8 @@ from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.network import Network, load_network
 from canhil.control.law import load_controller
-from canhil.errors import FileAccessError, InputError, ParseError
-from canhil.secure.keys import load_keys
+from canhil.errors import InputError, ParseError
+from canhil.files import read_json
 from canhil.trace.decode import Decoder, Style, output_lines
 from canhil.trace.plot import collect, plot_review, plot_series, resolve_signals
 from canhil.trace.reader import LogReader
@@ -111,7 +111,8 @@ def _common(p: argparse.ArgumentParser) -> None:
                         ".asc/.blf/.trc/.csv/.db/.mf4 via python-can; any of them compressed as .gz")
     p.add_argument("--dbc", metavar="DBC", help="DBC, ARXML, KCD or SYM file (default: the packaged canhil.dbc)")
     p.add_argument("--no-strict", action="store_true",
-                   help="load the DBC without cantools' consistency checks (as cantools decode --no-strict)")
+                   help="load the DBC without cantools' consistency checks and (decode) decode frames shorter or "
+                        "longer than their message as far as they go, as cantools decode --no-strict does")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 if any line of the log is bad or the log is cut (review --secoc: or a SecOC failure)")
     p.add_argument("--channel", metavar="NAME", help="only frames of this channel")
@@ -135,8 +136,9 @@ def _filtered(frames: Any, channel: str | None) -> Any:
 
 
 def _report_problems(reader: LogReader, strict: bool, known: int | None = None, frames: int = 0, dbc: str = "",
-                     channel: str | None = None) -> int:
-    """Print the log's problems to stderr, one per line; return the exit status they call for.
+                     channel: str | None = None, why: str | None = None) -> int:
+    """Print the log's problems to stderr, one per line; return the exit status they call for (``why``: the
+    reason none of the frames is the DBC's, when it is known).
 
     Bad lines and a cut last line are reported and, unless ``strict``, do not fail: the rest of the log was
     read. A log without frames (or none on ``channel``, or none the DBC knows) was not read at all.
@@ -148,7 +150,7 @@ def _report_problems(reader: LogReader, strict: bool, known: int | None = None, 
         problems.append(f"{reader.path}: no frames on channel {channel!r}")
         fatal = True
     if frames and known == 0:
-        problems.append(f"{reader.path}: none of its {frames} frames is a message of {dbc} (wrong DBC?)")
+        problems.append(f"{reader.path}: none of its {frames} frames is a message of {dbc} ({why or 'wrong DBC?'})")
         fatal = True
     for line in problems:
         print(f"canhil trace: {line}", file=sys.stderr)
@@ -160,7 +162,7 @@ def _report_problems(reader: LogReader, strict: bool, known: int | None = None, 
 def _decode(args: argparse.Namespace) -> int:
     reader, db, dbc = _open(args)
     decoder = Decoder(db, Style(json=args.json_lines, choices=args.choices == "labels"),
-                      functools.partial(load_database, dbc, strict=not args.no_strict))
+                      functools.partial(load_database, dbc, strict=not args.no_strict), lenient=args.no_strict)
     stdout = sys.stdout
     buffer = getattr(stdout, "buffer", None)  # None: a text-only stdout (captured by a test, or replaced)
     encoding = None if buffer is None else stdout.encoding
@@ -176,6 +178,11 @@ def _decode(args: argparse.Namespace) -> int:
     frames = counts.decoded + counts.unknown + sum(counts.errors.values()) + sum(counts.other.values())
     print(f"canhil trace: {reader.path}: {frames} frames: {counts.summary()}; {reader.report.bad} bad lines",
           file=sys.stderr)
+    if counts.extended_as_standard:
+        print(f"canhil trace: {reader.path}: note: {counts.extended_as_standard} frames with 8-digit (extended) "
+              f"identifiers that no extended message of {dbc} has were decoded as its standard messages of the same "
+              "identifier, as cantools decode does (some loggers write every identifier with 8 digits)",
+              file=sys.stderr)
     known = frames - counts.unknown - counts.other.get("error", 0)
     return _report_problems(reader, args.strict, known, frames, dbc, args.channel)
 
@@ -197,7 +204,7 @@ def _write(chunks: Any) -> None:
 
 # -- review ---------------------------------------------------------------------------------------------------
 def _review(args: argparse.Namespace) -> int:
-    reviewer, reader, dbc = _reviewer(args)
+    reviewer, reader, db, dbc = _reviewer(args)
     for frames in reader.frame_chunks():
         reviewer.add_all(frames)
     result = {"log": reader.path, "dbc": dbc, "input": reader.report.to_dict(), **reviewer.result()}
@@ -207,11 +214,13 @@ def _review(args: argparse.Namespace) -> int:
         print(format_review(result))
     if args.plot:
         plot_review(result, args.plot, f"canhil trace review: {reader.path}")
-    return _review_status(args, reader, result, dbc)
+    return _review_status(args, reader, result, db, dbc)
 
 
-def _review_status(args: argparse.Namespace, reader: LogReader, result: dict[str, Any], dbc: str) -> int:
-    status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel)
+def _review_status(args: argparse.Namespace, reader: LogReader, result: dict[str, Any], db: Network | Database,
+                   dbc: str) -> int:
+    status = _report_problems(reader, args.strict, result["known_frames"], result["frames"], dbc, args.channel,
+                              _why_unknown(db, result))
     if args.strict and _secoc_failed(result["intrusion"]):
         print(f"canhil trace: {reader.path}: SecOC verification failed (see the intrusion checks)", file=sys.stderr)
         status = EXIT_NOT_READ
@@ -223,7 +232,7 @@ def _review_status(args: argparse.Namespace, reader: LogReader, result: dict[str
 
 def _view(args: argparse.Namespace) -> int:
     """The log replayed in the live view; then the review's text, as trace review prints it."""
-    reviewer, reader, dbc = _reviewer(args)
+    reviewer, reader, db, dbc = _reviewer(args)
     meta: dict[str, Any] = {"log": str(reader.path), "bus": f"{reviewer.bitrate} bit/s" if reviewer.bitrate else None,
                             "u_max_n": reviewer.limits.u_max, "delay_bound_s": _summary_bound(args.summary)}
     with vw.serving(args, "trace") as server:
@@ -234,7 +243,7 @@ def _view(args: argparse.Namespace) -> int:
             result["actions"] = replay.actions
         print(format_review(result))
         replay.finish(result)
-        status = _review_status(args, reader, result, dbc)
+        status = _review_status(args, reader, result, db, dbc)
         server.hold(args.view_linger)
     return status
 
@@ -248,8 +257,9 @@ def _summary_bound(path: str | None) -> float | None:
     return float(total) if isinstance(total, (int, float)) and not isinstance(total, bool) else None
 
 
-def _reviewer(args: argparse.Namespace) -> tuple[Reviewer, LogReader, str]:
-    """The review of ``args.log`` as its options ask, before any frame: its reviewer, reader and DBC."""
+def _reviewer(args: argparse.Namespace) -> tuple[Reviewer, LogReader, Network | Database, str]:
+    """The review of ``args.log`` as its options ask, before any frame: its reviewer, reader, database and the
+    DBC's path."""
     limits = _limits(args.controller) if args.controller else Limits()
     bitrate, summary_data_bitrate = args.bitrate, None
     if bitrate is None and args.summary:
@@ -260,17 +270,30 @@ def _reviewer(args: argparse.Namespace) -> tuple[Reviewer, LogReader, str]:
                          "the CAN FD data phase is never slower")
     keys = None
     if args.secoc:
-        keys = load_keys(args.secoc)
+        keys = dict(t.read_key_file(args.secoc, COMMAND).keys)
     reader, db, dbc = _open(args)
     reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
                         channel=args.channel, limits=limits, dbc_path=dbc, keys=keys, keys_path=args.secoc)
-    return reviewer, reader, dbc
+    return reviewer, reader, db, dbc
 
 
 def _secoc_failed(ids: dict[str, Any]) -> bool:
     """A keyed message had frames SecOC rejects, or its freshness never synchronised."""
     return any(ids["mac_failures"].values()) or any(not s["synchronised"] and s["frames_before"]
                                                     for s in ids["secoc_sync"].values())
+
+
+def _why_unknown(db: Network | Database, result: dict[str, Any]) -> str | None:
+    """Why a review found none of the DBC's messages, when its frames' 8-digit identifiers name standard ones
+    (some loggers write every identifier so): the review does not take an extended frame for a standard one."""
+    standard = {m.frame_id for m in db.messages if not m.is_extended_frame}
+    named = [name for name in result.get("intrusion", {}).get("unknown_ids", {})
+             if len(name) == 8 and int(name, 16) in standard]
+    if not named:
+        return None
+    return (f"its extended frames {', '.join(named[:5])}{' ...' if len(named) > 5 else ''} have the identifiers of "
+            "standard messages: a review does not take an extended frame for a standard message; trace decode "
+            "decodes them as those messages, as cantools does")
 
 
 def _limits(path: str) -> Limits:
@@ -299,20 +322,14 @@ def _positive_int(x: object) -> bool:
 
 def _read_summary(path: str) -> dict[str, Any]:
     """A run summary written by ``canhil sim/run --summary``, as a JSON object."""
-    import json
-
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except OSError as exc:
-        raise FileAccessError(f"cannot read summary {path}: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ParseError(f"not valid JSON: {exc.msg}", path=path, line=exc.lineno) from None
-    except UnicodeDecodeError:
-        raise ParseError("not UTF-8 text", path=path) from None
+    data = read_json(path, "summary")
     if not isinstance(data, dict):
         raise ParseError("not a JSON object (a run summary)", path=path)
     return data
+
+
+def _span(seconds: float) -> str:
+    return f"{seconds * 1000:.3f} ms" if seconds < 1 else f"{seconds:.3f} s"
 
 
 LISTED_EPISODES = 20  # the text lists this many; --json has them all
@@ -403,12 +420,18 @@ def format_review(r: dict[str, Any]) -> str:
         out += [f"  {e['start']:.6f} .. " + ("end of log" if e["end"] is None else f"{e['end']:.6f} s")
                 for e in f["episodes"][:LISTED_EPISODES]]
     b = r.get("bus_load")
-    if b is not None and b["peak"] is not None:
-        where = "no complete window: the whole log" if b["peak_window_start_s"] is None else \
-            f"window at {b['peak_window_start_s']:.3f} s"
+    if b is not None and b["span_s"] is not None:
         fd = f"; {b['fd_frames']} CAN FD frames, data phase at {b['data_bitrate']} bit/s" if b["fd_frames"] else ""
-        out += ["", f"bus load at {b['bitrate']} bit/s in {b['window_s']:g} s windows: mean {b['mean'] * 100:.2f} %,"
-                    f" peak {b['peak'] * 100:.2f} % ({where}){fd}"]
+        if b["mean"] is None:
+            load = ": one frame, no span to measure a load over"
+        elif b["peak"] is None:
+            load = (f": mean {b['mean'] * 100:.2f} % over the log's {_span(b['span_s'])}; no {b['window_s']:g} s "
+                    f"window (they start at multiples of {b['window_s']:g} s) lies wholly in it: no peak (--window "
+                    "sets shorter ones)")
+        else:
+            load = (f" in {b['window_s']:g} s windows: mean {b['mean'] * 100:.2f} % over the log's "
+                    f"{_span(b['span_s'])}, peak {b['peak'] * 100:.2f} % (window at {b['peak_window_start_s']:.3f} s)")
+        out += ["", f"bus load at {b['bitrate']} bit/s{load}{fd}"]
     alerts = r.get("intrusion", {}).get("alerts", [])
     out += ["", f"intrusion checks: {len(alerts)} findings"] + [f"  {a}" for a in alerts]
     v = r.get("verdict")

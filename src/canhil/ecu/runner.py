@@ -36,7 +36,7 @@ from canhil.ecu.wire import WireVehicleEcu
 from canhil.errors import InputError
 from canhil.record import Record
 from canhil.secure.attacks import Attacker, AttackSpec
-from canhil.secure.keys import key_for
+from canhil.secure.keys import KeyFile
 from canhil.secure.secoc import PROFILE_1
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
@@ -66,7 +66,7 @@ class VehicleSpec(Record):
     duration_s: float | None  # default: the scenario's duration
     sensor_period_s: float | None  # default: the DBC's GenMsgCycleTime
     command_timeout_s: float
-    secoc: Path | None  # key file: commands must be SecOC-secured (CAN FD) to be used
+    secoc: KeyFile | None  # keys: commands must be SecOC-secured (CAN FD) to be used
     attacks: tuple[AttackSpec, ...]  # attacker nodes on the emulated bus
     u_max: float | None  # the Fyf limit of the controller it runs with (that file's u_max), if known
     payload_counts: bool  # the summary counts each command payload used (see canhil.ecu.attacker)
@@ -75,7 +75,7 @@ class VehicleSpec(Record):
     def __init__(self, scenario: Manoeuvre, preset: BusPreset | None, params: VehicleParams | None = None,
                  faults: FaultPlan | None = None, trace: Path | None = None, record: bool = False,
                  duration_s: float | None = None, sensor_period_s: float | None = None,
-                 command_timeout_s: float = 0.05, secoc: Path | None = None, attacks: tuple[AttackSpec, ...] = (),
+                 command_timeout_s: float = 0.05, secoc: KeyFile | None = None, attacks: tuple[AttackSpec, ...] = (),
                  u_max: float | None = None, payload_counts: bool = False, plant: PlantSpec = ST) -> None:
         self._assign(locals())
         if params is None:
@@ -124,14 +124,14 @@ class ControllerSpec(Record):
     event_triggered: bool
     data_timeout_s: float | None  # default: 3 sensor periods, at least 30 ms (see canhil.ecu.timeouts)
     faults: FaultPlan
-    secoc: Path | None  # key file: send the commands SecOC-secured as CAN FD frames
+    secoc: KeyFile | None  # keys: send the commands SecOC-secured as CAN FD frames
     payload_counts: bool  # the summary counts each command payload sent (see canhil.ecu.attacker)
     dut: Dut | None  # the user's controller (canhil.hil), instead of a controller file
     sensor_period_s: float | None  # the period the sensor frames come at; default: VDM_Sensors' GenMsgCycleTime
 
     def __init__(self, controller: ControllerFile | None = None, period_s: float | None = None,
                  offset_s: float = DEFAULT_OFFSET_S, event_triggered: bool = False,
-                 data_timeout_s: float | None = None, faults: FaultPlan | None = None, secoc: Path | None = None,
+                 data_timeout_s: float | None = None, faults: FaultPlan | None = None, secoc: KeyFile | None = None,
                  payload_counts: bool = False, dut: Dut | None = None, sensor_period_s: float | None = None) -> None:
         self._assign(locals())
         if faults is None:
@@ -197,7 +197,7 @@ def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec:
         command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max,
         payload_counts=spec.payload_counts, plant=spec.plant)
     if spec.secoc is not None:
-        cfg.secoc_key = key_for(spec.secoc, contract.command.name)
+        cfg.secoc_key = spec.secoc.key(contract.command.name)
     if spec.preset is None:
         if spec.attacks:
             raise InputError("attacker nodes are nodes of the emulated bus: on the wire, start an attacker "
@@ -219,7 +219,7 @@ def make_controller(clock: Clock, contract: Contract, spec: ControllerSpec, send
                            event_triggered=spec.event_triggered, data_timeout_ns=timeout_ns,
                            faults=spec.faults, payload_counts=spec.payload_counts)
     if spec.secoc is not None:
-        cfg.secoc_key = key_for(spec.secoc, contract.command.name)
+        cfg.secoc_key = spec.secoc.key(contract.command.name)
     law: Law = PackagedLaw(spec.controller) if spec.dut is None else \
         DutLaw(spec.dut, contract, clock.now, cfg.period_ns)
     return ControllerEcu(clock, contract, law, cfg, send)
