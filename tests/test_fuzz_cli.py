@@ -60,11 +60,15 @@ OPTIONS = [
     (["bus", "analyze", str(DBC), "--bitrate", "500000"], "--sporadic-ms"),
     (["trace", "review", LOG], "--bitrate"), (["trace", "review", LOG], "--window"),
     (["trace", "review", LOG], "--data-bitrate"), (SIMULATE, "--data-bitrate"),
-    *((ATTACK_RUN, name) for name in ("--bitrate", "--time-scale", "--max-lateness")),
+    *((ATTACK_RUN, name) for name in ("--bitrate", "--time-scale", "--max-lateness", "--wait")),
     (["codesign"], "--safety"), (["codesign"], "--bitrate"), (["codesign"], "--sensor-period"),
     (["codesign"], "--controller-period"), (["codesign"], "--sensor-id"), (["codesign"], "--command-id"),
     (["sweep"], "--samples"), (["sweep"], "--seed"), (["sweep"], "--duration"), (["sweep"], "--workers"),
     (SIM, "--tracking-factor"), (VEHICLE, "--tracking-factor"), (VEHICLE, "--u-max"), (RUN, "--tracking-factor"),
+    (SIM, "--view-speed"), (SIM, "--view-linger"), (VEHICLE, "--view-linger"), (VEHICLE, "--view-bound"),
+    (RUN, "--view-linger"), (["trace", "view", LOG], "--view-speed"), (["trace", "view", LOG], "--view-linger"),
+    (["trace", "view", LOG], "--bitrate"), (["trace", "view", LOG], "--window"),
+    (["trace", "view", LOG], "--data-bitrate"),
 ]
 
 
@@ -97,6 +101,8 @@ def _cheap(args: argparse.Namespace) -> bool:
     cmd = args.command
     if cmd in ("synth", "paper", "run", "codesign", "sweep", "attack"):
         return False  # minutes of design or runs, or a real interface: their values are checked at parse
+    if getattr(args, "view", None) is not None:
+        return False  # a live view serves until Ctrl-C or --view-linger: its values are checked at parse
     duration = getattr(args, "duration", None) or 0.05
     return duration <= 0.2 and duration * getattr(args, "time_scale", 1.0) <= 0.5
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -102,8 +103,11 @@ def test_loop_delay_matches_ground_truth(tmp_path):
     assert d["count"] == len(expected) and d["unmatched"] == 0
     assert d["min"] == pytest.approx(expected.min(), abs=1e-6)
     assert d["max"] == pytest.approx(expected.max(), abs=1e-6)
-    assert d["median"] == pytest.approx(np.median(expected), abs=1e-6)
-    assert d["p99"] == pytest.approx(np.percentile(expected, 99), abs=1e-6)
+    # nearest rank, reported as ResponseStats reports it (never below, at most 0.1 % above): the vehicle's figures
+    ranked = np.sort(expected)
+    for key, p in (("median", 50), ("p99", 99)):
+        true = ranked[math.ceil(p / 100 * len(ranked)) - 1]
+        assert true - 1e-9 <= d[key] <= true * 1.001 + 1e-9
     assert sum(d["histogram"]["counts"]) == len(expected)
     assert r["time_base"] == "ecu" and r["clock_offset_s"] == 0.0
 
@@ -356,3 +360,82 @@ def test_bus_load_windows_are_those_of_a_load_meter_and_cost_entries_per_frame_n
     assert load.peak_window() == meter.peak_window(load.end, load.begin)
     assert load.mean() == meter.mean(load.end, load.begin)
     assert len(load._windows) + len(load._runs) <= 3 * frames
+
+
+def test_a_log_without_a_whole_window_has_no_peak_and_its_mean_over_its_span(tmp_path, capsys):
+    """A log shorter than one load window: no window's load can be measured, so there is no peak, and the
+    mean is over the log's own span, which the text names; a single frame has no span at all (its mean would
+    be 100 % by construction)."""
+    one, two = tmp_path / "one.log", tmp_path / "two.log"
+    one.write_text("(0.000656) can0 050#32E5DFAE\n")
+    two.write_text("(0.000656) can0 050#32E5DFAE\n(0.001560) can0 0B0#C34C2D6B53C49642\n")
+    code, out, _ = run_cli(["trace", "review", str(one), "--bitrate", "500000", "--json"], capsys)
+    load = json.loads(out)["bus_load"]
+    assert code == 0 and load["mean"] is None and load["peak"] is None
+    code, out, _ = run_cli(["trace", "review", str(one), "--bitrate", "500000"], capsys)
+    assert "one frame, no span to measure a load over" in out and "100.00 %" not in out
+    code, out, _ = run_cli(["trace", "review", str(two), "--bitrate", "500000", "--json"], capsys)
+    load = json.loads(out)["bus_load"]
+    bits = [exact_bits(Frame(0x050, bytes.fromhex("32E5DFAE"))),
+            exact_bits(Frame(0x0B0, bytes.fromhex("C34C2D6B53C49642")))]
+    span = 0.001560 - (0.000656 - bits[0] / BITRATE)
+    assert load["peak"] is None and load["span_s"] == pytest.approx(span)
+    assert load["mean"] == pytest.approx(sum(bits) / BITRATE / span)
+    code, out, _ = run_cli(["trace", "review", str(two), "--bitrate", "500000"], capsys)
+    line = next(line for line in out.splitlines() if line.startswith("bus load"))
+    assert f"mean {100 * load['mean']:.2f} % over the log's {span * 1000:.3f} ms" in line
+    assert "no peak" in line and "(window at" not in line
+
+
+def test_the_vehicles_fallbacks_are_replayed_from_the_commands(tmp_path):
+    """The vehicle falls back at a command it does not apply, and after 50 ms without one."""
+    truth = build_log(tmp_path / "f.log", garbage=False, fallback=range(150, 160))
+    r = review(tmp_path / "f.log")
+    f = r["fallback"]
+    assert f["events"] == 1 and f["loop_closed_at_s"] == pytest.approx(truth.delays[0], abs=1e-6)
+    resumed = 1.60 + 0.002 + (160 % 7) * 0.0005
+    steered = (truth.fallback_times[0] - truth.delays[0]) + (r["end_s"] - resumed)
+    assert f["steered_fraction"] == pytest.approx(steered / r["duration_s"], rel=1e-9)
+    assert f["episodes"] == [{"start": pytest.approx(truth.fallback_times[0], abs=1e-6),
+                              "end": pytest.approx(1.60 + 0.002 + (160 % 7) * 0.0005, abs=1e-6)}]
+    build_log(tmp_path / "d.log", garbage=False, drop=range(50, 60), late={49: 0.0})  # 110 ms without a command
+    f = review(tmp_path / "d.log")["fallback"]
+    last = 0.49 + 0.002 + (49 % 7) * 0.0005
+    assert f["events"] == 1 and f["episodes"][0]["start"] == pytest.approx(last + 0.05, abs=1e-6)
+    build_log(tmp_path / "ok.log", garbage=False, drop=range(50, 53))  # 40 ms: within the timeout
+    assert review(tmp_path / "ok.log")["fallback"]["events"] == 0
+
+
+def test_the_verdict_is_a_table_of_named_checks_that_skips_what_it_cannot_judge(tmp_path, capsys):
+    build_log(tmp_path / "t.log", garbage=False)  # the driver's request never stays at 0: no window to judge
+    r = review(tmp_path / "t.log", limits=Limits(tau_max_s=0.02, u_max=U_MAX))
+    checks = {c["name"]: c for c in r["verdict"]["checks"]}
+    assert list(checks) == ["loop_closed", "loop_delay_bound", "limits_respected", "no_oscillation",
+                            "no_saturation_after_steering", "no_fallback"]
+    assert checks["loop_delay_bound"] == {"name": "loop_delay_bound", "value": pytest.approx(0.005), "limit": 0.02,
+                                          "unit": "s", "passed": True, "message": "", "relation": "<=",
+                                          "status": "passed"}
+    oscillation = checks["no_oscillation"]
+    assert oscillation["status"] == "skipped" and "does not return to 0" in oscillation["message"]
+    assert r["verdict"]["passed"]  # skipped is not failed; the table says what was not judged
+    code, out, _ = run_cli(["trace", "review", str(tmp_path / "t.log"), "--controller", str(HINF)], capsys)
+    assert code == 0 and "verdict: PASS (2 of 6 checks skipped: the log cannot tell)" in out and "no_oscillation" in out
+
+
+def test_sampling_instants_that_are_not_regular_are_not_measured_and_cost_no_memory(tmp_path):
+    """Samples 1 ms apart, then none for a day: a grid of the median spacing over the log's span would hold 86
+    million points. The measure refuses samples that do not fill their grid, and says why."""
+    contract = Contract.load(DBC)
+    lines = []
+    for k in range(400):
+        t = k * 0.001 + (86_400.0 if k >= 200 else 0.0)
+        st = sample_time_ms(round(t * 1e9))
+        sensors = contract.sensors.encode({"YawRate": 0.0, "LatAccel": 0.0, "VehSpeed": 30.0, "SteerWheelReq": 0.0,
+                                           "SampleTime": st}, counter=k % 15)
+        chassis = contract.chassis.encode({"FyfActual": 10.0, "LatVelocity": 0.0, "SteerAngleActual": 0.0},
+                                          counter=k % 15)
+        lines += [f"({t + 0.0002:.6f}) can0 1A0#{sensors.hex().upper()}\n",
+                  f"({t + 0.0004:.6f}) can0 1A2#{chassis.hex().upper()}\n"]
+    (tmp_path / "r.log").write_text("".join(lines))
+    osc = review(tmp_path / "r.log")["oscillation"]
+    assert osc["samples"] == 400 and osc["fyf_hf_rms_n"] is None and "not regular" in osc["problem"]

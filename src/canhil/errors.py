@@ -59,6 +59,10 @@ class LatenessError(CanhilError, TimeoutError):
     """A real-time run fell further behind emulated time than its bound allows (the host cannot keep up)."""
 
 
+class SilentBusError(CanhilError, TimeoutError):
+    """What a node waits for never came on the bus (an attacker on a channel where the loop does not run)."""
+
+
 class E2EError(CanhilError, ValueError):
     """A received frame fails its end-to-end protection (length, CRC, counter)."""
 
@@ -82,3 +86,7 @@ class DutError(CanhilError, RuntimeError):
 
 class FmuError(CanhilError, RuntimeError):
     """An FMU cannot be opened or run: not an FMU, no co-simulation, a variable missing, a call that failed."""
+
+
+class ViewError(CanhilError, OSError):
+    """The live view cannot be served (its address is taken or not this machine's, its server did not start)."""

@@ -7,10 +7,12 @@ import json
 import math
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 from canhil.bus.units import MAX_BITRATE, MIN_BITRATE
 from canhil.files import write_text  # noqa: F401 - the one writer, for the subcommands
+from canhil.secure.keys import KeyFile, load_key_file
 
 
 def print_json(obj: Any) -> None:
@@ -24,6 +26,15 @@ def _jsonable(obj: Any) -> Any:
     if hasattr(obj, "__float__"):
         return float(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def read_key_file(path: Any, command: str, *, warn: bool = True) -> KeyFile:
+    """A key file, read once, with one line of warning on stderr when others may read it (``warn``)."""
+    keys = load_key_file(path)
+    exposure = keys.exposure()
+    if exposure is not None and warn:
+        print(f"canhil {command}: warning: {exposure}", file=sys.stderr)
+    return keys
 
 
 def format_table(rows: Iterable[Mapping[str, Any]], columns: Sequence[str]) -> str:
@@ -92,3 +103,12 @@ def subparsers(parser: argparse.ArgumentParser, prefix: str = "") -> list[tuple[
             for name, sub in action.choices.items():
                 out += [(f"{prefix}{name}", sub), *subparsers(sub, f"{prefix}{name} ")]
     return out
+
+
+def add_plant(p: argparse.ArgumentParser, what: str = "the vehicle model") -> None:
+    p.add_argument("--plant", default="st", metavar="KIND",
+                   help=f"{what}: st (single track, the design's, default), mb (the CommonRoad multi-body model of "
+                        "the paper's car), mb:SET (a CommonRoad car: ford-escort, bmw-320i, vw-vanagon) or FILE.fmu (a "
+                        "co-simulation FMU, FMI 2.0/3.0)")
+    p.add_argument("--plant-map", type=Path, metavar="FILE.toml",
+                   help="how the plant FMU's variables map to canhil's plant inputs and outputs (default: by name)")

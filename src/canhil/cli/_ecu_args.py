@@ -6,9 +6,9 @@ import argparse
 import hashlib
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from canhil.bus.presets import get_preset
+from canhil.bus.presets import WIRE, get_preset
 from canhil.cache import cached, source_digest
 from canhil.cli import _common as t
 from canhil.cli import _dut
@@ -17,11 +17,14 @@ from canhil.control.law import LAWS, ControllerFile, default_controller_path, lo
 from canhil.ecu.faults import KINDS as FAULT_KINDS
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
-from canhil.errors import InputError, ParseError
+from canhil.errors import InputError, NotBuiltError, ParseError
 from canhil.files import check_writable, write_text
 from canhil.vehicle.manoeuvres import MANOEUVRES, get_manoeuvre
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plants import parse_plant
+
+if TYPE_CHECKING:
+    from canhil.secure.keys import KeyFile
 
 
 def add_network(p: argparse.ArgumentParser) -> None:
@@ -39,24 +42,20 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--summary", type=Path, metavar="FILE.json", help="also write the summary to this file")
 
 
-def add_vehicle(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--bus", default="loaded", metavar="PRESET", help="bus preset: ideal, loaded or one of "
-                   "--presets (default: loaded)")
+def add_vehicle(p: argparse.ArgumentParser, *, wire: bool = False) -> None:
+    """The vehicle ECU's options; ``wire``: ``--bus wire`` (a real bus's own timing) is one of the choices."""
+    what = (f"bus preset: ideal, loaded or one of --presets; or {WIRE} for the real bus's own timing (no "
+            "emulation)") if wire else "bus preset: ideal, loaded or one of --presets"
+    p.add_argument("--bus", default="loaded", metavar="PRESET", help=f"{what} (default: loaded)")
     p.add_argument("--presets", type=Path, metavar="FILE.toml", help="extra bus presets")
     p.add_argument("--scenario", default="slc", help=f"manoeuvre: {', '.join(MANOEUVRES)} (default: slc)")
-    add_plant(p)
+    t.add_plant(p)
     p.add_argument("--mu", type=t.friction, help="road friction (default: the scenario's)")
     p.add_argument("--duration", type=t.duration, metavar="S", help="run length (default: the scenario's)")
     p.add_argument("--trace", type=Path, metavar="FILE.log", help="write the emulated wire as a candump -L log")
     p.add_argument("--vehicle-fault", action="append", default=[], metavar="MSG:KIND:T0-T1",
                    help="make the vehicle ECU corrupt its own frames of MSG from T0 to T1 s (kinds: "
                         f"{' '.join(FAULT_KINDS)}; repeatable)")
-
-
-def add_plant(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--plant", default="st", metavar="KIND",
-                   help="the vehicle model: st (single track, the design's, default), mb (the CommonRoad multi-body "
-                        "model of the paper's car) or mb:SET (a CommonRoad car: ford-escort, bmw-320i, vw-vanagon)")
 
 
 def add_secoc(p: argparse.ArgumentParser, *, payload_counts: bool = False) -> None:
@@ -109,14 +108,23 @@ def add_controller(p: argparse.ArgumentParser, *, required: bool = False) -> Non
                         f"{' '.join(FAULT_KINDS)}; repeatable)")
 
 
-def vehicle_spec(args: argparse.Namespace) -> VehicleSpec:
+def refuse_view_on_wire(args: argparse.Namespace, spec: VehicleSpec) -> None:
+    """The live view draws the emulated bus (its load, its frames' times): on the wire there is none to draw."""
+    if spec.preset is None and (getattr(args, "view", None) is not None or getattr(args, "view_fds", None)):
+        raise NotBuiltError(f"the live view (--view) shows the emulated bus: it is not built for --bus {WIRE}")
+
+
+def vehicle_spec(args: argparse.Namespace, *, wire: bool = False) -> VehicleSpec:
+    """The vehicle's spec from its options; ``wire``: ``--bus wire`` means no preset (the real bus's timing)."""
     scenario = get_manoeuvre(args.scenario)
     if args.mu is not None:
         scenario = scenario.replace(mu=args.mu)
-    spec = VehicleSpec(scenario=scenario, preset=get_preset(args.bus, args.presets),
+    preset = None if wire and args.bus == WIRE else get_preset(args.bus, args.presets)
+    spec = VehicleSpec(scenario=scenario, preset=preset,
                        faults=FaultPlan.parse(args.vehicle_fault), trace=args.trace,
-                       duration_s=args.duration, secoc=getattr(args, "secoc", None),
-                       payload_counts=getattr(args, "payload_counts", False), plant=parse_plant(args.plant))
+                       duration_s=args.duration, secoc=key_file(args),
+                       payload_counts=getattr(args, "payload_counts", False),
+                       plant=parse_plant(args.plant, args.plant_map))
     if getattr(args, "u_max", None) is not None:
         spec.u_max = args.u_max
     elif _dut.load_dut(args) is not None:
@@ -144,11 +152,20 @@ def controller_spec(args: argparse.Namespace) -> ControllerSpec:
     dut = _dut.load_dut(args)
     spec = ControllerSpec(controller=controller_file(args) if dut is None else None, period_s=args.period,
                           event_triggered=args.event_triggered, faults=FaultPlan.parse(args.controller_fault),
-                          secoc=getattr(args, "secoc", None), payload_counts=getattr(args, "payload_counts", False),
+                          secoc=key_file(args), payload_counts=getattr(args, "payload_counts", False),
                           dut=dut)
     if args.offset is not None:
         spec.offset_s = args.offset
     return spec
+
+
+def key_file(args: argparse.Namespace) -> KeyFile | None:
+    """The ``--secoc`` key file, read once however many ECUs of the command use it."""
+    if getattr(args, "secoc", None) is None:
+        return None
+    if getattr(args, "_key_file", None) is None:  # canhil run only checks it: each of its ECU processes warns
+        args._key_file = t.read_key_file(args.secoc, args.command, warn=args.command != "run")
+    return args._key_file
 
 
 def check_outputs(args: argparse.Namespace) -> None:
@@ -201,6 +218,15 @@ def _limit(s: dict[str, Any]) -> str:
     return "unknown (no --controller/--law)" if u_max is None else f"{u_max:.0f} N"
 
 
+def _bus_line(s: dict[str, Any]) -> str:
+    """The bus and whose timing the loop saw: the emulated preset's, or the real bus's own."""
+    bus = s.get("bus", {})
+    if s.get("bus_timing") == WIRE:
+        return f"bus {bus.get('name', '?')}: the wire's own timing, no emulation"
+    rate = bus.get("bitrate")
+    return f"bus {bus.get('name', '?')}" + (f": emulated at {rate / 1e3:g} kbit/s" if rate else "")
+
+
 def summary_text(s: dict[str, Any]) -> str:
     """A short readable account of a run."""
     return "\n".join([_run_text(s), *_dut.fault_lines(s)])
@@ -211,22 +237,31 @@ def _run_text(s: dict[str, Any]) -> str:
     law = f", law {s['law']}" if s.get("law") else ""  # the vehicle ECU alone does not know the controller
     plant = f", plant {s['plant']}" if s.get("plant", "st") != "st" else ""
     lines = [
-        f"scenario {s.get('scenario', '?')}{law}{plant}, bus {s.get('bus', {}).get('name', '?')} "
-        f"({s.get('mode', '?')}, {s.get('duration_s', 0):.3g} s)",
+        f"scenario {s.get('scenario', '?')}{law}{plant}, {_bus_line(s)} ({s.get('mode', '?')}, "
+        f"{s.get('duration_s', 0):.3g} s)",
         f"  yaw-rate error RMS {s['rms_yaw_error_deg_s']:.3f} deg/s, peak {s['peak_yaw_error_deg_s']:.3f} deg/s",
         f"  |Fyf| max {s['max_abs_fyf_n']:.1f} N (demand max {_newtons(s['max_abs_fyf_demand_n'])}, "
-        f"limit {_limit(s)}), saturated {_percent(s['saturated_fraction'])} of commands",
+        f"limit {_limit(s)}), {s['commands_applied']} commands applied, {_saturated(s['saturated_fraction'])}",
     ]
     if s.get("commands_over_limit"):
         lines.append(f"  {s['commands_over_limit']} applied commands exceeded the controller's limit")
     measured = "" if s.get("loop_delay_measure", "echo") == "echo" else \
         " (from the newest sample delivered before the command: the command has no echo)"
+    wire = s.get("bus_timing") == WIRE
     if d.get("count"):
-        lines.append(f"  loop delay (sampling -> command in effect) min {1e3 * d['min_s']:.2f} ms, median "
+        ends = "command received (its receive timestamp)" if wire else "command in effect"
+        lines.append(f"  loop delay (sampling -> {ends}) min {1e3 * d['min_s']:.2f} ms, median "
                      f"{1e3 * d['median_s']:.2f} ms, p99 {1e3 * d['p99_s']:.2f} ms, max {1e3 * d['max_s']:.2f} ms "
                      f"over {d['count']} commands{measured}")
     else:
         lines.append("  loop delay: no command took effect")
+    late = s.get("apply_lateness_s", {})
+    if wire and late.get("count"):
+        lines.append(f"  commands handled after their receipt: median {1e3 * late['median_s']:.3f} ms, "
+                     f"max {1e3 * late['max_s']:.3f} ms (this host's share, not in the loop delay)")
+    if s.get("unstamped_commands"):
+        lines.append(f"  {s['unstamped_commands']} commands had a receive timestamp off this host's clock: their "
+                     "loop delay ends when they were handled")
     load = s.get("bus_load", {})
     if load:
         lines.append(f"  bus load mean {100 * load.get('mean', 0):.1f} %, peak {100 * load.get('peak', 0):.1f} %")
@@ -239,6 +274,7 @@ def _run_text(s: dict[str, Any]) -> str:
         lines.append(f"  analytical worst case {worst} (sensor + sampling + command), observed max {observed}, "
                      f"designed for tau_max {1e3 * tau:.1f} ms{verified}")
     lines += lateness_lines(s)
+    lines += _fmu_plant_lines(s)
     event = s.get("plant_event")
     if event:
         lines.append(f"  the plant left its valid range at t = {event['t_s']:.4f} s: {event['what']}; the run "
@@ -246,6 +282,8 @@ def _run_text(s: dict[str, Any]) -> str:
     e2e = s.get("e2e_errors", {})
     n_e2e = _total(e2e)  # by side, message and kind once merged; by message and kind in one ECU's summary
     lines.append(f"  E2E errors {n_e2e}, fallback events {s.get('fallback_events', {})}")
+    if n_e2e:
+        lines.append(f"  E2E errors by kind: {_kinds(e2e)}")
     return "\n".join(lines)
 
 
@@ -253,12 +291,37 @@ def _newtons(value: float | None) -> str:
     return "not on this network" if value is None else f"{value:.1f} N"
 
 
-def _percent(fraction: float | None) -> str:
-    return "(no status on this network)" if fraction is None else f"{100 * fraction:.1f} %"
+def _saturated(fraction: float | None) -> str:
+    return "saturation unknown (no status on this network)" if fraction is None else \
+        f"saturated {100 * fraction:.1f} % of them"
+
+
+def _fmu_plant_lines(s: dict[str, Any]) -> list[str]:
+    """What an FMU plant took and gave, and that its road is its own when it takes no friction."""
+    variables = s.get("plant_variables")
+    if not variables:
+        return []
+    ins, outs = variables["inputs"], variables["outputs"]
+    own = "" if "RoadFriction" in ins else "; it takes no RoadFriction: its road is its own, --mu does not reach it"
+    return [f"  the FMU plant takes {', '.join(ins)} and gives {', '.join(outs)}{own}"]
 
 
 def _total(counts: dict[str, Any]) -> int:
     return sum(_total(v) if isinstance(v, dict) else v for v in counts.values())
+
+
+def _kinds(e2e: dict[str, Any]) -> str:
+    """``LCC_Command at the vehicle: WRONG_CRC 2, REPEATED 1; ...``: the nonzero counts by message and kind, in a
+    merged summary (``received_by_vehicle``, ``received_by_controller``) or in one ECU's."""
+    sides = {k.removeprefix("received_by_"): v for k, v in e2e.items() if k.startswith("received_by_")}
+    by_side = sides if sides else {"": e2e}
+    parts = []
+    for side, messages in by_side.items():
+        for message, kinds in messages.items():
+            counts = ", ".join(f"{kind} {n}" for kind, n in kinds.items() if n)
+            if counts:
+                parts.append(f"{message}{f' at the {side}' if side else ''}: {counts}")
+    return "; ".join(parts)
 
 
 def security_text(s: dict[str, Any]) -> str:

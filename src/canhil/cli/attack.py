@@ -11,10 +11,9 @@ from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
 from canhil.cli._common import print_json, write_text
 from canhil.control.law import LAWS, default_controller_path, load_controller
-from canhil.ecu.attacker import AttackerSpec
+from canhil.ecu.attacker import DEFAULT_WAIT_S, AttackerSpec
 from canhil.ecu.realtime_runner import run_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec
-from canhil.errors import FileAccessError
 from canhil.paper.attacks import DEFAULT_ATTACKS, attack_report, markdown
 from canhil.secure.attacks import AttackSpec
 from canhil.vehicle.manoeuvres import MANOEUVRES, get_manoeuvre
@@ -51,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     rt.add_transport(a, lateness_default="none: an attacker only reports how late it ran")
     a.add_argument("--bitrate", type=t.bitrate, default=500_000, metavar="N",
                    help="bit/s the flood's load refers to (default 500000)")
+    a.add_argument("--wait", type=t.duration, default=DEFAULT_WAIT_S, metavar="S",
+                   help="give up with an error if no command that steers the car is seen within S seconds, "
+                        f"counted like T0-T1 in emulated time (default {DEFAULT_WAIT_S:g})")
     ea.add_common(a)
     a.set_defaults(_exit_at_once=True)
 
@@ -60,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    spec = AttackerSpec(AttackSpec.parse(args.attack), bitrate=args.bitrate)
+    spec = AttackerSpec(AttackSpec.parse(args.attack), bitrate=args.bitrate, wait_s=args.wait,
+                        channel=f"{args.interface} channel {args.channel}")
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale, dbc=args.dbc,
                            network=args.network,
                            on_ready=rt.ready_callback(args.ready_file), busy_wait=args.busy_wait,
@@ -74,11 +77,10 @@ def _run(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     presets = [get_preset(name, args.presets) for name in args.bus or ("ideal", "loaded")]
     attacks = [AttackSpec.parse(a) for a in args.attack or DEFAULT_ATTACKS]
-    if args.secoc is not None and not args.secoc.is_file():
-        raise FileAccessError(f"{args.secoc}: key file not found")
+    keys = t.read_key_file(args.secoc, COMMAND) if args.secoc is not None else None
     vehicle = VehicleSpec(scenario=get_manoeuvre(args.scenario), preset=presets[0])
     controller = ControllerSpec(controller=load_controller(default_controller_path(args.law)))
-    report = attack_report(vehicle, controller, presets, attacks, key_file=args.secoc)
+    report = attack_report(vehicle, controller, presets, attacks, key_file=keys)
     text = markdown(report)
     if args.out is not None:
         write_text(args.out, text + "\n", "report")

@@ -11,8 +11,12 @@ import math
 from collections import Counter
 from typing import Any
 
-from canhil.bus.stats import ResponseStats
 from canhil.vehicle.plant import PlantOutputs, TrackingStats
+
+# The kind counted for an intact, new frame that a receiver did not use because earlier errors left its E2E
+# state machine INVALID (the E2E statuses name the others: WRONG_CRC, WRONG_LENGTH, REPEATED, WRONG_SEQUENCE,
+# OK_SOME_LOST)
+INVALID_STATE = "INVALID_STATE"
 
 
 class RunMetrics:
@@ -31,6 +35,16 @@ class RunMetrics:
         self._max_demand = 0.0
         self.e2e: Counter[tuple[str, str]] = Counter()
         self.fallbacks = 0  # the vehicle went back to the driver's steering
+
+    @property
+    def commands(self) -> int:
+        """Commands applied so far."""
+        return self._commands
+
+    @property
+    def saturated(self) -> int:
+        """Of those, commands that said SATURATED."""
+        return self._saturated
 
     def sample(self, out: PlantOutputs, r_ref: float) -> None:
         """One point of the grid (the vehicle ECU adds its own with :meth:`Plant.advance_and_sample`)."""
@@ -52,7 +66,9 @@ class RunMetrics:
         self.fallbacks += 1
 
     def summary(self, bus: dict[str, Any]) -> dict[str, Any]:
-        """Everything measured, with the bus figures of :meth:`BusSession.summary` at the end of the run."""
+        """Everything measured, with the bus figures at the end of the run (:func:`bus_figures` of the emulated
+        bus, or the wire's own: ``frames``, ``lost_frames``, ``response_s``, ``frames_per_s``, ``bus_load``,
+        ``error_frames``)."""
         errors: dict[str, dict[str, int]] = {}
         for (msg, kind), n in sorted(self.e2e.items()):
             errors.setdefault(msg, {})[kind] = n
@@ -69,14 +85,15 @@ class RunMetrics:
             "commands_over_limit": None if self.u_max is None else self._over_limit,
             "saturated_fraction": (self._saturated / self._commands if self._commands else 0.0)
             if self._status else None,
-            **_bus_summary(bus),
+            **bus,
             "e2e_errors": errors,
             "fallback_events": {"vehicle": self.fallbacks},
         }
 
 
 
-def _bus_summary(bus: dict[str, Any]) -> dict[str, Any]:
+def bus_figures(bus: dict[str, Any]) -> dict[str, Any]:
+    """The run summary's figures of an emulated bus, from :meth:`BusSession.summary`."""
     load = {k: bus["bus_load"][k] for k in ("window_s", "mean", "peak")}  # not every window of a long run
     messages = sorted(bus["messages"], key=lambda m: m["name"])
     return {
@@ -89,10 +106,3 @@ def _bus_summary(bus: dict[str, Any]) -> dict[str, Any]:
         "error_frames": bus["error_frames"],
     }
 
-
-def delay_summary(stats: ResponseStats) -> dict[str, Any]:
-    """count, min_s, median_s, p99_s, max_s, mean_s of a streaming delay statistic."""
-    out = stats.summary()
-    median = stats.percentile(50)
-    out["median_s"] = None if median is None else float(median * stats.tick_s)
-    return out

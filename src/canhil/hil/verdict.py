@@ -31,9 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from canhil.control.measures import OSCILLATION_FRACTION, fyf_oscillation, oscillation_limit  # the one measure
 from canhil.hil.floor import Floor
-from canhil.paper.claims import OSCILLATION_FRACTION
-from canhil.paper.measures import fyf_oscillation  # the one place the oscillation measure is imported from
 
 PASSED, FAILED, SKIPPED = "passed", "failed", "skipped"
 LOOP_CLOSED_FRACTION = 0.9
@@ -167,7 +166,7 @@ def _oscillation(metrics: Mapping[str, Any], series: Mapping[str, np.ndarray] | 
     if osc.rms_n is None:
         return _skip("no_oscillation", "the steering does not end long enough before the run does: no window "
                                        "after it to look for an oscillation")
-    limit = OSCILLATION_FRACTION * u_max
+    limit = oscillation_limit(u_max)
     return _check("no_oscillation", osc.rms_n <= limit, osc.rms_n, limit,
                   f"Fyf above 3 Hz from {osc.window_s[0]:.2f} s: RMS {osc.rms_n:.1f} N, strongest at "
                   f"{osc.peak_hz:.1f} Hz (limit {limit:.1f} N, {100 * OSCILLATION_FRACTION:g} % of u_max)")

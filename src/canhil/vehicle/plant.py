@@ -84,6 +84,7 @@ class CompiledPlant:
     _step: float
     _delta_cmd: float
     _outputs: PlantOutputs | None
+    variables: dict[str, dict[str, str]] = {}  # no FMU's variables to name
 
     @property
     def vx(self) -> float:
@@ -133,6 +134,9 @@ class CompiledPlant:
         if self._outputs is None:
             self._outputs = PlantOutputs(*self._core.snapshot(self._delta_cmd))
         return self._outputs
+
+    def close(self) -> None:
+        """Nothing to free: the state lives in the compiled object."""
 
 
 class Plant(CompiledPlant):
