@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _tap(server, args: argparse.Namespace, vehicle, controller) -> ViewTap:
     """The view's tap of this run, with the summary keys the run adds to the vehicle ECU's."""
-    budget = loop_budget(vehicle, controller, dbc=args.dbc)
+    budget = loop_budget(vehicle, controller, dbc=args.dbc, network=args.network)
     extra = {"mode": "virtual-time", "duration_s": vehicle.duration_ns / 1e9, "scenario": vehicle.scenario.name,
              "law": None if controller.controller is None else controller.controller.law,
              "loop_delay_budget": budget.to_dict(), "tau_max_s": controller.tau_max}
