@@ -44,7 +44,7 @@ def test_sim_runs_on_a_map_and_says_how_it_measured_the_loop_delay(networks, cap
     code, out, _ = cli(["sim", "--network", str(networks[0]), "--bus", "ideal", "--duration", "2"], capsys)
     assert code == 0
     assert "over 200 commands (from the newest sample delivered before the command: the command has no echo)" in out
-    assert "saturated (no status on this network) of commands" in out
+    assert "saturation unknown (no status on this network)" in out
     code, out, _ = cli(["sim", "--network", str(networks[0]), "--bus", "ideal", "--duration", "2", "--json"], capsys)
     s = json.loads(out)
     assert code == 0 and s["loop_delay_measure"] == "newest-delivered-sample" and s["commands_applied"] == 200
@@ -82,7 +82,7 @@ def test_bus_analyze_of_a_map_gives_the_control_frames_among_the_restbus_and_the
     assert "loop (YawSensorCluster, ChassisState, SteerCommand): worst-case loop delay" in out
     # the same DBC without the map: no cycle time at all
     code, _, err = cli(["bus", "analyze", str(prius.with_suffix(".dbc")), "--bitrate", "250000"], capsys)
-    assert code == 1 and "no message has a cycle time" in err
+    assert code == 1 and "none with a cycle time" in err
 
 
 def test_bus_simulate_plays_the_maps_periods(networks, capsys):
