@@ -98,7 +98,7 @@ nav:
       - DBC files and logs, as cantools reads them: dbc-and-cantools.md
       - Test your own controller: your-controller.md
       - Watch the loop live: live-view.md
-  - The network contract: network.md
+  - Your network: network.md
   - The wire protocol: protocol.md
   - Architecture: architecture.md
   - Results:

@@ -65,6 +65,7 @@ def _run(args: argparse.Namespace) -> int:
     spec = AttackerSpec(AttackSpec.parse(args.attack), bitrate=args.bitrate, wait_s=args.wait,
                         channel=f"{args.interface} channel {args.channel}")
     summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale, dbc=args.dbc,
+                           network=args.network,
                            on_ready=rt.ready_callback(args.ready_file), busy_wait=args.busy_wait,
                            max_lateness_s=args.max_lateness)
     summary.update(interface=args.interface, channel=args.channel)

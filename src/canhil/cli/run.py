@@ -18,6 +18,7 @@ from canhil.cli import _ecu_args as ea
 from canhil.cli import _realtime as rt
 from canhil.cli import _view as vw
 from canhil.cli._common import MAX_DURATION_S
+from canhil.codec.network import open_network
 from canhil.ecu.attacker import attribute_commands
 from canhil.ecu.processes import READY_TIMEOUT_S, run_two_processes
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, loop_budget, merge_summaries
@@ -53,6 +54,8 @@ def _transport(args: argparse.Namespace) -> list[str]:
         common += ["--max-lateness", str(args.max_lateness)]
     if args.dbc:
         common += ["--dbc", args.dbc]
+    if args.network is not None:
+        common += ["--network", str(args.network)]
     return common
 
 
@@ -110,16 +113,20 @@ def run(args: argparse.Namespace) -> int:
                          "loop in virtual time, or a real interface such as --interface socketcan --channel vcan0")
     ea.check_outputs(args)
     started = time.perf_counter()
-    vehicle = ea.vehicle_spec(args, wire=True)  # validate scenario, preset, faults and keys before starting anything
+    # validate scenario, preset, faults, keys and network before starting anything
+    vehicle = ea.vehicle_spec(args, wire=True)
     ea.refuse_view_on_wire(args, vehicle)
     controller = ea.controller_spec(args)
+    db, contract = open_network(args.network, args.dbc)
+    vehicle.check(db, contract, controller.period_s, controller.event_triggered)
+    controller.check(db, contract)
     bitrate = vehicle.preset.bitrate if vehicle.preset is not None else None
     attackers = _attackers(args, [AttackSpec.parse(a) for a in args.attack], bitrate, vehicle.duration_ns / 1e9)
     veh_args, ctl_args = _passthrough(args)
     judged = _dut.wants_verdict(args)
     # the wire's own timing has no analytical bound here (and the view, which shows it, is not built for it)
     bounded = (judged or args.view is not None) and vehicle.preset is not None
-    budget = loop_budget(vehicle, controller, dbc=args.dbc) if bounded else None
+    budget = loop_budget(vehicle, controller, dbc=args.dbc, network=args.network) if bounded else None
     with vw.serving(args, COMMAND) as server, tempfile.TemporaryDirectory(prefix="canhil-run-series-") as tmp:
         series_file = Path(tmp) / "series.json"
         if judged:

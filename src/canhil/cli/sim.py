@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     vehicle.attacks = tuple(AttackSpec.parse(a) for a in args.attack)
     with vw.serving(args, COMMAND) as server:
         tap = None if server is None else _tap(server, args, vehicle, controller)
-        result = simulate(vehicle, controller, dbc=args.dbc, python_can=args.python_can,
+        result = simulate(vehicle, controller, dbc=args.dbc, network=args.network, python_can=args.python_can,
                           attach=None if tap is None else tap.attach)
         s = result.summary
         cf = controller.controller
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _tap(server, args: argparse.Namespace, vehicle, controller) -> ViewTap:
     """The view's tap of this run, with the summary keys the run adds to the vehicle ECU's."""
-    budget = loop_budget(vehicle, controller, dbc=args.dbc)
+    budget = loop_budget(vehicle, controller, dbc=args.dbc, network=args.network)
     extra = {"mode": "virtual-time", "duration_s": vehicle.duration_ns / 1e9, "scenario": vehicle.scenario.name,
              "law": None if controller.controller is None else controller.controller.law,
              "loop_delay_budget": budget.to_dict(), "tau_max_s": controller.tau_max}

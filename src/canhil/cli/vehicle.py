@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     with vw.serving(args, COMMAND) as server:
         tap = _tap(args, spec, server.link if server is not None else None)
         summary = run_realtime(spec, args.interface, args.channel, time_scale=args.time_scale,
-                               dbc=args.dbc, on_ready=rt.ready_callback(args.ready_file),
+                               dbc=args.dbc, network=args.network, on_ready=rt.ready_callback(args.ready_file),
                                busy_wait=args.busy_wait, max_lateness_s=args.max_lateness,
                                realtime=args.realtime, attach=None if tap is None else tap.attach,
                                on_finish=lambda ecu: series.update(ecu.series or {}))
@@ -55,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
         if _dut.wants_verdict(args):
             # the vehicle does not know the controller's task: the bound assumes the DBC's command period; on the
             # wire the timing is the real bus's own, which has no analytical bound here
-            budget = None if spec.preset is None else loop_budget(spec, dbc=args.dbc).to_dict()
+            budget = None if spec.preset is None else \
+                loop_budget(spec, dbc=args.dbc, network=args.network).to_dict()
             status, verdict = _dut.judge_and_report(args, COMMAND, summary, series, spec, started, budget)
             text += "\n" + verdict
         ea.emit_summary(summary, args, text)
@@ -74,7 +75,7 @@ def _tap(args: argparse.Namespace, spec: VehicleSpec, link: Link | None) -> View
         link = Link.from_fds(args.view_fds)
     bound = args.view_bound
     if bound is None:
-        budget = loop_budget(spec, dbc=args.dbc)
+        budget = loop_budget(spec, dbc=args.dbc, network=args.network)
         bound = budget.total_s if budget.bounded else None
     extra = {"mode": "real-time", "scenario": spec.scenario.name, "duration_s": spec.duration_ns / 1e9}
     return ViewTap(link, command=command, extra=extra, delay_bound_s=bound)

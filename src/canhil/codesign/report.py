@@ -16,6 +16,10 @@ RAD2DEG = 180.0 / math.pi
 PRIORITIES_DBC = "priorities.dbc"  # the DBC with the identifiers a priorities proposal gives
 
 
+def _percent(fraction: float | None) -> str:
+    return "n/a (no status)" if fraction is None else f"{100 * fraction:.1f} %"
+
+
 def _ms(seconds: float | None) -> str:
     return "unbounded" if seconds is None or not math.isfinite(seconds) else f"{1e3 * seconds:.2f} ms"
 
@@ -108,7 +112,7 @@ def markdown(r: Codesign, figures: list[Path]) -> str:
                 f"yes ({m['commands_applied']} commands applied, ends {m['controller_status']})"
             lines.append(f"| {run.scenario} | {m['rms_yaw_error_deg_s']:.3f} deg/s | "
                          f"{m['peak_yaw_error_deg_s']:.3f} deg/s | {m['max_abs_fyf_n']:.0f} N of "
-                         f"{m['u_max_n']:.0f} N | {100 * m['saturated_fraction']:.1f} % | {hf} | "
+                         f"{m['u_max_n']:.0f} N | {_percent(m['saturated_fraction'])} | {hf} | "
                          f"{measured} | "
                          f"{'yes' if run.within(r.delay.bound_s) else 'NO'} | {closed} |")
     if not r.covered:

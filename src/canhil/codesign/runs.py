@@ -27,7 +27,7 @@ from canhil.control.law import ControllerFile
 from canhil.control.measures import oscillates
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, simulate
 from canhil.ecu.timeouts import command_timeout_ns, data_timeout_ns
-from canhil.paper.measures import run_measures
+from canhil.paper.measures import demand_resolution, run_measures
 from canhil.vehicle.manoeuvres import Manoeuvre
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plants import ST, PlantSpec
@@ -101,11 +101,10 @@ def run(net: Network, cf: ControllerFile, scenario: Manoeuvre, *, params: Vehicl
                           command_timeout_s=timeouts(net).command_s, plant=plant)
     controller = ControllerSpec(controller=cf, period_s=net.controller_period_s,
                                 event_triggered=net.event_triggered, sensor_period_s=net.sensor_period_s)
-    result = simulate(vehicle, controller, dbc=net.dbc_path)
+    result = simulate(vehicle, controller, dbc=net.dbc_path, network=net.contract.roles)
     s = result.summary
     series = {k: np.asarray(v, dtype=float) for k, v in (result.series or {}).items()}
-    resolution = net.contract.command.by_name["FyfDemand"].scale
-    m = run_measures(series, s, resolution_n=resolution)
+    m = run_measures(series, s, resolution_n=demand_resolution(net.contract))
     delay = m.pop("loop_delay_s")
     m.pop("hf_window_s")
     hf = m["fyf_hf_rms_n"]

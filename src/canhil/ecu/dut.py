@@ -3,7 +3,10 @@
 A controller is any object with ``period_s`` (s) and ``step(t_s, inputs) -> outputs``, optionally ``u_max`` (N)
 and ``reset()``. ``inputs`` maps the signal names of the frames the controller ECU receives (VDM_Sensors and
 VDM_Chassis, without the E2E bookkeeping and ``SampleTime``) to the physical values of the newest valid frames;
-``outputs`` maps ``FyfDemand`` (N) and optionally ``SteerAngleCmd`` (rad) to numbers. :class:`DutLaw` runs it as
+the same values also under their roles' names (``yaw_rate``, ``speed`` ...: :data:`canhil.codec.roles.ROLES`)
+and, on a network of the user's whose DBC names a signal otherwise, under the DBC's name in the DBC's unit.
+``outputs`` maps ``FyfDemand`` (N) and optionally ``SteerAngleCmd`` (rad) to numbers (or their roles' names,
+``front_force`` and ``steer_angle``). :class:`DutLaw` runs it as
 the ECU's :class:`canhil.ecu.laws.Law`: the ECU clamps FyfDemand to ±u_max and steers with its inner force loop,
 or with ``SteerAngleCmd`` clamped to the actuator's ±steer_max when the controller returns one.
 
@@ -23,13 +26,16 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from canhil.clock import NS_PER_S
-from canhil.codec.messages import COUNTER_SIGNAL, CRC_SIGNAL, Contract
+from canhil.codec.messages import COUNTER_SIGNAL, CRC_SIGNAL, Contract, MessageCodec
+from canhil.codec.roles import ROLES
 from canhil.control.inner import default_inner
 from canhil.ecu.laws import LawFault
 from canhil.errors import DutError, InputError
 from canhil.vehicle.params import VehicleParams
 
 OUTPUTS = ("FyfDemand", "SteerAngleCmd")  # what a controller may return; canhil sets the rest of LCC_Command
+OUTPUT_ROLES = {"front_force": "FyfDemand", "steer_angle": "SteerAngleCmd"}  # the same by their roles' names
+_INPUT_ROLES = {r.signal: r.key for r in ROLES if r.section in ("sensors", "chassis")}
 NOT_INPUTS = (CRC_SIGNAL, COUNTER_SIGNAL, "SampleTime")  # canhil's bookkeeping: E2E, and the echoed sample
 MIN_PERIOD_S, MAX_PERIOD_S = 1e-4, 10.0  # the range of the ECUs' --period
 FAULT_KINDS = ("exception", "overrun", "wrong_type", "missing_output", "unknown_output", "non_finite")
@@ -38,9 +44,25 @@ _MISSING = object()
 
 
 def controller_inputs(contract: Contract) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """The input names a controller gets from VDM_Sensors and from VDM_Chassis, in DBC order."""
-    return tuple(tuple(s.name for s in codec.signals if s.name not in NOT_INPUTS)
+    """canhil's names of the inputs a controller gets from VDM_Sensors and from VDM_Chassis (a network's sensor and
+    chassis messages), in DBC order (``inputs`` holds them under their roles' and the DBC's names too)."""
+    return tuple(tuple(s.name for s in codec.signals if s.name not in NOT_INPUTS) if codec is not None else ()
                  for codec in (contract.sensors, contract.chassis))
+
+
+def _input_table(codec: MessageCodec | None) -> list[tuple[str, str, float]]:
+    """(input name, canhil's signal it is read from, the factor from the input's unit to SI) of one message."""
+    table = []
+    for spec in codec.signals if codec is not None else ():
+        if spec.name in NOT_INPUTS:
+            continue
+        table.append((spec.name, spec.name, 1.0))
+        if spec.name in _INPUT_ROLES:
+            table.append((_INPUT_ROLES[spec.name], spec.name, 1.0))
+        dbc_name, factor, _ = codec.origin.get(spec.name, (spec.name, 1.0, ""))
+        if dbc_name != spec.name:
+            table.append((dbc_name, spec.name, factor))
+    return table
 
 
 def user_traceback(exc: BaseException) -> str:
@@ -149,19 +171,20 @@ class DutLaw:
     """The user's controller as the ECU's law (see the module docstring); ``now`` is the ECU clock's, so that in
     real time a step that takes longer than ``period_ns`` is an overrun (in virtual time no step takes time)."""
 
-    needs_chassis = True  # the inputs hold every signal of both messages: both must be fresh
-
     def __init__(self, dut: Dut, contract: Contract, now: Callable[[], int], period_ns: int) -> None:
         self.dut = dut
         self.name = dut.name
         self.u_max = dut.u_max
-        limit = contract.command.by_name["FyfDemand"].maximum
-        if dut.u_max > limit:
+        demand = contract.command.by_name.get("FyfDemand")  # (a network's command may carry no force)
+        if demand is not None and dut.u_max > demand.maximum:
             raise InputError(f"controller {dut.name}: u_max {dut.u_max:g} N is beyond what FyfDemand can carry "
-                             f"({limit:g} N)")
+                             f"({demand.maximum:g} N)")
         self.vehicle = dut.vehicle
         self.inner = default_inner(dut.vehicle.cf)
-        self._sensor_inputs, self._chassis_inputs = controller_inputs(contract)
+        self.needs_chassis = contract.chassis is not None  # the inputs hold both messages: both must be fresh
+        # (input, canhil's signal) as read, and (input, signal, factor) in the DBC's own unit
+        self._sensor_inputs, self._sensor_scaled = _split(_input_table(contract.sensors))
+        self._chassis_inputs, self._chassis_scaled = _split(_input_table(contract.chassis))
         self._step = dut.step
         self._now = now
         self._period_ns = period_ns
@@ -178,10 +201,14 @@ class DutLaw:
 
     def step(self, now_ns: int, dt_s: float, sensors: dict[str, float],
              chassis: dict[str, float] | None) -> tuple[float, float | None]:
-        inputs = {name: sensors[name] for name in self._sensor_inputs}
+        inputs = {name: sensors[signal] for name, signal in self._sensor_inputs}
+        for name, signal, factor in self._sensor_scaled:
+            inputs[name] = sensors[signal] / factor
         if chassis is not None:
-            for name in self._chassis_inputs:
-                inputs[name] = chassis[name]
+            for name, signal in self._chassis_inputs:
+                inputs[name] = chassis[signal]
+            for name, signal, factor in self._chassis_scaled:
+                inputs[name] = chassis[signal] / factor
         self.steps += 1
         began = self._now()
         try:
@@ -197,6 +224,7 @@ class DutLaw:
                                              "signals to numbers such as {'FyfDemand': 0.0}")
         fyf = steer = _MISSING
         for name, value in out.items():
+            name = OUTPUT_ROLES.get(name, name)
             if name == "FyfDemand":
                 fyf = value
             elif name == "SteerAngleCmd":
@@ -225,6 +253,11 @@ class DutLaw:
 
     def summary(self) -> dict[str, Any]:
         return {"dut": {**self.dut.to_dict(), "steps": self.steps, "faults": self.faults.to_dict()}}
+
+
+def _split(table: list[tuple[str, str, float]]) -> tuple[list[tuple[str, str]], list[tuple[str, str, float]]]:
+    """The inputs read as they are, and those converted to the DBC's unit."""
+    return [(n, s) for n, s, f in table if f == 1.0], [(n, s, f) for n, s, f in table if f != 1.0]
 
 
 def _unknown_output(name: object) -> str:

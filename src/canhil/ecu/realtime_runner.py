@@ -17,8 +17,8 @@ from typing import Any
 from canhil.bus.stats import ResponseStats, delay_summary
 from canhil.clock import NS_PER_S, Clock, RealTimeClock, ns
 from canhil.clock.realtime import RealtimeSettings, default_cpu, realtime_mode, rt_throttled
-from canhil.codec.dbc import default_dbc_path, load_database
-from canhil.codec.messages import Contract
+from canhil.codec.network import open_network
+from canhil.codec.roles import RoleMap
 from canhil.ecu.protocol import Ecu, EcuSpec, StampedEcu
 from canhil.ecu.runner import closing_if_any
 from canhil.ecu.transport import Transport, open_bus
@@ -66,6 +66,7 @@ def stop_on_signals(clock: Clock) -> Iterator[None]:
 
 def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
                  time_scale: float = 1.0, duration_s: float | None = None, dbc: str | Path | None = None,
+                 network: RoleMap | str | Path | None = None,
                  clock: RealTimeClock | None = None, stop: threading.Event | None = None,
                  on_ready: Callable[[], None] | None = None, busy_wait: bool = False,
                  max_lateness_s: float | None = None, realtime: bool = False,
@@ -82,11 +83,11 @@ def run_realtime(spec: EcuSpec, interface: str, channel: str, *,
     thread, and a CPU wake-up latency of zero (:mod:`canhil.clock.realtime`); what it refuses is said on stderr
     and in the summary, and the run goes on without it. ``attach`` is shown the clock and the ECU before it
     starts (a live view's tap); ``on_finish`` is given the ECU once its run is over (to keep what the summary
-    does not hold, such as the vehicle's recorded series).
+    does not hold, such as the vehicle's recorded series). ``network``/``dbc``: see
+    :func:`canhil.codec.network.open_network`.
     """
-    dbc_path = dbc if dbc is not None else default_dbc_path()
-    db = load_database(dbc_path)
-    contract = Contract.from_database(db, path=dbc_path)
+    db, contract = open_network(network, dbc, cantools=True)
+    spec.check(db, contract)  # what it needs of the network, before anything starts
     clock = clock or RealTimeClock(time_scale, busy=busy_wait)
     if clock.max_lateness_ns is None:
         clock.max_lateness_ns = ns(max_lateness_s) if max_lateness_s is not None else spec.lateness_bound_ns(contract)

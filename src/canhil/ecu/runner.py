@@ -20,15 +20,16 @@ from canhil.bus.presets import WIRE, WIRE_NOT_EMULATED, BusPreset
 from canhil.bus.session import BusSession
 from canhil.bus.tracelog import WireWriter, open_writer
 from canhil.clock import NS_PER_S, Clock, VirtualClock, ns
-from canhil.codec.dbc import default_dbc_path
 from canhil.codec.messages import Contract, MessageCodec
-from canhil.codec.network import Network, load_network
+from canhil.codec.network import Network, open_network
+from canhil.codec.roles import RoleMap
 from canhil.control.law import ControllerFile
 from canhil.ecu.budget import DelayBudget, loop_delay_budget
 from canhil.ecu.controller_ecu import ControllerConfig, ControllerEcu
 from canhil.ecu.dut import Dut, DutLaw
 from canhil.ecu.faults import FaultPlan
 from canhil.ecu.laws import Law, PackagedLaw
+from canhil.ecu.network_check import check_law, check_periods, check_ranges, check_wrap, needed_ranges
 from canhil.ecu.timeouts import data_timeout_ns
 from canhil.ecu.transport import LocalChannel, LocalTransport, Transport, open_bus
 from canhil.ecu.vehicle_ecu import LCC, VDM, VehicleConfig, VehicleEcu
@@ -101,6 +102,17 @@ class VehicleSpec(Record):
     def lateness_bound_ns(self, contract: Contract) -> int:
         return LATENESS_PERIODS * _cycle_ns(contract.command, None)
 
+    def check(self, db: Database | Network, contract: Contract, controller_period_s: float | None = None,
+              event_triggered: bool = False) -> None:
+        """What this run needs of the network (:mod:`canhil.ecu.network_check`): the ranges of what the vehicle
+        sends (the command's are the controller's to check), and every control message sent within its period on
+        this bus (an emulated one)."""
+        needs = needed_ranges(self.params, self.scenario, self.u_max)
+        check_ranges(contract, {key: need for key, need in needs.items() if key[0] != "command"})
+        if self.preset is not None:  # on the wire, the real bus's own timing
+            check_periods(db, contract, self.preset, sensor_period_s=self.sensor_period_s,
+                          controller_period_s=controller_period_s, event_triggered=event_triggered)
+
     def open_trace(self) -> WireWriter | None:
         """The writer of the wire (candump -L, or any python-can format by the file's suffix)."""
         return open_writer(self.trace) if self.trace is not None else None
@@ -167,6 +179,19 @@ class ControllerSpec(Record):
             return None
         return LATENESS_PERIODS * _cycle_ns(contract.command, self.period_s)
 
+    def check(self, db: Database | Network, contract: Contract) -> None:
+        """What this controller needs of the network (:mod:`canhil.ecu.network_check`): a controller file's law
+        its inputs, and every controller the ranges of what it sends. (A controller object's inputs are not
+        known before it runs: it gets what the network has.)"""
+        if self.dut is not None:
+            needs = needed_ranges(self.dut.vehicle, None, self.dut.u_max)
+            del needs["command", "FyfDemand"]  # its u_max against the demand's range: DutLaw says so in its words
+            check_ranges(contract, needs)
+            return
+        cf = self.controller
+        check_law(contract, cf.law, needs_vy=cf.needs_vy, inner_kind=cf.inner.get("kind"))
+        check_ranges(contract, needed_ranges(VehicleParams.from_dict(cf.vehicle), None, cf.u_max))
+
     def open_trace(self) -> None:
         return None  # the vehicle ECU owns the bus and writes the wire
 
@@ -190,10 +215,11 @@ def vehicle_bus(contract: Contract, db: Database | Network, preset: BusPreset) -
 def make_vehicle(clock: Clock, contract: Contract, db: Database | Network, spec: VehicleSpec, send: Callable,
                  trace: WireWriter | None, u_max: float | None) -> VehicleEcu | WireVehicleEcu:
     """The vehicle ECU of ``spec``: on the emulated bus of its preset, or on the wire when it has none."""
+    chassis = contract.chassis if contract.chassis is not None else contract.sensors  # (no chassis: not sent)
     cfg = VehicleConfig(
         scenario=spec.scenario, params=spec.params, preset=spec.preset,
         sensor_period_ns=_cycle_ns(contract.sensors, spec.sensor_period_s),
-        chassis_period_ns=_cycle_ns(contract.chassis, spec.sensor_period_s),
+        chassis_period_ns=_cycle_ns(chassis, spec.sensor_period_s),
         command_timeout_ns=ns(spec.command_timeout_s), faults=spec.faults, record=spec.record, u_max=u_max,
         payload_counts=spec.payload_counts, plant=spec.plant)
     if spec.secoc is not None:
@@ -249,15 +275,21 @@ def merge_summaries(vehicle: dict[str, Any], controller: dict[str, Any] | None) 
 
 
 def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Path | None = None,
-             python_can: bool = False, attach: Callable[[VirtualClock, VehicleEcu], None] | None = None) -> SimResult:
+             network: RoleMap | str | Path | None = None, python_can: bool = False,
+             attach: Callable[[VirtualClock, VehicleEcu], None] | None = None) -> SimResult:
     """Both ECUs in one process on one virtual clock, over an in-process channel (see :class:`LocalChannel`),
     or with ``python_can`` over python-can's ``virtual`` interface (the same frames, each copied by python-can).
-    ``attach`` is shown the clock and the vehicle ECU before they start (a live view's tap)."""
+    ``attach`` is shown the clock and the vehicle ECU before they start (a live view's tap).
+
+    ``network``: the network map (a file or a loaded one; None: the packaged network), on ``dbc`` if given. What
+    the run needs of it is checked before it starts (:meth:`VehicleSpec.check`, :meth:`ControllerSpec.check`)."""
     if vehicle.preset is None:
         raise InputError(WIRE_NOT_EMULATED)
-    dbc_path = dbc if dbc is not None else default_dbc_path()
-    db = load_network(dbc_path)  # what the run reads of the DBC, without importing cantools
-    contract = Contract.from_database(db, path=dbc_path)
+    db, contract = open_network(network, dbc)  # what the run reads of the DBC, without importing cantools
+    vehicle.check(db, contract, controller.period_s, controller.event_triggered)
+    controller.check(db, contract)
+    budget = delay_budget(db, contract, vehicle, controller)
+    check_wrap(contract, budget)
     clock = VirtualClock()
     trace = vehicle.open_trace()
     with closing_if_any(trace), ExitStack() as transports:
@@ -291,7 +323,6 @@ def simulate(vehicle: VehicleSpec, controller: ControllerSpec, *, dbc: str | Pat
         summary = merge_summaries(veh.finish(), ctl.finish())
     summary["mode"] = "virtual-time"
     summary["duration_s"] = vehicle.duration_ns / NS_PER_S if veh.plant_event is None else clock.now() / NS_PER_S
-    budget = delay_budget(db, contract, vehicle, controller)
     summary["loop_delay_budget"] = budget.to_dict()
     summary["tau_max_s"] = controller.tau_max
     return SimResult(summary, veh.series, budget)
@@ -306,12 +337,10 @@ def delay_budget(db: Database | Network, contract: Contract, vehicle: VehicleSpe
 
 
 def loop_budget(vehicle: VehicleSpec, controller: ControllerSpec | None = None, *,
-                dbc: str | Path | None = None) -> DelayBudget:
+                dbc: str | Path | None = None, network: RoleMap | str | Path | None = None) -> DelayBudget:
     """The worst-case loop delay of a run, before it starts (a vehicle ECU alone assumes the controller's
     defaults: the DBC's cycle, time-triggered)."""
-    dbc_path = dbc if dbc is not None else default_dbc_path()
-    db = load_network(dbc_path)
-    contract = Contract.from_database(db, path=dbc_path)
+    db, contract = open_network(network, dbc)
     return loop_delay_budget(db, contract, vehicle.preset, sensor_period_s=vehicle.sensor_period_s,
                              controller_period_s=controller.period_s if controller is not None else None,
                              event_triggered=controller is not None and controller.event_triggered,

@@ -10,6 +10,13 @@ Every frame this ECU transmits (its own and the restbus) is queued in the bus en
 handed to the transport at its emulated end of frame. Every frame it receives from the controller is
 queued in the engine at the moment it arrives and takes effect in the plant at its emulated end of frame. So the
 controller, which only sees its transport, experiences the delays of the configured bus.
+
+The loop delay of a command is the instant it takes effect minus the sampling instant of the sensor frame it was
+computed from: the one it echoes (``EchoSampleTime``), or, on a network whose command has no echo, the newest
+sensor frame delivered to the controller before the command was sent (this ECU knows both on the emulated bus:
+the frames it hands over and when a command arrives; on a real bus, the frames it sent and when a command was
+received). A network without a status has every valid command applied; without a steering angle in the command,
+this ECU closes the force loop of eq. (49) itself, as a force-controlled steering actuator does.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 from canhil.bus.canfd import FdFrame
 from canhil.bus.engine import FrameRecord
@@ -28,6 +35,7 @@ from canhil.bus.stats import ResponseStats, delay_summary
 from canhil.clock import NS_PER_S, Clock, Event, VirtualClock
 from canhil.codec.e2e import E2EState, E2EStatus
 from canhil.codec.messages import Contract, CtrlStatus, MessageCodec, sample_time_ms
+from canhil.control.inner import default_inner, make_inner_loop
 from canhil.ecu.faults import KINDS as FAULT_KINDS
 from canhil.ecu.faults import Fault, FaultPlan
 from canhil.ecu.metrics import INVALID_STATE, RunMetrics, bus_figures
@@ -35,13 +43,26 @@ from canhil.errors import InputError
 from canhil.secure.attacks import Attacker, AttackSpec
 from canhil.secure.keys import Key
 from canhil.secure.secoc import SecOCReceiver
-from canhil.trace.loop_delay import LoopDelay
+from canhil.trace.loop_delay import LoopDelay, NewestSample
 from canhil.vehicle.manoeuvres import Manoeuvre, yaw_rate_reference
 from canhil.vehicle.params import VehicleParams
 from canhil.vehicle.plants import ST, PlantSpec, make_plant
 
 VDM, LCC = "VDM", "LCC"
 EMULATED_TIMING = "emulated"  # the summary's ``bus_timing`` of a real-time run on the emulated bus
+ECHO_MEASURE = "echo"  # the summary's loop_delay_measure: from the sample the command echoes
+DELIVERED_MEASURE = "newest-delivered-sample"  # ... from the newest sample delivered before the command was sent
+
+
+# The tags of the frames of a network without echo (by the functional form: a class body's string annotations
+# would each be compiled at every start): a sensor frame's message and sampling instant (ns), a command's message
+# and when it arrived, i.e. was sent (ns).
+class SensorFrame(NamedTuple):
+    name: str
+    sampled_ns: int
+class CommandRequest(NamedTuple):
+    name: str
+    sent_ns: int
 
 
 class VehicleConfig:
@@ -89,16 +110,24 @@ class VehicleSide:
         self._loop: LoopDelay[int] = LoopDelay(contract.sample_time_wrap_ms * 1_000_000)  # instants in ns
         self._last_cmd_ns: int | None = None
         self.controlled = False  # True while valid controller commands steer the car
-        resolution = contract.command.by_name["FyfDemand"].scale
-        self.metrics = RunMetrics(config.u_max, resolution)
+        cmd = contract.command
+        demand = cmd.by_name.get("FyfDemand")
+        self.metrics = RunMetrics(config.u_max if demand is not None else None,
+                                  demand.scale if demand is not None else 0.0, demand=demand is not None,
+                                  status=contract.status)
+        self._echo = contract.echo
+        self._newest: NewestSample[int] = NewestSample()  # without echo: the samples handed to the transport
+        # without a steering angle in the command, the actuator closes the force loop itself (eq. (49))
+        self._force_loop = None if "SteerAngleCmd" in cmd.by_name else make_inner_loop(
+            default_inner(p.cf), cf_front=p.cf, lf=p.lf, delta_max=p.steer_max)
         self.loop_delay = ResponseStats()  # nanosecond ticks
         self._real_time = not isinstance(clock, VirtualClock)  # in virtual time the lateness is zero by design
-        cmd = contract.command
         self._cmd_rx = cmd.receiver(timeout_ns=config.command_timeout_ns)
         self._secoc_rx = (SecOCReceiver(cmd.frame_id, config.secoc_key, pdu_length=cmd.length)
                           if config.secoc_key is not None else None)
-        self._tx = {c.name: c.sender() for c in (contract.sensors, contract.chassis)}  # alive counters
-        config.faults.check_messages([contract.sensors.name, contract.chassis.name])
+        self._own = [c for c in (contract.sensors, contract.chassis) if c is not None]
+        self._tx = {c.name: c.sender() for c in self._own}  # alive counters
+        config.faults.check_messages([c.name for c in self._own])
         self._extra = self.plant.extra_series  # outputs only this plant has (recorded beside SERIES)
         self.series: dict[str, list[float]] | None = {k: [] for k in SERIES + self._extra} if config.record \
             else None
@@ -121,7 +150,8 @@ class VehicleSide:
         if self._real_time:  # the plant keeps up with the wall clock instead of catching up in bursts
             self.clock.every(c.tick_ns, self._ticks_due, priority=2)
         self.clock.every(c.sensor_period_ns, self._sample_sensors, priority=3)
-        self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
+        if self.contract.chassis is not None:
+            self.clock.every(c.chassis_period_ns, self._sample_chassis, priority=4)
 
     @property
     def receives(self) -> list[tuple[int, bool]]:
@@ -155,13 +185,16 @@ class VehicleSide:
     def _driver_steer(self, t_s: float) -> float:
         return self.cfg.scenario.steer(t_s)
 
-    def _use_command(self, data: bytes, node: str, received_ns: int | None = None) -> None:
+    def _use_command(self, data: bytes, node: str, received_ns: int | None = None,
+                     sent_ns: int | None = None) -> None:
         """A command frame takes effect now: check it and, if valid, it steers the car from now on.
 
         ``received_ns``: when it was received, if that was before now (a real bus's receive timestamp); the
-        loop delay ends there. Every frame the checks reject is counted by kind (:meth:`RunMetrics.e2e_error`),
-        and so is an accepted one that shows frames lost before it (``OK_SOME_LOST``) or an intact one that is
-        not used because earlier errors left the receiver INVALID (``INVALID_STATE``)."""
+        loop delay ends there. ``sent_ns``: when it was sent (default: received), on a network without echo the
+        instant before which the newest delivered sample is the one it was computed from. Every frame the checks
+        reject is counted by kind (:meth:`RunMetrics.e2e_error`), and so is an accepted one that shows frames lost
+        before it (``OK_SOME_LOST``) or an intact one that is not used because earlier errors left the receiver
+        INVALID (``INVALID_STATE``)."""
         now = self.clock.now()
         self._run_ticks(now - 1)  # a tick at this instant comes after the command (as its clock event did)
         self.plant.advance_to(now / NS_PER_S)
@@ -185,16 +218,27 @@ class VehicleSide:
         if ctrl is None or not ctrl.applied:
             self._set_controlled(False, now)
             return
-        self._last_cmd_ns = now
-        self._fyf_demand = values["FyfDemand"]
-        self.metrics.command(values["FyfDemand"], saturated=ctrl is CtrlStatus.SATURATED)
+        last, self._last_cmd_ns = self._last_cmd_ns, now
+        demand = values["FyfDemand"]
+        self._fyf_demand = demand if demand is not None else math.nan
+        self.metrics.command(demand, saturated=ctrl is CtrlStatus.SATURATED)
         self.used_from[node] += 1
         self.used_payloads[data] += 1
         if node == LCC:  # the real loop, not an attacker's
-            delay = self._loop.command(int(values["EchoSampleTime"]), now if received_ns is None else received_ns)
+            end = now if received_ns is None else received_ns
+            if self._echo:
+                delay = self._loop.command(int(values["EchoSampleTime"]), end)
+            else:  # from the newest sample delivered before the command was sent
+                delay = self._newest.command(end if sent_ns is None else sent_ns, end)
             if delay is not None:
                 self.loop_delay.add(delay)
-        self.plant.set_steer_command(values["SteerAngleCmd"])
+        steer = values["SteerAngleCmd"]
+        if steer is None:  # a force command: the actuator's own force loop, on the forces it measures
+            out = self.plant.outputs()
+            dt = (now - last) / NS_PER_S if last is not None else self.cfg.sensor_period_ns / NS_PER_S
+            steer = self._force_loop.update(demand, out.fyf, out.r, out.vy, max(out.vx, 1.0),
+                                            min(dt, self.cfg.command_timeout_ns / NS_PER_S))
+        self.plant.set_steer_command(steer)
         self._set_controlled(True, now)
 
     def _set_controlled(self, on: bool, now: int) -> None:
@@ -204,6 +248,8 @@ class VehicleSide:
         self.control_changes.append((now, on))
         if not on:
             self.metrics.fallback_event()
+            if self._force_loop is not None:
+                self._force_loop.reset()
             self.plant.set_steer_command(self._driver_steer(now / NS_PER_S))
 
     def _ticks_due(self) -> None:
@@ -263,8 +309,9 @@ class VehicleSide:
         self._emit(self.contract.chassis, values, now)
 
     def _emit(self, codec: MessageCodec, values: dict[str, float], now: int) -> None:
+        tag = codec if self._echo or codec is not self.contract.sensors else SensorFrame(codec.name, now)
         for data in self.cfg.faults.outgoing(codec, self._tx[codec.name], values, now):
-            self._queue_own(codec, data)
+            self._queue_own(codec, data, tag)
 
     def _plant_left_range(self) -> None:
         if self.plant_event is None:
@@ -284,7 +331,7 @@ class VehicleSide:
             raise InputError(f"fault kind {kind!r} unknown (known: {', '.join(FAULT_KINDS)})")
         now = self.clock.now()
         plan = FaultPlan((Fault(message, kind, now, 2**62),))
-        plan.check_messages([self.contract.sensors.name, self.contract.chassis.name])
+        plan.check_messages([c.name for c in self._own])
         self.cfg.faults.faults += plan.faults
         self.note("start fault", f"{message}:{kind}", now)
 
@@ -304,13 +351,15 @@ class VehicleSide:
         """Commands SecOC refused so far (0 without SecOC)."""
         return 0 if self._secoc_rx is None else sum(self._secoc_rx.failures.values())
 
-    def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
-        """One of this ECU's own frames, to go out on the bus."""
+    def _queue_own(self, codec: MessageCodec, data: bytes, tag: object) -> None:
+        """One of this ECU's own frames, to go out on the bus (``tag``: its codec, or a :class:`SensorFrame`
+        on a network without echo, whose delivery :meth:`_use_command` then needs to know)."""
         raise NotImplementedError
 
     def _add_plant_and_commands(self, summary: dict[str, Any]) -> None:
         """The summary's account of the plant (which one; where it left its valid range) and of the commands
         used: by sender, by payload (when asked), SecOC's verdicts."""
+        summary["loop_delay_measure"] = ECHO_MEASURE if self._echo else DELIVERED_MEASURE
         summary["plant"] = self.cfg.plant.text
         if self.plant.variables:
             summary["plant_variables"] = self.plant.variables
@@ -363,7 +412,7 @@ class VehicleEcu(VehicleSide):
         codec = self.contract.by_id(frame.can_id, frame.extended)
         if codec is not self.contract.command:
             return
-        self._queue(LCC, frame, codec)
+        self._queue(LCC, frame, codec if self._echo else CommandRequest(codec.name, self.clock.now()))
 
     def add_node(self, name: str) -> None:
         """Another node on the emulated bus (an attacker): it sends with :meth:`inject`."""
@@ -389,8 +438,8 @@ class VehicleEcu(VehicleSide):
         quiet = restbus is None or all(m.name in self.not_handed_over for m in restbus.messages)
         return not self._real_time and quiet and not self.observers and not self.attackers
 
-    def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
-        self._queue(VDM, Frame(codec.frame_id, data, extended=codec.extended), codec)
+    def _queue_own(self, codec: MessageCodec, data: bytes, tag: object) -> None:
+        self._queue(VDM, Frame(codec.frame_id, data, extended=codec.extended), tag)
 
     def _queue(self, node: str, frame: Frame | FdFrame, tag: object, length: str = "exact") -> None:
         """Queue a frame now. ``now`` is read once: on the wall clock it moves between two reads."""
@@ -445,11 +494,14 @@ class VehicleEcu(VehicleSide):
         # one never does: the count stays above zero, and the bus no longer lags)
         command = self.contract.command
         if rec.frame.can_id == command.frame_id and rec.frame.extended == command.extended:
-            self._use_command(rec.frame.data, rec.node)  # whoever sent it: a receiver cannot tell
+            sent = rec.tag.sent_ns if type(rec.tag) is CommandRequest else None
+            self._use_command(rec.frame.data, rec.node, sent_ns=sent)  # whoever sent it: a receiver cannot tell
         else:
             self._send(rec.frame)
             if self._real_time:
                 self.emit_lateness.add(max(0, self.clock.now() - self._ns_ceil(rec.end)))
+            if type(rec.tag) is SensorFrame:  # a network without echo: the controller has this sample now
+                self._newest.sensor(rec.tag.sampled_ns, self.clock.now())
 
     # -- changes while it runs that only the emulated bus has -----------------------------------------------
     def start_attack(self, spec: AttackSpec) -> None:

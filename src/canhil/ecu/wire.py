@@ -3,7 +3,8 @@
 A real CAN adapter with a real ECU behind it, or vcan, carries the frames, and that bus's own timing is what
 the loop sees. So this ECU hands each of its frames to the transport the moment it makes it, and a command
 takes effect the moment it is received. A command's loop delay runs from the sampling instant of the sample it
-echoes to the command's receive timestamp (python-can's ``Message.timestamp``: the kernel's on SocketCAN, the
+echoes (on a network without echo: of the newest sample this ECU sent before the command was received) to the
+command's receive timestamp (python-can's ``Message.timestamp``: the kernel's on SocketCAN, the
 adapter's where it stamps in hardware); the time this host then took to handle it is reported apart
 (``apply_lateness_s``), not counted in the loop. There is no restbus: a real bus has the rest of its ECUs.
 """
@@ -20,7 +21,7 @@ from canhil.bus.stats import ResponseStats, delay_summary
 from canhil.bus.tracelog import WireWriter
 from canhil.clock import NS_PER_S, Clock
 from canhil.codec.messages import Contract, MessageCodec
-from canhil.ecu.vehicle_ecu import LCC, VehicleConfig, VehicleSide
+from canhil.ecu.vehicle_ecu import LCC, SensorFrame, VehicleConfig, VehicleSide
 
 WIRE_TIMING = "wire"  # the summary's ``bus_timing`` on a real bus ("emulated" on the emulated one)
 # A receive timestamp this far from the host's clock is on another time base (an adapter's own, or seconds since
@@ -75,10 +76,12 @@ class WireVehicleEcu(VehicleSide):
             return now, now
         return now - max(0, round(age_s * NS_PER_S / self._time_scale)), now
 
-    def _queue_own(self, codec: MessageCodec, data: bytes) -> None:
+    def _queue_own(self, codec: MessageCodec, data: bytes, tag: object) -> None:
         frame = Frame(codec.frame_id, data, extended=codec.extended)
         self._send(frame)
         self.frames[codec.name] += 1
+        if type(tag) is SensorFrame:  # a network without echo: the loop delay counts from the newest sample sent
+            self._newest.sensor(tag.sampled_ns, self.clock.now())
         if self.trace is not None:
             self.trace.write(self.clock.now() / NS_PER_S, frame)
 

@@ -19,9 +19,7 @@ import numpy as np
 
 from canhil.bus.presets import BusPreset, get_preset
 from canhil.clock import RealTimeClock
-from canhil.codec.dbc import default_dbc_path
-from canhil.codec.messages import Contract
-from canhil.codec.network import load_network
+from canhil.codec.network import open_network
 from canhil.ecu.dut import Dut
 from canhil.ecu.realtime_runner import run_realtime as run_ecu_realtime
 from canhil.ecu.runner import ControllerSpec, VehicleSpec, delay_budget, merge_summaries, simulate
@@ -114,7 +112,7 @@ class RunResult:
 def run(controller: Any, *, scenario: str = "slc", bus: str = "loaded", duration_s: float | None = None,
         seed: int | None = None, trace: str | os.PathLike[str] | None = None, tracking_factor: float | None = None,
         presets: str | os.PathLike[str] | None = None, plant: str | os.PathLike[str] = "st",
-        plant_map: str | os.PathLike[str] | None = None) -> RunResult:
+        plant_map: str | os.PathLike[str] | None = None, network: str | os.PathLike[str] | None = None) -> RunResult:
     """Run ``controller`` in the loop, in deterministic virtual time: the same arguments give the same metrics.
 
     ``controller`` is an object with ``period_s`` and ``step(t_s, inputs)`` (see :class:`canhil.hil.Controller`),
@@ -128,12 +126,14 @@ def run(controller: Any, *, scenario: str = "slc", bus: str = "loaded", duration
     ``plant`` is the car the controller drives, as ``--plant`` names it: ``"st"`` (the single-track plant),
     ``"mb"`` (the CommonRoad multi-body model of the paper's car), ``"mb:SET"`` (a CommonRoad car) or the path of a
     co-simulation FMU, whose variables ``plant_map`` (a TOML file) maps when they are not named as canhil's (see
-    docs/plants.md).
+    docs/plants.md). ``network`` is a network map (a TOML file: which message and signal of your DBC plays each
+    role; None: the packaged network): ``inputs`` then hold the roles under canhil's names and the roles' own
+    (``yaw_rate``...) in SI units, and under your DBC's names in its units.
     """
     dut, owned = _dut(controller)
     try:
         vehicle, spec, man = _specs(dut, scenario, bus, duration_s, seed, trace, presets, plant, plant_map)
-        result = simulate(vehicle, spec)
+        result = simulate(vehicle, spec, network=network)
         summary = _finish(result.summary, man)
         series = {k: np.asarray(v, dtype=float) for k, v in (result.series or {}).items()}
     finally:
@@ -147,7 +147,8 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
                  trace: str | os.PathLike[str] | None = None, time_scale: float = 1.0, realtime: bool = False,
                  tracking_factor: float | None = None, presets: str | os.PathLike[str] | None = None,
                  max_lateness_s: float | None = None, stuck_after_s: float = 5.0, plant: str | os.PathLike[str] = "st",
-                 plant_map: str | os.PathLike[str] | None = None) -> RunResult:
+                 plant_map: str | os.PathLike[str] | None = None,
+                 network: str | os.PathLike[str] | None = None) -> RunResult:
     """Run ``controller`` with both ECUs on the wall clock: its ``step`` meets real sleeps and lateness.
 
     The controller ECU runs in a thread of this process, the vehicle ECU in the calling thread, over python-can:
@@ -174,7 +175,8 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
         def controller_ecu() -> None:
             try:
                 out["summary"] = run_ecu_realtime(spec, interface, channel, stop=stop, on_ready=ready.set,
-                                                  clock=RealTimeClock(time_scale), realtime=realtime)
+                                                  clock=RealTimeClock(time_scale), realtime=realtime,
+                                                  network=network)
             except BaseException as exc:  # noqa: BLE001 - handed to the calling thread, which raises it
                 out["error"] = exc
             finally:
@@ -188,7 +190,8 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
         kept: dict[str, Any] = {}
         try:
             veh = run_ecu_realtime(vehicle, interface, channel, clock=RealTimeClock(time_scale), realtime=realtime,
-                                   max_lateness_s=max_lateness_s, on_finish=lambda ecu: kept.update(ecu.series or {}))
+                                   max_lateness_s=max_lateness_s, on_finish=lambda ecu: kept.update(ecu.series or {}),
+                                   network=network)
         finally:
             stop.set()
             thread.join(stuck_after_s + 0.05 * time_scale)
@@ -202,8 +205,8 @@ def run_realtime(controller: Any, *, interface: str = "virtual", channel: str | 
                 "message": f"step() had not returned {stuck_after_s:g} s after the run ended at {end:.3f} s: its "
                            "thread was left running"}}}}
         summary = merge_summaries(veh, ctl)
-        summary["loop_delay_budget"] = delay_budget(load_network(default_dbc_path()), _contract(), vehicle,
-                                                    spec).to_dict()
+        db, contract = open_network(network)
+        summary["loop_delay_budget"] = delay_budget(db, contract, vehicle, spec).to_dict()
         summary["tau_max_s"] = None
         summary = _finish(summary, man)
     finally:
@@ -265,11 +268,6 @@ def _floor_car(vehicle: VehicleSpec, man: Manoeuvre) -> VehicleParams:
     if plant.kind == "mb" and plant.vehicle_set != PAPER:
         return mb_params(plant.vehicle_set, man.params_for(vehicle.params)).single_track(vehicle.params)
     return vehicle.params
-
-
-def _contract() -> Contract:
-    path = default_dbc_path()
-    return Contract.from_database(load_network(path), path=path)
 
 
 def _number(value: Any) -> str:

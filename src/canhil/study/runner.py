@@ -45,6 +45,7 @@ class Settings:
     base_preset: dict[str, Any]  # the bus preset the points vary (BusPreset fields)
     dbc: str
     duration_s: float | None = None
+    network: str | None = None  # the network map's file (None: the packaged map)
 
     @functools.cached_property
     def dbc_sha256(self) -> str:
@@ -53,14 +54,25 @@ class Settings:
         except OSError as exc:
             raise FileAccessError(f"cannot read DBC file {self.dbc}: {exc.strerror or exc}") from None
 
+    @functools.cached_property
+    def network_sha256(self) -> str | None:
+        """The network map's digest (None: the packaged map, which the DBC's digest and the version cover)."""
+        if self.network is None:
+            return None
+        try:
+            return hashlib.sha256(Path(self.network).read_bytes()).hexdigest()
+        except OSError as exc:
+            raise FileAccessError(f"cannot read network map {self.network}: {exc.strerror or exc}") from None
+
     def inputs(self) -> dict[str, Any]:
         """Everything besides its point that a row depends on (recorded in ``study.json`` and summary.json)."""
         return {"duration_s": self.duration_s, "base_preset": self.base_preset, "dbc": self.dbc,
-                "dbc_sha256": self.dbc_sha256, "canhil_version": canhil.__version__}
+                "dbc_sha256": self.dbc_sha256, "network": self.network, "network_sha256": self.network_sha256,
+                "canhil_version": canhil.__version__}
 
     def key_inputs(self) -> dict[str, Any]:
-        """:meth:`inputs` without the DBC's path: the same content anywhere is the same study."""
-        return {k: v for k, v in self.inputs().items() if k != "dbc"}
+        """:meth:`inputs` without the files' paths: the same content anywhere is the same study."""
+        return {k: v for k, v in self.inputs().items() if k not in ("dbc", "network")}
 
 
 @dataclass
@@ -106,6 +118,8 @@ _DIFFERENCES: dict[str, Callable[[Any, Any], str]] = {  # a study input: how a d
     "duration_s": lambda was, now: f"--duration {_duration(was)}, not {_duration(now)}",
     "base_preset": _preset_difference,
     "dbc_sha256": lambda was, now: f"a DBC of other content (sha256 {str(was)[:12]}..., not {now[:12]}...)",
+    "network_sha256": lambda was, now: "another network map" if was and now else
+    f"network map {'given' if was else 'packaged'}, not {'given' if now else 'packaged'}",
     "canhil_version": lambda was, now: f"canhil {was}, not {now}",
 }
 
@@ -165,7 +179,7 @@ def run_study(points: list[dict[str, Any]], client: Any, settings: Settings, out
                     design_task, p["law"], p["tau_s"], key=f"design-{dkey}", pure=False)
             design = designs[dkey]
         futures[client.submit(run_task, p, design, settings.base_preset, settings.dbc, settings.duration_s,
-                              key=f"point-{key}", pure=False)] = key
+                              settings.network, key=f"point-{key}", pure=False)] = key
     fresh_designs = {f.key: f for f in designs.values() if hasattr(f, "key")}
     with tqdm(total=len(points), initial=reused, desc="canhil sweep", unit="run", file=sys.stderr,
               disable=None if progress else True, monitor_interval=0) as bar:
