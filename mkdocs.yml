@@ -87,7 +87,7 @@ nav:
       - Reproduce the paper: paper.md
       - Analyse a bus: bus-analysis.md
       - Run the loop: simulation.md
-      - Plants (single track, multi-body): plants.md
+      - Plants (single track, multi-body, FMU): plants.md
       - Two processes and real time: real-time.md
       - Review a trace: trace-review.md
       - Design a controller: controllers.md

@@ -16,12 +16,13 @@ from pathlib import Path
 import cantools
 import pytest
 
+from canhil.clock import VirtualClock
 from canhil.codec import e2e
 from canhil.codec.dbc import default_dbc_path
 from canhil.codec.messages import Contract
 from canhil.control.inner import PI_INTEGRAL_RATE, PI_PROPORTIONAL
 from canhil.control.law import default_controller_path, load_controller
-from canhil.ecu.runner import ControllerSpec, VehicleSpec
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, make_controller
 from canhil.ecu.wire import MAX_STAMP_AGE_S
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams
@@ -138,6 +139,9 @@ def numbers(db) -> dict[str, str]:
     # the defaults canhil vehicle and canhil controller run with
     vehicle_spec = VehicleSpec(scenario=get_manoeuvre("slc"), preset=None)
     controller_spec = ControllerSpec(controller=load_controller(default_controller_path("hinf")))
+    # the limit the controller ECU of a default run really uses (it follows the sensor period)
+    ecu = make_controller(VirtualClock(), Contract.load(default_dbc_path()), controller_spec, lambda frame: None)
+    data_timeout_ms = round(ecu.cfg.data_timeout_ns / 1e6)
     return {
         "CRC polynomial": f"0x{e2e._POLY:02X}",
         "CRC start value": "0x00",
@@ -152,8 +156,7 @@ def numbers(db) -> dict[str, str]:
         "errors tolerated in the window while VALID": str(receiver.max_errors_valid),
         "period of every control message": f"{cycle.pop()} ms",
         "vehicle: command timeout (then the driver steers)": f"{round(vehicle_spec.command_timeout_s * 1000)} ms",
-        "canhil's controller: sensor data timeout (then FALLBACK)":
-            f"{round(controller_spec.data_timeout_s * 1000)} ms",
+        "canhil's controller: sensor data timeout (then FALLBACK)": f"{data_timeout_ms} ms",
         "SampleTime wrap": f"{wrap} ms",
         "receive timestamps further than this from the host's clock are not used": f"{number(MAX_STAMP_AGE_S)} s",
         "wheelbase l": f"{number(params.lf + params.lr)} m",
