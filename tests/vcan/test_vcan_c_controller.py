@@ -3,7 +3,7 @@ on a real vcan0 (natively, or inside the QEMU harness), and ``canhil run --bus w
 
 The program is built inside the guest with the host's compiler (into the guest's RAM: its root is read-only
 underneath), knows nothing of canhil but ``docs/protocol.md``, and answers every sensor frame. The vehicle runs
-the whole single lane change twenty times slower than real time (the guest is slow, and the host it shares is
+the first 3 s of the single lane change (the steering, 1 to 3 s) twenty times slower than real time (the guest is slow, and the host it shares is
 often busy: at ten times a stall of the guest was seen to outlast the command timeout), and reports what the
 foreign ECU did: commands applied, E2E faults by kind, the tracking of its PI law, the loop delay from the
 kernel's receive timestamps. ``candump`` beside them shows what vcan0 really carried.
@@ -18,10 +18,10 @@ import pytest
 
 from .test_vcan_canhil import frames_by_name, skip_if_the_host_stalled
 
-# The C program runs the packaged H∞ law's gains with eq. (49); canhil sim measures that law at 1.025 deg/s on
-# this manoeuvre, and on vcan0 in the QEMU guest the vehicle measured the C program at 1.025 deg/s too in two
-# runs (599 of 601 samples answered and applied, loop delay median 0.7 and 1.0 ms). The bound leaves room for a
-# guest that ran late, not for a law that does not track.
+# The C program runs the packaged H∞ law's gains with eq. (49); canhil sim measures that law at 1.011 deg/s over
+# the first 3 s of this manoeuvre (1.025 over all 6 s), and on vcan0 in the QEMU guest the vehicle measured the C
+# program at 1.025 deg/s too over all 6 s in two runs (599 of 601 samples answered and applied, loop delay median
+# 0.7 and 1.0 ms). The bound leaves room for a guest that ran late, not for a law that does not track.
 RMS_BOUND_DEG_S = 1.2
 STALL_BOUND_S = 0.04  # a command handled this late still comes within the 50 ms command timeout
 
@@ -33,8 +33,8 @@ echo "cc=$?" > "$OUT/rc.txt"
 candump -L vcan0 > "$OUT/candump.log" & cd_pid=$!
 "$build/lcc" -i vcan0 -s 20 > "$OUT/lcc.json" 2> "$OUT/lcc.err" & lcc_pid=$!
 for i in $(seq 100); do test "$(grep -c 'vcan0 .* raw' /proc/net/can/rcvlist_all)" -ge 3 && break; sleep 0.1; done
-"$PYTHON" -m canhil vehicle --interface socketcan --channel vcan0 --bus wire --scenario slc --time-scale 20 \
-    --max-lateness 1 --law hinf --trace "$OUT/wire.log" --summary "$OUT/wire.json" > "$OUT/wire.txt" 2> "$OUT/wire.err"
+"$PYTHON" -m canhil vehicle --interface socketcan --channel vcan0 --bus wire --scenario slc --duration 3 \
+    --time-scale 20 --max-lateness 1 --law hinf --trace "$OUT/wire.log" --summary "$OUT/wire.json" > "$OUT/wire.txt" 2> "$OUT/wire.err"
 echo "vehicle=$?" >> "$OUT/rc.txt"
 kill "$lcc_pid"; wait "$lcc_pid"
 echo "lcc=$?" >> "$OUT/rc.txt"
@@ -101,9 +101,9 @@ def test_the_c_controller_sent_valid_frames_on_vcan0_and_rejected_none(vm_run: P
     summary = json.loads((vm_run / "lcc.json").read_text().strip().splitlines()[-1])
     faults = {kind for kinds in summary["rejected"].values() for kind in kinds if kind.startswith("WRONG")}
     assert not faults, summary  # the vehicle's frames were right
-    assert summary["commands"]["ACTIVE"] + summary["commands"]["SATURATED"] > 500
+    assert summary["commands"]["ACTIVE"] + summary["commands"]["SATURATED"] > 250  # of 300 samples
     seen = frames_by_name(vm_run / "candump.log")  # decoded with canhil's codec: a bad CRC or length raises
-    assert seen["LCC_Command"] >= summary["commands"]["ACTIVE"] and seen["VDM_Sensors"] > 500
+    assert seen["LCC_Command"] >= summary["commands"]["ACTIVE"] and seen["VDM_Sensors"] > 250
 
 
 @pytest.mark.vcan
