@@ -1,12 +1,11 @@
-"""A foreign ECU on the wire: the C controller of ``examples/c-controller`` against ``canhil vehicle --bus wire``
-on a real vcan0 (natively, or inside the QEMU harness), and ``canhil run --bus wire``.
-
-The program is built inside the guest with the host's compiler (into the guest's RAM: its root is read-only
-underneath), knows nothing of canhil but ``docs/protocol.md``, and answers every sensor frame. The vehicle runs
-the first 3 s of the single lane change (the steering, 1 to 3 s) twenty times slower than real time (the guest is slow, and the host it shares is
-often busy: at ten times a stall of the guest was seen to outlast the command timeout), and reports what the
-foreign ECU did: commands applied, E2E faults by kind, the tracking of its PI law, the loop delay from the
-kernel's receive timestamps. ``candump`` beside them shows what vcan0 really carried.
+"""A foreign ECU on the wire: the C controller of ``examples/c-controller`` against ``canhil vehicle --bus wire`` on a
+real vcan0 (natively, or inside the QEMU harness), and ``canhil run --bus wire``. The program is built inside the
+guest with the host's compiler (into the guest's RAM: its root is read-only underneath), knows nothing of canhil but
+``docs/protocol.md``, and answers every sensor frame. The vehicle runs the first 3 s of the single lane change (the
+steering, 1 to 3 s) twenty times slower than real time (the guest is slow, and the host it shares is often busy: at
+ten times a stall of the guest was seen to outlast the command timeout), and reports what the foreign ECU did:
+commands applied, E2E faults by kind, the tracking of its PI law, the loop delay from the kernel's receive
+timestamps. ``candump`` beside them shows what vcan0 really carried.
 """
 
 from __future__ import annotations
@@ -34,7 +33,8 @@ candump -L vcan0 > "$OUT/candump.log" & cd_pid=$!
 "$build/lcc" -i vcan0 -s 20 > "$OUT/lcc.json" 2> "$OUT/lcc.err" & lcc_pid=$!
 for i in $(seq 100); do test "$(grep -c 'vcan0 .* raw' /proc/net/can/rcvlist_all)" -ge 3 && break; sleep 0.1; done
 "$PYTHON" -m canhil vehicle --interface socketcan --channel vcan0 --bus wire --scenario slc --duration 3 \
-    --time-scale 20 --max-lateness 1 --law hinf --trace "$OUT/wire.log" --summary "$OUT/wire.json" > "$OUT/wire.txt" 2> "$OUT/wire.err"
+    --time-scale 20 --max-lateness 1 --law hinf --trace "$OUT/wire.log" --summary "$OUT/wire.json" \
+    > "$OUT/wire.txt" 2> "$OUT/wire.err"
 echo "vehicle=$?" >> "$OUT/rc.txt"
 kill "$lcc_pid"; wait "$lcc_pid"
 echo "lcc=$?" >> "$OUT/rc.txt"
