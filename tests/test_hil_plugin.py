@@ -4,6 +4,7 @@ and ``python -m pytest`` run there (the plugin is found through its ``pytest11``
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -43,10 +44,14 @@ USER_TEST = textwrap.dedent('''
 ''')
 
 
+# the user's own pytest session: this session's PYTEST_ADDOPTS (a CI's -q, --durations ...) is not the user's
+USER_ENV = {k: v for k, v in os.environ.items() if k != "PYTEST_ADDOPTS"}
+
+
 def pytest_in(folder: Path, *args: str, limit: float = 0.5, bus: str = "loaded") -> subprocess.CompletedProcess:
     (folder / "test_my_controller.py").write_text(f"LIMIT = {limit!r}\nEXPECTED_BUS = {bus!r}\n" + USER_TEST)
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args], cwd=folder,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=600, env=USER_ENV)
 
 
 @pytest.mark.slow
@@ -99,5 +104,5 @@ def test_the_plugin_loads_nothing_of_canhil_until_a_test_asks(tmp_path):
             assert loaded == ["canhil", "canhil.pytest_plugin"], loaded
     '''))
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120, env=USER_ENV)
     assert done.returncode == 0, done.stdout + done.stderr

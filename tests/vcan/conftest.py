@@ -13,9 +13,22 @@ from pathlib import Path
 
 import pytest
 
+from .guests import Guest, GuestPool
 from .harness import HarnessUnavailable, VmResult, host_has_vcan0, prepare, run_in_vm, run_native
 
 VcanRunner = Callable[..., VmResult]
+GUEST_ORDER = pytest.StashKey[list[Guest]]()
+CONCURRENT_GUESTS = 2  # in QEMU guests, each with its own vcan0 (see guests.py)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The guests of the selected vcan0 modules, in the order their tests run."""
+    order: list[Guest] = []
+    for item in items:
+        guest = getattr(getattr(item, "module", None), "GUEST", None)
+        if isinstance(guest, Guest) and guest not in order:
+            order.append(guest)
+    config.stash[GUEST_ORDER] = order
 
 
 @pytest.fixture(scope="session")
@@ -41,4 +54,17 @@ def vcan_vm(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VcanRunner]:
             return run_native(script, timeout_s=timeout_s, out_dir=out, env=env)
         return run_in_vm(image, script, timeout_s=timeout_s, out_dir=out, env=env)
 
+    run.isolated = image is not None  # type: ignore[attr-defined] - each run has a vcan0 of its own
     yield run
+
+
+@pytest.fixture(scope="session")
+def vcan_guests(vcan_vm: VcanRunner, tmp_path_factory: pytest.TempPathFactory,
+                request: pytest.FixtureRequest) -> Iterator[Callable[[Guest], Path]]:
+    """``result(GUEST) -> Path``: the output folder of a module's guest run (see guests.py)."""
+    pool = GuestPool(vcan_vm, tmp_path_factory.mktemp, request.config.stash.get(GUEST_ORDER, []),
+                     CONCURRENT_GUESTS if vcan_vm.isolated else 1)  # type: ignore[attr-defined]
+    try:
+        yield pool.result
+    finally:
+        pool.close()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from .guests import Guest
 from .test_vcan_canhil import skip_if_the_host_stalled
 
 KEY_HEX = "2b7e151628aed2a6abf7158809cf4f3c"
@@ -37,15 +38,18 @@ run secoc --secoc "$OUT/keys.toml"
 """
 
 
-@pytest.fixture(scope="module")
-def vm_run(vcan_vm, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("vcan-attack")
+def _prepare(out: Path) -> str:
     (out / "keys.toml").write_text(f'LCC_Command = "{KEY_HEX}"\n')
     (out / "keys.toml").chmod(0o600)  # a private key file, as a user keeps one (else each process warns)
-    script = f"ATTACK='{ATTACK}'\n" + SCRIPT
-    result = vcan_vm(script, timeout_s=600, out_dir=out)  # six Pythons start under emulation
-    assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
-    return out
+    return f"ATTACK='{ATTACK}'\n" + SCRIPT
+
+
+GUEST = Guest("vcan-attack", _prepare, timeout_s=600)  # six Pythons start under emulation
+
+
+@pytest.fixture(scope="module")
+def vm_run(vcan_guests) -> Path:
+    return vcan_guests(GUEST)
 
 
 def _summary(out: Path, name: str) -> dict:

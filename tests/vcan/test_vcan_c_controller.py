@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from .guests import Guest
 from .test_vcan_canhil import frames_by_name, skip_if_the_host_stalled
 
 # The C program runs the packaged H∞ law's gains with eq. (49); canhil sim measures that law at 1.011 deg/s over
@@ -46,12 +47,12 @@ echo "run=$?" >> "$OUT/rc.txt"
 """
 
 
+GUEST = Guest("vcan-c", lambda out: SCRIPT, timeout_s=900)  # a compile and four Pythons under emulation
+
+
 @pytest.fixture(scope="module")
-def vm_run(vcan_vm, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("vcan-c")
-    result = vcan_vm(SCRIPT, timeout_s=900, out_dir=out)  # a compile and four Pythons under emulation
-    assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
-    return out
+def vm_run(vcan_guests) -> Path:
+    return vcan_guests(GUEST)
 
 
 def _rc(out: Path) -> str:

@@ -19,6 +19,8 @@ import pytest
 from canhil.codec.messages import Contract
 from canhil.trace.reader import LogReader
 
+from .guests import Guest
+
 SCRIPT = r"""
 set -u
 candump -L vcan0 > "$OUT/candump.log" & cd_pid=$!
@@ -58,12 +60,12 @@ echo "fast=$? seconds=$(( $(date +%s) - t0 ))" >> "$OUT/rc.txt"
 """
 
 
+GUEST = Guest("vcan-canhil", lambda out: SCRIPT, timeout_s=900)  # four scenarios, each slow under emulation
+
+
 @pytest.fixture(scope="module")
-def vm_run(vcan_vm, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("vcan-canhil")
-    result = vcan_vm(SCRIPT, timeout_s=900, out_dir=out)  # four scenarios, each slow under emulation
-    assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
-    return out
+def vm_run(vcan_guests) -> Path:
+    return vcan_guests(GUEST)
 
 
 def skip_if_the_host_stalled(*errs: Path) -> None:

@@ -9,6 +9,7 @@ second of lateness allowed; what is asserted is function, not timing.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from junitparser import JUnitXml
@@ -16,6 +17,8 @@ from junitparser import JUnitXml
 from canhil.hil.floor import tracking_floor
 from canhil.vehicle.manoeuvres import get_manoeuvre
 from canhil.vehicle.params import VehicleParams
+
+from .guests import Guest
 
 SCRIPT = r"""
 set -u
@@ -42,15 +45,20 @@ echo "run=$?" > "$OUT/rc.txt"
 """
 
 
-@pytest.mark.vcan
-@pytest.mark.slow
-def test_canhil_run_loads_the_users_controller_and_writes_its_verdict(vcan_vm, tmp_path_factory) -> None:
+def _prepare(out: Path) -> str:
     # the verdict's tracking floor (a cvxpy problem: minutes under software emulation) from this host's on-disk
     # cache, which the VM reads through its read-only view of the host
     tracking_floor(get_manoeuvre("slc"), VehicleParams(u1max=1000.0))
-    out = tmp_path_factory.mktemp("vcan-dut")
-    result = vcan_vm(SCRIPT, timeout_s=900, out_dir=out)
-    assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
+    return SCRIPT
+
+
+GUEST = Guest("vcan-dut", _prepare, timeout_s=900)
+
+
+@pytest.mark.vcan
+@pytest.mark.slow
+def test_canhil_run_loads_the_users_controller_and_writes_its_verdict(vcan_guests) -> None:
+    out = vcan_guests(GUEST)
     rc = (out / "rc.txt").read_text()
     err = (out / "run.err").read_text()
     if "real time fell behind" in err:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from .guests import Guest
 from .test_vcan_canhil import skip_if_the_host_stalled
 
 SCRIPT = r"""
@@ -76,13 +77,17 @@ wait("the end of the run", lambda: get("api/state")["final"], 900)
 '''
 
 
-@pytest.fixture(scope="module")
-def vm_view(vcan_vm, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("vcan-view")
+def _prepare(out: Path) -> str:
     (out / "client.py").write_text(CLIENT)
-    result = vcan_vm(SCRIPT, timeout_s=1200, out_dir=out)
-    assert result.rc == 0, f"rc {result.rc}\nstdout:\n{result.stdout}\nstderr:\n{result.stderr}"
-    return out
+    return SCRIPT
+
+
+GUEST = Guest("vcan-view", _prepare, timeout_s=1200)
+
+
+@pytest.fixture(scope="module")
+def vm_view(vcan_guests) -> Path:
+    return vcan_guests(GUEST)
 
 
 @pytest.mark.vcan
