@@ -198,3 +198,27 @@ def test_the_pytest_fixture_runs_on_the_network_of_its_option(networks, tmp_path
 
     result = CanhilHil("ideal", tmp_path, network=str(networks[0])).run(Quiet(), duration_s=0.5)
     assert result.metrics["frames"]["YawSensorCluster"] == 50 and result.trace.is_file()
+
+
+def test_the_review_of_a_mapped_loop_catches_its_limit_cycle_on_the_maps_own_signals(networks, tmp_path, capsys):
+    """The paper-tuned LQR rings on the loaded bus: on the foreign network (no echo, no sample time, no status,
+    the front force in kN) the review measures the oscillation on the DBC's own signals and fails the verdict
+    as it does on the packaged network; the loop delays it reads are the ones the vehicle measured."""
+    log = tmp_path / "lqr.log"
+    code, out, _ = cli(["sim", "--network", str(networks[0]), "--bus", "loaded", "--law", "lqr-paper", "--trace",
+                        str(log), "--json"], capsys)
+    run = json.loads(out)
+    assert code == 0 and run["loop_delay_measure"] == "newest-delivered-sample"
+    code, out, _ = cli(["trace", "review", str(log), "--network", str(networks[0]), "--bitrate", "125000",
+                        "--controller", str(default_controller_path("lqr-paper")), "--json"], capsys)
+    r = json.loads(out)
+    assert code == 3 and not r["verdict"]["passed"]
+    osc = r["oscillation"]
+    assert osc["fyf"] == "ChassisState.FrontForceKn" and osc["steer"] == "YawSensorCluster.SteerRequestDeg"
+    checks = {c["name"]: c for c in r["verdict"]["checks"]}
+    oscillation = checks["no_oscillation"]
+    assert oscillation["status"] == "failed" and osc["fyf_hf_rms_n"] > 5 * oscillation["limit"]
+    assert checks["no_saturation_after_steering"]["status"] == "failed"
+    assert checks["loop_closed"]["status"] == checks["no_fallback"]["status"] == "passed"
+    assert r["loop_delay_s"]["count"] == run["loop_delay_s"]["count"]
+    assert r["loop_delay_s"]["max"] == pytest.approx(run["loop_delay_s"]["max_s"], abs=2e-6)
