@@ -143,6 +143,19 @@ def test_the_vehicle_and_the_controller_in_real_time_on_a_map(networks):
     assert ctl["commands"].get("ACTIVE", 0) > 120 and ctl["commands_withheld"] <= 2
 
 
+def test_on_the_wire_the_mapped_loop_delay_runs_from_the_newest_sample_sent_to_the_commands_receipt(networks):
+    """A real bus and a network without echo: the vehicle has no emulated delivery to count from, so a command's
+    delay runs from the newest sample it sent before the command was received, to that receipt."""
+    vehicle, ctl = run_threads(VehicleSpec(scenario=get_manoeuvre("slc"), preset=None, duration_s=1.5),
+                               ControllerSpec(controller=load_controller(HINF)), time_scale=2.0, max_lateness_s=0.015,
+                               channel="canhil-network-wire-test", network=networks[0])
+    assert vehicle["bus_timing"] == "wire" and vehicle["loop_delay_measure"] == "newest-delivered-sample"
+    assert vehicle["commands_applied"] > 120 and vehicle["loop_delay_s"]["count"] > 120
+    # on python-can's virtual bus a command comes within the period after the sample it answers
+    assert 0.0005 < vehicle["loop_delay_s"]["median_s"] < 0.010  # the controller sends 1 ms after the sample
+    assert ctl["commands"].get("ACTIVE", 0) > 120
+
+
 def test_codesign_designs_for_and_runs_on_a_map(networks):
     args = argparse.Namespace(network=networks[1], dbc=None, bus=None, bitrate=250_000, presets=None,
                               sensor_period=None, controller_period=None, event_triggered=False, sensor_id=None,
