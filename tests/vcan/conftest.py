@@ -18,7 +18,7 @@ from .harness import HarnessUnavailable, VmResult, host_has_vcan0, prepare, run_
 
 VcanRunner = Callable[..., VmResult]
 GUEST_ORDER = pytest.StashKey[list[Guest]]()
-CONCURRENT_GUESTS = 2  # in QEMU guests, each with its own vcan0 (see guests.py)
+CONCURRENT_GUESTS = 3  # in QEMU guests, each with its own vcan0 (see guests.py)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -1,10 +1,10 @@
 """The guest runs of the vcan0 test modules, and the pool that starts them ahead of their tests.
 
-A module's tests read what one guest script left in its output folder. Under QEMU's software emulation most of
-such a run is the guest waiting on the wall clock (the ECUs run ten or twenty times slower than real time) or
-starting Pythons, so two guests run at once: while one module's tests wait for their guest, the next module's
-guest is already running. Each guest has a vcan0 of its own; on a host with a real vcan0 the scripts share it,
-and run one at a time.
+A module's tests read what one guest script left in its output folder. Under QEMU's software emulation most of such
+a run is the guest waiting on the wall clock (the ECUs run ten or twenty times slower than real time) or starting
+Pythons, so three guests run at once: while one module's tests wait for their guest, the next modules' guests are
+already running (with three, the ECUs' lateness stayed below 50 ms against their 1 s bound). Each guest has a vcan0
+of its own; on a host with a real vcan0 the scripts share it, and run one at a time.
 """
 
 from __future__ import annotations

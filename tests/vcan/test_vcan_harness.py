@@ -29,7 +29,8 @@ candump -L vcan0 > "$OUT/candump.log" 2> "$OUT/candump.err" &
 candump_pid=$!
 # candump listens once its raw socket is in the kernel's receive list for vcan0.
 wait_for 100 candump grep -q 'vcan0 .* raw' /proc/net/can/rcvlist_all
-"$PYTHON" {PEER} echo --count {FRAMES} --ready "$OUT/echo.ready" > "$OUT/echo.json" &
+# the echo's wait for a frame covers the sender's start: a Python under emulation, beside other guests
+"$PYTHON" {PEER} echo --count {FRAMES} --ready "$OUT/echo.ready" --timeout 240 > "$OUT/echo.json" &
 echo_pid=$!
 wait_for 900 "the echo process" test -e "$OUT/echo.ready"
 "$PYTHON" {PEER} send --count {FRAMES} > "$OUT/send.json" || exit 91
