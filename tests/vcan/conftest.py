@@ -54,7 +54,6 @@ def vcan_vm(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VcanRunner]:
             return run_native(script, timeout_s=timeout_s, out_dir=out, env=env)
         return run_in_vm(image, script, timeout_s=timeout_s, out_dir=out, env=env)
 
-    run.isolated = image is not None  # type: ignore[attr-defined] - each run has a vcan0 of its own
     yield run
 
 
@@ -62,8 +61,9 @@ def vcan_vm(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VcanRunner]:
 def vcan_guests(vcan_vm: VcanRunner, tmp_path_factory: pytest.TempPathFactory,
                 request: pytest.FixtureRequest) -> Iterator[Callable[[Guest], Path]]:
     """``result(GUEST) -> Path``: the output folder of a module's guest run (see guests.py)."""
-    pool = GuestPool(vcan_vm, tmp_path_factory.mktemp, request.config.stash.get(GUEST_ORDER, []),
-                     CONCURRENT_GUESTS if vcan_vm.isolated else 1)  # type: ignore[attr-defined]
+    # in QEMU each guest has a vcan0 of its own; the host's one vcan0 takes one script at a time
+    concurrent = 1 if host_has_vcan0() else CONCURRENT_GUESTS
+    pool = GuestPool(vcan_vm, tmp_path_factory.mktemp, request.config.stash.get(GUEST_ORDER, []), concurrent)
     try:
         yield pool.result
     finally:

@@ -21,7 +21,7 @@ from canhil.cli._common import MAX_DURATION_S
 from canhil.codec.network import open_network
 from canhil.ecu.attacker import attribute_commands
 from canhil.ecu.processes import READY_TIMEOUT_S, run_two_processes
-from canhil.ecu.runner import ControllerSpec, VehicleSpec, loop_budget, merge_summaries
+from canhil.ecu.runner import ControllerSpec, VehicleSpec, delay_budget, merge_summaries
 from canhil.errors import InputError, NotBuiltError
 from canhil.files import read_json
 from canhil.secure.attacks import BUS_OFF_NOT_BUILT, AttackSpec
@@ -126,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     judged = _dut.wants_verdict(args)
     # the wire's own timing has no analytical bound here (and the view, which shows it, is not built for it)
     bounded = (judged or args.view is not None) and vehicle.preset is not None
-    budget = loop_budget(vehicle, controller, dbc=args.dbc, network=args.network) if bounded else None
+    budget = delay_budget(db, contract, vehicle, controller) if bounded else None
     with vw.serving(args, COMMAND) as server, tempfile.TemporaryDirectory(prefix="canhil-run-series-") as tmp:
         series_file = Path(tmp) / "series.json"
         if judged:

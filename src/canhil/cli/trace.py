@@ -22,7 +22,7 @@ from canhil.cli import _view as vw
 from canhil.cli._common import format_table, print_json
 from canhil.codec.dbc import default_dbc_path, load_database
 from canhil.codec.network import Network, load_network, with_periods
-from canhil.codec.roles import load_map
+from canhil.codec.roles import RoleMap, load_map
 from canhil.control.law import load_controller
 from canhil.errors import InputError, ParseError
 from canhil.files import read_json
@@ -128,17 +128,18 @@ def run(args: argparse.Namespace) -> int:
 
 
 # -- shared ---------------------------------------------------------------------------------------------------
-def _open(args: argparse.Namespace) -> tuple[LogReader, Network | Database, str]:
+def _open(args: argparse.Namespace) -> tuple[LogReader, Network | Database, str, RoleMap | None]:
     """The log's reader, the DBC's network (cached: no cantools import) or, when a message needs cantools to
-    decode, its cantools database, and the DBC's path (the map's, with ``--network``: its periods applied)."""
+    decode, its cantools database, the DBC's path and the ``--network`` map (then the DBC is the map's, with its
+    periods applied; None without one)."""
     network = getattr(args, "network", None)
     if network is not None:
         roles = load_map(network, dbc=args.dbc)
         db = with_periods(load_network(roles.dbc, strict=not args.no_strict), roles)
-        return LogReader(args.log), db, str(roles.dbc)
+        return LogReader(args.log), db, str(roles.dbc), roles
     dbc = args.dbc if args.dbc is not None else str(default_dbc_path())
     db = load_network(dbc, strict=not args.no_strict)
-    return LogReader(args.log), db, dbc
+    return LogReader(args.log), db, dbc, None
 
 
 def _filtered(frames: Any, channel: str | None) -> Any:
@@ -170,7 +171,7 @@ def _report_problems(reader: LogReader, strict: bool, known: int | None = None, 
 
 # -- decode ---------------------------------------------------------------------------------------------------
 def _decode(args: argparse.Namespace) -> int:
-    reader, db, dbc = _open(args)
+    reader, db, dbc, _ = _open(args)
     decoder = Decoder(db, Style(json=args.json_lines, choices=args.choices == "labels"),
                       functools.partial(load_database, dbc, strict=not args.no_strict), lenient=args.no_strict)
     stdout = sys.stdout
@@ -281,8 +282,7 @@ def _reviewer(args: argparse.Namespace) -> tuple[Reviewer, LogReader, Network | 
     keys = None
     if args.secoc:
         keys = dict(t.read_key_file(args.secoc, COMMAND).keys)
-    reader, db, dbc = _open(args)
-    roles = load_map(args.network, dbc=args.dbc) if args.network is not None else None
+    reader, db, dbc, roles = _open(args)
     reviewer = Reviewer(db, bitrate=bitrate, data_bitrate=data_bitrate, window_s=args.window,
                         channel=args.channel, limits=limits, dbc_path=dbc, keys=keys, keys_path=args.secoc,
                         roles=roles)
@@ -467,7 +467,7 @@ def format_review(r: dict[str, Any]) -> str:
 
 # -- plot -----------------------------------------------------------------------------------------------------
 def _plot(args: argparse.Namespace) -> int:
-    reader, db, _ = _open(args)
+    reader, db, _, _ = _open(args)
     series = resolve_signals(db, args.signals)
     t0 = collect(series, _filtered(reader, args.channel))
     if not any(s.t for s in series):

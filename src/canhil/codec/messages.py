@@ -321,6 +321,10 @@ class MessageCodec:
         return _compile_decoder(self.signals, self.length, self.data_id if self.length > 1 else None, self._refuse,
                                 self.constants, self.decode_tables)
 
+    def dbc_name(self, name: str) -> str:
+        """The DBC's name of the signal canhil calls ``name`` (the same on the packaged network)."""
+        return self.origin.get(name, (name,))[0]
+
     def verify(self, data: bytes) -> E2EStatus | None:
         """``WRONG_LENGTH`` or ``WRONG_CRC`` if the payload fails the codec's checks, else None."""
         if len(data) != self.length:
@@ -571,12 +575,12 @@ class Contract(Record):
         sample = codecs["sensors"].by_name.get(SAMPLE_TIME)
         echo = codecs["command"].by_name.get(ECHO)
         if sample is not None and sample.signed:
-            raise roles.error("sensors.sample_time", f"'{_dbc_name(codecs['sensors'], SAMPLE_TIME)}' must be "
+            raise roles.error("sensors.sample_time", f"'{codecs['sensors'].dbc_name(SAMPLE_TIME)}' must be "
                                                      "unsigned (it counts milliseconds modulo its wrap)")
         if echo is not None and (sample.length, sample.scale, sample.offset, sample.signed) != \
                 (echo.length, echo.scale, echo.offset, echo.signed):
-            raise roles.error("command.echo", f"'{_dbc_name(codecs['command'], ECHO)}' must be encoded like "
-                                              f"'{_dbc_name(codecs['sensors'], SAMPLE_TIME)}' "
+            raise roles.error("command.echo", f"'{codecs['command'].dbc_name(ECHO)}' must be encoded like "
+                                              f"'{codecs['sensors'].dbc_name(SAMPLE_TIME)}' "
                                               "(unsigned, same width and scale)")
         wrap = round((1 << sample.length) * sample.scale) if sample is not None else DEFAULT_WRAP_MS
         return cls(codecs["sensors"], codecs.get("chassis"), codecs["command"], wrap, roles)
@@ -620,11 +624,6 @@ DEFAULT_WRAP_MS = 256  # the sample-time wrap of a network that sends no sample 
 # controller echoes it, into a command that has no echo) and, without a status, ACTIVE (every valid command is
 # applied: a controller without valid data sends none).
 _MISSING = {SAMPLE_TIME: 0, STATUS: 1}
-
-
-def _dbc_name(codec: MessageCodec, name: str) -> str:
-    """The DBC's name of the signal canhil calls ``name`` in ``codec``."""
-    return codec.origin.get(name, (name,))[0]
 
 
 def _role_codec(db: Any, roles: RoleMap, section: MapSection) -> MessageCodec:

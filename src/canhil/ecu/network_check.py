@@ -149,7 +149,7 @@ def check_wrap(contract: Contract, budget: DelayBudget) -> None:
         return
     wrap_s = contract.sample_time_wrap_ms / 1000
     if budget.total_s >= wrap_s:
-        name = contract.sensors.origin.get("SampleTime", ("SampleTime", 1.0))[0]
+        name = contract.sensors.dbc_name("SampleTime")
         raise contract.roles.error("sensors.sample_time", f"signal '{name}' wraps every {1e3 * wrap_s:g} ms, "
                                                           f"within the worst-case loop delay of "
                                                           f"{1e3 * budget.total_s:.3f} ms: an echo would name "

@@ -691,11 +691,6 @@ def _sample_instants(c: ControlFrames, wrap_s: float, offset: float) -> array:
     return array("d", (sample_instant(t, st, wrap_ms, offset) for t, st in zip(c.sensor_t, c.sensor_st)))
 
 
-def _dbc_signal(codec: MessageCodec, name: str) -> str:
-    """The DBC's name of the signal playing canhil's ``name`` in ``codec``."""
-    return codec.origin.get(name, (name,))[0]
-
-
 def _grid_instants(c: ControlFrames, grid_s: float | None) -> array:
     """The sampling instants of sensor frames that carry no sample time: the last instant of the sensor period's
     grid of the log's clock before each frame (where canhil's vehicle ECU samples), or without a grid (the log's
@@ -738,12 +733,12 @@ def _delay_statistics(delays: array, unmatched: int) -> dict[str, Any]:
 def _oscillation(c: ControlFrames, instants: array, contract: Contract) -> dict[str, Any]:
     """The oscillation measure on the log's Fyf and δ_sw (see the module docstring for how they are sampled)."""
     chassis, sensors = contract.chassis, contract.sensors
-    fyf_name = "no front force" if chassis is None or "FyfActual" not in chassis.by_name else \
-        f"{chassis.name}.{_dbc_signal(chassis, 'FyfActual')}"
-    out: dict[str, Any] = {"fyf": fyf_name, "steer": f"{sensors.name}.{_dbc_signal(sensors, 'SteerWheelReq')}",
+    has_fyf = chassis is not None and "FyfActual" in chassis.by_name
+    fyf_name = f"{chassis.name}.{chassis.dbc_name('FyfActual')}" if has_fyf else "no front force"
+    out: dict[str, Any] = {"fyf": fyf_name, "steer": f"{sensors.name}.{sensors.dbc_name('SteerWheelReq')}",
                            "samples": 0, "fyf_hf_rms_n": None, "fyf_hf_peak_hz": None, "window_s": None,
                            "problem": None}
-    if chassis is None or "FyfActual" not in chassis.by_name:
+    if not has_fyf:
         return out | {"problem": "the network sends no front axle force (chassis.front_force)"}
     if not c.chassis_t or not c.sensor_t:
         return out | {"problem": f"no intact {chassis.name} and {sensors.name} frames"}
